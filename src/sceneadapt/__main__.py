@@ -1,0 +1,3 @@
+from sceneadapt.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""sceneadapt.adapters."""

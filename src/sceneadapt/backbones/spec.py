@@ -1,0 +1,42 @@
+"""``BackboneSpec``: the few facts an adapter needs to attach to a transformer motion backbone.
+
+Adapters never edit a backbone (design principle 2): they hang forward hooks on the modules a spec
+names and read per-call inputs from a context object. A spec says
+
+- ``blocks``: a module-path pattern (``fnmatch`` style, e.g. ``"seqTransEncoder.layers.*"``) matching
+  the transformer blocks in order;
+- ``hook``: the submodule of each block whose *output* is "after self-attention" (``"self_attn"`` for
+  PyTorch's ``TransformerEncoderLayer``, ``"norm1"`` for post-norm blocks, a custom attribute name...);
+- ``layout``: ``"seq_first"`` (tokens, batch, width) or ``"batch_first"`` (batch, tokens, width);
+- ``prefix_tokens``: how many condition tokens precede the motion frames (MDM: 1, the text+time token);
+- ``width``: the latent width ``d``;
+- ``num_blocks``: how many blocks the pattern must match (``None``: at least one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+
+@dataclass(frozen=True)
+class BackboneSpec:
+    blocks: str
+    hook: str
+    layout: Literal["seq_first", "batch_first"] = "seq_first"
+    prefix_tokens: int = 1
+    width: int = 512
+    num_blocks: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.layout not in ("seq_first", "batch_first"):
+            raise ValueError(f"BackboneSpec.layout must be 'seq_first' or 'batch_first', got {self.layout!r}")
+        if self.prefix_tokens < 0 or self.width <= 0:
+            raise ValueError("BackboneSpec: prefix_tokens must be >= 0 and width > 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "BackboneSpec":
+        return cls(**d)
