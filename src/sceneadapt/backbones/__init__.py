@@ -1,5 +1,6 @@
 """Text-to-motion transformer backbones and the spec adapters attach by."""
 
+from sceneadapt.backbones.mdm import MDM
 from sceneadapt.backbones.spec import BackboneSpec
 
-__all__ = ["BackboneSpec"]
+__all__ = ["MDM", "BackboneSpec"]
