@@ -1,0 +1,64 @@
+"""``build_text_encoder(name_or_path)``: one string picks the encoder (a LightningCLI-friendly arg)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from sceneadapt.errors import InputError
+from sceneadapt.text.base import TextEncoder
+from sceneadapt.text.cache import CachedTextEncoder
+
+CHOICES = "'minilm', 'hash', 'hash:<dim>', 'clip:<folder>', or a folder holding a CLIP or sentence-transformers model"
+
+
+def build_text_encoder(
+    name_or_path: str, device: str = "cpu", cache_dir: str | os.PathLike | None = None
+) -> TextEncoder:
+    """Build an encoder from a name or a local model folder.
+
+    - ``"minilm"``: :class:`MiniLMEncoder` from the bundled offline package (384-d, the default).
+    - ``"hash"`` / ``"hash:<dim>"``: :class:`HashTextEncoder` (no dependencies; tests, smoke runs).
+    - ``"clip:<folder>"`` or a folder whose ``config.json`` is a CLIP model: :class:`CLIPTextEncoder`.
+    - a folder with ``modules.json``: :class:`MiniLMEncoder` over that sentence-transformers model.
+
+    With ``cache_dir`` the encoder is wrapped in :class:`CachedTextEncoder`.
+    """
+    from sceneadapt.text.clip import CLIPTextEncoder
+    from sceneadapt.text.hashing import HashTextEncoder
+    from sceneadapt.text.minilm import MiniLMEncoder
+
+    spec = str(name_or_path).strip()
+    key = spec.lower()
+    encoder: TextEncoder
+    if key == "minilm":
+        encoder = MiniLMEncoder(device=device)
+    elif key == "hash" or key.startswith("hash:"):
+        dim = key.partition(":")[2] or "384"
+        if not dim.isdigit() or int(dim) < 1:
+            raise InputError(f"text_encoder={spec}", "hash dimension must be a positive integer")
+        encoder = HashTextEncoder(dim=int(dim))
+    elif key.startswith("clip:"):
+        encoder = CLIPTextEncoder(spec[5:], device=device)
+    elif Path(spec).is_dir():
+        path = Path(spec)
+        if (path / "modules.json").is_file():
+            encoder = MiniLMEncoder(path, device=device)
+        elif _is_clip(path):
+            encoder = CLIPTextEncoder(path, device=device)
+        else:
+            raise InputError(path, "neither a CLIP (config.json model_type clip) nor a sentence-transformers folder")
+    else:
+        raise InputError(f"text_encoder={spec}", f"unknown text encoder; use {CHOICES}")
+    if cache_dir is not None:
+        encoder = CachedTextEncoder(encoder, cache_dir)
+    return encoder
+
+
+def _is_clip(path: Path) -> bool:
+    try:
+        cfg = json.loads((path / "config.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return str(cfg.get("model_type", "")).startswith("clip")
