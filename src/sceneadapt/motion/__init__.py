@@ -1,1 +1,44 @@
-"""sceneadapt.motion."""
+"""sceneadapt.motion: the T2M skeleton, 263-d HumanML3D features and their inverse, root forms,
+normalisation, mirroring, IK/FK and BVH import (reference-facts §1, §3.1)."""
+
+from sceneadapt.motion.features import (
+    check_features,
+    check_joints,
+    features_from_joints,
+    joints_from_features,
+    mirror,
+    to_abs_root,
+    to_rel_root,
+)
+from sceneadapt.motion.kinematics import forward_kinematics, inverse_kinematics, uniform_skeleton
+from sceneadapt.motion.normalizer import Normalizer
+from sceneadapt.motion.skeleton import (
+    FEATURE_DIM,
+    FEATURE_GROUPS,
+    FEET_THRESHOLD,
+    FPS,
+    NUM_JOINTS,
+    T2M_SKELETON,
+    Skeleton,
+)
+
+__all__ = [
+    "FEATURE_DIM",
+    "FEATURE_GROUPS",
+    "FEET_THRESHOLD",
+    "FPS",
+    "NUM_JOINTS",
+    "Normalizer",
+    "Skeleton",
+    "T2M_SKELETON",
+    "check_features",
+    "check_joints",
+    "features_from_joints",
+    "forward_kinematics",
+    "inverse_kinematics",
+    "joints_from_features",
+    "mirror",
+    "to_abs_root",
+    "to_rel_root",
+    "uniform_skeleton",
+]

@@ -1,0 +1,126 @@
+"""Inverse and forward kinematics of the T2M skeleton (reference-facts §1.2, §1.3 step 3.1).
+
+One IK for everything that needs joint rotations from positions: the 263-d features (with
+``smooth_forward=True``), the uniform-skeleton retargeting, and the BVH exporter.
+
+Convention (the reference ``common/skeleton.py``): ``quats[:, 0]`` is the root (facing)
+rotation; for a chain ``c0 -> c1 -> ... -> cn`` the FK world rotation of bone ``c(i-1) -> c(i)``
+is ``quats[:, 0] * quats[:, c1] * ... * quats[:, ci]`` and it carries ``offsets[ci]`` onto that
+bone. Chains that start at joint 9 (the arms) therefore hold rotations relative to the root,
+not to the spine.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from sceneadapt.motion.quaternion import IDENTITY, qbetween, qinv, qmul, qrot
+from sceneadapt.motion.skeleton import LEG_SCALE_JOINTS, T2M_SKELETON, Skeleton
+
+UP = np.array([0.0, 1.0, 0.0])
+FORWARD = np.array([0.0, 0.0, 1.0])
+FORWARD_SMOOTHING_SIGMA = 20  # frames (reference-facts §1.1)
+
+
+def facing_direction(
+    joints: np.ndarray, face_joint_idx: tuple[int, int, int, int], reference_hip_order: bool
+) -> np.ndarray:
+    """(T, J, 3) -> (T, 3) horizontal forward direction of the body, *not* normalised.
+
+    ``face_joint_idx = (r_hip, l_hip, r_shoulder, l_shoulder)``. The across vector is
+    ``(r_hip - l_hip) + (r_shoulder - l_shoulder)`` and forward = up × across. With
+    ``reference_hip_order`` the hips are swapped exactly as the reference IK unpacks them
+    (reference-facts §1.2 "Known bug"): across = ``(l_hip - r_hip) + (r_shoulder - l_shoulder)``.
+    """
+    r_hip, l_hip, r_sdr, l_sdr = face_joint_idx
+    if reference_hip_order:
+        r_hip, l_hip = l_hip, r_hip
+    across = (joints[:, r_hip] - joints[:, l_hip]) + (joints[:, r_sdr] - joints[:, l_sdr])
+    across = across / np.linalg.norm(across, axis=-1, keepdims=True)
+    # Its length is the horizontal part of the unit across vector; the reference smooths these
+    # unnormalised vectors, so a tilted frame weighs less in the smoothed forward.
+    return np.cross(UP, across)
+
+
+def inverse_kinematics(
+    joints: np.ndarray,
+    face_joint_idx: tuple[int, int, int, int] = T2M_SKELETON.face_joints,
+    smooth_forward: bool = False,
+    *,
+    reference_hip_order: bool = True,
+    skeleton: Skeleton = T2M_SKELETON,
+) -> np.ndarray:
+    """Global joint positions (T, J, 3) -> local rotations (T, J, 4) WXYZ, float64.
+
+    ``quats[:, 0]`` turns the body's forward direction onto +Z (Gaussian-smoothed over time,
+    σ = 20 frames, when ``smooth_forward``) and is the identity on frame 0, as in the reference.
+    Each bone's rotation is the shortest arc from its rest direction (``skeleton.raw_offsets``)
+    to the observed bone direction, expressed relative to its chain predecessor, so that
+    :func:`forward_kinematics` reproduces the bone directions exactly.
+    """
+    joints = np.asarray(joints, dtype=np.float64)
+    num_frames = joints.shape[0]
+    forward = facing_direction(joints, face_joint_idx, reference_hip_order)
+    if smooth_forward:
+        forward = gaussian_filter1d(forward, FORWARD_SMOOTHING_SIGMA, axis=0, mode="nearest")
+    forward = forward / np.linalg.norm(forward, axis=-1, keepdims=True)
+    root_quat = qbetween(forward, FORWARD)
+    root_quat[0] = IDENTITY  # the reference forces frame 0 to the identity
+
+    quats = np.zeros(joints.shape[:-1] + (4,))
+    quats[:, 0] = root_quat
+    for chain in skeleton.kinematic_chain:
+        world = root_quat
+        for parent, child in zip(chain[:-1], chain[1:]):
+            bone = joints[:, child] - joints[:, parent]
+            bone = bone / np.linalg.norm(bone, axis=-1, keepdims=True)
+            rest = np.broadcast_to(skeleton.raw_offsets[child], (num_frames, 3))
+            bone_world = qbetween(rest, bone)
+            local = qmul(qinv(world), bone_world)
+            quats[:, child] = local
+            world = qmul(world, local)
+    return quats
+
+
+def forward_kinematics(
+    quats: np.ndarray, root_pos: np.ndarray, offsets: np.ndarray, *, skeleton: Skeleton = T2M_SKELETON
+) -> np.ndarray:
+    """Local rotations (T, J, 4) WXYZ, root positions (T, 3), offsets (J, 3) or (T, J, 3) -> (T, J, 3).
+
+    The inverse of :func:`inverse_kinematics` for positions: with the offsets of the skeleton
+    the joints came from, it returns them (bone lengths are whatever ``offsets`` say).
+    """
+    quats = np.asarray(quats, dtype=np.float64)
+    offsets = np.broadcast_to(np.asarray(offsets, dtype=np.float64), quats.shape[:-1] + (3,))
+    joints = np.zeros(quats.shape[:-1] + (3,))
+    joints[:, 0] = root_pos
+    for chain in skeleton.kinematic_chain:
+        world = quats[:, 0]
+        for parent, child in zip(chain[:-1], chain[1:]):
+            world = qmul(world, quats[:, child])
+            joints[:, child] = qrot(world, offsets[:, child]) + joints[:, parent]
+    return joints
+
+
+def bone_offsets(joints_frame: np.ndarray, skeleton: Skeleton = T2M_SKELETON) -> np.ndarray:
+    """(J, 3) one frame of joints -> (J, 3) offsets = raw direction × that frame's bone length."""
+    parents = np.array(skeleton.parents[1:])
+    lengths = np.linalg.norm(joints_frame[1:] - joints_frame[parents], axis=-1)
+    offsets = np.zeros_like(skeleton.raw_offsets)
+    offsets[1:] = skeleton.raw_offsets[1:] * lengths[:, None]
+    return offsets
+
+
+def uniform_skeleton(joints: np.ndarray, skeleton: Skeleton = T2M_SKELETON) -> np.ndarray:
+    """Retarget (T, J, 3) joints to the target bone lengths (reference ``uniform_skeleton``).
+
+    Root positions scale by target/source lower-leg length (frame 0's offsets of joints 5 and 8);
+    bones keep their directions and take the target lengths.
+    """
+    src = bone_offsets(joints[0], skeleton)
+    tgt = skeleton.target_offsets
+    leg = list(LEG_SCALE_JOINTS)
+    scale = np.abs(tgt[leg]).max(-1).sum() / np.abs(src[leg]).max(-1).sum()
+    quats = inverse_kinematics(joints, skeleton.face_joints, skeleton=skeleton)
+    return forward_kinematics(quats, joints[:, 0] * scale, tgt, skeleton=skeleton)
