@@ -1,1 +1,22 @@
-"""sceneadapt.diffusion."""
+"""sceneadapt.diffusion: the schedule, x0 losses, DDPM/DDIM samplers, guidance and imputation."""
+
+from sceneadapt.diffusion.guidance import Guidance, GuidedDenoiser, combine_guidance, stack_conditions
+from sceneadapt.diffusion.losses import masked_l2, x0_losses
+from sceneadapt.diffusion.samplers import Imputation, ddim_sample_loop, p_sample_loop
+from sceneadapt.diffusion.schedule import DiffusionSchedule, cosine_alpha_bar, cosine_betas, space_timesteps
+
+__all__ = [
+    "DiffusionSchedule",
+    "Guidance",
+    "GuidedDenoiser",
+    "Imputation",
+    "combine_guidance",
+    "cosine_alpha_bar",
+    "cosine_betas",
+    "ddim_sample_loop",
+    "masked_l2",
+    "p_sample_loop",
+    "space_timesteps",
+    "stack_conditions",
+    "x0_losses",
+]

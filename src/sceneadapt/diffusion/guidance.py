@@ -1,0 +1,152 @@
+"""Classifier-free guidance on the x0 prediction: the one place guidance terms are combined.
+
+A guidance is a list of *terms*, each one denoiser evaluation under its own conditions, and one
+weight per term after the first. Term 0 is the base (every condition null)::
+
+    x̂0 = D_0 + Σ_k w_k (D_k − D_0)
+
+- text CFG (MDM, reference-facts §2.2): terms ``("null", "text")``,
+  ``x̂0 = D(∅) + w (D(T) − D(∅))``;
+- the paper's dual CFG (§"Sampling"): terms ``("null", "text", "scene")``,
+  ``x̂0 = D(∅,∅) + w_t (D(T,∅) − D(∅,∅)) + w_s (D(∅,S) − D(∅,∅))``.
+
+All K terms of a step go through the backbone in ONE call on a batch of K·B: the caller stacks the
+per-term conditions once, before the sampling loop, term-major (rows ``k·B .. k·B+B-1`` hold term k),
+and :class:`GuidedDenoiser` repeats ``x_t`` and ``t`` K times per step and splits the result. It
+knows nothing of what the conditions are, so a stage module's ``model_fn`` can enter its adapter
+context (e.g. ``handle.conditions(t=t, scene=..., ...)`` with the stacked scene tokens) around the
+single batched backbone call. Typical text CFG with MDM::
+
+    cond = stack_conditions([
+        {"text_emb": text_emb, "uncond": torch.ones(B, dtype=torch.bool), "pad_mask": pad_mask},   # D(∅)
+        {"text_emb": text_emb, "uncond": torch.zeros(B, dtype=torch.bool), "pad_mask": pad_mask},  # D(T)
+    ])
+    def model_fn(x, t, c):  # one call, batch 2B
+        return mdm(x, t, c["text_emb"], c["pad_mask"], uncond=c["uncond"])
+    denoise_fn = GuidedDenoiser(model_fn, Guidance.text(2.5))
+    x0 = ddim_sample_loop(denoise_fn, (B, T, 263), schedule, cond=cond)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from sceneadapt.errors import InputError
+
+ModelFn = Callable[[Tensor, Tensor, Any], Tensor]
+"""``model_fn(x_t (K·B, T, F), t (K·B,), cond) -> x0 (K·B, T, F)``: one batched denoiser call."""
+
+_WEIGHT_NAMES = {"text": "w_t", "scene": "w_s"}
+
+
+def _check_weight(name: str, w: float | Tensor) -> None:
+    if isinstance(w, Tensor):
+        ok = bool(torch.isfinite(w).all()) and bool((w >= 0).all())
+        shown = w.tolist() if w.numel() <= 8 else f"tensor of shape {tuple(w.shape)}"
+    else:
+        ok = isinstance(w, (int, float)) and math.isfinite(w) and w >= 0
+        shown = w
+    if not ok:
+        raise InputError("guidance", f"{name} must be a finite number >= 0, got {shown}")
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """Which terms a step evaluates (in stacking order) and the weight of each non-base term.
+
+    Weights are floats or per-sample ``(B,)`` tensors (MDM's ``y['scale']``); they must be finite
+    and >= 0 (``InputError`` otherwise, naming ``w_t`` / ``w_s``).
+    """
+
+    terms: tuple[str, ...]
+    weights: tuple[float | Tensor, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.terms or len(self.weights) != len(self.terms) - 1:
+            raise InputError("guidance", f"need one weight per term after the first: terms {self.terms}, "
+                                         f"{len(self.weights)} weights")
+        for term, w in zip(self.terms[1:], self.weights):
+            _check_weight(_WEIGHT_NAMES.get(term, f"weight of term {term!r}"), w)
+
+    @classmethod
+    def conditional(cls) -> "Guidance":
+        """No guidance: one term, the conditional prediction itself (K = 1)."""
+        return cls(("cond",))
+
+    @classmethod
+    def text(cls, w_t: float | Tensor) -> "Guidance":
+        """Text CFG ``D(∅) + w_t (D(T) − D(∅))`` (K = 2; MDM's ``guidance_param``, 2.5 by default)."""
+        return cls(("null", "text"), (w_t,))
+
+    @classmethod
+    def dual(cls, w_t: float | Tensor, w_s: float | Tensor) -> "Guidance":
+        """The paper's dual CFG (K = 3): terms ``(∅,∅)``, ``(T,∅)``, ``(∅,S)``."""
+        return cls(("null", "text", "scene"), (w_t, w_s))
+
+    @property
+    def num_terms(self) -> int:
+        return len(self.terms)
+
+
+def combine_guidance(pred: Tensor, guidance: Guidance) -> Tensor:
+    """``pred (K·B, ...)`` stacked term-major -> ``x̂0 (B, ...) = D_0 + Σ_k w_k (D_k − D_0)``."""
+    K = guidance.num_terms
+    if pred.shape[0] % K:
+        raise InputError("guidance", f"stacked batch {pred.shape[0]} is not a multiple of {K} terms")
+    per_term = pred.unflatten(0, (K, pred.shape[0] // K))  # (K, B, ...)
+    base = per_term[0]
+    out = base
+    for k, w in enumerate(guidance.weights, start=1):
+        if isinstance(w, Tensor):
+            w = w.to(device=pred.device, dtype=pred.dtype).reshape(-1, *([1] * (pred.ndim - 1)))
+        out = out + w * (per_term[k] - base)
+    return out
+
+
+def stack_conditions(per_term: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Stack K per-term condition dicts (same keys) into one dict of ``(K·B, ...)`` tensors, term-major.
+
+    Tensors are concatenated along dim 0; ``None`` must be ``None`` in every term and stays ``None``;
+    any other value (a flag, a string) must be equal across terms and is passed through.
+    """
+    if not per_term:
+        raise InputError("guidance", "stack_conditions needs at least one term")
+    keys = set(per_term[0])
+    for k, d in enumerate(per_term):
+        if set(d) != keys:
+            raise InputError("guidance", f"term {k} has condition keys {sorted(d)}, term 0 has {sorted(keys)}")
+    out: dict[str, Any] = {}
+    for key in per_term[0]:
+        vals = [d[key] for d in per_term]
+        if all(isinstance(v, Tensor) for v in vals):
+            out[key] = torch.cat(vals, dim=0)
+        elif all(v is None for v in vals) or all(v == vals[0] for v in vals):
+            out[key] = vals[0]
+        else:
+            raise InputError("guidance", f"condition {key!r} differs across terms but is not a tensor in every term")
+    return out
+
+
+class GuidedDenoiser:
+    """``denoise_fn(x_t (B, ...), t (B,), cond) -> x̂0 (B, ...)`` for the samplers.
+
+    ``cond`` is the already-stacked ``(K·B, ...)`` condition object (see :func:`stack_conditions`),
+    passed untouched to ``model_fn`` together with ``x_t`` and ``t`` repeated K times, in one call.
+    """
+
+    def __init__(self, model_fn: ModelFn, guidance: Guidance):
+        self.model_fn = model_fn
+        self.guidance = guidance
+
+    def __call__(self, x_t: Tensor, t: Tensor, cond: Any = None) -> Tensor:
+        K = self.guidance.num_terms
+        if K == 1:
+            return self.model_fn(x_t, t, cond)
+        pred = self.model_fn(x_t.repeat(K, *([1] * (x_t.ndim - 1))), t.repeat(K), cond)
+        return combine_guidance(pred, self.guidance)

@@ -1,0 +1,170 @@
+"""Ancestral DDPM and DDIM sampling loops over an x0-predicting denoiser, with keyframe imputation.
+
+Both loops call a generic ``denoise_fn(x_t (B, T, F), t (B,), cond) -> x̂0 (B, T, F)`` once per step
+(a bare backbone wrapper, or a :class:`~sceneadapt.diffusion.guidance.GuidedDenoiser` that evaluates
+all guidance terms in one batched call); ``t`` is the *original* timestep of a respaced schedule.
+
+Per step, from ``x_t`` at respaced index i (reference-facts §2.1, §2.3):
+
+1. ``x̂0 = denoise_fn(x_t, timestep_map[i], cond)`` (MDM samples with ``clip_denoised=False``: no clamp);
+2. imputation (MDM's inbetweening baseline, optional): ``x̂0 = where(mask, keyframes, x̂0)``;
+3. DDPM: ``x_{i-1} = μ̃(x̂0, x_t) + σ̃ z`` (posterior mean, FIXED_SMALL variance);
+   DDIM (Song et al. 2021): ``ε = (x_t/√ᾱ_i − x̂0)/√(1/ᾱ_i − 1)``,
+   ``σ = η √((1−ᾱ_{i-1})/(1−ᾱ_i)) √(1 − ᾱ_i/ᾱ_{i-1})``,
+   ``x_{i-1} = √ᾱ_{i-1} x̂0 + √(1−ᾱ_{i-1}−σ²) ε + σ z``; no noise at the last step.
+
+The loops run under ``torch.inference_mode`` (their results are inference tensors: ``.clone()`` them
+before using them in autograd) and can autocast the denoiser to bf16; the update arithmetic stays in
+float32.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from sceneadapt.diffusion.schedule import DiffusionSchedule
+from sceneadapt.errors import InputError
+
+DenoiseFn = Callable[[Tensor, Tensor, Any], Tensor]
+
+
+@dataclass
+class Imputation:
+    """Keyframes to impose on every x0 prediction (MDM's ``inpainted_motion`` / ``inpainting_mask``).
+
+    Args:
+        values: ``(B, T, F)`` ground-truth motion in the denoiser's (normalised) feature space.
+        mask: ``(B, T)`` bool per frame (True = keyframe, all features imposed) or ``(B, T, F)``
+            bool per feature (e.g. root only).
+    """
+
+    values: Tensor
+    mask: Tensor
+
+    def check(self, shape: tuple[int, ...]) -> None:
+        where = "imputation"
+        if tuple(self.values.shape) != tuple(shape):
+            raise InputError(where, f"keyframe values must be {tuple(shape)}, got {tuple(self.values.shape)}")
+        if self.mask.dtype != torch.bool or tuple(self.mask.shape) not in (tuple(shape[:2]), tuple(shape)):
+            raise InputError(where, f"key mask must be bool {tuple(shape[:2])} or {tuple(shape)}, "
+                                    f"got {self.mask.dtype} {tuple(self.mask.shape)}")
+        if not bool(torch.isfinite(self.values[self._full_mask()]).all()):
+            raise InputError(where, "keyframe values contain NaN or Inf at masked positions")
+
+    def _full_mask(self) -> Tensor:
+        return self.mask[..., None].expand_as(self.values) if self.mask.ndim == 2 else self.mask
+
+    def apply(self, x0: Tensor) -> Tensor:
+        """``where(mask, values, x0)``: keyframe entries replaced by the ground truth."""
+        return torch.where(self._full_mask().to(x0.device), self.values.to(x0), x0)
+
+
+def _prepare(shape, schedule, steps, noise, impute, device, generator):
+    spaced = schedule.respace(steps)
+    if noise is not None:
+        if tuple(noise.shape) != tuple(shape):
+            raise InputError("sampler", f"noise must be {tuple(shape)}, got {tuple(noise.shape)}")
+        x = noise.to(device=device, dtype=torch.float32)
+    else:
+        x = torch.randn(shape, device=device, generator=generator)
+    if impute is not None:
+        impute.check(tuple(shape))
+    return spaced, x
+
+
+def _model_t(spaced: DiffusionSchedule, i: int, batch: int, device: torch.device) -> Tensor:
+    """``(B,)`` original timestep of respaced step ``i``: what the denoiser is called with."""
+    return torch.full((batch,), int(spaced.timestep_map[i]), device=device, dtype=torch.long)
+
+
+def _denoise(denoise_fn: DenoiseFn, x: Tensor, t: Tensor, cond: Any, autocast_dtype: torch.dtype | None) -> Tensor:
+    ctx = torch.autocast(x.device.type, dtype=autocast_dtype) if autocast_dtype else contextlib.nullcontext()
+    with ctx:
+        return denoise_fn(x, t, cond).float()
+
+
+@torch.inference_mode()
+def p_sample_loop(
+    denoise_fn: DenoiseFn,
+    shape: tuple[int, ...],
+    schedule: DiffusionSchedule,
+    *,
+    cond: Any = None,
+    steps: int | None = None,
+    impute: Imputation | None = None,
+    noise: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+    autocast_dtype: torch.dtype | None = None,
+    progress: bool = True,
+) -> Tensor:
+    """Ancestral DDPM sampling (MDM's ``p_sample_loop``, ``clip_denoised=False``).
+
+    Args:
+        denoise_fn: ``(x_t, t, cond) -> x̂0``.
+        shape: ``(B, T, F)`` of the sample.
+        schedule: the trained schedule; ``steps`` respaces it (``None``: every trained step).
+        cond: passed to ``denoise_fn`` unchanged (stacked per-term conditions for guidance).
+        impute: keyframes imposed on every x̂0 (MDM's inbetweening baseline).
+        noise: ``x_T`` to start from (default: drawn with ``generator``).
+        autocast_dtype: e.g. ``torch.bfloat16`` to run the denoiser under autocast on CPU or GPU.
+        progress: show a tqdm bar.
+
+    Returns:
+        ``(B, T, F)`` float32 sample ``x_0``.
+    """
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
+    B = shape[0]
+    for i in tqdm(range(spaced.num_timesteps - 1, -1, -1), desc="DDPM", disable=not progress, leave=False):
+        x0 = _denoise(denoise_fn, x, _model_t(spaced, i, B, x.device), cond, autocast_dtype)
+        if impute is not None:
+            x0 = impute.apply(x0)
+        mean, _, log_var = spaced.q_posterior_mean_variance(x0, x, i)  # i: one step for the batch
+        if i > 0:
+            x = mean + math.exp(0.5 * log_var) * torch.randn(x.shape, device=x.device, generator=generator)
+        else:
+            x = mean
+    return x
+
+
+@torch.inference_mode()
+def ddim_sample_loop(
+    denoise_fn: DenoiseFn,
+    shape: tuple[int, ...],
+    schedule: DiffusionSchedule,
+    *,
+    cond: Any = None,
+    steps: int | None = None,
+    eta: float = 0.0,
+    impute: Imputation | None = None,
+    noise: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+    autocast_dtype: torch.dtype | None = None,
+    progress: bool = True,
+) -> Tensor:
+    """DDIM sampling (``eta = 0``: deterministic; ``eta = 1``: DDPM-like noise). Arguments as
+    :func:`p_sample_loop`; returns the ``(B, T, F)`` float32 sample."""
+    if not eta >= 0:
+        raise InputError("sampler", f"eta must be >= 0, got {eta}")
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
+    B = shape[0]
+    for i in tqdm(range(spaced.num_timesteps - 1, -1, -1), desc="DDIM", disable=not progress, leave=False):
+        x0 = _denoise(denoise_fn, x, _model_t(spaced, i, B, x.device), cond, autocast_dtype)
+        if impute is not None:
+            x0 = impute.apply(x0)
+        eps = spaced.eps_from_x0(x, i, x0)
+        ab, ab_prev = float(spaced.alphas_cumprod[i]), float(spaced.alphas_cumprod_prev[i])
+        sigma = eta * math.sqrt((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev))
+        x = math.sqrt(ab_prev) * x0 + math.sqrt(max(1 - ab_prev - sigma**2, 0.0)) * eps
+        if i > 0 and eta > 0:
+            x = x + sigma * torch.randn(x.shape, device=x.device, generator=generator)
+    return x
