@@ -1,1 +1,53 @@
-"""sceneadapt.adapters."""
+"""sceneadapt.adapters: attach adapters to any transformer motion backbone by forward hooks.
+
+One registration line per kind (PEFT habit); third-party kinds register through the entry-point
+group ``sceneadapt.adapters``.
+"""
+
+from sceneadapt.adapters.base import (
+    Adapter,
+    AdapterConfig,
+    AdapterContext,
+    TokenLayout,
+    get_adapter_kind,
+    register_adapter,
+    registered_kinds,
+    unregister_adapter,
+)
+from sceneadapt.adapters.cakey import CaKeyAdapter, CaKeyConfig
+from sceneadapt.adapters.inject import AdapterHandle, inject, match_blocks
+from sceneadapt.adapters.io import config_path, load_adapters, read_adapter_config, save_adapters
+from sceneadapt.adapters.lora import LoRAAdapter, LoRAConfig
+from sceneadapt.adapters.sceneco import SceneCoAdapter, SceneCoConfig
+from sceneadapt.backbones.spec import BackboneSpec, infer_transformer_encoder_spec, transformer_encoder_spec
+
+register_adapter("cakey", CaKeyConfig, CaKeyAdapter)
+register_adapter("sceneco", SceneCoConfig, SceneCoAdapter)
+register_adapter("lora", LoRAConfig, LoRAAdapter)
+
+__all__ = [
+    "Adapter",
+    "AdapterConfig",
+    "AdapterContext",
+    "AdapterHandle",
+    "BackboneSpec",
+    "CaKeyAdapter",
+    "CaKeyConfig",
+    "LoRAAdapter",
+    "LoRAConfig",
+    "SceneCoAdapter",
+    "SceneCoConfig",
+    "TokenLayout",
+    "config_path",
+    "get_adapter_kind",
+    "infer_transformer_encoder_spec",
+    "inject",
+    "load_adapters",
+    "match_blocks",
+    "read_adapter_config",
+    "register_adapter",
+    "registered_kinds",
+    "save_adapters",
+    "transformer_encoder_spec",
+    "unregister_adapter",
+]

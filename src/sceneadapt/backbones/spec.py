@@ -40,3 +40,41 @@ class BackboneSpec:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "BackboneSpec":
         return cls(**d)
+
+
+def transformer_encoder_spec(
+    encoder_path: str,
+    width: int,
+    *,
+    num_blocks: int | None = None,
+    batch_first: bool = False,
+    prefix_tokens: int = 1,
+    hook: str = "self_attn",
+) -> BackboneSpec:
+    """The spec of any model whose blocks are an ``nn.TransformerEncoder`` at ``encoder_path``.
+
+    ``hook="self_attn"`` (default) modulates the attention output before the residual add, for
+    pre- and post-norm layers alike; ``"norm1"`` is the post-norm layer's normalised residual.
+    """
+    return BackboneSpec(
+        blocks=f"{encoder_path}.layers.*",
+        hook=hook,
+        layout="batch_first" if batch_first else "seq_first",
+        prefix_tokens=prefix_tokens,
+        width=width,
+        num_blocks=num_blocks,
+    )
+
+
+def infer_transformer_encoder_spec(model: Any, encoder_path: str, *, prefix_tokens: int = 1, hook: str = "self_attn") -> BackboneSpec:
+    """:func:`transformer_encoder_spec` with width, depth and layout read off the encoder itself."""
+    encoder = model.get_submodule(encoder_path)
+    first = encoder.layers[0]
+    return transformer_encoder_spec(
+        encoder_path,
+        first.self_attn.embed_dim,
+        num_blocks=len(encoder.layers),
+        batch_first=bool(first.self_attn.batch_first),
+        prefix_tokens=prefix_tokens,
+        hook=hook,
+    )

@@ -1,0 +1,198 @@
+"""The adapter base class, the registry of adapter kinds and the per-call :class:`AdapterContext`.
+
+An adapter *kind* is a config dataclass plus a layer class (PEFT habit: config and layer apart, one
+registration line per kind). :func:`~sceneadapt.adapters.inject.inject` builds one layer per
+backbone block and calls it from a forward hook at the spec's hook point; the layer sees the hooked
+activation in batch-first form ``(B, S, d)`` together with the :class:`AdapterContext` of the call.
+
+Third-party kinds register themselves through the entry-point group ``sceneadapt.adapters``: each
+entry point names a zero-argument callable (or a module) that calls :func:`register_adapter`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any, ClassVar
+
+import torch
+from torch import Tensor, nn
+
+from sceneadapt.backbones.spec import BackboneSpec
+from sceneadapt.errors import InputError
+
+ENTRY_POINT_GROUP = "sceneadapt.adapters"
+
+
+class AdapterConfig:
+    """Mixin for adapter config dataclasses: JSON round trip and validation in ``__post_init__``."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)  # type: ignore[call-overload]
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "AdapterConfig":
+        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown fields {unknown} (known: {sorted(names)})")
+        return cls(**d)
+
+
+@dataclass
+class AdapterContext:
+    """Per-call conditions the hooks read (design.md, "How a denoiser call flows with adapters").
+
+    Set it with ``handle.conditions(...)``; every tensor is batched like the backbone call it
+    accompanies (a sampler that stacks 2B or 3B guidance terms into one call stacks these too).
+
+    - ``t``          (B,) long diffusion timesteps
+    - ``keyframes``  (B, T, F) keyframe motion in the backbone's normalised feature space (F = 263);
+      values at non-keyframe positions are ignored
+    - ``key_mask``   (B, T) bool, True = keyframe
+    - ``pad_mask``   (B, T) bool, True = padded frame
+    - ``scene``      (B, P, d_s) scene tokens, or the ``(patch_tokens, class_token)`` pair a
+      :class:`~sceneadapt.scene.VoxelViT` returns, or None for the learnable null scene
+    - ``has_scene``  (B,) bool; False rows use the null scene (text-motion prior batches, scene drop)
+    """
+
+    t: Tensor | None = None
+    keyframes: Tensor | None = None
+    key_mask: Tensor | None = None
+    pad_mask: Tensor | None = None
+    scene: Tensor | tuple[Tensor, Tensor] | None = None
+    has_scene: Tensor | None = None
+
+    @property
+    def batch_size(self) -> int | None:
+        for v in (self.t, self.keyframes, self.key_mask, self.pad_mask):
+            if v is not None:
+                return int(v.shape[0])
+        return None
+
+    def validate(self) -> None:
+        """Check shapes, dtypes and finiteness once per call (not once per block)."""
+        B = self.batch_size
+        T = None
+        if self.keyframes is not None:
+            k = self.keyframes
+            if k.ndim != 3:
+                raise InputError("keyframes", f"expected (B, T, F), got shape {tuple(k.shape)}")
+            if not k.is_floating_point():
+                raise InputError("keyframes", f"expected a float tensor, got {k.dtype}")
+            T = k.shape[1]
+            if not torch.isfinite(k).all():
+                bad = int((~torch.isfinite(k)).sum())
+                raise InputError("keyframes", f"contains {bad} NaN/inf values")
+        for name in ("key_mask", "pad_mask"):
+            m = getattr(self, name)
+            if m is None:
+                continue
+            if m.dtype != torch.bool or m.ndim != 2:
+                raise InputError(name, f"expected a (B, T) bool tensor, got {m.dtype} of shape {tuple(m.shape)}")
+            if m.shape[0] != B:
+                raise InputError(name, f"batch size {m.shape[0]} does not match the other conditions' {B}")
+            if T is not None and m.shape[1] != T:
+                raise InputError(name, f"has {m.shape[1]} frames but keyframes has {T}")
+            T = m.shape[1] if T is None else T
+        if self.t is not None:
+            if self.t.ndim != 1 or self.t.shape[0] != B or self.t.is_floating_point():
+                raise InputError("t", f"expected (B,) integer timesteps with B={B}, got {self.t.dtype} {tuple(self.t.shape)}")
+        if self.has_scene is not None:
+            hs = self.has_scene
+            if hs.dtype != torch.bool or hs.ndim != 1 or (B is not None and hs.shape[0] != B):
+                raise InputError("has_scene", f"expected a (B,) bool tensor with B={B}, got {hs.dtype} {tuple(hs.shape)}")
+        scenes = self.scene if isinstance(self.scene, tuple) else (self.scene,)
+        for s in scenes:
+            if s is None:
+                continue
+            if B is not None and s.shape[0] != B:
+                raise InputError("scene", f"batch size {s.shape[0]} does not match the other conditions' {B}")
+            if not torch.isfinite(s).all():
+                raise InputError("scene", "scene tokens contain NaN/inf values")
+
+
+@dataclass(frozen=True)
+class TokenLayout:
+    """What a hook knows about the activation it modifies: prefix tokens, then motion frames."""
+
+    prefix_tokens: int
+    num_motion: int
+    block_index: int
+
+
+class Adapter(nn.Module):
+    """One adapter layer for one backbone block.
+
+    Subclasses implement :meth:`forward` ``(h (B, S, d), ctx, layout) -> (B, S, d)``; ``h`` is the
+    hooked activation in batch-first form (a transposed view for sequence-first backbones), with
+    ``layout.prefix_tokens`` condition tokens before ``layout.num_motion`` motion frames.
+    """
+
+    kind: ClassVar[str] = ""
+
+    def __init__(self, config: Any, spec: BackboneSpec, block_index: int):
+        super().__init__()
+        self.config = config
+        self.block_index = block_index
+
+    def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class AdapterKind:
+    name: str
+    config_cls: type
+    layer_cls: type[Adapter]
+
+
+_REGISTRY: dict[str, AdapterKind] = {}
+_entry_points_loaded = False
+
+
+def register_adapter(name: str, config_cls: type, layer_cls: type[Adapter]) -> None:
+    """Register an adapter kind under ``name`` (also its prefix in adapter files); refuses duplicates."""
+    if not name.isidentifier():
+        raise ValueError(f"adapter kind name must be an identifier, got {name!r}")
+    if name in _REGISTRY:
+        old = _REGISTRY[name]
+        if old.config_cls is config_cls and old.layer_cls is layer_cls:
+            return  # the same registration again (module re-import): harmless
+        raise ValueError(f"adapter kind {name!r} is already registered ({old.layer_cls.__qualname__})")
+    if not dataclasses.is_dataclass(config_cls):
+        raise TypeError(f"{config_cls!r}: an adapter config must be a dataclass")
+    if not issubclass(layer_cls, Adapter):
+        raise TypeError(f"{layer_cls!r}: an adapter layer must subclass sceneadapt.adapters.Adapter")
+    _REGISTRY[name] = AdapterKind(name, config_cls, layer_cls)
+
+
+def unregister_adapter(name: str) -> None:
+    """Remove a kind (tests and plugins that register temporary kinds)."""
+    _REGISTRY.pop(name, None)
+
+
+def _load_entry_points() -> None:
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        obj = ep.load()
+        if callable(obj):
+            obj()
+
+
+def registered_kinds() -> list[str]:
+    _load_entry_points()
+    return sorted(_REGISTRY)
+
+
+def get_adapter_kind(name: str, where: str | None = None) -> AdapterKind:
+    """Look a kind up (built-ins, then entry points); unknown names raise :class:`InputError`."""
+    if name not in _REGISTRY:
+        _load_entry_points()
+    if name not in _REGISTRY:
+        raise InputError(where, f"unknown adapter kind {name!r} (registered: {', '.join(sorted(_REGISTRY)) or 'none'})")
+    return _REGISTRY[name]

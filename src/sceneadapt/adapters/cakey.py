@@ -1,0 +1,127 @@
+"""CaKey: context-aware keyframing (paper §"Stage 1: Adaptation for Inbetweening", Supp. §7, §8.B).
+
+In every block, after self-attention, with ``a`` the activation, ``x`` the keyframe motion,
+``t`` the diffusion step and ``m`` the keyframe mask::
+
+    gamma = f_theta(x, t, a),  beta = h_phi(x, t, a)          # paper, eq. for gamma and beta
+    a_hat = gamma * a + beta                                  # paper, modulation
+    CaKey(a, m, x, t) = (1 - m) * a + m * a_hat               # paper, sparse modulation
+
+applied on motion-frame positions only (the prefix/text token is never touched). ``f`` and ``h``
+share one modulator whose last layer is zero-initialised and produces ``(gamma - 1, beta)``, so the
+layer starts as the exact identity (Supp. §8.B). With ``sparse=True`` only keyframe rows are gathered
+and modulated, so the cost scales with the number of keyframes, not the sequence length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from sceneadapt.adapters.base import Adapter, AdapterConfig, AdapterContext, TokenLayout
+from sceneadapt.backbones.spec import BackboneSpec
+from sceneadapt.errors import InputError
+
+
+@dataclass
+class CaKeyConfig(AdapterConfig):
+    """Switches for every row of Supplementary Table 7.
+
+    - ``sparse``: modulate keyframes only (False: every motion frame, the table's second row)
+    - ``adaptive``: the activation ``a`` is an input of the modulator
+    - ``time_embedding``: an embedding of ``t`` is an input of the modulator
+    - ``modulator``: ``"mlp"`` (Linear -> SiLU -> Linear, Supp. §8.B) or ``"linear"``
+    - ``motion_dim``: keyframe feature size (263 for HumanML3D)
+    - ``hidden``: modulator hidden width (None: the backbone width)
+    """
+
+    sparse: bool = True
+    adaptive: bool = True
+    time_embedding: bool = True
+    modulator: Literal["mlp", "linear"] = "mlp"
+    motion_dim: int = 263
+    hidden: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.modulator not in ("mlp", "linear"):
+            raise ValueError(f"CaKeyConfig.modulator must be 'mlp' or 'linear', got {self.modulator!r}")
+        if self.motion_dim <= 0 or (self.hidden is not None and self.hidden <= 0):
+            raise ValueError("CaKeyConfig: motion_dim and hidden must be positive")
+
+
+def timestep_sinusoid(t: Tensor, dim: int, max_period: float = 10000.0) -> Tensor:
+    """(B,) integer steps -> (B, dim) sinusoidal features (sin on even, cos on odd channels)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+    angles = t.float()[:, None] * freqs[None]
+    emb = torch.zeros(t.shape[0], dim, device=t.device)
+    emb[:, 0 : 2 * half : 2] = torch.sin(angles)
+    emb[:, 1 : 2 * half : 2] = torch.cos(angles)
+    return emb
+
+
+class CaKeyAdapter(Adapter):
+    """One CaKey layer: ``(B, S, d) -> (B, S, d)``, identity at initialisation."""
+
+    kind = "cakey"
+
+    def __init__(self, config: CaKeyConfig, spec: BackboneSpec, block_index: int):
+        super().__init__(config, spec, block_index)
+        d = spec.width
+        self.width = d
+        self.key_proj = nn.Linear(config.motion_dim, d)  # keyframe motion x, projected to the latent width
+        if config.time_embedding:
+            # the adapter's own embedding of t (sinusoid -> MLP), so it does not depend on backbone internals
+            self.time_embed = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        n_in = d * (1 + int(config.time_embedding) + int(config.adaptive))
+        hidden = config.hidden or d
+        out = nn.Linear(hidden if config.modulator == "mlp" else n_in, 2 * d)
+        nn.init.zeros_(out.weight)  # (gamma - 1, beta) = 0: the identity at the start of adaptation
+        nn.init.zeros_(out.bias)
+        if config.modulator == "mlp":
+            self.modulator = nn.Sequential(nn.Linear(n_in, hidden), nn.SiLU(), out)
+        else:
+            self.modulator = nn.Sequential(out)
+
+    def modulation(self, x: Tensor, t_emb: Tensor | None, a: Tensor) -> tuple[Tensor, Tensor]:
+        """(N, F) keyframes, (N, d) time embedding, (N, d) activation -> gamma, beta, each (N, d)."""
+        parts = [self.key_proj(x)]
+        if t_emb is not None:
+            parts.append(t_emb)
+        if self.config.adaptive:
+            parts.append(a)
+        gb = self.modulator(torch.cat(parts, dim=-1))
+        return 1.0 + gb[:, : self.width], gb[:, self.width :]
+
+    def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
+        cfg = self.config
+        if ctx.keyframes is None or ctx.key_mask is None:
+            raise InputError("conditions", "CaKey needs keyframes= and key_mask= (an all-False mask for none)")
+        if ctx.keyframes.shape[-1] != cfg.motion_dim:
+            raise InputError("keyframes", f"has {ctx.keyframes.shape[-1]} features per frame, CaKey expects {cfg.motion_dim}")
+        if cfg.time_embedding and ctx.t is None:
+            raise InputError("conditions", "CaKey with time_embedding=True needs t=")
+        P = layout.prefix_tokens
+        t_emb = self.time_embed(timestep_sinusoid(ctx.t, self.width).to(h.dtype)) if cfg.time_embedding else None
+        x = ctx.keyframes.to(h.dtype)
+        if cfg.sparse:
+            # gather the keyframe rows only: (1 - m) * a + m * a_hat leaves every other row as it is
+            b_idx, f_idx = ctx.key_mask.nonzero(as_tuple=True)
+            if b_idx.numel() == 0:
+                return h
+            a = h[b_idx, P + f_idx]
+            gamma, beta = self.modulation(x[b_idx, f_idx], None if t_emb is None else t_emb[b_idx], a)
+            return h.index_put((b_idx, P + f_idx), gamma * a + beta)
+        # dense ablation: every motion frame is modulated; x is zero off the keyframes
+        B, S, d = h.shape
+        a = h[:, P:]
+        T = a.shape[1]
+        x = torch.where(ctx.key_mask[..., None], x, torch.zeros((), dtype=x.dtype, device=x.device))
+        te = None if t_emb is None else t_emb[:, None].expand(B, T, d).reshape(B * T, d)
+        gamma, beta = self.modulation(x.reshape(B * T, -1), te, a.reshape(B * T, d))
+        a_hat = (gamma * a.reshape(B * T, d) + beta).reshape(B, T, d)
+        return torch.cat([h[:, :P], a_hat], dim=1)

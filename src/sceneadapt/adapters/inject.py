@@ -1,0 +1,296 @@
+"""``inject``: attach adapters to a backbone by forward hooks, and the :class:`AdapterHandle` that
+owns them (design principle 2: adapters never edit a backbone).
+
+Mechanism, in full:
+
+- ``spec.blocks`` is matched (``fnmatch``, same depth as the pattern, so ``layers.*`` matches
+  ``layers.3`` but not ``layers.3.self_attn``) against ``model.named_modules()``; the blocks are
+  taken in module order. A pattern matching nothing, or fewer/more blocks than ``spec.num_blocks``,
+  raises :class:`InputError` listing the names it saw (no silent partial matching).
+- In each block, one *dispatch* forward hook sits on ``spec.hook``; it takes the hooked output
+  (element 0 when the module returns a tuple, as ``nn.MultiheadAttention`` does), views it batch-first
+  ``(B, S, d)`` and runs that block's adapter layers in registration order (CaKey, then SceneCo).
+- PyTorch's fused ``TransformerEncoder``/``TransformerEncoderLayer`` fast path (eval + no_grad or
+  inference_mode) skips submodules, so hooks would not fire, and it packs padded batches into
+  NestedTensors. While the adapters are enabled, a forward pre-hook on the model, on every ancestor
+  of the blocks and on every block switches ``torch.backends.mha`` fast path off for the duration of
+  the call (the documented switch), and an ``always_call`` forward hook puts the previous value
+  back, even when the forward raises. Outside adapter calls, and after :meth:`AdapterHandle.remove`,
+  nothing of the backbone's behaviour differs.
+- Adapter parameters live in the handle (an ``nn.Module``), never in the backbone, so the backbone's
+  ``state_dict`` is untouched and ``remove()`` restores it, and its outputs, bitwise.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fnmatch
+import weakref
+from typing import Any, Callable, Iterator, Mapping
+
+import torch
+from torch import Tensor, nn
+from torch.utils.hooks import RemovableHandle
+
+from sceneadapt.adapters.base import AdapterContext, TokenLayout, get_adapter_kind
+from sceneadapt.backbones.spec import BackboneSpec
+from sceneadapt.errors import InputError
+
+# model -> its live handle; a second inject on the same model would run two dispatch chains with
+# two contexts, so it is refused in favour of handle.add(...)
+_LIVE: "weakref.WeakKeyDictionary[nn.Module, AdapterHandle]" = weakref.WeakKeyDictionary()
+
+
+def _list_names(names: list[str], limit: int = 40) -> str:
+    shown = ", ".join(repr(n) for n in names[:limit])
+    return shown + (f", ... ({len(names) - limit} more)" if len(names) > limit else "")
+
+
+def match_blocks(model: nn.Module, spec: BackboneSpec) -> list[tuple[str, nn.Module]]:
+    """The blocks ``spec.blocks`` names, in module order; strict (see module docstring)."""
+    depth = spec.blocks.count(".")
+    named = [(n, m) for n, m in model.named_modules() if n]
+    found = [(n, m) for n, m in named if n.count(".") == depth and fnmatch.fnmatchcase(n, spec.blocks)]
+    if not found:
+        near = [n for n, _ in named if n.count(".") <= depth]
+        raise InputError(
+            "BackboneSpec.blocks",
+            f"{spec.blocks!r} matches no module of {type(model).__name__}; modules seen: {_list_names(near)}",
+        )
+    if spec.num_blocks is not None and len(found) != spec.num_blocks:
+        raise InputError(
+            "BackboneSpec.blocks",
+            f"{spec.blocks!r} matches {len(found)} blocks of {type(model).__name__}, spec expects "
+            f"{spec.num_blocks}: {_list_names([n for n, _ in found])}",
+        )
+    return found
+
+
+def _hook_module(block_name: str, block: nn.Module, spec: BackboneSpec) -> nn.Module:
+    try:
+        mod = block.get_submodule(spec.hook)
+    except AttributeError:
+        subs = [n for n, _ in block.named_modules() if n]
+        raise InputError(
+            "BackboneSpec.hook", f"block {block_name!r} has no submodule {spec.hook!r}; its submodules: {_list_names(subs)}"
+        ) from None
+    embed_dim = getattr(mod, "embed_dim", None)
+    if isinstance(mod, nn.MultiheadAttention) and embed_dim != spec.width:
+        raise InputError("BackboneSpec.width", f"spec says width {spec.width}, but {block_name}.{spec.hook} has embed_dim {embed_dim}")
+    return mod
+
+
+def _model_dtype_device(model: nn.Module) -> tuple[torch.dtype, torch.device]:
+    for p in model.parameters():
+        if p.is_floating_point():
+            return p.dtype, p.device
+    return torch.get_default_dtype(), torch.device("cpu")
+
+
+class AdapterHandle(nn.Module):
+    """The adapters attached to one backbone, and the switches that control them.
+
+    ``handle.layers[kind][i]`` is the layer of kind ``kind`` in block ``i``; ``handle.extras`` holds
+    modules saved with the adapters (the Stage 2 scene encoder). As an ``nn.Module`` it can be a child
+    of a LightningModule, so its parameters are optimised and checkpointed with it.
+    """
+
+    def __init__(self, model: nn.Module, spec: BackboneSpec):
+        super().__init__()
+        self.spec = spec
+        self.layers = nn.ModuleDict()
+        self.extras = nn.ModuleDict()
+        self.configs: dict[str, Any] = {}
+        self._target = (model,)  # a tuple, so nn.Module does not adopt the backbone as a child
+        blocks = match_blocks(model, spec)
+        self.block_names = [n for n, _ in blocks]
+        self._blocks = [b for _, b in blocks]
+        self._hook_points = [_hook_module(n, b, spec) for n, b in blocks]
+        self._ctx: AdapterContext | None = None
+        self._enabled = True
+        self._removed = False
+        self._fastpath_saved: list[bool] = []
+        self._hooks: list[RemovableHandle] = []
+        self._dispatch_installed = False
+        self._install_fastpath_guard(model)
+
+    # ----------------------------------------------------------------------------------- set-up
+    @property
+    def model(self) -> nn.Module:
+        return self._target[0]
+
+    @property
+    def num_blocks(self) -> int:
+        return len(self._blocks)
+
+    @property
+    def kinds(self) -> list[str]:
+        return list(self.layers.keys())
+
+    def _install_fastpath_guard(self, model: nn.Module) -> None:
+        guarded: dict[int, nn.Module] = {id(model): model}
+        for name, block in zip(self.block_names, self._blocks):
+            parts = name.split(".")
+            for k in range(1, len(parts)):
+                anc = model.get_submodule(".".join(parts[:k]))
+                guarded[id(anc)] = anc
+            guarded[id(block)] = block
+        for mod in guarded.values():
+            self._hooks.append(mod.register_forward_pre_hook(self._fastpath_off))
+            self._hooks.append(mod.register_forward_hook(self._fastpath_restore, always_call=True))
+
+    def _fastpath_off(self, module: nn.Module, args: Any) -> None:
+        self._fastpath_saved.append(torch.backends.mha.get_fastpath_enabled())
+        if self._enabled and len(self.layers):
+            torch.backends.mha.set_fastpath_enabled(False)
+
+    def _fastpath_restore(self, module: nn.Module, args: Any, output: Any) -> None:
+        if self._fastpath_saved:
+            torch.backends.mha.set_fastpath_enabled(self._fastpath_saved.pop())
+
+    def add(self, kind: str, config: Any) -> None:
+        """Build one ``kind`` layer per block and attach it after the kinds already present."""
+        self._check_alive()
+        if kind in self.layers:
+            raise ValueError(f"adapter kind {kind!r} is already attached to this backbone")
+        entry = get_adapter_kind(kind)
+        if not isinstance(config, entry.config_cls):
+            raise TypeError(f"adapter {kind!r} needs a {entry.config_cls.__name__}, got {type(config).__name__}")
+        dtype, device = _model_dtype_device(self.model)
+        layers = nn.ModuleList(entry.layer_cls(config, self.spec, i) for i in range(self.num_blocks)).to(device=device, dtype=dtype)
+        self.layers[kind] = layers
+        self.configs[kind] = config
+        for i, layer in enumerate(layers):
+            attach = getattr(layer, "attach", None)
+            if attach is not None:  # kinds that hook elsewhere (LoRA on the attention projections)
+                self._hooks.extend(attach(self._blocks[i], self.block_names[i], lambda: self._enabled))
+        if not self._dispatch_installed and any(getattr(l, "attach", None) is None for l in layers):
+            for i, mod in enumerate(self._hook_points):
+                self._hooks.append(mod.register_forward_hook(self._make_dispatch(i)))
+            self._dispatch_installed = True
+
+    def attach_extra(self, name: str, module: nn.Module) -> None:
+        """Keep ``module`` (e.g. the scene encoder) with the adapters: trained, saved and loaded with them."""
+        if not name.isidentifier() or name in self.layers:
+            raise ValueError(f"extra module name {name!r} must be an identifier distinct from the adapter kinds")
+        self.extras[name] = module
+
+    # ----------------------------------------------------------------------------------- hooks
+    def _make_dispatch(self, i: int) -> Callable:
+        spec = self.spec
+        seq_first = spec.layout == "seq_first"
+
+        def dispatch(module: nn.Module, args: Any, output: Any) -> Any:
+            kinds = [k for k in self.layers if getattr(self.layers[k][i], "attach", None) is None]
+            if not self._enabled or not kinds:
+                return None
+            ctx = self._ctx
+            if ctx is None:
+                raise RuntimeError(
+                    f"adapters {kinds} fired in {self.block_names[i]} outside `handle.conditions(...)`; "
+                    "wrap the backbone call in it (or in `handle.disabled()`)"
+                )
+            a = output[0] if isinstance(output, tuple) else output
+            if a.is_nested:  # the guard above makes this unreachable; fail loudly if PyTorch changes
+                raise RuntimeError(f"{self.block_names[i]}.{spec.hook} produced a NestedTensor")
+            h = a.transpose(0, 1) if seq_first else a
+            B, S, d = h.shape
+            if d != spec.width:
+                raise InputError("BackboneSpec.width", f"spec says width {spec.width}, the hooked activation has {d}")
+            T = S - spec.prefix_tokens
+            cb = ctx.batch_size
+            if cb is not None and cb != B:
+                raise InputError("conditions", f"batch size {cb} does not match the backbone call's batch {B}")
+            for name in ("key_mask", "keyframes", "pad_mask"):
+                v = getattr(ctx, name)
+                if v is not None and v.shape[1] != T:
+                    raise InputError(name, f"has {v.shape[1]} frames, the backbone runs {T} motion frames")
+            layout = TokenLayout(spec.prefix_tokens, T, i)
+            for k in kinds:
+                h = self.layers[k][i](h, ctx, layout)
+            out = h.transpose(0, 1) if seq_first else h
+            return (out, *output[1:]) if isinstance(output, tuple) else out
+
+        return dispatch
+
+    # ----------------------------------------------------------------------------------- control
+    def _check_alive(self) -> None:
+        if self._removed:
+            raise RuntimeError("this AdapterHandle was removed; inject again")
+
+    @contextlib.contextmanager
+    def conditions(
+        self,
+        *,
+        t: Tensor | None = None,
+        keyframes: Tensor | None = None,
+        key_mask: Tensor | None = None,
+        pad_mask: Tensor | None = None,
+        scene: Tensor | tuple[Tensor, Tensor] | None = None,
+        has_scene: Tensor | None = None,
+    ) -> Iterator[AdapterContext]:
+        """Carry one backbone call's inputs to the hooks (shapes: :class:`AdapterContext`)."""
+        self._check_alive()
+        ctx = AdapterContext(t=t, keyframes=keyframes, key_mask=key_mask, pad_mask=pad_mask, scene=scene, has_scene=has_scene)
+        ctx.validate()
+        prev, self._ctx = self._ctx, ctx
+        try:
+            yield ctx
+        finally:
+            self._ctx = prev
+
+    @contextlib.contextmanager
+    def disabled(self) -> Iterator[None]:
+        """Run the bare backbone (no adapter math, PyTorch's fast path allowed) inside the block."""
+        prev, self._enabled = self._enabled, False
+        try:
+            yield
+        finally:
+            self._enabled = prev
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """Adapter (and extra-module) parameters with ``requires_grad``; the backbone's never."""
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def freeze(self, *kinds: str) -> None:
+        """Stop training the named kinds / extras (all when none is named): Stage 2 freezes CaKey."""
+        for name in kinds or [*self.layers.keys(), *self.extras.keys()]:
+            mod = self.layers[name] if name in self.layers else self.extras[name]
+            mod.requires_grad_(False)
+
+    def remove(self) -> None:
+        """Detach every hook; the backbone's state dict and outputs are then exactly as before."""
+        if self._removed:
+            return
+        for h in self._hooks:
+            h.remove()
+        self._hooks.clear()
+        self._removed = True
+        if _LIVE.get(self.model) is self:
+            del _LIVE[self.model]
+
+    def extra_repr(self) -> str:
+        return f"kinds={self.kinds}, blocks={self.num_blocks}, spec={self.spec}"
+
+
+def inject(model: nn.Module, spec: BackboneSpec, adapters: Mapping[str, Any]) -> AdapterHandle:
+    """Attach ``adapters`` (kind name -> config, applied in this order) to ``model`` at ``spec``.
+
+    >>> handle = inject(mdm, mdm.backbone_spec(), {"cakey": CaKeyConfig()})
+    >>> with handle.conditions(t=t, keyframes=x0, key_mask=m, pad_mask=pad):
+    ...     x0_hat = mdm(x_t, t, text_emb, pad_mask=pad)
+    """
+    live = _LIVE.get(model)
+    if live is not None:
+        raise ValueError(f"{type(model).__name__} already carries adapters {live.kinds}; use handle.add(kind, config)")
+    if not adapters:
+        raise ValueError("inject: no adapters given")
+    handle = AdapterHandle(model, spec)
+    try:
+        for kind, config in adapters.items():
+            handle.add(kind, config)
+    except BaseException:
+        handle.remove()
+        raise
+    _LIVE[model] = handle
+    return handle

@@ -1,0 +1,208 @@
+"""Adapter files: ``<name>.safetensors`` + ``<name>.adapter_config.json`` (design.md, "Adapter files").
+
+The safetensors file holds every tensor under a prefix per kind (``cakey.3.key_proj.weight``,
+``sceneco.``, ``lora.``) and per extra module (``scene_encoder.``); its header metadata holds the
+whole config as JSON under ``sceneadapt.adapter_config``, so the file is self-contained and can never
+disagree with its tensors. The sibling JSON holds the same config for people to read (PEFT habit);
+when present at load time it must match the metadata. The config names the kinds and their
+configs, the spec, extra modules (class + config) and the backbone signature (block count, width,
+layout, prefix tokens, sceneadapt version). Both files are written atomically; nothing is pickled.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+from torch import Tensor, nn
+
+from sceneadapt import __version__
+from sceneadapt.adapters.base import get_adapter_kind
+from sceneadapt.adapters.inject import AdapterHandle, _model_dtype_device, inject, match_blocks
+from sceneadapt.backbones.spec import BackboneSpec
+from sceneadapt.errors import InputError
+from sceneadapt.io import atomic_path, atomic_write
+
+META_KEY = "sceneadapt.adapter_config"
+FORMAT = "sceneadapt-adapters/1"
+
+
+def config_path(path: str | os.PathLike) -> Path:
+    """The sibling JSON of an adapter file: ``run/stage1.safetensors`` -> ``run/stage1.adapter_config.json``."""
+    p = Path(path)
+    return p.with_name(p.name.removesuffix(".safetensors") + ".adapter_config.json")
+
+
+def backbone_signature(spec: BackboneSpec, num_blocks: int) -> dict[str, Any]:
+    return {"num_blocks": num_blocks, "width": spec.width, "layout": spec.layout, "prefix_tokens": spec.prefix_tokens}
+
+
+def _fmt(sig: Mapping[str, Any]) -> str:
+    return "(" + ", ".join(f"{k}={sig.get(k)}" for k in ("num_blocks", "width", "layout", "prefix_tokens")) + ")"
+
+
+def _extra_classes() -> dict[str, type[nn.Module]]:
+    from sceneadapt.scene.vit import VoxelViT  # scene/ sits above adapters/ in the data flow
+
+    return {"VoxelViT": VoxelViT}
+
+
+def adapter_tensors(handle: AdapterHandle, extra_modules: Mapping[str, nn.Module] | None = None) -> dict[str, Tensor]:
+    """Every tensor to save, keyed ``<kind or extra>.<parameter path>``."""
+    out: dict[str, Tensor] = {}
+    for kind, layers in handle.layers.items():
+        out.update({f"{kind}.{k}": v for k, v in layers.state_dict().items()})
+    for name, mod in {**dict(handle.extras.items()), **(extra_modules or {})}.items():
+        out.update({f"{name}.{k}": v for k, v in mod.state_dict().items()})
+    return out
+
+
+def save_adapters(
+    handle: AdapterHandle, path: str | os.PathLike, extra_modules: Mapping[str, nn.Module] | None = None
+) -> Path:
+    """Write ``handle``'s adapters (and ``handle.extras`` + ``extra_modules``) to ``path``; returns it.
+
+    An extra module is rebuilt at load time when its class has ``to_config()``/``from_config()`` and
+    is one sceneadapt knows (``VoxelViT``); otherwise pass an instance to :func:`load_adapters`.
+    """
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        raise InputError(path, "adapter files must end in .safetensors")
+    extras = {**dict(handle.extras.items()), **(extra_modules or {})}
+    clash = set(extras) & set(handle.layers)
+    if clash:
+        raise ValueError(f"extra module names {sorted(clash)} clash with adapter kinds")
+    config = {
+        "format": FORMAT,
+        "sceneadapt_version": __version__,
+        "kinds": list(handle.layers.keys()),
+        "configs": {k: handle.configs[k].to_dict() for k in handle.layers},
+        "spec": handle.spec.to_dict(),
+        "signature": backbone_signature(handle.spec, handle.num_blocks),
+        "extra_modules": {
+            name: {"class": type(m).__name__, "config": m.to_config() if hasattr(m, "to_config") else None}
+            for name, m in extras.items()
+        },
+    }
+    text = json.dumps(config, indent=2, sort_keys=True)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in adapter_tensors(handle, extra_modules).items()}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={META_KEY: text})
+    with atomic_write(config_path(path), "w") as f:
+        f.write(text + "\n")
+    return path
+
+
+def read_adapter_config(path: str | os.PathLike) -> dict[str, Any]:
+    """The config stored in an adapter file's header (checked against the sibling JSON if present)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "adapter file not found")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except (SafetensorError, OSError, ValueError) as e:
+        raise InputError(path, f"not a valid safetensors file (truncated or corrupt header: {e})") from None
+    if META_KEY not in meta:
+        raise InputError(path, f"is not a sceneadapt adapter file (no {META_KEY!r} in its metadata)")
+    try:
+        config = json.loads(meta[META_KEY])
+    except json.JSONDecodeError as e:
+        raise InputError(path, f"adapter config in the header is not valid JSON ({e})") from None
+    sib = config_path(path)
+    if sib.is_file():
+        try:
+            side = json.loads(sib.read_text())
+        except json.JSONDecodeError as e:
+            raise InputError(sib, f"not valid JSON ({e})") from None
+        if side != config:
+            raise InputError(sib, f"disagrees with the config stored in {path.name}; delete or fix the stale JSON")
+    for key in ("kinds", "configs", "spec", "signature"):
+        if key not in config:
+            raise InputError(path, f"adapter config lacks {key!r}")
+    return config
+
+
+def load_adapters(
+    model: nn.Module,
+    path: str | os.PathLike,
+    spec: BackboneSpec,
+    extra_modules: Mapping[str, nn.Module] | None = None,
+) -> AdapterHandle:
+    """Rebuild the adapters of ``path`` on ``model`` (described by ``spec``) and load their weights.
+
+    Refuses (with :class:`InputError` naming both sides) a backbone signature that differs from the
+    file's, an unknown adapter kind, missing or unexpected tensors, and a wrong dtype or shape.
+    Extra modules are loaded into the given instances or rebuilt; they end up in ``handle.extras``.
+    """
+    path = Path(path)
+    config = read_adapter_config(path)
+    kinds = {}
+    for kind in config["kinds"]:
+        entry = get_adapter_kind(kind, where=str(path))
+        try:
+            kinds[kind] = entry.config_cls.from_dict(config["configs"][kind])
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(path, f"bad {kind!r} config ({e})") from None
+    ours = backbone_signature(spec, len(match_blocks(model, spec)))
+    theirs = config["signature"]
+    if any(theirs.get(k) != v for k, v in ours.items()):
+        raise InputError(path, f"backbone signature mismatch: file has {_fmt(theirs)}, this backbone has {_fmt(ours)}")
+    handle = inject(model, spec, kinds)
+    try:
+        device = _model_dtype_device(model)[1]
+        for name, mod in _extras_for(path, config, extra_modules).items():
+            handle.attach_extra(name, mod.to(device=device))
+        _load_tensors(path, handle)
+    except BaseException:
+        handle.remove()
+        raise
+    return handle
+
+
+def _extras_for(path: Path, config: dict[str, Any], given: Mapping[str, nn.Module] | None) -> dict[str, nn.Module]:
+    given = dict(given or {})
+    stored = config.get("extra_modules", {})
+    unknown = sorted(set(given) - set(stored))
+    if unknown:
+        raise InputError(path, f"holds no extra modules {unknown} (it holds {sorted(stored) or 'none'})")
+    out: dict[str, nn.Module] = {}
+    classes = _extra_classes()
+    for name, info in stored.items():
+        if name in given:
+            out[name] = given[name]
+        elif info.get("class") in classes and info.get("config") is not None:
+            out[name] = classes[info["class"]].from_config(info["config"])
+        else:
+            raise InputError(path, f"holds {name!r} ({info.get('class')}); pass extra_modules={{{name!r}: module}} to load it")
+    return out
+
+
+def _load_tensors(path: Path, handle: AdapterHandle) -> None:
+    expected = adapter_tensors(handle)
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            keys = set(f.keys())
+            missing, unexpected = sorted(set(expected) - keys), sorted(keys - set(expected))
+            if missing or unexpected:
+                raise InputError(
+                    path, f"tensors do not match the adapters: missing {missing[:8]}{'...' if len(missing) > 8 else ''}, "
+                    f"unexpected {unexpected[:8]}{'...' if len(unexpected) > 8 else ''}"
+                )
+            loaded = {}
+            for k in sorted(keys):
+                v = f.get_tensor(k)
+                want = expected[k]
+                if v.dtype != want.dtype or v.shape != want.shape:
+                    raise InputError(path, f"tensor {k!r} is {v.dtype} {tuple(v.shape)}, the adapter expects {want.dtype} {tuple(want.shape)}")
+                loaded[k] = v
+    except (SafetensorError, OSError) as e:
+        raise InputError(path, f"not a valid safetensors file ({e})") from None
+    with torch.no_grad():
+        for k, v in loaded.items():
+            expected[k].copy_(v)

@@ -1,0 +1,106 @@
+"""SceneCo: scene conditioning by cross-attention (paper §"Stage 2", Supp. §8.C).
+
+In every block, right after CaKey at the same hook point::
+
+    h_out = h + M * Attn(LN(h) W_Q, LN(s) W_K, LN(s) W_V) W_O        # paper: ATT(h W_Q, s W_K, s W_V)
+
+with ``s`` the voxel-ViT patch tokens (or its class token, Table 5 ablation), LayerNorm on the query
+and on the key-value inputs (Supp. §8.C, "to stabilize adaptation"), ``W_O`` zero-initialised so the
+layer starts as the identity, and ``M`` zero on the prefix/text token and on padded frames (those rows
+are returned bit for bit unchanged). A learnable null-scene sequence replaces ``s`` when the scene is
+absent (``scene=None``) or dropped for a sample (``has_scene`` False). Each layer owns its null
+sequence: it lives in scene-token space (P, d_s) like ``s`` and is only ever seen through this layer's
+``W_K, W_V``, so one per layer is the per-layer form of the paper's single ``∅_scene``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sceneadapt.adapters.base import Adapter, AdapterConfig, AdapterContext, TokenLayout
+from sceneadapt.backbones.spec import BackboneSpec
+from sceneadapt.errors import InputError
+
+
+@dataclass
+class SceneCoConfig(AdapterConfig):
+    """``scene_tokens``: ``"patch"`` (P patch tokens, the paper) or ``"class"`` (the ViT class token
+    only, Table 5); ``scene_dim``: d_s; ``num_patches``: P (64 for a 24³ grid and patch 6);
+    ``heads``: attention heads; ``null_init_std``: scale of the null-scene initialisation."""
+
+    scene_tokens: Literal["patch", "class"] = "patch"
+    scene_dim: int = 512
+    num_patches: int = 64
+    heads: int = 4
+    null_init_std: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.scene_tokens not in ("patch", "class"):
+            raise ValueError(f"SceneCoConfig.scene_tokens must be 'patch' or 'class', got {self.scene_tokens!r}")
+        if self.scene_dim <= 0 or self.num_patches <= 0 or self.heads <= 0:
+            raise ValueError("SceneCoConfig: scene_dim, num_patches and heads must be positive")
+
+    @property
+    def num_tokens(self) -> int:
+        return self.num_patches if self.scene_tokens == "patch" else 1
+
+
+class SceneCoAdapter(Adapter):
+    """One SceneCo layer: ``(B, S, d) -> (B, S, d)``, identity at initialisation."""
+
+    kind = "sceneco"
+
+    def __init__(self, config: SceneCoConfig, spec: BackboneSpec, block_index: int):
+        super().__init__(config, spec, block_index)
+        d, ds = spec.width, config.scene_dim
+        if d % config.heads:
+            raise ValueError(f"SceneCoConfig.heads={config.heads} must divide the backbone width {d}")
+        self.heads = config.heads
+        self.norm_q = nn.LayerNorm(d)
+        self.norm_kv = nn.LayerNorm(ds)
+        self.w_q = nn.Linear(d, d)
+        self.w_k = nn.Linear(ds, d)
+        self.w_v = nn.Linear(ds, d)
+        self.w_o = nn.Linear(d, d)
+        nn.init.zeros_(self.w_o.weight)  # zero-initialised output: h_out = h at the start of Stage 2
+        nn.init.zeros_(self.w_o.bias)
+        self.null_scene = nn.Parameter(torch.randn(config.num_tokens, ds) * config.null_init_std)
+
+    def scene_tokens(self, ctx: AdapterContext, batch: int, dtype: torch.dtype) -> Tensor:
+        """The (B, P, d_s) keys/values source: the context's tokens, the null scene where absent."""
+        cfg = self.config
+        null = self.null_scene.to(dtype)[None].expand(batch, -1, -1)
+        s = ctx.scene
+        if isinstance(s, tuple):  # (patch_tokens (B, P, d_s), class_token (B, d_s)) from VoxelViT
+            s = s[0] if cfg.scene_tokens == "patch" else s[1][:, None]
+        if s is None:
+            return null
+        if s.ndim != 3 or s.shape[1:] != (cfg.num_tokens, cfg.scene_dim):
+            raise InputError(
+                "scene", f"expected scene tokens (B, {cfg.num_tokens}, {cfg.scene_dim}) for scene_tokens={cfg.scene_tokens!r}, "
+                f"got {tuple(s.shape)}"
+            )
+        s = s.to(dtype)
+        if ctx.has_scene is not None:
+            s = torch.where(ctx.has_scene[:, None, None], s, null)
+        return s
+
+    def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
+        B, S, d = h.shape
+        P = layout.prefix_tokens
+        motion = h[:, P:]  # queries: motion frames only; the text token gets exactly nothing
+        s = self.norm_kv(self.scene_tokens(ctx, B, h.dtype))
+        nh, hd = self.heads, d // self.heads
+        q = self.w_q(self.norm_q(motion)).view(B, -1, nh, hd).transpose(1, 2)
+        k = self.w_k(s).view(B, -1, nh, hd).transpose(1, 2)
+        v = self.w_v(s).view(B, -1, nh, hd).transpose(1, 2)
+        att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, -1, d)
+        new = motion + self.w_o(att)
+        if ctx.pad_mask is not None:  # padded frames keep their value bit for bit
+            new = torch.where(ctx.pad_mask[..., None], motion, new)
+        return torch.cat([h[:, :P], new], dim=1)

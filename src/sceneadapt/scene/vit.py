@@ -1,0 +1,68 @@
+"""``VoxelViT``: the Stage 2 scene encoder (paper §"Scene Representation", Supp. §8.C).
+
+A 3-D ViT over a local occupancy grid: non-overlapping cubic patches (a strided ``Conv3d``, 24³ grid
+with patch 6 -> 4³ = 64 patches), a learned class token and learned positional embeddings, then a
+pre-norm transformer (width 512, 4 layers, 4 heads in the paper). It returns the patch tokens
+``s = ViT(V) (B, P, d_s)`` that SceneCo attends to, and the class token (the global-vector baseline of
+Table 5). A TSDF grid (float, one channel) goes through the same encoder; ``in_channels`` > 1 takes
+several stacked grids.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from sceneadapt.errors import InputError
+
+
+class VoxelViT(nn.Module):
+    def __init__(
+        self,
+        grid_size: int = 24,
+        patch_size: int = 6,
+        in_channels: int = 1,
+        width: int = 512,
+        depth: int = 4,
+        heads: int = 4,
+        mlp_ratio: float = 4.0,
+        dropout: float = 0.0,
+    ):
+        super().__init__()
+        if grid_size % patch_size:
+            raise ValueError(f"VoxelViT: patch_size {patch_size} must divide grid_size {grid_size}")
+        self._config = dict(
+            grid_size=grid_size, patch_size=patch_size, in_channels=in_channels, width=width,
+            depth=depth, heads=heads, mlp_ratio=mlp_ratio, dropout=dropout,
+        )
+        self.grid_size, self.in_channels, self.width = grid_size, in_channels, width
+        self.num_patches = (grid_size // patch_size) ** 3
+        self.patch_embed = nn.Conv3d(in_channels, width, kernel_size=patch_size, stride=patch_size)
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, width))
+        self.pos_embed = nn.Parameter(torch.randn(1, 1 + self.num_patches, width) * 0.02)
+        layer = nn.TransformerEncoderLayer(
+            width, heads, int(width * mlp_ratio), dropout, activation="gelu", batch_first=True, norm_first=True
+        )
+        self.encoder = nn.TransformerEncoder(layer, depth, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(width)
+
+    def to_config(self) -> dict[str, Any]:
+        return dict(self._config)
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> "VoxelViT":
+        return cls(**config)
+
+    def forward(self, grid: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, C, G, G, G) occupancy in {0, 1} (or TSDF) -> patch tokens (B, P, d_s), class token (B, d_s)."""
+        G, C = self.grid_size, self.in_channels
+        if grid.ndim != 5 or tuple(grid.shape[1:]) != (C, G, G, G):
+            raise InputError("scene", f"expected a scene grid (B, {C}, {G}, {G}, {G}) for the encoder, got {tuple(grid.shape)}")
+        if not grid.is_floating_point():
+            grid = grid.float()
+        x = self.patch_embed(grid.to(self.patch_embed.weight.dtype)).flatten(2).transpose(1, 2)  # (B, P, d)
+        x = torch.cat([self.cls_token.expand(x.shape[0], -1, -1), x], dim=1) + self.pos_embed
+        x = self.norm(self.encoder(x))
+        return x[:, 1:], x[:, 0]
