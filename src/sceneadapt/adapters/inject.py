@@ -108,6 +108,7 @@ class AdapterHandle(nn.Module):
         self._hook_points = [_hook_module(n, b, spec) for n, b in blocks]
         self._ctx: AdapterContext | None = None
         self._enabled = True
+        self._off: set[str] = set()  # kinds skipped by disabled(*kinds)
         self._removed = False
         self._fastpath_saved: list[bool] = []
         self._hooks: list[RemovableHandle] = []
@@ -163,7 +164,8 @@ class AdapterHandle(nn.Module):
         for i, layer in enumerate(layers):
             attach = getattr(layer, "attach", None)
             if attach is not None:  # kinds that hook elsewhere (LoRA on the attention projections)
-                self._hooks.extend(attach(self._blocks[i], self.block_names[i], lambda: self._enabled))
+                on = lambda k=kind: self._enabled and k not in self._off  # noqa: E731
+                self._hooks.extend(attach(self._blocks[i], self.block_names[i], on))
         if not self._dispatch_installed and any(getattr(l, "attach", None) is None for l in layers):
             for i, mod in enumerate(self._hook_points):
                 self._hooks.append(mod.register_forward_hook(self._make_dispatch(i)))
@@ -181,7 +183,7 @@ class AdapterHandle(nn.Module):
         seq_first = spec.layout == "seq_first"
 
         def dispatch(module: nn.Module, args: Any, output: Any) -> Any:
-            kinds = [k for k in self.layers if getattr(self.layers[k][i], "attach", None) is None]
+            kinds = [k for k in self.layers if k not in self._off and getattr(self.layers[k][i], "attach", None) is None]
             if not self._enabled or not kinds:
                 return None
             ctx = self._ctx
@@ -240,13 +242,25 @@ class AdapterHandle(nn.Module):
             self._ctx = prev
 
     @contextlib.contextmanager
-    def disabled(self) -> Iterator[None]:
-        """Run the bare backbone (no adapter math, PyTorch's fast path allowed) inside the block."""
-        prev, self._enabled = self._enabled, False
+    def disabled(self, *kinds: str) -> Iterator[None]:
+        """Inside the block, skip the named kinds; with none named, run the bare backbone (no adapter
+        math at all, PyTorch's fast path allowed), e.g. for the Stage 0 terms of a comparison."""
+        unknown = [k for k in kinds if k not in self.layers]
+        if unknown:
+            raise ValueError(f"disabled({unknown}): attached kinds are {self.kinds}")
+        if not kinds:
+            prev, self._enabled = self._enabled, False
+            try:
+                yield
+            finally:
+                self._enabled = prev
+            return
+        prev_off = set(self._off)
+        self._off |= set(kinds)
         try:
             yield
         finally:
-            self._enabled = prev
+            self._off = prev_off
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         """Adapter (and extra-module) parameters with ``requires_grad``; the backbone's never."""
