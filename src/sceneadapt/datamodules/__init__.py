@@ -1,1 +1,4 @@
 """sceneadapt.datamodules."""
+
+from sceneadapt.datamodules.batch import BATCH_KEYS, MotionCollate, MotionSample, check_batch, collate_motion, lengths_to_pad_mask
+from sceneadapt.datamodules.humanml3d import HumanML3DDataModule, HumanML3DDataset

@@ -1,0 +1,293 @@
+"""HumanML3D text-motion data as a LightningDataModule (reference-facts §1.5, §3.1).
+
+Reads the release layout (``new_joint_vecs/``, ``texts/``, ``train/val/test.txt``, ``Mean.npy``,
+``Std.npy``) through a cached index (:mod:`.hml_index`) and yields the shared batch of
+:mod:`.batch`. Per sample, as MDM's ``Text2MotionDatasetV2``: pick one caption at random, crop a
+random window whose length is rounded down to a multiple of ``unit_length`` (4), one unit shorter
+with probability 1/3 (the coin over {single, single, double}); optionally convert the window to the
+global root form (:func:`~sceneadapt.motion.to_abs_root`, so each window starts at the origin,
+angle 0, like a clip of its own); normalise; zero-pad in normalised space to ``max_motion_length``.
+
+Statistics: the released ``Mean.npy``/``Std.npy`` describe relative-root features only; with
+``abs_root=True`` the statistics are computed from the training split's kept clips in abs form by
+the reference group-averaging (:meth:`Normalizer.from_features`) and cached beside the index.
+Validation and test crops and captions are seeded per sample, so every epoch sees the same ones.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, get_worker_info
+
+from sceneadapt.datamodules.batch import MotionCollate, MotionSample
+from sceneadapt.datamodules.hml_index import HmlIndex, IndexConfig, open_index
+from sceneadapt.errors import InputError
+from sceneadapt.io import atomic_write, inside_root
+from sceneadapt.motion import FEATURE_DIM, Normalizer, to_abs_root
+from sceneadapt.text import CachedTextEncoder, TextEncoder, build_text_encoder
+
+log = logging.getLogger(__name__)
+
+
+def default_cache_dir(root: str | os.PathLike) -> Path:
+    """``$SCENEADAPT_CACHE`` (default ``~/.cache/sceneadapt``) / ``humanml3d-<hash of root>``."""
+    base = Path(os.environ.get("SCENEADAPT_CACHE", "~/.cache/sceneadapt")).expanduser()
+    return base / f"humanml3d-{hashlib.blake2b(str(Path(root).resolve()).encode(), digest_size=6).hexdigest()}"
+
+
+class HumanML3DDataset(Dataset):
+    """Samples of one split -> :class:`MotionSample` (``motion`` ``(L, 263)`` normalised, L <= max_frames).
+
+    ``text_table`` ``(U, D)`` holds the embedding of each distinct caption; ``caption_rows`` ``(K,)``
+    maps the index's captions to its rows. ``random_crop=False`` seeds each sample's crop and
+    caption choice by ``(seed, i)``.
+    """
+
+    def __init__(
+        self,
+        index: HmlIndex,
+        normalizer: Normalizer,
+        text_table: torch.Tensor,
+        caption_rows: np.ndarray,
+        *,
+        abs_root: bool,
+        max_frames: int = 196,
+        unit_length: int = 4,
+        random_crop: bool = True,
+        seed: int = 0,
+    ):
+        self.index = index
+        self.normalizer = normalizer
+        self.text_table = text_table
+        self.caption_rows = caption_rows
+        self.abs_root = abs_root
+        self.max_frames = int(max_frames)
+        self.unit = int(unit_length)
+        self.random_crop = random_crop
+        self.seed = int(seed)
+        self._rng, self._rng_seed = None, None
+        # Sample i's first feature row (clip offset + segment start), precomputed for speed.
+        self._row0 = index.clip_offsets[index.clip] + index.start
+        self._len = index.end - index.start
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _generator(self, i: int) -> np.random.Generator:
+        if not self.random_crop:
+            return np.random.default_rng((self.seed, i))
+        # One stream per DataLoader worker (and per epoch unless workers persist), seeded by torch.
+        info = get_worker_info()
+        seed = info.seed if info is not None else torch.initial_seed()
+        if seed != self._rng_seed:
+            self._rng, self._rng_seed = np.random.default_rng(seed), seed
+        return self._rng
+
+    def __getitem__(self, i: int) -> MotionSample:
+        rng = self._generator(i)
+        idx = self.index
+        lo, hi = int(idx.caption_offsets[i]), int(idx.caption_offsets[i + 1])
+        k = lo + int(rng.integers(hi - lo)) if hi - lo > 1 else lo
+        length = int(self._len[i])
+        # MDM crop: round down to a multiple of unit_length; "double" (1 in 3) drops one more unit.
+        m = min(length, self.max_frames) // self.unit * self.unit
+        if rng.integers(3) == 2 and m > self.unit:
+            m -= self.unit
+        row = int(self._row0[i]) + int(rng.integers(length - m + 1))
+        window = np.array(idx.features[row : row + m])
+        if self.abs_root:
+            window = to_abs_root(window)
+        return {
+            "motion": torch.from_numpy(self.normalizer.normalize(window)),
+            "text": str(idx.captions[k]),
+            "text_emb": self.text_table[int(self.caption_rows[k])],
+            "tokens": str(idx.tokens[k]),
+            "name": str(idx.names[i]),
+        }
+
+
+class HumanML3DDataModule(L.LightningDataModule):
+    """HumanML3D (or any directory in its layout) for text-to-motion training.
+
+    Args (plain types, for LightningCLI / YAML recipes):
+        root: the HumanML3D folder.
+        abs_root: train on the global-root form (the paper, CondMDI "abs_3d") with statistics
+            computed from the training split; ``False`` uses the released relative features and
+            ``Mean.npy``/``Std.npy``.
+        text_encoder: ``"minilm"`` (offline default), ``"hash"``, ``"clip:<folder>"``... see
+            :func:`~sceneadapt.text.build_text_encoder`.
+        max_motion_length: padded length T (196); min_motion_length / max_source_length: the
+            ``40 <= len < 200`` filter; unit_length: crop granularity (4).
+        cache_dir: where the index, abs statistics and text embeddings are cached (default
+            :func:`default_cache_dir`); cache_text: keep caption embeddings there.
+
+    After :meth:`setup`: ``normalizer`` (store ``normalizer.to_dict()`` in checkpoints),
+    ``text_encoder``, ``text_dim``, ``skipped`` (per split: counts of clips/segments filtered out).
+    """
+
+    feature_dim = FEATURE_DIM
+
+    def __init__(
+        self,
+        root: str,
+        batch_size: int = 64,
+        num_workers: int = 0,
+        abs_root: bool = True,
+        text_encoder: str = "minilm",
+        max_motion_length: int = 196,
+        min_motion_length: int = 40,
+        max_source_length: int = 200,
+        unit_length: int = 4,
+        train_split: str = "train",
+        val_split: str = "val",
+        test_split: str = "test",
+        motion_dir: str = "new_joint_vecs",
+        text_dir: str = "texts",
+        cache_dir: str | None = None,
+        cache_text: bool = True,
+        text_device: str = "cpu",
+        seed: int = 0,
+        drop_last: bool = True,
+        pin_memory: bool = False,
+        persistent_workers: bool = False,
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        if max_motion_length < unit_length or max_motion_length % unit_length:
+            raise InputError("max_motion_length", f"must be a positive multiple of unit_length={unit_length}")
+        if not 0 < min_motion_length < max_source_length:
+            raise InputError("min_motion_length", "need 0 < min_motion_length < max_source_length")
+        self.root = Path(root).resolve()
+        if not self.root.is_dir():
+            raise InputError(root, "HumanML3D folder not found")
+        self.batch_size, self.num_workers, self.abs_root = batch_size, num_workers, abs_root
+        self.max_motion_length, self.unit_length, self.seed = max_motion_length, unit_length, seed
+        self.cache_dir = Path(cache_dir).expanduser() if cache_dir else default_cache_dir(self.root)
+        self.index_config = IndexConfig(motion_dir, text_dir, min_motion_length, max_source_length)
+        self.splits = {"train": train_split, "val": val_split, "test": test_split}
+        self.skipped: dict[str, dict[str, int]] = {}
+        self._indices: dict[str, HmlIndex] = {}
+        self._datasets: dict[str, HumanML3DDataset] = {}
+        self._normalizer: Normalizer | None = None
+        self._text_encoder: TextEncoder | None = None
+
+    # -- shared state -----------------------------------------------------------------------------
+    def index(self, split: str) -> HmlIndex:
+        """The (cached) index of ``train``/``val``/``test``."""
+        if split not in self._indices:
+            idx = open_index(self.root, self.splits[split], self.index_config, self.cache_dir)
+            self._indices[split] = idx
+            self.skipped[split] = idx.skipped
+            if idx.skipped:
+                log.info("HumanML3D %s: %d samples; skipped %s", split, len(idx), idx.skipped)
+        return self._indices[split]
+
+    @property
+    def text_encoder(self) -> TextEncoder:
+        """The caption encoder (built on first use)."""
+        if self._text_encoder is None:
+            self._text_encoder = build_text_encoder(self.hparams.text_encoder, device=self.hparams.text_device)
+        return self._text_encoder
+
+    @property
+    def text_dim(self) -> int:
+        return self.text_encoder.dim
+
+    @property
+    def normalizer(self) -> Normalizer:
+        """Relative form: ``Mean.npy``/``Std.npy``; abs form: training-split statistics (cached)."""
+        if self._normalizer is None:
+            self._normalizer = self._abs_stats() if self.abs_root else self._released_stats()
+        return self._normalizer
+
+    def _released_stats(self) -> Normalizer:
+        return Normalizer.from_files(inside_root(self.root, "Mean.npy"), inside_root(self.root, "Std.npy"))
+
+    def _abs_stats(self) -> Normalizer:
+        train = self.index("train")
+        path = self.cache_dir / f"abs-stats-{train.key[:20]}.npz"
+        if path.is_file():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    if str(z["key"]) == train.key:
+                        return Normalizer(z["mean"], z["std"])
+            except (OSError, ValueError, KeyError, InputError) as e:
+                log.warning("%s: unreadable statistics cache (%s); recomputing", path, e)
+        clips = (to_abs_root(np.array(train.clip_features(c))) for c in range(len(train.clip_names)))
+        try:
+            norm = Normalizer.from_features(clips)
+        except InputError as e:
+            raise InputError(self.root / f"{self.splits['train']}.txt", f"abs-root statistics: {e.fault}") from None
+        with atomic_write(path) as f:
+            np.savez(f, key=np.array(train.key), mean=norm.mean, std=norm.std)
+        log.info("HumanML3D: abs-root statistics from %d training clips -> %s", len(train.clip_names), path)
+        return norm
+
+    def _text_table(self, index: HmlIndex) -> tuple[torch.Tensor, np.ndarray]:
+        """``(U, D)`` embeddings of the split's distinct captions and the ``(K,)`` caption -> row map."""
+        unique, rows = np.unique(index.captions, return_inverse=True)
+        encoder = self.text_encoder
+        if self.hparams.cache_text:
+            encoder = CachedTextEncoder(encoder, self.cache_dir / "text")
+        return encoder.encode([str(u) for u in unique]), rows.astype(np.int64)
+
+    def dataset(self, split: str) -> HumanML3DDataset:
+        if split not in self._datasets:
+            normalizer = self.normalizer  # first: bad Mean/Std fail before any index is built
+            index = self.index(split)
+            table, rows = self._text_table(index)
+            self._datasets[split] = HumanML3DDataset(
+                index, normalizer, table, rows, abs_root=self.abs_root,
+                max_frames=self.max_motion_length, unit_length=self.unit_length,
+                random_crop=split == "train", seed=self.seed,
+            )  # fmt: skip
+        return self._datasets[split]
+
+    # -- Lightning hooks ---------------------------------------------------------------------------
+    def prepare_data(self) -> None:
+        """Build the caches (index, statistics, caption embeddings) once, on rank 0."""
+        for split in ("train", "val"):
+            self.dataset(split)
+
+    def setup(self, stage: str | None = None) -> None:
+        wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for split in wanted.get(stage, ("train", "val", "test")):
+            self.dataset(split)
+
+    def _loader(self, split: str, train: bool) -> DataLoader:
+        workers = self.num_workers
+        return DataLoader(
+            self.dataset(split),
+            batch_size=self.batch_size,
+            shuffle=train,
+            drop_last=train and self.hparams.drop_last,
+            num_workers=workers,
+            collate_fn=MotionCollate(self.max_motion_length),
+            pin_memory=self.hparams.pin_memory,
+            persistent_workers=self.hparams.persistent_workers and workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", train=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", train=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", train=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test", train=False)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Saved in Lightning checkpoints: the statistics the model was trained with."""
+        stats = {k: torch.from_numpy(v) for k, v in self.normalizer.to_dict().items()}
+        return {"abs_root": self.abs_root, "normalizer": stats, "text_encoder": self.hparams.text_encoder}
