@@ -102,3 +102,27 @@ def test_bad_input():
         x0_losses(x0, x0, pad.float(), mean=MEAN, std=STD, joints_fn=standin_joints)
     with pytest.raises(InputError, match="need the normalisation mean and std"):
         x0_losses(x0, x0, pad, joints_fn=standin_joints)
+
+
+def test_default_fk_is_the_motion_package_on_a_real_clip(hml_sample):
+    """Through ``sceneadapt.motion.joints_from_features`` (global root): shifting the root x of every
+    frame by δ metres moves every joint by δ, so L_joints = δ²/3 (mean over x, y, z) and L_vel = 0."""
+    import numpy as np
+
+    from sceneadapt.motion import to_abs_root
+
+    feats = torch.from_numpy(to_abs_root(np.load(hml_sample / "new_joint_vecs" / "012314.npy")))[None, :60]
+    pad = torch.zeros(1, 60, dtype=torch.bool)
+    pad[0, 50:] = True
+    ident = dict(mean=torch.zeros(263), std=torch.ones(263))
+    pred = feats.clone()
+    pred[..., 1] += 0.2
+    out = x0_losses(feats, pred, pad, **ident)
+    assert float(out["joints"]) == pytest.approx(0.04 / 3, rel=1e-5)
+    assert float(out["vel"]) == pytest.approx(0.0, abs=1e-10)
+    assert float(x0_losses(feats, feats.clone(), pad, **ident)["loss"]) == 0.0
+    turned = feats.clone().requires_grad_(True)
+    loss = x0_losses(feats, turned + torch.tensor([0.1] + [0.0] * 262), pad, **ident)  # turn the root
+    assert loss["joints"].item() > 0 and loss["vel"].item() > 0
+    loss["loss"].backward()
+    assert float(turned.grad[0, :50, 4:67].abs().sum()) > 0 and float(turned.grad[0, 50:].abs().sum()) == 0

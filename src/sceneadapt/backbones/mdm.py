@@ -171,8 +171,10 @@ class MDM(nn.Module):
         self._check_inputs(x_t, t, text_emb, pad_mask, uncond)
         B, T, _ = x_t.shape
         emb = self.embed_text(self.mask_cond(text_emb, uncond)) + self.embed_timestep(t)  # (B, d)
-        x = self.input_process(x_t)  # (B, T, d)
-        xseq = torch.cat([emb[:, None, :], x], dim=1).transpose(0, 1)  # (1 + T, B, d)
+        x = self.input_process(x_t).transpose(0, 1)  # (T, B, d)
+        # cat makes the sequence-first tokens contiguous: a transposed view would send the first
+        # block's in-projection down matmul's broadcast-weight bmm path (slow under bf16 autocast)
+        xseq = torch.cat([emb[None], x], dim=0)  # (1 + T, B, d)
         xseq = self.sequence_pos_encoder(xseq)
         key_padding_mask = None
         if pad_mask is not None:  # token 0 is never padded
