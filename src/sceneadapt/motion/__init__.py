@@ -1,6 +1,7 @@
 """sceneadapt.motion: the T2M skeleton, 263-d HumanML3D features and their inverse, root forms,
 normalisation, mirroring, IK/FK and BVH import (reference-facts §1, §3.1)."""
 
+from sceneadapt.motion.bvh import bvh_to_t2m, load_bvh
 from sceneadapt.motion.features import (
     check_features,
     check_joints,
@@ -31,11 +32,13 @@ __all__ = [
     "Normalizer",
     "Skeleton",
     "T2M_SKELETON",
+    "bvh_to_t2m",
     "check_features",
     "check_joints",
     "features_from_joints",
     "forward_kinematics",
     "inverse_kinematics",
+    "load_bvh",
     "joints_from_features",
     "mirror",
     "to_abs_root",
