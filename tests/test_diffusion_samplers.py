@@ -132,7 +132,9 @@ def test_imputation_per_feature_mask():
     assert float(out[..., 4:].abs().max()) < 1e-5
 
 
-def test_bf16_autocast_runs_the_denoiser_in_bf16():
+def test_bf16_autocast_runs_the_denoiser_in_bf16_and_casts_weights_once():
+    from torch.profiler import ProfilerActivity, profile
+
     dtypes = []
     lin = torch.nn.Linear(263, 263)
 
@@ -141,8 +143,20 @@ def test_bf16_autocast_runs_the_denoiser_in_bf16():
         dtypes.append(y.dtype)
         return y
 
-    out = ddim_sample_loop(fn, (2, 3, 263), DiffusionSchedule(50), steps=3, autocast_dtype=torch.bfloat16, progress=False)
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        out = ddim_sample_loop(fn, (2, 3, 263), DiffusionSchedule(50), steps=3, autocast_dtype=torch.bfloat16,
+                               progress=False)
     assert dtypes == [torch.bfloat16] * 3 and out.dtype == torch.float32 and torch.isfinite(out).all()
+    assert not out.requires_grad
+    weight_casts = sum(e.count for e in prof.key_averages(group_by_input_shape=True)
+                       if e.key == "aten::_to_copy" and e.input_shapes and e.input_shapes[0] == [263, 263])
+    assert weight_casts == 1  # one autocast region for the whole loop: cached bf16 weights
+
+
+def test_fp32_loop_runs_in_inference_mode():
+    lin = torch.nn.Linear(263, 263)
+    out = p_sample_loop(lambda x, t, c: lin(x), (1, 2, 263), DiffusionSchedule(50), steps=2, progress=False)
+    assert out.is_inference() and not out.requires_grad
 
 
 def test_progress_bar(capsys):
