@@ -1,1 +1,33 @@
-"""sceneadapt.scene."""
+"""sceneadapt.scene: scene meshes, solid occupancy, signed distance grids, canonical local grids."""
+
+from sceneadapt.scene.local import (
+    DEFAULT_EXTENT,
+    DEFAULT_SHAPE,
+    heading_from_direction,
+    local_cell_centres,
+    local_grid,
+    to_canonical,
+    to_world,
+)
+from sceneadapt.scene.mesh import SUPPORTED_SUFFIXES, as_parts, load_scene, scene_bounds
+from sceneadapt.scene.sdf import SDFGrid
+from sceneadapt.scene.voxel import TRUMANS_LAYOUT, GridLayout, OccupancyGrid, voxelize
+
+__all__ = [
+    "DEFAULT_EXTENT",
+    "DEFAULT_SHAPE",
+    "SUPPORTED_SUFFIXES",
+    "TRUMANS_LAYOUT",
+    "GridLayout",
+    "OccupancyGrid",
+    "SDFGrid",
+    "as_parts",
+    "heading_from_direction",
+    "load_scene",
+    "local_cell_centres",
+    "local_grid",
+    "scene_bounds",
+    "to_canonical",
+    "to_world",
+    "voxelize",
+]

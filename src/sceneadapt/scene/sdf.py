@@ -1,0 +1,107 @@
+"""Signed distance grids from occupancy (scipy EDT) and batched trilinear queries in torch.
+
+Sign convention: negative inside geometry, positive in free space, metres (paper §Evaluation
+Metrics: ``d_{t,v}`` negative inside).
+
+Construction (:meth:`SDFGrid.from_occupancy`): with ``D_free`` the Euclidean distance from a free
+sample to the nearest occupied sample and ``D_occ`` from an occupied sample to the nearest free one
+(``scipy.ndimage.distance_transform_edt`` with the per-axis spacing), the sample value is
+``D_free − h/2`` in free space and ``−(D_occ − h/2)`` inside, ``h`` the mean spacing: the surface is
+taken half-way between an occupied and a free sample, so trilinear interpolation crosses zero there.
+
+Outside-the-grid policy: space beyond the grid is **free**. The EDT sees one free layer around the
+grid (an object cut by the grid edge has its boundary there), and a query point outside the
+sample box gets ``sqrt(dist_to_box² + max(sdf(clamped point), 0)²)``: positive, growing with the
+distance, and equal to the in-grid value on the box face where that value is non-negative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy import ndimage
+
+from sceneadapt.scene.voxel import GridLayout, OccupancyGrid
+
+
+@dataclass
+class SDFGrid:
+    """Signed distance samples on a regular grid, axis order (x, y, z).
+
+    Attributes:
+        values: ``(X, Y, Z)`` float32 tensor, metres, negative inside.
+        origin: ``(3,)`` float64 tensor, world position of sample ``(0, 0, 0)``.
+        spacing: ``(3,)`` float64 tensor, sample spacing per axis.
+    """
+
+    values: torch.Tensor
+    origin: torch.Tensor
+    spacing: torch.Tensor
+
+    @classmethod
+    def from_occupancy(cls, grid: OccupancyGrid) -> "SDFGrid":
+        """EDT signed distance of an :class:`OccupancyGrid` (module docstring)."""
+        occ = np.pad(grid.occupancy, 1, constant_values=False)  # outside the grid is free
+        spacing = grid.spacing
+        half = 0.5 * float(spacing.mean())
+        if not occ.any():
+            # No geometry: every sample is far from everything; a finite large value keeps the
+            # trilinear arithmetic free of inf * 0.
+            diag = float(np.linalg.norm(np.asarray(grid.shape) * spacing))
+            values = np.full(grid.shape, diag, dtype=np.float32)
+        else:
+            d_free = ndimage.distance_transform_edt(~occ, sampling=spacing)
+            d_occ = ndimage.distance_transform_edt(occ, sampling=spacing)
+            values = np.where(occ, -(d_occ - half), d_free - half)[1:-1, 1:-1, 1:-1].astype(np.float32)
+        return cls(
+            torch.from_numpy(np.ascontiguousarray(values)),
+            torch.as_tensor(grid.origin, dtype=torch.float64),
+            torch.as_tensor(grid.spacing, dtype=torch.float64),
+        )
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.values.shape)
+
+    @property
+    def device(self) -> torch.device:
+        return self.values.device
+
+    @property
+    def layout(self) -> GridLayout:
+        return GridLayout(tuple(self.origin.tolist()), tuple(self.spacing.tolist()), self.shape)
+
+    def to(self, device: torch.device | str) -> "SDFGrid":
+        """A copy whose tensors live on ``device`` (origin/spacing stay float64)."""
+        return SDFGrid(self.values.to(device), self.origin.to(device), self.spacing.to(device))
+
+    def query(self, points: torch.Tensor) -> torch.Tensor:
+        """Trilinear signed distance at ``points (..., 3)`` (world metres) -> ``(...)``.
+
+        Runs on the grid's device; differentiable in ``points``. Points outside the grid follow
+        the free-space policy of the module docstring. Output dtype: float32 (or the points' dtype
+        if that is float64).
+        """
+        if points.shape[-1] != 3:
+            raise ValueError(f"points must have shape (..., 3), got {tuple(points.shape)}")
+        lead = points.shape[:-1]
+        dtype = torch.float64 if points.dtype == torch.float64 else torch.float32
+        p = points.reshape(-1, 3).to(device=self.values.device, dtype=dtype)
+        n = torch.tensor(self.shape, device=p.device, dtype=dtype)
+        origin, spacing = self.origin.to(dtype), self.spacing.to(dtype)
+        f = (p - origin) / spacing  # fractional sample index
+        fc = torch.minimum(torch.clamp(f, min=0.0), n - 1)
+        # grid_sample (align_corners=True) maps -1/+1 to the first/last sample; its coordinate
+        # order is (W, H, D) = (z, y, x) for an input laid out (D, H, W) = (X, Y, Z).
+        norm = 2.0 * fc / torch.clamp(n - 1, min=1.0) - 1.0
+        grid = norm.flip(-1).to(self.values.dtype).view(1, 1, 1, -1, 3)
+        vals = F.grid_sample(self.values[None, None], grid, mode="bilinear", padding_mode="border", align_corners=True)
+        d = vals.view(-1).to(dtype)
+        outside = (f != fc).any(dim=-1)
+        if bool(outside.any()):
+            gap = torch.linalg.vector_norm((f - fc) * spacing, dim=-1)
+            d = torch.where(outside, torch.sqrt(gap**2 + torch.clamp(d, min=0.0) ** 2), d)
+        return d.reshape(lead)
