@@ -31,13 +31,16 @@ from sceneadapt.errors import InputError
 class SceneCoConfig(AdapterConfig):
     """``scene_tokens``: ``"patch"`` (P patch tokens, the paper) or ``"class"`` (the ViT class token
     only, Table 5); ``scene_dim``: d_s; ``num_patches``: P (64 for a 24³ grid and patch 6);
-    ``heads``: attention heads; ``null_init_std``: scale of the null-scene initialisation."""
+    ``heads``: attention heads; ``null_init_std``: scale of the null-scene initialisation;
+    ``mask_text_token``: the prefix (text) token receives nothing from the scene (the paper's text
+    mask; False is the "w/o text mask" ablation of Fig. "Effect of Prior Preserving Designs")."""
 
     scene_tokens: Literal["patch", "class"] = "patch"
     scene_dim: int = 512
     num_patches: int = 64
     heads: int = 4
     null_init_std: float = 0.02
+    mask_text_token: bool = True
 
     def __post_init__(self) -> None:
         if self.scene_tokens not in ("patch", "class"):
@@ -92,7 +95,7 @@ class SceneCoAdapter(Adapter):
 
     def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
         B, S, d = h.shape
-        P = layout.prefix_tokens
+        P = layout.prefix_tokens if self.config.mask_text_token else 0
         motion = h[:, P:]  # queries: motion frames only; the text token gets exactly nothing
         s = self.norm_kv(self.scene_tokens(ctx, B, h.dtype))
         nh, hd = self.heads, d // self.heads
@@ -102,5 +105,8 @@ class SceneCoAdapter(Adapter):
         att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, -1, d)
         new = motion + self.w_o(att)
         if ctx.pad_mask is not None:  # padded frames keep their value bit for bit
-            new = torch.where(ctx.pad_mask[..., None], motion, new)
+            pad = ctx.pad_mask
+            if P != layout.prefix_tokens:  # ablation: the prefix tokens are queries too, never padded
+                pad = torch.cat([pad.new_zeros(B, layout.prefix_tokens), pad], dim=1)
+            new = torch.where(pad[..., None], motion, new)
         return torch.cat([h[:, :P], new], dim=1)

@@ -1,0 +1,97 @@
+"""The common part of the two adaptation stages: a frozen Stage 0 base with adapters on it.
+
+- The base (backbone weights and normalisation statistics) comes from ``base_ckpt``, a Stage 0
+  checkpoint; its architecture hyperparameters are read from there, never repeated in a recipe.
+- The backbone is frozen *and kept in eval mode* (no dropout, no MDM text dropout): the adapters
+  learn against the same function they will meet at sampling time, and the stage decides the null
+  text / null scene itself.
+- Lightning checkpoints hold only the trainable state (the adapters, the scene encoder, the
+  statistics); ``base_ckpt`` rebuilds the rest. Next to them, ``adapters-last.safetensors`` (+ its
+  ``adapter_config.json``) is the portable result of the stage.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from sceneadapt.errors import InputError
+from sceneadapt.stages.common import MotionDiffusionModule, read_checkpoint
+
+# Stage 0 hyperparameters that define the backbone, the schedule and the feature space.
+BASE_KEYS = (
+    "text_encoder", "latent_dim", "num_layers", "num_heads", "ff_size", "dropout", "cond_mask_prob",
+    "diffusion_steps", "noise_schedule", "abs_root", "mask_frames", "max_frames", "fps",
+)
+
+
+class AdaptedStage(MotionDiffusionModule):
+    """Base class of :class:`Inbetweening` and :class:`SceneAware`; ``self.handle`` holds the adapters."""
+
+    def __init__(self, base_ckpt: str, lr: float, weight_decay: float, lambda_joints: float, lambda_vel: float):
+        ckpt = read_checkpoint(base_ckpt)
+        hp = ckpt["hyper_parameters"]
+        missing = [k for k in ("latent_dim", "num_layers", "text_encoder") if k not in hp]
+        if missing:
+            raise InputError(base_ckpt, f"not a Stage 0 checkpoint (hyperparameters lack {missing})")
+        super().__init__(**{k: hp[k] for k in BASE_KEYS if k in hp}, lr=lr, weight_decay=weight_decay,
+                         lambda_joints=lambda_joints, lambda_vel=lambda_vel)
+        base = {k[len("backbone."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("backbone.")}
+        try:
+            self.backbone.load_state_dict(base, strict=True)
+        except RuntimeError as e:
+            raise InputError(base_ckpt, f"backbone weights do not fit ({str(e).splitlines()[0]})") from None
+        for name in ("mean", "std"):
+            if name not in ckpt["state_dict"]:
+                raise InputError(base_ckpt, f"checkpoint lacks the normalisation buffer {name!r}")
+            getattr(self, name).copy_(ckpt["state_dict"][name])
+        self.backbone.requires_grad_(False)
+        self.backbone.eval()
+        self.handle = None  # set by the subclass (an AdapterHandle, a child module)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.backbone.eval()  # frozen base: always its inference behaviour (module docstring)
+        return self
+
+    # ------------------------------------------------------------------ denoiser with adapters
+    def adapted_call(self, x_t: Tensor, t: Tensor, text_emb: Tensor, uncond: Tensor | bool, pad_mask: Tensor,
+                     **conditions: Any) -> Tensor:
+        """One backbone call with the adapters' per-call conditions (keyframes, key_mask, scene, ...)."""
+        with self.handle.conditions(t=t, pad_mask=pad_mask, **conditions):
+            return self.backbone(x_t, t, text_emb, pad_mask=self.backbone_pad_mask(pad_mask), uncond=uncond)
+
+    # ------------------------------------------------------------------ checkpoints
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["sceneadapt_class"] = type(self).__name__
+        checkpoint["state_dict"] = {k: v for k, v in checkpoint["state_dict"].items() if not k.startswith("backbone.")}
+        trainer = self._trainer
+        if trainer is not None and trainer.is_global_zero and trainer.checkpoint_callback is not None:
+            dirpath = trainer.checkpoint_callback.dirpath
+            if dirpath:
+                self.save_adapter_file(Path(dirpath) / "adapters-last.safetensors")
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # The frozen base is not in the checkpoint (it comes from base_ckpt): put it back for a strict load.
+        sd = checkpoint["state_dict"]
+        for k, v in self.state_dict().items():
+            if k.startswith("backbone."):
+                sd.setdefault(k, v)
+
+    def save_adapter_file(self, path: str | Path) -> Path:
+        from sceneadapt.adapters import save_adapters
+
+        return save_adapters(self.handle, path)
+
+    @classmethod
+    def _from_checkpoint(cls, hp: dict[str, Any], ckpt: dict[str, Any], path: Path):
+        module = cls(**hp)
+        sd = dict(ckpt["state_dict"])
+        module.on_load_checkpoint({"state_dict": sd})
+        missing, unexpected = module.load_state_dict(sd, strict=False)
+        if missing or unexpected:
+            raise InputError(path, f"state dict does not match {cls.__name__}: missing {missing[:5]}, unexpected {unexpected[:5]}")
+        return module

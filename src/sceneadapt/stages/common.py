@@ -1,0 +1,234 @@
+"""What every stage shares: the MDM backbone, the diffusion schedule, the normalisation statistics
+carried in the checkpoint, the training loss, keyframe masks, and pickle-free checkpoint loading.
+
+A stage checkpoint is self-describing: ``hyper_parameters`` rebuild the module, the ``mean``/``std``
+buffers travel in the state dict, so generation needs no dataset on disk.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from torch import Tensor
+
+from sceneadapt.backbones.mdm import MDM
+from sceneadapt.diffusion import DiffusionSchedule, ddim_sample_loop, p_sample_loop, x0_losses
+from sceneadapt.errors import InputError
+
+NFEATS = 263
+
+
+def text_encoder_dim(name: str) -> int:
+    """Embedding width of a text-encoder spec without loading weights where it is known."""
+    key = name.strip().lower()
+    if key == "minilm":
+        return 384
+    if key == "hash" or key.startswith("hash:"):
+        d = key.partition(":")[2]
+        return int(d) if d.isdigit() else 384
+    from sceneadapt.text import build_text_encoder
+
+    return int(build_text_encoder(name).dim)
+
+
+def sample_keyframe_mask(lengths: Tensor, T: int, stride: int, generator: torch.Generator | None = None) -> Tensor:
+    """The paper's training mask (Stage 1): one keyframe every ``stride`` frames with a random phase,
+    and the first and last valid frames always keyframes (``m^0 = m^N = 1``).
+
+    Args:
+        lengths: ``(B,)`` valid lengths. T: padded length. stride: ``s_k`` (20 = one per second).
+    Returns:
+        ``(B, T)`` bool, never True past a sample's length.
+    """
+    if stride < 1:
+        raise InputError("keyframe_stride", f"must be >= 1, got {stride}")
+    B = lengths.shape[0]
+    dev = lengths.device
+    phase = torch.randint(0, stride, (B, 1), generator=generator, device="cpu").to(dev)
+    frames = torch.arange(T, device=dev)[None, :]
+    mask = ((frames - phase) % stride == 0) & (frames < lengths[:, None])
+    mask[torch.arange(B, device=dev), 0] = True
+    mask[torch.arange(B, device=dev), (lengths - 1).clamp(min=0)] = True
+    return mask
+
+
+def lengths_to_pad_mask(lengths: Tensor, T: int) -> Tensor:
+    """``(B,)`` lengths -> ``(B, T)`` bool, True = padded."""
+    return torch.arange(T, device=lengths.device)[None, :] >= lengths[:, None]
+
+
+def check_lengths(lengths, batch: int, max_frames: int, device) -> Tensor:
+    lengths = torch.as_tensor(lengths, dtype=torch.long, device=device).reshape(-1)
+    if lengths.shape[0] != batch:
+        raise InputError("sample", f"{lengths.shape[0]} lengths for a batch of {batch}")
+    if int(lengths.min()) < 1 or int(lengths.max()) > max_frames:
+        raise InputError("sample", f"lengths must be in [1, {max_frames}] frames, got {lengths.tolist()}")
+    return lengths
+
+
+class MotionDiffusionModule(L.LightningModule):
+    """Base of the stage modules: owns ``backbone`` (MDM), ``schedule`` and the ``mean``/``std`` buffers.
+
+    Subclasses implement ``training_step``; validation computes the same loss on the val split.
+    """
+
+    def __init__(
+        self,
+        text_encoder: str = "minilm",
+        latent_dim: int = 512,
+        num_layers: int = 8,
+        num_heads: int = 4,
+        ff_size: int = 1024,
+        dropout: float = 0.1,
+        cond_mask_prob: float = 0.1,
+        diffusion_steps: int = 1000,
+        noise_schedule: str = "cosine",
+        abs_root: bool = True,
+        mask_frames: bool = True,
+        lambda_joints: float = 1.0,
+        lambda_vel: float = 100.0,
+        lr: float = 1e-4,
+        weight_decay: float = 0.0,
+        max_frames: int = 196,
+        fps: float = 20.0,
+    ):
+        super().__init__()
+        self.text_encoder_name = text_encoder
+        self.text_dim = text_encoder_dim(text_encoder)
+        self.backbone = MDM(
+            nfeats=NFEATS, text_dim=self.text_dim, latent_dim=latent_dim, num_layers=num_layers,
+            num_heads=num_heads, ff_size=ff_size, dropout=dropout, cond_mask_prob=cond_mask_prob,
+        )
+        self.schedule = DiffusionSchedule(diffusion_steps, noise_schedule)
+        self.abs_root, self.mask_frames = abs_root, mask_frames
+        self.lambda_joints, self.lambda_vel = lambda_joints, lambda_vel
+        self.lr, self.weight_decay = lr, weight_decay
+        self.max_frames, self.fps = max_frames, fps
+        # Normalisation statistics travel with the checkpoint (copied from the DataModule in setup).
+        self.register_buffer("mean", torch.zeros(NFEATS))
+        self.register_buffer("std", torch.ones(NFEATS))
+        self._text_encoder = None
+
+    # ------------------------------------------------------------------ data statistics, text
+    def setup(self, stage: str) -> None:
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        norm = getattr(dm, "normalizer", None)
+        if norm is None:
+            return
+        mean = torch.as_tensor(norm.mean, dtype=torch.float32)
+        std = torch.as_tensor(norm.std, dtype=torch.float32)
+        if bool((self.std != 1).any() or (self.mean != 0).any()) and not (
+            torch.allclose(self.mean.cpu(), mean) and torch.allclose(self.std.cpu(), std)
+        ):
+            raise InputError("datamodule", "normalisation statistics differ from the ones this model was trained with")
+        self.mean.copy_(mean)
+        self.std.copy_(std)
+        if getattr(dm, "abs_root", self.abs_root) != self.abs_root:
+            raise InputError("datamodule", f"abs_root={dm.abs_root} but the model expects abs_root={self.abs_root}")
+
+    @property
+    def text_encoder(self):
+        """The frozen text encoder, built on first use (training reads embeddings from the batch)."""
+        if self._text_encoder is None:
+            from sceneadapt.text import build_text_encoder
+
+            self._text_encoder = build_text_encoder(self.text_encoder_name)
+        return self._text_encoder
+
+    def encode_text(self, texts: list[str]) -> Tensor:
+        return self.text_encoder.encode(list(texts)).to(self.device, torch.float32)
+
+    # ------------------------------------------------------------------ diffusion pieces
+    def noisy(self, x0: Tensor) -> tuple[Tensor, Tensor]:
+        """``(x_t, t)`` for a training batch: uniform timesteps, ``q_sample`` (forward process)."""
+        t = self.schedule.sample_timesteps(x0.shape[0], device=x0.device)
+        return self.schedule.q_sample(x0, t), t
+
+    def loss(self, x0: Tensor, x0_hat: Tensor, pad_mask: Tensor | None) -> dict[str, Tensor]:
+        """L = L_t2m + λ_joints L_joints + λ_vel L_vel (Supplementary eq. "final loss")."""
+        return x0_losses(
+            x0, x0_hat, pad_mask, mean=self.mean, std=self.std, abs_root=self.abs_root,
+            lambda_joints=self.lambda_joints, lambda_vel=self.lambda_vel,
+        )
+
+    def backbone_pad_mask(self, pad_mask: Tensor) -> Tensor | None:
+        return pad_mask if self.mask_frames else None
+
+    def log_losses(self, prefix: str, losses: dict[str, Tensor], batch_size: int) -> None:
+        for k, v in losses.items():
+            self.log(f"{prefix}/{k}", v, prog_bar=(k == "loss"), batch_size=batch_size, sync_dist=prefix != "train")
+
+    def configure_optimizers(self):
+        params = [p for p in self.parameters() if p.requires_grad]
+        return torch.optim.AdamW(params, lr=self.lr, weight_decay=self.weight_decay)
+
+    def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", eta=0.0, impute=None, seed=None,
+                    progress=True, autocast_dtype=None) -> Tensor:
+        """Run DDIM/DDPM with ``denoise_fn`` in eval mode; returns ``(B, T, 263)`` zeroed past ``pad``."""
+        if sampler not in ("ddim", "ddpm"):
+            raise InputError("sample", f"sampler must be 'ddim' or 'ddpm', got {sampler!r}")
+        gen = torch.Generator(device=self.device).manual_seed(seed) if seed is not None else None
+        kw = dict(cond=cond, steps=steps, impute=impute, generator=gen, device=self.device, progress=progress,
+                  autocast_dtype=autocast_dtype)
+        was_training = self.training
+        self.eval()
+        try:
+            if sampler == "ddim":
+                x = ddim_sample_loop(denoise_fn, shape, self.schedule, eta=eta, **kw)
+            else:
+                x = p_sample_loop(denoise_fn, shape, self.schedule, **kw)
+        finally:
+            self.train(was_training)
+        return x.clone().masked_fill(pad[..., None], 0.0)
+
+    # ------------------------------------------------------------------ denormalised outputs
+    def to_joints(self, x: Tensor) -> Tensor:
+        """Normalised features ``(B, T, 263)`` -> joints ``(B, T, 22, 3)`` in the clip's canonical frame."""
+        from sceneadapt.motion import joints_from_features
+
+        return joints_from_features(x * self.std + self.mean, abs_root=self.abs_root)
+
+    def denormalize(self, x: Tensor) -> Tensor:
+        return x * self.std + self.mean
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Load a Lightning checkpoint without pickle; bad files raise :class:`InputError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises several types for torn/foreign files
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise InputError(path, f"not a readable checkpoint ({first[:200]})") from None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
+        raise InputError(path, "not a sceneadapt/Lightning checkpoint (no state_dict / hyper_parameters)")
+    return ckpt
+
+
+def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None = None, **overrides: Any):
+    """Rebuild a stage module from its checkpoint (eval mode, CPU).
+
+    ``expected`` restricts the class (e.g. ``TextToMotion``); a checkpoint of another stage or model
+    class raises :class:`InputError` naming both.
+    """
+    from sceneadapt import stages
+
+    ckpt = read_checkpoint(path)
+    hp = dict(ckpt["hyper_parameters"])
+    cls_name = ckpt.get("sceneadapt_class") or hp.pop("_class_name", None)
+    cls = getattr(stages, str(cls_name), None) if cls_name else None
+    if cls is None or not isinstance(cls, type) or not issubclass(cls, MotionDiffusionModule):
+        raise InputError(path, f"checkpoint is of model class {cls_name!r}, not a sceneadapt stage")
+    if expected is not None and not issubclass(cls, expected):
+        names = expected.__name__ if isinstance(expected, type) else " or ".join(e.__name__ for e in expected)
+        raise InputError(path, f"checkpoint holds a {cls.__name__}, expected {names}")
+    hp.update(overrides)
+    module = cls._from_checkpoint(hp, ckpt, Path(path))
+    module.eval()
+    return module

@@ -1,0 +1,178 @@
+"""Stage 1: ``Inbetweening``, adapting a frozen Stage 0 MDM to keyframes (paper §"Stage 1").
+
+Training (paper "Training" paragraph): the text is replaced by the null embedding, the keyframe mask
+has one keyframe every ``s_k`` frames with a random phase and the first and last frames always set
+(:func:`~sceneadapt.stages.common.sample_keyframe_mask`), and the loss is the Stage 0 loss. Only the
+adapter trains.
+
+Adapters (``adapter=``):
+
+- ``"cakey"``: the paper's CaKey layers (``sparse``, ``adaptive``, ``time_embedding``, ``modulator``
+  switch the rows of Supplementary Table 7); keyframes reach the model through CaKey only.
+- ``"lora"``: the "MDM + LoRA" baseline of Table 3. LoRA carries no keyframe input of its own, so
+  keyframes enter as CondMDI does (reference-facts §3.2): the keyframe frames of ``x_t`` are replaced
+  by the clean keyframes, in training and at every sampling step, and x̂0 is imputed at keyframes.
+
+MDM's imputation baseline needs no training: ``TextToMotion.sample(..., keyframes=, key_mask=)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+import torch
+from torch import Tensor
+
+from sceneadapt.adapters import CaKeyConfig, LoRAConfig, inject
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation
+from sceneadapt.errors import InputError
+from sceneadapt.stages.adapted import AdaptedStage
+from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask
+
+
+class Inbetweening(AdaptedStage):
+    """Args:
+        base_ckpt: Stage 0 (:class:`~sceneadapt.stages.TextToMotion`) checkpoint.
+        adapter: ``"cakey"`` or ``"lora"``.
+        sparse, adaptive, time_embedding, modulator: CaKey switches (Supplementary Table 7).
+        lora_rank, lora_alpha: LoRA size.
+        keyframe_stride: ``s_k`` (paper: 20, one keyframe per second at 20 fps).
+        lr, weight_decay, lambda_joints, lambda_vel: as Stage 0 (paper: AdamW 1e-4; λ 1 and 100).
+        sample_steps: respaced DDIM steps for ``predict_step``.
+    """
+
+    def __init__(
+        self,
+        base_ckpt: str,
+        adapter: Literal["cakey", "lora"] = "cakey",
+        sparse: bool = True,
+        adaptive: bool = True,
+        time_embedding: bool = True,
+        modulator: Literal["mlp", "linear"] = "mlp",
+        lora_rank: int = 16,
+        lora_alpha: float = 16.0,
+        keyframe_stride: int = 20,
+        lr: float = 1e-4,
+        weight_decay: float = 0.0,
+        lambda_joints: float = 1.0,
+        lambda_vel: float = 100.0,
+        sample_steps: int = 50,
+    ):
+        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel)
+        self.save_hyperparameters()
+        if adapter not in ("cakey", "lora"):
+            raise InputError("adapter", f"must be 'cakey' or 'lora', got {adapter!r}")
+        self.adapter_kind, self.keyframe_stride, self.sample_steps = adapter, keyframe_stride, sample_steps
+        if adapter == "cakey":
+            config: Any = CaKeyConfig(sparse=sparse, adaptive=adaptive, time_embedding=time_embedding, modulator=modulator)
+        else:
+            config = LoRAConfig(rank=lora_rank, alpha=lora_alpha)
+        self.handle = inject(self.backbone, self.backbone.backbone_spec(), {adapter: config})
+
+    @property
+    def keyframes_in_input(self) -> bool:
+        return self.adapter_kind == "lora"
+
+    # ------------------------------------------------------------------ denoiser
+    def denoise(self, x_t: Tensor, t: Tensor, keyframes: Tensor, key_mask: Tensor, pad_mask: Tensor) -> Tensor:
+        """x̂0 with null text and the keyframes ``(B, T, 263)`` at ``key_mask (B, T)``."""
+        if self.keyframes_in_input:
+            x_t = torch.where(key_mask[..., None], keyframes, x_t)
+        null_text = torch.zeros(x_t.shape[0], self.text_dim, device=x_t.device)
+        return self.adapted_call(x_t, t, null_text, True, pad_mask, keyframes=keyframes, key_mask=key_mask)
+
+    def training_step(self, batch: dict, batch_idx: int) -> Tensor:
+        x0, pad = batch["motion"], batch["pad_mask"]
+        key_mask = sample_keyframe_mask(batch["lengths"], x0.shape[1], self.keyframe_stride)
+        x_t, t = self.noisy(x0)
+        losses = self.loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad)
+        self.log_losses("train", losses, x0.shape[0])
+        return losses["loss"]
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        x0, pad = batch["motion"], batch["pad_mask"]
+        g = torch.Generator().manual_seed(2000 + batch_idx)
+        key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
+        t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
+        x_t = self.schedule.q_sample(x0, t, torch.randn(x0.shape, generator=g).to(x0))
+        self.log_losses("val", self.loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad), x0.shape[0])
+
+    # ------------------------------------------------------------------ sampling
+    def sample_inbetween(
+        self,
+        keyframes: Tensor,
+        key_mask: Tensor,
+        lengths: Tensor | Sequence[int],
+        *,
+        steps: int | None = 50,
+        sampler: str = "ddim",
+        eta: float = 0.0,
+        seed: int | None = None,
+        progress: bool = True,
+        autocast_dtype: torch.dtype | None = None,
+    ) -> Tensor:
+        """Fill in the motion between keyframes (any frames; a goal pose is one late keyframe).
+
+        Args:
+            keyframes: ``(B, T, 263)`` normalised motion; only rows at ``key_mask`` are read.
+            key_mask: ``(B, T)`` bool, True = keyframe.
+            lengths: ``(B,)`` clip lengths.
+        Returns:
+            ``(B, T, 263)`` normalised motion, zero past each length.
+        """
+        B, T = key_mask.shape
+        lengths = check_lengths(lengths, B, self.max_frames, self.device)
+        if keyframes.shape != (B, T, 263):
+            raise InputError("keyframes", f"expected ({B}, {T}, 263) for a ({B}, {T}) key mask, got {tuple(keyframes.shape)}")
+        if key_mask.dtype != torch.bool:
+            raise InputError("key_mask", f"must be bool, got {key_mask.dtype}")
+        keyframes, key_mask = keyframes.to(self.device), key_mask.to(self.device)
+        if not bool(torch.isfinite(keyframes[key_mask]).all()):
+            raise InputError("keyframes", "keyframe values contain NaN/inf")
+        pad = lengths_to_pad_mask(lengths, T)
+        keyframes = torch.where(key_mask[..., None], keyframes, torch.zeros_like(keyframes))
+        cond = {"keyframes": keyframes, "key_mask": key_mask, "pad_mask": pad}
+
+        def model_fn(x, t, c):
+            return self.denoise(x, t, c["keyframes"], c["key_mask"], c["pad_mask"])
+
+        impute = Imputation(keyframes, key_mask) if self.keyframes_in_input else None
+        return self.run_sampler(GuidedDenoiser(model_fn, Guidance.conditional()), (B, T, 263), cond, pad, steps=steps,
+                                sampler=sampler, eta=eta, impute=impute, seed=seed, progress=progress,
+                                autocast_dtype=autocast_dtype)
+
+    def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
+        x0 = batch["motion"]
+        key_mask = batch.get("key_mask")
+        if key_mask is None:
+            g = torch.Generator().manual_seed(batch_idx)
+            key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
+        x = self.sample_inbetween(x0, key_mask, batch["lengths"], steps=self.sample_steps, progress=False)
+        return {"motion": x, "joints": self.to_joints(x), "key_mask": key_mask, "lengths": batch["lengths"]}
+
+    @classmethod
+    def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "Inbetweening":
+        """Rebuild from the portable pair (Stage 0 checkpoint, adapter file) instead of a Lightning checkpoint."""
+        from sceneadapt.adapters import read_adapter_config
+
+        config = read_adapter_config(adapters)
+        kinds = config["kinds"]
+        if kinds not in (["cakey"], ["lora"]):
+            raise InputError(adapters, f"holds adapters {kinds}; Stage 1 needs exactly one of cakey / lora")
+        kw: dict[str, Any] = {"adapter": kinds[0]}
+        c = config["configs"][kinds[0]]
+        if kinds[0] == "cakey":
+            kw.update({k: c[k] for k in ("sparse", "adaptive", "time_embedding", "modulator")})
+        else:
+            kw.update(lora_rank=c["rank"], lora_alpha=c["alpha"])
+        module = cls(str(base_ckpt), **kw)
+        module.load_adapter_weights(adapters)
+        return module.eval()
+
+    def load_adapter_weights(self, path: str | Path) -> None:
+        """Replace the fresh adapters by those of an adapter file (signature-checked)."""
+        from sceneadapt.adapters import load_adapters
+
+        self.handle.remove()
+        self.handle = load_adapters(self.backbone, path, self.backbone.backbone_spec())

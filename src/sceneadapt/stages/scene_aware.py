@@ -1,0 +1,239 @@
+"""Stage 2: ``SceneAware``, scene-aware inbetweening with SceneCo + a voxel ViT (paper §"Stage 2"),
+and text + scene generation with the paper's dual classifier-free guidance.
+
+Training mixes, every step (``SceneAdaptDataModule`` yields ``{"scene": ..., "prior": ...}``):
+
+- a scene–motion inbetweening batch: null text, keyframes every ``s_k`` frames (random phase, first
+  and last frames set), the clip's local occupancy grid through the voxel ViT, replaced by the
+  learnable null scene for ``scene_drop`` (10%) of the samples;
+- a text–motion *prior* batch (prior preservation): the Stage 0 loss with text (dropped for
+  ``text_drop`` = 10%), the null scene and no keyframes.
+
+Frozen: MDM and CaKey. Trained: SceneCo and the voxel ViT. ``adapters=None`` is the paper's
+"w/o inbetweening" ablation (SceneCo on the bare Stage 0 model; no keyframes then reach the model,
+so its scene batches are plain scene–motion denoising).
+
+Sampling (§"Text to Scene-aware Motion Generation"): all-zero keyframe mask, and
+``x̂0 = D(∅,∅) + w_t (D(T,∅) − D(∅,∅)) + w_s (D(∅,S) − D(∅,∅))`` with the three terms in one batched
+backbone call per step; the scene is encoded once per sample. A goal pose is one late keyframe.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal, Sequence
+
+import torch
+from torch import Tensor
+
+from sceneadapt.adapters import SceneCoConfig, inject, load_adapters
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
+from sceneadapt.errors import InputError
+from sceneadapt.scene.vit import VoxelViT
+from sceneadapt.stages.adapted import AdaptedStage
+from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask
+
+
+class SceneAware(AdaptedStage):
+    """Args:
+        base_ckpt: Stage 0 checkpoint. adapters: the Stage 1 adapter file (CaKey), or None for the
+            single-stage ablation.
+        scene_tokens: ``"patch"`` (paper) or ``"class"`` (Table 5 ablation).
+        sceneco_heads: SceneCo attention heads.
+        vit_width, vit_depth, vit_heads, patch_size, grid_size, grid_channels: the voxel ViT
+            (paper: 512, 4, 4, 6 on a 24³ grid -> 64 patches).
+        keyframe_stride: ``s_k`` for the scene batches (Table 4 / stride ablation: 20, 40, 60, 80).
+        prior_loss: add the text–motion prior loss (ablation: off). prior_weight: its weight.
+        text_drop: text dropout on the prior batch. scene_drop: null-scene rate on scene batches.
+        mask_text_token: SceneCo leaves the text token untouched (ablation: off).
+    """
+
+    def __init__(
+        self,
+        base_ckpt: str,
+        adapters: str | None = None,
+        scene_tokens: Literal["patch", "class"] = "patch",
+        sceneco_heads: int = 4,
+        vit_width: int = 512,
+        vit_depth: int = 4,
+        vit_heads: int = 4,
+        patch_size: int = 6,
+        grid_size: int = 24,
+        grid_channels: int = 1,
+        keyframe_stride: int = 20,
+        prior_loss: bool = True,
+        prior_weight: float = 1.0,
+        text_drop: float = 0.1,
+        scene_drop: float = 0.1,
+        mask_text_token: bool = True,
+        lr: float = 1e-4,
+        weight_decay: float = 0.0,
+        lambda_joints: float = 1.0,
+        lambda_vel: float = 100.0,
+        guidance: float = 2.5,
+        scene_guidance: float = 0.5,
+        sample_steps: int = 50,
+    ):
+        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel)
+        self.save_hyperparameters()
+        for name, p in (("text_drop", text_drop), ("scene_drop", scene_drop)):
+            if not 0.0 <= p < 1.0:
+                raise InputError(name, f"must be in [0, 1), got {p}")
+        self.keyframe_stride, self.prior_loss, self.prior_weight = keyframe_stride, prior_loss, prior_weight
+        self.text_drop, self.scene_drop = text_drop, scene_drop
+        self.guidance, self.scene_guidance, self.sample_steps = guidance, scene_guidance, sample_steps
+        spec = self.backbone.backbone_spec()
+        vit = VoxelViT(grid_size=grid_size, patch_size=patch_size, in_channels=grid_channels, width=vit_width,
+                       depth=vit_depth, heads=vit_heads)
+        sceneco = SceneCoConfig(scene_tokens=scene_tokens, scene_dim=vit_width, num_patches=vit.num_patches,
+                                heads=sceneco_heads, mask_text_token=mask_text_token)
+        self.has_cakey = adapters is not None
+        if adapters is not None:
+            self.handle = load_adapters(self.backbone, adapters, spec)
+            if "cakey" not in self.handle.kinds:
+                self.handle.remove()
+                raise InputError(adapters, f"holds {self.handle.kinds}; Stage 2 builds on a CaKey (Stage 1) adapter file")
+            self.handle.freeze()  # CaKey stays as Stage 1 left it
+            self.handle.add("sceneco", sceneco)
+        else:
+            self.handle = inject(self.backbone, spec, {"sceneco": sceneco})
+        self.handle.attach_extra("scene_encoder", vit)
+
+    @property
+    def scene_encoder(self) -> VoxelViT:
+        return self.handle.extras["scene_encoder"]
+
+    def encode_scene(self, grid: Tensor) -> tuple[Tensor, Tensor]:
+        """``(B, C, G, G, G)`` occupancy -> (patch tokens ``(B, P, d_s)``, class token ``(B, d_s)``)."""
+        enc = self.scene_encoder
+        want = (enc.in_channels, enc.grid_size, enc.grid_size, enc.grid_size)
+        if grid.ndim != 5 or tuple(grid.shape[1:]) != want:
+            raise InputError("scene", f"scene grid must be (B, {', '.join(map(str, want))}) for this encoder, got {tuple(grid.shape)}")
+        return enc(grid.to(self.device, torch.float32))
+
+    # ------------------------------------------------------------------ training
+    def _keyframe_inputs(self, x0: Tensor, lengths: Tensor) -> dict[str, Tensor]:
+        if not self.has_cakey:
+            return {}
+        return {"keyframes": x0, "key_mask": sample_keyframe_mask(lengths, x0.shape[1], self.keyframe_stride)}
+
+    def _scene_loss(self, sb: dict, t: Tensor | None = None, x_t: Tensor | None = None, drop: Tensor | None = None) -> dict:
+        x0, pad = sb["motion"], sb["pad_mask"]
+        if x_t is None:
+            x_t, t = self.noisy(x0)
+        B = x0.shape[0]
+        has_scene = sb.get("has_scene", torch.ones(B, dtype=torch.bool, device=x0.device)).clone()
+        if drop is None:
+            drop = torch.rand(B, device=x0.device) < self.scene_drop
+        has_scene &= ~drop
+        null_text = torch.zeros(B, self.text_dim, device=x0.device)
+        x0_hat = self.adapted_call(x_t, t, null_text, True, pad, scene=self.encode_scene(sb["scene"]),
+                                   has_scene=has_scene, **self._keyframe_inputs(x0, sb["lengths"]))
+        return self.loss(x0, x0_hat, pad)
+
+    def _prior_loss(self, pb: dict, t: Tensor | None = None, x_t: Tensor | None = None, drop: Tensor | None = None) -> dict:
+        x0, pad = pb["motion"], pb["pad_mask"]
+        if x_t is None:
+            x_t, t = self.noisy(x0)
+        B = x0.shape[0]
+        if drop is None:
+            drop = torch.rand(B, device=x0.device) < self.text_drop
+        no_keys = {}
+        if self.has_cakey:
+            no_keys = {"keyframes": torch.zeros_like(x0), "key_mask": torch.zeros_like(pad)}
+        x0_hat = self.adapted_call(x_t, t, pb["text_emb"], drop, pad, scene=None,
+                                   has_scene=torch.zeros(B, dtype=torch.bool, device=x0.device), **no_keys)
+        return self.loss(x0, x0_hat, pad)
+
+    def training_step(self, batch: dict, batch_idx: int) -> Tensor:
+        scene = self._scene_loss(batch["scene"])
+        self.log_losses("train/scene", scene, batch["scene"]["motion"].shape[0])
+        loss = scene["loss"]
+        if self.prior_loss and batch.get("prior") is not None:
+            prior = self._prior_loss(batch["prior"])
+            self.log_losses("train/prior", prior, batch["prior"]["motion"].shape[0])
+            loss = loss + self.prior_weight * prior["loss"]
+        self.log("train/loss", loss, prog_bar=True)
+        return loss
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        g = torch.Generator().manual_seed(3000 + batch_idx)
+        sb = batch["scene"] if "scene" in batch and isinstance(batch["scene"], dict) else batch
+        x0 = sb["motion"]
+        t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
+        x_t = self.schedule.q_sample(x0, t, torch.randn(x0.shape, generator=g).to(x0))
+        no_drop = torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
+        self.log_losses("val", self._scene_loss(sb, t, x_t, drop=no_drop), x0.shape[0])
+
+    # ------------------------------------------------------------------ sampling
+    def sample_scene(
+        self,
+        text_emb: Tensor,
+        lengths: Tensor | Sequence[int],
+        scene: Tensor | None,
+        *,
+        w_t: float | None = None,
+        w_s: float | None = None,
+        keyframes: Tensor | None = None,
+        key_mask: Tensor | None = None,
+        steps: int | None = 50,
+        sampler: str = "ddim",
+        eta: float = 0.0,
+        seed: int | None = None,
+        progress: bool = True,
+        autocast_dtype: torch.dtype | None = None,
+    ) -> Tensor:
+        """Text + scene generation with dual CFG (all-zero keyframe mask unless keyframes are given).
+
+        Args:
+            text_emb: ``(B, D)`` (zeros = null text). lengths: ``(B,)``.
+            scene: ``(B, 1, 24, 24, 24)`` local occupancy grids in each clip's canonical frame, or None.
+            w_t, w_s: guidance weights (None: the module's defaults).
+            keyframes, key_mask: optional ``(B, T, 263)`` / ``(B, T)`` (a goal pose: one late keyframe).
+        Returns:
+            ``(B, T, 263)`` normalised motion, zero past each length.
+        """
+        B = text_emb.shape[0]
+        lengths = check_lengths(lengths, B, self.max_frames, self.device)
+        T = int(lengths.max()) if key_mask is None else key_mask.shape[1]
+        pad = lengths_to_pad_mask(lengths, T)
+        w_t = self.guidance if w_t is None else w_t
+        w_s = self.scene_guidance if w_s is None else w_s
+        guidance = Guidance.dual(w_t, w_s)  # validates both weights (finite, >= 0)
+        text_emb = text_emb.to(self.device, torch.float32)
+        if scene is None:  # every term then uses the null scene
+            tokens: tuple = (None, None)
+            has = torch.zeros(B, dtype=torch.bool, device=self.device)
+        else:
+            with torch.inference_mode():
+                tokens = self.encode_scene(scene)  # once per sample, reused at every step
+            has = torch.ones(B, dtype=torch.bool, device=self.device)
+        keys = {}
+        if self.has_cakey:
+            if key_mask is None:
+                key_mask = torch.zeros(B, T, dtype=torch.bool, device=self.device)  # m^{1:N} = 0
+                keyframes = torch.zeros(B, T, 263, device=self.device)
+            elif keyframes is None or keyframes.shape != (B, T, 263) or key_mask.dtype != torch.bool:
+                raise InputError("keyframes", f"need keyframes ({B}, {T}, 263) and a bool key_mask ({B}, {T})")
+            keys = {"keyframes": keyframes.to(self.device), "key_mask": key_mask.to(self.device)}
+        elif key_mask is not None:
+            raise InputError("keyframes", "this model was trained without Stage 1 (no CaKey): it cannot take keyframes")
+        yes = torch.ones(B, dtype=torch.bool, device=self.device)
+        no = ~yes
+        per_term = []
+        for text_null, scene_on in ((yes, no), (text_emb.abs().sum(-1) == 0, no), (yes, has)):  # (∅,∅) (T,∅) (∅,S)
+            per_term.append({"text_emb": text_emb, "uncond": text_null, "pad_mask": pad, "patch": tokens[0],
+                             "cls": tokens[1], "has_scene": scene_on, **keys})
+        cond = stack_conditions(per_term)
+
+        def model_fn(x, t, c):
+            extra = {k: c[k] for k in ("keyframes", "key_mask") if k in c}
+            scene_in = None if c["patch"] is None else (c["patch"], c["cls"])
+            return self.adapted_call(x, t, c["text_emb"], c["uncond"], c["pad_mask"], scene=scene_in,
+                                     has_scene=c["has_scene"], **extra)
+
+        return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, steps=steps, sampler=sampler,
+                                eta=eta, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
+
+    def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
+        x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps, progress=False)
+        return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}
