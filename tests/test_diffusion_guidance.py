@@ -152,3 +152,35 @@ def test_bad_term_layout():
         Guidance(("null", "text"), ())
     with pytest.raises(InputError, match="not a multiple of 3 terms"):
         combine_guidance(torch.zeros(4, 2), Guidance.dual(1.0, 1.0))
+
+
+@torch.no_grad()
+def test_dual_cfg_through_injected_adapters_one_call_equals_three():
+    """The stage-2 flow: MDM + CaKey + SceneCo hooks, ``handle.conditions`` entered once around the
+    single batched (3B) backbone call with the stacked scene tokens and ``has_scene`` flags."""
+    from sceneadapt.adapters import CaKeyConfig, SceneCoConfig, inject
+
+    torch.manual_seed(0)
+    mdm = MDM(text_dim=D, latent_dim=32, num_layers=2, num_heads=4, ff_size=64, dropout=0.0).eval()
+    handle = inject(mdm, mdm.backbone_spec(), {"cakey": CaKeyConfig(), "sceneco": SceneCoConfig(scene_dim=8, num_patches=4)})
+    for p in handle.trainable_parameters():  # leave the zero-initialised identity
+        p.add_(0.3 * torch.randn_like(p))
+    handle.eval()
+    x, t, text, _, pad = data()
+    scene = torch.randn(B, 4, 8)  # encoded once per sample, before the sampling loop
+    no_keys = {"keyframes": torch.zeros(B, T, 263), "key_mask": torch.zeros(B, T, dtype=torch.bool)}
+
+    def term(use_text, use_scene):
+        return {"text_emb": text, "uncond": torch.full((B,), not use_text), "pad_mask": pad,
+                "scene": scene, "has_scene": torch.full((B,), use_scene), **no_keys}
+
+    def model_fn(x_, t_, c):
+        with handle.conditions(t=t_, keyframes=c["keyframes"], key_mask=c["key_mask"], pad_mask=c["pad_mask"],
+                               scene=c["scene"], has_scene=c["has_scene"]):
+            return mdm(x_, t_, c["text_emb"], c["pad_mask"], uncond=c["uncond"])
+
+    terms = [term(False, False), term(True, False), term(False, True)]
+    guided = GuidedDenoiser(model_fn, Guidance.dual(2.5, 0.7))(x, t, stack_conditions(terms))
+    d00, dt0, d0s = (model_fn(x, t, c) for c in terms)
+    torch.testing.assert_close(guided, d00 + 2.5 * (dt0 - d00) + 0.7 * (d0s - d00), rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(d0s, d00, atol=1e-4)
