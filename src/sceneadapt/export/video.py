@@ -59,32 +59,30 @@ class _Camera:
 
 
 def _footprint(scene) -> tuple[np.ndarray, np.ndarray] | None:
-    """Obstacle footprint cells as (N, 4, 3) floor quads and their heights (N,), at <= 10 cm cells."""
+    """Obstacle footprint of an :class:`~sceneadapt.scene.OccupancyGrid` as floor quads ``(N, 4, 3)``
+    and their obstacle heights ``(N,)``, pooled to ~10 cm cells."""
     if scene is None:
         return None
-    occ = np.asarray(getattr(scene, "occupancy", getattr(scene, "data", None)))
+    occ = np.asarray(scene.occupancy, dtype=bool)
     origin = np.asarray(scene.origin, dtype=np.float64)
-    voxel = float(scene.voxel)
+    spacing = np.broadcast_to(np.asarray(scene.spacing, dtype=np.float64), (3,))
     if occ.ndim != 3:
         raise InputError(None, f"scene occupancy must be (X, Y, Z), got {occ.shape}")
-    ys = origin[1] + (np.arange(occ.shape[1]) + 0.5) * voxel
+    ys = origin[1] + np.arange(occ.shape[1]) * spacing[1]
     band = (ys > 0.05) & (ys < 2.2)  # ignore the floor slab itself and the ceiling
     col = occ[:, band, :]
-    top = col.shape[1] - 1 - np.argmax(col[:, ::-1, :], axis=1)  # highest occupied voxel per column
+    top = col.shape[1] - 1 - np.argmax(col[:, ::-1, :], axis=1)  # highest occupied sample per column
     height = np.where(col.any(1), ys[band][top], 0.0)
-    step = max(1, int(round(0.1 / voxel)))
-    X, Z = (occ.shape[0] // step) * step, (occ.shape[2] // step) * step
-    h = height[:X, :Z].reshape(X // step, step, Z // step, step).max(axis=(1, 3))
+    sx, sz = (max(1, int(round(0.1 / spacing[a]))) for a in (0, 2))
+    X, Z = (occ.shape[0] // sx) * sx, (occ.shape[2] // sz) * sz
+    h = height[:X, :Z].reshape(X // sx, sx, Z // sz, sz).max(axis=(1, 3))
     ii, kk = np.nonzero(h > 0)
     if ii.size == 0:
         return None
-    cell = step * voxel
-    x0, z0 = origin[0] + ii * cell, origin[2] + kk * cell
-    quads = np.stack(
-        [np.stack([x0, np.zeros_like(x0), z0], -1), np.stack([x0 + cell, np.zeros_like(x0), z0], -1),
-         np.stack([x0 + cell, np.zeros_like(x0), z0 + cell], -1), np.stack([x0, np.zeros_like(x0), z0 + cell], -1)],
-        axis=1,
-    )
+    cx, cz = sx * spacing[0], sz * spacing[2]
+    x0, z0 = origin[0] + ii * cx - 0.5 * spacing[0], origin[2] + kk * cz - 0.5 * spacing[2]
+    zero = np.zeros_like(x0)
+    quads = np.stack([np.stack(c, -1) for c in ((x0, zero, z0), (x0 + cx, zero, z0), (x0 + cx, zero, z0 + cz), (x0, zero, z0 + cz))], axis=1)
     return quads, h[ii, kk]
 
 
@@ -160,7 +158,7 @@ def to_video(
 ) -> Path:
     """Write an MP4 (``.mp4``) or GIF (``.gif``) of ``motion`` (joints (T, 22, 3) or features (T, 263)).
 
-    ``scene`` is an occupancy grid (anything with ``occupancy``/``origin``/``voxel``); ``colliding``
+    ``scene`` is an :class:`~sceneadapt.scene.OccupancyGrid` (drawn as its footprint); ``colliding``
     (T, 22) bool marks joints drawn in red. The file appears only when complete (temp + rename).
     """
     path = Path(path)

@@ -49,19 +49,26 @@ class SceneAdaptCLI(LightningCLI):
             root = cfg.get("default_root_dir") or "."
             csv = CSVLogger(root, name="logs")
             cfg["logger"] = [csv, TensorBoardLogger(root, name="logs", version=csv.version)]
-        return super().instantiate_trainer(**kwargs)
+        trainer = super().instantiate_trainer(**kwargs)
+        # Checkpoints at a fixed place, <default_root_dir>/checkpoints/{last,best}.ckpt, so that the next
+        # stage's recipe can name its base and `--ckpt_path last` resumes whatever the logger version.
+        for cb in trainer.checkpoint_callbacks:
+            if getattr(cb, "dirpath", None) is None:
+                cb.dirpath = str(Path(trainer.default_root_dir) / "checkpoints")
+        return trainer
 
 
 def _trainer_defaults() -> dict[str, Any]:
     return {
         "callbacks": [
             ModelCheckpoint(
-                filename="step{step:07d}",
+                filename="best",
                 auto_insert_metric_name=False,
                 monitor="val/loss",
                 mode="min",
                 save_top_k=1,
                 save_last=True,
+                enable_version_counter=False,
             )
         ],
         "plugins": [AtomicCheckpointIO()],

@@ -20,6 +20,7 @@ backbone call per step; the scene is encoded once per sample. A goal pose is one
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Literal, Sequence
 
 import torch
@@ -233,6 +234,26 @@ class SceneAware(AdaptedStage):
 
         return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, steps=steps, sampler=sampler,
                                 eta=eta, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
+
+    @classmethod
+    def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":
+        """Rebuild from the portable pair (Stage 0 checkpoint, Stage 2 adapter file)."""
+        from sceneadapt.adapters import read_adapter_config
+
+        config = read_adapter_config(adapters)
+        if "sceneco" not in config["kinds"]:
+            raise InputError(adapters, f"holds only {config['kinds']}: Stage 2 generation needs SceneCo")
+        enc = (config.get("extra_modules") or {}).get("scene_encoder") or {}
+        vit = enc.get("config") or {}
+        sc = config["configs"]["sceneco"]
+        module = cls(str(base_ckpt), adapters=None, scene_tokens=sc.get("scene_tokens", "patch"), sceneco_heads=sc.get("heads", 4),
+                     vit_width=vit.get("width", 512), vit_depth=vit.get("depth", 4), vit_heads=vit.get("heads", 4),
+                     patch_size=vit.get("patch_size", 6), grid_size=vit.get("grid_size", 24),
+                     grid_channels=vit.get("in_channels", 1), mask_text_token=sc.get("mask_text_token", True))
+        module.handle.remove()
+        module.handle = load_adapters(module.backbone, adapters, module.backbone.backbone_spec())
+        module.has_cakey = "cakey" in module.handle.kinds
+        return module.eval()
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps, progress=False)

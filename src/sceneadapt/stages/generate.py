@@ -1,0 +1,175 @@
+"""``sceneadapt generate``: motion for a text, optionally in a scene, from saved models.
+
+    sceneadapt generate --ckpt stage0.ckpt --text "a person walks in a circle" --seconds 6 --num 3 --out out/
+    sceneadapt generate --ckpt stage0.ckpt --adapters stage2.safetensors --text "a person walks forward" \\
+        --scene room.glb --start 0.5,-1.0,1.57 --ws 0.5 --wt 2.5 --out out/
+
+Needs no dataset: the normalisation statistics travel in the checkpoint. ``--seconds`` longer than
+the model's trained maximum (196 frames = 9.8 s at 20 fps) is an error, not a silent clamp. Per
+sample it writes ``<stem>_joints.npy`` (T, 22, 3) (world frame when a scene is given),
+``<stem>_features.npy`` (T, 263) (de-normalised, canonical frame) and ``<stem>.mp4`` / ``.gif``, and
+prints where; with a scene it prints CFR/MMP/JCR of each sample against it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sceneadapt.errors import InputError
+from sceneadapt.io import atomic_write, save_npy
+
+
+def generate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ckpt", required=True, help="Stage 0 checkpoint (TextToMotion), or a Stage 1/2 Lightning checkpoint")
+    p.add_argument("--adapters", help="adapter file (.safetensors): Stage 1 (CaKey) or Stage 2 (CaKey + SceneCo + encoder)")
+    p.add_argument("--text", required=True, help="the caption")
+    p.add_argument("--seconds", type=float, default=6.0, help="clip length (at most the trained maximum)")
+    p.add_argument("--num", type=int, default=1, help="samples to draw")
+    p.add_argument("--guidance", "--wt", dest="wt", type=float, default=2.5, help="text guidance w_t")
+    p.add_argument("--ws", type=float, default=0.5, help="scene guidance w_s (with --scene)")
+    p.add_argument("--scene", help="scene mesh (.obj/.ply/.glb/.off) or TRUMANS occupancy grid (.npy)")
+    p.add_argument("--z-up", action="store_true", help="the scene mesh is Z-up")
+    p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z)")
+    p.add_argument("--steps", type=int, default=50, help="respaced sampling steps")
+    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--bf16", action="store_true", help="autocast the denoiser to bfloat16")
+    p.add_argument("--video", choices=("mp4", "gif", "none"), default="mp4")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def _parse_start(s: str) -> tuple[float, float, float]:
+    try:
+        x, z, h = (float(v) for v in s.split(","))
+    except ValueError:
+        raise InputError("--start", f"expected x,z,heading (three numbers), got {s!r}") from None
+    if not all(math.isfinite(v) for v in (x, z, h)):
+        raise InputError("--start", f"values must be finite, got {s!r}")
+    return x, z, h
+
+
+def load_world_scene(path: str | Path, z_up: bool = False):
+    """A scene file -> (OccupancyGrid, SDFGrid): a mesh is voxelised at 2 cm, a .npy is a TRUMANS grid."""
+    from sceneadapt.scene import OccupancyGrid, SDFGrid, voxelize
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "scene file not found")
+    if path.suffix.lower() == ".npy":
+        grid = OccupancyGrid.load(path)
+    else:
+        from sceneadapt.scene import load_scene
+
+        grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
+    return grid, SDFGrid.from_occupancy(grid)
+
+
+def _build_model(args: argparse.Namespace):
+    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
+    from sceneadapt.stages.common import read_checkpoint
+
+    if args.adapters is None:
+        return load_stage(args.ckpt)
+    from sceneadapt.adapters import read_adapter_config
+
+    kinds = read_adapter_config(args.adapters)["kinds"]
+    hp = read_checkpoint(args.ckpt)["hyper_parameters"]
+    if "base_ckpt" in hp:
+        raise InputError(args.ckpt, "with --adapters, --ckpt must be the Stage 0 checkpoint the adapters were trained on")
+    if "sceneco" in kinds:
+        return SceneAware.from_adapter_file(args.ckpt, args.adapters)
+    if args.scene:
+        raise InputError(args.adapters, f"holds only {kinds}: a scene needs a Stage 2 adapter file (with SceneCo)")
+    return Inbetweening.from_adapter_file(args.ckpt, args.adapters)
+
+
+def generate_main(args: argparse.Namespace) -> int:
+    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+
+    text = args.text.strip()
+    if not text:
+        raise InputError("--text", "empty caption (pass a description of the motion)")
+    if args.num < 1 or args.steps < 1:
+        raise InputError("--num/--steps", "must be >= 1")
+    for name in ("wt", "ws"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"--{name}", f"must be a finite number >= 0, got {v}")
+    start = _parse_start(args.start)
+    out = Path(args.out)
+    model = _build_model(args).to(args.device)
+    frames = int(round(args.seconds * model.fps))
+    if frames < 1 or frames > model.max_frames:
+        raise InputError("--seconds", f"{args.seconds} s = {frames} frames; this model generates 1..{model.max_frames} "
+                                      f"frames ({model.max_frames / model.fps:.1f} s at {model.fps:g} fps)")
+    scene = sdf = None
+    if args.scene:
+        if not isinstance(model, SceneAware):
+            raise InputError(args.scene, "a scene needs a Stage 2 model (--adapters with SceneCo)")
+        scene, sdf = load_world_scene(args.scene, z_up=args.z_up)
+        _warn_if_blocked(sdf, start)
+    emb = model.encode_text([text] * args.num)
+    lengths = [frames] * args.num
+    common = dict(steps=args.steps, sampler=args.sampler, seed=args.seed, progress=True,
+                  autocast_dtype=torch.bfloat16 if args.bf16 else None)
+    if isinstance(model, SceneAware):
+        local = None
+        if sdf is not None:
+            from sceneadapt.scene import local_grid
+
+            local = local_grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None].repeat(args.num, 1, 1, 1, 1)
+        x = model.sample_scene(emb, lengths, local, w_t=args.wt, w_s=args.ws, **common)
+    elif isinstance(model, TextToMotion):
+        x = model.sample_from_embeddings(emb, lengths, guidance=args.wt, **common)
+    else:
+        raise InputError(args.ckpt, f"{type(model).__name__} does not generate from text; use a Stage 0 or Stage 2 model")
+    feats = model.denormalize(x).cpu()
+    joints = model.to_joints(x).cpu()
+    if args.scene:
+        from sceneadapt.scene import to_world
+
+        joints = to_world(joints.double(), torch.tensor([start[0], start[1]], dtype=torch.float64), torch.tensor(start[2], dtype=torch.float64)).float()
+    summary = _write(out, text, feats.numpy(), joints.numpy(), scene, sdf, args)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _warn_if_blocked(sdf, start) -> None:
+    pelvis = torch.tensor([[start[0], 0.9, start[1]]], dtype=torch.float32)
+    d = float(sdf.query(pelvis.to(sdf.device))[0])
+    if d < 0.3:
+        print(f"sceneadapt generate: warning: the start position ({start[0]:.2f}, {start[1]:.2f}) is "
+              f"{'inside an obstacle' if d < 0 else 'close to an obstacle'} (clearance {d:.2f} m at pelvis height)", file=sys.stderr)
+
+
+def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, sdf, args) -> dict:
+    from sceneadapt.export.video import to_video
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in range(feats.shape[0]):
+        stem = f"sample{i:02d}"
+        row = {"text": text, "joints": str(out / f"{stem}_joints.npy"), "features": str(out / f"{stem}_features.npy")}
+        save_npy(row["joints"], joints[i].astype(np.float32))
+        save_npy(row["features"], feats[i].astype(np.float32))
+        colliding = None
+        if sdf is not None:
+            from sceneadapt.metrics.scene import scene_metrics_per_clip
+
+            m = scene_metrics_per_clip(torch.from_numpy(joints[i : i + 1]), sdf)
+            row.update({k: float(v) for k, v in m.items()})
+            colliding = m["colliding"] if "colliding" in m else None
+        if args.video != "none":
+            row["video"] = str(to_video(joints[i], out / f"{stem}.{args.video}", scene=scene, colliding=colliding, title=text[:40]))
+        rows.append(row)
+    with atomic_write(out / "samples.json", "w") as f:
+        json.dump({"args": {k: v for k, v in vars(args).items()}, "samples": rows}, f, indent=2)
+    return {"out": str(out), "samples": rows}
