@@ -17,25 +17,30 @@ Layout read (all frame-indexed arrays have the same length N, 30 fps):
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import inside_root, load_npy
+from sceneadapt.io import inside_root, load_npy, save_npy
 from sceneadapt.motion.kinematics import facing_direction
 from sceneadapt.motion.skeleton import T2M_SKELETON
 
 BODY_JOINTS = 22  # the SMPL / T2M body joints every downstream module expects
+SDF_CACHE_VERSION = 1
 
 
 def body_heading(joints: np.ndarray) -> np.ndarray:
     """(T, 22, 3) world joints -> (T,) heading in radians: the angle about +Y from +Z to the body's
-    forward direction (forward = (sin h, 0, cos h)), with forward from the hips + shoulders across
+    forward direction (forward = (sin h, 0, cos h), :mod:`sceneadapt.scene.local`'s convention), with forward from the hips + shoulders across
     vector in the *correct* order, as HumanML3D's initial face-+Z step (reference-facts §1.3 step 3.4)."""
+    from sceneadapt.scene.local import heading_from_direction
+
     forward = facing_direction(np.asarray(joints, dtype=np.float64), T2M_SKELETON.face_joints, reference_hip_order=False)
-    return np.arctan2(forward[:, 0], forward[:, 2])
+    return heading_from_direction(forward[:, [0, 2]])
 
 
 @dataclass(frozen=True)
@@ -72,11 +77,14 @@ class TrumansRelease:
     scene_flag: np.ndarray  # (N,) int
     bad: np.ndarray  # (N,) bool, True = bad frame
     fps: float = 30.0
+    cache_dir: Path | None = None  # default <root>/.sceneadapt_cache
     _grids: dict = field(default_factory=dict, repr=False)
     _sdfs: dict = field(default_factory=dict, repr=False)
 
     @classmethod
-    def open(cls, root: str | Path, joints_file: str = "human_joints.npy", fps: float = 30.0) -> "TrumansRelease":
+    def open(
+        cls, root: str | Path, joints_file: str = "human_joints.npy", fps: float = 30.0, cache_dir: str | Path | None = None
+    ) -> "TrumansRelease":
         """Open and validate ``root``; every fault raises :class:`InputError` naming the file."""
         root = Path(root)
         if not root.is_dir():
@@ -114,7 +122,8 @@ class TrumansRelease:
                 + (f"; {past.size} such frames" if past.size > 1 else ""),
             )
         bad = cls._read_bad_frames(root / "bad_frames.npy", n)
-        return cls(root, joints, seg_name, frame_id.astype(np.int64), scene_list, scene_flag, bad, fps)
+        cache = Path(cache_dir) if cache_dir is not None else root / ".sceneadapt_cache"
+        return cls(root, joints, seg_name, frame_id.astype(np.int64), scene_list, scene_flag, bad, fps, cache)
 
     @staticmethod
     def _read_bad_frames(path: Path, n: int) -> np.ndarray:
@@ -161,10 +170,31 @@ class TrumansRelease:
         return self._grids[name]
 
     def sdf(self, name: str):
-        """The scene's :class:`~sceneadapt.scene.SDFGrid` for metrics (built from its occupancy on first
-        use, then kept in memory: ~48 MB per TRUMANS scene)."""
+        """The scene's :class:`~sceneadapt.scene.SDFGrid` for metrics, kept in memory (~48 MB per TRUMANS
+        scene). Built from the occupancy on first use (seconds per scene) and cached on disk as
+        ``<cache_dir>/sdf/<name>-<key>.npy`` (float32, atomic; ``key`` hashes the occupancy file's size
+        and mtime); an unwritable cache folder only costs the rebuild."""
         from sceneadapt.scene import SDFGrid
 
-        if name not in self._sdfs:
-            self._sdfs[name] = SDFGrid.from_occupancy(self.occupancy(name))
-        return self._sdfs[name]
+        if name in self._sdfs:
+            return self._sdfs[name]
+        grid = self.occupancy(name)
+        st = self.scene_path(name).stat()
+        key = hashlib.sha256(f"{SDF_CACHE_VERSION}:{st.st_size}:{st.st_mtime_ns}:{grid.origin.tolist()}:{grid.spacing.tolist()}".encode()).hexdigest()[:16]
+        cached = self.cache_dir / "sdf" / f"{name}-{key}.npy"
+        sdf = None
+        if cached.is_file():
+            try:
+                values = load_npy(cached, shape=grid.shape, dtype_kind="f", finite=True)
+                sdf = SDFGrid(torch.from_numpy(np.ascontiguousarray(values, dtype=np.float32)),
+                              torch.as_tensor(grid.origin, dtype=torch.float64), torch.as_tensor(grid.spacing, dtype=torch.float64))
+            except InputError:
+                sdf = None  # a damaged cache file is rebuilt below
+        if sdf is None:
+            sdf = SDFGrid.from_occupancy(grid)
+            try:
+                save_npy(cached, sdf.values.cpu().numpy())
+            except (InputError, OSError):
+                pass
+        self._sdfs[name] = sdf
+        return sdf

@@ -1,0 +1,387 @@
+"""``TrumansDataModule``: scene–motion clips from the TRUMANS release layout (paper §"Training Dataset").
+
+Per sequence (a contiguous run of one ``seg_name``, see :mod:`~sceneadapt.datamodules.trumans_release`):
+
+1. **30 → 15 fps** by keeping every ``source_fps // target_fps``-th frame (the paper downsamples by 2;
+   TRUMANS's slow motion then matches HumanML3D's 20 fps speed).
+2. **196-frame clips**, ``clip_stride`` frames apart. A clip of L feature frames takes L + 1 resampled
+   frames, because :func:`~sceneadapt.motion.features_from_joints` returns T − 1 features for T joints
+   (reference-facts §1.1). Sequences shorter than one clip are skipped and counted
+   (``stats["short_sequences"]``); a clip whose 30 fps span touches a bad frame is skipped
+   (``stats["bad_clips"]``).
+3. **Canonical frame.** The features put the frame-0 pelvis at the origin facing +Z
+   (reference-facts §1.3). The clip records where that frame is in the scene: ``start_xz`` = world
+   frame-0 pelvis (x, z) and ``start_heading`` = the angle about +Y from +Z to the body's frame-0 forward
+   direction (:func:`~sceneadapt.datamodules.trumans_release.body_heading` on the uniform skeleton the
+   features use), so ``world = R_y(heading) · canonical + (x, 0, z)``. The trajectory is scaled by the
+   uniform-skeleton leg ratio (1 for T2M-sized bodies), as HumanML3D's pipeline does.
+4. **Global root** (:func:`~sceneadapt.motion.to_abs_root`), the form the paper trains on.
+5. **Local scene grid**: :func:`sceneadapt.scene.local_grid` of the scene's occupancy around the frame-0
+   pelvis and heading (the canonical frame of step 3), ``grid_shape`` (24³) over ``grid_extent``.
+
+Preprocessed clips (raw features, grids, start poses) are cached in one ``.npz`` (no pickle, written
+atomically) keyed by the preprocessing settings and the source files' sizes and mtimes; a second
+``setup`` only loads it. Normalisation is applied on the fly, so one cache serves any statistics.
+
+Normalisation must be the one the Stage 0 model was trained with so that scene batches and text
+batches share it: ``normalizer`` is a :meth:`Normalizer.to_dict` dict, a folder with ``Mean.npy`` /
+``Std.npy`` (e.g. a saved Stage 0 run), a ``.npz`` with ``mean`` and ``std``, or a HumanML3D release
+folder (then the abs-root statistics of its training split, from ``HumanML3DDataModule``). ``None``
+computes statistics from this dataset's training clips (standalone use only).
+
+Splits: ``<root>/{train,val,test}.txt`` listing ``seg_name``s when present; otherwise each sequence is
+assigned by a hash of its name (``val_fraction``, ``test_fraction``), stable across runs and machines.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from sceneadapt.datamodules.batch import SCENE_SHAPE, MotionCollate, collate_motion
+from sceneadapt.datamodules.trumans_release import TrumansRelease, TrumansSequence, body_heading
+from sceneadapt.errors import InputError
+from sceneadapt.io import atomic_write
+from sceneadapt.motion import Normalizer, features_from_joints, to_abs_root, uniform_skeleton
+from sceneadapt.motion.skeleton import FEET_THRESHOLD
+
+CACHE_VERSION = 1
+SPLITS = ("train", "val", "test")
+
+
+def clip_offsets(num_frames: int, clip_frames: int, clip_stride: int) -> list[int]:
+    """Start indices (in resampled frames) of the clips of a sequence of ``num_frames`` resampled frames;
+    each clip uses ``clip_frames + 1`` frames (T − 1 feature convention)."""
+    return list(range(0, num_frames - clip_frames, clip_stride)) if num_frames > clip_frames else []
+
+
+def preprocess_release(
+    release: TrumansRelease,
+    *,
+    step: int = 2,
+    clip_frames: int = 196,
+    clip_stride: int = 196,
+    grid_shape: Sequence[int] = (24, 24, 24),
+    grid_extent: Sequence[float] | None = None,
+    feet_threshold: float = FEET_THRESHOLD,
+    progress: bool = False,
+) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """Steps 1–5 of the module docstring over every sequence of ``release``.
+
+    Returns arrays for M clips — ``features`` (M, L, 263) float32 raw abs-root features, ``grid``
+    (M, *grid_shape) bool, ``start_xz`` (M, 2), ``start_heading`` (M,), ``scene_index`` (M,),
+    ``seg_name`` (M,) str, ``frame_id`` (M,) (first frame) — and counts (``sequences``,
+    ``short_sequences``, ``bad_clips``, ``clips``).
+    """
+    from sceneadapt.scene import local_grid
+
+    grid_kwargs: dict[str, Any] = {"shape": tuple(int(s) for s in grid_shape)}
+    if grid_extent is not None:
+        e = [float(v) for v in grid_extent]
+        if len(e) != 6:
+            raise ValueError(f"grid_extent must be [xlo, xhi, ylo, yhi, zlo, zhi], got {grid_extent}")
+        grid_kwargs["extent"] = ((e[0], e[1]), (e[2], e[3]), (e[4], e[5]))
+    out: dict[str, list] = {k: [] for k in ("features", "grid", "start_xz", "start_heading", "scene_index", "seg_name", "frame_id")}
+    stats = {"sequences": 0, "short_sequences": 0, "bad_clips": 0, "clips": 0}
+    seqs = release.sequences()
+    if progress:
+        from tqdm.auto import tqdm
+
+        seqs = tqdm(seqs, desc="TRUMANS clips", unit="seq")
+    for seq in seqs:
+        stats["sequences"] += 1
+        frames = np.arange(seq.start, seq.stop, step)  # 30 -> 15 fps (step 1)
+        offsets = clip_offsets(len(frames), clip_frames, clip_stride)
+        if not offsets:
+            stats["short_sequences"] += 1
+            continue
+        origins, headings = [], []
+        for off in offsets:
+            raw = frames[off : off + clip_frames + 1]
+            if release.bad[raw[0] : raw[-1] + 1].any():
+                stats["bad_clips"] += 1
+                continue
+            joints = release.body_joints(int(raw[0]), int(raw[-1]) + 1, step)
+            name = f"{seq.seg_name}@{int(release.frame_id[raw[0]])}"
+            feats = to_abs_root(features_from_joints(joints, feet_threshold, where=f"{release.root.name}:{name}"))
+            # the heading the features canonicalise with: frame 0 of the uniform skeleton (step 3)
+            origins.append(joints[0, 0, [0, 2]].astype(np.float64))
+            headings.append(float(body_heading(uniform_skeleton(joints[:1].astype(np.float64)))[0]))
+            out["features"].append(feats.astype(np.float32))
+            out["scene_index"].append(seq.scene_index)
+            out["seg_name"].append(seq.seg_name)
+            out["frame_id"].append(int(release.frame_id[raw[0]]))
+        if not origins:
+            continue
+        sdf = release.sdf(release.scene_list[seq.scene_index])
+        grids = local_grid(sdf, np.stack(origins), np.asarray(headings), **grid_kwargs)  # (n, *grid_shape)
+        out["grid"].extend(grids.cpu().numpy() > 0.5)
+        out["start_xz"].extend(np.asarray(origins, np.float32))
+        out["start_heading"].extend(np.asarray(headings, np.float32))
+        stats["clips"] += len(origins)
+    shape = tuple(int(s) for s in grid_shape)
+    arrays = {
+        "features": np.stack(out["features"]) if out["features"] else np.zeros((0, clip_frames, 263), np.float32),
+        "grid": np.stack(out["grid"]) if out["grid"] else np.zeros((0, *shape), bool),
+        "start_xz": np.asarray(out["start_xz"], np.float32).reshape(-1, 2),
+        "start_heading": np.asarray(out["start_heading"], np.float32),
+        "scene_index": np.asarray(out["scene_index"], np.int64),
+        "seg_name": np.asarray(out["seg_name"], dtype=str),
+        "frame_id": np.asarray(out["frame_id"], np.int64),
+    }
+    return arrays, stats
+
+
+def hash_split(seg_name: str, val_fraction: float, test_fraction: float) -> str:
+    """``"train" | "val" | "test"`` from a stable hash of the sequence name."""
+    u = int.from_bytes(hashlib.blake2b(seg_name.encode("utf-8"), digest_size=8).digest(), "little") / 2.0**64
+    return "val" if u < val_fraction else "test" if u < val_fraction + test_fraction else "train"
+
+
+class TrumansClips(Dataset):
+    """Clips of one split as :class:`~sceneadapt.datamodules.batch.MotionSample` dicts plus ``start_xz``
+    (2,), ``start_heading`` () and ``scene_name``; ``motion`` (L, 263) normalised, ``scene`` (1, *grid)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], index: np.ndarray, scene_list: list[str], normalizer: Normalizer, text_dim: int):
+        self.arrays, self.index, self.scene_list = arrays, np.asarray(index, np.int64), scene_list
+        self.normalizer, self.text_dim = normalizer, int(text_dim)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        k = int(self.index[i])
+        a = self.arrays
+        return {
+            "motion": torch.from_numpy(self.normalizer.normalize(a["features"][k])),
+            "text": "",
+            "text_emb": torch.zeros(self.text_dim),
+            "tokens": "",
+            "name": f"{a['seg_name'][k]}@{int(a['frame_id'][k])}",
+            "scene": torch.from_numpy(a["grid"][k].astype(np.float32))[None],
+            "start_xz": torch.from_numpy(a["start_xz"][k]),
+            "start_heading": torch.tensor(float(a["start_heading"][k])),
+            "scene_name": self.scene_list[int(a["scene_index"][k])],
+        }
+
+
+class TrumansCollate(MotionCollate):
+    """:func:`collate_motion` plus ``start_xz`` (B, 2), ``start_heading`` (B,), ``scene_name`` list[str]."""
+
+    def __call__(self, samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        batch = collate_motion(samples, self.max_frames)
+        batch["start_xz"] = torch.stack([s["start_xz"] for s in samples]).float()
+        batch["start_heading"] = torch.stack([s["start_heading"] for s in samples]).float()
+        batch["scene_name"] = [s["scene_name"] for s in samples]
+        return batch
+
+
+def resolve_normalizer(spec: str | os.PathLike | dict | Normalizer | None) -> Normalizer | None:
+    """A :class:`Normalizer` from the forms the module docstring lists (``None`` stays ``None``)."""
+    if spec is None or isinstance(spec, Normalizer):
+        return spec
+    if isinstance(spec, dict):
+        return Normalizer.from_dict(spec)
+    path = Path(spec)
+    if path.is_file() and path.suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return Normalizer.from_dict({k: z[k] for k in z.files})
+        except (ValueError, OSError) as e:
+            raise InputError(path, f"not a readable stats archive ({e})") from None
+    if path.is_dir() and (path / "new_joint_vecs").is_dir():
+        from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
+
+        return HumanML3DDataModule(str(path), abs_root=True).normalizer
+    if path.is_dir():
+        return Normalizer.from_files(path / "Mean.npy", path / "Std.npy")
+    raise InputError(path, "normalizer must be a stats folder (Mean.npy/Std.npy), a .npz with mean/std, or a HumanML3D folder")
+
+
+class TrumansDataModule(pl.LightningDataModule):
+    """Scene–motion batches from a TRUMANS-layout folder (see the module docstring).
+
+    Batches follow :mod:`sceneadapt.datamodules.batch` with ``scene`` (B, 1, *grid_shape) and
+    ``has_scene`` True, ``text`` "" with zero ``text_emb`` (B, text_dim), plus ``start_xz`` (B, 2),
+    ``start_heading`` (B,) and ``scene_name``. :meth:`sdf` gives each scene's SDF grid for metrics.
+    """
+
+    def __init__(
+        self,
+        root: str,
+        normalizer: str | dict | None = None,
+        batch_size: int = 32,
+        num_workers: int = 0,
+        joints_file: str = "human_joints.npy",
+        source_fps: int = 30,
+        target_fps: int = 15,
+        clip_frames: int = 196,
+        clip_stride: int | None = None,
+        max_frames: int = 196,
+        grid_extent: list[float] | None = None,  # [xlo, xhi, ylo, yhi, zlo, zhi]; None = scene.DEFAULT_EXTENT
+        text_dim: int = 384,
+        val_fraction: float = 0.05,
+        test_fraction: float = 0.05,
+        cache_dir: str | None = None,
+        shuffle: bool = True,
+        drop_last: bool = False,
+        progress: bool = False,
+    ):
+        super().__init__()
+        self.save_hyperparameters(ignore=["normalizer"])
+        if source_fps % target_fps:
+            raise ValueError(f"source_fps ({source_fps}) must be a multiple of target_fps ({target_fps})")
+        if clip_frames > max_frames:
+            raise ValueError(f"clip_frames ({clip_frames}) exceeds max_frames ({max_frames})")
+        self.root, self.joints_file = Path(root), joints_file
+        self.normalizer_spec = normalizer
+        self.batch_size, self.num_workers = int(batch_size), int(num_workers)
+        self.step = source_fps // target_fps
+        self.clip_frames, self.clip_stride = int(clip_frames), int(clip_stride or clip_frames)
+        self.max_frames, self.grid_shape = int(max_frames), tuple(SCENE_SHAPE[1:])  # the batch contract's 24³
+        self.grid_extent = None if grid_extent is None else [float(e) for e in grid_extent]
+        self.text_dim, self.val_fraction, self.test_fraction = int(text_dim), float(val_fraction), float(test_fraction)
+        self.cache_dir = Path(cache_dir) if cache_dir else self.root / ".sceneadapt_cache"
+        self.shuffle, self.drop_last, self.progress = shuffle, drop_last, progress
+        self.release: TrumansRelease | None = None
+        self.arrays: dict[str, np.ndarray] | None = None
+        self.stats: dict[str, int] = {}
+        self.normalizer: Normalizer | None = None
+        self.splits: dict[str, np.ndarray] = {}
+        self.loaded_from_cache = False
+
+    # -- preprocessing and cache ----------------------------------------------------------------
+    def _settings(self) -> dict[str, Any]:
+        return {"version": CACHE_VERSION, "joints_file": self.joints_file, "step": self.step,
+                "clip_frames": self.clip_frames, "clip_stride": self.clip_stride,
+                "grid_shape": list(self.grid_shape), "grid_extent": self.grid_extent}
+
+    def cache_path(self) -> Path:
+        """The cache file for these settings and the current source files."""
+        files = [self.joints_file, "seg_name.npy", "frame_id.npy", "scene_list.npy", "scene_flag.npy", "bad_frames.npy"]
+        files += sorted(f"Scene/{p.name}" for p in (self.root / "Scene").glob("*.npy"))
+        finger = []
+        for f in files:
+            p = self.root / f
+            st = p.stat() if p.exists() else None
+            finger.append([f, st.st_size if st else -1, st.st_mtime_ns if st else -1])
+        key = json.dumps({"settings": self._settings(), "root": str(self.root.resolve()), "files": finger}, sort_keys=True)
+        return self.cache_dir / f"trumans_clips_{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+
+    def _load_cache(self, path: Path) -> bool:
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError, EOFError):
+            return False
+        need = {"features", "grid", "start_xz", "start_heading", "scene_index", "seg_name", "frame_id", "stats"}
+        if not need <= set(arrays):
+            return False
+        self.stats = json.loads(str(arrays.pop("stats")))
+        self.arrays = arrays
+        return True
+
+    def _write_cache(self, path: Path) -> None:
+        try:
+            with atomic_write(path) as f:
+                np.savez(f, stats=np.array(json.dumps(self.stats)), **self.arrays)
+        except (InputError, OSError) as e:
+            warnings.warn(f"TRUMANS clip cache not written ({e}); the next setup preprocesses again", stacklevel=2)
+
+    def prepare_data(self) -> None:
+        """Preprocess once (rank 0) and write the cache; :meth:`setup` then only loads it."""
+        self._load_or_build()
+
+    def _load_or_build(self) -> None:
+        if self.arrays is not None:
+            return
+        self.release = TrumansRelease.open(self.root, self.joints_file, cache_dir=self.cache_dir)
+        path = self.cache_path()
+        if path.is_file() and self._load_cache(path):
+            self.loaded_from_cache = True
+            return
+        self.arrays, self.stats = preprocess_release(
+            self.release, step=self.step, clip_frames=self.clip_frames, clip_stride=self.clip_stride,
+            grid_shape=self.grid_shape, grid_extent=self.grid_extent, progress=self.progress,
+        )
+        self._write_cache(path)
+
+    # -- splits, normalisation, loaders -----------------------------------------------------------
+    def _assign_splits(self) -> None:
+        seg = self.arrays["seg_name"]
+        files = {s: self.root / f"{s}.txt" for s in SPLITS}
+        if any(p.is_file() for p in files.values()):
+            listed = {s: set(p.read_text(encoding="utf-8").split()) if p.is_file() else set() for s, p in files.items()}
+            self.splits = {s: np.flatnonzero([n in listed[s] for n in seg]) for s in SPLITS}
+        else:
+            assign = np.array([hash_split(str(n), self.val_fraction, self.test_fraction) for n in seg], dtype=str)
+            self.splits = {s: np.flatnonzero(assign == s) for s in SPLITS}
+
+    def setup(self, stage: str | None = None) -> None:
+        self._load_or_build()
+        if not self.splits:
+            self._assign_splits()
+        if self.normalizer is None:
+            self.normalizer = resolve_normalizer(self.normalizer_spec)
+        if self.normalizer is None:
+            train = self.splits["train"]
+            if train.size == 0:
+                raise InputError(self.root, "no training clips to compute normalisation statistics from")
+            self.normalizer = Normalizer.from_features(self.arrays["features"][k] for k in train)
+
+    def dataset(self, split: str) -> TrumansClips:
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        self.setup()
+        return TrumansClips(self.arrays, self.splits[split], self.release.scene_list, self.normalizer, self.text_dim)
+
+    def _loader(self, split: str, shuffle: bool, drop_last: bool = False) -> DataLoader:
+        ds = self.dataset(split)
+        if len(ds) == 0:
+            raise InputError(self.root, f"the {split} split has no clips ({self.stats})")
+        return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
+                          collate_fn=TrumansCollate(self.max_frames), drop_last=drop_last and len(ds) > self.batch_size,
+                          persistent_workers=self.num_workers > 0)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", self.shuffle, self.drop_last)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", False)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Saved in Lightning checkpoints: the statistics the batches were normalised with."""
+        if self.normalizer is None:
+            return {}
+        return {"normalizer": {k: torch.from_numpy(v) for k, v in self.normalizer.to_dict().items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "normalizer" in state:
+            self.normalizer = Normalizer.from_dict(state["normalizer"])
+
+    # -- scene handles for metrics --------------------------------------------------------------
+    def occupancy(self, scene_name: str):
+        """The scene's full :class:`~sceneadapt.scene.OccupancyGrid` (world frame)."""
+        self._load_or_build()
+        return self.release.occupancy(scene_name)
+
+    def sdf(self, scene_name: str):
+        """The scene's :class:`~sceneadapt.scene.SDFGrid` (world frame), built once and kept."""
+        self._load_or_build()
+        return self.release.sdf(scene_name)
+
+    def sdfs(self, scene_names: Sequence[str]) -> list:
+        """One SDF grid per batch entry (``batch["scene_name"]``), for ``metric.update(joints, sdfs)``."""
+        return [self.sdf(n) for n in scene_names]

@@ -1,0 +1,178 @@
+"""TrumansDataModule on the tiny TRUMANS-layout fixture: batch contract, 15 fps clips, clip counts and
+skips, canonical frame and world placement, local grids, cache, normalisation sources, bad input."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fixtures_trumans import DEFAULT_SEQUENCES, SequenceSpec, shared_trumans_fixture, write_trumans_fixture
+from sceneadapt.datamodules.batch import check_batch
+from sceneadapt.datamodules.trumans import TrumansDataModule, clip_offsets, resolve_normalizer
+from sceneadapt.datamodules.trumans_release import body_heading
+from sceneadapt.errors import InputError
+from sceneadapt.motion import Normalizer, joints_from_features
+from sceneadapt.scene import local_cell_centres, to_world
+
+ALL_TRAIN = dict(val_fraction=0.0, test_fraction=0.0)
+
+
+def CACHE(src) -> str:  # noqa: N802
+    return str(src.root / ".sceneadapt_cache")
+
+
+@pytest.fixture(scope="module")
+def fixture(tmp_path_factory):
+    return shared_trumans_fixture(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def dm(fixture) -> TrumansDataModule:
+    m = TrumansDataModule(str(fixture.root), batch_size=3, shuffle=False, **ALL_TRAIN)
+    m.setup()
+    return m
+
+
+def linked_copy(src: Path, dst: Path, sequences: list[SequenceSpec]) -> Path:
+    """A new fixture with other sequences, sharing the scenes (hard links keep size + mtime, so the
+    SDF cache of ``src`` applies: pass ``cache_dir=CACHE(src)``)."""
+    write_trumans_fixture(dst, sequences=sequences, bad_frames=None, scenes=False)
+    for f in (src / "Scene").glob("*.npy"):
+        os.link(f, dst / "Scene" / f.name)
+    return dst
+
+
+def test_clip_offsets_use_one_extra_frame():
+    assert clip_offsets(196, 196, 196) == []  # 196 frames give only 195 features
+    assert clip_offsets(197, 196, 196) == [0]
+    assert clip_offsets(400, 196, 196) == [0, 196]
+    assert clip_offsets(400, 196, 100) == [0, 100, 200]
+
+
+def test_batch_contract_and_shapes(dm):
+    batch = next(iter(dm.train_dataloader()))
+    check_batch(batch)
+    assert batch["motion"].shape == (3, 196, 263) and batch["scene"].shape == (3, 1, 24, 24, 24)
+    assert batch["has_scene"].all() and (batch["lengths"] == 196).all()
+    assert batch["text"] == [""] * 3 and batch["tokens"] == [""] * 3
+    assert batch["text_emb"].shape == (3, 384) and not batch["text_emb"].any()
+    assert batch["start_xz"].shape == (3, 2) and batch["start_heading"].shape == (3,)
+    assert set(batch["scene_name"]) <= {"room_a", "room_b"}
+    assert set(np.unique(batch["scene"].numpy())) <= {0.0, 1.0}
+
+
+def test_clip_counts_short_and_bad_skips(dm):
+    # 420 -> 210 frames: 1 clip; 800 -> 400: 2 clips (seq_walk_a1's second touches bad 1000..1009);
+    # 200 -> 100: shorter than a clip
+    assert dm.stats == {"sequences": 4, "short_sequences": 1, "bad_clips": 1, "clips": 4}
+    names = sorted(f"{s}@{f}" for s, f in zip(dm.arrays["seg_name"], dm.arrays["frame_id"]))
+    assert names == ["seq_walk_a0@0", "seq_walk_a1@0", "seq_walk_b0@0", "seq_walk_b0@392"]
+
+
+def test_15fps_canonical_frame_and_world_placement(dm, fixture):
+    """Recovered joints, placed with (start_xz, start_heading), are the 15 fps world joints; frame 0 is
+    the canonical origin facing +Z."""
+    raw = np.load(fixture.root / "human_joints.npy")[:, :22]
+    starts = dict(zip([s.seg_name for s in fixture.sequences], fixture.starts))
+    ds = dm.dataset("train")
+    for i in range(len(ds)):
+        item = ds[i]
+        feats = dm.normalizer.denormalize(item["motion"])
+        assert feats.shape == (196, 263)
+        assert float(feats[0, 0]) == 0 and float(feats[0, 1]) == 0 and float(feats[0, 2]) == 0  # abs root at origin
+        canon = joints_from_features(feats, abs_root=True).double()
+        assert abs(body_heading(canon[:1].numpy())[0]) < 1e-4  # faces +Z
+        seg, frame = item["name"].split("@")
+        first = starts[seg] + int(frame)
+        expected = raw[first : first + 2 * 196 : 2]  # 30 -> 15 fps, T-1 = 196 feature frames
+        world = to_world(canon, item["start_xz"].double(), item["start_heading"].double())
+        np.testing.assert_allclose(world.numpy(), expected, atol=2e-3)
+        np.testing.assert_allclose(item["start_xz"].numpy(), raw[first, 0, [0, 2]], atol=1e-6)
+
+
+def test_local_grid_shows_the_box_where_expected(fixture, tmp_path):
+    """room_a's box x∈[1.2, 2.2], y∈[0, 0.8], z∈[1, 2]: from (0, 1.5) facing −X it is behind the body;
+    from (0, 1.0) facing +Z it is to the left (+X in the canonical frame, T2M left = +X)."""
+    root = linked_copy(fixture.root, tmp_path / "t", [
+        SequenceSpec("facing_minus_x", "room_a", [(0.0, 1.5), (-2.0, 1.5)], 100),
+        SequenceSpec("facing_plus_z", "room_a", [(0.0, 1.0), (0.0, 3.0)], 100),
+    ])
+    m = TrumansDataModule(str(root), clip_frames=40, clip_stride=200, cache_dir=CACHE(fixture), **ALL_TRAIN)
+    m.setup()
+    centres = local_cell_centres()  # (24, 24, 24, 3) canonical
+
+    def occupied(k: int, p: tuple[float, float, float]) -> bool:
+        idx = torch.argmin(((centres - torch.tensor(p, dtype=torch.float64)) ** 2).sum(-1)).item()
+        return bool(m.arrays["grid"][k].reshape(-1)[idx])
+
+    seg = list(m.arrays["seg_name"])
+    a, b = seg.index("facing_minus_x"), seg.index("facing_plus_z")
+    assert m.arrays["start_heading"][a] == pytest.approx(-np.pi / 2, abs=1e-3)
+    assert m.arrays["start_heading"][b] == pytest.approx(0.0, abs=1e-3)
+    assert occupied(a, (0.0, 0.4, -1.7)) and not occupied(a, (0.0, 0.4, 1.7))
+    assert not occupied(a, (0.0, 1.2, -1.7))  # above the 0.8 m box
+    assert occupied(b, (1.7, 0.4, 0.5)) and not occupied(b, (-1.7, 0.4, 0.5))
+    # the whole grid agrees with the world occupancy sampled at the placed cell centres
+    for k in (a, b):
+        world = to_world(centres, torch.tensor(m.arrays["start_xz"][k]).double(), torch.tensor(float(m.arrays["start_heading"][k])).double())
+        inside = m.occupancy("room_a").occupied_at(world.numpy())
+        assert (m.arrays["grid"][k] >= inside).all()  # every occupied world sample shows up
+
+
+def test_second_setup_loads_the_cache(dm, fixture):
+    again = TrumansDataModule(str(fixture.root), **ALL_TRAIN)
+    again.setup()
+    assert again.loaded_from_cache and again.stats == dm.stats
+    for k, v in dm.arrays.items():
+        assert np.array_equal(again.arrays[k], v), k
+    with np.load(dm.cache_path(), allow_pickle=False) as z:  # pickle-free
+        assert "features" in z.files
+    other = TrumansDataModule(str(fixture.root), clip_stride=100, **ALL_TRAIN)
+    assert other.cache_path() != dm.cache_path()
+    assert not list(dm.cache_path().parent.glob(".*.tmp"))  # nothing half-written left behind
+
+
+def test_normalizer_sources_agree(dm, fixture, tmp_path):
+    norm = Normalizer(np.linspace(-1, 1, 263), np.linspace(0.5, 2, 263))
+    norm.save(tmp_path / "stats")
+    np.savez(tmp_path / "stats.npz", **norm.to_dict())
+    for spec in (norm.to_dict(), str(tmp_path / "stats"), str(tmp_path / "stats.npz")):
+        got = resolve_normalizer(spec)
+        assert np.array_equal(got.mean, norm.mean) and np.array_equal(got.std, norm.std)
+    m = TrumansDataModule(str(fixture.root), normalizer=str(tmp_path / "stats"), **ALL_TRAIN)
+    m.setup()
+    raw = m.arrays["features"][m.splits["train"][0]]
+    assert torch.allclose(m.dataset("train")[0]["motion"], torch.from_numpy((raw - norm.mean) / norm.std), atol=1e-5)
+    with pytest.raises(InputError, match="Mean.npy: file not found"):
+        resolve_normalizer(str(tmp_path))
+
+
+def test_split_files_and_hash_split(fixture, tmp_path, dm):
+    m = TrumansDataModule(str(fixture.root), normalizer=dm.normalizer.to_dict(), val_fraction=0.5, test_fraction=0.5)
+    m.setup()
+    assert len(m.splits["train"]) == 0 and len(m.splits["val"]) + len(m.splits["test"]) == 4
+    root = linked_copy(fixture.root, tmp_path / "s", DEFAULT_SEQUENCES)
+    (root / "train.txt").write_text("seq_walk_a0\nseq_walk_b0\n")
+    (root / "val.txt").write_text("seq_walk_a1\n")
+    m = TrumansDataModule(str(root), cache_dir=CACHE(fixture))
+    m.setup()
+    assert sorted(m.arrays["seg_name"][m.splits["train"]]) == ["seq_walk_a0", "seq_walk_b0", "seq_walk_b0"]
+    assert list(m.arrays["seg_name"][m.splits["val"]]) == ["seq_walk_a1", "seq_walk_a1"]
+    assert len(m.splits["test"]) == 0
+    with pytest.raises(InputError, match="the test split has no clips"):
+        m.test_dataloader()
+
+
+def test_bad_inputs_raise_one_line(fixture, tmp_path):
+    root = linked_copy(fixture.root, tmp_path / "b", DEFAULT_SEQUENCES)
+    np.save(root / "seg_name.npy", np.load(root / "seg_name.npy")[:-1])
+    with pytest.raises(InputError, match=r"seg_name.npy: has 2219 frames but human_joints.npy has 2220"):
+        TrumansDataModule(str(root), cache_dir=CACHE(fixture)).setup()
+    np.save(root / "seg_name.npy", np.load(fixture.root / "seg_name.npy"))
+    np.save(root / "scene_flag.npy", np.load(root / "scene_flag.npy") + 1)
+    with pytest.raises(InputError, match=r"scene_flag.npy: frame 1220 has scene index 2, past scene_list.npy"):
+        TrumansDataModule(str(root), cache_dir=CACHE(fixture)).setup()
