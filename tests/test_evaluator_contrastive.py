@@ -91,6 +91,11 @@ def test_training_improves_retrieval_and_checkpoint_round_trips_weights_only(tmp
         torch.testing.assert_close(loaded.embed_text(batch["text_emb"]), model.embed_text(batch["text_emb"]))
 
 
+def test_text_dim_follows_the_text_encoder_spec():
+    assert ContrastiveEvaluator().hparams.text_dim == 384  # "minilm", resolved without loading it
+    assert ContrastiveEvaluator(text_encoder="hash:24", width=32, layers=1, heads=2).hparams.text_dim == 24
+
+
 def test_bad_input():
     model = ContrastiveEvaluator(**SMALL)
     ok_mask = torch.zeros(2, T, dtype=torch.bool)

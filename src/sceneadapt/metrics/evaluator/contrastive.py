@@ -61,14 +61,19 @@ class ContrastiveEvaluator(L.LightningModule):
     """Text–motion co-embedding trained with InfoNCE on the project's batch format.
 
     ``embed_motion(motion (B, T, 263) normalised, pad_mask (B, T)) → (B, embed_dim)`` and
-    ``embed_text(text_emb (B, text_dim)) → (B, embed_dim)``, both unit-norm.
+    ``embed_text(text_emb (B, text_dim)) → (B, embed_dim)``, both unit-norm. ``text_dim`` defaults
+    to the width of ``text_encoder`` (the same spec string the stage recipes use, e.g. "minilm").
     """
 
-    def __init__(self, text_dim: int = 384, features: int = 263, width: int = 256, layers: int = 2,
-                 heads: int = 4, embed_dim: int = 256, dropout: float = 0.1, temperature: float = 0.07,
-                 lr: float = 1e-4, weight_decay: float = 0.01, r_precision_top_k: int = 3):
+    def __init__(self, text_encoder: str = "minilm", text_dim: int | None = None, features: int = 263,
+                 width: int = 256, layers: int = 2, heads: int = 4, embed_dim: int = 256, dropout: float = 0.1,
+                 temperature: float = 0.07, lr: float = 1e-4, weight_decay: float = 0.01, r_precision_top_k: int = 3):
         super().__init__()
-        self.save_hyperparameters()
+        if text_dim is None:  # the width of the recipe's text encoder (the batch's text_emb)
+            from sceneadapt.stages.common import text_encoder_dim
+
+            text_dim = text_encoder_dim(text_encoder)
+        self.save_hyperparameters()  # records the resolved text_dim, so a reload needs no encoder
         self.motion_encoder = MotionTransformerEncoder(features, width, layers, heads, embed_dim, dropout)
         self.text_projection = nn.Sequential(nn.Linear(text_dim, width), nn.GELU(), nn.Linear(width, embed_dim))
         self.logit_scale = nn.Parameter(torch.tensor(math.log(1.0 / temperature)))
@@ -82,8 +87,10 @@ class ContrastiveEvaluator(L.LightningModule):
         if not isinstance(motion, torch.Tensor) or motion.ndim != 3 or motion.shape[2] != f:
             got = tuple(motion.shape) if isinstance(motion, torch.Tensor) else type(motion).__name__
             raise InputError(where, f"motion must have shape (B, T, {f}), got {got}")
-        if not isinstance(pad_mask, torch.Tensor) or pad_mask.dtype != torch.bool or pad_mask.shape != motion.shape[:2]:
-            got = f"{pad_mask.dtype} {tuple(pad_mask.shape)}" if isinstance(pad_mask, torch.Tensor) else type(pad_mask).__name__
+        if (not isinstance(pad_mask, torch.Tensor) or pad_mask.dtype != torch.bool
+                or pad_mask.shape != motion.shape[:2]):
+            got = (f"{pad_mask.dtype} {tuple(pad_mask.shape)}" if isinstance(pad_mask, torch.Tensor)
+                   else type(pad_mask).__name__)
             raise InputError(where, f"pad_mask must be bool of shape {tuple(motion.shape[:2])}, got {got}")
         if bool(pad_mask.all(dim=1).any()):
             raise InputError(where, "a sequence has no valid frame (pad_mask all True)")
@@ -102,7 +109,9 @@ class ContrastiveEvaluator(L.LightningModule):
         return F.normalize(self.text_projection(text_emb), dim=-1)
 
     # ----------------------------------------------------------------------------- loss
-    def contrastive_loss(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    def contrastive_loss(
+        self, batch: dict[str, Any]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None:
         """Symmetric multi-positive InfoNCE over the captioned clips of ``batch``.
 
         Returns (loss, in-batch top-1 text→motion accuracy, text embeddings, motion embeddings), or

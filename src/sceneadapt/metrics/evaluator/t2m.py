@@ -163,8 +163,9 @@ class T2MEvaluator(nn.Module):
                            lengths: torch.Tensor) -> torch.Tensor:
         """word_emb (B, L, 300), pos_onehot (B, L, 15), lengths (B,) in [1, L] → (B, 512)."""
         where = "T2MEvaluator.embed_text"
-        if word_emb.ndim != 3 or word_emb.shape[2] != WORD_DIM or pos_onehot.shape != (*word_emb.shape[:2], len(POS_CLASSES)):
-            raise InputError(where, f"expected word_emb (B, L, {WORD_DIM}) and pos_onehot (B, L, {len(POS_CLASSES)}), "
+        n_pos = len(POS_CLASSES)
+        if word_emb.ndim != 3 or word_emb.shape[2] != WORD_DIM or pos_onehot.shape != (*word_emb.shape[:2], n_pos):
+            raise InputError(where, f"expected word_emb (B, L, {WORD_DIM}) and pos_onehot (B, L, {n_pos}), "
                              f"got {tuple(word_emb.shape)} and {tuple(pos_onehot.shape)}")
         lengths = _check_lengths(where, lengths, word_emb.shape[0], low=1, high=word_emb.shape[1])
         return self.text_encoder(word_emb.to(self.mean), pos_onehot.to(self.mean), lengths)
@@ -177,7 +178,8 @@ class T2MEvaluator(nn.Module):
         directory = Path(directory)
         ckpt = next((directory / c for c in CHECKPOINT_CANDIDATES if (directory / c).is_file()), None)
         if ckpt is None:
-            raise InputError(directory, f"no evaluator checkpoint found (looked for {', '.join(CHECKPOINT_CANDIDATES)})")
+            looked = ", ".join(CHECKPOINT_CANDIDATES)
+            raise InputError(directory, f"no evaluator checkpoint found (looked for {looked})")
         stats_dir = directory if stats_dir is None else Path(stats_dir)
         mean = load_npy(stats_dir / "t2m_mean.npy", shape=(FEATURES,), finite=True, dtype_kind="f")
         std = load_npy(stats_dir / "t2m_std.npy", shape=(FEATURES,), finite=True, dtype_kind="f")
@@ -198,7 +200,8 @@ class T2MEvaluator(nn.Module):
             if found:
                 raise InputError(path, f"holds a pickled object ({found.group(1)}), refused by the weights-only "
                                  "loader: only tensors and plain containers are read") from None
-            raise InputError(path, "not a readable torch checkpoint (the weights-only loader cannot parse it)") from None
+            raise InputError(path, "not a readable torch checkpoint (the weights-only loader cannot parse it)") \
+                from None
         except (RuntimeError, EOFError, OSError, ValueError) as e:
             raise InputError(path, f"not a readable torch checkpoint ({type(e).__name__}: {str(e)[:120]})") from None
         if not isinstance(ckpt, dict):
