@@ -222,3 +222,13 @@ def test_bad_features(fn):
     bad[3, 7] = np.inf
     with pytest.raises(InputError, match="1 NaN/inf"):
         fn(bad)
+
+
+def test_degenerate_facing_is_refused(released, monkeypatch):
+    """A pose whose across vector has no horizontal part gives no facing: an error, not NaN features."""
+    import sceneadapt.motion.kinematics as kinematics
+
+    monkeypatch.setattr(kinematics, "facing_direction", lambda joints, *a, **k: np.zeros((len(joints), 3)))
+    with pytest.raises(InputError, match="flat.npy: the body's facing direction is undefined near frame 0"):
+        with np.errstate(invalid="ignore"):
+            features_from_joints(released[1][:6], where="flat.npy")

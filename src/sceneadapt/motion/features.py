@@ -92,6 +92,10 @@ def features_from_joints(
         ],
         axis=-1,
     )
+    if not np.isfinite(out).all():
+        t = int(np.argwhere(~np.isfinite(out))[0, 0])
+        raise InputError(where, f"the body's facing direction is undefined near frame {t} "
+                                "(hip and shoulder lines cancel or are vertical)")
     return out.astype(np.float32)
 
 
@@ -128,11 +132,14 @@ def joints_from_features(features: np.ndarray | torch.Tensor, abs_root: bool = F
     check_features(features)
     data, _ = _to_tensor(features)
     ang, root_x, root_z = _root_from_features(data, abs_root)
-    cos, sin = torch.cos(2 * ang)[..., None], torch.sin(2 * ang)[..., None]
+    # ric rotated by the inverse of (cos ang, 0, sin ang, 0), a turn of -2·ang about Y, as one
+    # small matmul on row vectors: [x, y, z] @ [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    cos, sin = torch.cos(2 * ang), torch.sin(2 * ang)
+    zero, one = torch.zeros_like(cos), torch.ones_like(cos)
+    turn = torch.stack([cos, zero, sin, zero, one, zero, -sin, zero, cos], dim=-1).unflatten(-1, (3, 3))
     ric = data[..., 4:67].unflatten(-1, (NUM_JOINTS - 1, 3))
-    rx, ry, rz = ric.unbind(-1)
-    body = torch.stack([cos * rx - sin * rz + root_x[..., None], ry, sin * rx + cos * rz + root_z[..., None]], dim=-1)
     root = torch.stack([root_x, data[..., 3], root_z], dim=-1)
+    body = ric @ turn + torch.stack([root_x, zero, root_z], dim=-1)[..., None, :]
     return torch.cat([root[..., None, :], body], dim=-2)
 
 

@@ -68,19 +68,30 @@ def inverse_kinematics(
     root_quat = qbetween(forward, FORWARD)
     root_quat[0] = IDENTITY  # the reference forces frame 0 to the identity
 
+    # All bones at once: each bone's world rotation is the shortest arc from its rest direction;
+    # its local rotation is relative to the previous bone of its chain (the root rotation for a
+    # chain's first bone), so the FK products telescope back to the world rotations.
+    child, parent, prev = _chain_links(skeleton)
+    bone = joints[:, child] - joints[:, parent]
+    bone = bone / np.linalg.norm(bone, axis=-1, keepdims=True)
+    world = qbetween(np.broadcast_to(skeleton.raw_offsets[child], bone.shape), bone)  # (T, B, 4)
+    world_prev = np.concatenate([root_quat[:, None], world], axis=1)[:, prev + 1]
     quats = np.zeros(joints.shape[:-1] + (4,))
     quats[:, 0] = root_quat
-    for chain in skeleton.kinematic_chain:
-        world = root_quat
-        for parent, child in zip(chain[:-1], chain[1:]):
-            bone = joints[:, child] - joints[:, parent]
-            bone = bone / np.linalg.norm(bone, axis=-1, keepdims=True)
-            rest = np.broadcast_to(skeleton.raw_offsets[child], (num_frames, 3))
-            bone_world = qbetween(rest, bone)
-            local = qmul(qinv(world), bone_world)
-            quats[:, child] = local
-            world = qmul(world, local)
+    quats[:, child] = qmul(qinv(world_prev), world)
     return quats
+
+
+def _chain_links(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per bone (in chain order): child joint, parent joint, and the index of the previous bone
+    of its chain (-1 for a chain's first bone)."""
+    child, parent, prev = [], [], []
+    for chain in skeleton.kinematic_chain:
+        for k in range(1, len(chain)):
+            child.append(chain[k])
+            parent.append(chain[k - 1])
+            prev.append(len(child) - 2 if k > 1 else -1)
+    return np.array(child), np.array(parent), np.array(prev)
 
 
 def forward_kinematics(
@@ -95,11 +106,19 @@ def forward_kinematics(
     offsets = np.broadcast_to(np.asarray(offsets, dtype=np.float64), quats.shape[:-1] + (3,))
     joints = np.zeros(quats.shape[:-1] + (3,))
     joints[:, 0] = root_pos
-    for chain in skeleton.kinematic_chain:
-        world = quats[:, 0]
-        for parent, child in zip(chain[:-1], chain[1:]):
-            world = qmul(world, quats[:, child])
-            joints[:, child] = qrot(world, offsets[:, child]) + joints[:, parent]
+    # all bones of one tree depth per step (7 steps for T2M): a bone needs its parent joint and
+    # its chain's previous bone, both shallower
+    child, parent, prev = _chain_links(skeleton)
+    level = np.zeros(skeleton.num_joints, dtype=int)
+    for j in range(1, skeleton.num_joints):
+        level[j] = level[skeleton.parents[j]] + 1
+    world = np.zeros(quats.shape[:1] + (len(child), 4))
+    for d in range(1, level.max() + 1):
+        bones = np.flatnonzero(level[child] == d)
+        first = prev[bones] < 0
+        before = np.where(first[None, :, None], quats[:, :1], world[:, np.maximum(prev[bones], 0)])
+        world[:, bones] = qmul(before, quats[:, child[bones]])
+        joints[:, child[bones]] = qrot(world[:, bones], offsets[:, child[bones]]) + joints[:, parent[bones]]
     return joints
 
 
