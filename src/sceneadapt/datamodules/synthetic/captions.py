@@ -146,7 +146,7 @@ def _fill(template: str, slots: dict, subj: tuple[str, str], rng: np.random.Gene
     }
     text = template.format(**fields)
     for plural, single in _SINGULAR.items():  # "one squats" -> "one squat", "one times" -> "once"
-        text = text.replace(f"one {plural}", single)
+        text = re.sub(rf"\bone {plural}\b", single, text)
     return re.sub(r"\s+", " ", text).strip() + "."
 
 

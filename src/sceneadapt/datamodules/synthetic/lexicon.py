@@ -25,7 +25,7 @@ _NOUNS = {
     "time": "times", "stop": "stop", "way": "way", "start": "start", "place": "place", "spot": "spot",
     "knee": "knees", "leg": "leg legs", "foot": "foot feet", "arm": "arm arms", "hand": "hand hands",
     "hip": "hips", "head": "head", "chest": "chest", "waist": "waist", "side": "sides",
-    "squat": "squats", "lunge": "lunge lunges", "kick": "kick", "punch": "punches", "turn": "turn",
+    "squat": "squat squats", "lunge": "lunge lunges", "kick": "kick", "punch": "punch punches", "turn": "turn",
     "bow": "bow", "jack": "jack jacks", "pace": "pace", "front": "front",
 }
 _CLOSED = {

@@ -1,0 +1,29 @@
+"""``sceneadapt synth OUT_DIR --seed N --size tiny|small|full``: write the embedded world."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from sceneadapt.datamodules.synthetic.world import SIZES, check_world_args, write_world
+from sceneadapt.errors import InputError
+
+
+def synth_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out_dir", help="output folder; receives humanml3d/ and trumans/")
+    parser.add_argument("--seed", type=str, default="0", help="non-negative integer seed (default 0)")
+    parser.add_argument("--size", default="small", help=f"one of {', '.join(SIZES)} (default small)")
+    parser.add_argument("--overwrite", action="store_true", help="replace files of an existing world")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def synth_main(args: argparse.Namespace) -> int:
+    try:
+        seed = int(args.seed)
+    except ValueError:
+        raise InputError("--seed", f"must be a non-negative integer, got {args.seed!r}") from None
+    check_world_args(args.out_dir, seed, args.size, args.overwrite)
+    summary = write_world(args.out_dir, seed=seed, size=args.size, progress=not args.no_progress,
+                          overwrite=args.overwrite)
+    print(json.dumps(summary, indent=1, default=float))
+    return 0

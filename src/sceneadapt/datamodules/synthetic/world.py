@@ -1,0 +1,48 @@
+"""The embedded world: one call writes ``OUT/humanml3d/`` (text-motion) and ``OUT/trumans/``
+(scene-motion) in the real release formats, from a seed (same seed -> byte-identical files)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from sceneadapt.errors import InputError
+
+# size -> (text clips, rooms, sequences per room)
+SIZES: dict[str, tuple[int, int, int]] = {
+    "tiny": (36, 1, 2),     # tests: a few dozen clips, one room, well under 30 s
+    "small": (300, 2, 6),   # <= 2 minutes on 2 CPU cores
+    "full": (3000, 8, 14),  # the demo corpus, <= 10 minutes
+}
+
+
+def check_world_args(out_dir: str | Path, seed: int, size: str, overwrite: bool = False) -> Path:
+    """Validate before anything is written; every fault is an InputError naming the argument."""
+    if size not in SIZES:
+        raise InputError("--size", f"unknown size {size!r} (choose from {', '.join(SIZES)})")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise InputError("--seed", f"must be a non-negative integer, got {seed!r}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "exists and is not a folder")
+    for sub in ("humanml3d", "trumans"):
+        if (out / sub).exists() and any((out / sub).iterdir()) and not overwrite:
+            raise InputError(out / sub, "already exists and is not empty (pass --overwrite to replace its files)")
+    if out.exists() and not os.access(out, os.W_OK):
+        raise InputError(out, "folder is not writable")
+    return out
+
+
+def write_world(out_dir: str | Path, seed: int = 0, size: str = "small", progress: bool = False,
+                overwrite: bool = False) -> dict:
+    """Write the text-motion and scene-motion corpora. Returns their counts and folders:
+    ``{"humanml3d": {...}, "trumans": {...}}``."""
+    from sceneadapt.datamodules.synthetic.writer_hml import write_humanml3d
+    from sceneadapt.datamodules.synthetic.writer_trumans import write_trumans
+
+    out = check_world_args(out_dir, seed, size, overwrite)
+    n_clips, n_rooms, n_seq = SIZES[size]
+    return {
+        "humanml3d": write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress),
+        "trumans": write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress),
+    }

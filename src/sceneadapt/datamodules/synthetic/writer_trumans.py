@@ -1,0 +1,147 @@
+"""Write the procedural scene-motion corpus in the TRUMANS release layout (reference-facts §4.1):
+
+    trumans/human_joints.npy  (N, 22, 3) float32, 30 fps, world frame of each frame's scene
+    trumans/seg_name.npy      (N,) unicode, one name per sequence (``<room>_seq<k>``)
+    trumans/frame_id.npy      (N,) int64, frame number inside its sequence
+    trumans/scene_list.npy    (S,) unicode room names; trumans/scene_flag.npy (N,) int64 index into it
+    trumans/bad_frames.npy    (N,) bool, True = bad. About a third of the sequences carry one short
+                              run (6-12 frames) of simulated tracking glitch: the whole body lifted
+                              0.25 m. Loaders must skip clips touching them.
+    trumans/Scene/<room>.npy  bool (300, 100, 400) occupancy at 2 cm (sceneadapt.scene.voxelize)
+    trumans/Scene_mesh/<room>.obj  walls + furniture (no floor)
+
+Each sequence chains walks between goals planned around the furniture (:mod:`.paths`), with
+turns in place towards the next goal and pauses; most goals lie just in front of a piece of
+furniture, so the motion slows and stops before obstacles. Every sequence is checked against
+its room's clearance map (all 22 joints, every frame: >= 4 cm from any occupied column, over all
+heights), so CFR is 0 by construction; the tests confirm it with ``SDFGrid``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from sceneadapt.datamodules.synthetic.kit import locomote
+from sceneadapt.datamodules.synthetic.locomotion import _cycle_hz
+from sceneadapt.datamodules.synthetic.paths import ClearanceMap, free_points, plan_path, time_path
+from sceneadapt.datamodules.synthetic.rooms import make_room
+from sceneadapt.datamodules.synthetic.skeleton_motion import Gait, target_bone_lengths
+from sceneadapt.io import atomic_path, save_npy
+
+FPS = 30
+PLAN_RADIUS = 0.45  # m: body half-width plus the stride reach ahead of the pelvis
+MIN_CLEARANCE = 0.04  # m: every joint keeps this floor-plan distance to any occupied column, so its
+                      # 3-D signed distance is >= 0.04 - one voxel > -0.02 (the CFR tolerance)
+GLITCH_LIFT = 0.25
+
+
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndarray,
+                  duration: tuple[float, float] = (14.0, 26.0)) -> np.ndarray | None:
+    """Joints (T, 22, 3) at 30 fps of one sequence of walks, turns and stops, or None if planning failed."""
+    open_pts = free_points(cmap, 0.65)
+    near_pts = free_points(cmap, PLAN_RADIUS + 0.02)
+    near_pts = near_pts[cmap.at(near_pts) < 0.65]
+    if len(open_pts) == 0:
+        return None
+    target = rng.uniform(*duration)
+    pos = open_pts[int(rng.integers(len(open_pts)))]
+    heading = float(rng.uniform(-np.pi, np.pi))
+    stand = int(rng.uniform(0.5, 1.2) * FPS)
+    roots, heads = [np.repeat(pos[None], stand, 0)], [np.full(stand, heading)]
+    total, v_max, tries = stand / FPS, rng.uniform(0.9, 1.4), 0
+    while total < target and tries < 30:
+        tries += 1
+        pool = near_pts if (len(near_pts) and rng.random() < 0.7) else open_pts
+        goal = pool[int(rng.integers(len(pool)))]
+        if np.linalg.norm(goal - pos) < 1.5:
+            continue
+        path = plan_path(cmap, pos, goal, PLAN_RADIUS)
+        if path is None:
+            continue
+        walk, direction = time_path(path, FPS, v_max)
+        # turn in place towards the walk's first direction, then walk, then pause
+        turn = _wrap(float(direction[min(5, len(direction) - 1)]) - heading)
+        n_turn = int((abs(turn) / 1.8 + 0.2) * FPS)
+        w = np.clip(np.arange(1, n_turn + 1) / n_turn, 0, 1)
+        roots.append(np.repeat(pos[None], n_turn, 0))
+        heads.append(heading + turn * w * w * (3 - 2 * w))
+        heading += turn
+        direction = heading + np.array([_wrap(d - heading) for d in direction])
+        direction = heading + np.unwrap(direction - heading)
+        roots.append(walk)
+        heads.append(direction)
+        pause = int(rng.uniform(0.5, 1.5) * FPS)
+        pos, heading = walk[-1], float(direction[-1])
+        roots.append(np.repeat(pos[None], pause, 0))
+        heads.append(np.full(pause, heading))
+        total += (n_turn + len(walk) + pause) / FPS
+    if total < duration[0]:
+        return None
+    root, head = np.concatenate(roots), np.unwrap(np.concatenate(heads))
+    gait = Gait(cycle_hz=_cycle_hz(v_max), swing=0.40, lift=0.10)
+    return locomote(lengths, FPS, root, head, gait, rng, pad_s=0.5)
+
+
+def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int, progress: bool = True) -> dict:
+    """Write ``n_rooms`` rooms with ``seqs_per_room`` sequences each under ``root`` (``trumans/``)."""
+    from sceneadapt.scene import TRUMANS_LAYOUT, voxelize
+
+    root = Path(root)
+    lengths = target_bone_lengths()
+    joints, seg, fid, flag, bad, names = [], [], [], [], [], []
+    min_clear, skipped = np.inf, 0
+    bar = tqdm(total=n_rooms * seqs_per_room, desc="scene-motion sequences", unit="seq", disable=not progress)
+    for r in range(n_rooms):
+        room = make_room(np.random.default_rng([seed, 2, r]), f"room_{r:03d}")
+        names.append(room.name)
+        grid = voxelize(room.parts, layout=TRUMANS_LAYOUT)
+        grid.save(root / "Scene" / f"{room.name}.npy")
+        with atomic_path(root / "Scene_mesh" / f"{room.name}.obj") as tmp:
+            room.mesh().export(tmp, file_type="obj", include_normals=False, include_texture=False)
+        cmap = ClearanceMap.from_occupancy(grid.occupancy, (grid.origin[0], grid.origin[2]), float(grid.spacing[0]))
+        for q in range(seqs_per_room):
+            rng = np.random.default_rng([seed, 2, r, q])
+            for _ in range(6):
+                J = make_sequence(rng, cmap, lengths)
+                if J is None:
+                    continue
+                d = float(cmap.at(J[..., [0, 2]]).min())
+                if d >= MIN_CLEARANCE:
+                    break
+                J = None
+            bar.update(1)
+            if J is None:
+                skipped += 1
+                continue
+            min_clear = min(min_clear, d)
+            T = len(J)
+            b = np.zeros(T, dtype=bool)
+            if rng.random() < 0.35:
+                a = int(rng.integers(FPS, T - 2 * FPS))
+                b[a:a + int(rng.integers(6, 13))] = True
+                J = J.copy()
+                J[b, :, 1] += GLITCH_LIFT
+            joints.append(J.astype(np.float32))
+            seg += [f"{room.name}_seq{q:03d}"] * T
+            fid.append(np.arange(T))
+            flag.append(np.full(T, r))
+            bad.append(b)
+    bar.close()
+    if not joints:
+        raise RuntimeError("no scene-motion sequence could be planned")
+    save_npy(root / "human_joints.npy", np.concatenate(joints))
+    save_npy(root / "seg_name.npy", np.array(seg))
+    save_npy(root / "frame_id.npy", np.concatenate(fid).astype(np.int64))
+    save_npy(root / "scene_list.npy", np.array(names))
+    save_npy(root / "scene_flag.npy", np.concatenate(flag).astype(np.int64))
+    save_npy(root / "bad_frames.npy", np.concatenate(bad))
+    return {"dir": str(root), "rooms": n_rooms, "sequences": len(joints), "skipped_sequences": skipped,
+            "frames": int(sum(len(j) for j in joints)), "bad_frames": int(np.concatenate(bad).sum()),
+            "min_clearance": min_clear}

@@ -1,0 +1,180 @@
+"""The embedded world (issue 3 part 5): text clips survive the 263-d round trip, locomotion does
+not skate, scene sequences never collide with their own room, files are byte-reproducible, the
+token field parses, the real-format DataModules read the output, and bad CLI input is refused."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sceneadapt.cli import main
+from sceneadapt.datamodules.synthetic import write_world
+from sceneadapt.datamodules.synthetic.actions import FAMILIES
+from sceneadapt.datamodules.synthetic.captions import TEMPLATES, captions_for, tokens
+from sceneadapt.datamodules.synthetic.lexicon import LEXICON
+from sceneadapt.datamodules.synthetic.skeleton_motion import target_bone_lengths
+from sceneadapt.datamodules.synthetic.writer_hml import generate_clip
+from sceneadapt.metrics.functional import foot_skating
+from sceneadapt.motion import T2M_SKELETON, features_from_joints, joints_from_features
+from sceneadapt.motion.kinematics import facing_direction
+from sceneadapt.motion.quaternion import qbetween, qrot
+
+POS_TAGS = {"VERB", "NOUN", "ADJ", "ADV", "DET", "ADP", "NUM", "PRON", "AUX", "CCONJ", "SCONJ", "PART", "INTJ"}
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("world")
+    write_world(out, seed=3, size="tiny")
+    return out
+
+
+def _canonical(joints: np.ndarray) -> np.ndarray:
+    """The reference canonicalisation (floor, frame-0 root x/z at 0, frame 0 facing +Z)."""
+    pos = joints.astype(np.float64).copy()
+    pos[..., 1] -= pos[..., 1].min()
+    pos -= pos[0, 0] * np.array([1.0, 0.0, 1.0])
+    fwd = facing_direction(pos[:1], T2M_SKELETON.face_joints, reference_hip_order=False)
+    return qrot(qbetween(fwd, np.array([[0.0, 0.0, 1.0]]))[None], pos)
+
+
+def test_families_bones_and_round_trip():
+    assert len(FAMILIES) >= 30 and set(FAMILIES) == set(TEMPLATES)
+    lengths = target_bone_lengths()
+    parents = np.array(T2M_SKELETON.parents)
+    for k, family in enumerate(sorted(FAMILIES)):
+        clip, captions = generate_clip(family, seed=11, index=k, lengths=lengths)
+        J = clip.joints
+        assert 41 <= len(J) <= 197 and J.shape[1:] == (22, 3)
+        bones = np.linalg.norm(J[:, 1:] - J[:, parents[1:]], axis=-1)
+        np.testing.assert_allclose(bones, np.broadcast_to(lengths[1:], bones.shape), atol=1e-6)
+        assert J[..., 1].min() > -1e-6 and J[:, 15, 1].min() > 0.8, family  # on the floor, head up
+        feats = features_from_joints(J.astype(np.float32))
+        rec = joints_from_features(feats).numpy()
+        err = np.abs(rec - _canonical(J)[:-1]).max()
+        assert err < 2e-3, (family, err)
+        assert len(captions) >= 3 and len(set(captions)) == len(captions), family
+
+
+def test_locomotion_foot_skating_below_5_percent():
+    lengths = target_bone_lengths()
+    for k, family in enumerate(sorted(FAMILIES)):
+        for rep in range(3):
+            clip, _ = generate_clip(family, seed=5, index=100 * k + rep, lengths=lengths)
+            if not clip.locomotion:
+                continue
+            rec = joints_from_features(features_from_joints(clip.joints.astype(np.float32)))
+            ratio = float(foot_skating(rec[None])[0])
+            assert ratio < 0.05, (family, ratio)
+
+
+def test_every_caption_word_is_in_the_lexicon():
+    lengths = target_bone_lengths()
+    for k, family in enumerate(sorted(FAMILIES)):
+        for rep in range(4):
+            rng = np.random.default_rng([k, rep])
+            clip = FAMILIES[family](rng, 20, lengths)
+            for caption in captions_for(family, clip.slots, rng, n=len(TEMPLATES[family])):
+                unknown = [w for w in re.findall(r"[a-z]+", caption.lower()) if w not in LEXICON]
+                assert not unknown, (family, caption, unknown)
+                assert "{" not in caption and "  " not in caption
+    assert tokens("A man walks forward to the left.") == "a/DET man/NOUN walk/VERB forward/ADV to/ADP the/DET left/ADJ"
+
+
+def test_humanml3d_layout_and_text_lines(world):
+    hml = world / "humanml3d"
+    ids = (hml / "all.txt").read_text().split()
+    assert len(ids) >= 30
+    splits = {s: set((hml / f"{s}.txt").read_text().split()) for s in ("train", "val", "test", "train_val")}
+    assert splits["train"] | splits["val"] | splits["test"] == set(ids)
+    assert not (splits["train"] & splits["test"]) and splits["train_val"] == splits["train"] | splits["val"]
+    assert np.load(hml / "Mean.npy").shape == (263,) and (np.load(hml / "Std.npy") > 0).all()
+    for clip_id in ids:
+        vec = np.load(hml / "new_joint_vecs" / f"{clip_id}.npy")
+        joints = np.load(hml / "new_joints" / f"{clip_id}.npy")
+        assert vec.dtype == np.float32 and vec.shape[1] == 263 and 40 <= len(vec) <= 196
+        np.testing.assert_allclose(joints_from_features(vec).numpy(), joints, atol=1e-5)
+        lines = (hml / "texts" / f"{clip_id}.txt").read_text().splitlines()
+        assert len(lines) >= 3
+        for line in lines:
+            caption, toks, start, end = line.split("#")
+            assert caption and float(start) == 0.0 and float(end) == 0.0
+            for tok in toks.split(" "):
+                word, pos = tok.split("/")
+                assert word.isalpha() and pos in POS_TAGS, tok
+
+
+@pytest.mark.slow  # the full-room EDT of SDFGrid.from_occupancy takes ~5-20 s on 2 shared cores
+def test_scene_sequences_clear_of_their_own_room(world):
+    from sceneadapt.scene import OccupancyGrid, SDFGrid
+
+    tr = world / "trumans"
+    joints = np.load(tr / "human_joints.npy")
+    flag, names = np.load(tr / "scene_flag.npy"), np.load(tr / "scene_list.npy")
+    seg, fid, bad = np.load(tr / "seg_name.npy"), np.load(tr / "frame_id.npy"), np.load(tr / "bad_frames.npy")
+    n = len(joints)
+    assert joints.shape[1:] == (22, 3) and joints.dtype == np.float32
+    assert seg.dtype.kind == "U" and names.dtype.kind == "U"
+    assert len(seg) == len(fid) == len(flag) == len(bad) == n and bad.dtype == bool and flag.max() < len(names)
+    assert (tr / "Scene_mesh" / f"{names[0]}.obj").is_file()
+    for s, name in enumerate(names):
+        grid = OccupancyGrid.load(tr / "Scene" / f"{name}.npy")
+        assert grid.occupancy.shape == (300, 100, 400) and 0.001 < grid.occupancy.mean() < 0.3
+        sdf = SDFGrid.from_occupancy(grid)
+        d = sdf.query(torch.from_numpy(joints[flag == s]))
+        collide = (d < -0.02).any(-1)  # CFR definition: any joint deeper than 2 cm
+        assert not collide.any() and float(d.min()) > 0.0
+    # the walks stop (speed ~0) and move (> 0.5 m/s) within each sequence, at 30 fps
+    for name in np.unique(seg):
+        root = joints[seg == name][:, 0, [0, 2]]
+        assert len(root) >= 392  # one 196-frame clip at 15 fps
+        speed = np.linalg.norm(np.diff(root, axis=0), axis=-1) * 30
+        assert (speed < 0.05).mean() > 0.05 and speed.max() > 0.5
+
+
+def test_datamodules_read_the_world(world):
+    from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
+
+    dm = HumanML3DDataModule(str(world / "humanml3d"), batch_size=4, text_encoder="hash",
+                             cache_dir=str(world / "cache_hml"))
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["motion"].shape == (4, 196, 263) and torch.isfinite(batch["motion"]).all()
+
+
+def _hash_tree(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and "cache" not in str(p.relative_to(root))}
+
+
+def test_same_seed_byte_identical(world, tmp_path):
+    assert main(["synth", str(tmp_path / "again"), "--seed", "3", "--size", "tiny", "--no-progress"]) == 0
+    a, b = _hash_tree(world), _hash_tree(tmp_path / "again")
+    assert a == b and len(a) > 100
+
+
+@pytest.mark.parametrize("argv, fault", [
+    (["--size", "huge"], "--size"), (["--seed", "-1"], "--seed"), (["--seed", "x"], "--seed")])
+def test_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys, argv, fault):
+    out = tmp_path / "w"
+    assert main(["synth", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and fault in err[0]
+    assert not out.exists()
+
+
+def test_refuses_a_file_or_a_non_empty_world(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["synth", str(f), "--size", "tiny"]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    (tmp_path / "w" / "humanml3d").mkdir(parents=True)
+    (tmp_path / "w" / "humanml3d" / "keep.txt").write_text("mine")
+    assert main(["synth", str(tmp_path / "w"), "--size", "tiny"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "w").rglob("*")) == ["humanml3d", "keep.txt"]
