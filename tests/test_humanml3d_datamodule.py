@@ -64,17 +64,20 @@ def test_index_counts_skips_and_segments(hml_dir, tmp_path):
     assert sorted(caps) == sorted(hml_dir.captions[str(train.clip_names[0])])
 
 
-def test_samples_are_normalised_windows_of_the_files(hml_dir, tmp_path):
-    dm = make_dm(hml_dir, tmp_path)
+def test_batches_are_normalised_windows_of_the_files(hml_dir, tmp_path):
+    dm = make_dm(hml_dir, tmp_path, batch_size=10)
+    dm.setup("fit")
     ds = dm.dataset("train")
+    batch = next(iter(dm.train_dataloader()))
     norm = Normalizer.from_files(hml_dir.root / "Mean.npy", hml_dir.root / "Std.npy")
-    for i in range(len(ds)):
-        item = ds[i]
-        raw = norm.denormalize(item["motion"].numpy())
+    names = list(map(str, ds.index.names))
+    for b, name in enumerate(batch["name"]):
+        i = names.index(name)
+        raw = norm.denormalize(batch["motion"][b, : batch["lengths"][b]].numpy())
         clip = str(ds.index.clip_names[ds.index.clip[i]])
         source = np.load(hml_dir.root / "new_joint_vecs" / f"{clip}.npy")
-        a, b = int(ds.index.start[i]), int(ds.index.end[i])
-        assert find_window(source[a:b], raw) >= 0, item["name"]
+        a, e = int(ds.index.start[i]), int(ds.index.end[i])
+        assert find_window(source[a:e], raw) >= 0, name
 
 
 def test_crop_lengths_follow_the_mdm_coin(hml_dir, tmp_path):
@@ -82,7 +85,7 @@ def test_crop_lengths_follow_the_mdm_coin(hml_dir, tmp_path):
     ds = dm.dataset("train")
     names = list(map(str, ds.index.names))
     torch.manual_seed(0)
-    ds._rng_seed = None
+    ds._rng_key = None  # re-seed from torch at the next draw
     draws = {n: [] for n in ("000000", "000001")}  # 170 and 199 frames
     for _ in range(300):
         for n in draws:
@@ -112,14 +115,19 @@ def test_abs_root_statistics_and_features(hml_dir, tmp_path):
     assert not np.allclose(dm.normalizer.std[:3], released.std[:3])  # abs root: angle/position spreads
     assert list(tmp_path.glob("abs-stats-*.npz"))
     ds = dm.dataset("val")
+    batch = next(iter(dm.val_dataloader()))
+    check_batch(batch)
+    for b in range(len(batch["name"])):
+        raw = dm.normalizer.denormalize(batch["motion"][b, : batch["lengths"][b]].numpy())
+        assert raw[0, 0] == pytest.approx(0.0, abs=1e-5) and np.abs(raw[0, 1:3]).max() < 1e-5  # starts at origin
+        source = np.load(hml_dir.root / "new_joint_vecs" / f"{batch['name'][b]}.npy")
+        off = find_window(source[:, 3:], raw[:, 3:])
+        assert off >= 0
+        np.testing.assert_allclose(raw, to_abs_root(source[off : off + len(raw)]), atol=1e-4)
+    # one vectorised transform of the padded batch == converting each window alone
     item = ds[0]
-    raw = dm.normalizer.denormalize(item["motion"].numpy())
-    assert raw[0, 0] == pytest.approx(0.0, abs=1e-5) and np.abs(raw[0, 1:3]).max() < 1e-5  # window starts at origin
-    clip = str(ds.index.clip_names[ds.index.clip[0]])
-    source = np.load(hml_dir.root / "new_joint_vecs" / f"{clip}.npy")
-    off = find_window(source[:, 3:], raw[:, 3:])
-    assert off >= 0
-    np.testing.assert_allclose(raw, to_abs_root(source[off : off + len(raw)]), atol=1e-4)
+    alone = ds.transform(item["motion"][None])[0]
+    assert torch.allclose(batch["motion"][0, : len(alone)], alone, atol=1e-5)
 
 
 def test_warm_start_reuses_caches_and_edits_rebuild(hml_dir, tmp_path, monkeypatch):

@@ -13,12 +13,14 @@ pads and stacks them into the batch every stage consumes::
     has_scene (B,) bool            False for text-motion clips (Stage 2 uses the null scene)
     scene     (B, 1, 24, 24, 24)   float32 occupancy, only when some sample carries a scene
 
-Padding is zero *in normalised space* (MDM, reference-facts §1.5).
+Padding is zero *in normalised space* (MDM, reference-facts §1.5). A dataset may yield raw
+windows and let the collate's ``transform`` convert and normalise the padded batch in one
+vectorised call (it must be causal along T, so padding cannot leak into valid frames).
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence, TypedDict
+from typing import Any, Callable, Mapping, Sequence, TypedDict
 
 import numpy as np
 import torch
@@ -29,7 +31,8 @@ BATCH_KEYS = ("motion", "pad_mask", "lengths", "text", "text_emb", "tokens", "na
 
 
 class MotionSample(TypedDict, total=False):
-    """One clip before collation. ``motion`` is ``(L, 263)`` normalised, not padded."""
+    """One clip before collation. ``motion`` is ``(L, 263)``, not padded: normalised, or raw when
+    the collate has a ``transform``."""
 
     motion: np.ndarray | torch.Tensor
     text: str
@@ -44,23 +47,42 @@ def lengths_to_pad_mask(lengths: torch.Tensor, max_frames: int) -> torch.Tensor:
     return torch.arange(max_frames, device=lengths.device)[None, :] >= lengths[:, None]
 
 
-def collate_motion(samples: Sequence[MotionSample], max_frames: int) -> dict[str, Any]:
-    """Pad ``(L_i, F)`` motions to ``(B, max_frames, F)`` and stack the rest (see module docstring)."""
+def collate_motion(
+    samples: Sequence[MotionSample],
+    max_frames: int,
+    transform: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> dict[str, Any]:
+    """Pad ``(L_i, F)`` motions to ``(B, max_frames, F)`` and stack the rest (see module docstring).
+
+    ``transform`` maps the zero-padded ``(B, T', F)`` batch (T' = the longest length) to model
+    input (e.g. abs-root conversion + normalisation), in place or not; padded frames are zeroed
+    again afterwards.
+    """
     if not samples:
         raise ValueError("collate_motion needs at least one sample")
     feat = samples[0]["motion"].shape[-1]
     bsz = len(samples)
+    motions = [torch.as_tensor(s["motion"]) for s in samples]
+    for i, m in enumerate(motions):
+        if m.ndim != 2 or m.shape[1] != feat or not 1 <= m.shape[0] <= max_frames:
+            name = samples[i].get("name", i)
+            raise ValueError(f"sample {name}: motion {tuple(m.shape)} does not fit ({max_frames}, {feat})")
+    lengths = torch.tensor([m.shape[0] for m in motions], dtype=torch.int64)
     motion = torch.zeros(bsz, max_frames, feat, dtype=torch.float32)
-    lengths = torch.empty(bsz, dtype=torch.int64)
-    for i, s in enumerate(samples):
-        m = torch.as_tensor(s["motion"])
-        if m.ndim != 2 or m.shape[1] != feat or m.shape[0] > max_frames:
-            raise ValueError(f"sample {s.get('name', i)}: motion {tuple(m.shape)} does not fit ({max_frames}, {feat})")
+    for i, m in enumerate(motions):
         motion[i, : m.shape[0]] = m
-        lengths[i] = m.shape[0]
+    pad_mask = lengths_to_pad_mask(lengths, max_frames)
+    if transform is not None:
+        # Only up to the longest clip: frames past it stay zero. The transform may work in place.
+        longest = int(lengths.max())
+        view = motion[:, :longest]
+        out = transform(view)
+        if out is not view:
+            view.copy_(out)
+        view.masked_fill_(pad_mask[:, :longest, None], 0.0)
     batch: dict[str, Any] = {
         "motion": motion,
-        "pad_mask": lengths_to_pad_mask(lengths, max_frames),
+        "pad_mask": pad_mask,
         "lengths": lengths,
         "text": [s.get("text", "") for s in samples],
         "text_emb": torch.stack([torch.as_tensor(s["text_emb"], dtype=torch.float32) for s in samples]),
@@ -80,11 +102,12 @@ def collate_motion(samples: Sequence[MotionSample], max_frames: int) -> dict[str
 class MotionCollate:
     """Picklable ``collate_fn`` (DataLoader workers need one): ``MotionCollate(196)(samples)``."""
 
-    def __init__(self, max_frames: int):
+    def __init__(self, max_frames: int, transform: Callable[[torch.Tensor], torch.Tensor] | None = None):
         self.max_frames = int(max_frames)
+        self.transform = transform
 
     def __call__(self, samples: Sequence[MotionSample]) -> dict[str, Any]:
-        return collate_motion(samples, self.max_frames)
+        return collate_motion(samples, self.max_frames, self.transform)
 
 
 def check_batch(batch: Mapping[str, Any], feature_dim: int = FEATURE_DIM) -> None:

@@ -76,7 +76,7 @@ class HmlIndex:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self.features = np.load(self.features_path, mmap_mode="r", allow_pickle=False)
+        self.features = np.load(self.features_path, mmap_mode="r", allow_pickle=False).view(np.ndarray)
 
     def clip_features(self, c: int) -> np.ndarray:
         """``(T, 263)`` float32 view of kept clip ``c``."""
@@ -241,7 +241,8 @@ def load_index(stem: Path, key: str) -> HmlIndex | None:
     try:
         with np.load(ipath, allow_pickle=False) as z:
             a = {k: z[k] for k in z.files}
-        features = np.load(fpath, mmap_mode="r", allow_pickle=False)
+        # a plain ndarray view of the map: slicing an np.memmap costs a Python hook per slice
+        features = np.load(fpath, mmap_mode="r", allow_pickle=False).view(np.ndarray)
     except (OSError, ValueError, EOFError) as e:
         log.warning("%s: unreadable index cache (%s); rebuilding", ipath, e)
         return None

@@ -4,9 +4,10 @@ Reads the release layout (``new_joint_vecs/``, ``texts/``, ``train/val/test.txt`
 ``Std.npy``) through a cached index (:mod:`.hml_index`) and yields the shared batch of
 :mod:`.batch`. Per sample, as MDM's ``Text2MotionDatasetV2``: pick one caption at random, crop a
 random window whose length is rounded down to a multiple of ``unit_length`` (4), one unit shorter
-with probability 1/3 (the coin over {single, single, double}); optionally convert the window to the
+with probability 1/3 (the coin over {single, single, double}). The dataset yields that raw window;
+the collate (:class:`FeatureTransform`, one vectorised call per batch) optionally converts it to the
 global root form (:func:`~sceneadapt.motion.to_abs_root`, so each window starts at the origin,
-angle 0, like a clip of its own); normalise; zero-pad in normalised space to ``max_motion_length``.
+angle 0, like a clip of its own), normalises, and zero-pads in normalised space to ``max_motion_length``.
 
 Statistics: the released ``Mean.npy``/``Std.npy`` describe relative-root features only; with
 ``abs_root=True`` the statistics are computed from the training split's kept clips in abs form by
@@ -43,8 +44,31 @@ def default_cache_dir(root: str | os.PathLike) -> Path:
     return base / f"humanml3d-{hashlib.blake2b(str(Path(root).resolve()).encode(), digest_size=6).hexdigest()}"
 
 
+class FeatureTransform:
+    """``(B, T, 263)`` raw relative features -> model input: abs-root form if asked, then normalised.
+
+    Causal along T (``to_abs_root`` integrates past frames only), so zero padding after a clip
+    never changes its valid frames.
+    """
+
+    def __init__(self, normalizer: Normalizer, abs_root: bool):
+        self.normalizer, self.abs_root = normalizer, abs_root
+        self._mean = torch.from_numpy(normalizer.mean)
+        self._std = torch.from_numpy(normalizer.std)
+
+    def __call__(self, motion: torch.Tensor) -> torch.Tensor:
+        """Works in place on a float32 CPU ``motion`` (the collate's buffer) and returns it."""
+        if self.abs_root:
+            motion.copy_(to_abs_root(motion))
+        # Normalizer.normalize's (x - mean) / std, in place: a 64 x 196 x 263 batch is 13 MB and
+        # fresh temporaries of that size cost more than the arithmetic.
+        return motion.sub_(self._mean).div_(self._std)
+
+
 class HumanML3DDataset(Dataset):
-    """Samples of one split -> :class:`MotionSample` (``motion`` ``(L, 263)`` normalised, L <= max_frames).
+    """Samples of one split -> :class:`MotionSample` with ``motion`` the *raw* relative-root
+    window ``(L, 263)``, L <= max_frames; ``self.transform`` (:class:`FeatureTransform`) turns a
+    padded batch of them into model input, as the DataModule's collate does.
 
     ``text_table`` ``(U, D)`` holds the embedding of each distinct caption; ``caption_rows`` ``(K,)``
     maps the index's captions to its rows. ``random_crop=False`` seeds each sample's crop and
@@ -69,11 +93,12 @@ class HumanML3DDataset(Dataset):
         self.text_table = text_table
         self.caption_rows = caption_rows
         self.abs_root = abs_root
+        self.transform = FeatureTransform(normalizer, abs_root)
         self.max_frames = int(max_frames)
         self.unit = int(unit_length)
         self.random_crop = random_crop
         self.seed = int(seed)
-        self._rng, self._rng_seed = None, None
+        self._rng, self._rng_key = None, None
         # Sample i's first feature row (clip offset + segment start), precomputed for speed.
         self._row0 = index.clip_offsets[index.clip] + index.start
         self._len = index.end - index.start
@@ -84,11 +109,13 @@ class HumanML3DDataset(Dataset):
     def _generator(self, i: int) -> np.random.Generator:
         if not self.random_crop:
             return np.random.default_rng((self.seed, i))
-        # One stream per DataLoader worker (and per epoch unless workers persist), seeded by torch.
+        # One stream per DataLoader worker (and per epoch unless workers persist), seeded by torch;
+        # in the main process, by torch's seed at the first draw.
         info = get_worker_info()
-        seed = info.seed if info is not None else torch.initial_seed()
-        if seed != self._rng_seed:
-            self._rng, self._rng_seed = np.random.default_rng(seed), seed
+        key = "main" if info is None else info.seed
+        if key != self._rng_key:
+            self._rng = np.random.default_rng(torch.initial_seed() if info is None else info.seed)
+            self._rng_key = key
         return self._rng
 
     def __getitem__(self, i: int) -> MotionSample:
@@ -102,11 +129,8 @@ class HumanML3DDataset(Dataset):
         if rng.integers(3) == 2 and m > self.unit:
             m -= self.unit
         row = int(self._row0[i]) + int(rng.integers(length - m + 1))
-        window = np.array(idx.features[row : row + m])
-        if self.abs_root:
-            window = to_abs_root(window)
         return {
-            "motion": torch.from_numpy(self.normalizer.normalize(window)),
+            "motion": torch.from_numpy(np.array(idx.features[row : row + m])),
             "text": str(idx.captions[k]),
             "text_emb": self.text_table[int(self.caption_rows[k])],
             "tokens": str(idx.tokens[k]),
@@ -270,7 +294,7 @@ class HumanML3DDataModule(L.LightningDataModule):
             shuffle=train,
             drop_last=train and self.hparams.drop_last,
             num_workers=workers,
-            collate_fn=MotionCollate(self.max_motion_length),
+            collate_fn=MotionCollate(self.max_motion_length, self.dataset(split).transform),
             pin_memory=self.hparams.pin_memory,
             persistent_workers=self.hparams.persistent_workers and workers > 0,
         )
