@@ -3,16 +3,13 @@ resampling, the five sample files, the import-bvh CLI and its bad inputs."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from sceneadapt.cli import main
 from sceneadapt.errors import InputError
-from sceneadapt.motion import FEATURE_GROUPS, T2M_SKELETON, features_from_joints, joints_from_features
+from sceneadapt.motion import FEATURE_GROUPS, T2M_SKELETON, canonical_joints, features_from_joints, joints_from_features
 from sceneadapt.motion.bvh import bvh_to_t2m, load_bvh, read_bvh, resample
-from sceneadapt.motion.kinematics import uniform_skeleton
 
 FILES = ("cmu_jumping_jacks", "fair_dab", "fair_jumping", "fair_wave_hello", "smpl22_template")
 
@@ -74,7 +71,7 @@ def test_parser_agrees_with_the_bvh_package(bvh_dir, name):
         assert skel.channels[j] == ref.joint_channels(joint)
         parent = ref.joint_parent(joint)
         assert skel.parents[j] == (-1 if parent is None else skel.names.index(parent.name))
-    first = np.array([float(v) for joint in skel.names for v in ref.frame_joint_channels(0, joint, ref.joint_channels(joint))])
+    first = [float(v) for j in skel.names for v in ref.frame_joint_channels(0, j, ref.joint_channels(j))]
     np.testing.assert_allclose(motion[0], first)
 
 
@@ -128,14 +125,10 @@ def test_features_recover_the_canonical_joints(imported, name):
     feats = features_from_joints(joints)
     rec = joints_from_features(feats).numpy()
     # the pipeline's own canonicalised, re-skeletonised joints
-    canon = uniform_skeleton(joints.astype(np.float64))
-    canon[..., 1] -= canon[..., 1].min()
-    canon -= canon[0, 0] * np.array([1.0, 0.0, 1.0])
-    # same up to the frame-0 turn about Y: compare turn-invariant quantities and frame-0 pose
-    np.testing.assert_allclose(rec[..., 1], canon[:-1, :, 1], atol=1e-3)
-    dist = lambda a: np.linalg.norm(a[:, :, None] - a[:, None], axis=-1)  # noqa: E731
-    np.testing.assert_allclose(dist(rec), dist(canon[:-1]), atol=1e-3)
-    np.testing.assert_allclose(np.linalg.norm(rec[..., [0, 2]], axis=-1), np.linalg.norm(canon[:-1, :, [0, 2]], axis=-1), atol=1e-3)
+    canon = canonical_joints(joints)
+    assert np.abs(rec - canon[:-1]).max() <= 1e-3
+    lengths = np.linalg.norm(rec[:, 1:] - rec[:, list(T2M_SKELETON.parents[1:])], axis=-1)
+    np.testing.assert_allclose(lengths, np.broadcast_to(T2M_SKELETON.target_bone_lengths[1:], lengths.shape), atol=1e-4)
 
 
 def test_jumping_clip_contacts(imported):
@@ -171,7 +164,8 @@ def test_unknown_skeleton(tmp_path, bvh_dir):
 @pytest.mark.parametrize(
     "edit, fault",
     [
-        (lambda t: t[: t.rindex("\n", 0, len(t) - 400)], "MOTION block truncated: header says 720 frames × 69 channels, found 719"),
+        (lambda t: t[: t.rindex("\n", 0, len(t) - 400)],
+         "MOTION block truncated: header says 720 frames × 69 channels, found 719"),
         (lambda t: t[: t.index("MOTION")], "no MOTION block"),
         (lambda t: t.replace("Frames: 720", "Frames: x"), "lacks valid 'Frames:'"),
         (lambda t: t.replace("OFFSET 0.069520", "OFFSET zz"), "malformed OFFSET line"),
@@ -221,7 +215,8 @@ def test_cli_bad_input_writes_nothing(tmp_path, bvh_dir, capsys, case):
 
 def test_cli_explicit_unit_and_up(tmp_path, bvh_dir, capsys):
     out = tmp_path / "o"
-    rc = main(["import-bvh", str(bvh_dir / "smpl22_template.bvh"), str(out), "--unit-scale", "1", "--up", "y", "--name", "t"])
+    src = str(bvh_dir / "smpl22_template.bvh")
+    rc = main(["import-bvh", src, str(out), "--unit-scale", "1", "--up", "y", "--name", "t"])
     assert rc == 0 and (out / "new_joints" / "t.npy").is_file()
-    rc = main(["import-bvh", str(bvh_dir / "smpl22_template.bvh"), str(out), "--up", "w"])
+    rc = main(["import-bvh", src, str(out), "--up", "w"])
     assert rc == 2 and "up axis must be one of" in capsys.readouterr().err

@@ -10,6 +10,7 @@ from sceneadapt.errors import InputError
 from sceneadapt.motion import (
     FEATURE_GROUPS,
     T2M_SKELETON,
+    canonical_joints,
     features_from_joints,
     joints_from_features,
     mirror,
@@ -48,7 +49,8 @@ def test_features_match_released_group_by_group(released, extracted):
     feats, _ = released
     ref = feats["012314"][:169]
     assert extracted.shape == (169, 263) and extracted.dtype == np.float32
-    tol = {"root_rot": 1e-3, "root_vel": 1e-3, "root_y": 1e-3, "ric": 1e-2, "rot": 2e-2, "local_vel": 1e-3, "contacts": 0.0}
+    tol = {"root_rot": 1e-3, "root_vel": 1e-3, "root_y": 1e-3, "ric": 1e-2, "rot": 2e-2, "local_vel": 1e-3,
+           "contacts": 0.0}
     for name, group in FEATURE_GROUPS.items():
         err = np.abs(extracted[:, group] - ref[:, group]).max()
         assert err <= tol[name], f"{name}: max error {err}"
@@ -56,7 +58,10 @@ def test_features_match_released_group_by_group(released, extracted):
 
 def test_extracted_features_recover_the_input(released, extracted):
     _, joints = released
-    assert np.abs(joints_from_features(extracted).numpy() - joints[:169]).max() <= 1e-3
+    rec = joints_from_features(extracted).numpy()
+    assert np.abs(rec - joints[:169]).max() <= 1e-3
+    # exactly (to float32) what the pipeline canonicalised
+    assert np.abs(rec - canonical_joints(joints)[:169]).max() <= 1e-5
 
 
 def test_deterministic(released, extracted):

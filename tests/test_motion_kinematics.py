@@ -96,7 +96,8 @@ def test_uniform_skeleton_gives_target_lengths_and_keeps_directions():
     out = uniform_skeleton(stretched)
     parents = list(T2M_SKELETON.parents[1:])
     lengths = np.linalg.norm(out[:, 1:] - out[:, parents], axis=-1)
-    np.testing.assert_allclose(lengths, np.broadcast_to(T2M_SKELETON.target_bone_lengths[1:], lengths.shape), atol=1e-10)
+    target = np.broadcast_to(T2M_SKELETON.target_bone_lengths[1:], lengths.shape)
+    np.testing.assert_allclose(lengths, target, atol=1e-10)
     d_in = stretched[:, 1:] - stretched[:, parents]
     d_out = out[:, 1:] - out[:, parents]
     cos = (d_in * d_out).sum(-1) / np.linalg.norm(d_in, axis=-1) / np.linalg.norm(d_out, axis=-1)

@@ -3,6 +3,7 @@ normalisation, mirroring, IK/FK and BVH import (reference-facts §1, §3.1)."""
 
 from sceneadapt.motion.bvh import bvh_to_t2m, load_bvh
 from sceneadapt.motion.features import (
+    canonical_joints,
     check_features,
     check_joints,
     features_from_joints,
@@ -33,6 +34,7 @@ __all__ = [
     "Skeleton",
     "T2M_SKELETON",
     "bvh_to_t2m",
+    "canonical_joints",
     "check_features",
     "check_joints",
     "features_from_joints",

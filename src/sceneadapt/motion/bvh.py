@@ -124,7 +124,9 @@ def _parse_motion(lines: list[str], start: int, skel: BvhSkeleton, where: str) -
         raise InputError(where, f"MOTION block truncated: header says {num_frames} frames × {width} channels, "
                                 f"found {values.size // width} complete frames")
     if values.size > expected:
-        raise InputError(where, f"MOTION block holds {values.size} values, more than {num_frames} frames × {width} channels")
+        raise InputError(
+            where, f"MOTION block holds {values.size} values, more than {num_frames} frames × {width} channels"
+        )
     if not np.isfinite(values).all():
         raise InputError(where, "MOTION block holds NaN/inf values")
     return values.reshape(num_frames, width), 1.0 / frame_time
@@ -152,7 +154,9 @@ def _forward_kinematics(skel: BvhSkeleton, motion: np.ndarray, where: str) -> np
                 rot_axes += axis.upper()
                 rot_cols.append(k)
         # channels list rotations outermost first: R = R_c1 · R_c2 · R_c3 (intrinsic order)
-        local_r = Rotation.from_euler(rot_axes, values[:, rot_cols], degrees=True).as_matrix() if rot_axes else np.eye(3)
+        local_r = np.eye(3)
+        if rot_axes:
+            local_r = Rotation.from_euler(rot_axes, values[:, rot_cols], degrees=True).as_matrix()
         p = skel.parents[j]
         if p < 0:
             pos[:, j], rot[:, j] = local_t, local_r
@@ -269,7 +273,8 @@ def _convert(
         raise InputError(where, f"clip is {len(joints)} frame(s) long at {fps:g} fps; need at least 2")
     joints[..., 1] -= joints[..., 1].min()
     axis = "xyz"[int(np.argmax(np.abs(up)))]
-    info = f"{family} skeleton, {'-' if up.sum() < 0 else '+'}{axis} up, unit {unit} ({scale:.4g} m), {src_fps:.4g} -> {fps:g} fps"
+    sign = "-" if up.sum() < 0 else "+"
+    info = f"{family} skeleton, {sign}{axis} up, unit {unit} ({scale:.4g} m), {src_fps:.4g} -> {fps:g} fps"
     return joints.astype(np.float32), info
 
 

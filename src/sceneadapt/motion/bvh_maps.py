@@ -123,7 +123,9 @@ def _ancestors(j: int, parents: list[int]) -> list[int]:
     return out
 
 
-def map_to_t2m(joints: np.ndarray, names: list[str], parents: list[int], where: str | None = None) -> tuple[np.ndarray, str]:
+def map_to_t2m(
+    joints: np.ndarray, names: list[str], parents: list[int], where: str | None = None
+) -> tuple[np.ndarray, str]:
     """(T, J, 3) BVH joints -> (T, 22, 3) T2M joints and the name of the skeleton map used.
 
     Raises InputError naming the T2M joints that could not be mapped by the closest map.

@@ -49,6 +49,21 @@ def check_features(features: object, where: str | PathLike | None = None, *, fin
         raise InputError(where, f"features contain {int((~np.isfinite(features)).sum())} NaN/inf values")
 
 
+def canonical_joints(joints: np.ndarray, *, where: str | PathLike | None = None) -> np.ndarray:
+    """(T, 22, 3) global joints -> (T, 22, 3) float64 joints as the features see them.
+
+    Steps 1-4 of the reference ``process_file`` (reference-facts §1.3): uniform skeleton (target
+    bone lengths), lowest point at y = 0, frame-0 root x/z at the origin, frame 0 facing +Z
+    (across vector with the correct hip order). ``joints_from_features(features_from_joints(j))``
+    gives back ``canonical_joints(j)[:-1]``.
+    """
+    pos = uniform_skeleton(check_joints(joints, where).astype(np.float64))
+    pos[..., 1] -= pos[..., 1].min()
+    pos -= pos[0, 0] * np.array([1.0, 0.0, 1.0])
+    forward0 = facing_direction(pos[:1], _SKEL.face_joints, reference_hip_order=False)
+    return qrot(qbetween(forward0, FORWARD)[None], pos)
+
+
 def features_from_joints(
     joints: np.ndarray, feet_threshold: float = FEET_THRESHOLD, *, where: str | PathLike | None = None
 ) -> np.ndarray:
@@ -60,11 +75,7 @@ def features_from_joints(
     ``r_rot``); then the layout of :data:`~sceneadapt.motion.skeleton.FEATURE_GROUPS`.
     ``where`` names the source in error messages.
     """
-    pos = uniform_skeleton(check_joints(joints, where).astype(np.float64))
-    pos[..., 1] -= pos[..., 1].min()
-    pos -= pos[0, 0] * np.array([1.0, 0.0, 1.0])
-    forward0 = facing_direction(pos[:1], _SKEL.face_joints, reference_hip_order=False)
-    pos = qrot(qbetween(forward0, FORWARD)[None], pos)
+    pos = canonical_joints(joints, where=where)
     global_pos = pos
 
     # Foot contacts: squared per-frame displacement below the threshold (§1.3 step 5).
