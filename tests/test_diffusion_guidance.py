@@ -148,6 +148,11 @@ def test_bad_weights(bad):
 
 
 def test_bad_term_layout():
+    with pytest.raises(InputError, match=r"stacked condition 'text_emb' has batch 3, expected 2 terms x 3 = 6"):
+        GuidedDenoiser(lambda x, t, c: x, Guidance.text(2.0))(torch.zeros(3, 4, 2), torch.zeros(3, dtype=torch.long),
+                                                             {"text_emb": torch.zeros(3, 8)})
+    with pytest.raises(InputError, match="per-sample weight of term 'text' has 2 entries for a batch of 3"):
+        combine_guidance(torch.zeros(6, 2), Guidance.text(torch.tensor([1.0, 2.0])))
     with pytest.raises(InputError, match="one weight per term"):
         Guidance(("null", "text"), ())
     with pytest.raises(InputError, match="not a multiple of 3 terms"):

@@ -99,11 +99,15 @@ def combine_guidance(pred: Tensor, guidance: Guidance) -> Tensor:
     K = guidance.num_terms
     if pred.shape[0] % K:
         raise InputError("guidance", f"stacked batch {pred.shape[0]} is not a multiple of {K} terms")
-    per_term = pred.unflatten(0, (K, pred.shape[0] // K))  # (K, B, ...)
+    B = pred.shape[0] // K
+    per_term = pred.unflatten(0, (K, B))  # (K, B, ...)
     base = per_term[0]
     out = base
     for k, w in enumerate(guidance.weights, start=1):
         if isinstance(w, Tensor):
+            if w.numel() not in (1, B):
+                raise InputError("guidance", f"per-sample weight of term {guidance.terms[k]!r} has {w.numel()} "
+                                             f"entries for a batch of {B}")
             w = w.to(device=pred.device, dtype=pred.dtype).reshape(-1, *([1] * (pred.ndim - 1)))
         out = out + w * (per_term[k] - base)
     return out
@@ -146,6 +150,11 @@ class GuidedDenoiser:
 
     def __call__(self, x_t: Tensor, t: Tensor, cond: Any = None) -> Tensor:
         K = self.guidance.num_terms
+        if isinstance(cond, Mapping):
+            for key, v in cond.items():
+                if isinstance(v, Tensor) and v.ndim and v.shape[0] != K * x_t.shape[0]:
+                    raise InputError("guidance", f"stacked condition {key!r} has batch {v.shape[0]}, expected "
+                                                 f"{K} terms x {x_t.shape[0]} = {K * x_t.shape[0]}")
         if K == 1:
             return self.model_fn(x_t, t, cond)
         pred = self.model_fn(x_t.repeat(K, *([1] * (x_t.ndim - 1))), t.repeat(K), cond)
