@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -56,7 +55,7 @@ def timed(fn, repeats: int, sync=lambda: None) -> float:
         fn()
         sync()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return min(times)  # the least-disturbed run: this box is shared (timeit does the same)
 
 
 def main() -> int:
