@@ -170,3 +170,15 @@ def test_keyframe_mjpe_bad_input():
     bad[0, 0, 0, 0] = float("nan")
     with pytest.raises(InputError, match="NaN"):
         m.update(bad, gt, torch.ones(2, 10, dtype=torch.bool))
+
+
+def test_foot_skating_on_a_real_humanml3d_clip_matches_reference(hml_sample):
+    joints = np.load(hml_sample / "new_joints" / "012314.npy", allow_pickle=False).astype(np.float64)  # (170, 22, 3)
+    m = FootSkating(padded_denominator=True)
+    m.update(torch.from_numpy(joints)[None])
+    got = float(m.compute())
+    assert got == pytest.approx(float(_gmd_reference(joints[None])[0]), abs=1e-12)
+    assert got < 0.2  # released mocap: feet rarely slide
+    s = SkatingRatio()
+    s.update(torch.from_numpy(joints)[None])
+    assert 0.0 <= float(s.compute()) < 0.2

@@ -73,7 +73,9 @@ class ContrastiveEvaluator(L.LightningModule):
             from sceneadapt.stages.common import text_encoder_dim
 
             text_dim = text_encoder_dim(text_encoder)
-        self.save_hyperparameters()  # records the resolved text_dim, so a reload needs no encoder
+        self.save_hyperparameters()
+        # record the resolved width (LightningCLI hands save_hyperparameters the arguments as given)
+        self.hparams.text_dim = int(text_dim)
         self.motion_encoder = MotionTransformerEncoder(features, width, layers, heads, embed_dim, dropout)
         self.text_projection = nn.Sequential(nn.Linear(text_dim, width), nn.GELU(), nn.Linear(width, embed_dim))
         self.logit_scale = nn.Parameter(torch.tensor(math.log(1.0 / temperature)))
