@@ -178,3 +178,16 @@ def test_refuses_a_file_or_a_non_empty_world(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "w"), "--size", "tiny"]) == 2
     assert "--overwrite" in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / "w").rglob("*")) == ["humanml3d", "keep.txt"]
+
+
+@pytest.mark.slow  # builds the room's SDF cache
+def test_trumans_datamodule_reads_the_world(world):
+    from sceneadapt.datamodules.trumans import TrumansDataModule
+
+    dm = TrumansDataModule(str(world / "trumans"), normalizer=str(world / "humanml3d"), batch_size=2,
+                           cache_dir=str(world / "cache_trumans"), val_fraction=0.0, test_fraction=0.0)
+    dm.setup("fit")
+    assert dm.stats["clips"] >= 1 and dm.stats["short_sequences"] == 0
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["motion"].shape[1:] == (196, 263) and batch["scene"].shape[1:] == (1, 24, 24, 24)
+    assert bool(batch["has_scene"].all())

@@ -12,7 +12,7 @@ from sceneadapt.errors import InputError
 SIZES: dict[str, tuple[int, int, int]] = {
     "tiny": (36, 1, 2),     # tests: a few dozen clips, one room, well under 30 s
     "small": (300, 2, 6),   # <= 2 minutes on 2 CPU cores
-    "full": (3000, 8, 14),  # the demo corpus, <= 10 minutes
+    "full": (3000, 8, 24),  # the demo corpus, <= 10 minutes
 }
 
 

@@ -43,7 +43,7 @@ def _wrap(a: float) -> float:
 
 
 def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndarray,
-                  duration: tuple[float, float] = (14.0, 26.0)) -> np.ndarray | None:
+                  duration: tuple[float, float] = (14.0, 40.0)) -> np.ndarray | None:
     """Joints (T, 22, 3) at 30 fps of one sequence of walks, turns and stops, or None if planning failed."""
     open_pts = free_points(cmap, 0.65)
     near_pts = free_points(cmap, PLAN_RADIUS + 0.02)
