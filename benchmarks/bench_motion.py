@@ -63,7 +63,11 @@ def main() -> int:
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--frames", type=int, default=196)
     p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: on a loaded machine more only add contention; 0: torch's choice)")
     args = p.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     B, T = args.batch, args.frames
 
     joints_path = SAMPLE / "humanml3d_sample" / "new_joints" / "012314.npy"
