@@ -93,6 +93,10 @@ def load_npy(
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "file not found")
+    with open(path, "rb") as f:
+        magic = f.read(6)
+    if magic != b"\x93NUMPY":
+        raise InputError(path, "not a .npy file (no NumPy header)" if magic else "empty file, not a .npy")
     try:
         arr = np.load(path, allow_pickle=False, mmap_mode="r" if mmap else None)
     except ValueError as e:

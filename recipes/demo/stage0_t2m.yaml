@@ -1,0 +1,38 @@
+# Stage 0 on the embedded world, sized for a 2-core CPU (≤ 8 minutes): MDM's design at a smaller
+# width/depth, the 50-step cosine schedule (MDM's 50-step variant), the same losses.
+#   make demo   (or: sceneadapt synth data/world --size full && sceneadapt fit -c recipes/demo/stage0_t2m.yaml)
+seed_everything: 10
+model:
+  class_path: sceneadapt.stages.TextToMotion
+  init_args:
+    text_encoder: ${data.init_args.text_encoder}
+    latent_dim: 256
+    num_layers: 4
+    num_heads: 4
+    ff_size: 512
+    dropout: 0.1
+    cond_mask_prob: 0.1
+    diffusion_steps: 50
+    abs_root: ${data.init_args.abs_root}
+    mask_frames: true
+    lambda_joints: 1.0
+    lambda_vel: 100.0
+    lr: 4.0e-4
+    guidance: 2.5
+    sample_steps: 20
+data:
+  class_path: sceneadapt.datamodules.HumanML3DDataModule
+  init_args:
+    root: data/world/humanml3d
+    batch_size: 32
+    num_workers: 0
+    abs_root: true
+    text_encoder: minilm
+trainer:
+  max_steps: 1500
+  val_check_interval: 500
+  check_val_every_n_epoch: null
+  limit_val_batches: 2
+  log_every_n_steps: 25
+  default_root_dir: runs/demo/stage0
+  enable_model_summary: false
