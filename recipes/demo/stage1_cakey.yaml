@@ -1,0 +1,31 @@
+# Stage 1 (CaKey inbetweening) on the embedded world, sized for a 2-core CPU.
+#   sceneadapt fit -c recipes/demo/stage1_cakey.yaml
+seed_everything: 11
+model:
+  class_path: sceneadapt.stages.Inbetweening
+  init_args:
+    base_ckpt: runs/demo/stage0/checkpoints/last.ckpt
+    adapter: cakey
+    sparse: true
+    adaptive: true
+    time_embedding: true
+    modulator: mlp
+    keyframe_stride: 20
+    lr: 4.0e-4
+    sample_steps: 20
+data:
+  class_path: sceneadapt.datamodules.HumanML3DDataModule
+  init_args:
+    root: data/world/humanml3d
+    batch_size: 32
+    num_workers: 0
+    abs_root: true
+    text_encoder: minilm
+trainer:
+  max_steps: 600
+  val_check_interval: 300
+  check_val_every_n_epoch: null
+  limit_val_batches: 2
+  log_every_n_steps: 25
+  default_root_dir: runs/demo/stage1_cakey
+  enable_model_summary: false

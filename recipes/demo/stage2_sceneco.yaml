@@ -1,0 +1,40 @@
+# Stage 2 (SceneCo + voxel ViT, prior preservation) on the embedded world, sized for a 2-core CPU.
+#   sceneadapt fit -c recipes/demo/stage2_sceneco.yaml
+seed_everything: 12
+model:
+  class_path: sceneadapt.stages.SceneAware
+  init_args:
+    base_ckpt: runs/demo/stage0/checkpoints/last.ckpt
+    adapters: runs/demo/stage1_cakey/checkpoints/adapters-last.safetensors
+    scene_tokens: patch
+    sceneco_heads: 4
+    vit_width: 128
+    vit_depth: 2
+    vit_heads: 4
+    patch_size: 6
+    grid_size: 24
+    keyframe_stride: 40
+    prior_loss: true
+    prior_weight: 1.0
+    text_drop: 0.1
+    scene_drop: 0.1
+    mask_text_token: true
+    lr: 4.0e-4
+    sample_steps: 20
+data:
+  class_path: sceneadapt.datamodules.SceneAdaptDataModule
+  init_args:
+    root: data/world
+    scene_batch_size: 16
+    prior_batch_size: 16
+    num_workers: 0
+    text_encoder: minilm
+trainer:
+  max_steps: 600
+  gradient_clip_val: 1.0
+  val_check_interval: 300
+  check_val_every_n_epoch: null
+  limit_val_batches: 2
+  log_every_n_steps: 25
+  default_root_dir: runs/demo/stage2_sceneco
+  enable_model_summary: false

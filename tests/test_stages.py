@@ -1,0 +1,191 @@
+"""Stage modules on tiny models and in-memory batches: training, checkpoints, adapter files,
+initial identities, guidance equivalences and bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+
+from sceneadapt.adapters import read_adapter_config, save_adapters
+from sceneadapt.errors import InputError
+from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage, sample_keyframe_mask
+from stage_fakes import FakeDataModule
+
+TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
+TINY_VIT = dict(vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
+
+
+def _fit(module, dm, root: Path, steps: int = 3) -> L.Trainer:
+    trainer = L.Trainer(max_steps=steps, default_root_dir=root, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, limit_val_batches=1, num_sanity_val_steps=0,
+                        enable_checkpointing=False, gradient_clip_val=1.0)
+    trainer.fit(module, dm)
+    return trainer
+
+
+@pytest.fixture(scope="module")
+def stage0_ckpt(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("stage0")
+    torch.manual_seed(0)
+    trainer = _fit(TextToMotion(**TINY), FakeDataModule(), root)
+    path = root / "stage0.ckpt"
+    trainer.save_checkpoint(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def stage1_adapters(stage0_ckpt, tmp_path_factory) -> Path:
+    torch.manual_seed(1)
+    m = Inbetweening(base_ckpt=str(stage0_ckpt))
+    _fit(m, FakeDataModule(), tmp_path_factory.mktemp("stage1"))
+    return m.save_adapter_file(tmp_path_factory.mktemp("ad1") / "stage1.safetensors")
+
+
+def test_keyframe_mask_has_stride_and_both_ends():
+    lengths = torch.tensor([60, 41, 1])
+    m = sample_keyframe_mask(lengths, 64, stride=20, generator=torch.Generator().manual_seed(0))
+    for b, n in enumerate(lengths.tolist()):
+        assert m[b, 0] and m[b, n - 1] and not m[b, n:].any()
+        inner = torch.nonzero(m[b, 1 : n - 1]).flatten() + 1
+        if len(inner) > 1:
+            assert set(torch.diff(inner).tolist()) == {20}
+
+
+def test_stage0_checkpoint_roundtrip_and_seeded_sampling(stage0_ckpt):
+    m = load_stage(stage0_ckpt, TextToMotion)
+    assert float(m.std.sum()) == 263.0  # statistics travelled with the checkpoint
+    emb = torch.randn(2, 16)
+    a = m.sample_from_embeddings(emb, [12, 20], steps=4, seed=3, progress=False)
+    b = m.sample_from_embeddings(emb, [12, 20], steps=4, seed=3, progress=False)
+    assert a.shape == (2, 20, 263) and torch.equal(a, b)
+    assert a[0, 12:].abs().sum() == 0  # zero past the length
+
+
+def test_cfg_scale_one_is_the_conditional_prediction(stage0_ckpt):
+    m = load_stage(stage0_ckpt, TextToMotion)
+    emb = torch.randn(2, 16)
+    cfg1 = m.sample_from_embeddings(emb, [10, 10], guidance=1.0, steps=3, seed=0, progress=False)
+    # guidance 1 through the two-term path: D(∅) + 1·(D(T) − D(∅)) == D(T) up to float error
+    from sceneadapt.diffusion import Guidance
+
+    m.guidance = 1.0 + 1e-12
+    two_term = m.sample_from_embeddings(emb, [10, 10], steps=3, seed=0, progress=False)
+    torch.testing.assert_close(cfg1, two_term, atol=1e-4, rtol=1e-4)
+    assert Guidance.text(1.0).num_terms == 2
+
+
+def test_stage1_starts_as_identity_and_trains_only_adapters(stage0_ckpt, tmp_path):
+    base = load_stage(stage0_ckpt, TextToMotion)
+    m = Inbetweening(base_ckpt=str(stage0_ckpt)).eval()
+    x, t = torch.randn(2, 16, 263), torch.tensor([3, 7])
+    key = torch.zeros(2, 16, dtype=torch.bool)
+    key[:, [0, 8, 15]] = True
+    pad = torch.zeros(2, 16, dtype=torch.bool)
+    with torch.no_grad():
+        ref = base.backbone(x, t, torch.zeros(2, 16), pad_mask=pad, uncond=True)
+        out = m.denoise(x, t, torch.randn(2, 16, 263), key, pad)
+    torch.testing.assert_close(out, ref, atol=1e-6, rtol=0)
+    trainable = {n for n, p in m.named_parameters() if p.requires_grad}
+    assert trainable and all(n.startswith("handle.") for n in trainable)
+    before = {k: v.clone() for k, v in m.backbone.state_dict().items()}
+    trainer = _fit(m, FakeDataModule(), tmp_path)
+    assert all(torch.equal(before[k], v) for k, v in m.backbone.state_dict().items())  # frozen
+    trainer.save_checkpoint(tmp_path / "s1.ckpt")
+    sd = torch.load(tmp_path / "s1.ckpt", weights_only=True)["state_dict"]
+    assert not any(k.startswith("backbone.") for k in sd) and "mean" in sd  # trainable state only
+    again = load_stage(tmp_path / "s1.ckpt", Inbetweening)
+    with torch.no_grad():
+        torch.testing.assert_close(again.denoise(x, t, x, key, pad), m.eval().denoise(x, t, x, key, pad))
+
+
+def test_stage1_adapter_file_rebuilds_the_same_model(stage0_ckpt, stage1_adapters):
+    a = Inbetweening.from_adapter_file(stage0_ckpt, stage1_adapters)
+    b = Inbetweening.from_adapter_file(stage0_ckpt, stage1_adapters)
+    key = torch.zeros(1, 20, dtype=torch.bool)
+    key[0, [0, 19]] = True
+    kf = torch.randn(1, 20, 263)
+    ya = a.sample_inbetween(kf, key, [20], steps=3, seed=1, progress=False)
+    yb = b.sample_inbetween(kf, key, [20], steps=3, seed=1, progress=False)
+    assert torch.equal(ya, yb)
+    with pytest.raises(InputError, match="keyframe"):
+        a.sample_inbetween(kf.masked_fill(key[..., None], float("nan")), key, [20], steps=2, progress=False)
+    with pytest.raises(InputError, match="keyframes"):
+        a.sample_inbetween(kf[:, :10], key, [20], steps=2, progress=False)
+
+
+def test_lora_baseline_trains(stage0_ckpt, tmp_path):
+    m = Inbetweening(base_ckpt=str(stage0_ckpt), adapter="lora", lora_rank=2)
+    _fit(m, FakeDataModule(), tmp_path, steps=2)
+    path = m.save_adapter_file(tmp_path / "lora.safetensors")
+    assert read_adapter_config(path)["kinds"] == ["lora"]
+
+
+def test_stage2_identity_at_init_and_w_s_zero_equals_text_cfg(stage0_ckpt, stage1_adapters, tmp_path):
+    s1 = Inbetweening.from_adapter_file(stage0_ckpt, stage1_adapters)
+    s2 = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), **TINY_VIT).eval()
+    x, t = torch.randn(2, 16, 263), torch.tensor([1, 9])
+    key = torch.zeros(2, 16, dtype=torch.bool)
+    key[:, [0, 15]] = True
+    pad = torch.zeros(2, 16, dtype=torch.bool)
+    grid = (torch.rand(2, 1, 24, 24, 24) > 0.8).float()
+    with torch.no_grad():
+        ref = s1.denoise(x, t, x, key, pad)
+        out = s2.adapted_call(x, t, torch.zeros(2, 16), True, pad, keyframes=x, key_mask=key,
+                              scene=s2.encode_scene(grid), has_scene=torch.ones(2, dtype=torch.bool))
+    torch.testing.assert_close(out, ref, atol=1e-6, rtol=0)
+
+    _fit(s2, FakeDataModule(mixed=True), tmp_path, steps=2)  # SceneCo now differs from identity
+    s2.eval()
+    emb = torch.randn(2, 16)
+    dual = s2.sample_scene(emb, [16, 12], grid, w_t=2.0, w_s=0.0, steps=3, seed=5, progress=False)
+    no_scene = s2.sample_scene(emb, [16, 12], None, w_t=2.0, w_s=0.0, steps=3, seed=5, progress=False)
+    torch.testing.assert_close(dual, no_scene, atol=1e-5, rtol=1e-5)
+    with_scene = s2.sample_scene(emb, [16, 12], grid, w_t=2.0, w_s=2.0, steps=3, seed=5, progress=False)
+    assert not torch.allclose(with_scene, dual)
+
+    path = s2.save_adapter_file(tmp_path / "stage2.safetensors")
+    cfg = read_adapter_config(path)
+    assert cfg["kinds"] == ["cakey", "sceneco"] and "scene_encoder" in cfg["extra_modules"]
+    rebuilt = SceneAware.from_adapter_file(stage0_ckpt, path)
+    again = rebuilt.sample_scene(emb, [16, 12], grid, w_t=2.0, w_s=2.0, steps=3, seed=5, progress=False)
+    torch.testing.assert_close(again, with_scene)
+
+
+def test_stage2_bad_inputs(stage0_ckpt, stage1_adapters):
+    with pytest.raises(InputError, match="SceneCo"):
+        SceneAware.from_adapter_file(stage0_ckpt, stage1_adapters)
+    s2 = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), **TINY_VIT).eval()
+    with pytest.raises(InputError, match="scene grid must be"):
+        s2.encode_scene(torch.zeros(1, 1, 16, 16, 16))
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(InputError, match="w_s"):
+            s2.sample_scene(torch.randn(1, 16), [8], None, w_s=bad, steps=2, progress=False)
+        with pytest.raises(InputError, match="w_t"):
+            s2.sample_scene(torch.randn(1, 16), [8], None, w_t=bad, steps=2, progress=False)
+
+
+def test_single_stage_ablation_has_no_cakey(stage0_ckpt, tmp_path):
+    m = SceneAware(base_ckpt=str(stage0_ckpt), adapters=None, **TINY_VIT)
+    assert m.handle.kinds == ["sceneco"]
+    _fit(m, FakeDataModule(mixed=True), tmp_path, steps=2)
+    with pytest.raises(InputError, match="without Stage 1"):
+        m.sample_scene(torch.randn(1, 16), [8], None, key_mask=torch.ones(1, 8, dtype=torch.bool),
+                       keyframes=torch.zeros(1, 8, 263), steps=2, progress=False)
+
+
+def test_load_stage_refuses_foreign_files(stage0_ckpt, tmp_path):
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="junk.ckpt"):
+        load_stage(junk)
+    with pytest.raises(InputError, match="expected Inbetweening"):
+        load_stage(stage0_ckpt, Inbetweening)
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {}, "sceneadapt_class": "Linear"}, other)
+    with pytest.raises(InputError, match="not a sceneadapt stage"):
+        load_stage(other)
+    with pytest.raises(InputError, match="not a Stage 0 checkpoint"):
+        Inbetweening(base_ckpt=str(other))
