@@ -168,3 +168,44 @@ def test_default_minilm_encoder(hml_dir, tmp_path):
     check_batch(batch)
     assert dm.text_dim == 384 and batch["text_emb"].shape == (2, 384)
     assert list((tmp_path / "text").glob("all-MiniLM-L6-v2-*.safetensors"))
+
+
+def test_lightning_trainer_and_cli_signature(hml_dir, tmp_path):
+    import lightning as L
+    from jsonargparse import ArgumentParser
+
+    parser = ArgumentParser()
+    parser.add_class_arguments(HumanML3DDataModule, "data")
+    cfg = parser.parse_args(["--data.root", str(hml_dir.root), "--data.abs_root", "false", "--data.text_encoder", "hash:16"])
+    init = parser.instantiate(cfg)
+    assert isinstance(init.data, HumanML3DDataModule) and init.data.abs_root is False
+
+    class Probe(L.LightningModule):
+        """Checks each batch it is given and stores the DataModule's statistics, as a stage would."""
+
+        def __init__(self):
+            super().__init__()
+            self.layer = torch.nn.Linear(263, 1)
+
+        def setup(self, stage):
+            self.stats = self.trainer.datamodule.normalizer.to_dict()
+
+        def training_step(self, batch, _):
+            check_batch(batch)
+            return self.layer(batch["motion"])[~batch["pad_mask"]].pow(2).mean()
+
+        def validation_step(self, batch, _):
+            check_batch(batch)
+
+        def configure_optimizers(self):
+            return torch.optim.SGD(self.parameters(), lr=0.01)
+
+    dm = make_dm(hml_dir, tmp_path / "cache", abs_root=True)
+    trainer = L.Trainer(
+        max_steps=2, limit_val_batches=1, logger=False, enable_checkpointing=False,
+        enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path,
+    )  # fmt: skip
+    probe = Probe()
+    trainer.fit(probe, datamodule=dm)
+    assert trainer.global_step == 2
+    np.testing.assert_array_equal(probe.stats["std"], dm.normalizer.std)

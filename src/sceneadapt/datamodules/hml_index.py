@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_path, atomic_write, inside_root, load_npy
+from sceneadapt.io import atomic_path, atomic_write, inside_root
 from sceneadapt.motion import FEATURE_DIM, FPS
 
 log = logging.getLogger(__name__)
@@ -121,23 +121,44 @@ def parse_text_file(path: Path) -> list[tuple[str, str, float, float]]:
     return out
 
 
-def _npy_rows(path: Path) -> int:
-    """Rows of a ``(T, 263)`` float .npy from its header alone; truncation and bad headers raise."""
+@dataclass(frozen=True)
+class _NpyLayout:
+    rows: int
+    dtype: np.dtype
+    offset: int  # byte offset of the data
+    fortran: bool
+
+
+def _npy_layout(path: str) -> _NpyLayout:
+    """Check a ``(T, 263)`` float .npy from its header alone; truncation and bad headers raise."""
     try:
         with open(path, "rb") as f:
             version = np.lib.format.read_magic(f)
             reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            shape, _, dtype = reader(f)
-            data_start, size = f.tell(), os.fstat(f.fileno()).st_size
+            shape, fortran, dtype = reader(f)
+            offset, size = f.tell(), os.fstat(f.fileno()).st_size
     except FileNotFoundError:
         raise InputError(path, "listed in the split file but the motion file is missing") from None
     except (ValueError, OSError, EOFError) as e:
         raise InputError(path, f"not a valid .npy file ({e})") from None
     if dtype.kind != "f" or len(shape) != 2 or shape[1] != FEATURE_DIM:
         raise InputError(path, f"expected float features of shape (T, {FEATURE_DIM}), got {dtype} {tuple(shape)}")
-    if size < data_start + shape[0] * shape[1] * dtype.itemsize:
+    if size < offset + shape[0] * shape[1] * dtype.itemsize:
         raise InputError(path, f"truncated .npy file ({size} bytes, header says {tuple(shape)} {dtype})")
-    return int(shape[0])
+    return _NpyLayout(int(shape[0]), dtype, offset, bool(fortran))
+
+
+def _read_features(path: str, lay: _NpyLayout) -> np.ndarray:
+    """The ``(T, 263)`` data of a file already checked by :func:`_npy_layout`, finite or InputError."""
+    with open(path, "rb") as f:
+        f.seek(lay.offset)
+        flat = np.fromfile(f, dtype=lay.dtype, count=lay.rows * FEATURE_DIM)
+    if flat.size != lay.rows * FEATURE_DIM:
+        raise InputError(path, "truncated .npy file (changed while indexing?)")
+    arr = flat.reshape((lay.rows, FEATURE_DIM), order="F" if lay.fortran else "C")
+    if not np.isfinite(arr).all():
+        raise InputError(path, f"contains {int((~np.isfinite(arr)).sum())} NaN/inf values")
+    return arr
 
 
 def index_key(root: Path, split: str, ids: list[str], cfg: IndexConfig) -> str:
@@ -155,10 +176,15 @@ def index_key(root: Path, split: str, ids: list[str], cfg: IndexConfig) -> str:
     return h.hexdigest()
 
 
-def _check_id(root: Path, sub: str, name: str, ext: str) -> Path:
+def _clip_file(root: Path, folder: str, name: str, ext: str) -> str:
+    """``<folder>/<name><ext>`` for a plain clip id; a symlink is followed only if it stays inside
+    ``root`` (resolving every file would dominate the cold index time)."""
     if not name or name.startswith(".") or "/" in name or "\\" in name:
-        raise InputError(f"{root}/{sub}/{name}{ext}", "clip id is not a plain file name (path escapes the dataset root?)")
-    return inside_root(root, f"{sub}/{name}{ext}")
+        raise InputError(f"{folder}/{name}{ext}", "clip id is not a plain file name (path escapes the dataset root?)")
+    path = os.path.join(folder, name + ext)
+    if os.path.islink(path):
+        inside_root(root, path)
+    return path
 
 
 def build_index(root: Path, split: str, ids: list[str], cfg: IndexConfig, key: str, cache_dir: Path) -> HmlIndex:
@@ -168,14 +194,14 @@ def build_index(root: Path, split: str, ids: list[str], cfg: IndexConfig, key: s
         if not d.is_dir():
             raise InputError(d, "folder not found (not a HumanML3D release directory?)")
     skipped: Counter[str] = Counter()
-    kept: list[tuple[str, Path, int]] = []
+    kept: list[tuple[str, str, _NpyLayout]] = []
     samples: list[tuple[int, int, int, str, list[tuple[str, str]]]] = []
     ok = lambda n: cfg.min_length <= n < cfg.max_length  # noqa: E731
     for name in ids:
-        mpath = _check_id(root, cfg.motion_dir, name, ".npy")
-        tpath = _check_id(root, cfg.text_dir, name, ".txt")
-        length = _npy_rows(mpath)
-        lines = parse_text_file(tpath)
+        mpath = _clip_file(root, str(motion_dir), name, ".npy")
+        layout = _npy_layout(mpath)
+        length = layout.rows
+        lines = parse_text_file(Path(_clip_file(root, str(text_dir), name, ".txt")))
         if not ok(length):
             skipped["too_short" if length < cfg.min_length else "too_long"] += 1
             continue
@@ -193,18 +219,18 @@ def build_index(root: Path, split: str, ids: list[str], cfg: IndexConfig, key: s
             skipped["no_usable_caption"] += 1
             continue
         samples += [(len(kept), a, b, n, caps) for a, b, n, caps in clip_samples]
-        kept.append((name, mpath, length))
+        kept.append((name, mpath, layout))
 
     if not samples:
         raise InputError(root / f"{split}.txt", f"no usable clips (skipped: {dict(skipped) or 'none listed'})")
-    lengths = np.array([n for _, _, n in kept], np.int64)
+    lengths = np.array([lay.rows for _, _, lay in kept], np.int64)
     offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     stem = cache_dir / f"{split}-{key[:20]}"
     feat_path = Path(f"{stem}.features.npy")
     with atomic_path(feat_path) as tmp:
         packed = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(int(lengths.sum()), FEATURE_DIM))
-        for (name, mpath, length), o in zip(kept, offsets):
-            packed[o : o + length] = load_npy(mpath, shape=(length, FEATURE_DIM), finite=True, dtype_kind="f")
+        for (_, mpath, layout), o in zip(kept, offsets):
+            packed[o : o + layout.rows] = _read_features(mpath, layout)
         packed.flush()
         del packed
     caps = [c for *_, cs in samples for c in cs]

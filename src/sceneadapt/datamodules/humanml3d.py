@@ -138,6 +138,22 @@ class HumanML3DDataset(Dataset):
         }
 
 
+def _abs_root_frames(index: HmlIndex, group: int = 256):
+    """The index's whole clips in abs-root form, ``group`` clips per ``(sum T, 263)`` array.
+
+    One batched :func:`to_abs_root` per group (it restarts at each clip's frame 0); the
+    statistics do not depend on how frames are grouped, and this is ~100x fewer Python calls.
+    """
+    lengths = index.clip_lengths
+    for g in range(0, len(lengths), group):
+        rows = range(g, min(g + group, len(lengths)))
+        buf = np.zeros((len(rows), int(lengths[g : g + group].max()), FEATURE_DIM), np.float32)
+        for j, c in enumerate(rows):
+            buf[j, : lengths[c]] = index.clip_features(c)
+        converted = to_abs_root(buf)
+        yield np.concatenate([converted[j, : lengths[c]] for j, c in enumerate(rows)])
+
+
 class HumanML3DDataModule(L.LightningDataModule):
     """HumanML3D (or any directory in its layout) for text-to-motion training.
 
@@ -245,9 +261,8 @@ class HumanML3DDataModule(L.LightningDataModule):
                         return Normalizer(z["mean"], z["std"])
             except (OSError, ValueError, KeyError, InputError) as e:
                 log.warning("%s: unreadable statistics cache (%s); recomputing", path, e)
-        clips = (to_abs_root(np.array(train.clip_features(c))) for c in range(len(train.clip_names)))
         try:
-            norm = Normalizer.from_features(clips)
+            norm = Normalizer.from_features(_abs_root_frames(train))
         except InputError as e:
             raise InputError(self.root / f"{self.splits['train']}.txt", f"abs-root statistics: {e.fault}") from None
         with atomic_write(path) as f:
