@@ -129,9 +129,12 @@ def test_scene_sequences_clear_of_their_own_room(world):
         d = sdf.query(torch.from_numpy(joints[flag == s]))
         collide = (d < -0.02).any(-1)  # CFR definition: any joint deeper than 2 cm
         assert not collide.any() and float(d.min()) > 0.0
-    # the walks stop (speed ~0) and move (> 0.5 m/s) within each sequence, at 30 fps
+    # the walks stop (speed ~0) and move (> 0.5 m/s) within each sequence, at 30 fps, without skating
     for name in np.unique(seg):
-        root = joints[seg == name][:, 0, [0, 2]]
+        seq = joints[seg == name]
+        clean = ~bad[seg == name]
+        assert float(foot_skating(torch.from_numpy(seq[clean][None]), fps=30)[0]) < 0.05
+        root = seq[:, 0, [0, 2]]
         assert len(root) >= 392  # one 196-frame clip at 15 fps
         speed = np.linalg.norm(np.diff(root, axis=0), axis=-1) * 30
         assert (speed < 0.05).mean() > 0.05 and speed.max() > 0.5

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from sceneadapt.datamodules.synthetic.kit import Clip, apply_overlay, keyed, smooth01
-from sceneadapt.datamodules.synthetic.locomotion import LOCOMOTION_FAMILIES, _overlay
+from sceneadapt.datamodules.synthetic.locomotion import LOCOMOTION_FAMILIES
 from sceneadapt.datamodules.synthetic.skeleton_motion import (
     HANG,
     SIDES,

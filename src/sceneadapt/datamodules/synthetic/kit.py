@@ -73,8 +73,8 @@ def arm_swing(phase: np.ndarray, swing: float, amplitude: float, running: bool) 
     return out
 
 
-# Arm overlays: name -> (caption clause key, function (t seconds (T,), rng params) -> targets (T, 3)
-# for the arms it drives, or None). The caption wording lives in captions.py.
+# Arm overlays a locomotion or standing clip can carry (upper-body variation); their caption
+# clauses live in captions.OVERLAY under the same names.
 OVERLAYS = ("none", "wave_left", "wave_right", "raise_both", "hands_on_hips", "arms_out")
 
 
