@@ -56,10 +56,9 @@ def test_matches_exact_signed_distance(scene_and_truth):
 def test_sign_convention_and_grid_values():
     box = trimesh.creation.box(extents=(0.4, 0.4, 0.4))
     sdf = SDFGrid.from_occupancy(voxelize(box, V, bounds=[[-0.5] * 3, [0.5] * 3]))
-    d = sdf.query(torch.tensor([[0.0, 0.0, 0.0], [0.35, 0.0, 0.0], [0.2, 0.0, 0.0]]))
-    assert d[0] == pytest.approx(-0.2, abs=V / 2)
-    assert d[1] == pytest.approx(0.15, abs=V / 2)
-    assert abs(float(d[2])) < V / 2
+    # Samples sit at odd multiples of 1 cm; the box faces at +-0.2 lie half-way between two samples.
+    d = sdf.query(torch.tensor([[0.01, 0.01, 0.01], [0.35, 0.01, 0.01], [0.2, 0.01, 0.01], [0.19, 0.01, 0.01]]))
+    torch.testing.assert_close(d, torch.tensor([-0.19, 0.15, 0.0, -0.01]), atol=1e-6, rtol=0)
     assert sdf.values.dtype == torch.float32 and sdf.shape == (50, 50, 50)
 
 

@@ -13,6 +13,9 @@ Outside-the-grid policy: space beyond the grid is **free**. The EDT sees one fre
 grid (an object cut by the grid edge has its boundary there), and a query point outside the
 sample box gets ``sqrt(dist_to_box² + max(sdf(clamped point), 0)²)``: positive, growing with the
 distance, and equal to the in-grid value on the box face where that value is non-negative.
+For TRUMANS grids (y ∈ [0, 2] m) this makes everything under the floor free: a foot below y = 0 is
+not a scene collision (floor contact is judged by the foot metrics), and the depth of a point inside
+an object standing on the floor is at most its height above y = 0 plus half a voxel.
 """
 
 from __future__ import annotations
@@ -78,6 +81,16 @@ class SDFGrid:
         """A copy whose tensors live on ``device`` (origin/spacing stay float64)."""
         return SDFGrid(self.values.to(device), self.origin.to(device), self.spacing.to(device))
 
+    def _volume(self) -> torch.Tensor:
+        """``values`` as a ``(1, 1, Z, Y, X)`` volume: grid_sample's (D, H, W) order then takes
+        coordinates in (x, y, z) order, so query points need no reordering. Cached; ``values`` is
+        treated as read-only once queried."""
+        vol = self.__dict__.get("_vol")
+        if vol is None or vol.device != self.values.device or vol.dtype != self.values.dtype:
+            vol = self.values.permute(2, 1, 0).contiguous()[None, None]
+            self.__dict__["_vol"] = vol
+        return vol
+
     def query(self, points: torch.Tensor) -> torch.Tensor:
         """Trilinear signed distance at ``points (..., 3)`` (world metres) -> ``(...)``.
 
@@ -90,18 +103,20 @@ class SDFGrid:
         lead = points.shape[:-1]
         dtype = torch.float64 if points.dtype == torch.float64 else torch.float32
         p = points.reshape(-1, 3).to(device=self.values.device, dtype=dtype)
-        n = torch.tensor(self.shape, device=p.device, dtype=dtype)
-        origin, spacing = self.origin.to(dtype), self.spacing.to(dtype)
-        f = (p - origin) / spacing  # fractional sample index
-        fc = torch.minimum(torch.clamp(f, min=0.0), n - 1)
-        # grid_sample (align_corners=True) maps -1/+1 to the first/last sample; its coordinate
-        # order is (W, H, D) = (z, y, x) for an input laid out (D, H, W) = (X, Y, Z).
-        norm = 2.0 * fc / torch.clamp(n - 1, min=1.0) - 1.0
-        grid = norm.flip(-1).to(self.values.dtype).view(1, 1, 1, -1, 3)
-        vals = F.grid_sample(self.values[None, None], grid, mode="bilinear", padding_mode="border", align_corners=True)
+        n = torch.tensor(self.shape, dtype=torch.float64, device=p.device)
+        # Normalised coordinate in one fused op: -1 / +1 = first / last sample (align_corners=True).
+        scale = 2.0 / (self.spacing * torch.clamp(n - 1, min=1.0))
+        shift = -1.0 - self.origin * scale
+        g = torch.addcmul(shift.to(dtype), p, scale.to(dtype))
+        vals = F.grid_sample(
+            self._volume(), g.to(self.values.dtype).view(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border", align_corners=True
+        )
         d = vals.view(-1).to(dtype)
-        outside = (f != fc).any(dim=-1)
-        if bool(outside.any()):
-            gap = torch.linalg.vector_norm((f - fc) * spacing, dim=-1)
-            d = torch.where(outside, torch.sqrt(gap**2 + torch.clamp(d, min=0.0) ** 2), d)
+        beyond = g.abs() > 1.0  # (N, 3); the common all-inside case costs one test
+        if bool(beyond.any()):
+            outside = torch.nonzero(beyond.any(dim=-1)).squeeze(-1)
+            # border padding returned the value at the clamped point; add the distance to the box.
+            go = g[outside]
+            gap = torch.linalg.vector_norm((go - go.clamp(-1.0, 1.0)) / scale.to(dtype), dim=-1)
+            d = d.index_put((outside,), torch.sqrt(gap**2 + torch.clamp(d[outside], min=0.0) ** 2))
         return d.reshape(lead)

@@ -301,6 +301,7 @@ def voxelize(
     Returns:
         :class:`OccupancyGrid` (x, y, z).
     """
+    where = str(scene) if isinstance(scene, (str, os.PathLike)) else "<scene>"
     parts = as_parts(scene)
     if layout is None:
         if bounds is None:
@@ -317,13 +318,21 @@ def voxelize(
         crossings = [_axis_crossings(tris, layout, axis) for axis in range(3)]
         part_in = False
         n_comp = int(labels.max()) + 1
-        groups: list[tuple[np.ndarray, list[dict[str, np.ndarray]]]] = []
+        groups: list[tuple[np.ndarray, list[dict[str, np.ndarray]]]] = [(tris.reshape(-1, 3), crossings)]
         if n_comp > 1:
-            groups.append((tris.reshape(-1, 3), crossings))
-        for c in range(n_comp):
-            sel = labels == c
-            comp_cross = [_select(cr, sel[cr["tri"]]) for cr in crossings] if n_comp > 1 else crossings
-            groups.append((tris[sel].reshape(-1, 3), comp_cross))
+            # Sort triangles and crossings by component once, then slice (O(n log n), not O(n * comps)).
+            tri_order = np.argsort(labels, kind="stable")
+            tri_starts = np.searchsorted(labels[tri_order], np.arange(n_comp + 1))
+            sorted_cross, cross_starts = [], []
+            for cr in crossings:
+                comp = labels[cr["tri"]]
+                order = np.argsort(comp, kind="stable")
+                sorted_cross.append(_select(cr, order))
+                cross_starts.append(np.searchsorted(comp[order], np.arange(n_comp + 1)))
+            for c in range(n_comp):
+                comp_tris = tris[tri_order[tri_starts[c] : tri_starts[c + 1]]]
+                comp_cross = [{k: a[st[c] : st[c + 1]] for k, a in cr.items()} for cr, st in zip(sorted_cross, cross_starts)]
+                groups.append((comp_tris.reshape(-1, 3), comp_cross))
         for pts, cross in groups:
             if min(len(cr["s"]) for cr in cross) == 0:
                 continue  # some axis never meets this mesh: no voxel centre can be enclosed
@@ -356,7 +365,7 @@ def voxelize(
         if in_bounds and thick and not part_in:
             shell_only.append(p_idx)
     if not any_in_bounds:
-        raise InputError("<scene>", f"the scene (bounds {scene_bounds(parts).round(3).tolist()}) lies outside the grid {layout.sample_bounds.round(3).tolist()}")
+        raise InputError(where, f"the scene (bounds {scene_bounds(parts).round(3).tolist()}) lies outside the grid {layout.sample_bounds.round(3).tolist()}")
     if not occ.any():
         warnings.warn("voxelize: no voxel centre is enclosed by any part; the occupancy is the surface layer only", UserWarning, stacklevel=2)
     elif shell_only:
