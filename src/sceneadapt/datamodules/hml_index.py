@@ -93,7 +93,7 @@ def read_split(root: Path, split: str) -> list[str]:
         ids = [line.strip() for line in path.read_text(encoding="utf-8").splitlines()]
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(path, f"cannot read the split file ({e})") from None
-    return [i for i in ids if i]
+    return list(dict.fromkeys(i for i in ids if i))  # a repeated id is one clip, as in the reference dict
 
 
 def parse_text_file(path: Path) -> list[tuple[str, str, float, float]]:
@@ -256,7 +256,10 @@ def build_index(root: Path, split: str, ids: list[str], cfg: IndexConfig, key: s
             old.unlink(missing_ok=True)
             Path(str(old).replace(".index.npz", ".features.npy")).unlink(missing_ok=True)
     log.info("%s: indexed %d samples from %d clips (skipped %s)", split, len(samples), len(kept), dict(skipped))
-    return load_index(stem, key)
+    index = load_index(stem, key)
+    if index is None:
+        raise InputError(cache_dir, "the index just written cannot be read back (cache folder changed underneath?)")
+    return index
 
 
 def load_index(stem: Path, key: str) -> HmlIndex | None:
