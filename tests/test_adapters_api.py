@@ -282,3 +282,31 @@ def test_registry():
         get_adapter_kind("film")
     with pytest.raises(ValueError, match="already registered"):
         register_adapter("cakey", LoRAConfig, get_adapter_kind("lora").layer_cls)
+
+
+def test_entry_point_kinds_are_discovered(monkeypatch):
+    import sceneadapt.adapters.base as base
+
+    class FakeEntryPoint:
+        name = "film"
+
+        def load(self):
+            return lambda: register_adapter("film", LoRAConfig, get_adapter_kind("cakey").layer_cls)
+
+    monkeypatch.setattr(base, "_entry_points_loaded", False)
+    monkeypatch.setattr(base.metadata, "entry_points", lambda group: [FakeEntryPoint()] if group == base.ENTRY_POINT_GROUP else [])
+    try:
+        assert get_adapter_kind("film").config_cls is LoRAConfig
+    finally:
+        unregister_adapter("film")
+
+
+def test_transformer_encoder_specs():
+    from sceneadapt.adapters import infer_transformer_encoder_spec, transformer_encoder_spec
+
+    model, spec = make_backbone("encoder_bf")
+    assert infer_transformer_encoder_spec(model, "encoder") == spec == transformer_encoder_spec(
+        "encoder", 32, num_blocks=2, batch_first=True
+    )
+    mdm, mspec = make_backbone("mdm")
+    assert infer_transformer_encoder_spec(mdm, "seqTransEncoder") == mspec

@@ -122,9 +122,9 @@ def _unknown_kind(m):
 @pytest.mark.parametrize(
     "edit, fault",
     [
-        (dict(tensors=_drop_first), r"missing \['cakey.0.key_proj.bias'\], unexpected \[\]"),
+        (dict(tensors=_drop_first), r"missing \['cakey.0.modulator.0.bias'\], unexpected \[\]"),
         (dict(tensors=lambda t: {**t, "cakey.9.extra": torch.zeros(2)}), r"missing \[\], unexpected \['cakey.9.extra'\]"),
-        (dict(tensors=_to_half), r"tensor 'cakey.0.key_proj.bias' is torch.float16 \(32,\), the adapter expects torch.float32"),
+        (dict(tensors=_to_half), r"tensor 'cakey.0.modulator.0.bias' is torch.float16 \(32,\), the adapter expects torch.float32"),
         (dict(meta=_unknown_kind), r"unknown adapter kind 'film'"),
     ],
 )

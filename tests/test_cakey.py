@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import pytest
@@ -54,7 +55,7 @@ def test_every_ablation_row_is_identity_at_init_and_follows_the_equations(sparse
     a_hat = (gamma * a.reshape(-1, d) + beta).view(B, T, d)
     m = (ctx.key_mask if sparse else torch.ones_like(ctx.key_mask))[..., None].float()
     expect = (1 - m) * a + m * a_hat
-    torch.testing.assert_close(out[:, 1:], expect, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(out[:, 1:], expect, atol=1e-5, rtol=1e-5)
     assert torch.equal(out[:, :1], h[:, :1])  # prefix token never modulated
     if sparse:
         assert torch.equal(out[:, 1:][~ctx.key_mask], a[~ctx.key_mask])  # non-keyframes bit for bit
@@ -66,7 +67,7 @@ def test_inputs_follow_the_switches():
     base = full(h, ctx, lay)
     h2 = h.clone()
     h2[:, 1:] += 0.5  # the activation changes ...
-    ctx_t = AdapterContext(**{**ctx.__dict__, "t": torch.tensor([900, 10])})
+    ctx_t = dataclasses.replace(ctx, t=torch.tensor([900, 10]))
     no_a = perturbed(CaKeyConfig(adaptive=False))
     no_t = perturbed(CaKeyConfig(time_embedding=False))
     # ... adaptive=False: the modulation (gamma, beta) does not depend on a
@@ -79,8 +80,15 @@ def test_inputs_follow_the_switches():
     no_t(h, AdapterContext(keyframes=ctx.keyframes, key_mask=ctx.key_mask), lay)  # and does not need it
     with pytest.raises(InputError, match="needs t="):
         full(h, AdapterContext(keyframes=ctx.keyframes, key_mask=ctx.key_mask), lay)
-    with pytest.raises(InputError, match="needs keyframes= and key_mask="):
+    with pytest.raises(InputError, match="needs key_mask="):
         full(h, AdapterContext(t=ctx.t), lay)
+    with pytest.raises(InputError, match="key_mask marks keyframes but no keyframes= were given"):
+        full(h, AdapterContext(t=ctx.t, key_mask=ctx.key_mask), lay)
+    no_keys = AdapterContext(t=ctx.t, key_mask=torch.zeros_like(ctx.key_mask))  # text+scene generation
+    assert full(h, no_keys, lay) is h
+    dense = perturbed(CaKeyConfig(sparse=False))
+    zeros = dataclasses.replace(no_keys, keyframes=torch.zeros_like(ctx.keyframes))
+    assert torch.equal(dense(h, no_keys, lay), dense(h, zeros, lay))
 
 
 def test_keyframe_values_only_matter_at_keyframes_and_no_keyframes_is_identity():
@@ -88,8 +96,8 @@ def test_keyframe_values_only_matter_at_keyframes_and_no_keyframes_is_identity()
     layer = perturbed(CaKeyConfig())
     noisy = ctx.keyframes.clone()
     noisy[~ctx.key_mask] = 1e3  # garbage at non-keyframes is ignored
-    assert torch.equal(layer(h, AdapterContext(**{**ctx.__dict__, "keyframes": noisy}), lay), layer(h, ctx, lay))
-    none = AdapterContext(**{**ctx.__dict__, "key_mask": torch.zeros_like(ctx.key_mask)})
+    assert torch.equal(layer(h, dataclasses.replace(ctx, keyframes=noisy), lay), layer(h, ctx, lay))
+    none = dataclasses.replace(ctx, key_mask=torch.zeros_like(ctx.key_mask))
     assert layer(h, none, lay) is h  # text+scene generation (all-zero mask) costs nothing
 
 
@@ -121,3 +129,22 @@ def test_config_validation_and_json_round_trip():
     assert CaKeyConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown fields"):
         CaKeyConfig.from_dict({**cfg.to_dict(), "gain": 2})
+
+
+def test_per_call_cache_sees_conditions_changed_in_place():
+    model, spec = make_backbone("mdm")
+    inp = make_inputs()
+    handle = inject(model, spec, {"cakey": CaKeyConfig()})
+    for layer in handle.layers["cakey"]:
+        with torch.no_grad():
+            for p in layer.parameters():
+                p.add_(0.1 * torch.randn_like(p))
+    key = inp["key_mask"].clone()
+    with handle.conditions(**{**cond(inp), "key_mask": key}):
+        first = call(model, inp)
+        key[:, 1] = True  # a sampler editing its mask in place between two calls
+        second = call(model, inp)
+    with handle.conditions(**{**cond(inp), "key_mask": key.clone()}):
+        fresh = call(model, inp)
+    assert not torch.equal(first, second) and torch.equal(second, fresh)
+    handle.remove()

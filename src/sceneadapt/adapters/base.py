@@ -12,9 +12,9 @@ entry point names a zero-argument callable (or a module) that calls :func:`regis
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -63,6 +63,15 @@ class AdapterContext:
     pad_mask: Tensor | None = None
     scene: Tensor | tuple[Tensor, Tensor] | None = None
     has_scene: Tensor | None = None
+    _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def cached(self, key: str, compute: Callable[[], Any]) -> Any:
+        """A value derived from the conditions, computed once per backbone call and shared by every
+        block (e.g. the keyframe indices). The handle empties the cache when a call begins, so
+        condition tensors changed in place between calls are seen afresh."""
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
 
     @property
     def batch_size(self) -> int | None:

@@ -15,6 +15,7 @@ and modulated, so the cost scales with the number of keyframes, not the sequence
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -73,11 +74,15 @@ class CaKeyAdapter(Adapter):
         super().__init__(config, spec, block_index)
         d = spec.width
         self.width = d
-        self.key_proj = nn.Linear(config.motion_dim, d)  # keyframe motion x, projected to the latent width
         if config.time_embedding:
-            # the adapter's own embedding of t (sinusoid -> MLP), so it does not depend on backbone internals
-            self.time_embed = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
-        n_in = d * (1 + int(config.time_embedding) + int(config.adaptive))
+            # the adapter's own embedding of t (sinusoid -> Linear -> SiLU), so it does not depend on
+            # backbone internals; the modulator's first Linear completes the MLP on it
+            self.time_embed = nn.Sequential(nn.Linear(d, d), nn.SiLU())
+        # The modulator reads [x, emb(t), a]. The keyframe motion x enters its first Linear directly:
+        # that layer's x-columns are the projection of x (263 -> hidden). A separate Linear in front of
+        # it (for x, or at the end of the time MLP) would span the same functions with more weights
+        # and cost: a linear map followed by a linear map is one linear map.
+        n_in = config.motion_dim + d * (int(config.time_embedding) + int(config.adaptive))
         hidden = config.hidden or d
         out = nn.Linear(hidden if config.modulator == "mlp" else n_in, 2 * d)
         nn.init.zeros_(out.weight)  # (gamma - 1, beta) = 0: the identity at the start of adaptation
@@ -89,7 +94,7 @@ class CaKeyAdapter(Adapter):
 
     def modulation(self, x: Tensor, t_emb: Tensor | None, a: Tensor) -> tuple[Tensor, Tensor]:
         """(N, F) keyframes, (N, d) time embedding, (N, d) activation -> gamma, beta, each (N, d)."""
-        parts = [self.key_proj(x)]
+        parts = [x]
         if t_emb is not None:
             parts.append(t_emb)
         if self.config.adaptive:
@@ -99,23 +104,35 @@ class CaKeyAdapter(Adapter):
 
     def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
         cfg = self.config
-        if ctx.keyframes is None or ctx.key_mask is None:
-            raise InputError("conditions", "CaKey needs keyframes= and key_mask= (an all-False mask for none)")
+        if ctx.key_mask is None:
+            raise InputError("conditions", "CaKey needs key_mask= (all False for no keyframes)")
+        if ctx.keyframes is None:
+            if ctx.cached("any_key", lambda: bool(ctx.key_mask.any())):
+                raise InputError("conditions", "key_mask marks keyframes but no keyframes= were given")
+            if cfg.sparse:
+                return h  # text(+scene) generation: no keyframes, nothing to modulate
+            B, T = ctx.key_mask.shape
+            ctx = dataclasses.replace(ctx, keyframes=h.new_zeros(B, T, cfg.motion_dim))
         if ctx.keyframes.shape[-1] != cfg.motion_dim:
             raise InputError("keyframes", f"has {ctx.keyframes.shape[-1]} features per frame, CaKey expects {cfg.motion_dim}")
         if cfg.time_embedding and ctx.t is None:
             raise InputError("conditions", "CaKey with time_embedding=True needs t=")
         P = layout.prefix_tokens
-        t_emb = self.time_embed(timestep_sinusoid(ctx.t, self.width).to(h.dtype)) if cfg.time_embedding else None
-        x = ctx.keyframes.to(h.dtype)
+        d = self.width
+        sinusoid = ctx.cached(f"t_sinusoid_{d}", lambda: timestep_sinusoid(ctx.t, d)) if cfg.time_embedding else None
         if cfg.sparse:
             # gather the keyframe rows only: (1 - m) * a + m * a_hat leaves every other row as it is
-            b_idx, f_idx = ctx.key_mask.nonzero(as_tuple=True)
+            b_idx, f_idx, x_key = ctx.cached(
+                "key_rows", lambda: (*ctx.key_mask.nonzero(as_tuple=True), ctx.keyframes[ctx.key_mask])
+            )
             if b_idx.numel() == 0:
                 return h
+            t_emb = self.time_embed(sinusoid.to(h.dtype))[b_idx] if cfg.time_embedding else None
             a = h[b_idx, P + f_idx]
-            gamma, beta = self.modulation(x[b_idx, f_idx], None if t_emb is None else t_emb[b_idx], a)
+            gamma, beta = self.modulation(x_key.to(h.dtype), t_emb, a)
             return h.index_put((b_idx, P + f_idx), gamma * a + beta)
+        t_emb = self.time_embed(sinusoid.to(h.dtype)) if cfg.time_embedding else None
+        x = ctx.keyframes.to(h.dtype)
         # dense ablation: every motion frame is modulated; x is zero off the keyframes
         B, S, d = h.shape
         a = h[:, P:]

@@ -141,6 +141,8 @@ class AdapterHandle(nn.Module):
             self._hooks.append(mod.register_forward_hook(self._fastpath_restore, always_call=True))
 
     def _fastpath_off(self, module: nn.Module, args: Any) -> None:
+        if not self._fastpath_saved and self._ctx is not None:
+            self._ctx._cache.clear()  # the outermost guarded module: a new backbone call begins
         self._fastpath_saved.append(torch.backends.mha.get_fastpath_enabled())
         if self._enabled and len(self.layers):
             torch.backends.mha.set_fastpath_enabled(False)

@@ -1,6 +1,6 @@
 """Adapter files: ``<name>.safetensors`` + ``<name>.adapter_config.json`` (design.md, "Adapter files").
 
-The safetensors file holds every tensor under a prefix per kind (``cakey.3.key_proj.weight``,
+The safetensors file holds every tensor under a prefix per kind (``cakey.3.modulator.0.weight``,
 ``sceneco.``, ``lora.``) and per extra module (``scene_encoder.``); its header metadata holds the
 whole config as JSON under ``sceneadapt.adapter_config``, so the file is self-contained and can never
 disagree with its tensors. The sibling JSON holds the same config for people to read (PEFT habit);
