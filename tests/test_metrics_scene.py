@@ -21,6 +21,7 @@ from sceneadapt.metrics.scene import (
     MeanMaxPenetration,
     PenetrationStats,
     frame_collisions,
+    scene_metrics_per_clip,
 )
 from sceneadapt.metrics.scene.functional import collision_frame_ratio, joint_collision_ratio, mean_max_penetration
 from sceneadapt.scene import SDFGrid, voxelize
@@ -98,6 +99,16 @@ def test_known_values_and_mask():
     assert mean_max_penetration(clip, SDF, mask) == pytest.approx(0.05, abs=1e-5)
     # A larger tolerance drops the 5 cm joints.
     assert collision_frame_ratio(clip, SDF, delta=0.06) == pytest.approx(1 / 4)
+
+
+def test_scene_metrics_per_clip_match_the_metrics():
+    a = clip_with_depths([[], [0.05], [0.10, 0.05], [0.01]])
+    b = clip_with_depths([[], [], [], []])
+    per = scene_metrics_per_clip(torch.cat([a, b]), SDF)
+    assert set(per) == {"cfr", "mmp", "jcr"} and per["cfr"].shape == (2,)
+    torch.testing.assert_close(per["cfr"], torch.tensor([0.5, 0.0]))
+    assert per["mmp"][0] == pytest.approx(float(mean_max_penetration(a, SDF)), abs=1e-6) and per["mmp"][1] == 0
+    assert per["jcr"][0] == pytest.approx(float(joint_collision_ratio(a, SDF)), abs=1e-6) and per["jcr"][1] == 0
 
 
 def test_per_clip_sdf_list_and_bad_arguments():

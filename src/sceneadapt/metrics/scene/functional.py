@@ -118,6 +118,22 @@ def joint_collision_ratio(joints: torch.Tensor, sdf: SDFArg, mask: torch.Tensor 
     return safe_ratio(fc.joint_fraction[fc.colliding].sum(), fc.colliding.sum())
 
 
+def scene_metrics_per_clip(
+    joints: torch.Tensor, sdf: SDFArg, mask: torch.Tensor | None = None, delta: float = DEFAULT_DELTA
+) -> dict[str, torch.Tensor]:
+    """CFR, MMP and JCR of each clip from one SDF pass: ``{"cfr", "mmp", "jcr"}``, each ``(B,)``
+    float32 (per-clip reports, the ``generate`` CLI). Per-frame flags: :func:`frame_collisions`."""
+    fc = frame_collisions(joints, sdf, mask, delta)
+    n_coll = fc.colliding.sum(dim=1).to(torch.float64)
+    n_valid = fc.valid.sum(dim=1).to(torch.float64)
+    per = lambda num, den: torch.where(den > 0, num / den.clamp(min=1), torch.zeros_like(num)).to(torch.float32)  # noqa: E731
+    return {
+        "cfr": per(n_coll, n_valid),
+        "mmp": per(torch.where(fc.colliding, fc.max_depth, 0.0).sum(dim=1), n_coll),
+        "jcr": per(torch.where(fc.colliding, fc.joint_fraction, 0.0).sum(dim=1), n_coll),
+    }
+
+
 def penetration_stats(depths: torch.Tensor, valid_frames: torch.Tensor, colliding_frames: torch.Tensor) -> dict[str, torch.Tensor]:
     """ZR (%), P50 and P90 (metres) from the per-frame max depths of the colliding frames ``(N,)``
     and the valid / colliding frame counts."""
