@@ -115,7 +115,7 @@ def main() -> None:
         sdf.query(joints)  # warm-up (builds the cached volume)
         _, w, c = timed(lambda: sdf.query(joints), repeat=5)
         cpu_rate = cpu_rate or n / w
-        rows.append((f"SDFGrid.query CPU, {name} joints {tuple(joints.shape[:3])}", f"{n / w / 1e6:.2f} M points/s wall", f"{w * 1e3:.1f} ms wall, {c * 1e3:.1f} ms CPU per call (goal >= 10 M/s)"))
+        rows.append((f"SDFGrid.query CPU, {name} joints {tuple(joints.shape[:3])}", f"{n / w / 1e6:.2f} M points/s wall", f"{w * 1e3:.1f} ms wall, {c * 1e3:.1f} ms CPU per call = {n / c / 1e6:.1f} M points per CPU-second (goal >= 10 M/s)"))
 
     if args.device.startswith("cuda") and torch.cuda.is_available():
         sdf_gpu, jg = sdf.to(args.device), joint_sets["clip-like"].to(args.device)
