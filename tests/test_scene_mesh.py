@@ -73,6 +73,12 @@ def test_bad_inputs(tmp_path):
     _expect_input_error(garbage, "cannot read")
 
 
+def test_helper_lines_beside_meshes_are_ignored():
+    scene = _two_part_scene()
+    scene.add_geometry(trimesh.load_path(np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])), node_name="guide")
+    assert len(as_parts(scene)) == 2
+
+
 def test_in_memory_bad_meshes():
     with pytest.raises(InputError, match="no vertices"):
         as_parts(trimesh.Trimesh())

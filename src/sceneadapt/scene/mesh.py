@@ -82,19 +82,20 @@ def as_parts(scene: SceneLike, where: str | os.PathLike | None = None) -> list[t
     if isinstance(scene, trimesh.Trimesh):
         meshes = [("", scene.copy())]
     elif isinstance(scene, trimesh.Scene):
-        meshes = []
-        # graph.nodes_geometry: every node that instances a geometry; to_flattened-like, by hand so
-        # that each instance stays its own part.
+        meshes, faceless = [], []
+        # graph.nodes_geometry: every node that instances a geometry; flattened by hand so that
+        # each instance stays its own part.
         for node in scene.graph.nodes_geometry:
             transform, geom_name = scene.graph[node]
             geom = scene.geometry[geom_name]
             if not isinstance(geom, trimesh.Trimesh):
-                if isinstance(geom, trimesh.PointCloud) or len(getattr(geom, "vertices", [])) > 0:
-                    raise InputError(where, f"part {node!r} has no faces (a point cloud or lines is not a scene mesh)")
+                faceless.append(str(node))  # point clouds, lines: not geometry a body can hit
                 continue
             mesh = geom.copy()
             mesh.apply_transform(transform)
             meshes.append((str(node), mesh))
+        if not meshes and faceless:
+            raise InputError(where, f"part {faceless[0]!r} has no faces (a point cloud or lines is not a scene mesh)")
     elif isinstance(scene, Sequence) and all(isinstance(m, trimesh.Trimesh) for m in scene):
         meshes = [(f"#{i}", m.copy()) for i, m in enumerate(scene)]
     else:
