@@ -17,6 +17,7 @@ from sceneadapt.datamodules.synthetic import write_world
 from sceneadapt.datamodules.synthetic.actions import FAMILIES
 from sceneadapt.datamodules.synthetic.captions import TEMPLATES, captions_for, tokens
 from sceneadapt.datamodules.synthetic.lexicon import LEXICON
+from sceneadapt.datamodules.synthetic.paths import ClearanceMap
 from sceneadapt.datamodules.synthetic.skeleton_motion import target_bone_lengths
 from sceneadapt.datamodules.synthetic.writer_hml import generate_clip
 from sceneadapt.metrics.functional import foot_skating
@@ -59,6 +60,28 @@ def test_families_bones_and_round_trip():
         err = np.abs(rec - _canonical(J)[:-1]).max()
         assert err < 2e-3, (family, err)
         assert len(captions) >= 3 and len(set(captions)) == len(captions), family
+
+
+def _angle(a, b, c):
+    u, v = a - b, c - b
+    cos = (u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def test_natural_joint_limits():
+    """Knees and elbows bend the natural way within human range (interior angle, degrees)."""
+    lengths = target_bone_lengths()
+    for family, gen in sorted(FAMILIES.items()):
+        J = np.concatenate([gen(np.random.default_rng(k), 20, lengths).joints for k in range(3)])
+        for hip, knee, ankle in ((1, 4, 7), (2, 5, 8)):
+            assert 30.0 <= _angle(J[:, hip], J[:, knee], J[:, ankle]).min(), family
+            across = J[:, 1] - J[:, 2]
+            fwd = np.stack([-across[:, 2], np.zeros(len(J)), across[:, 0]], -1)
+            fwd /= np.linalg.norm(fwd, axis=-1, keepdims=True)
+            ahead = ((J[:, knee] - (J[:, hip] + J[:, ankle]) / 2) * fwd).sum(-1)
+            assert ahead.min() > -0.08, family  # no backwards (hyper-extended) knee
+        for sh, el, wr in ((16, 18, 20), (17, 19, 21)):
+            assert 45.0 <= _angle(J[:, sh], J[:, el], J[:, wr]).min(), family
 
 
 def test_locomotion_foot_skating_below_5_percent():
@@ -130,6 +153,9 @@ def test_scene_sequences_clear_of_their_own_room(world):
         collide = (d < -0.02).any(-1)  # CFR definition: any joint deeper than 2 cm
         assert not collide.any() and float(d.min()) > 0.0
     # the walks stop (speed ~0) and move (> 0.5 m/s) within each sequence, at 30 fps, without skating
+    grid = OccupancyGrid.load(tr / "Scene" / f"{names[0]}.npy")
+    cmap = ClearanceMap.from_occupancy(grid.occupancy, (grid.origin[0], grid.origin[2]), float(grid.spacing[0]))
+    stopped_near = []
     for name in np.unique(seg):
         seq = joints[seg == name]
         clean = ~bad[seg == name]
@@ -138,6 +164,8 @@ def test_scene_sequences_clear_of_their_own_room(world):
         assert len(root) >= 392  # one 196-frame clip at 15 fps
         speed = np.linalg.norm(np.diff(root, axis=0), axis=-1) * 30
         assert (speed < 0.05).mean() > 0.05 and speed.max() > 0.5
+        stopped_near.append(cmap.at(root[1:][speed < 0.05]).min())
+    assert min(stopped_near) < 0.7  # some stops are right in front of furniture
 
 
 def test_datamodules_read_the_world(world):
@@ -156,9 +184,14 @@ def _hash_tree(root: Path) -> dict[str, str]:
 
 
 def test_same_seed_byte_identical(world, tmp_path):
-    assert main(["synth", str(tmp_path / "again"), "--seed", "3", "--size", "tiny", "--no-progress"]) == 0
-    a, b = _hash_tree(world), _hash_tree(tmp_path / "again")
-    assert a == b and len(a) > 100
+    again = tmp_path / "again"
+    assert main(["synth", str(again), "--seed", "4", "--size", "tiny", "--no-progress"]) == 0
+    assert _hash_tree(again) != _hash_tree(world)  # another seed, another world
+    (again / "humanml3d" / "texts" / "999999.txt").write_text("stale#stale/NOUN#0.0#0.0\n")
+    (again / "trumans" / "Scene" / "room_042.npy").write_bytes(b"stale")
+    assert main(["synth", str(again), "--seed", "3", "--size", "tiny", "--no-progress", "--overwrite"]) == 0
+    a, b = _hash_tree(world), _hash_tree(again)
+    assert a == b and len(a) > 100  # byte-identical, stale files of the old world removed
 
 
 @pytest.mark.parametrize("argv, fault", [

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sceneadapt.datamodules.synthetic.kit import Clip, apply_overlay, keyed, smooth01
+from sceneadapt.datamodules.synthetic.kit import Clip, apply_overlay, arm_blend, keyed, smooth01
 from sceneadapt.datamodules.synthetic.locomotion import LOCOMOTION_FAMILIES
 from sceneadapt.datamodules.synthetic.skeleton_motion import (
     HANG,
@@ -85,7 +85,7 @@ def _jumps(rng, fps, L, family, count, forward=(0.0, 0.0), feet_used=(0, 1), wid
     if arms == "jacks":  # arms up over the head while the feet are wide
         width = np.linalg.norm(feet.toe[:, 0, [0, 2]] - feet.toe[:, 1, [0, 2]], axis=-1)
         a = np.clip((width - 0.2) / (0.56 - 0.2), 0.0, 1.0)[:, None, None]
-        upper.wrist = HANG * (1 - a) + np.array([0.30, 0.42, 0.02]) * a
+        upper.wrist = arm_blend(HANG, np.array([0.30, 0.42, 0.02]), a[..., 0])
     upper.pelvis_pitch = 0.05 + 1.2 * (stand_y - np.minimum(pelvis_y, stand_y))
     upper.spine_pitch = 0.5 * upper.pelvis_pitch
     upper.neck_pitch = -0.6 * (upper.pelvis_pitch + upper.spine_pitch)
@@ -129,7 +129,7 @@ def gen_squat(rng, fps, L):
     upper.neck_pitch = -0.5 * upper.pelvis_pitch
     arms_fwd = rng.random() < 0.5
     if arms_fwd:
-        upper.wrist = HANG * (1 - a[:, None, None]) + np.array([0.05, -0.05, 0.48]) * a[:, None, None]
+        upper.wrist = arm_blend(HANG, np.array([0.05, -0.05, 0.48]), a[:, None])
     J = assemble(L, root, standing_pelvis_height(L) - depth * a, h, feet, upper)
     return Clip("squat", J, dict(count=count, arms_forward=arms_fwd))
 
@@ -205,7 +205,7 @@ def gen_punch(rng, fps, L):
             a = keyed(T, fps, [(s, 0.0), (s + 0.4 * rep, 1.0), (s + rep, 0.0)])[:, None]
             w[:, i] = w[:, i] * (1 - a) + hit * a
         ease = smooth01(t / 0.3)[:, None, None]
-        return HANG * (1 - ease) + w * ease
+        return arm_blend(HANG, w, ease[..., 0])
 
     return _gesture(rng, fps, L, "punch", count, rep, wrist, slots=dict(side=mode))
 
@@ -220,7 +220,7 @@ def gen_wave(rng, fps, L):
         a = keyed(T, fps, [(starts[0] - 0.3, 0.0), (starts[0], 1.0), (starts[-1] + 1 / hz, 1.0), (starts[-1] + 1 / hz + 0.4, 0.0)])
         up = np.stack([0.20 + 0.11 * np.sin(2 * np.pi * hz * (t - starts[0])), np.full(T, 0.36), np.full(T, 0.10)], -1)
         for i in ([0] if mode == "left" else [1] if mode == "right" else [0, 1]):
-            w[:, i] = HANG * (1 - a[:, None]) + up * a[:, None]
+            w[:, i] = arm_blend(HANG, up, a)
         return w
 
     return _gesture(rng, fps, L, "wave", count, 1 / hz, wrist, slots=dict(side=mode))
@@ -251,7 +251,7 @@ def gen_raise_arms(rng, fps, L):
         a = keyed(T, fps, [(s, 0.0), (s + 0.8, 1.0), (s + 0.8 + hold, 1.0), (s + 1.6 + hold, 0.0)])
         w = np.broadcast_to(HANG, (T, 2, 3)).copy()
         for i in ([0, 1] if which == "both" else [0] if which == "left" else [1]):
-            w[:, i] = HANG * (1 - a[:, None]) + np.array(pose) * a[:, None]
+            w[:, i] = arm_blend(HANG, np.array(pose), a)
         return w
 
     return _gesture(rng, fps, L, "raise_arms", 1, 1.6 + hold, wrist, slots=dict(where=where, side=which))
@@ -267,7 +267,7 @@ def gen_stretch(rng, fps, L):
 
     def wrist(t, starts, T):
         a = keys(T, starts[0])[:, None, None]
-        return HANG * (1 - a) + up * a
+        return arm_blend(HANG, up, a[..., 0])
 
     def bend(upper, t, starts, T):
         a = keyed(T, fps, [(starts[0] + 0.8, 0.0), (starts[0] + 1.4, 1.0), (starts[0] + 0.6 + hold, 1.0), (starts[0] + 1.4 + hold, 0.0)])

@@ -60,6 +60,28 @@ def integrate_path(speed: np.ndarray, direction: np.ndarray, fps: float, start=(
     return np.asarray(start) + np.concatenate([np.zeros((1, 2)), np.cumsum(step[:-1], 0)])
 
 
+def arm_blend(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Blend wrist targets (..., 3) (shoulder-relative, +x outwards) from ``a`` to ``b`` by ``w``
+    (broadcast to (...)) along an arc about the shoulder: radius, elevation from straight down and
+    azimuth are interpolated, so raising an arm sweeps it up instead of folding the elbow through
+    the shoulder as a straight-line blend would."""
+    a, b, w = np.asarray(a, float), np.asarray(b, float), np.asarray(w, float)
+    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1], w.shape)
+    a, b, w = np.broadcast_to(a, shape + (3,)), np.broadcast_to(b, shape + (3,)), np.broadcast_to(w, shape)
+
+    def sph(v):
+        r = np.linalg.norm(v, axis=-1)
+        return r, np.arccos(np.clip(-v[..., 1] / np.maximum(r, 1e-9), -1, 1)), np.arctan2(v[..., 0], v[..., 2])
+
+    (ra, ea, pa), (rb, eb, pb) = sph(a), sph(b)
+    pa = np.where(ea < 0.35, pb, pa)  # a hanging arm has no meaningful azimuth: take the other's
+    pb = np.where(eb < 0.35, pa, pb)
+    r = ra + (rb - ra) * w
+    e = ea + (eb - ea) * w
+    p = pa + ((pb - pa + np.pi) % (2 * np.pi) - np.pi) * w
+    return np.stack([r * np.sin(e) * np.sin(p), -r * np.cos(e), r * np.sin(e) * np.cos(p)], -1)
+
+
 def arm_swing(phase: np.ndarray, swing: float, amplitude: float, running: bool) -> np.ndarray:
     """(T, 2, 3) wrist targets swinging opposite to the legs (left arm forward with the right leg)."""
     a_left = np.cos(2.0 * np.pi * (phase - (0.5 + swing)))
@@ -98,7 +120,7 @@ def apply_overlay(wrist: np.ndarray, overlay: str, fps: float, rng: np.random.Ge
         target[:] = np.array([0.52, 0.03, 0.02])
     else:
         raise ValueError(f"unknown arm overlay {overlay!r}")
-    return wrist * (1.0 - ease[..., None]) + target * ease[..., None]
+    return arm_blend(wrist, target, ease)
 
 
 def locomote(lengths: np.ndarray, fps: float, root_xz: np.ndarray, heading: np.ndarray, gait: Gait,

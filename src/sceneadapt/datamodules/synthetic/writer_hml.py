@@ -12,6 +12,7 @@ byte-identical for a seed and does not depend on the order it is written in.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,15 @@ SPLITS = (("train", 0.80), ("val", 0.05), ("test", 0.15))
 # runs, circles): Stage 2 has to learn to bend exactly these around obstacles.
 FAMILY_WEIGHTS = {"walk": 4.0, "run": 2.5, "jog": 2.0, "circle": 2.5, "walk_turn": 2.0, "zigzag": 1.5,
                   "walk_stop": 1.5, "stop_and_go": 1.5, "walk_backwards": 1.2}
+
+
+def remove_stale(root: Path, folders: dict[str, str], keep: set[str], pattern: str) -> None:
+    """After an ``--overwrite`` run, delete this writer's own files (names matching ``pattern``)
+    that the new world no longer has, so a smaller world over a larger one is exactly the new one."""
+    for folder, suffix in folders.items():
+        for p in sorted((root / folder).glob(f"*{suffix}")):
+            if re.fullmatch(pattern, p.stem) and p.stem not in keep:
+                p.unlink()
 
 
 def family_schedule(n: int, seed: int) -> list[str]:
@@ -90,5 +100,6 @@ def write_humanml3d(root: str | Path, n_clips: int, seed: int, progress: bool = 
         f.write("id,family,locomotion,frames\n" + "".join(r + "\n" for r in rows))
     norm = Normalizer.from_features(np.load(p, allow_pickle=False) for p in vec_paths)
     norm.save(root)
+    remove_stale(root, {"new_joint_vecs": ".npy", "new_joints": ".npy", "texts": ".txt"}, set(ids), r"\d{6}")
     return {"dir": str(root), "clips": len(ids), "splits": {k: len(v) for k, v in parts.items()},
             "families": len(set(schedule))}

@@ -29,6 +29,7 @@ from sceneadapt.datamodules.synthetic.locomotion import _cycle_hz
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap, free_points, plan_path, time_path
 from sceneadapt.datamodules.synthetic.rooms import make_room
 from sceneadapt.datamodules.synthetic.skeleton_motion import Gait, target_bone_lengths
+from sceneadapt.datamodules.synthetic.writer_hml import remove_stale
 from sceneadapt.io import atomic_path, save_npy
 
 FPS = 30
@@ -142,6 +143,7 @@ def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int,
     save_npy(root / "scene_list.npy", np.array(names))
     save_npy(root / "scene_flag.npy", np.concatenate(flag).astype(np.int64))
     save_npy(root / "bad_frames.npy", np.concatenate(bad))
+    remove_stale(root, {"Scene": ".npy", "Scene_mesh": ".obj"}, set(names), r"room_\d{3}")
     return {"dir": str(root), "rooms": n_rooms, "sequences": len(joints), "skipped_sequences": skipped,
             "frames": int(sum(len(j) for j in joints)), "bad_frames": int(np.concatenate(bad).sum()),
             "min_clearance": min_clear}
