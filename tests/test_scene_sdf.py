@@ -96,6 +96,17 @@ def test_batched_shapes_dtypes_devices_and_gradient(scene_and_truth):
         sdf.query(torch.zeros(5, 2))
 
 
+def test_pickles_without_its_query_cache(scene_and_truth):
+    import pickle
+
+    sdf, pts, _ = scene_and_truth
+    p = torch.from_numpy(pts[:100])
+    before = sdf.query(p)  # builds the cached volume
+    clone = pickle.loads(pickle.dumps(sdf))
+    assert "_vol" not in clone.__dict__
+    torch.testing.assert_close(clone.query(p), before)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_cuda_matches_cpu(scene_and_truth):
     sdf, pts, _ = scene_and_truth

@@ -52,6 +52,19 @@ def test_open_shells_are_solid():
         assert inter > 0.97, inter  # solid, not a shell (a shell alone would be ~30%)
 
 
+def test_open_shell_file_end_to_end(tmp_path):
+    # An asset-store-like OBJ: a sofa body without its bottom and a backrest without its back face.
+    from sceneadapt.scene import load_scene
+
+    body = open_shell(box((1.8, 0.45, 0.9), (0, 0.225, 0)), (0, -1, 0))
+    back = open_shell(box((1.8, 0.5, 0.2), (0, 0.7, -0.35)), (0, 0, -1))
+    trimesh.util.concatenate([body, back]).export(tmp_path / "sofa.obj")
+    grid = voxelize(load_scene(tmp_path / "sofa.obj"), V)
+    assert grid.occupied_at(np.array([[0.0, 0.2, 0.0], [0.8, 0.1, 0.4], [0.0, 0.7, -0.35]])).all()
+    solid = 90 * 22.5 * 45 + 90 * 25 * 10  # voxels of the two closed boxes (the overlap is 2 cm deep)
+    assert grid.occupancy.sum() == pytest.approx(solid, rel=0.05)
+
+
 def test_seam_split_faces_still_fill():
     # Six faces with unshared vertices (UV seams): no single component encloses anything.
     closed = box((0.4, 0.4, 0.4), (0, 0.2, 0))

@@ -81,6 +81,10 @@ class SDFGrid:
         """A copy whose tensors live on ``device`` (origin/spacing stay float64)."""
         return SDFGrid(self.values.to(device), self.origin.to(device), self.spacing.to(device))
 
+    def __getstate__(self) -> dict:
+        # Workers / DDP pickling: send the values once, not the cached permuted copy as well.
+        return {k: v for k, v in self.__dict__.items() if k != "_vol"}
+
     def _volume(self) -> torch.Tensor:
         """``values`` as a ``(1, 1, Z, Y, X)`` volume: grid_sample's (D, H, W) order then takes
         coordinates in (x, y, z) order, so query points need no reordering. Cached; ``values`` is
