@@ -90,7 +90,7 @@ def preprocess_release(
         if len(e) != 6:
             raise ValueError(f"grid_extent must be [xlo, xhi, ylo, yhi, zlo, zhi], got {grid_extent}")
         grid_kwargs["extent"] = ((e[0], e[1]), (e[2], e[3]), (e[4], e[5]))
-    out: dict[str, list] = {k: [] for k in ("features", "grid", "start_xz", "start_heading", "scene_index", "seg_name", "frame_id")}
+    out: dict[str, list] = {k: [] for k in ("features", "start_xz", "start_heading", "scene_index", "seg_name", "frame_id")}
     stats = {"sequences": 0, "short_sequences": 0, "bad_clips": 0, "clips": 0}
     seqs = release.sequences()
     if progress:
@@ -104,7 +104,6 @@ def preprocess_release(
         if not offsets:
             stats["short_sequences"] += 1
             continue
-        origins, headings = [], []
         for off in offsets:
             raw = frames[off : off + clip_frames + 1]
             if release.bad[raw[0] : raw[-1] + 1].any():
@@ -113,28 +112,30 @@ def preprocess_release(
             joints = release.body_joints(int(raw[0]), int(raw[-1]) + 1, step)
             name = f"{seq.seg_name}@{int(release.frame_id[raw[0]])}"
             feats = to_abs_root(features_from_joints(joints, feet_threshold, where=f"{release.root.name}:{name}"))
-            # the heading the features canonicalise with: frame 0 of the uniform skeleton (step 3)
-            origins.append(joints[0, 0, [0, 2]].astype(np.float64))
-            headings.append(float(body_heading(uniform_skeleton(joints[:1].astype(np.float64)))[0]))
             out["features"].append(feats.astype(np.float32))
+            out["start_xz"].append(joints[0, 0, [0, 2]].astype(np.float64))
+            # the heading the features canonicalise with: frame 0 of the uniform skeleton (step 3)
+            out["start_heading"].append(float(body_heading(uniform_skeleton(joints[:1].astype(np.float64)))[0]))
             out["scene_index"].append(seq.scene_index)
             out["seg_name"].append(seq.seg_name)
             out["frame_id"].append(int(release.frame_id[raw[0]]))
-        if not origins:
-            continue
-        sdf = release.sdf(release.scene_list[seq.scene_index])
-        grids = local_grid(sdf, np.stack(origins), np.asarray(headings), **grid_kwargs)  # (n, *grid_shape)
-        out["grid"].extend(grids.cpu().numpy() > 0.5)
-        out["start_xz"].extend(np.asarray(origins, np.float32))
-        out["start_heading"].extend(np.asarray(headings, np.float32))
-        stats["clips"] += len(origins)
+            stats["clips"] += 1
+    # step 5, batched per scene (one SDF lookup pass per chunk of clips)
     shape = tuple(int(s) for s in grid_shape)
+    grids = np.zeros((stats["clips"], *shape), dtype=bool)
+    scene_index = np.asarray(out["scene_index"], np.int64)
+    origins, headings = np.asarray(out["start_xz"]).reshape(-1, 2), np.asarray(out["start_heading"])
+    for s in np.unique(scene_index):
+        sdf = release.sdf(release.scene_list[int(s)])
+        sel = np.flatnonzero(scene_index == s)
+        for chunk in np.array_split(sel, max(1, int(np.ceil(len(sel) / 256)))):
+            grids[chunk] = local_grid(sdf, origins[chunk], headings[chunk], **grid_kwargs).cpu().numpy() > 0.5
     arrays = {
         "features": np.stack(out["features"]) if out["features"] else np.zeros((0, clip_frames, 263), np.float32),
-        "grid": np.stack(out["grid"]) if out["grid"] else np.zeros((0, *shape), bool),
-        "start_xz": np.asarray(out["start_xz"], np.float32).reshape(-1, 2),
-        "start_heading": np.asarray(out["start_heading"], np.float32),
-        "scene_index": np.asarray(out["scene_index"], np.int64),
+        "grid": grids,
+        "start_xz": origins.astype(np.float32),
+        "start_heading": headings.astype(np.float32),
+        "scene_index": scene_index,
         "seg_name": np.asarray(out["seg_name"], dtype=str),
         "frame_id": np.asarray(out["frame_id"], np.int64),
     }
