@@ -10,7 +10,8 @@ a busy machine slows every row alike:
 - ``CaKey hidden=d/2``: a modulator half as wide (fewer weights to stream at small batch);
 - ``CaKey dense (ablation)``: ``sparse=False``, every frame modulated;
 - ``CaKey + SceneCo (cached scene)``: scene tokens encoded once (VoxelViT) and reused, as the
-  sampler does per sample; its ratio against ``CaKey`` alone is the SceneCo overhead (goal <= 20 %).
+  sampler does per sample; its ratio against ``CaKey`` alone is the SceneCo overhead (goal <= 20 %);
+  ``attn_dim=d/2`` is the same with a half-width attention.
 
 On CPU with one thread (the default) each call is timed by the thread's own CPU clock, which other
 processes on a shared machine cannot inflate; with more threads or on CUDA, by wall clock.
@@ -105,6 +106,9 @@ def main() -> None:
             "CaKey hidden=d/2 (sparse)": ({"cakey": CaKeyConfig(hidden=d // 2)}, dict(key_mask=key)),
             "CaKey dense (ablation)": ({"cakey": CaKeyConfig(sparse=False)}, dict(key_mask=key)),
             "CaKey + SceneCo (cached scene)": ({"cakey": CaKeyConfig(), "sceneco": SceneCoConfig()}, dict(key_mask=key, scene=scene)),
+            "CaKey + SceneCo attn_dim=d/2": (
+                {"cakey": CaKeyConfig(), "sceneco": SceneCoConfig(attn_dim=d // 2)}, dict(key_mask=key, scene=scene)
+            ),
         }
         runs = {}
         for label, (kinds, ctx) in configs.items():

@@ -23,6 +23,8 @@ from sceneadapt.adapters import (
 from sceneadapt.errors import InputError
 
 torch.set_num_threads(2)
+# the bare eval/no_grad reference runs take PyTorch's fused path, which warns about nested tensors
+pytestmark = pytest.mark.filterwarnings("ignore:The PyTorch API of nested tensors:UserWarning")
 
 
 def hooked_module(model: nn.Module, spec: BackboneSpec, i: int) -> nn.Module:
@@ -310,3 +312,22 @@ def test_transformer_encoder_specs():
     )
     mdm, mspec = make_backbone("mdm")
     assert infer_transformer_encoder_spec(mdm, "seqTransEncoder") == mspec
+
+
+def test_lora_applies_under_the_fused_fast_path_conditions():
+    model, spec = make_backbone("encoder_bf")
+    inp = make_inputs()
+    handle = inject(model, spec, {"lora": LoRAConfig(rank=2)})
+    with torch.no_grad():
+        for p in handle.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    model.eval()
+    ref = call(model, inp)  # eval with grad enabled: PyTorch's slow path
+    with torch.inference_mode():
+        fast = call(model, inp)  # would be the fused path without the guard
+        with handle.disabled():
+            bare = call(model, inp)
+    valid = ~inp["pad_mask"]
+    torch.testing.assert_close(fast[valid], ref.detach()[valid], atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(fast[valid], bare[valid], atol=1e-4)
+    handle.remove()

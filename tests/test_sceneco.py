@@ -121,6 +121,8 @@ def test_null_scene_per_sample_and_class_tokens():
     out_pair = cls_layer(h, AdapterContext(scene=(patches, cls)), lay)  # picks the class token
     assert torch.equal(out_pair, cls_layer(h, AdapterContext(scene=cls[:, None]), lay))
     assert torch.equal(layer(h, AdapterContext(scene=(patches, cls)), lay)[:, :1], h[:, :1])
+    narrow = SceneCoAdapter(SceneCoConfig(scene_dim=DS, num_patches=NP, attn_dim=16, heads=4), spec, 0)
+    assert torch.equal(narrow(h, AdapterContext(scene=s), lay), h) and narrow.w_q.out_features == 16
 
 
 def test_bad_scene_input():

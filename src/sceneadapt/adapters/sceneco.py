@@ -39,14 +39,15 @@ class SceneCoConfig(AdapterConfig):
     scene_dim: int = 512
     num_patches: int = 64
     heads: int = 4
+    attn_dim: int | None = None
     null_init_std: float = 0.02
     mask_text_token: bool = True
 
     def __post_init__(self) -> None:
         if self.scene_tokens not in ("patch", "class"):
             raise ValueError(f"SceneCoConfig.scene_tokens must be 'patch' or 'class', got {self.scene_tokens!r}")
-        if self.scene_dim <= 0 or self.num_patches <= 0 or self.heads <= 0:
-            raise ValueError("SceneCoConfig: scene_dim, num_patches and heads must be positive")
+        if self.scene_dim <= 0 or self.num_patches <= 0 or self.heads <= 0 or (self.attn_dim is not None and self.attn_dim <= 0):
+            raise ValueError("SceneCoConfig: scene_dim, num_patches, heads and attn_dim must be positive")
 
     @property
     def num_tokens(self) -> int:
@@ -61,15 +62,16 @@ class SceneCoAdapter(Adapter):
     def __init__(self, config: SceneCoConfig, spec: BackboneSpec, block_index: int):
         super().__init__(config, spec, block_index)
         d, ds = spec.width, config.scene_dim
-        if d % config.heads:
-            raise ValueError(f"SceneCoConfig.heads={config.heads} must divide the backbone width {d}")
-        self.heads = config.heads
+        da = config.attn_dim or d
+        if da % config.heads:
+            raise ValueError(f"SceneCoConfig.heads={config.heads} must divide the attention width {da}")
+        self.heads, self.attn_dim = config.heads, da
         self.norm_q = nn.LayerNorm(d)
         self.norm_kv = nn.LayerNorm(ds)
-        self.w_q = nn.Linear(d, d)
-        self.w_k = nn.Linear(ds, d)
-        self.w_v = nn.Linear(ds, d)
-        self.w_o = nn.Linear(d, d)
+        self.w_q = nn.Linear(d, da)
+        self.w_k = nn.Linear(ds, da)
+        self.w_v = nn.Linear(ds, da)
+        self.w_o = nn.Linear(da, d)
         nn.init.zeros_(self.w_o.weight)  # zero-initialised output: h_out = h at the start of Stage 2
         nn.init.zeros_(self.w_o.bias)
         self.null_scene = nn.Parameter(torch.randn(config.num_tokens, ds) * config.null_init_std)
@@ -98,11 +100,11 @@ class SceneCoAdapter(Adapter):
         P = layout.prefix_tokens if self.config.mask_text_token else 0
         motion = h[:, P:]  # queries: motion frames only; the text token gets exactly nothing
         s = self.norm_kv(self.scene_tokens(ctx, B, h.dtype))
-        nh, hd = self.heads, d // self.heads
+        nh, hd = self.heads, self.attn_dim // self.heads
         q = self.w_q(self.norm_q(motion)).view(B, -1, nh, hd).transpose(1, 2)
         k = self.w_k(s).view(B, -1, nh, hd).transpose(1, 2)
         v = self.w_v(s).view(B, -1, nh, hd).transpose(1, 2)
-        att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, -1, d)
+        att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, -1, self.attn_dim)
         new = motion + self.w_o(att)
         if ctx.pad_mask is not None:  # padded frames keep their value bit for bit
             pad = ctx.pad_mask
