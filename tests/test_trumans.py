@@ -163,8 +163,11 @@ def test_split_files_and_hash_split(fixture, tmp_path, dm):
     assert sorted(m.arrays["seg_name"][m.splits["train"]]) == ["seq_walk_a0", "seq_walk_b0", "seq_walk_b0"]
     assert list(m.arrays["seg_name"][m.splits["val"]]) == ["seq_walk_a1", "seq_walk_a1"]
     assert len(m.splits["test"]) == 0
-    with pytest.raises(InputError, match="the test split has no clips"):
-        m.test_dataloader()
+    with pytest.warns(UserWarning, match="the test split has no clips"):
+        assert len(m.test_dataloader()) == 0
+    empty = TrumansDataModule(str(fixture.root), normalizer=dm.normalizer.to_dict(), val_fraction=1.0)
+    with pytest.raises(InputError, match="the train split has no clips"):
+        empty.train_dataloader()
 
 
 def test_bad_inputs_raise_one_line(fixture, tmp_path):

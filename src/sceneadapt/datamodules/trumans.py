@@ -348,7 +348,10 @@ class TrumansDataModule(pl.LightningDataModule):
     def _loader(self, split: str, shuffle: bool, drop_last: bool = False) -> DataLoader:
         ds = self.dataset(split)
         if len(ds) == 0:
-            raise InputError(self.root, f"the {split} split has no clips ({self.stats})")
+            if split == "train":
+                raise InputError(self.root, f"the train split has no clips ({self.stats})")
+            # an empty val/test loader: Lightning skips the loop (small worlds may hash no sequence there)
+            warnings.warn(f"{self.root}: the {split} split has no clips; its loader is empty", stacklevel=2)
         return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
                           collate_fn=TrumansCollate(self.max_frames), drop_last=drop_last and len(ds) > self.batch_size,
                           persistent_workers=self.num_workers > 0)

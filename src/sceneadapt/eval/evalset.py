@@ -285,6 +285,8 @@ def evalset_main(args: argparse.Namespace) -> int:
     )
     write_evalset(args.out, evalset)
     s = evalset["summary"]
+    if args.num is not None and s["entries"] < args.num:
+        print(f"note: only {s['entries']} eligible captions in the {args.split} split (asked for {args.num})")
     print(f"wrote {s['entries']} entries to {args.out} ({s['kept_frames']} start frames of {s['standing_frames']} "
           f"standing, clearance {s['clearance_min_m']:.2f}-{s['clearance_max_m']:.2f} m; "
           f"{s['excluded_terrain_captions']} terrain captions excluded)")
