@@ -16,8 +16,10 @@ Per sequence (a contiguous run of one ``seg_name``, see :mod:`~sceneadapt.datamo
    features use), so ``world = R_y(heading) · canonical + (x, 0, z)``. The trajectory is scaled by the
    uniform-skeleton leg ratio (1 for T2M-sized bodies), as HumanML3D's pipeline does.
 4. **Global root** (:func:`~sceneadapt.motion.to_abs_root`), the form the paper trains on.
-5. **Local scene grid**: :func:`sceneadapt.scene.local_grid` of the scene's occupancy around the frame-0
-   pelvis and heading (the canonical frame of step 3), ``grid_shape`` (24³) over ``grid_extent``.
+5. **Local scene grid**: :func:`sceneadapt.scene.local_grid` around the frame-0 pelvis and heading (the
+   canonical frame of step 3), 24³ cells over ``grid_extent``, looked up in the scene's SDF grid (built
+   from ``Scene/<name>.npy``; ``Scene_mesh/`` is not needed). The same SDF grid is the metrics' handle
+   (:meth:`TrumansDataModule.sdf`).
 
 Preprocessed clips (raw features, grids, start poses) are cached in one ``.npz`` (no pickle, written
 atomically) keyed by the preprocessing settings and the source files' sizes and mtimes; a second
@@ -48,7 +50,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from sceneadapt.datamodules.batch import SCENE_SHAPE, MotionCollate, collate_motion
-from sceneadapt.datamodules.trumans_release import TrumansRelease, TrumansSequence, body_heading
+from sceneadapt.datamodules.trumans_release import TrumansRelease, body_heading
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write
 from sceneadapt.motion import Normalizer, features_from_joints, to_abs_root, uniform_skeleton
