@@ -23,8 +23,8 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def _time(fn, device: torch.device, repeats: int) -> float:
-    """Median seconds per call after one warm-up call."""
+def _time(fn, device: torch.device, repeats: int, best: bool = False) -> float:
+    """Median (or best) seconds per call after one warm-up call."""
     with torch.inference_mode():
         fn()
         _sync(device)
@@ -34,12 +34,12 @@ def _time(fn, device: torch.device, repeats: int) -> float:
             fn()
             _sync(device)
             times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return float(np.min(times) if best else np.median(times))
 
 
 def _matmul_peak(device: torch.device, n: int = 2048) -> float:
     a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
-    return 2 * n**3 / _time(lambda: a @ b, device, 5)
+    return 2 * n**3 / _time(lambda: a @ b, device, 10, best=True)  # best of 10: a peak, not a typical
 
 
 def _t2m_motion_flops(t: int) -> float:

@@ -39,9 +39,10 @@ def _loader(samples: list[dict], batch_size: int, shuffle: bool) -> DataLoader:
                       collate_fn=functools.partial(collate_motion, max_frames=T))
 
 
-def test_embeddings_are_unit_norm_and_ignore_padded_frames():
+@pytest.mark.parametrize("downsample", [1, 2, 4])
+def test_embeddings_are_unit_norm_and_ignore_padded_frames(downsample):
     torch.manual_seed(0)
-    model = ContrastiveEvaluator(**SMALL).eval()
+    model = ContrastiveEvaluator(**SMALL, downsample=downsample).eval()
     batch = collate_motion(_samples(4), max_frames=T)
     m = model.embed_motion(batch["motion"], batch["pad_mask"])
     t = model.embed_text(batch["text_emb"])
@@ -111,3 +112,7 @@ def test_bad_input():
         model.embed_motion(bad, ok_mask)
     with pytest.raises(InputError, match=r"text_emb must have shape \(B, 16\)"):
         model.embed_text(torch.zeros(2, 384))
+    with pytest.raises(InputError, match="downsample must be 1, 2 or 4"):
+        ContrastiveEvaluator(**SMALL, downsample=3)
+    with pytest.raises(InputError, match="at least downsample=4 frames"):
+        model.embed_motion(torch.zeros(1, 3, 263), torch.zeros(1, 3, dtype=torch.bool))

@@ -1,7 +1,7 @@
 """A contrastive text–motion evaluator, trainable by a recipe, for data without released evaluator weights.
 
-Motion side: a small pre-norm transformer over the *normalised* 263-d features (the batch's
-``motion``; padded frames masked out of attention and out of the mean pooling). Text side: an MLP
+Motion side: a strided-conv stem (time / 4 by default) and a small pre-norm transformer over the
+*normalised* 263-d features (the batch's ``motion``; padding masked out of attention and pooling). Text side: an MLP
 projection of the batch's ``text_emb`` (the frozen text encoder's embedding). Both are L2-normalised,
 so Euclidean distances (R-precision, MM-Dist, FID, Diversity) are monotone in cosine similarity,
 the quantity InfoNCE trains. Loss: symmetric InfoNCE with a learnable temperature (CLIP-style,
@@ -38,11 +38,27 @@ def _sinusoid(t: int, width: int, device: torch.device) -> torch.Tensor:
 
 
 class MotionTransformerEncoder(nn.Module):
-    """motion (B, T, F) normalised, pad_mask (B, T) True = padded → (B, embed_dim), not normalised."""
+    """motion (B, T, F) normalised, pad_mask (B, T) True = padded → (B, embed_dim), not normalised.
 
-    def __init__(self, features: int, width: int, layers: int, heads: int, embed_dim: int, dropout: float):
+    A strided convolution stem first shortens time by ``downsample`` (1, 2 or 4; two k4/s2 convs for
+    4, the T2M evaluator's unit length), so attention runs over T / downsample tokens. Padded frames
+    are zeroed before the stem and padded units masked after it, so nothing past a clip's length
+    reaches the embedding.
+    """
+
+    def __init__(self, features: int, width: int, layers: int, heads: int, embed_dim: int, dropout: float,
+                 downsample: int = 4):
         super().__init__()
-        self.input = nn.Linear(features, width)
+        if downsample not in (1, 2, 4):
+            raise InputError("MotionTransformerEncoder", f"downsample must be 1, 2 or 4, got {downsample}")
+        self.downsample, self.width = downsample, width
+        if downsample == 1:
+            self.stem = nn.Sequential(nn.Conv1d(features, width, 1))
+        else:
+            convs: list[nn.Module] = [nn.Conv1d(features, width, 4, 2, 1), nn.GELU()]
+            if downsample == 4:
+                convs += [nn.Conv1d(width, width, 4, 2, 1), nn.GELU()]
+            self.stem = nn.Sequential(*convs)
         layer = nn.TransformerEncoderLayer(width, heads, 2 * width, dropout, activation="gelu",
                                            batch_first=True, norm_first=True)
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
@@ -50,10 +66,17 @@ class MotionTransformerEncoder(nn.Module):
         self.head = nn.Linear(width, embed_dim)
 
     def forward(self, motion: torch.Tensor, pad_mask: torch.Tensor) -> torch.Tensor:
-        h = self.input(motion) + _sinusoid(motion.shape[1], self.input.out_features, motion.device)
-        h = self.norm(self.encoder(h, src_key_padding_mask=pad_mask))
-        keep = (~pad_mask).unsqueeze(-1).to(h.dtype)
-        pooled = (h * keep).sum(1) / keep.sum(1).clamp(min=1.0)  # masked mean over valid frames
+        valid = ~pad_mask
+        x = (motion * valid.unsqueeze(-1).to(motion.dtype)).transpose(1, 2)  # (B, F, T)
+        h = self.stem(x).transpose(1, 2)  # (B, T', W), T' = T // downsample
+        t_units = h.shape[1]
+        # a unit is valid when its first frame is (pad_mask is a prefix mask: valid frames, then padding)
+        units = torch.div(valid.sum(1) + self.downsample - 1, self.downsample, rounding_mode="floor")
+        unit_pad = torch.arange(t_units, device=h.device)[None, :] >= units.clamp(1, t_units)[:, None]
+        h = h + _sinusoid(t_units, self.width, h.device)
+        h = self.norm(self.encoder(h, src_key_padding_mask=unit_pad))
+        keep = (~unit_pad).unsqueeze(-1).to(h.dtype)
+        pooled = (h * keep).sum(1) / keep.sum(1)  # masked mean over valid units
         return self.head(pooled)
 
 
@@ -67,7 +90,8 @@ class ContrastiveEvaluator(L.LightningModule):
 
     def __init__(self, text_encoder: str = "minilm", text_dim: int | None = None, features: int = 263,
                  width: int = 256, layers: int = 2, heads: int = 4, embed_dim: int = 256, dropout: float = 0.1,
-                 temperature: float = 0.07, lr: float = 1e-4, weight_decay: float = 0.01, r_precision_top_k: int = 3):
+                 downsample: int = 4, temperature: float = 0.07, lr: float = 1e-4, weight_decay: float = 0.01,
+                 r_precision_top_k: int = 3):
         super().__init__()
         if text_dim is None:  # the width of the recipe's text encoder (the batch's text_emb)
             from sceneadapt.stages.common import text_encoder_dim
@@ -76,7 +100,7 @@ class ContrastiveEvaluator(L.LightningModule):
         self.save_hyperparameters()
         # record the resolved width (LightningCLI hands save_hyperparameters the arguments as given)
         self.hparams.text_dim = int(text_dim)
-        self.motion_encoder = MotionTransformerEncoder(features, width, layers, heads, embed_dim, dropout)
+        self.motion_encoder = MotionTransformerEncoder(features, width, layers, heads, embed_dim, dropout, downsample)
         self.text_projection = nn.Sequential(nn.Linear(text_dim, width), nn.GELU(), nn.Linear(width, embed_dim))
         self.logit_scale = nn.Parameter(torch.tensor(math.log(1.0 / temperature)))
         self.val_r_precision = RPrecision(top_k=r_precision_top_k)
@@ -96,6 +120,9 @@ class ContrastiveEvaluator(L.LightningModule):
             raise InputError(where, f"pad_mask must be bool of shape {tuple(motion.shape[:2])}, got {got}")
         if bool(pad_mask.all(dim=1).any()):
             raise InputError(where, "a sequence has no valid frame (pad_mask all True)")
+        if motion.shape[1] < self.hparams.downsample:
+            raise InputError(where, f"needs at least downsample={self.hparams.downsample} frames, "
+                             f"got {motion.shape[1]}")
         if not bool(torch.isfinite(motion).all()):
             raise InputError(where, f"motion contains {int((~torch.isfinite(motion)).sum())} NaN/inf values")
         return F.normalize(self.motion_encoder(motion, pad_mask), dim=-1)
