@@ -35,3 +35,13 @@ def bvh_dir(shared_data: Path) -> Path:
     if not d.is_dir():
         pytest.skip(f"BVH samples not found at {d}")
     return d
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory) -> Path:
+    """The embedded world at its test size (HumanML3D + TRUMANS layouts), written once per session."""
+    from sceneadapt.datamodules.synthetic import write_world
+
+    root = tmp_path_factory.mktemp("world")
+    write_world(root, seed=0, size="tiny")
+    return root

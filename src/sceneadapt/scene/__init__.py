@@ -11,6 +11,7 @@ from sceneadapt.scene.local import (
 )
 from sceneadapt.scene.mesh import SUPPORTED_SUFFIXES, as_parts, load_scene, scene_bounds
 from sceneadapt.scene.sdf import SDFGrid
+from sceneadapt.scene.vit import VoxelViT
 from sceneadapt.scene.voxel import TRUMANS_LAYOUT, GridLayout, OccupancyGrid, voxelize
 
 __all__ = [
@@ -18,6 +19,7 @@ __all__ = [
     "DEFAULT_SHAPE",
     "SUPPORTED_SUFFIXES",
     "TRUMANS_LAYOUT",
+    "VoxelViT",
     "GridLayout",
     "OccupancyGrid",
     "SDFGrid",

@@ -33,7 +33,7 @@ class AdaptedStage(MotionDiffusionModule):
 
     def __init__(self, base_ckpt: str, lr: float, weight_decay: float, lambda_joints: float, lambda_vel: float):
         ckpt = read_checkpoint(base_ckpt)
-        hp = ckpt["hyper_parameters"]
+        hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
         missing = [k for k in ("latent_dim", "num_layers", "text_encoder") if k not in hp]
         if missing:
             raise InputError(base_ckpt, f"not a Stage 0 checkpoint (hyperparameters lack {missing})")

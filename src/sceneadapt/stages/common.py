@@ -220,8 +220,9 @@ def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None
     from sceneadapt import stages
 
     ckpt = read_checkpoint(path)
-    hp = dict(ckpt["hyper_parameters"])
-    cls_name = ckpt.get("sceneadapt_class") or hp.pop("_class_name", None)
+    # LightningCLI records its own bookkeeping keys (``_class_path``, ``_instantiator``) in the hparams.
+    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
+    cls_name = ckpt.get("sceneadapt_class")
     cls = getattr(stages, str(cls_name), None) if cls_name else None
     if cls is None or not isinstance(cls, type) or not issubclass(cls, MotionDiffusionModule):
         raise InputError(path, f"checkpoint is of model class {cls_name!r}, not a sceneadapt stage")

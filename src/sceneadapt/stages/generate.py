@@ -164,9 +164,10 @@ def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, s
         if sdf is not None:
             from sceneadapt.metrics.scene import scene_metrics_per_clip
 
-            m = scene_metrics_per_clip(torch.from_numpy(joints[i : i + 1]), sdf)
-            row.update({k: float(v) for k, v in m.items()})
-            colliding = m["colliding"] if "colliding" in m else None
+            clip = torch.from_numpy(joints[i : i + 1])
+            row.update({k: float(v) for k, v in scene_metrics_per_clip(clip, sdf).items()})
+            colliding = (sdf.query(clip.to(sdf.values.dtype)) < -0.02)[0].numpy()  # (T, 22): the joints drawn red
+            print(f"sample {i}: CFR {row['cfr']:.3f}  MMP {row['mmp']:.3f} m  JCR {row['jcr']:.3f}")
         if args.video != "none":
             row["video"] = str(to_video(joints[i], out / f"{stem}.{args.video}", scene=scene, colliding=colliding, title=text[:40]))
         rows.append(row)

@@ -23,6 +23,7 @@ from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
+from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path
 
 
@@ -71,7 +72,7 @@ def _trainer_defaults() -> dict[str, Any]:
                 enable_version_counter=False,
             )
         ],
-        "plugins": [AtomicCheckpointIO()],
+        "plugins": [{"class_path": "sceneadapt.stages.lightning_cli.AtomicCheckpointIO"}],
     }
 
 
@@ -95,8 +96,9 @@ def _one_line(msg: str) -> str:
     msg = " ".join(msg.split())
     if "Problem with given class_path" in msg:
         msg = msg[msg.index("Problem with given class_path"):]
-        msg = msg.split(" - Expected a <class 'NoneType'>")[0]
-    return msg
+    elif "Errors: - " in msg:  # a constructor raised while jsonargparse instantiated a subclass
+        msg = msg[msg.index("Errors: - ") + len("Errors: - "):]
+    return msg.split(" - Expected a <class 'NoneType'>")[0]
 
 
 def run_lightning_cli(args: list[str]) -> int:
@@ -107,7 +109,11 @@ def run_lightning_cli(args: list[str]) -> int:
     warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)` is deprecated.*")
     try:
         build_cli(args)
-    except ArgumentError as e:
+    except InputError:
+        raise
+    except (ArgumentError, ValueError) as e:
+        if isinstance(e, ValueError) and "Does not validate against any of the Union subtypes" not in str(e):
+            raise
         msg = _one_line(str(e))
         print(f"sceneadapt {args[0] if args else ''}: recipe error: {msg}", file=sys.stderr)
         return 2
