@@ -141,7 +141,8 @@ def main() -> None:
 
         base = naive_rate(root, list(map(str, train.clip_names)), warm.normalizer, args.batches * 64)
         rate("baseline: np.load per item, relative", base, None)
-        rate("DataLoader, relative root, 0 workers", loader_rate(HumanML3DDataModule(str(root), abs_root=False, **kw), args.batches), base)
+        rel = HumanML3DDataModule(str(root), abs_root=False, **kw)
+        rate("DataLoader, relative root, 0 workers", loader_rate(rel, args.batches), base)
         rate("DataLoader, abs root, 0 workers", loader_rate(warm, args.batches), base)
         two = loader_rate(HumanML3DDataModule(str(root), abs_root=True, num_workers=2, **kw), args.batches)
         rows.append(("DataLoader, abs root, 2 workers", f"{two.n / two.wall:.0f}/s", "(workers)", ""))
@@ -154,7 +155,8 @@ def main() -> None:
             with Clock() as c:
                 enc.encode(caps)
             c.n = len(caps)
-            rows.append(("MiniLM caption encoding, once (captions)", f"{c.n / c.wall:.0f}/s", f"{c.n / c.cpu:.0f}/s", ""))
+            name = "MiniLM caption encoding, once (captions)"
+            rows.append((name, f"{c.n / c.wall:.0f}/s", f"{c.n / c.cpu:.0f}/s", ""))
         except Exception as e:  # the optional package may be absent
             rows.append((f"MiniLM skipped ({type(e).__name__})", "", "", ""))
     finally:

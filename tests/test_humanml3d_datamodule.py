@@ -110,7 +110,8 @@ def test_abs_root_statistics_and_features(hml_dir, tmp_path):
     dm.setup("fit")
     released = Normalizer.from_files(hml_dir.root / "Mean.npy", hml_dir.root / "Std.npy")
     train = dm.index("train")
-    expected = Normalizer.from_features(to_abs_root(np.array(train.clip_features(c))) for c in range(len(train.clip_names)))
+    clips = range(len(train.clip_names))
+    expected = Normalizer.from_features(to_abs_root(np.array(train.clip_features(c))) for c in clips)
     np.testing.assert_allclose(dm.normalizer.std, expected.std, rtol=1e-6)
     assert not np.allclose(dm.normalizer.std[:3], released.std[:3])  # abs root: angle/position spreads
     assert list(tmp_path.glob("abs-stats-*.npz"))
@@ -176,7 +177,8 @@ def test_lightning_trainer_and_cli_signature(hml_dir, tmp_path):
 
     parser = ArgumentParser()
     parser.add_class_arguments(HumanML3DDataModule, "data")
-    cfg = parser.parse_args(["--data.root", str(hml_dir.root), "--data.abs_root", "false", "--data.text_encoder", "hash:16"])
+    argv = ["--data.root", str(hml_dir.root), "--data.abs_root", "false", "--data.text_encoder", "hash:16"]
+    cfg = parser.parse_args(argv)
     init = parser.instantiate(cfg)
     assert isinstance(init.data, HumanML3DDataModule) and init.data.abs_root is False
 

@@ -100,7 +100,10 @@ def write_tiny_clip(folder: Path, full_clip: bool = False) -> Path:
     )
     torch.manual_seed(0)
     if full_clip:
-        vision = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2, image_size=32, patch_size=16)
+        vision = dict(
+            hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2,
+            image_size=32, patch_size=16,
+        )  # fmt: skip
         CLIPModel(CLIPConfig(text_config=text, vision_config=vision, projection_dim=16)).save_pretrained(str(folder))
     else:
         CLIPTextModelWithProjection(CLIPTextConfig(**text)).save_pretrained(str(folder))
