@@ -12,7 +12,7 @@ import torch
 
 from fixtures_trumans import DEFAULT_SEQUENCES, SequenceSpec, shared_trumans_fixture, write_trumans_fixture
 from sceneadapt.datamodules.batch import check_batch
-from sceneadapt.datamodules.trumans import TrumansDataModule, clip_offsets, resolve_normalizer
+from sceneadapt.datamodules.trumans import TrumansDataModule, clip_offsets, hash_split, resolve_normalizer
 from sceneadapt.datamodules.trumans_release import body_heading
 from sceneadapt.errors import InputError
 from sceneadapt.motion import Normalizer, joints_from_features
@@ -168,6 +168,13 @@ def test_split_files_and_hash_split(fixture, tmp_path, dm):
     empty = TrumansDataModule(str(fixture.root), normalizer=dm.normalizer.to_dict(), val_fraction=1.0)
     with pytest.raises(InputError, match="the train split has no clips"):
         empty.train_dataloader()
+
+
+def test_hash_split_keeps_augmented_copies_with_their_original():
+    names = [f"2023-01-{i:02d}@seq{i}" for i in range(200)]
+    splits = [hash_split(n, 0.2, 0.2) for n in names]
+    assert [hash_split(n + "_augment", 0.2, 0.2) for n in names] == splits
+    assert {"train", "val", "test"} == set(splits)
 
 
 def test_bad_inputs_raise_one_line(fixture, tmp_path):

@@ -32,7 +32,8 @@ folder (then the abs-root statistics of its training split, from ``HumanML3DData
 computes statistics from this dataset's training clips (standalone use only).
 
 Splits: ``<root>/{train,val,test}.txt`` listing ``seg_name``s when present; otherwise each sequence is
-assigned by a hash of its name (``val_fraction``, ``test_fraction``), stable across runs and machines.
+assigned by a hash of its name (``val_fraction``, ``test_fraction``), stable across runs and machines;
+an ``_augment`` copy goes with its original (:func:`hash_split`).
 """
 
 from __future__ import annotations
@@ -144,9 +145,14 @@ def preprocess_release(
     return arrays, stats
 
 
+AUGMENT_SUFFIX = "_augment"  # the release probably carries augmented copies under this suffix (reference-facts §4.1)
+
+
 def hash_split(seg_name: str, val_fraction: float, test_fraction: float) -> str:
-    """``"train" | "val" | "test"`` from a stable hash of the sequence name."""
-    u = int.from_bytes(hashlib.blake2b(seg_name.encode("utf-8"), digest_size=8).digest(), "little") / 2.0**64
+    """``"train" | "val" | "test"`` from a stable hash of the sequence name, with a trailing ``_augment``
+    removed so that a sequence and its augmented copy land in the same split."""
+    key = seg_name[: -len(AUGMENT_SUFFIX)] if seg_name.endswith(AUGMENT_SUFFIX) else seg_name
+    u = int.from_bytes(hashlib.blake2b(key.encode("utf-8"), digest_size=8).digest(), "little") / 2.0**64
     return "val" if u < val_fraction else "test" if u < val_fraction + test_fraction else "train"
 
 
