@@ -89,3 +89,16 @@ def test_factory_wraps_in_cache(tmp_path):
     assert isinstance(enc, CachedTextEncoder)
     enc.encode(["x"])
     assert any(tmp_path.glob("*.safetensors"))
+
+
+def test_unwritable_cache_folder_only_warns(tmp_path, caplog, monkeypatch):
+    import sceneadapt.text.cache as cache_mod
+
+    def refuse(path):
+        raise cache_mod.InputError(path, "output folder is not writable")
+
+    monkeypatch.setattr(cache_mod, "atomic_path", refuse)
+    enc = HashTextEncoder(dim=8)
+    with caplog.at_level(logging.WARNING):
+        out = CachedTextEncoder(enc, tmp_path).encode(["wave"])
+    assert torch.equal(out, enc.encode(["wave"])) and "cannot write" in caplog.text

@@ -255,7 +255,10 @@ def build_index(root: Path, split: str, ids: list[str], cfg: IndexConfig, key: s
         if old.name != f"{stem.name}.index.npz":
             old.unlink(missing_ok=True)
             Path(str(old).replace(".index.npz", ".features.npy")).unlink(missing_ok=True)
-    log.info("%s: indexed %d samples from %d clips (skipped %s)", split, len(samples), len(kept), dict(skipped))
+    # Once per build, visibly: skips are expected (HumanML3D has clips under 2 s) but worth knowing.
+    (log.warning if skipped else log.info)(
+        "%s: indexed %d samples from %d clips; skipped %s", split, len(samples), len(kept), dict(skipped) or "none"
+    )
     index = load_index(stem, key)
     if index is None:
         raise InputError(cache_dir, "the index just written cannot be read back (cache folder changed underneath?)")

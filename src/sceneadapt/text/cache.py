@@ -21,6 +21,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path
 from sceneadapt.text.base import TextEncoder, check_texts
 
@@ -123,8 +124,11 @@ class EmbeddingCache:
         digests = np.frombuffer(b"".join(k for k, _ in order), np.uint8).reshape(-1, 16)
         emb = np.ascontiguousarray(self._emb[[r for _, r in order]])
         meta = {"format": CACHE_FORMAT, "encoder": self.encoder_name, "dim": str(self.dim)}
-        with atomic_path(self.path) as tmp:
-            save_file({"digests": digests.copy(), "embeddings": emb}, str(tmp), metadata=meta)
+        try:
+            with atomic_path(self.path) as tmp:
+                save_file({"digests": digests.copy(), "embeddings": emb}, str(tmp), metadata=meta)
+        except (InputError, OSError) as e:  # a read-only or full cache folder only costs speed
+            log.warning("%s: cannot write the text-embedding cache (%s); continuing without saving", self.path, e)
         self._saved = len(self._rows)
 
 
