@@ -56,9 +56,15 @@ def _t2m_text_flops(n_tokens: int, padded: int = 22) -> float:
 
 
 def _contrastive_motion_flops(t: int, hp: dict) -> float:
-    w, layers = hp["width"], hp["layers"]
-    per_layer = t * (4 * w * w + 2 * w * 2 * w) + 2 * t * t * w
-    return 2.0 * (t * hp["features"] * w + layers * per_layer + w * hp["embed_dim"])
+    """Conv stem (T → T/downsample), pre-norm layers (QKV+out, FFN 2w, attention), head."""
+    w, f, ds = hp["width"], hp["features"], hp["downsample"]
+    if ds == 1:
+        stem = t * f * w
+    else:
+        stem = (t // 2) * f * w * 4 + ((t // 4) * w * w * 4 if ds == 4 else 0)
+    tu = t // ds
+    per_layer = tu * (4 * w * w + 2 * w * 2 * w) + 2 * tu * tu * w
+    return 2.0 * (stem + hp["layers"] * per_layer + w * hp["embed_dim"])
 
 
 def _contrastive_text_flops(hp: dict) -> float:

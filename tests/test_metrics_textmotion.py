@@ -130,6 +130,9 @@ def test_r_precision_matches_numpy_reimplementation_in_given_order():
     want = _numpy_r_precision(t, mo, 3)
     np.testing.assert_allclose(got, want, atol=1e-12)
     assert 0.05 < got[0] < got[1] < got[2] < 1.0
+    unordered = RPrecision(top_k=3, seed=None)
+    unordered.update(torch.from_numpy(t), torch.from_numpy(mo))
+    np.testing.assert_allclose(unordered.compute().numpy(), want, atol=1e-6)
 
 
 def test_r_precision_metric_is_order_independent_and_matches_its_batches():
@@ -215,6 +218,8 @@ def test_diversity_is_seeded_order_independent_and_needs_enough_samples():
     small.update(torch.randn(300, 8))
     with pytest.raises(InputError, match="more than pairs=300"):
         small.compute()
+    with pytest.raises(InputError, match="NaN"):
+        small.update(torch.tensor([[float("nan")] * 8]))
 
 
 def test_multimodality_matches_gaussian_expectation():

@@ -25,11 +25,13 @@ class RPrecision(Metric):
     higher_is_better = True
     full_state_update = False
 
-    def __init__(self, top_k: int = 3, batch_size: int = 32, seed: int = 0, **kwargs) -> None:
+    def __init__(self, top_k: int = 3, batch_size: int = 32, seed: int | None = 0, **kwargs) -> None:
         super().__init__(**kwargs)
         if not 1 <= top_k <= batch_size:
             raise InputError("RPrecision", f"top_k must be in 1..batch_size={batch_size}, got {top_k}")
-        self.top_k, self.batch_size, self.seed = int(top_k), int(batch_size), int(seed)
+        # seed=None batches in accumulation order: only meaningful on one process (DDP gathers rank-major)
+        self.top_k, self.batch_size = int(top_k), int(batch_size)
+        self.seed = None if seed is None else int(seed)
         self.add_state("text_emb", default=[], dist_reduce_fx="cat")
         self.add_state("motion_emb", default=[], dist_reduce_fx="cat")
 

@@ -20,6 +20,9 @@ Checkpoint: a dict with ``movement_encoder``, ``text_encoder``, ``motion_encoder
     DIR/glove/our_vab_data.npy, DIR/glove/our_vab_idx.json   (see metrics/evaluator/glove.py)
 
 Unlike the reference wrapper, outputs keep the input order (packing uses ``enforce_sorted=False``).
+Frames at or past each length are zeroed in normalised space, as the reference's ground-truth
+loader pads; its generated-motion path passes the generator's frames past the length instead, which
+can differ only through the convolutions' receptive field at the last unit.
 """
 
 from __future__ import annotations
