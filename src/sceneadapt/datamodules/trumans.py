@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import warnings
 from pathlib import Path
@@ -56,6 +57,8 @@ from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write
 from sceneadapt.motion import Normalizer, features_from_joints, to_abs_root, uniform_skeleton
 from sceneadapt.motion.skeleton import FEET_THRESHOLD
+
+log = logging.getLogger(__name__)
 
 CACHE_VERSION = 1
 SPLITS = ("train", "val", "test")
@@ -322,6 +325,9 @@ class TrumansDataModule(pl.LightningDataModule):
             self.release, step=self.step, clip_frames=self.clip_frames, clip_stride=self.clip_stride,
             grid_shape=self.grid_shape, grid_extent=self.grid_extent, progress=self.progress,
         )
+        log.info("TRUMANS %s: %d clips from %d sequences; skipped %d sequences shorter than a clip and %d clips "
+                 "touching bad frames", self.root, self.stats["clips"], self.stats["sequences"],
+                 self.stats["short_sequences"], self.stats["bad_clips"])
         self._write_cache(path)
 
     # -- splits, normalisation, loaders -----------------------------------------------------------
