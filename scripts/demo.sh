@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# `make demo`: the paper in miniature on the embedded world, on a CPU.
+#   synth -> stage 0 (MDM) -> samples -> stage 1 (CaKey; LoRA baseline) -> inbetweening sample
+#   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
+# Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
+# (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
+set -euo pipefail
+WORLD=${WORLD:-data/world}
+RUNS=${RUNS:-runs/demo}
+SIZE=${DEMO_SIZE:-full}
+STEPS0=${DEMO_STEPS0:-}
+export PYTHONUNBUFFERED=1
+t0=$(date +%s)
+say() { printf '\n==> [%4ds] %s\n' "$(( $(date +%s) - t0 ))" "$*"; }
+fit() {  # fit RECIPE ROOT [overrides...]: train unless ROOT/checkpoints/last.ckpt exists
+  local recipe=$1 root=$2; shift 2
+  if [ -f "$root/checkpoints/last.ckpt" ]; then echo "(kept $root/checkpoints/last.ckpt)"; return; fi
+  sceneadapt fit -c "$recipe" --trainer.default_root_dir="$root" --trainer.enable_progress_bar=false "$@"
+}
+
+say "1/8 embedded world ($SIZE) -> $WORLD"
+if [ ! -f "$WORLD/.complete-$SIZE" ]; then
+  sceneadapt synth "$WORLD" --seed 0 --size "$SIZE" --overwrite
+  touch "$WORLD/.complete-$SIZE"
+else echo "(kept $WORLD)"; fi
+
+say "2/8 stage 0: MDM on text-motion"
+fit recipes/demo/stage0_t2m.yaml "$RUNS/stage0" --data.init_args.root="$WORLD/humanml3d" ${STEPS0:+--trainer.max_steps=$STEPS0}
+S0="$RUNS/stage0/checkpoints/last.ckpt"
+
+say "3/8 text-to-motion samples"
+sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage0"
+
+say "4/8 stage 1: CaKey inbetweening (and the MDM + LoRA baseline)"
+fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d"
+fit recipes/demo/stage1_lora.yaml "$RUNS/stage1_lora" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d"
+A1="$RUNS/stage1_cakey/checkpoints/adapters-last.safetensors"
+
+say "5/8 stage 2: SceneCo + voxel ViT with prior preservation"
+fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.base_ckpt="$S0" \
+  --model.init_args.adapters="$A1" --data.init_args.root="$WORLD"
+A2="$RUNS/stage2_sceneco/checkpoints/adapters-last.safetensors"
+
+say "6/8 a scene-aware sample in a room, with its collision metrics"
+ROOM=$(ls "$WORLD"/trumans/Scene/*.npy | head -n 1)
+sceneadapt generate --ckpt "$S0" --adapters "$A2" --text "a person walks forward quickly" --scene "$ROOM" \
+  --start 0,0,0 --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
+
+say "7/8 text-motion evaluator (contrastive, for FID / R-precision)"
+fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d"
+
+say "8/8 evaluation: the paper's tables in miniature"
+sceneadapt evaluate -c recipes/eval/demo.yaml --world "$WORLD" --runs "$RUNS" --out "$RUNS/report"
+
+say "done in $(( $(date +%s) - t0 )) s; report: $RUNS/report/report.md"
