@@ -5,8 +5,8 @@ into a temp dir, lengths drawn from ``--frames`` (short clips keep the disk use 
 under 40 frames to exercise the skip path), three generated captions each, a train/val split.
 Then, in one process:
 
-- cold: a DataModule with an empty cache indexes the training split (header scan, text parse,
-  full validation and packing), then the abs-root statistics and the caption table;
+- cold: a DataModule with an empty cache indexes both splits (header scan, text parse, full
+  validation and packing), then the abs-root statistics and the caption table;
 - warm: a new DataModule over the same cache opens everything again;
 - throughput: training batches of 64 from the DataLoader (crop, abs-root, normalise, pad,
   collate), num_workers 0, against a baseline that reads each sample's own ``.npy`` per item.
@@ -125,8 +125,8 @@ def main() -> None:
 
         with Clock() as c:
             cold = HumanML3DDataModule(str(root), abs_root=True, **kw)
-            train = cold.index("train")
-        seconds(f"cold index, train split ({len(train)} samples)", c)
+            train, val = cold.index("train"), cold.index("val")
+        seconds(f"cold index, train + val ({args.clips} ids, {len(train) + len(val)} samples)", c)
         with Clock() as c:
             cold.normalizer  # noqa: B018  abs-root statistics over the training clips
         seconds("cold abs-root statistics", c)
@@ -135,8 +135,8 @@ def main() -> None:
         seconds("caption table (hash encoder, no cache)", c)
         with Clock() as c:
             warm = HumanML3DDataModule(str(root), abs_root=True, **kw)
-            warm.index("train"), warm.normalizer  # noqa: B018
-        seconds("warm index + statistics", c)
+            warm.index("train"), warm.index("val"), warm.normalizer  # noqa: B018
+        seconds("warm index (train + val) + statistics", c)
         warm.dataset("train")
 
         base = naive_rate(root, list(map(str, train.clip_names)), warm.normalizer, args.batches * 64)
@@ -161,14 +161,16 @@ def main() -> None:
             rows.append((f"MiniLM skipped ({type(e).__name__})", "", "", ""))
     finally:
         if not args.keep:
-            shutil.rmtree(work, ignore_errors=True)
+            with Clock() as c:
+                shutil.rmtree(work, ignore_errors=True)
+            seconds("delete the corpus and caches (not a goal)", c)
 
     print(f"\nHumanML3DDataModule, {args.clips} clips of {args.frames[0]}-{args.frames[1]} frames, "
           f"torch {torch.__version__}, {os.cpu_count()} CPUs (shared)\n")
-    print(f"| {'measure':<48} | {'wall':>10} | {'CPU':>10} | {'vs base':>7} |")
-    print(f"|{'-' * 50}|{'-' * 12}|{'-' * 12}|{'-' * 9}|")
+    print(f"| {'measure':<52} | {'wall':>10} | {'CPU':>10} | {'vs base':>7} |")
+    print(f"|{'-' * 54}|{'-' * 12}|{'-' * 12}|{'-' * 9}|")
     for name, wall, cpu, ratio in rows:
-        print(f"| {name:<48} | {wall:>10} | {cpu:>10} | {ratio:>7} |")
+        print(f"| {name:<52} | {wall:>10} | {cpu:>10} | {ratio:>7} |")
 
 if __name__ == "__main__":
     main()
