@@ -90,10 +90,18 @@ def naive_rate(root: Path, names: list[str], norm: Normalizer, n: int, batch: in
 
 
 def loader_rate(dm: HumanML3DDataModule, batches: int) -> Clock:
-    it = iter(dm.train_dataloader())
+    loader = dm.train_dataloader()
+    it = iter(loader)
     next(it)  # worker start-up and first batch are not throughput
     with Clock() as clock:
-        clock.n = sum(len(next(it)["name"]) for _ in range(batches))
+        clock.n = 0
+        for _ in range(batches):
+            try:
+                batch = next(it)
+            except StopIteration:  # a small corpus: start the next epoch
+                it = iter(loader)
+                batch = next(it)
+            clock.n += len(batch["name"])
     return clock
 
 
