@@ -9,5 +9,9 @@ from sceneadapt.export.glb import to_glb
 from sceneadapt.export.motion_input import as_joints
 from sceneadapt.export.scene_geometry import colliding_joints, footprint, surface_mesh
 from sceneadapt.export.video import render_frames, to_video
+from sceneadapt.export.viewer import ViewerSample, viewer_html, write_viewer
 
-__all__ = ["as_joints", "colliding_joints", "footprint", "render_frames", "surface_mesh", "to_bvh", "to_glb", "to_video"]
+__all__ = [
+    "ViewerSample", "as_joints", "colliding_joints", "footprint", "render_frames", "surface_mesh", "to_bvh",
+    "to_glb", "to_video", "viewer_html", "write_viewer",
+]
