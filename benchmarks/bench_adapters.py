@@ -13,6 +13,10 @@ a busy machine slows every row alike:
   sampler does per sample; its ratio against ``CaKey`` alone is the SceneCo overhead (goal <= 20 %);
   ``attn_dim=d/2`` is the same with a half-width attention.
 
+The last two columns time the adapter layers' own work inside each call (forward hooks on the
+adapter modules), the least noise-prone measure of what an adapter adds; the difference between
+the whole-call ratio and it is hook dispatch plus noise.
+
 On CPU with one thread (the default) each call is timed by the thread's own CPU clock, which other
 processes on a shared machine cannot inflate; with more threads or on CUDA, by wall clock.
 
@@ -84,8 +88,8 @@ def main() -> None:
     clock_name = "wall clock" if dev == "cuda" or args.threads > 1 else "thread CPU time"
     print(f"# {'MDM size' if not args.small else 'small MDM'}: width {d}, {L} layers, {T + 1} tokens, {dev}, "
           f"{args.threads} thread(s), fp32, inference_mode, {clock_name}; matmul peak {peak / 1e9:.1f} GFLOP/s")
-    print("| B | configuration | ms / call (min) | vs bare | vs CaKey |")
-    print("|---|---|---|---|---|")
+    print("| B | configuration | ms / call (min) | vs bare | vs CaKey | adapter layers ms | adapter layers / bare |")
+    print("|---|---|---|---|---|---|---|")
     for B in args.batches:
         x = torch.randn(B, T, 263, device=dev)
         t = torch.randint(0, 1000, (B,), device=dev)
@@ -111,13 +115,22 @@ def main() -> None:
             ),
         }
         runs = {}
+        in_layers: dict[str, list[float]] = {k: [0.0] for k in configs}  # adapter-layer time of the current call
         for label, (kinds, ctx) in configs.items():
             m = copy.deepcopy(model)
             h = inject(m, spec, kinds) if kinds else None
             runs[label] = (m, h, ctx)
+            for layer in [] if h is None else [l for ls in h.layers.values() for l in ls]:
+                # time each adapter layer's own work inside the call: robust to a noisy machine
+                start = {}
+                layer.register_forward_pre_hook(lambda mod, a, start=start: start.__setitem__("t", clock()))
+                layer.register_forward_hook(
+                    lambda mod, a, o, start=start, acc=in_layers[label]: acc.__setitem__(0, acc[0] + clock() - start["t"])
+                )
 
         def call(label: str) -> float:
             m, h, ctx = runs[label]
+            in_layers[label][0] = 0.0
             t0 = clock()
             if h is None:
                 m(x, t, c, pad_mask=pad)
@@ -130,20 +143,23 @@ def main() -> None:
 
         reps = args.reps if B > 4 else 6 * args.reps
         times: dict[str, list[float]] = {k: [] for k in configs}
+        layer_times: dict[str, list[float]] = {k: [] for k in configs}
         with torch.inference_mode():
             for rep in range(reps + 1):  # round 0 is warm-up; rows interleaved every round
                 for label in configs:
                     dt = call(label)
                     if rep:
                         times[label].append(dt)
+                        layer_times[label].append(in_layers[label][0])
         # the minimum over rounds: on a shared machine, the least-disturbed run of each row
         med = {k: min(v) for k, v in times.items()}
         base, ck = med["bare backbone"], med["CaKey (sparse, s_k=20)"]
         for label, m in med.items():
             vs_ck = f"{m / ck:.3f}" if label.startswith("CaKey +") else ""
-            print(f"| {B} | {label} | {m * 1e3:.1f} | {m / base:.3f} | {vs_ck} |")
+            lt = min(layer_times[label])
+            print(f"| {B} | {label} | {m * 1e3:.1f} | {m / base:.3f} | {vs_ck} | {lt * 1e3:.1f} | {lt / base:.1%} |")
         fl = backbone_flops(B, T + 1, d, 2 * d, L)
-        print(f"| {B} | bare: {fl / base / 1e9:.1f} GFLOP/s = {fl / base / peak:.0%} of matmul peak | | | |")
+        print(f"| {B} | bare: {fl / base / 1e9:.1f} GFLOP/s = {fl / base / peak:.0%} of matmul peak | | | | | |")
 
 
 if __name__ == "__main__":
