@@ -16,7 +16,8 @@ Mechanism, in full:
   of the blocks and on every block switches ``torch.backends.mha`` fast path off for the duration of
   the call (the documented switch), and an ``always_call`` forward hook puts the previous value
   back, even when the forward raises. Outside adapter calls, and after :meth:`AdapterHandle.remove`,
-  nothing of the backbone's behaviour differs.
+  nothing of the backbone's behaviour differs. The switch is process-wide while a call runs: another
+  thread's forward at that moment takes PyTorch's (numerically equivalent) slow path too.
 - Adapter parameters live in the handle (an ``nn.Module``), never in the backbone, so the backbone's
   ``state_dict`` is untouched and ``remove()`` restores it, and its outputs, bitwise.
 """
