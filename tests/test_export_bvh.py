@@ -4,6 +4,8 @@ template's layout, re-imports as the SMPL family, and refuses bad input without 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import bvh as bvh_lib
 import numpy as np
 import pytest
@@ -144,8 +146,9 @@ def test_unwritable_output(clip, tmp_path):
     blocker.write_text("not a folder")
     with pytest.raises(InputError, match="cannot create the output folder"):
         to_bvh(clip, blocker / "x.bvh")
-    with pytest.raises(InputError, match=r"^/proc/x\.bvh: cannot write the output"):
-        to_bvh(clip, "/proc/x.bvh")
+    if Path("/proc/self").is_dir():  # Linux: a folder nobody can create files in, not even root
+        with pytest.raises(InputError, match=r"^/proc/x\.bvh: cannot write the output"):
+            to_bvh(clip, "/proc/x.bvh")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
