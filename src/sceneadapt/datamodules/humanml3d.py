@@ -199,8 +199,12 @@ class HumanML3DDataModule(L.LightningDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = False,
     ):
+        # Explicit arguments: under LightningCLI a bare save_hyperparameters() records the arguments of
+        # the DataModule the CLI instantiated, which is the outer one when this is built inside
+        # SceneAdaptDataModule.
+        args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         super().__init__()
-        self.save_hyperparameters()
+        self.save_hyperparameters(args)
         if max_motion_length < unit_length or max_motion_length % unit_length:
             raise InputError("max_motion_length", f"must be a positive multiple of unit_length={unit_length}")
         if not 0 < min_motion_length < max_source_length:

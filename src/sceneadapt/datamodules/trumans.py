@@ -248,8 +248,10 @@ class TrumansDataModule(pl.LightningDataModule):
         drop_last: bool = False,
         progress: bool = False,
     ):
+        _init_args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         super().__init__()
-        self.save_hyperparameters(ignore=["normalizer"])
+        # explicit arguments (see HumanML3DDataModule: this one is built inside SceneAdaptDataModule)
+        self.save_hyperparameters({k: v for k, v in _init_args.items() if k != "normalizer"})
         if source_fps % target_fps:
             raise ValueError(f"source_fps ({source_fps}) must be a multiple of target_fps ({target_fps})")
         if clip_frames > max_frames:

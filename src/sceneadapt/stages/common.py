@@ -18,21 +18,9 @@ from torch import Tensor
 from sceneadapt.backbones.mdm import MDM
 from sceneadapt.diffusion import DiffusionSchedule, ddim_sample_loop, p_sample_loop, x0_losses
 from sceneadapt.errors import InputError
+from sceneadapt.text.factory import text_encoder_dim
 
 NFEATS = 263
-
-
-def text_encoder_dim(name: str) -> int:
-    """Embedding width of a text-encoder spec without loading weights where it is known."""
-    key = name.strip().lower()
-    if key == "minilm":
-        return 384
-    if key == "hash" or key.startswith("hash:"):
-        d = key.partition(":")[2]
-        return int(d) if d.isdigit() else 384
-    from sceneadapt.text import build_text_encoder
-
-    return int(build_text_encoder(name).dim)
 
 
 def sample_keyframe_mask(lengths: Tensor, T: int, stride: int, generator: torch.Generator | None = None) -> Tensor:

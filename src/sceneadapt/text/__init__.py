@@ -3,7 +3,7 @@
 from sceneadapt.text.base import TextEncoder
 from sceneadapt.text.cache import CachedTextEncoder, EmbeddingCache, text_digest
 from sceneadapt.text.clip import CLIPTextEncoder
-from sceneadapt.text.factory import build_text_encoder
+from sceneadapt.text.factory import build_text_encoder, text_encoder_dim
 from sceneadapt.text.hashing import HashTextEncoder
 from sceneadapt.text.minilm import MINILM_NAME, MiniLMEncoder
 
@@ -17,4 +17,5 @@ __all__ = [
     "EmbeddingCache",
     "text_digest",
     "build_text_encoder",
+    "text_encoder_dim",
 ]

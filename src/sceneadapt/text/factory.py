@@ -62,3 +62,17 @@ def _is_clip(path: Path) -> bool:
     except (OSError, ValueError):
         return False
     return str(cfg.get("model_type", "")).startswith("clip")
+
+
+def text_encoder_dim(name_or_path: str) -> int:
+    """Embedding width of an encoder spec, without loading weights where the width is known
+    (``minilm``: 384, ``hash[:<dim>]``); otherwise the encoder is built to ask it."""
+    key = str(name_or_path).strip().lower()
+    if key == "minilm":
+        return 384
+    if key == "hash" or key.startswith("hash:"):
+        d = key.partition(":")[2] or "384"
+        if not d.isdigit() or int(d) < 1:
+            raise InputError(f"text_encoder={name_or_path}", "hash dimension must be a positive integer")
+        return int(d)
+    return int(build_text_encoder(name_or_path).dim)

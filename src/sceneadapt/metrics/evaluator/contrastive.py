@@ -94,7 +94,7 @@ class ContrastiveEvaluator(L.LightningModule):
                  r_precision_top_k: int = 3):
         super().__init__()
         if text_dim is None:  # the width of the recipe's text encoder (the batch's text_emb)
-            from sceneadapt.stages.common import text_encoder_dim
+            from sceneadapt.text.factory import text_encoder_dim
 
             text_dim = text_encoder_dim(text_encoder)
         self.save_hyperparameters()
