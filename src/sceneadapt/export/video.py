@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from sceneadapt.export.motion_input import as_joints, check_fps, check_suffix, o
 from sceneadapt.export.scene_geometry import Footprint, footprint
 from sceneadapt.io import atomic_path
 
-__all__ = ["COLLISION_RGB", "SKELETON_RGB", "as_joints", "render_frames", "to_video"]
+__all__ = ["COLLISION_RGB", "SKELETON_RGB", "as_joints", "iter_frames", "render_frames", "to_video"]
 
 # T2M kinematic chain (reference-facts §1.2), drawn as polylines.
 _CHAINS = [[0, 2, 5, 8, 11], [0, 1, 4, 7, 10], [0, 3, 6, 9, 12, 15], [9, 14, 17, 19, 21], [9, 13, 16, 18, 20]]
@@ -103,6 +103,22 @@ def render_frames(
     """Rasterise (T, 22, 3) joints to a list of (H, W, 3) uint8 RGB frames (``indexed``: (H, W)
     uint8 indices into :data:`PALETTE`). ``scene``: an OccupancyGrid or mesh-like (footprint drawn)
     or a precomputed :class:`~sceneadapt.export.scene_geometry.Footprint`; ``colliding`` (T, 22) bool."""
+    return list(iter_frames(joints, scene, colliding, size, metres_across, azimuth, elevation, title, indexed=indexed))
+
+
+def iter_frames(
+    joints: np.ndarray,
+    scene=None,
+    colliding: np.ndarray | None = None,
+    size: tuple[int, int] = (480, 480),
+    metres_across: float = 4.0,
+    azimuth: float = 35.0,
+    elevation: float = 25.0,
+    title: str | None = None,
+    *,
+    indexed: bool = False,
+) -> Iterator[np.ndarray]:
+    """:func:`render_frames` one frame at a time (the MP4 writer encodes while the next is drawn)."""
     from PIL import Image, ImageDraw
 
     joints = np.asarray(joints, dtype=np.float64)
@@ -141,7 +157,6 @@ def render_frames(
         _draw_background(ImageDraw.Draw(canvas), px_at(c_lo[0], c_hi[1]), grid_uv, fp_uv, shade)
         canvas_arr = np.asarray(canvas)
     label = f"{title}  " if title else ""
-    frames = []
     for t in range(T):
         u0, v0 = corner[t]
         if use_canvas:
@@ -162,11 +177,10 @@ def render_frames(
             d.ellipse((a - r, b - r, a + r, b + r), fill=_COLLISION if hit else _CHAIN0 + 2)
         d.text((8, 8), f"{label}frame {t + 1}/{T}", fill=_TEXT)
         if indexed:
-            frames.append(np.asarray(img))
+            yield np.asarray(img)
         else:
             img.putpalette(_PALETTE_LIST)
-            frames.append(np.asarray(img.convert("RGB")))
-    return frames
+            yield np.asarray(img.convert("RGB"))
 
 
 def to_video(
@@ -196,13 +210,13 @@ def to_video(
         if colliding.shape != joints.shape[:2]:
             raise InputError(path, f"colliding mask must be {joints.shape[:2]}, got {colliding.shape}")
     gif = path.suffix.lower() == ".gif"
-    frames = render_frames(joints, scene=scene, colliding=colliding, size=tuple(int(s) for s in size),
-                           title=title, indexed=gif)
+    frames = iter_frames(joints, scene=scene, colliding=colliding, size=tuple(int(s) for s in size),
+                         title=title, indexed=gif)
     with output_errors(path), atomic_path(path) as tmp:
         if gif:
-            _write_gif(tmp, frames, fps)
-        else:
-            _write_mp4(tmp, frames, fps)
+            _write_gif(tmp, list(frames), fps)
+        else:  # streamed: ffmpeg (its own process) encodes frame t while frame t+1 is drawn
+            _write_mp4(tmp, frames, tuple(int(s) for s in size), fps)
     return path
 
 
@@ -219,13 +233,13 @@ def _write_gif(path: Path, frames: Sequence[np.ndarray], fps: float) -> None:
                  loop=0, optimize=False)
 
 
-def _write_mp4(path: Path, frames: Sequence[np.ndarray], fps: float) -> None:
+def _write_mp4(path: Path, frames: Iterable[np.ndarray], size: tuple[int, int], fps: float) -> None:
     import imageio_ffmpeg
 
-    h, w = frames[0].shape[:2]
+    w, h = size
     writer = imageio_ffmpeg.write_frames(
         str(path), (w, h), fps=fps, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=16,
-        output_params=["-preset", "veryfast", "-crf", "23", "-movflags", "+faststart", "-f", "mp4"],
+        output_params=["-preset", "superfast", "-crf", "23", "-movflags", "+faststart", "-f", "mp4"],  # encodes ~20% faster than veryfast
     )
     writer.send(None)  # start ffmpeg
     try:
