@@ -1,19 +1,20 @@
 # Stage 0 on the embedded world, sized for a 2-core CPU (≤ 8 minutes): MDM's design at a smaller
-# width/depth, the 50-step cosine schedule (MDM's 50-step variant), the same losses.
+# width/depth and 6-second windows, the 50-step cosine schedule (MDM's 50-step variant), the same losses.
 #   make demo   (or: sceneadapt synth data/world --size full && sceneadapt fit -c recipes/demo/stage0_t2m.yaml)
 seed_everything: 10
 model:
   class_path: sceneadapt.stages.TextToMotion
   init_args:
     text_encoder: ${data.init_args.text_encoder}
-    latent_dim: 256
+    latent_dim: 192
     num_layers: 4
     num_heads: 4
-    ff_size: 512
+    ff_size: 384
     dropout: 0.1
     cond_mask_prob: 0.1
     diffusion_steps: 50
     abs_root: ${data.init_args.abs_root}
+    max_frames: ${data.init_args.max_motion_length}
     mask_frames: true
     lambda_joints: 1.0
     lambda_vel: 100.0
@@ -28,8 +29,9 @@ data:
     num_workers: 0
     abs_root: true
     text_encoder: minilm
+    max_motion_length: 120   # 6 s windows keep a CPU step short; the paper's 196 in recipes/stage0_t2m.yaml
 trainer:
-  max_steps: 1500
+  max_steps: 1000
   val_check_interval: 500
   check_val_every_n_epoch: null
   limit_val_batches: 2

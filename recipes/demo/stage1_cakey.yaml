@@ -21,6 +21,7 @@ data:
     num_workers: 0
     abs_root: true
     text_encoder: minilm
+    max_motion_length: 120
 trainer:
   max_steps: 600
   val_check_interval: 300

@@ -29,6 +29,8 @@ data:
     prior_batch_size: 16
     num_workers: 0
     text_encoder: minilm
+    max_frames: 120
+    clip_frames: 120
 trainer:
   max_steps: 600
   gradient_clip_val: 1.0
