@@ -10,6 +10,7 @@ RUNS=${RUNS:-runs/demo}
 SIZE=${DEMO_SIZE:-full}
 STEPS0=${DEMO_STEPS0:-}
 export PYTHONUNBUFFERED=1
+[ -t 1 ] || export TQDM_MININTERVAL=${TQDM_MININTERVAL:-15}  # progress bars every 15 s in logs
 t0=$(date +%s)
 say() { printf '\n==> [%4ds] %s\n' "$(( $(date +%s) - t0 ))" "$*"; }
 fit() {  # fit RECIPE ROOT [overrides...]: train unless ROOT/checkpoints/last.ckpt exists
