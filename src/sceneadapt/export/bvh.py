@@ -74,7 +74,8 @@ def _hierarchy(rig: Rig, translations: bool) -> str:
         depth += 1
         if j in LEAVES:
             end = REST_DIRECTIONS[j] * _END_SITE[j]
-            lines.extend([f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {end[0]:.6f} {end[1]:.6f} {end[2]:.6f}", f"{ind}\t}}"])
+            lines.extend([f"{ind}\tEnd Site", f"{ind}\t{{",
+                          f"{ind}\t\tOFFSET {end[0]:.6f} {end[1]:.6f} {end[2]:.6f}", f"{ind}\t}}"])
         for c in CHILDREN[j]:
             visit(c)
         depth -= 1

@@ -69,11 +69,13 @@ def _load_motion(path: Path, root: str, fps: float) -> tuple[np.ndarray, bool, s
 
         return bvh_to_t2m(path, fps=fps), False, "BVH joints"
     if suffix != ".npy":
-        raise InputError(path, f"unsupported input type {suffix or '(none)'!r} (use a .npy of joints/features or a .bvh)")
+        raise InputError(path, f"unsupported input type {suffix or '(none)'!r} "
+                               "(use a .npy of joints/features or a .bvh)")
     arr = load_npy(path, dtype_kind="fiu")
     if arr.ndim == 2 and arr.shape[1] == 263:
         row = _samples_row(path)
-        abs_root = root == "abs" or (root == "auto" and row is not None and Path(str(row.get("features", ""))).name == path.name)
+        listed = row is not None and Path(str(row.get("features", ""))).name == path.name
+        abs_root = root == "abs" or (root == "auto" and listed)
         return arr, abs_root, f"features ({'abs' if abs_root else 'rel'} root)"
     if arr.ndim == 3 and arr.shape[1:] == (22, 3):
         return arr, False, "joints"

@@ -93,7 +93,8 @@ class _Blob:
                  np.dtype(np.uint16): gl.UNSIGNED_SHORT, np.dtype(np.uint8): gl.UNSIGNED_BYTE}[array.dtype]
         while len(self.data) % 4:
             self.data.append(0)
-        self.doc.bufferViews.append(gl.BufferView(buffer=0, byteOffset=len(self.data), byteLength=array.nbytes, target=target))
+        self.doc.bufferViews.append(
+            gl.BufferView(buffer=0, byteOffset=len(self.data), byteLength=array.nbytes, target=target))
         self.data += array.tobytes()
         count = array.shape[0]
         flat = array.reshape(count, -1)
@@ -168,15 +169,13 @@ def glb_document(rig: Rig, fps: float, translations: bool, scene: object = None)
     hold = np.concatenate([np.arange(T), [T - 1]])
     t_acc = blob.accessor(times, gl.SCALAR, minmax=True)
     samplers, channels = [], []
-    animated = range(J) if translations else [0]
-    for j in range(J):
-        out = blob.accessor(quat[hold, j].astype(np.float32), gl.VEC4)
+    tracks = [(j, "rotation", quat[hold, j], gl.VEC4) for j in range(J)]
+    tracks += [(j, "translation", local_t[hold, j], gl.VEC3) for j in (range(J) if translations else [0])]
+    for node, target, values, kind in tracks:
+        out = blob.accessor(values.astype(np.float32), kind)
         samplers.append(gl.AnimationSampler(input=t_acc, output=out, interpolation="LINEAR"))
-        channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=j, path="rotation")))
-    for j in animated:
-        out = blob.accessor(local_t[hold, j].astype(np.float32), gl.VEC3)
-        samplers.append(gl.AnimationSampler(input=t_acc, output=out, interpolation="LINEAR"))
-        channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=j, path="translation")))
+        channels.append(gl.AnimationChannel(sampler=len(samplers) - 1,
+                                            target=gl.AnimationChannelTarget(node=node, path=target)))
     doc.animations.append(gl.Animation(name="motion", samplers=samplers, channels=channels))
     doc.buffers.append(gl.Buffer(byteLength=len(blob.data)))
     return doc, bytes(blob.data)

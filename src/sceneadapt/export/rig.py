@@ -137,7 +137,8 @@ def solve_rig(
     bone = quat_to_matrix(qmul(bone_world_rotations(pos), _REBASE))  # [:, j]: REST_DIRECTIONS[j] -> bone j
     if not np.isfinite(bone[:, 1:]).all():
         t = int(np.argwhere(~np.isfinite(bone[:, 1:]))[0, 0])
-        raise InputError(where, f"the body's facing direction is undefined at frame {t} (hip and shoulder lines cancel)")
+        raise InputError(where, f"the body's facing direction is undefined at frame {t} "
+                                "(hip and shoulder lines cancel)")
 
     rest = np.zeros((J, 3))
     lengths = np.median(length, axis=0) if offsets == "fit" else _SKEL.target_bone_lengths

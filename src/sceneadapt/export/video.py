@@ -80,7 +80,8 @@ def _smooth(x: np.ndarray, k: int) -> np.ndarray:
     return (c[k:] - c[:-k]) / k
 
 
-def _draw_background(draw, to_px, grid_uv: list[np.ndarray], fp_uv: np.ndarray | None, shade: np.ndarray | None) -> None:
+def _draw_background(draw, to_px, grid_uv: list[np.ndarray], fp_uv: np.ndarray | None,
+                     shade: np.ndarray | None) -> None:
     for g in grid_uv:
         draw.line(to_px(g), fill=_GRID, width=1)
     if fp_uv is not None:
@@ -239,7 +240,8 @@ def _write_mp4(path: Path, frames: Iterable[np.ndarray], size: tuple[int, int], 
     w, h = size
     writer = imageio_ffmpeg.write_frames(
         str(path), (w, h), fps=fps, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=16,
-        output_params=["-preset", "superfast", "-crf", "23", "-movflags", "+faststart", "-f", "mp4"],  # encodes ~20% faster than veryfast
+        # superfast: ~20% faster to encode than veryfast, about twice the (still small) file
+        output_params=["-preset", "superfast", "-crf", "23", "-movflags", "+faststart", "-f", "mp4"],
     )
     writer.send(None)  # start ffmpeg
     try:

@@ -172,11 +172,14 @@ def _folder_samples(folder: Path, scene_override: Path | None, z_up: bool, cache
         if key not in cache:
             cache[key] = footprint_and_grid(load_scene_arg(scene_path, key[1]))
         scene = cache[key]
-    tag = ", ".join(f"{k} {args[k]:g}" for k in ("wt", "ws") if isinstance(args.get(k), (int, float)) and (k != "ws" or scene))
+    # the guidance weights label the panel (w_s only means something with a scene)
+    weights = [k for k in ("wt", "ws") if isinstance(args.get(k), (int, float)) and (k != "ws" or scene)]
+    tag = ", ".join(f"{k} {args[k]:g}" for k in weights)
     out = []
     for p, row in paths:
         joints = load_npy(p, shape=(None, 22, 3), finite=True, dtype_kind="f")
-        label = " · ".join(x for x in (folder.name + "/" + p.name.removesuffix("_joints.npy"), tag, str(row.get("text", ""))[:60]) if x)
+        name = folder.name + "/" + p.name.removesuffix("_joints.npy")
+        label = " · ".join(x for x in (name, tag, str(row.get("text", ""))[:60]) if x)
         colliding = None if scene is None else colliding_joints(joints, scene[1])
         out.append(ViewerSample(label, joints, None if scene is None else scene[0], colliding))
     return out
@@ -196,5 +199,6 @@ def view_main(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path(args.out_dirs[0]) / "viewer.html"
     title = args.title or " | ".join(Path(d).name for d in args.out_dirs)
     write_viewer(out, samples, title=title)
-    print(f"{len(samples)} sample(s) from {len(args.out_dirs)} folder(s) -> {out} (open it in a browser; no network needed)")
+    print(f"{len(samples)} sample(s) from {len(args.out_dirs)} folder(s) -> {out} "
+          "(open it in a browser; no network needed)")
     return 0
