@@ -1,0 +1,279 @@
+"""The pieces of an evaluation run: the evaluator's embeddings, the real clips behind the evaluation
+set, the scenes, and per-sample scoring of generated motion.
+
+Feature spaces (reference-facts §8.2): the stages generate *normalised global-root* features; the
+evaluators expect *relative* features normalised with their own statistics. Each generated clip is
+therefore de-normalised with the stage's statistics, converted with
+:func:`~sceneadapt.motion.to_rel_root` over its valid frames only (its last frame extrapolates the
+root velocity, as CondMDI re-extracts and duplicates it), and handed to the evaluator, which
+normalises with its statistics: the ``HumanML3DDataModule`` state a ``sceneadapt fit`` checkpoint of
+a :class:`ContrastiveEvaluator` carries, or ``t2m_mean/std`` for the released T2M evaluator.
+
+Per-sample scores are plain arrays (see :func:`scene_scores`, :func:`inbetween_scores`), saved per
+method row and replication, so every number in the report can be recomputed from disk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from sceneadapt.errors import InputError
+from sceneadapt.eval.evalset import EvalEntry
+from sceneadapt.motion import joints_from_features, to_rel_root
+
+EMBED_CHUNK = 256
+
+
+# --------------------------------------------------------------------------- evaluator
+class Embedder:
+    """Evaluator co-embeddings: ``motion(rel_features (B, T, 263) raw, lengths (B,)) -> (B, E)`` and
+    ``text(captions, tokens) -> (B, E)`` as float32 numpy arrays."""
+
+    kind: str
+    dim: int
+
+    def motion(self, rel_features: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def text(self, captions: Sequence[str], tokens: Sequence[str]) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class ContrastiveEmbedder(Embedder):
+    """A :class:`~sceneadapt.metrics.evaluator.ContrastiveEvaluator` checkpoint and its statistics."""
+
+    kind = "contrastive"
+
+    def __init__(self, model, mean: np.ndarray, std: np.ndarray):
+        from sceneadapt.text import build_text_encoder
+
+        self.model = model.eval()
+        self.mean, self.std = torch.as_tensor(mean, dtype=torch.float32), torch.as_tensor(std, dtype=torch.float32)
+        self.dim = int(model.hparams.embed_dim)
+        self.text_encoder_name = str(model.hparams.text_encoder)
+        self._text_encoder = build_text_encoder(self.text_encoder_name)
+
+    @torch.inference_mode()
+    def motion(self, rel_features: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
+        x = (rel_features.float() - self.mean) / self.std
+        pad = torch.arange(x.shape[1])[None, :] >= lengths[:, None]
+        x = x.masked_fill(pad[..., None], 0.0)
+        out = [self.model.embed_motion(x[i:i + EMBED_CHUNK], pad[i:i + EMBED_CHUNK]) for i in range(0, len(x), EMBED_CHUNK)]
+        return torch.cat(out).numpy().astype(np.float32)
+
+    @torch.inference_mode()
+    def text(self, captions: Sequence[str], tokens: Sequence[str]) -> np.ndarray:
+        emb = self._text_encoder.encode(list(captions)).float()
+        return self.model.embed_text(emb).numpy().astype(np.float32)
+
+
+class T2MEmbedder(Embedder):
+    """The released T2M evaluator (a folder, layout in :mod:`sceneadapt.metrics.evaluator.t2m`)."""
+
+    kind = "t2m"
+
+    def __init__(self, model):
+        self.model, self.dim = model.eval(), 512
+
+    @torch.inference_mode()
+    def motion(self, rel_features: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
+        return self.model.embed_motion(rel_features.float(), lengths).numpy().astype(np.float32)
+
+    @torch.inference_mode()
+    def text(self, captions: Sequence[str], tokens: Sequence[str]) -> np.ndarray:
+        return self.model.embed_text(list(tokens)).numpy().astype(np.float32)
+
+
+def _datamodule_stats(ckpt: dict, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The relative-feature statistics a ``sceneadapt fit`` evaluator checkpoint carries."""
+    for value in ckpt.values():
+        if isinstance(value, dict) and isinstance(value.get("normalizer"), dict):
+            if value.get("abs_root", False):
+                raise InputError(path, "the evaluator was trained on global-root features (abs_root: true); "
+                                       "evaluators take relative features (train it with abs_root: false)")
+            norm = value["normalizer"]
+            return np.asarray(norm["mean"], np.float32), np.asarray(norm["std"], np.float32)
+    raise InputError(path, "holds no DataModule normalisation statistics (train it with `sceneadapt fit -c "
+                           "recipes/evaluator.yaml` on a HumanML3DDataModule)")
+
+
+def load_embedder(kind: str, path: str | Path) -> Embedder:
+    """Load the evaluator named by a recipe; a file of the wrong kind raises :class:`InputError`."""
+    path = Path(path)
+    if kind == "t2m":
+        from sceneadapt.metrics.evaluator import T2MEvaluator
+
+        return T2MEmbedder(T2MEvaluator.from_checkpoint(path))
+    from sceneadapt.metrics.evaluator import ContrastiveEvaluator
+    from sceneadapt.stages.common import read_checkpoint
+
+    ckpt = read_checkpoint(path)
+    if ckpt.get("sceneadapt_class"):
+        raise InputError(path, f"checkpoint holds a {ckpt['sceneadapt_class']}, expected a ContrastiveEvaluator")
+    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
+    class_path = str(ckpt["hyper_parameters"].get("_class_path", "ContrastiveEvaluator"))
+    if not class_path.endswith("ContrastiveEvaluator"):
+        raise InputError(path, f"checkpoint holds a {class_path}, expected a ContrastiveEvaluator")
+    try:
+        model = ContrastiveEvaluator(**hp)
+        model.load_state_dict(ckpt["state_dict"], strict=True)
+    except (TypeError, RuntimeError) as e:
+        raise InputError(path, f"not a ContrastiveEvaluator checkpoint ({str(e).splitlines()[0][:160]})") from None
+    mean, std = _datamodule_stats(ckpt, path)
+    return ContrastiveEmbedder(model, mean, std)
+
+
+# --------------------------------------------------------------------------- real clips
+@dataclass
+class RealClips:
+    """Ground-truth motion of the evaluation-set entries (raw relative features, first
+    ``max_frames`` frames of each caption's segment) and of random training clips."""
+
+    entries: list[EvalEntry]
+    features: list[np.ndarray]  # (L_i, 263) float32
+    lengths: np.ndarray  # (N,) int64
+    train_features: list[np.ndarray]
+    dropped: int  # entries whose clip the HumanML3D index filtered out
+
+
+def entry_sample_name(e: EvalEntry) -> str:
+    """The HumanML3D index's sample name of an entry: the clip id, or ``id@line`` for a sub-segment."""
+    return e.text_id if (e.t_start == 0.0 and e.t_end == 0.0) else f"{e.text_id}@{e.caption_index + 1}"
+
+
+def load_real_clips(humanml3d: str | Path, entries: list[EvalEntry], split: str, max_frames: int,
+                    max_train: int) -> RealClips:
+    """Look every entry's segment up in the ``split`` index; also up to ``max_train`` training clips."""
+    from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
+
+    dm = HumanML3DDataModule(str(humanml3d), abs_root=False, text_encoder="hash")
+
+    def window(index, i: int) -> np.ndarray:
+        row = int(index.clip_offsets[index.clip[i]] + index.start[i])
+        n = min(int(index.end[i] - index.start[i]), max_frames)
+        return np.array(index.features[row:row + n], dtype=np.float32)
+
+    index = dm.index(split)
+    by_name = {str(n): i for i, n in enumerate(index.names)}
+    kept, feats = [], []
+    for e in entries:
+        i = by_name.get(entry_sample_name(e))
+        if i is not None:
+            kept.append(e)
+            feats.append(window(index, i))
+    if len(kept) < 32:
+        raise InputError(Path(humanml3d) / f"{split}.txt", f"only {len(kept)} evaluation-set entries have a usable "
+                         "clip; R-precision needs at least 32")
+    train = dm.index("train")
+    pick = np.random.default_rng(0).permutation(len(train))[:max_train]
+    return RealClips(kept, feats, np.array([len(f) for f in feats], np.int64), [window(train, int(i)) for i in pick],
+                     len(entries) - len(kept))
+
+
+def pad_clips(clips: Sequence[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(L_i, 263) arrays -> zero-padded ``(B, T, 263)`` float32 and ``(B,)`` lengths."""
+    lengths = torch.tensor([len(c) for c in clips], dtype=torch.long)
+    out = torch.zeros(len(clips), int(lengths.max()), clips[0].shape[-1])
+    for i, c in enumerate(clips):
+        out[i, : len(c)] = torch.from_numpy(np.asarray(c, np.float32))
+    return out, lengths
+
+
+def to_relative(features_abs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """De-normalised global-root ``(B, T, 263)`` -> relative features, each clip over its valid frames."""
+    out = torch.zeros_like(features_abs)
+    for i, n in enumerate(lengths.tolist()):
+        out[i, :n] = to_rel_root(features_abs[i, :n])
+    return out
+
+
+# --------------------------------------------------------------------------- scenes
+class Scenes:
+    """SDF grids (one per scene, cached by the release) and local occupancy grids per entry."""
+
+    def __init__(self, trumans: str | Path):
+        from sceneadapt.datamodules.trumans_release import TrumansRelease
+
+        self.release = TrumansRelease.open(trumans)
+        self._local: dict[int, torch.Tensor] = {}
+
+    def sdf(self, scene: str):
+        if scene not in self.release.scene_list:
+            raise InputError(self.release.root, f"the evaluation set names scene {scene!r}, not in scene_list.npy")
+        return self.release.sdf(scene)
+
+    def local_grids(self, entries: Sequence[EvalEntry], ids: Sequence[int]) -> torch.Tensor:
+        """``(B, 1, 24, 24, 24)`` canonical local occupancy at each entry's start pose (cached by id)."""
+        from sceneadapt.scene import local_grid
+
+        todo = [(k, e) for k, e in zip(ids, entries) if k not in self._local]
+        for scene in sorted({e.scene for _, e in todo}):
+            group = [(k, e) for k, e in todo if e.scene == scene]
+            origin = torch.tensor([[e.x, e.z] for _, e in group], dtype=torch.float64)
+            heading = torch.tensor([e.heading for _, e in group], dtype=torch.float64)
+            grids = local_grid(self.sdf(scene), origin, heading)
+            for (k, _), g in zip(group, grids):
+                self._local[k] = g
+        return torch.stack([self._local[k] for k in ids])[:, None]
+
+
+def place_in_scene(joints: torch.Tensor, entries: Sequence[EvalEntry]) -> torch.Tensor:
+    """Canonical joints ``(B, T, 22, 3)`` -> world frame at each entry's start pose."""
+    from sceneadapt.scene import to_world
+
+    origin = torch.tensor([[e.x, e.z] for e in entries], dtype=torch.float64)
+    heading = torch.tensor([e.heading for e in entries], dtype=torch.float64)
+    return to_world(joints.double(), origin, heading).float()
+
+
+# --------------------------------------------------------------------------- per-sample scores
+def valid_mask(lengths: torch.Tensor, T: int) -> torch.Tensor:
+    return torch.arange(T)[None, :] < lengths[:, None]
+
+
+def scene_scores(world_joints: torch.Tensor, lengths: torch.Tensor, sdfs: Sequence[Any]) -> dict[str, np.ndarray]:
+    """Per-clip collision sums (paper "Evaluation Metrics", δ = 2 cm) from one SDF pass.
+
+    Returns ``valid_frames``, ``colliding_frames``, ``depth_sum`` (Σ per-frame max depth over
+    colliding frames), ``joint_fraction_sum`` (Σ colliding-joint fraction over colliding frames),
+    each ``(B,)``, and the per-frame max depths of all colliding frames, ``colliding_depth (M,)``,
+    clip ``i``'s at ``colliding_offsets[i]:colliding_offsets[i + 1]``.
+    """
+    from sceneadapt.metrics.scene import frame_collisions
+
+    fc = frame_collisions(world_joints, list(sdfs), valid_mask(lengths, world_joints.shape[1]))
+    depth = torch.where(fc.colliding, fc.max_depth, 0.0)
+    counts = fc.colliding.sum(1)
+    return {
+        "valid_frames": fc.valid.sum(1).numpy().astype(np.int64),
+        "colliding_frames": counts.numpy().astype(np.int64),
+        "depth_sum": depth.sum(1).numpy().astype(np.float64),
+        "joint_fraction_sum": torch.where(fc.colliding, fc.joint_fraction, 0.0).sum(1).numpy().astype(np.float64),
+        "colliding_depth": fc.max_depth[fc.colliding].numpy().astype(np.float64),
+        "colliding_offsets": np.concatenate([[0], np.cumsum(counts.numpy())]).astype(np.int64),
+    }
+
+
+def inbetween_scores(pred_joints: torch.Tensor, gt_joints: torch.Tensor, key_mask: torch.Tensor,
+                     lengths: torch.Tensor, fps: float) -> dict[str, np.ndarray]:
+    """Per-clip MJPE at keyframes / over valid frames (m) and the two skating ratios (reference-facts §3.3, §6)."""
+    from sceneadapt.metrics.functional import foot_skating, keyframe_mjpe, skating_ratio
+
+    valid = valid_mask(lengths, pred_joints.shape[1])
+    key_err, has_key, all_err, _ = keyframe_mjpe(pred_joints, gt_joints, key_mask & valid, valid)
+    return {
+        "mjpe_key": np.asarray(key_err, np.float64), "has_key": np.asarray(has_key, bool),
+        "mjpe_all": np.asarray(all_err, np.float64),
+        "foot_skating": np.asarray(foot_skating(pred_joints, valid, fps=fps), np.float64),
+        "skating_ratio": np.asarray(skating_ratio(pred_joints, valid, fps=fps), np.float64),
+    }
+
+
+def rel_joints(rel_features: torch.Tensor) -> torch.Tensor:
+    """Raw relative features ``(B, T, 263)`` -> canonical joints (frame-0 root at the origin)."""
+    return joints_from_features(rel_features, abs_root=False)

@@ -1,0 +1,192 @@
+"""Evaluation recipes: one YAML file (read with omegaconf, ``${...}`` interpolation allowed) names
+everything an evaluation run needs. Paths are relative to the working directory, as in the
+training recipes. See ``recipes/eval/demo.yaml`` for a commented example; the keys::
+
+    data:      {humanml3d: DIR, trumans: DIR}            # the two release layouts (or world: DIR)
+    evalset:   {path: FILE, num: N, seed: S, split: test}  # built with the Scenes builder if missing
+    evaluator: CKPT | {kind: contrastive, path: CKPT} | {kind: t2m, path: DIR}
+    stage0:    CKPT                                      # MDM baseline, base of every adapter file
+    sampling:  {steps: 50, w_t: 2.5, batch_size: 64, bf16: false}
+    w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
+    protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300}
+    scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}]}
+    inbetween: {keyframe_stride: 20, imputation: true, lora: FILE, cakey: FILE, extra: [...]}
+    out:       DIR
+    save_joints: false                                   # also keep world joints per sample
+
+A method file may be ``null`` (the row is left out); an ``extra`` row with ``optional: true`` whose
+file is absent is reported as "not evaluated" instead of failing the run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sceneadapt.errors import InputError
+
+DEFAULT_W_S = (0.0, 0.3, 0.5, 1.0, 2.0)
+KNOWN_KEYS = {"data", "evalset", "evaluator", "stage0", "sampling", "w_s", "protocol", "scene", "inbetween", "out",
+              "save_joints"}
+
+
+@dataclass(frozen=True)
+class ExtraRow:
+    """An additional method row: an adapter file, its display name, optional w_s values (scene rows)."""
+
+    name: str
+    adapters: str
+    w_s: tuple[float, ...] | None = None
+    optional: bool = False
+
+
+@dataclass
+class EvalRecipe:
+    humanml3d: str
+    trumans: str
+    evalset: str
+    evaluator_kind: str  # "contrastive" | "t2m"
+    evaluator: str
+    stage0: str
+    out: str
+    evalset_num: int | None = None
+    evalset_seed: int = 0
+    evalset_split: str = "test"
+    steps: int = 50
+    w_t: float = 2.5
+    batch_size: int = 64
+    bf16: bool = False
+    w_s: tuple[float, ...] = DEFAULT_W_S
+    replications: int = 20
+    num_samples: int = 1000
+    seed: int = 0
+    diversity_pairs: int = 300
+    sceneadapt: str | None = None
+    scene_extra: list[ExtraRow] = field(default_factory=list)
+    keyframe_stride: int = 20
+    imputation: bool = True
+    lora: str | None = None
+    cakey: str | None = None
+    inbetween_extra: list[ExtraRow] = field(default_factory=list)
+    save_joints: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def required_files(self) -> list[tuple[str, str]]:
+        """``(recipe key, path)`` of every file the run cannot do without (checked before any work)."""
+        files = [("stage0", self.stage0), ("evaluator", self.evaluator)]
+        files += [(k, v) for k, v in (("scene.sceneadapt", self.sceneadapt), ("inbetween.lora", self.lora),
+                                      ("inbetween.cakey", self.cakey)) if v]
+        files += [(f"extra row {r.name!r}", r.adapters) for r in self.scene_extra + self.inbetween_extra if not r.optional]
+        return files
+
+
+def _number(path: str, key: str, v: Any, *, integer: bool = False, low: float | None = None) -> Any:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
+    if integer:
+        ok = ok and float(v) == int(v)
+    if not ok or (low is not None and v < low):
+        kind = "an integer" if integer else "a finite number"
+        raise InputError(path, f"{key} must be {kind}{f' >= {low:g}' if low is not None else ''}, got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _weights(path: str, key: str, v: Any) -> tuple[float, ...]:
+    if not isinstance(v, (list, tuple)) or not v:
+        raise InputError(path, f"{key} must be a non-empty list of numbers, got {v!r}")
+    return tuple(_number(path, f"{key}[{i}]", w, low=0.0) for i, w in enumerate(v))
+
+
+def _extra_rows(path: str, key: str, rows: Any) -> list[ExtraRow]:
+    if rows is None:
+        return []
+    if not isinstance(rows, list):
+        raise InputError(path, f"{key} must be a list of {{name, adapters}} entries")
+    out = []
+    for i, r in enumerate(rows):
+        if not isinstance(r, dict) or not r.get("name") or not r.get("adapters"):
+            raise InputError(path, f"{key}[{i}] needs a name and an adapters file")
+        unknown = set(r) - {"name", "adapters", "w_s", "optional"}
+        if unknown:
+            raise InputError(path, f"{key}[{i}] has unknown keys {sorted(unknown)}")
+        ws = _weights(path, f"{key}[{i}].w_s", r["w_s"]) if r.get("w_s") is not None else None
+        out.append(ExtraRow(str(r["name"]), str(r["adapters"]), ws, bool(r.get("optional", False))))
+    return out
+
+
+def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> EvalRecipe:
+    """Read and validate an evaluation recipe; ``overrides`` (e.g. from the CLI) use dotted keys
+    such as ``"protocol.replications"``. Every fault raises :class:`InputError` naming the file."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "evaluation recipe not found")
+    try:
+        conf = OmegaConf.load(path)
+        for key, value in (overrides or {}).items():
+            OmegaConf.update(conf, key, value, force_add=True)
+        raw = OmegaConf.to_container(conf, resolve=True)
+    except (OmegaConfBaseException, ValueError) as e:  # YAML syntax or a bad interpolation
+        raise InputError(path, f"not a readable recipe ({' '.join(str(e).split())[:200]})") from None
+    if not isinstance(raw, dict):
+        raise InputError(path, "a recipe must be a mapping of keys")
+    p = str(path)
+    unknown = set(raw) - KNOWN_KEYS
+    if unknown:
+        raise InputError(p, f"unknown keys {sorted(unknown)} (known: {sorted(KNOWN_KEYS)})")
+    for key in ("stage0", "evaluator", "out"):
+        if not raw.get(key):
+            raise InputError(p, f"the recipe must name {key!r}")
+    data = raw.get("data") or {}
+    world = data.get("world")
+    hml = data.get("humanml3d") or (f"{world}/humanml3d" if world else None)
+    tru = data.get("trumans") or (f"{world}/trumans" if world else None)
+    if not hml or not tru:
+        raise InputError(p, "data needs humanml3d and trumans folders (or a world folder holding both)")
+    ev = raw["evaluator"]
+    if isinstance(ev, str):
+        ev = {"kind": "contrastive", "path": ev}
+    if not isinstance(ev, dict) or ev.get("kind", "contrastive") not in ("contrastive", "t2m") or not ev.get("path"):
+        raise InputError(p, "evaluator must be a checkpoint path or {kind: contrastive|t2m, path: ...}")
+    es = raw.get("evalset") or {}
+    if not es.get("path"):
+        raise InputError(p, "evalset.path is required (the file is built there when missing)")
+    sm, pr = raw.get("sampling") or {}, raw.get("protocol") or {}
+    sc, ib = raw.get("scene") or {}, raw.get("inbetween") or {}
+    recipe = EvalRecipe(
+        humanml3d=str(hml), trumans=str(tru), evalset=str(es["path"]), evaluator_kind=ev.get("kind", "contrastive"),
+        evaluator=str(ev["path"]), stage0=str(raw["stage0"]), out=str(raw["out"]),
+        evalset_num=None if es.get("num") is None else _number(p, "evalset.num", es["num"], integer=True, low=1),
+        evalset_seed=_number(p, "evalset.seed", es.get("seed", 0), integer=True),
+        evalset_split=str(es.get("split", "test")),
+        steps=_number(p, "sampling.steps", sm.get("steps", 50), integer=True, low=1),
+        w_t=_number(p, "sampling.w_t", sm.get("w_t", 2.5), low=0.0),
+        batch_size=_number(p, "sampling.batch_size", sm.get("batch_size", 64), integer=True, low=1),
+        bf16=bool(sm.get("bf16", False)),
+        w_s=_weights(p, "w_s", raw.get("w_s", list(DEFAULT_W_S))),
+        replications=_number(p, "protocol.replications", pr.get("replications", 20), integer=True, low=1),
+        num_samples=_number(p, "protocol.num_samples", pr.get("num_samples", 1000), integer=True, low=32),
+        seed=_number(p, "protocol.seed", pr.get("seed", 0), integer=True),
+        diversity_pairs=_number(p, "protocol.diversity_pairs", pr.get("diversity_pairs", 300), integer=True, low=1),
+        sceneadapt=sc.get("sceneadapt"), scene_extra=_extra_rows(p, "scene.extra", sc.get("extra")),
+        keyframe_stride=_number(p, "inbetween.keyframe_stride", ib.get("keyframe_stride", 20), integer=True, low=1),
+        imputation=bool(ib.get("imputation", True)), lora=ib.get("lora"), cakey=ib.get("cakey"),
+        inbetween_extra=_extra_rows(p, "inbetween.extra", ib.get("extra")),
+        save_joints=bool(raw.get("save_joints", False)),
+    )
+    return recipe
+
+
+def check_files(recipe: EvalRecipe, recipe_path: str | Path) -> None:
+    """Every required file must exist before any model is loaded (one line naming the first missing)."""
+    for key, f in recipe.required_files():
+        if not Path(f).exists():
+            raise InputError(f, f"not found (recipe {recipe_path}, {key})")
+    for key, d in (("data.humanml3d", recipe.humanml3d), ("data.trumans", recipe.trumans)):
+        if not Path(d).is_dir():
+            raise InputError(d, f"folder not found (recipe {recipe_path}, {key})")

@@ -1,0 +1,242 @@
+"""The evaluation report: the paper's tables from ``results.json`` (mean ± 95% interval), plots
+(matplotlib, Agg backend) and the claims section, as ``report.md`` and a self-contained-but-for-
+its-PNGs ``report.html`` next to the plots.
+
+Everything is read from the run's ``results.json`` and the per-sample arrays under ``samples/``;
+nothing is typed in by hand.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sceneadapt.io import atomic_path, atomic_write
+
+SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
+                 ("diversity", "Diversity →"), ("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"),
+                 ("zr", "ZR (%) ↑"), ("p50", "P50 (m) ↓"), ("p90", "P90 (m) ↓"), ("seconds_per_sample", "s/sample ↓"))
+INBETWEEN_COLUMNS = (("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mjpe_key", "MJPE key (m) ↓"), ("mjpe_all", "MJPE all (m) ↓"),
+                     ("foot_skating", "Foot skating ↓"), ("skating_ratio", "Skating ratio ↓"),
+                     ("seconds_per_sample", "s/sample ↓"))
+MAIN_COLUMNS = ("rp3", "fid", "cfr", "mmp", "jcr", "seconds_per_sample")
+
+
+def cell(metric: dict | None, digits: int = 3) -> str:
+    """``mean ± ci`` (``–`` where the row has no such number; no interval for one replication)."""
+    if not metric or metric.get("mean") is None:
+        return "–"
+    n = sum(v is not None for v in metric.get("values", []))
+    return f"{metric['mean']:.{digits}f}" + (f" ± {metric['ci']:.{digits}f}" if n > 1 else "")
+
+
+def table_rows(rows: list[dict], columns) -> tuple[list[str], list[list[str]]]:
+    head = ["Method"] + [label for _, label in columns]
+    body = [[r["name"]] + [cell(r["metrics"].get(key), 1 if key == "zr" else 3) for key, _ in columns] for r in rows]
+    return head, body
+
+
+def markdown_table(head: list[str], body: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + [":-:"] * (len(head) - 1)) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in body]
+    return "\n".join(lines)
+
+
+def html_table(head: list[str], body: list[list[str]]) -> str:
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+    trs = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in body)
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{trs}</tbody></table>"
+
+
+def main_table(results: dict) -> str:
+    """The compact Table 1 the CLI prints (R-P@3, FID, CFR, MMP, JCR, s/sample)."""
+    cols = [c for c in SCENE_COLUMNS if c[0] in MAIN_COLUMNS]
+    return markdown_table(*table_rows(results["tables"]["scene_t2m"], cols))
+
+
+# --------------------------------------------------------------------------- plots
+def _sweep(results: dict) -> list[dict]:
+    return sorted((r for r in results["tables"]["scene_t2m"] if r["role"] == "sceneadapt"), key=lambda r: r["w_s"])
+
+
+def _role(results: dict, role: str) -> dict | None:
+    return next((r for r in results["tables"]["scene_t2m"] if r["role"] == role), None)
+
+
+def _plot_vs_ws(results: dict, keys: list[tuple[str, str]], path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sweep = _sweep(results)
+    if len(sweep) < 2:
+        return False
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4))
+    ws = [r["w_s"] for r in sweep]
+    for ax, (key, label) in zip(np.atleast_1d(axes), keys):
+        mean = [r["metrics"][key]["mean"] for r in sweep]
+        ci = [r["metrics"][key]["ci"] for r in sweep]
+        ax.errorbar(ws, mean, yerr=ci, marker="o", capsize=3, label="SceneAdapt")
+        for role, style, name in (("stage0", "--", "MDM (Stage 0)"), ("real", ":", "real motion")):
+            ref = _role(results, role)
+            if ref and ref["metrics"].get(key, {}).get("mean") is not None:
+                m = ref["metrics"][key]
+                ax.axhline(m["mean"], ls=style, color="gray" if role == "real" else "C1", label=name)
+                ax.axhspan(m["mean"] - m["ci"], m["mean"] + m["ci"], color="C1" if role == "stage0" else "gray", alpha=0.12)
+        ax.set_xlabel("scene guidance $w_s$")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return True
+
+
+def _plot_depth_histogram(results: dict, out: Path, path: Path) -> bool:
+    """Per-frame max penetration depth over colliding frames (Supplementary "Distribution of
+    Penetration-Depth"), all replications pooled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in ([_role(results, "stage0")] + _sweep(results)) if r]
+    depths = {}
+    for r in rows:
+        parts = []
+        for f in r["files"]:
+            with np.load(out / f["record"], allow_pickle=False) as z:
+                parts.append(z["colliding_depth"])
+        depths[r["name"]] = np.concatenate(parts) if parts else np.zeros(0)
+    if not any(d.size for d in depths.values()):
+        return False
+    top = max(float(d.max()) for d in depths.values() if d.size)
+    bins = np.linspace(0.0, max(top, 0.05), 40)
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for name, d in depths.items():
+        ax.hist(d, bins=bins, histtype="step", linewidth=1.4, label=f"{name} ({d.size} frames)")
+    ax.set_xlabel("per-frame max penetration depth over colliding frames (m)")
+    ax.set_ylabel("frames")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return True
+
+
+# --------------------------------------------------------------------------- documents
+def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
+    """(kind, payload) blocks shared by the Markdown and HTML writers."""
+    r, t = results["recipe"], results["tables"]
+    proto = results["protocol"]
+    blocks: list[tuple[str, Any]] = [("h1", "SceneAdapt evaluation report")]
+    blocks.append(("p", f"Evaluation set {r['evalset']} ({results['evalset']['entries']} usable entries); "
+                        f"{proto['replications']} replication(s) × {proto['num_samples']} samples, seed {r['seed']}; "
+                        f"{r['steps']} DDIM steps, w_t = {r['w_t']:g}; evaluator {r['evaluator_kind']} ({r['evaluator']}). "
+                        f"Cells are mean ± 95% interval (1.96·std/√reps) over replications. "
+                        f"Total wall time {results['timings']['total_s']:.0f} s on {results['machine']['summary']}."))
+    blocks.append(("h2", "Table 1: scene-aware text-to-motion"))
+    blocks.append(("p", "Real-motion rows judge the evaluator: real test motions against real training motions "
+                        "(FID should be small, R-P high) and real motions with their frames shuffled in time (FID "
+                        "should be large). Real motions are placed at the same start poses, so their CFR is that of "
+                        "scene-unaware real motion. R-P in batches of 32 (chance: top-1 0.031, top-3 0.094)."))
+    blocks.append(("table", table_rows(t["scene_t2m"], SCENE_COLUMNS)))
+    for key, caption in (("scene_vs_ws", "CFR / MMP / JCR versus w_s"), ("text_vs_ws", "R-P top-3 and FID versus w_s"),
+                         ("depth_hist", "Penetration depth over colliding frames")):
+        if key in plots:
+            blocks.append(("img", (plots[key], caption)))
+    if t["inbetween"]:
+        blocks.append(("h2", "Table 3: motion inbetweening"))
+        blocks.append(("p", f"Ground-truth test clips with keyframes every {r['keyframe_stride']} frames (random "
+                            "phase; first and last frames always), no text: the same input for every row. MJPE in "
+                            "metres; foot skating (GMD) and skating ratio (both feet) as fractions of transitions."))
+        blocks.append(("table", table_rows(t["inbetween"], INBETWEEN_COLUMNS)))
+    blocks.append(("h2", "Claims"))
+    blocks.append(("claims", results["claims"]))
+    if results.get("notes"):
+        blocks.append(("h2", "Notes"))
+        blocks.append(("list", results["notes"]))
+    if results.get("viewer"):
+        blocks.append(("p", f"Samples can be browsed with `{results['viewer']}`."))
+    v = results["versions"]
+    blocks.append(("p", f"sceneadapt {v['sceneadapt']}, torch {v['torch']}, lightning {v['lightning']}, numpy "
+                        f"{v['numpy']}; per-sample arrays under samples/, all numbers in results.json."))
+    return blocks
+
+
+def _markdown(blocks) -> str:
+    out = []
+    for kind, x in blocks:
+        if kind in ("h1", "h2"):
+            out.append(("# " if kind == "h1" else "## ") + x)
+        elif kind == "p":
+            out.append(x)
+        elif kind == "table":
+            out.append(markdown_table(*x))
+        elif kind == "img":
+            out.append(f"![{x[1]}]({x[0]})")
+        elif kind == "list":
+            out.append("\n".join(f"- {s}" for s in x))
+        elif kind == "claims":
+            out.append("\n".join(f"- **{c['status'].upper()}**: {c['claim']} {c['evidence']}" for c in x))
+    return "\n\n".join(out) + "\n"
+
+
+STYLE = ("body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
+         "table{border-collapse:collapse;font-size:13px;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 6px;"
+         "text-align:center}td:first-child{text-align:left}th{background:#f3f3f3}img{max-width:100%}"
+         ".reproduced{color:#1a7f37}.not-reproduced{color:#b42318}.not-evaluated{color:#777}.within-noise{color:#9a6700}")
+
+
+def _html(blocks) -> str:
+    out = []
+    for kind, x in blocks:
+        if kind in ("h1", "h2"):
+            out.append(f"<{kind}>{html.escape(x)}</{kind}>")
+        elif kind == "p":
+            out.append(f"<p>{html.escape(x)}</p>")
+        elif kind == "table":
+            out.append(html_table(*x))
+        elif kind == "img":
+            out.append(f'<figure><img src="{html.escape(x[0])}" alt="{html.escape(x[1])}">'
+                       f"<figcaption>{html.escape(x[1])}</figcaption></figure>")
+        elif kind == "list":
+            out.append("<ul>" + "".join(f"<li>{html.escape(s)}</li>" for s in x) + "</ul>")
+        elif kind == "claims":
+            out.append("<ul>" + "".join(
+                f'<li><b class="{c["status"].replace(" ", "-")}">{html.escape(c["status"].upper())}</b>: '
+                f'{html.escape(c["claim"])} {html.escape(c["evidence"])}</li>' for c in x) + "</ul>")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>SceneAdapt evaluation</title>"
+            f"<style>{STYLE}</style></head><body>{''.join(out)}</body></html>\n")
+
+
+def write_report(results: dict, out: str | Path) -> dict[str, Path]:
+    """Write ``report.md``, ``report.html`` and the PNG plots into ``out``; returns their paths."""
+    out = Path(out)
+    plots: dict[str, str] = {}
+    if _plot_vs_ws(results, [("cfr", "CFR"), ("mmp", "MMP (m)"), ("jcr", "JCR")], out / "scene_vs_ws.png"):
+        plots["scene_vs_ws"] = "scene_vs_ws.png"
+    if _plot_vs_ws(results, [("rp3", "R-P top-3"), ("fid", "FID")], out / "text_vs_ws.png"):
+        plots["text_vs_ws"] = "text_vs_ws.png"
+    if _plot_depth_histogram(results, out, out / "penetration_depth.png"):
+        plots["depth_hist"] = "penetration_depth.png"
+    blocks = _sections(results, plots)
+    paths = {"markdown": out / "report.md", "html": out / "report.html"}
+    with atomic_write(paths["markdown"], "w") as f:
+        f.write(_markdown(blocks))
+    with atomic_write(paths["html"], "w") as f:
+        f.write(_html(blocks))
+    return {**paths, **{k: out / v for k, v in plots.items()}}
+
+
+def load_results(path: str | Path) -> dict:
+    return json.loads(Path(path).read_text(encoding="utf-8"))

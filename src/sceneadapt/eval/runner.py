@@ -1,0 +1,307 @@
+"""One evaluation run: load everything a recipe names, generate every method row over the
+evaluation set for each replication, score per sample, save the arrays and aggregate.
+
+Protocol (reference-facts §5.2, scaled by the recipe): each replication draws ``num_samples``
+evaluation-set entries without replacement (seeded by ``(seed, r)``); every method row sees the
+same entries, lengths (the ground-truth segment's, at most the model's 196 frames), batches and
+sampling seeds (common random numbers, so differences between rows are not sampling noise of the
+starting noise). Table 1 rows generate from the caption and, for SceneAdapt rows, the entry's local
+occupancy grid; the clip's frame 0 is placed at the entry's start pose. Table 3 rows inbetween the
+ground-truth clip of the same entry from keyframes every ``keyframe_stride`` frames (random phase,
+first and last frames always), with no text: the same input for imputation, LoRA and CaKey, as
+Stage 1 is trained with the null text.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from sceneadapt.errors import InputError
+from sceneadapt.eval import protocol as P
+from sceneadapt.eval.recipe import EvalRecipe
+from sceneadapt.eval.scores import aggregate, record_metrics
+from sceneadapt.io import atomic_write
+
+
+@dataclass
+class Row:
+    """A method row: ``sample(batch) -> normalised global-root (B, T, 263)`` on ``model``."""
+
+    name: str
+    role: str
+    table: str  # "scene" | "inbetween"
+    model: Any = None
+    sample: Callable[[dict], torch.Tensor] | None = None
+    w_s: float | None = None
+    source: str | None = None
+    per_rep: list[dict] = field(default_factory=list)
+    files: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def result(self) -> dict[str, Any]:
+        return {"name": self.name, "role": self.role, "w_s": self.w_s, "source": self.source,
+                "metrics": aggregate(self.per_rep), "per_replication": self.per_rep, "files": self.files,
+                "generate_s": round(self.seconds, 3)}
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
+
+
+def _adapter_kinds(path: str) -> dict:
+    from sceneadapt.adapters import read_adapter_config
+
+    return read_adapter_config(path)
+
+
+class Evaluation:
+    """Build with :meth:`load` (every input checked, nothing written), then :meth:`run`."""
+
+    def __init__(self, recipe: EvalRecipe, device: str = "cpu", log: Callable[[str], None] = print):
+        self.recipe, self.device, self.log = recipe, torch.device(device), log
+        self.notes: list[str] = []
+        self.timings: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ loading
+    def load(self) -> "Evaluation":
+        from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
+
+        r, t0 = self.recipe, time.perf_counter()
+        self.stage0 = load_stage(r.stage0, TextToMotion).to(self.device)
+        s0 = self.stage0
+        amp = torch.bfloat16 if r.bf16 else None
+        common = dict(steps=r.steps, progress=False, autocast_dtype=amp)
+        self.scene_rows: list[Row] = [Row(
+            "MDM (Stage 0)", "stage0", "scene", s0, source=r.stage0,
+            sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.w_t, seed=b["seed"], **common))]
+        scene_files = ([("SceneAdapt", "sceneadapt", r.sceneadapt, r.w_s, False)] if r.sceneadapt else [])
+        scene_files += [(x.name, "scene_extra", x.adapters, x.w_s or (0.5,), x.optional) for x in r.scene_extra]
+        for name, role, path, grid, optional in scene_files:
+            if optional and not Path(path).exists():
+                self.notes.append(f"{name}: not evaluated ({path} is absent).")
+                continue
+            model = SceneAware.from_adapter_file(r.stage0, path).to(self.device)
+            for w in grid:
+                self.scene_rows.append(Row(f"{name} (w_s = {w:g})", role, "scene", model, w_s=w, source=path,
+                                           sample=self._scene_sampler(model, w, common)))
+        self.inbetween_rows: list[Row] = []
+        if r.imputation:
+            self.inbetween_rows.append(Row("MDM (imputation)", "imputation", "inbetween", s0, source=r.stage0,
+                                           sample=lambda b: s0.sample_from_embeddings(
+                                               torch.zeros_like(b["text"]), b["lengths"], guidance=1.0, seed=b["seed"],
+                                               keyframes=b["keyframes"], key_mask=b["key_mask"], **common)))
+        stage1 = [("MDM + LoRA", "lora", r.lora, "lora", False), ("CaKey (ours)", "cakey", r.cakey, "cakey", False)]
+        stage1 += [(x.name, "inbetween_extra", x.adapters, None, x.optional) for x in r.inbetween_extra]
+        for name, role, path, want, optional in stage1:
+            if not path:
+                continue
+            if optional and not Path(path).exists():
+                self.notes.append(f"{name}: not evaluated ({path} is absent).")
+                continue
+            config = _adapter_kinds(path)
+            if want and config["kinds"] != [want]:
+                raise InputError(path, f"holds adapters {config['kinds']}; the recipe's inbetween.{want} needs a "
+                                       f"Stage 1 {want} adapter file")
+            if role == "inbetween_extra" and config["kinds"] == ["cakey"] and not config["configs"]["cakey"].get("sparse", True):
+                role = "cakey_dense"
+            model = Inbetweening.from_adapter_file(r.stage0, path).to(self.device)
+            self.inbetween_rows.append(Row(name, role, "inbetween", model, source=path,
+                                           sample=self._inbetween_sampler(model, common)))
+        self.embedder = P.load_embedder(r.evaluator_kind, r.evaluator)
+        self.timings["load_models_s"] = time.perf_counter() - t0
+        return self
+
+    def _scene_sampler(self, model, w: float, common: dict):
+        r = self.recipe
+        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"], w_t=r.w_t, w_s=w, seed=b["seed"], **common)
+
+    @staticmethod
+    def _inbetween_sampler(model, common: dict):
+        return lambda b: model.sample_inbetween(b["keyframes"], b["key_mask"], b["lengths"], seed=b["seed"], **common)
+
+    def load_data(self) -> "Evaluation":
+        """Evaluation set (built when missing), ground-truth clips, scenes, text and real embeddings."""
+        from sceneadapt.eval.evalset import build_evalset, load_evalset, write_evalset
+
+        r, t0 = self.recipe, time.perf_counter()
+        if not Path(r.evalset).exists():
+            self.log(f"building the evaluation set {r.evalset} ...")
+            Path(r.evalset).parent.mkdir(parents=True, exist_ok=True)
+            write_evalset(r.evalset, build_evalset(r.humanml3d, r.trumans, num=r.evalset_num, seed=r.evalset_seed,
+                                                   split=r.evalset_split))
+        entries = load_evalset(r.evalset)
+        self.real = P.load_real_clips(r.humanml3d, entries, r.evalset_split, self.stage0.max_frames, r.num_samples)
+        if self.real.dropped:
+            self.notes.append(f"{self.real.dropped} evaluation-set entries have no clip in the HumanML3D "
+                              f"{r.evalset_split} index (length filter) and were left out.")
+        self.scenes = P.Scenes(r.trumans)
+        ents = self.real.entries
+        with torch.inference_mode():
+            self.gen_text = self.stage0.encode_text([e.caption for e in ents]).cpu()
+        self.eval_text = self.embedder.text([e.caption for e in ents], [e.tokens for e in ents])
+        feats, lengths = P.pad_clips(self.real.features)
+        self.real_emb = self.embedder.motion(feats, lengths)
+        self.real_joints = [P.rel_joints(torch.from_numpy(f)) for f in self.real.features]  # canonical (L, 22, 3)
+        tf, tl = P.pad_clips(self.real.train_features)
+        self.train_emb = self.embedder.motion(tf, tl)
+        self.timings["load_data_s"] = time.perf_counter() - t0
+        return self
+
+    # ------------------------------------------------------------------ running
+    def _save(self, out: Path, name: str, rec: dict[str, np.ndarray]) -> str:
+        rel = f"samples/{name}.npz"
+        with atomic_write(out / rel) as f:
+            np.savez(f, **rec)
+        return rel
+
+    def _batches(self, ids: np.ndarray, rep: int):
+        """Entries sorted by length (short batches pad less), chunks of ``batch_size`` with their seeds."""
+        r = self.recipe
+        order = ids[np.argsort(-self.real.lengths[ids], kind="stable")]
+        for b, s in enumerate(range(0, len(order), r.batch_size)):
+            yield b, order[s:s + r.batch_size], r.seed * 100_003 + rep * 1009 + b
+
+    def _gt_batch(self, chunk: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ground truth of ``chunk`` in the stage's feature space: normalised global root ``(B, T, 263)``."""
+        from sceneadapt.motion import to_abs_root
+
+        feats, lengths = P.pad_clips([self.real.features[i] for i in chunk])
+        absf = torch.zeros_like(feats)
+        for i, n in enumerate(lengths.tolist()):
+            absf[i, :n] = to_abs_root(feats[i, :n])
+        norm = (absf - self.stage0.mean.cpu()) / self.stage0.std.cpu()
+        return norm.masked_fill(~P.valid_mask(lengths, norm.shape[1])[..., None], 0.0), lengths
+
+    def _embed(self, model, x: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
+        return self.embedder.motion(P.to_relative(model.denormalize(x).cpu(), lengths), lengths)
+
+    def run(self, out: Path) -> dict[str, Any]:
+        r = self.recipe
+        n_all = len(self.real.entries)
+        n = min(r.num_samples, n_all)
+        if n < r.num_samples:
+            self.notes.append(f"num_samples {r.num_samples} > {n_all} usable entries: each replication uses all {n}.")
+        self.real_row = Row("Real motion (test vs train)", "real", "scene")
+        self.shuffled_row = Row("Real motion, frames shuffled in time", "shuffled", "scene")
+        self.gt_row = Row("Ground truth", "gt", "inbetween")
+        t0 = time.perf_counter()
+        for rep in range(r.replications):
+            rng = np.random.default_rng([r.seed, rep])
+            ids = np.sort(rng.choice(n_all, n, replace=False))
+            self._real_rows(out, rep, ids, rng)
+            for row in self.scene_rows:
+                self._run_scene_row(out, rep, ids, row)
+            for row in self.inbetween_rows:
+                self._run_inbetween_row(out, rep, ids, row)
+            self.log(f"replication {rep + 1}/{r.replications} done ({time.perf_counter() - t0:.0f} s)")
+        self.timings["run_s"] = time.perf_counter() - t0
+        scene = [self.real_row, self.shuffled_row] + self.scene_rows
+        inbetween = ([self.gt_row] + self.inbetween_rows) if self.inbetween_rows else []
+        return {"scene_t2m": [x.result() for x in scene], "inbetween": [x.result() for x in inbetween]}
+
+    def _finish(self, out: Path, row: Row, rep: int, rec: dict, reference: str | None, ref_emb) -> None:
+        name = self._save(out, f"{_slug(row.name)}_rep{rep}", rec)
+        row.files.append({"record": name, "fid_reference": reference})
+        metrics = record_metrics(rec, ref_emb, self.recipe.seed + rep, self.recipe.diversity_pairs)
+        row.per_rep.append({k: (v if math.isfinite(v) else None) for k, v in metrics.items()})
+
+    def _real_rows(self, out: Path, rep: int, ids: np.ndarray, rng: np.random.Generator) -> None:
+        r, ents = self.recipe, self.real.entries
+        train_ids = rng.choice(len(self.train_emb), min(len(ids), len(self.train_emb)), replace=False)
+        train_ref = self._save(out, f"real_train_rep{rep}", {"motion_emb": self.train_emb[train_ids]})
+        lengths = torch.from_numpy(self.real.lengths[ids])
+        T = int(lengths.max())
+        joints = torch.zeros(len(ids), T, 22, 3)
+        for k, i in enumerate(ids):
+            joints[k, : len(self.real_joints[i])] = self.real_joints[i]
+        world = P.place_in_scene(joints, [ents[i] for i in ids])
+        rec = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids], "text_emb": self.eval_text[ids],
+               **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids])}
+        if r.save_joints:
+            rec["world_joints"] = world.numpy()
+        self._finish(out, self.real_row, rep, rec, train_ref, self.train_emb[train_ids])
+        self.real_ref = self.real_row.files[-1]["record"]
+        shuffled = [f[rng.permutation(len(f))] for f in (self.real.features[i] for i in ids)]
+        feats, lens = P.pad_clips(shuffled)
+        srec = {"entry": ids, "lengths": lens.numpy(), "motion_emb": self.embedder.motion(feats, lens),
+                "text_emb": self.eval_text[ids]}
+        self._finish(out, self.shuffled_row, rep, srec, self.real_ref, self.real_emb[ids])
+        if self.inbetween_rows:
+            gt = P.inbetween_scores(joints, joints, P.valid_mask(lengths, T), lengths, self.stage0.fps)
+            grec = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids],
+                    "text_emb": self.eval_text[ids], **gt}
+            self._finish(out, self.gt_row, rep, grec, train_ref, self.train_emb[train_ids])
+
+    def _collect(self, parts: list[dict]) -> dict[str, np.ndarray]:
+        rec: dict[str, np.ndarray] = {}
+        for key in parts[0]:
+            if key == "colliding_offsets":
+                continue
+            rec[key] = np.concatenate([p[key] for p in parts])
+        if "colliding_offsets" in parts[0]:
+            counts = np.concatenate([p["colliding_frames"] for p in parts])
+            rec["colliding_offsets"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        return rec
+
+    def _run_scene_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
+        ents, parts, seconds = self.real.entries, [], 0.0
+        for _, chunk, seed in self._batches(ids, rep):
+            lengths = torch.from_numpy(self.real.lengths[chunk])
+            batch = {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed}
+            if row.role != "stage0":
+                batch["grids"] = self.scenes.local_grids([ents[i] for i in chunk], list(chunk))
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                x = row.sample(batch)
+            seconds += time.perf_counter() - t0
+            with torch.inference_mode():
+                world = P.place_in_scene(row.model.to_joints(x).cpu(), [ents[i] for i in chunk])
+            part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
+                    "text_emb": self.eval_text[chunk],
+                    **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk])}
+            if self.recipe.save_joints:
+                part["world_joints"] = [w for w in world.numpy()]
+            parts.append(part)
+        rec = self._collect_joints(parts)
+        rec["seconds"] = np.array(seconds)
+        row.seconds += seconds
+        self._finish(out, row, rep, rec, self.real_ref, self.real_emb[rec["entry"]])
+
+    def _collect_joints(self, parts: list[dict]) -> dict[str, np.ndarray]:
+        """Like :meth:`_collect`, with per-clip joints padded to one length when saved."""
+        joints = [j for p in parts for j in p.pop("world_joints", [])]
+        rec = self._collect(parts)
+        if joints:
+            T = max(len(j) for j in joints)
+            rec["world_joints"] = np.stack([np.pad(j, ((0, T - len(j)), (0, 0), (0, 0))) for j in joints])
+        return rec
+
+    def _run_inbetween_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
+        from sceneadapt.stages import sample_keyframe_mask
+
+        parts, seconds = [], 0.0
+        for b, chunk, seed in self._batches(ids, rep):
+            gt, lengths = self._gt_batch(chunk)
+            g = torch.Generator().manual_seed(seed)
+            key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.keyframe_stride, generator=g)
+            batch = {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed, "keyframes": gt, "key_mask": key_mask}
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                x = row.sample(batch)
+            seconds += time.perf_counter() - t0
+            with torch.inference_mode():
+                pred_j, gt_j = row.model.to_joints(x).cpu(), self.stage0.to_joints(gt.to(self.device)).cpu()
+            parts.append({"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
+                          "text_emb": self.eval_text[chunk], "key_frames": key_mask.sum(1).numpy(),
+                          **P.inbetween_scores(pred_j, gt_j, key_mask, lengths, self.stage0.fps)})
+        rec = self._collect(parts)
+        rec["seconds"] = np.array(seconds)
+        row.seconds += seconds
+        self._finish(out, row, rep, rec, self.real_ref, self.real_emb[rec["entry"]])
