@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write
 from sceneadapt.export.motion_input import as_joints, check_fps, check_suffix, output_errors
-from sceneadapt.export.rig import CHILDREN, LEAVES, REST_DIRECTIONS, Rig, solve_rig
+from sceneadapt.export.rig import (
+    CHILDREN, LEAVES, REST_DIRECTIONS, TOLERANCE, Rig, joint_translations, solve_rig,
+)
 
 # T2M joint index -> BVH name (the SMPL-order template's names)
 BVH_NAMES = (
@@ -38,7 +39,6 @@ BVH_NAMES = (
 _END_SITE = {10: 0.05, 11: 0.05, 15: 0.12, 20: 0.08, 21: 0.08}
 _ROT_CHANNELS = "Zrotation Yrotation Xrotation"
 _POS_CHANNELS = "Xposition Yposition Zposition"
-TOLERANCE = 1e-3  # metres: the round-trip promise
 
 
 def _order() -> list[int]:
@@ -120,10 +120,8 @@ def to_bvh(
     """
     path = check_suffix(path, (".bvh",))
     fps = check_fps(fps, path)
-    if translations not in ("auto", "root", "all"):
-        raise InputError(path, f"translations must be 'auto', 'root' or 'all', got {translations!r}")
     rig = solve_rig(as_joints(motion, abs_root=abs_root, where=path), offsets=offsets, where=path)
-    with_translations = translations == "all" or (translations == "auto" and rig.rigid_error > tolerance)
+    with_translations = joint_translations(rig, translations, tolerance, path)
     values = bvh_channels(rig, with_translations)
     buf = io.StringIO()
     buf.write(_hierarchy(rig, with_translations))

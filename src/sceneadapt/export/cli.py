@@ -119,6 +119,12 @@ def export_main(args: argparse.Namespace) -> int:
     joints = as_joints(motion, abs_root=abs_root, where=inp)
     scene = load_scene_arg(args.scene, args.z_up) if args.scene is not None else None
     detail = ""
+    if fmt in ("bvh", "glb"):
+        from sceneadapt.export.rig import joint_translations, solve_rig
+
+        rig = solve_rig(joints, offsets=args.offsets, where=inp)
+        how = "per-joint positions" if joint_translations(rig, args.translations) else "rotations only"
+        detail = f", {how} (rotations alone are within {rig.rigid_error * 1000:.2f} mm)"
     if fmt == "bvh":
         to_bvh(joints, out, fps=args.fps, offsets=args.offsets, translations=args.translations)
     elif fmt == "glb":

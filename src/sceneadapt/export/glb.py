@@ -24,9 +24,9 @@ from scipy.spatial.transform import Rotation
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write
 from sceneadapt.motion.quaternion import qfix
-from sceneadapt.export.bvh import BVH_NAMES, TOLERANCE
+from sceneadapt.export.bvh import BVH_NAMES
 from sceneadapt.export.motion_input import as_joints, check_fps, check_suffix, output_errors
-from sceneadapt.export.rig import CHILDREN, PARENTS, Rig, solve_rig
+from sceneadapt.export.rig import CHILDREN, PARENTS, TOLERANCE, Rig, joint_translations, solve_rig
 from sceneadapt.export.scene_geometry import surface_mesh
 
 SKELETON_RGBA = (0.24, 0.24, 0.26, 1.0)
@@ -200,10 +200,8 @@ def to_glb(
     """
     path = check_suffix(path, (".glb",))
     fps = check_fps(fps, path)
-    if translations not in ("auto", "root", "all"):
-        raise InputError(path, f"translations must be 'auto', 'root' or 'all', got {translations!r}")
     rig = solve_rig(as_joints(motion, abs_root=abs_root, where=path), offsets=offsets, where=path)
-    with_translations = translations == "all" or (translations == "auto" and rig.rigid_error > tolerance)
+    with_translations = joint_translations(rig, translations, tolerance, path)
     doc, data = glb_document(rig, fps, with_translations, scene)
     doc.set_binary_blob(data)
     with output_errors(path), atomic_write(path, "wb") as f:

@@ -33,6 +33,7 @@ from sceneadapt.motion import T2M_SKELETON, check_joints, inverse_kinematics
 from sceneadapt.motion.quaternion import IDENTITY, qbetween, qmul, quat_to_matrix
 
 _SKEL = T2M_SKELETON
+TOLERANCE = 1e-3  # metres: the exporters' round-trip promise
 PARENTS = np.array(_SKEL.parents)
 CHILDREN: tuple[tuple[int, ...], ...] = tuple(
     tuple(c for c in range(_SKEL.num_joints) if _SKEL.parents[c] == j) for j in range(_SKEL.num_joints)
@@ -170,6 +171,14 @@ def solve_rig(
         rebuilt[:, j] = rebuilt[:, PARENTS[j]] + world[:, PARENTS[j]] @ rest[j]
     error = float(np.linalg.norm(rebuilt - pos, axis=-1).max())
     return Rig(rest, pos[:, 0].copy(), world, local_rot, local_t, error)
+
+
+def joint_translations(rig: Rig, mode: str, tolerance: float = TOLERANCE, where: str | PathLike | None = None) -> bool:
+    """Whether an exporter writes per-joint translations: ``"all"`` yes, ``"root"`` no, ``"auto"``
+    when the rotations and rest offsets alone miss the joints by more than ``tolerance`` metres."""
+    if mode not in ("auto", "root", "all"):
+        raise InputError(where, f"translations must be 'auto', 'root' or 'all', got {mode!r}")
+    return mode == "all" or (mode == "auto" and rig.rigid_error > tolerance)
 
 
 def _single(joints: np.ndarray, offsets: str, where: str | PathLike | None) -> Rig:
