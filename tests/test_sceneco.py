@@ -143,3 +143,16 @@ def test_bad_scene_input():
     with pytest.raises(ValueError, match="scene_tokens must be 'patch' or 'class'"):
         SceneCoConfig(scene_tokens="global")
     handle.remove()
+
+
+def test_no_text_mask_ablation_conditions_the_prefix_token_but_never_padding():
+    spec = BackboneSpec(blocks="b.*", hook="attn", layout="batch_first", prefix_tokens=2, width=32)
+    layer = SceneCoAdapter(SceneCoConfig(scene_dim=DS, num_patches=NP, mask_text_token=False), spec, 0)
+    perturb(layer)
+    h = torch.randn(3, 7, 32)
+    pad = torch.zeros(3, 5, dtype=torch.bool)
+    pad[2, 3:] = True
+    out = layer(h, AdapterContext(scene=scene(), pad_mask=pad), TokenLayout(2, 5, 0))
+    assert (out[:, :2] != h[:, :2]).any(-1).all()  # the prefix tokens now receive the scene
+    assert torch.equal(out[2, 2 + 3 :], h[2, 2 + 3 :])  # padded frames still exactly untouched
+    assert (out[:, 2:][~pad] != h[:, 2:][~pad]).any(-1).all()

@@ -98,7 +98,7 @@ class SceneCoAdapter(Adapter):
     def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
         B, S, d = h.shape
         P = layout.prefix_tokens if self.config.mask_text_token else 0
-        motion = h[:, P:]  # queries: motion frames only; the text token gets exactly nothing
+        motion = h[:, P:]  # queries: motion frames only (the text token gets exactly nothing) unless ablated
         s = self.norm_kv(self.scene_tokens(ctx, B, h.dtype))
         nh, hd = self.heads, self.attn_dim // self.heads
         q = self.w_q(self.norm_q(motion)).view(B, -1, nh, hd).transpose(1, 2)
