@@ -5,13 +5,16 @@
 1. Plain matmul peak of this run (fp32, bf16): the best of a few square GEMMs.
 2. MDM forward (512 wide, 8 layers, 4 heads, FF 1024; 196 frames + the text/time token = 197 tokens),
    eval mode under ``torch.inference_mode``, fp32 and bf16 autocast, B in --batches: ms per call
-   (best and median of --reps) and achieved GFLOP/s of the best call (FLOPs counted by
-   ``torch.utils.flop_counter``: matmuls and attention) as a fraction of the GEMM peak.
+   (best of --reps) and achieved GFLOP/s (FLOPs counted by ``torch.utils.flop_counter``: matmuls
+   and attention) as a fraction of the GEMM peak. bf16 under inference_mode re-casts the weights
+   every call (autocast's cast cache is off there); the sampler avoids that (see samplers.py).
 3. Sampling: ``ddim_sample_loop`` with text CFG (one batched 2B call per step) at B = 32 for
    --sample-steps steps, extrapolated linearly to 50 steps (the per-step cost is one denoiser call
    plus a few elementwise ops, so it is constant across steps): seconds per sample.
 
-The machine is shared: the 1-minute load average is printed beside the table.
+The machine is shared: every figure is given by the wall clock and by this process's CPU time
+divided by the thread count (what the call costs with the cores to itself; the GEMM peak is
+measured both ways, so each ratio compares like with like), with the 1-minute load average.
 """
 
 from __future__ import annotations
