@@ -9,7 +9,7 @@ import pytest
 
 from sceneadapt.errors import InputError
 from sceneadapt.export import colliding_joints, to_video
-from sceneadapt.export.video import _CHAIN_RGB, COLLISION_RGB, PALETTE, _SHADE0, render_frames
+from sceneadapt.export.video import CHAIN_RGB, COLLISION_RGB, PALETTE, _SHADE0, render_frames
 from sceneadapt.scene import OccupancyGrid
 
 
@@ -39,7 +39,7 @@ def test_decoded_frames_show_the_skeleton(clip, tmp_path, suffix, tol):
     assert frames.shape[0] == len(clip)
     assert frames.shape[1:3] == (240, 320)
     for t in (0, len(clip) - 1):
-        for rgb in _CHAIN_RGB[:2] + _CHAIN_RGB[3:]:  # the four coloured limb chains
+        for rgb in CHAIN_RGB[:2] + CHAIN_RGB[3:]:  # the four coloured limb chains
             assert _count(frames[t], rgb, tol) > 10, (t, rgb)
         assert _count(frames[t], COLLISION_RGB, tol) == 0
     assert not np.array_equal(frames[0], frames[-1])  # it moves

@@ -19,7 +19,7 @@ from PIL import Image
 
 from sceneadapt.cli import main
 from sceneadapt.errors import InputError
-from sceneadapt.export.video import _CHAIN_RGB, COLLISION_RGB
+from sceneadapt.export.video import CHAIN_RGB, COLLISION_RGB
 from sceneadapt.export.viewer import THREE_SHA256, THREE_VERSION, ViewerSample, viewer_html, write_viewer
 from sceneadapt.scene import OccupancyGrid
 
@@ -79,7 +79,7 @@ def test_page_is_self_contained(clip):
 def test_headless_chromium_draws_and_moves(clip, room, tmp_path):
     page = write_viewer(tmp_path / "viewer.html", [ViewerSample("w_s 0.5", clip, room)])
     first, later = _screenshot(tmp_path, page, 0), _screenshot(tmp_path, page, 30)
-    limbs = _CHAIN_RGB[:2] + _CHAIN_RGB[3:]  # the four coloured limb chains
+    limbs = CHAIN_RGB[:2] + CHAIN_RGB[3:]  # the four coloured limb chains
     for rgb in limbs:
         assert _count(first, rgb) > 30, rgb
     # at frame 30 part of the body is inside the box (drawn there as a faint ghost only)
@@ -100,7 +100,7 @@ def test_side_by_side(clip, tmp_path):
     img = _screenshot(tmp_path, page, 5)
     left, right = img[60:, :320], img[60:, 320:]
     for half in (left, right):
-        assert _count(half, _CHAIN_RGB[1]) > 20  # each panel shows a skeleton
+        assert _count(half, CHAIN_RGB[1]) > 20  # each panel shows a skeleton
     assert np.abs(left[:, :318] - right[:, :318]).mean() > 1.0  # different samples
 
 

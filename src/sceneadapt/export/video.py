@@ -25,13 +25,14 @@ from sceneadapt.errors import InputError
 from sceneadapt.export.motion_input import as_joints, check_fps, check_suffix, output_errors
 from sceneadapt.export.scene_geometry import Footprint, footprint
 from sceneadapt.io import atomic_path
+from sceneadapt.motion import T2M_SKELETON
 
-__all__ = ["COLLISION_RGB", "SKELETON_RGB", "as_joints", "iter_frames", "render_frames", "to_video"]
+__all__ = ["CHAINS", "CHAIN_RGB", "COLLISION_RGB", "SKELETON_RGB", "as_joints", "iter_frames", "render_frames", "to_video"]
 
-# T2M kinematic chain (reference-facts §1.2), drawn as polylines.
-_CHAINS = [[0, 2, 5, 8, 11], [0, 1, 4, 7, 10], [0, 3, 6, 9, 12, 15], [9, 14, 17, 19, 21], [9, 13, 16, 18, 20]]
-_CHAIN_RGB = [(214, 96, 40), (40, 110, 214), (60, 60, 60), (230, 150, 40), (40, 170, 220)]
-SKELETON_RGB = _CHAIN_RGB[2]
+# The T2M kinematic chains (right leg, left leg, spine, right arm, left arm), drawn as polylines.
+CHAINS = [list(c) for c in T2M_SKELETON.kinematic_chain]
+CHAIN_RGB = [(214, 96, 40), (40, 110, 214), (60, 60, 60), (230, 150, 40), (40, 170, 220)]
+SKELETON_RGB = CHAIN_RGB[2]
 COLLISION_RGB = (230, 20, 20)
 _BG_RGB = (250, 250, 248)
 _GRID_RGB = (215, 215, 212)
@@ -47,7 +48,7 @@ _MAX_CANVAS_PIXELS = 40_000_000  # beyond this (a very long walk), draw the back
 def _palette() -> np.ndarray:
     pal = np.zeros((256, 3), np.uint8)
     pal[[_BG, _GRID, _TEXT, _COLLISION]] = [_BG_RGB, _GRID_RGB, _TEXT_RGB, COLLISION_RGB]
-    pal[_CHAIN0 : _CHAIN0 + len(_CHAIN_RGB)] = _CHAIN_RGB
+    pal[_CHAIN0 : _CHAIN0 + len(CHAIN_RGB)] = CHAIN_RGB
     s = np.linspace(200, 80, _SHADES).astype(np.uint8)
     pal[_SHADE0 : _SHADE0 + _SHADES] = np.stack([s, s, np.minimum(s.astype(int) + 10, 255)], -1)
     return pal
@@ -170,7 +171,7 @@ def iter_frames(
             _draw_background(d, px_at(u0, v0), grid_uv, fp_uv, shade)
         to_px = px_at(u0, v0)
         pts = to_px(uv[t])
-        for k, chain in enumerate(_CHAINS):
+        for k, chain in enumerate(CHAINS):
             d.line([pts[j] for j in chain], fill=_CHAIN0 + k, width=4, joint="curve")
         for j, (a, b) in enumerate(pts):
             hit = colliding is not None and bool(colliding[t, j])

@@ -30,7 +30,7 @@ from sceneadapt.errors import InputError
 from sceneadapt.export.motion_input import as_joints, check_fps, output_errors
 from sceneadapt.export.rig import PARENTS
 from sceneadapt.export.scene_geometry import Footprint, colliding_joints, footprint
-from sceneadapt.export.video import _CHAIN_RGB, _CHAINS
+from sceneadapt.export.video import CHAIN_RGB, CHAINS
 from sceneadapt.io import atomic_write, load_npy
 
 THREE_VERSION = "0.170.0"
@@ -107,10 +107,10 @@ def viewer_html(samples: Sequence[ViewerSample], title: str = "sceneadapt sample
         rows.append({"label": str(s.label), "frames": int(len(joints)), "joints": _b64(joints.astype(np.float32)),
                      "colliding": None if colliding is None else _b64(colliding.astype(np.uint8)), "scene": key})
     chain_of = [0] * len(PARENTS)
-    for k, chain in enumerate(_CHAINS):
+    for k, chain in enumerate(CHAINS):
         for j in chain[1:]:
             chain_of[j] = k
-    data = {"fps": fps, "parents": PARENTS.tolist(), "chain_of": chain_of, "chain_rgb": [list(c) for c in _CHAIN_RGB],
+    data = {"fps": fps, "parents": PARENTS.tolist(), "chain_of": chain_of, "chain_rgb": [list(c) for c in CHAIN_RGB],
             "samples": rows, "scenes": scenes}
     payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
     fields = {"__TITLE__": html.escape(title), "__THREE_VERSION__": THREE_VERSION, "__DATA__": payload,
