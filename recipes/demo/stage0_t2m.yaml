@@ -10,7 +10,7 @@ model:
     num_layers: 4
     num_heads: 4
     ff_size: 384
-    dropout: 0.1
+    dropout: 0.0   # a few thousand clips and < 1k steps: no need for MDM's 0.1, and it costs ~10% of a CPU step
     cond_mask_prob: 0.1
     diffusion_steps: 50
     abs_root: ${data.init_args.abs_root}
@@ -31,8 +31,8 @@ data:
     text_encoder: minilm
     max_motion_length: 120   # 6 s windows keep a CPU step short; the paper's 196 in recipes/stage0_t2m.yaml
 trainer:
-  max_steps: 1000
-  val_check_interval: 500
+  max_steps: 800
+  val_check_interval: 400
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25
