@@ -120,6 +120,7 @@ def _extra_rows(path: str, key: str, rows: Any) -> list[ExtraRow]:
 def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> EvalRecipe:
     """Read and validate an evaluation recipe; ``overrides`` (e.g. from the CLI) use dotted keys
     such as ``"protocol.replications"``. Every fault raises :class:`InputError` naming the file."""
+    import yaml
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
@@ -131,7 +132,7 @@ def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> Ev
         for key, value in (overrides or {}).items():
             OmegaConf.update(conf, key, value, force_add=True)
         raw = OmegaConf.to_container(conf, resolve=True)
-    except (OmegaConfBaseException, ValueError) as e:  # YAML syntax or a bad interpolation
+    except (OmegaConfBaseException, ValueError, yaml.YAMLError) as e:  # YAML syntax or a bad interpolation
         raise InputError(path, f"not a readable recipe ({' '.join(str(e).split())[:200]})") from None
     if not isinstance(raw, dict):
         raise InputError(path, "a recipe must be a mapping of keys")

@@ -223,6 +223,7 @@ class Evaluation:
             joints[k, : len(self.real_joints[i])] = self.real_joints[i]
         world = P.place_in_scene(joints, [ents[i] for i in ids])
         rec = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids], "text_emb": self.eval_text[ids],
+               **self._placement(ids),
                **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids])}
         if r.save_joints:
             rec["world_joints"] = world.numpy()
@@ -238,6 +239,11 @@ class Evaluation:
             grec = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids],
                     "text_emb": self.eval_text[ids], **gt}
             self._finish(out, self.gt_row, rep, grec, train_ref, self.train_emb[train_ids])
+
+    def _placement(self, ids: np.ndarray) -> dict[str, np.ndarray]:
+        """Where each clip was placed: ``scene`` (N,) names and ``start`` (N, 3) = x, z, heading."""
+        ents = [self.real.entries[i] for i in ids]
+        return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents])}
 
     def _collect(self, parts: list[dict]) -> dict[str, np.ndarray]:
         rec: dict[str, np.ndarray] = {}
@@ -264,7 +270,7 @@ class Evaluation:
             with torch.inference_mode():
                 world = P.place_in_scene(row.model.to_joints(x).cpu(), [ents[i] for i in chunk])
             part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
-                    "text_emb": self.eval_text[chunk],
+                    "text_emb": self.eval_text[chunk], **self._placement(chunk),
                     **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk])}
             if self.recipe.save_joints:
                 part["world_joints"] = [w for w in world.numpy()]

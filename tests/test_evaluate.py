@@ -1,0 +1,175 @@
+"""``sceneadapt evaluate`` end to end on tiny models and the tiny embedded world: results.json schema,
+rendered report, every number recomputed from the saved per-sample arrays with the torchmetrics
+classes, and bad input (one line, exit 2, nothing written)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from evaluate_fixtures import build_models, write_recipe
+from sceneadapt.cli import main
+
+pytestmark = pytest.mark.slow  # one tiny training + one evaluation run (~30-40 s on 2 shared cores)
+
+
+@pytest.fixture(scope="module")
+def run(tiny_world: Path, tmp_path_factory) -> dict:
+    root = tmp_path_factory.mktemp("evaluate")
+    files = build_models(tiny_world, root / "models")
+    out, evalset = root / "report", root / "evalset.json"
+    recipe = write_recipe(root / "eval.yaml", tiny_world, files, out, evalset)
+    rc = main(["evaluate", "-c", str(recipe), "--quiet"])
+    assert rc == 0
+    results = json.loads((out / "results.json").read_text())
+    return {"root": root, "files": files, "out": out, "evalset": evalset, "recipe": recipe, "results": results,
+            "world": tiny_world}
+
+
+def _finite_or_none(x) -> bool:
+    return x is None or (isinstance(x, (int, float)) and math.isfinite(x))
+
+
+def test_results_schema_rows_and_finite_values(run, capsys):
+    res = run["results"]
+    assert res["format"] == "sceneadapt-evaluation" and res["seed"] == 0
+    for key in ("torch", "lightning", "sceneadapt", "numpy", "python"):
+        assert res["versions"][key]
+    assert res["machine"]["cpu_count"] >= 1 and res["machine"]["platform"]
+    assert res["timings"]["total_s"] > 0 and res["recipe"]["w_s"] == [0.0, 0.5, 1.0]
+    scene = {r["name"]: r for r in res["tables"]["scene_t2m"]}
+    assert [r["role"] for r in res["tables"]["scene_t2m"]] == ["real", "shuffled", "stage0", "sceneadapt", "sceneadapt",
+                                                               "sceneadapt", "scene_extra"]
+    assert "absent ablation: not evaluated" in " ".join(res["notes"])
+    roles = [r["role"] for r in res["tables"]["inbetween"]]
+    assert roles == ["gt", "imputation", "lora", "cakey", "cakey_dense"]  # sparse=False found from the file's config
+    for row in res["tables"]["scene_t2m"] + res["tables"]["inbetween"]:
+        assert len(row["files"]) == 2 and len(row["per_replication"]) == 2
+        for key, m in row["metrics"].items():
+            assert _finite_or_none(m["mean"]) and _finite_or_none(m["ci"]), (row["name"], key)
+            assert len(m["values"]) == 2
+    for key in ("rp1", "rp2", "rp3", "fid", "mmdist", "diversity", "cfr", "mmp", "jcr", "zr", "p50", "p90",
+                "seconds_per_sample"):
+        assert scene["MDM (Stage 0)"]["metrics"][key]["mean"] is not None, key
+    # SceneCo and CaKey start as the identity: at initialisation w_s changes nothing, SceneAdapt == Stage 0
+    s0, sa = scene["MDM (Stage 0)"]["metrics"], scene["SceneAdapt (w_s = 1)"]["metrics"]
+    for key in ("cfr", "rp3", "fid"):
+        assert sa[key]["mean"] == pytest.approx(s0[key]["mean"], abs=1e-4)
+    gt = res["tables"]["inbetween"][0]["metrics"]
+    assert gt["mjpe_all"]["mean"] == 0.0 and gt["mjpe_key"]["mean"] == 0.0
+    imputation = res["tables"]["inbetween"][1]["metrics"]
+    assert imputation["mjpe_key"]["mean"] < 1e-5 < imputation["mjpe_all"]["mean"]  # imputed keyframes are exact
+    assert {c["status"] for c in res["claims"]} <= {"reproduced", "within noise", "not reproduced", "not evaluated"}
+    assert len(res["claims"]) == 8
+
+
+def test_report_files_render_the_tables_and_plots(run):
+    out, res = run["out"], run["results"]
+    md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
+    for row in res["tables"]["scene_t2m"] + res["tables"]["inbetween"]:
+        assert row["name"] in md and row["name"].replace("&", "&amp;") in page
+    assert "Table 1" in md and "Table 3" in md and "## Claims" in md
+    for png in ("scene_vs_ws.png", "text_vs_ws.png", "penetration_depth.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert png in md and png in page
+    s0 = next(r for r in res["tables"]["scene_t2m"] if r["role"] == "stage0")["metrics"]["cfr"]
+    assert f"{s0['mean']:.3f} ± {s0['ci']:.3f}" in md
+
+
+def test_numbers_recompute_from_the_saved_arrays(run):
+    """Independent path: the torchmetrics classes on the saved embeddings and world joints."""
+    from sceneadapt.datamodules.trumans_release import TrumansRelease
+    from sceneadapt.metrics import FID, Diversity, MMDist, RPrecision
+    from sceneadapt.metrics.scene import CollisionFrameRatio, JointCollisionRatio, MeanMaxPenetration, PenetrationStats
+
+    out, res = run["out"], run["results"]
+    release = TrumansRelease.open(run["world"] / "trumans")
+    pairs = res["protocol"]["diversity_pairs"]
+    for row in res["tables"]["scene_t2m"]:
+        if row["role"] not in ("stage0", "sceneadapt", "real"):
+            continue
+        for rep, (f, metrics) in enumerate(zip(row["files"], row["per_replication"])):
+            with np.load(out / f["record"]) as z, np.load(out / f["fid_reference"]) as ref:
+                t, m = torch.from_numpy(z["text_emb"]), torch.from_numpy(z["motion_emb"])
+                rp = RPrecision(top_k=3, seed=rep)
+                rp.update(t, m)
+                np.testing.assert_allclose(rp.compute().numpy(), [metrics[k] for k in ("rp1", "rp2", "rp3")])
+                fid = FID()
+                fid.update(torch.from_numpy(ref["motion_emb"]), real=True)
+                fid.update(m, real=False)
+                assert float(fid.compute()) == pytest.approx(metrics["fid"], rel=1e-6, abs=1e-9)
+                mm = MMDist()
+                mm.update(t, m)
+                assert float(mm.compute()) == pytest.approx(metrics["mmdist"], rel=1e-6)
+                div = Diversity(pairs=pairs, seed=rep)
+                div.update(m)
+                assert float(div.compute()) == pytest.approx(metrics["diversity"], rel=1e-6)
+                joints = torch.from_numpy(z["world_joints"])
+                lengths = torch.from_numpy(z["lengths"])
+                sdfs = [release.sdf(str(name)) for name in z["scene"]]
+            valid = torch.arange(joints.shape[1])[None, :] < lengths[:, None]
+            scene = {"cfr": CollisionFrameRatio(), "mmp": MeanMaxPenetration(), "jcr": JointCollisionRatio()}
+            stats = PenetrationStats()
+            for metric in [*scene.values(), stats]:
+                metric.update(joints, sdfs, valid)
+            for key, metric in scene.items():
+                assert float(metric.compute()) == pytest.approx(metrics[key], abs=1e-6), (row["name"], key)
+            for key, value in stats.compute().items():
+                assert float(value) == pytest.approx(metrics[key], abs=1e-4), (row["name"], key)
+    # the interval is 1.96 · std(ddof 0) / √reps of the per-replication values
+    for row in res["tables"]["inbetween"]:
+        vals = np.array([m["mjpe_all"] for m in row["per_replication"]])
+        assert row["metrics"]["mjpe_all"]["ci"] == pytest.approx(1.96 * vals.std() / np.sqrt(len(vals)))
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+@pytest.mark.parametrize("change, expect", [
+    ("missing_stage0", "not found"),
+    ("stage0_is_evaluator", "not a sceneadapt stage"),
+    ("evaluator_is_stage0", "expected a ContrastiveEvaluator"),
+    ("cakey_is_lora", "needs a Stage 1 cakey adapter file"),
+    ("sceneadapt_is_cakey", "needs SceneCo"),
+    ("too_few_samples", "num_samples must be an integer >= 32"),
+    ("unknown_key", "unknown keys"),
+])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(run, tmp_path, capsys, change, expect):
+    files = dict(run["files"])
+    out = tmp_path / "out"
+    extra: dict = {}
+    if change == "missing_stage0":
+        files["stage0"] = tmp_path / "nope.ckpt"
+    elif change == "stage0_is_evaluator":
+        files["stage0"] = files["evaluator"]
+    elif change == "evaluator_is_stage0":
+        files["evaluator"] = files["stage0"]
+    elif change == "too_few_samples":
+        extra["protocol"] = {"replications": 1, "num_samples": 16}
+    elif change == "unknown_key":
+        extra["replicatoins"] = 3
+    recipe = write_recipe(tmp_path / "r.yaml", run["world"], files, out, run["evalset"], **extra)
+    if change in ("cakey_is_lora", "sceneadapt_is_cakey"):
+        text = recipe.read_text()
+        if change == "cakey_is_lora":
+            text = text.replace(f"cakey: {files['cakey']}", f"cakey: {files['lora']}")
+        else:
+            text = text.replace(f"sceneadapt: {files['stage2']}", f"sceneadapt: {files['cakey']}")
+        recipe.write_text(text)
+    assert main(["evaluate", "-c", str(recipe), "--quiet"]) == 2
+    line = _one_error_line(capsys)
+    assert expect in line, line
+    assert not out.exists()
+
+
+def test_missing_recipe_is_one_line(tmp_path, capsys):
+    assert main(["evaluate", "-c", str(tmp_path / "none.yaml")]) == 2
+    assert "evaluation recipe not found" in _one_error_line(capsys)

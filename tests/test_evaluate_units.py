@@ -1,0 +1,151 @@
+"""Fast pieces of ``sceneadapt evaluate`` without models: the 95% interval, metrics from per-sample
+arrays against the torchmetrics classes, the claims' verdicts, recipe validation and the report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sceneadapt.errors import InputError
+from sceneadapt.eval.recipe import load_recipe
+from sceneadapt.eval.report import cell, main_table, write_report
+from sceneadapt.eval.scores import aggregate, check_claims, record_metrics, scene_metrics, summarize
+
+
+def test_interval_is_1_96_std_over_sqrt_reps_and_skips_missing():
+    s = summarize([1.0, 2.0, 4.0])
+    assert s["mean"] == pytest.approx(7 / 3)
+    assert s["ci"] == pytest.approx(1.96 * np.std([1.0, 2.0, 4.0]) / np.sqrt(3))
+    assert summarize([float("nan"), 3.0]) == {"mean": 3.0, "ci": 0.0, "values": [None, 3.0]}
+    assert summarize([None, None])["mean"] is None
+    agg = aggregate([{"a": 1.0}, {"a": 3.0, "b": 2.0}])
+    assert agg["a"]["mean"] == 2.0 and agg["b"]["values"] == [None, 2.0]
+    assert cell(agg["a"]) == f"2.000 ± {1.96 * 1.0 / np.sqrt(2):.3f}" and cell(None) == "–"
+    assert cell({"mean": 0.5, "ci": 0.0, "values": [0.5]}) == "0.500"  # one replication: no interval shown
+
+
+def test_record_metrics_match_the_metric_classes():
+    from sceneadapt.metrics import FID, Diversity, MMDist, RPrecision
+    from sceneadapt.metrics.scene.functional import penetration_stats
+
+    g = np.random.default_rng(0)
+    t, m = g.normal(size=(70, 8)).astype(np.float32), g.normal(size=(70, 8)).astype(np.float32)
+    ref = g.normal(size=(50, 8)).astype(np.float32)
+    rec = {"text_emb": t, "motion_emb": m, "valid_frames": np.array([10, 20]), "colliding_frames": np.array([2, 0]),
+           "depth_sum": np.array([0.3, 0.0]), "joint_fraction_sum": np.array([0.5, 0.0]),
+           "colliding_depth": np.array([0.1, 0.2]), "seconds": np.array(7.0)}
+    out = record_metrics(rec, ref, seed=3, diversity_pairs=300)
+    rp = RPrecision(top_k=3, seed=3)
+    rp.update(torch.from_numpy(t), torch.from_numpy(m))
+    np.testing.assert_allclose(rp.compute().numpy(), [out["rp1"], out["rp2"], out["rp3"]])
+    fid = FID()
+    fid.update(torch.from_numpy(ref), real=True)
+    fid.update(torch.from_numpy(m), real=False)
+    assert out["fid"] == pytest.approx(float(fid.compute()))
+    mm = MMDist()
+    mm.update(torch.from_numpy(t), torch.from_numpy(m))
+    assert out["mmdist"] == pytest.approx(float(mm.compute()))
+    div = Diversity(pairs=69, seed=3)  # 300 pairs need > 300 samples: capped at N - 1
+    div.update(torch.from_numpy(m))
+    assert out["diversity"] == pytest.approx(float(div.compute()))
+    assert (out["cfr"], out["mmp"], out["jcr"]) == pytest.approx((2 / 30, 0.15, 0.25))
+    stats = penetration_stats(torch.tensor([0.1, 0.2]), torch.tensor(30), torch.tensor(2))
+    assert (out["zr"], out["p50"], out["p90"]) == pytest.approx(tuple(float(stats[k]) for k in ("zr", "p50", "p90")))
+    assert out["seconds_per_sample"] == pytest.approx(0.1)
+    assert scene_metrics({**rec, "colliding_frames": np.array([0, 0]), "colliding_depth": np.zeros(0)})["mmp"] == 0.0
+
+
+def _row(name: str, role: str, w_s=None, **metrics) -> dict:
+    return {"name": name, "role": role, "w_s": w_s,
+            "metrics": {k: {"mean": v[0], "ci": v[1], "values": [v[0]] * 3} for k, v in metrics.items()}}
+
+
+def _scene_rows(cfr_by_ws: dict[float, float], ci: float = 0.005, rp_half: float = 0.72) -> list[dict]:
+    rows = [_row("real", "real", rp3=(0.8, 0.01), fid=(0.05, 0.01)),
+            _row("shuffled", "shuffled", rp3=(0.2, 0.01), fid=(5.0, 0.1)),
+            _row("Stage 0", "stage0", rp3=(0.75, 0.01), fid=(0.5, 0.1), cfr=(0.30, ci), mmp=(0.3, ci), jcr=(0.3, ci))]
+    for w, c in cfr_by_ws.items():
+        rows.append(_row(f"SA {w}", "sceneadapt", w_s=w, rp3=(rp_half if w == 0.5 else 0.7, 0.01), fid=(1.0, 0.1),
+                         cfr=(c, ci), mmp=(c, ci), jcr=(c, ci)))
+    return rows
+
+
+def _status(claims: list[dict], start: str) -> str:
+    return next(c["status"] for c in claims if c["claim"].startswith(start))
+
+
+def test_claims_reproduced_within_noise_and_not_reproduced():
+    falling = _scene_rows({0.0: 0.29, 0.5: 0.2, 1.0: 0.1, 2.0: 0.05})
+    ib = [_row("imp", "imputation", mjpe_all=(0.7, 0.01), mjpe_key=(0.0, 0.0)),
+          _row("lora", "lora", mjpe_all=(0.2, 0.01), mjpe_key=(0.05, 0.0)),
+          _row("cakey", "cakey", mjpe_all=(0.05, 0.01), mjpe_key=(0.002, 0.0)),
+          _row("dense", "cakey_dense", mjpe_all=(0.6, 0.01), mjpe_key=(0.001, 0.0), fid=(9.0, 1.0),
+               foot_skating=(0.1, 0.0))]
+    ib[2]["metrics"].update(_row("", "", fid=(0.1, 0.0), foot_skating=(0.05, 0.0))["metrics"])
+    claims = check_claims(falling, ib)
+    assert {c["status"] for c in claims} == {"reproduced"}, claims
+    # the same direction inside overlapping intervals is reported as within noise, not as reproduced
+    noisy = check_claims(_scene_rows({0.0: 0.30, 0.5: 0.295, 1.0: 0.29}, ci=0.05), [])
+    assert _status(noisy, "CFR, MMP and JCR fall") == "within noise"
+    assert _status(noisy, "SceneAdapt at w_s ≥ 0.5") == "within noise"
+    rising = check_claims(_scene_rows({0.0: 0.2, 0.5: 0.25, 1.0: 0.31}), [])
+    assert _status(rising, "CFR, MMP and JCR fall") == "not reproduced"
+    assert _status(rising, "SceneAdapt at w_s ≥ 0.5") == "not reproduced"
+    low_rp = check_claims(_scene_rows({0.0: 0.29, 0.5: 0.2}, rp_half=0.6), [])
+    assert _status(low_rp, "SceneAdapt at w_s = 0.5 keeps") == "not reproduced"
+    assert _status(low_rp, "CaKey beats imputation") == "not evaluated"
+    assert _status(low_rp, "Without sparse modulation") == "not evaluated"
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_recipe_validation_and_overrides(tmp_path):
+    base = "evaluator: e.ckpt\nstage0: s.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n"
+    r = load_recipe(_write(tmp_path / "a.yaml", base + "w_s: [0, 1]\n"), {"protocol.replications": 3})
+    assert r.humanml3d == "w/humanml3d" and r.w_s == (0.0, 1.0) and r.replications == 3 and r.evaluator_kind == "contrastive"
+    assert load_recipe(_write(tmp_path / "d.yaml", base)).w_s == (0.0, 0.3, 0.5, 1.0, 2.0)
+    bad = {
+        "w_s: [0, -1]\n": "w_s[1] must be a finite number >= 0",
+        "w_s: [.nan]\n": "w_s[0] must be a finite number",
+        "protocol: {num_samples: 31}\n": "protocol.num_samples must be an integer >= 32",
+        "sampling: {steps: 2.5}\n": "sampling.steps must be an integer",
+        "scene: {extra: [{name: x}]}\n": "needs a name and an adapters file",
+        "inbetween: {extra: [{name: x, adapters: y, weight: 1}]}\n": "unknown keys",
+        "colour: red\n": "unknown keys",
+    }
+    for extra, msg in bad.items():
+        with pytest.raises(InputError, match=msg.replace("[", r"\[").replace("]", r"\]")) as e:
+            load_recipe(_write(tmp_path / "b.yaml", base + extra))
+        assert str(tmp_path / "b.yaml") in str(e.value)
+    with pytest.raises(InputError, match="must name 'stage0'"):
+        load_recipe(_write(tmp_path / "c.yaml", "evaluator: e\nout: o\n"))
+    with pytest.raises(InputError, match="not a readable recipe"):
+        load_recipe(_write(tmp_path / "y.yaml", "a: [1,\n"))
+
+
+def test_report_renders_from_results_and_samples(tmp_path):
+    rows = _scene_rows({0.0: 0.29, 0.5: 0.2, 1.0: 0.1})
+    for r in rows:
+        np.savez(tmp_path / f"{r['role']}{r['w_s']}.npz", colliding_depth=np.linspace(0.02, 0.3, 20))
+        r["files"] = [{"record": f"{r['role']}{r['w_s']}.npz", "fid_reference": None}]
+    results = {
+        "recipe": {"evalset": "es.json", "seed": 0, "steps": 10, "w_t": 2.5, "evaluator_kind": "contrastive",
+                   "evaluator": "e.ckpt", "keyframe_stride": 20},
+        "evalset": {"entries": 64}, "protocol": {"replications": 3, "num_samples": 64},
+        "timings": {"total_s": 12.0}, "machine": {"summary": "test box"},
+        "versions": {"sceneadapt": "0", "torch": "0", "lightning": "0", "numpy": "0"},
+        "tables": {"scene_t2m": rows, "inbetween": []}, "claims": check_claims(rows, []), "notes": ["a note"],
+    }
+    paths = write_report(results, tmp_path)
+    md = paths["markdown"].read_text()
+    assert "| SA 0.5 |" in md and "0.200 ± 0.005" in md and "Table 3" not in md and "- a note" in md
+    assert {"scene_vs_ws", "text_vs_ws", "depth_hist"} <= set(paths)
+    assert "<table>" in paths["html"].read_text() and "SA 0.5" in main_table(results)
+    json.dumps(results, allow_nan=False)  # everything the report reads is JSON-clean
