@@ -147,3 +147,48 @@ def test_view_cli_bad_input(tmp_path, capsys):
     assert not (tmp_path / "v.html").exists()
     with pytest.raises(InputError, match="an .html file"):
         write_viewer(tmp_path / "v.txt", [ViewerSample("a", np.zeros((2, 22, 3)))])
+
+
+def _fake_evaluate_dir(tmp: Path, clip: np.ndarray, trumans: Path, save_joints: bool = True) -> Path:
+    """An evaluate output folder: results.json + samples/<row>_rep0.npz (entries in length order)."""
+    out = tmp / "eval"
+    (out / "samples").mkdir(parents=True)
+    into_box = clip - clip[:1, :1] * np.array([1, 0, 1]) + np.array([1.0, 0.0, 1.5])  # walks into room_a's box
+    rows = []
+    for k, (name, joints) in enumerate([("Real motion (test vs train)", clip), ("MDM (Stage 0)", clip[::-1]),
+                                        ("SceneAdapt (w_s = 1)", into_box)]):
+        rec = {"entry": np.array([7, 3]), "lengths": np.array([len(clip), 20]), "scene": np.array(["room_a", "room_a"]),
+               "motion_emb": np.zeros((2, 4), np.float32)}
+        if save_joints:
+            rec["world_joints"] = np.stack([joints, joints]).astype(np.float32)
+        np.savez(out / "samples" / f"row{k}_rep0.npz", **rec)
+        rows.append({"name": name, "files": [{"record": f"samples/row{k}_rep0.npz"}]})
+    (out / "results.json").write_text(json.dumps({"tables": {"scene_t2m": rows}, "recipe": {"trumans": str(trumans)}}))
+    return out
+
+
+def test_view_evaluate_folder(clip, tmp_path, capsys):
+    from fixtures_trumans import DEFAULT_SEQUENCES, write_trumans_fixture
+
+    trumans = write_trumans_fixture(tmp_path / "trumans", sequences=[DEFAULT_SEQUENCES[0]], bad_frames=None).root
+    out = _fake_evaluate_dir(tmp_path, clip, trumans)
+    assert main(["view", str(out), "--entries", "2"]) == 0
+    assert "6 sample(s) from 1 folder(s)" in capsys.readouterr().out
+    page = (out / "viewer.html").read_text()
+    data = json.loads(re.search(r'id="motion-data">(.*?)</script>', page, re.S).group(1))
+    assert data["columns"] == 3  # one column per method, one row per entry
+    labels = [s["label"] for s in data["samples"]]
+    assert labels[0].startswith("Real motion") and "entry 7 (room_a)" in labels[0]
+    assert labels[2].startswith("SceneAdapt (w_s = 1)") and "entry 3" in labels[3]
+    assert [s["frames"] for s in data["samples"]] == [len(clip)] * 3 + [20] * 3  # padding cut at each length
+    assert len(data["scenes"]) == 1 and all(s["scene"] == 0 for s in data["samples"])
+    import base64
+
+    hits = [np.frombuffer(base64.b64decode(s["colliding"]), np.uint8).sum() for s in data["samples"]]
+    assert hits[2] > 0 and hits[0] == 0  # the clip walked into the box collides, the real one does not
+
+
+def test_view_evaluate_folder_without_joints(clip, tmp_path, capsys):
+    out = _fake_evaluate_dir(tmp_path, clip, tmp_path / "no_trumans", save_joints=False)
+    assert main(["view", str(out)]) == 2
+    assert "set `save_joints: true`" in capsys.readouterr().err

@@ -1,6 +1,8 @@
 """``sceneadapt view OUT_DIR [OUT_DIR ...]``: one self-contained HTML page that plays samples in their
-scene — play/pause, a time slider, colliding joints in red per frame, several samples side by side
-(e.g. one ``generate`` folder per scene guidance w_s).
+scene — play/pause, a time slider, colliding joints in red per frame, several samples side by side:
+one ``generate`` folder per scene guidance w_s, or an ``evaluate`` folder (its Table 1 methods — real
+motion, MDM, SceneAdapt at each w_s — side by side for the same evaluation-set entries; needs the
+recipe's ``save_joints: true``).
 
 The page inlines everything: three.js (vendored, pinned: :data:`THREE_VERSION` from the npm
 package ``three``, ``build/three.module.min.js``, MIT, its licence beside it in ``assets/``), the
@@ -31,7 +33,7 @@ from sceneadapt.export.motion_input import as_joints, check_fps, output_errors
 from sceneadapt.export.rig import PARENTS
 from sceneadapt.export.scene_geometry import Footprint, colliding_joints, footprint
 from sceneadapt.export.video import CHAIN_RGB, CHAINS
-from sceneadapt.io import atomic_write, load_npy
+from sceneadapt.io import atomic_write, inside_root, load_npy
 
 THREE_VERSION = "0.170.0"
 THREE_SHA256 = "08fd7545d13d2c7fb65ab691530a802dafefd638596501854f267d0fb13c39e7"
@@ -78,8 +80,9 @@ def _b64(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
 
 
-def viewer_html(samples: Sequence[ViewerSample], title: str = "sceneadapt samples", fps: float = 20.0) -> str:
-    """The page for ``samples`` (module docstring)."""
+def viewer_html(samples: Sequence[ViewerSample], title: str = "sceneadapt samples", fps: float = 20.0,
+                columns: int | None = None) -> str:
+    """The page for ``samples`` (module docstring); ``columns`` panels per row (default: a square-ish grid)."""
     if not samples:
         raise InputError(None, "no samples to view")
     fps = check_fps(fps)
@@ -110,7 +113,7 @@ def viewer_html(samples: Sequence[ViewerSample], title: str = "sceneadapt sample
     for k, chain in enumerate(CHAINS):
         for j in chain[1:]:
             chain_of[j] = k
-    data = {"fps": fps, "parents": PARENTS.tolist(), "chain_of": chain_of, "chain_rgb": [list(c) for c in CHAIN_RGB],
+    data = {"fps": fps, "columns": int(columns or np.ceil(np.sqrt(len(rows)))), "parents": PARENTS.tolist(), "chain_of": chain_of, "chain_rgb": [list(c) for c in CHAIN_RGB],
             "samples": rows, "scenes": scenes}
     payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
     fields = {"__TITLE__": html.escape(title), "__THREE_VERSION__": THREE_VERSION, "__DATA__": payload,
@@ -121,12 +124,12 @@ def viewer_html(samples: Sequence[ViewerSample], title: str = "sceneadapt sample
 
 
 def write_viewer(path: str | PathLike, samples: Sequence[ViewerSample], title: str = "sceneadapt samples",
-                 fps: float = 20.0) -> Path:
+                 fps: float = 20.0, columns: int | None = None) -> Path:
     """Write the viewer page to ``path`` (atomic). Returns ``path``."""
     path = Path(path)
     if path.suffix.lower() not in (".html", ".htm"):
         raise InputError(path, f"the viewer is an .html file, got {path.suffix or '(none)'!r}")
-    page = viewer_html(samples, title=title, fps=fps)
+    page = viewer_html(samples, title=title, fps=fps, columns=columns)
     with output_errors(path), atomic_write(path, "w") as f:
         f.write(page)
     return path
@@ -138,13 +141,15 @@ def write_viewer(path: str | PathLike, samples: Sequence[ViewerSample], title: s
 
 def view_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out_dirs", nargs="+", type=Path,
-                   help="generate output folders (samples.json + <stem>_joints.npy), or folders of *_joints.npy; "
-                        "several folders (e.g. one per w_s) are shown side by side")
+                   help="generate output folders (samples.json + <stem>_joints.npy), folders of *_joints.npy, or an "
+                        "evaluate output folder (results.json; methods side by side); several are shown side by side")
     p.add_argument("-o", "--out", type=Path, default=None, help="page to write (default: FIRST_DIR/viewer.html)")
     p.add_argument("--scene", type=Path, default=None,
                    help="scene for every sample (default: each folder's generate --scene, if any)")
     p.add_argument("--z-up", action="store_true", help="--scene mesh is Z-up")
     p.add_argument("--title", default=None, help="page title")
+    p.add_argument("--entries", type=int, default=2,
+                   help="evaluate output folder: evaluation-set entries to show (one row of methods each)")
 
 
 def _folder_samples(folder: Path, scene_override: Path | None, z_up: bool, cache: dict) -> list[ViewerSample]:
@@ -185,6 +190,53 @@ def _folder_samples(folder: Path, scene_override: Path | None, z_up: bool, cache
     return out
 
 
+def _evaluate_samples(folder: Path, entries: int) -> tuple[list[ViewerSample], int]:
+    """An ``evaluate`` output folder (results.json + samples/*.npz saved with ``save_joints: true``):
+    the first ``entries`` evaluation-set entries, each a row of panels, one per Table 1 method
+    (real motion, MDM, SceneAdapt at each w_s), in the entry's TRUMANS scene. -> (samples, columns)."""
+    index = folder / "results.json"
+    try:
+        doc = json.loads(index.read_text())
+        rows, trumans = doc["tables"]["scene_t2m"], doc["recipe"]["trumans"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(index, f"not an evaluate results.json ({type(e).__name__}: {e})") from None
+    records = []
+    for row in rows:
+        for f in row.get("files") or []:
+            path = inside_root(folder, f["record"])
+            if path.is_file():
+                with np.load(path, allow_pickle=False) as z:
+                    if "world_joints" in z.files:
+                        records.append((row["name"], {k: z[k] for k in ("entry", "lengths", "scene", "world_joints")}))
+                break  # replication 0: every row saw the same entries
+    if not records:
+        raise InputError(index, "no per-sample joints saved (set `save_joints: true` in the evaluation recipe)")
+    release = None
+    if Path(trumans).is_dir():
+        from sceneadapt.datamodules.trumans_release import TrumansRelease
+
+        release = TrumansRelease.open(trumans)
+    shown = [int(e) for e in records[0][1]["entry"][: max(1, entries)]]
+    footprints: dict[str, object] = {}
+    out = []
+    for entry in shown:
+        for name, rec in records:
+            hit = np.flatnonzero(rec["entry"] == entry)
+            if hit.size == 0:
+                continue
+            i = int(hit[0])
+            joints = rec["world_joints"][i, : int(rec["lengths"][i])]
+            scene_name = str(rec["scene"][i])
+            fp = colliding = None
+            if release is not None:
+                if scene_name not in footprints:
+                    footprints[scene_name] = footprint(release.occupancy(scene_name))
+                fp = footprints[scene_name]
+                colliding = colliding_joints(joints, release.sdf(scene_name))
+            out.append(ViewerSample(f"{name} · entry {entry} ({scene_name})", joints, fp, colliding))
+    return out, len(records)
+
+
 def footprint_and_grid(scene: object) -> tuple[Footprint | None, object]:
     """(footprint for drawing, the scene as an SDF for collisions) from a loaded scene."""
     from sceneadapt.scene import OccupancyGrid, SDFGrid, as_parts, voxelize
@@ -195,10 +247,17 @@ def footprint_and_grid(scene: object) -> tuple[Footprint | None, object]:
 
 def view_main(args: argparse.Namespace) -> int:
     cache: dict = {}
-    samples = [s for d in args.out_dirs for s in _folder_samples(Path(d), args.scene, args.z_up, cache)]
+    samples: list[ViewerSample] = []
+    columns = None
+    for d in map(Path, args.out_dirs):
+        if (d / "results.json").is_file():  # an evaluate report folder
+            got, columns = _evaluate_samples(d, args.entries)
+            samples += got
+        else:
+            samples += _folder_samples(d, args.scene, args.z_up, cache)
     out = args.out if args.out is not None else Path(args.out_dirs[0]) / "viewer.html"
     title = args.title or " | ".join(Path(d).name for d in args.out_dirs)
-    write_viewer(out, samples, title=title)
+    write_viewer(out, samples, title=title, columns=columns if len(args.out_dirs) == 1 else None)
     print(f"{len(samples)} sample(s) from {len(args.out_dirs)} folder(s) -> {out} "
           "(open it in a browser; no network needed)")
     return 0
