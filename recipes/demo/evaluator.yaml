@@ -1,0 +1,34 @@
+# The contrastive evaluator on the embedded world, sized for a 2-core CPU (a few minutes; ~1 s/step
+# at batch 64 on this machine). Relative features (abs_root: false): see recipes/evaluator.yaml.
+#   sceneadapt fit -c recipes/demo/evaluator.yaml
+seed_everything: 20
+model:
+  class_path: sceneadapt.metrics.evaluator.ContrastiveEvaluator
+  init_args:
+    text_encoder: ${data.init_args.text_encoder}
+    width: 256
+    layers: 2
+    heads: 4
+    embed_dim: 256
+    dropout: 0.1
+    downsample: 4
+    temperature: 0.07
+    lr: 5.0e-4
+    weight_decay: 0.01
+data:
+  class_path: sceneadapt.datamodules.HumanML3DDataModule
+  init_args:
+    root: data/world/humanml3d
+    batch_size: 64
+    num_workers: 0
+    abs_root: false
+    text_encoder: minilm
+trainer:
+  max_steps: 300
+  val_check_interval: 150
+  check_val_every_n_epoch: null
+  limit_val_batches: 4
+  log_every_n_steps: 25
+  gradient_clip_val: 1.0
+  default_root_dir: runs/demo/evaluator
+  enable_model_summary: false

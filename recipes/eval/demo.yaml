@@ -1,0 +1,42 @@
+# `sceneadapt evaluate -c recipes/eval/demo.yaml`: the paper's Tables 1 and 3 in miniature on the
+# embedded world, from the models `make demo` trains (runs/demo/...). Report: runs/demo/report/.
+# Sized for a 2-core CPU: 64 entries x 2 replications, 10 DDIM steps (the demo models' schedule has
+# 50 steps). Raise protocol.* for tighter intervals (`--replications`, `--num-samples` override).
+data:
+  world: data/world                 # holds humanml3d/ and trumans/ (sceneadapt synth data/world --size full)
+evalset:
+  path: runs/demo/report/evalset.json   # built here (sceneadapt evalset) when missing
+  num: 256
+  seed: 0
+  split: test
+evaluator: runs/demo/evaluator/checkpoints/last.ckpt   # sceneadapt fit -c recipes/demo/evaluator.yaml
+stage0: runs/demo/stage0/checkpoints/last.ckpt
+sampling:
+  steps: 10
+  w_t: 2.5
+  batch_size: 64
+  bf16: false
+w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
+protocol:
+  replications: 2
+  num_samples: 64                   # >= 32: R-precision batches of exactly 32
+  seed: 0
+  diversity_pairs: 300              # capped at num_samples - 1
+scene:
+  sceneadapt: runs/demo/stage2_sceneco/checkpoints/adapters-last.safetensors
+  extra:
+    - name: SceneCo single-stage (w/o Stage 1)
+      adapters: runs/ablations/sceneco_single_stage/checkpoints/adapters-last.safetensors
+      w_s: [0.5]
+      optional: true
+inbetween:
+  keyframe_stride: 20
+  imputation: true
+  lora: runs/demo/stage1_lora/checkpoints/adapters-last.safetensors
+  cakey: runs/demo/stage1_cakey/checkpoints/adapters-last.safetensors
+  extra:
+    - name: CaKey w/o sparse modulation
+      adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors
+      optional: true
+out: runs/demo/report
+save_joints: false

@@ -1,0 +1,50 @@
+# The paper's protocol on the real data (reference-facts §5.2): 20 replications x 1000 samples,
+# 50 DDIM steps, w_t 2.5, w_s in {0, 0.3, 0.5, 1, 2}, R-precision in batches of 32, Diversity 300
+# pairs, mean ± 1.96·std/√20. The evaluation set is the paper's construction (3K HumanML3D test
+# captions x TRUMANS start poses with the top-10% clearance, Supplementary §1).
+# Paths are placeholders: override them on the command line or copy this file.
+#   sceneadapt evaluate -c recipes/eval/paper.yaml
+data:
+  humanml3d: /path/to/HumanML3D
+  trumans: /path/to/TRUMANS
+evalset:
+  path: runs/paper/evalset.json
+  num: 3000
+  seed: 0
+  split: test
+evaluator:                          # the released T2M evaluator (paper-comparable numbers)
+  kind: t2m
+  path: /path/to/t2m_evaluator      # finest.tar, t2m_mean.npy, t2m_std.npy, glove/ (see metrics/evaluator/t2m.py)
+  # or: a ContrastiveEvaluator checkpoint trained with recipes/evaluator.yaml:
+  # kind: contrastive
+  # path: runs/evaluator/checkpoints/last.ckpt
+stage0: runs/stage0/checkpoints/last.ckpt
+sampling:
+  steps: 50
+  w_t: 2.5
+  batch_size: 64
+  bf16: false
+w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
+protocol:
+  replications: 20
+  num_samples: 1000
+  seed: 0
+  diversity_pairs: 300
+scene:
+  sceneadapt: runs/stage2_sceneco/checkpoints/adapters-last.safetensors
+  extra:
+    - name: SceneCo single-stage (w/o Stage 1)
+      adapters: runs/ablations/sceneco_single_stage/checkpoints/adapters-last.safetensors
+      w_s: [0.3]                    # Table 6 compares at w_s = 0.3
+      optional: true
+inbetween:
+  keyframe_stride: 20
+  imputation: true
+  lora: runs/stage1_lora/checkpoints/adapters-last.safetensors
+  cakey: runs/stage1_cakey/checkpoints/adapters-last.safetensors
+  extra:
+    - {name: w/o time embedding, adapters: runs/ablations/cakey_no_time/checkpoints/adapters-last.safetensors, optional: true}
+    - {name: w/o adaptivity, adapters: runs/ablations/cakey_not_adaptive/checkpoints/adapters-last.safetensors, optional: true}
+    - {name: w/o sparse modulation, adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors, optional: true}
+out: runs/paper/report
+save_joints: false
