@@ -149,3 +149,18 @@ def test_report_renders_from_results_and_samples(tmp_path):
     assert {"scene_vs_ws", "text_vs_ws", "depth_hist"} <= set(paths)
     assert "<table>" in paths["html"].read_text() and "SA 0.5" in main_table(results)
     json.dumps(results, allow_nan=False)  # everything the report reads is JSON-clean
+
+
+def test_batched_relative_conversion_equals_per_clip_conversion():
+    from sceneadapt.eval.protocol import to_relative
+    from sceneadapt.motion import to_rel_root
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(4, 30, 263, generator=g)
+    x[:, :, 0] = torch.cumsum(0.05 * torch.randn(4, 30, generator=g), 1)  # a turning root
+    lengths = torch.tensor([30, 17, 2, 1])
+    x = x.masked_fill(~(torch.arange(30)[None, :] < lengths[:, None])[..., None], 0.0)
+    out = to_relative(x, lengths)
+    for i, n in enumerate(lengths.tolist()):
+        torch.testing.assert_close(out[i, :n], to_rel_root(x[i, :n]))
+        assert out[i, n:].abs().sum() == 0

@@ -1,7 +1,10 @@
 # `sceneadapt evaluate -c recipes/eval/demo.yaml`: the paper's Tables 1 and 3 in miniature on the
 # embedded world, from the models `make demo` trains (runs/demo/...). Report: runs/demo/report/.
-# Sized for a 2-core CPU: 64 entries x 2 replications, 10 DDIM steps (the demo models' schedule has
-# 50 steps). Raise protocol.* for tighter intervals (`--replications`, `--num-samples` override).
+# Sized for a 2-core CPU: 11 rows x 32 entries x 2 replications, 10 DDIM steps (the demo models'
+# schedule has 50). Measured (benchmarks/bench_evaluate.py, this shared 2-core machine under load):
+# ~0.67 s per generated sample in fp32, ~0.46 s with bf16 autocast, i.e. ~8 min (fp32) / ~5.5 min
+# (bf16) for these 704 samples; an idle 2-core CPU is ~2-3x faster. `sampling.bf16: true` pays only
+# on CPUs with AMX/AVX512-BF16. Tighter intervals: `--replications N --num-samples N`.
 data:
   world: data/world                 # holds humanml3d/ and trumans/ (sceneadapt synth data/world --size full)
 evalset:
@@ -19,7 +22,7 @@ sampling:
 w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
 protocol:
   replications: 2
-  num_samples: 64                   # >= 32: R-precision batches of exactly 32
+  num_samples: 32                   # >= 32: R-precision batches of exactly 32
   seed: 0
   diversity_pairs: 300              # capped at num_samples - 1
 scene:

@@ -185,11 +185,20 @@ def pad_clips(clips: Sequence[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def to_relative(features_abs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-    """De-normalised global-root ``(B, T, 263)`` -> relative features, each clip over its valid frames."""
-    out = torch.zeros_like(features_abs)
-    for i, n in enumerate(lengths.tolist()):
-        out[i, :n] = to_rel_root(features_abs[i, :n])
-    return out
+    """De-normalised global-root ``(B, T, 263)`` -> relative features, each clip over its valid frames.
+
+    One batched :func:`~sceneadapt.motion.to_rel_root` (frame t's root velocities read frame t + 1);
+    then each clip's last valid frame, which read a padded frame, takes the frame before's root
+    velocities, the constant-velocity extrapolation ``to_rel_root`` gives a clip of its own length
+    (0 for a one-frame clip). Frames past each length are zero.
+    """
+    out = to_rel_root(features_abs)
+    B, T = out.shape[:2]
+    last = (lengths - 1).clamp(min=0)
+    rows = torch.arange(B)
+    before = out[rows, (lengths - 2).clamp(min=0), :3]
+    out[rows, last, :3] = torch.where((lengths >= 2)[:, None], before, torch.zeros_like(before))
+    return out.masked_fill(~valid_mask(lengths, T)[..., None], 0.0)
 
 
 # --------------------------------------------------------------------------- scenes
