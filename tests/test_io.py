@@ -56,3 +56,14 @@ def test_inside_root(tmp_path):
     assert inside_root(tmp_path, "a/b.npy") == (tmp_path / "a/b.npy").resolve()
     with pytest.raises(InputError, match="escapes"):
         inside_root(tmp_path, "../../etc/passwd")
+
+
+def test_written_files_get_normal_permissions_and_bad_folders_one_line(tmp_path):
+    import os
+
+    save_npy(tmp_path / "p.npy", np.zeros(3, np.float32))
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "p.npy").stat().st_mode & 0o777 == 0o666 & ~umask
+    with pytest.raises(InputError, match="cannot"):
+        save_npy("/proc/sceneadapt-test/x.npy", np.zeros(3, np.float32))

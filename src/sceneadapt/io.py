@@ -13,6 +13,21 @@ import numpy as np
 from sceneadapt.errors import InputError
 
 
+def _mkstemp(final: Path, prefix: str, suffix: str) -> tuple[int, str]:
+    try:
+        return tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=final.parent)
+    except OSError as e:
+        raise InputError(final, f"cannot write here ({e.strerror or e})") from None
+
+
+def _publish(tmp: str, final: Path) -> None:
+    """Rename into place with the permissions a plain ``open()`` would give (mkstemp makes 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, final)
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     """Write to a temporary file beside ``path`` and rename it into place on success.
@@ -28,13 +43,13 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
         raise InputError(path, f"cannot create the output folder ({e.strerror or e})") from None
     if not os.access(parent, os.W_OK):
         raise InputError(path, "output folder is not writable")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    fd, tmp = _mkstemp(path, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -54,11 +69,11 @@ def atomic_path(path: str | os.PathLike) -> contextlib.AbstractContextManager[Pa
             raise InputError(final, f"cannot create the output folder ({e.strerror or e})") from None
         if not os.access(final.parent, os.W_OK):
             raise InputError(final, "output folder is not writable")
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=final.suffix, dir=final.parent)
+        fd, tmp = _mkstemp(final, prefix=f".{final.stem}.", suffix=final.suffix)
         os.close(fd)
         try:
             yield Path(tmp)
-            os.replace(tmp, final)
+            _publish(tmp, final)
         except BaseException:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)

@@ -151,6 +151,7 @@ def _warn_if_blocked(sdf, start) -> None:
 
 
 def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, sdf, args) -> dict:
+    from sceneadapt.export.scene_geometry import colliding_joints
     from sceneadapt.export.video import to_video
 
     out.mkdir(parents=True, exist_ok=True)
@@ -166,7 +167,7 @@ def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, s
 
             clip = torch.from_numpy(joints[i : i + 1])
             row.update({k: float(v) for k, v in scene_metrics_per_clip(clip, sdf).items()})
-            colliding = (sdf.query(clip.to(sdf.values.dtype)) < -0.02)[0].numpy()  # (T, 22): the joints drawn red
+            colliding = colliding_joints(joints[i], sdf)  # (T, 22): the joints drawn red
             print(f"sample {i}: CFR {row['cfr']:.3f}  MMP {row['mmp']:.3f} m  JCR {row['jcr']:.3f}")
         if args.video != "none":
             row["video"] = str(to_video(joints[i], out / f"{stem}.{args.video}", scene=scene, colliding=colliding, title=text[:40]))
