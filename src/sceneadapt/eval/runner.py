@@ -87,6 +87,8 @@ class Evaluation:
             if optional and not Path(path).exists():
                 self.notes.append(f"{name}: not evaluated ({path} is absent).")
                 continue
+            if role == "scene_extra" and "cakey" not in _adapter_kinds(path)["kinds"]:
+                role = "single_stage"  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
             model = SceneAware.from_adapter_file(r.stage0, path).to(self.device)
             for w in grid:
                 self.scene_rows.append(Row(f"{name} (w_s = {w:g})", role, "scene", model, w_s=w, source=path,

@@ -170,6 +170,16 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict]) -> list[dic
         ratio = _m(stage0, "rp3") / max(_m(real, "rp3"), 1e-12)
         claims.append(_claim("Stage 0's R-P top-3 is close to real motion's (within 10%).", ratio >= 0.9,
                              f"Stage 0 {_fmt(stage0, 'rp3')} vs real {_fmt(real, 'rp3')} ({100 * ratio:.0f}%)."))
+    for single in by_role(scene_rows, "single_stage"):
+        twin = next((r for r in sweep if abs(r["w_s"] - single["w_s"]) < 1e-9), None)
+        if twin is None:
+            continue
+        ok = _m(single, "rp3") < _m(twin, "rp3") and _m(single, "fid") > _m(twin, "fid")
+        claims.append(_claim(
+            f"Without Stage 1 (single-stage SceneCo) text-to-motion degrades: lower R-P top-3 and higher FID than "
+            f"SceneAdapt at w_s = {single['w_s']:g} (Table 6).", ok,
+            f"R-P@3 {_fmt(single, 'rp3')} vs {_fmt(twin, 'rp3')}; FID {_fmt(single, 'fid')} vs {_fmt(twin, 'fid')}.",
+            _overlap(single, twin, "rp3") or _overlap(single, twin, "fid")))
     claims += _inbetween_claims(inbetween_rows)
     return claims
 
