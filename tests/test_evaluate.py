@@ -173,3 +173,17 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(run, tmp_path, capsys, 
 def test_missing_recipe_is_one_line(tmp_path, capsys):
     assert main(["evaluate", "-c", str(tmp_path / "none.yaml")]) == 2
     assert "evaluation recipe not found" in _one_error_line(capsys)
+
+
+def test_rerun_gives_the_same_numbers(run, tmp_path):
+    """Same recipe and seed -> the same per-replication metrics (timings aside); --out redirects."""
+    out = tmp_path / "again"
+    assert main(["evaluate", "-c", str(run["recipe"]), "--out", str(out), "--quiet"]) == 0
+    again = json.loads((out / "results.json").read_text())
+    for a, b in zip(run["results"]["tables"]["scene_t2m"] + run["results"]["tables"]["inbetween"],
+                    again["tables"]["scene_t2m"] + again["tables"]["inbetween"]):
+        assert a["name"] == b["name"]
+        for ma, mb in zip(a["per_replication"], b["per_replication"]):
+            ma.pop("seconds_per_sample", None)
+            mb.pop("seconds_per_sample", None)
+            assert ma == pytest.approx(mb, rel=1e-5, abs=1e-7), a["name"]
