@@ -43,14 +43,20 @@ fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.ba
 A2="$RUNS/stage2_sceneco/checkpoints/adapters-last.safetensors"
 
 say "6/8 a scene-aware sample in a room, with its collision metrics"
-ROOM=$(ls "$WORLD"/trumans/Scene/*.npy | head -n 1)
-sceneadapt generate --ckpt "$S0" --adapters "$A2" --text "a person walks forward quickly" --scene "$ROOM" \
-  --start 0,0,0 --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
+# the start pose of the evaluation set's first entry (clear of furniture, Supplementary §6)
+EVALSET="$RUNS/report/evalset.json"
+[ -f "$EVALSET" ] || sceneadapt evalset --world "$WORLD" --out "$EVALSET" --num 256 --seed 0 --split test
+read -r ROOM START < <(python -c "import json,sys; e=json.load(open(sys.argv[1]))['entries'][0]; print(e['scene'], f\"{e['x']},{e['z']},{e['heading']}\")" "$EVALSET")
+sceneadapt generate --ckpt "$S0" --adapters "$A2" --text "a person runs forward" --scene "$WORLD/trumans/Scene/$ROOM.npy" \
+  --start "$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
 
 say "7/8 text-motion evaluator (contrastive, for FID / R-precision)"
 fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d"
 
 say "8/8 evaluation: the paper's tables in miniature"
-sceneadapt evaluate -c recipes/eval/demo.yaml --world "$WORLD" --runs "$RUNS" --out "$RUNS/report"
+# the evaluation recipe names the default folders; point it at this run's
+mkdir -p "$RUNS"
+sed -e "s#data/world#$WORLD#g" -e "s#runs/demo#$RUNS#g" recipes/eval/demo.yaml > "$RUNS/eval_recipe.yaml"
+sceneadapt evaluate -c "$RUNS/eval_recipe.yaml" --out "$RUNS/report"
 
 say "done in $(( $(date +%s) - t0 )) s; report: $RUNS/report/report.md"

@@ -8,7 +8,8 @@ the origin facing +Z) and says whether the motion shows the family's signature:
 - ``jump``: the pelvis rises well above its standing height (vertical excursion > 10 cm) and both
   feet leave the floor at once;
 - ``wave``: a wrist rises above the head's height minus 10 cm and moves from side to side;
-- ``circle``: the pelvis path turns through more than 270° while travelling more than 2 m.
+- ``circle``: the pelvis path keeps turning one way through more than 180° while travelling more than
+  1.5 m (a 6-second window holds about half to one full circle of the world's circles).
 
 These are deliberately coarse (a signal an animator would see at a glance), used by the Stage 0
 quality test and benchmark, not as a metric in the paper's tables.
@@ -64,7 +65,7 @@ def check_wave(joints: np.ndarray, fps: float = 20.0) -> bool:
     return best
 
 
-def check_circle(joints: np.ndarray, min_degrees: float = 270.0, min_path: float = 2.0) -> bool:
+def check_circle(joints: np.ndarray, min_degrees: float = 180.0, min_path: float = 1.5) -> bool:
     p = joints[:, PELVIS, :][:, [0, 2]]
     v = np.diff(p, axis=0)
     speed = np.linalg.norm(v, axis=1)
@@ -91,3 +92,15 @@ def judge(family: str, joints: np.ndarray, fps: float = 20.0) -> bool:
     """Does ``joints`` (T, 22, 3) show ``family``'s signature? (module docstring)."""
     fn = CHECKS[family]
     return bool(fn(joints, fps) if family in ("jump", "wave") else fn(joints))
+
+
+def judge_model(model, n: int = 4, seconds: float = 6.0, guidance: float = 2.5, steps: int = 25, seed: int = 1) -> dict[str, float]:
+    """Sample ``n`` clips per family prompt from a text-to-motion stage module and return the
+    fraction judged right per family (``model`` has ``sample(texts, lengths, ...)``, ``to_joints``)."""
+    frames = min(int(round(seconds * model.fps)), model.max_frames)
+    rates = {}
+    for family, prompt in PROMPTS.items():
+        x = model.sample([prompt] * n, [frames] * n, guidance=guidance, steps=steps, seed=seed, progress=False)
+        joints = model.to_joints(x).detach().cpu().numpy()
+        rates[family] = sum(judge(family, j, model.fps) for j in joints) / n
+    return rates
