@@ -42,4 +42,4 @@ inbetween:
       adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors
       optional: true
 out: runs/demo/report
-save_joints: false
+save_joints: true                 # world joints per sample (~25 MB), for `sceneadapt view runs/demo/report`

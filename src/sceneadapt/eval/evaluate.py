@@ -95,12 +95,8 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
         "tables": tables, "notes": ev.notes,
     }
     results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"])
-    try:
-        import sceneadapt.export.viewer  # noqa: F401
-
+    if recipe.save_joints:  # the viewer plays the saved world joints of the Table 1 rows side by side
         results["viewer"] = f"sceneadapt view {out_dir}"
-    except ImportError:
-        pass
     results["timings"] = {**{k: round(v, 3) for k, v in ev.timings.items()}, "total_s": round(time.perf_counter() - t0, 3)}
     paths = write_report(results, out_dir)
     with atomic_write(out_dir / "results.json", "w") as f:

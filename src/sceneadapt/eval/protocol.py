@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 import torch
@@ -30,21 +30,19 @@ EMBED_CHUNK = 256
 
 
 # --------------------------------------------------------------------------- evaluator
-class Embedder:
+class Embedder(Protocol):
     """Evaluator co-embeddings: ``motion(rel_features (B, T, 263) raw, lengths (B,)) -> (B, E)`` and
     ``text(captions, tokens) -> (B, E)`` as float32 numpy arrays."""
 
     kind: str
     dim: int
 
-    def motion(self, rel_features: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:  # pragma: no cover - interface
-        raise NotImplementedError
+    def motion(self, rel_features: torch.Tensor, lengths: torch.Tensor) -> np.ndarray: ...
 
-    def text(self, captions: Sequence[str], tokens: Sequence[str]) -> np.ndarray:  # pragma: no cover - interface
-        raise NotImplementedError
+    def text(self, captions: Sequence[str], tokens: Sequence[str]) -> np.ndarray: ...
 
 
-class ContrastiveEmbedder(Embedder):
+class ContrastiveEmbedder:
     """A :class:`~sceneadapt.metrics.evaluator.ContrastiveEvaluator` checkpoint and its statistics."""
 
     kind = "contrastive"
@@ -72,7 +70,7 @@ class ContrastiveEmbedder(Embedder):
         return self.model.embed_text(emb).numpy().astype(np.float32)
 
 
-class T2MEmbedder(Embedder):
+class T2MEmbedder:
     """The released T2M evaluator (a folder, layout in :mod:`sceneadapt.metrics.evaluator.t2m`)."""
 
     kind = "t2m"

@@ -166,7 +166,8 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
         blocks.append(("h2", "Notes"))
         blocks.append(("list", results["notes"]))
     if results.get("viewer"):
-        blocks.append(("p", f"Samples can be browsed with `{results['viewer']}`."))
+        blocks.append(("link", ("viewer.html", f"Play the samples in their scenes: `{results['viewer']}` writes "
+                                               "viewer.html next to this report.")))
     v = results["versions"]
     blocks.append(("p", f"sceneadapt {v['sceneadapt']}, torch {v['torch']}, lightning {v['lightning']}, numpy "
                         f"{v['numpy']}; per-sample arrays under samples/, all numbers in results.json."))
@@ -186,6 +187,8 @@ def _markdown(blocks) -> str:
             out.append(f"![{x[1]}]({x[0]})")
         elif kind == "list":
             out.append("\n".join(f"- {s}" for s in x))
+        elif kind == "link":
+            out.append(f"{x[1]} ([{x[0]}]({x[0]}))")
         elif kind == "claims":
             out.append("\n".join(f"- **{c['status'].upper()}**: {c['claim']} {c['evidence']}" for c in x))
     return "\n\n".join(out) + "\n"
@@ -211,6 +214,8 @@ def _html(blocks) -> str:
                        f"<figcaption>{html.escape(x[1])}</figcaption></figure>")
         elif kind == "list":
             out.append("<ul>" + "".join(f"<li>{html.escape(s)}</li>" for s in x) + "</ul>")
+        elif kind == "link":
+            out.append(f'<p>{html.escape(x[1])} (<a href="{html.escape(x[0])}">{html.escape(x[0])}</a>)</p>')
         elif kind == "claims":
             out.append("<ul>" + "".join(
                 f'<li><b class="{c["status"].replace(" ", "-")}">{html.escape(c["status"].upper())}</b>: '
