@@ -77,6 +77,17 @@ def test_fit_then_generate(recipe: Path, tmp_path: Path):
     import numpy as np
 
     assert np.load(out / "sample00_joints.npy").shape == (40, 22, 3)
+    # keyframes on a Stage 0 model: MDM's imputation baseline keeps them exactly
+    from sceneadapt.motion import canonical_joints
+
+    key_src = Path(yaml.safe_load(recipe.read_text())["data"]["init_args"]["root"]) / "new_joints"
+    key_file = sorted(key_src.glob("*.npy"))[0]
+    rc = main(["generate", "--ckpt", str(last), "--text", "a person walks", "--keyframes", str(key_file), "--key-frames",
+               "0,-1", "--seconds", "2", "--steps", "3", "--video", "none", "--out", str(tmp_path / "imp")])
+    assert rc == 0
+    got = np.load(tmp_path / "imp" / "sample00_joints.npy")
+    want = canonical_joints(np.load(key_file))
+    np.testing.assert_allclose(got[0], want[0], atol=2e-3)
     assert main(["generate", "--ckpt", str(last), "--text", "walk", "--seconds", "60", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
 

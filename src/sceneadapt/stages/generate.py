@@ -29,7 +29,12 @@ from sceneadapt.io import atomic_write, save_npy
 def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ckpt", required=True, help="Stage 0 checkpoint (TextToMotion), or a Stage 1/2 Lightning checkpoint")
     p.add_argument("--adapters", help="adapter file (.safetensors): Stage 1 (CaKey) or Stage 2 (CaKey + SceneCo + encoder)")
-    p.add_argument("--text", required=True, help="the caption")
+    p.add_argument("--text", default="", help="the caption (ignored by a Stage 1 inbetweening model)")
+    p.add_argument("--keyframes", help="joints .npy (T, 22, 3) whose frames become keyframes: inbetweening (Stage 1), "
+                                        "imputation (Stage 0) or a goal pose (Stage 2)")
+    p.add_argument("--key-frames", default="", help="comma-separated frame indices to keep (negative: from the end), "
+                                                   "e.g. 0,-1 for start + goal pose; default: every --key-stride frames + the last")
+    p.add_argument("--key-stride", type=int, default=20, help="keyframe stride s_k when --key-frames is not given")
     p.add_argument("--seconds", type=float, default=6.0, help="clip length (at most the trained maximum)")
     p.add_argument("--num", type=int, default=1, help="samples to draw")
     p.add_argument("--guidance", "--wt", dest="wt", type=float, default=2.5, help="text guidance w_t")
@@ -95,8 +100,6 @@ def generate_main(args: argparse.Namespace) -> int:
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
 
     text = args.text.strip()
-    if not text:
-        raise InputError("--text", "empty caption (pass a description of the motion)")
     if args.num < 1 or args.steps < 1:
         raise InputError("--num/--steps", "must be >= 1")
     for name in ("wt", "ws"):
@@ -105,11 +108,16 @@ def generate_main(args: argparse.Namespace) -> int:
             raise InputError(f"--{name}", f"must be a finite number >= 0, got {v}")
     start = _parse_start(args.start)
     out = Path(args.out)
+    if not text and not args.keyframes:
+        raise InputError("--text", "empty caption (describe the motion, or give --keyframes to a Stage 1 model)")
     model = _build_model(args).to(args.device)
+    if not text and not isinstance(model, Inbetweening):
+        raise InputError("--text", "empty caption (pass a description of the motion)")
     frames = int(round(args.seconds * model.fps))
     if frames < 1 or frames > model.max_frames:
         raise InputError("--seconds", f"{args.seconds} s = {frames} frames; this model generates 1..{model.max_frames} "
                                       f"frames ({model.max_frames / model.fps:.1f} s at {model.fps:g} fps)")
+    keys = _keyframes(args, model, frames) if args.keyframes else None
     scene = sdf = None
     if args.scene:
         if not isinstance(model, SceneAware):
@@ -126,11 +134,13 @@ def generate_main(args: argparse.Namespace) -> int:
             from sceneadapt.scene import local_grid
 
             local = local_grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None].repeat(args.num, 1, 1, 1, 1)
-        x = model.sample_scene(emb, lengths, local, w_t=args.wt, w_s=args.ws, **common)
-    elif isinstance(model, TextToMotion):
-        x = model.sample_from_embeddings(emb, lengths, guidance=args.wt, **common)
+        x = model.sample_scene(emb, lengths, local, w_t=args.wt, w_s=args.ws, **(keys or {}), **common)
+    elif isinstance(model, TextToMotion):  # with keyframes: MDM's imputation baseline
+        x = model.sample_from_embeddings(emb, lengths, guidance=args.wt, **(keys or {}), **common)
+    elif keys is not None:
+        x = model.sample_inbetween(keys["keyframes"], keys["key_mask"], lengths, **common)
     else:
-        raise InputError(args.ckpt, f"{type(model).__name__} does not generate from text; use a Stage 0 or Stage 2 model")
+        raise InputError(args.adapters, "a Stage 1 (inbetweening) model needs --keyframes")
     feats = model.denormalize(x).cpu()
     joints = model.to_joints(x).cpu()
     if args.scene:
@@ -140,6 +150,38 @@ def generate_main(args: argparse.Namespace) -> int:
     summary = _write(out, text, feats.numpy(), joints.numpy(), scene, sdf, args)
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def _keyframes(args: argparse.Namespace, model, frames: int) -> dict[str, torch.Tensor]:
+    """``--keyframes`` joints -> normalised global-root features ``(num, frames, 263)`` and the key mask."""
+    from sceneadapt.io import load_npy
+    from sceneadapt.motion import features_from_joints, to_abs_root
+
+    joints = load_npy(args.keyframes, shape=(None, 22, 3), finite=True, dtype_kind="f")
+    feats = features_from_joints(np.asarray(joints, np.float32), where=args.keyframes)
+    if model.abs_root:
+        feats = to_abs_root(feats)
+    n = min(len(feats), frames)
+    if args.key_frames.strip():
+        try:
+            idx = [int(v) for v in args.key_frames.split(",")]
+        except ValueError:
+            raise InputError("--key-frames", f"expected comma-separated integers, got {args.key_frames!r}") from None
+    else:
+        if args.key_stride < 1:
+            raise InputError("--key-stride", f"must be >= 1, got {args.key_stride}")
+        idx = list(range(0, n, args.key_stride)) + [n - 1]
+    idx = sorted({i + n if i < 0 else i for i in idx})
+    if not idx or idx[0] < 0 or idx[-1] >= n:
+        raise InputError("--key-frames", f"indices must lie within the {n} frames the keyframe clip and --seconds share")
+    values = torch.zeros(1, frames, 263)
+    values[0, :n] = torch.from_numpy(feats[:n])
+    values = (values - model.mean.cpu()) / model.std.cpu()
+    mask = torch.zeros(1, frames, dtype=torch.bool)
+    mask[0, idx] = True
+    values = values.masked_fill(~mask[..., None], 0.0)
+    num = args.num
+    return {"keyframes": values.repeat(num, 1, 1).to(model.device), "key_mask": mask.repeat(num, 1).to(model.device)}
 
 
 def _warn_if_blocked(sdf, start) -> None:
