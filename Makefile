@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 WORLD ?= data/world
 RUNS ?= runs/demo
 
-.PHONY: demo test test-fast install clean-demo
+.PHONY: demo demo-full test test-fast install clean-demo
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -25,6 +25,9 @@ test-fast: $(STAMP)
 
 demo: $(STAMP)
 	WORLD=$(WORLD) RUNS=$(RUNS) PATH="$(abspath $(BIN)):$$PATH" bash scripts/demo.sh
+
+demo-full: $(STAMP)
+	DEMO_PROFILE=full WORLD=$(WORLD) RUNS=runs/demo-full PATH="$(abspath $(BIN)):$$PATH" bash scripts/demo.sh
 
 clean-demo:
 	rm -rf $(RUNS) $(WORLD)

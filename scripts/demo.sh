@@ -4,11 +4,19 @@
 #   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
+# DEMO_PROFILE=full (`make demo-full`) trains ~8x longer, adds the CaKey-dense and single-stage SceneCo
+# ablations and evaluates with more replications (sized for <= 2 hours on this 2-core CPU).
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
 SIZE=${DEMO_SIZE:-full}
-STEPS0=${DEMO_STEPS0:-}
+PROFILE=${DEMO_PROFILE:-quick}
+if [ "$PROFILE" = full ]; then
+  S0_STEPS=6000; S1_STEPS=3000; LORA_STEPS=2000; S2_STEPS=3000; EV_STEPS=2000; EVAL_ARGS="--replications 5 --num-samples 64"
+else
+  S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; EVAL_ARGS=
+fi
+steps() { [ -n "$1" ] && echo "--trainer.max_steps=$1 --trainer.val_check_interval=$(( $1 / 4 ))"; true; }
 export PYTHONUNBUFFERED=1
 [ -t 1 ] || export TQDM_MININTERVAL=${TQDM_MININTERVAL:-15}  # progress bars every 15 s in logs
 t0=$(date +%s)
@@ -16,7 +24,7 @@ say() { printf '\n==> [%4ds] %s\n' "$(( $(date +%s) - t0 ))" "$*"; }
 fit() {  # fit RECIPE ROOT [overrides...]: train unless ROOT/checkpoints/last.ckpt exists
   local recipe=$1 root=$2; shift 2
   if [ -f "$root/checkpoints/last.ckpt" ]; then echo "(kept $root/checkpoints/last.ckpt)"; return; fi
-  sceneadapt fit -c "$recipe" --trainer.default_root_dir="$root" --trainer.enable_progress_bar=false "$@"
+  sceneadapt fit -c "$recipe" "$@" --trainer.default_root_dir="$root" --trainer.enable_progress_bar=false
 }
 
 say "1/8 embedded world ($SIZE) -> $WORLD"
@@ -26,20 +34,32 @@ if [ ! -f "$WORLD/.complete-$SIZE" ]; then
 else echo "(kept $WORLD)"; fi
 
 say "2/8 stage 0: MDM on text-motion"
-fit recipes/demo/stage0_t2m.yaml "$RUNS/stage0" --data.init_args.root="$WORLD/humanml3d" ${STEPS0:+--trainer.max_steps=$STEPS0}
+fit recipes/demo/stage0_t2m.yaml "$RUNS/stage0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S0_STEPS")
 S0="$RUNS/stage0/checkpoints/last.ckpt"
 
 say "3/8 text-to-motion samples"
 sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage0"
 
 say "4/8 stage 1: CaKey inbetweening (and the MDM + LoRA baseline)"
-fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d"
-fit recipes/demo/stage1_lora.yaml "$RUNS/stage1_lora" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d"
+fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS")
+fit recipes/demo/stage1_lora.yaml "$RUNS/stage1_lora" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$LORA_STEPS")
 A1="$RUNS/stage1_cakey/checkpoints/adapters-last.safetensors"
+if [ "$PROFILE" = full ]; then
+  fit recipes/demo/stage1_cakey.yaml "$RUNS/ablations/cakey_dense" -c recipes/ablations/cakey_dense.yaml \
+    --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS")
+fi
+say "    an inbetweening sample: keyframes every second of a held-out clip"
+KEYCLIP=$(head -n 1 "$WORLD/humanml3d/test.txt")
+sceneadapt generate --ckpt "$S0" --adapters "$A1" --keyframes "$WORLD/humanml3d/new_joints/$KEYCLIP.npy" \
+  --key-stride 20 --seconds 5 --num 1 --steps 20 --out "$RUNS/samples/stage1"
 
 say "5/8 stage 2: SceneCo + voxel ViT with prior preservation"
 fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.base_ckpt="$S0" \
-  --model.init_args.adapters="$A1" --data.init_args.root="$WORLD"
+  --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
+if [ "$PROFILE" = full ]; then
+  fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_single_stage" -c recipes/ablations/sceneco_single_stage.yaml \
+    --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
+fi
 A2="$RUNS/stage2_sceneco/checkpoints/adapters-last.safetensors"
 
 say "6/8 a scene-aware sample in a room, with its collision metrics"
@@ -51,12 +71,12 @@ sceneadapt generate --ckpt "$S0" --adapters "$A2" --text "a person runs forward"
   --start "$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
 
 say "7/8 text-motion evaluator (contrastive, for FID / R-precision)"
-fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d"
+fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d" $(steps "$EV_STEPS")
 
 say "8/8 evaluation: the paper's tables in miniature"
 # the evaluation recipe names the default folders; point it at this run's
 mkdir -p "$RUNS"
-sed -e "s#data/world#$WORLD#g" -e "s#runs/demo#$RUNS#g" recipes/eval/demo.yaml > "$RUNS/eval_recipe.yaml"
-sceneadapt evaluate -c "$RUNS/eval_recipe.yaml" --out "$RUNS/report"
+sed -e "s#data/world#$WORLD#g" -e "s#runs/demo#$RUNS#g" -e "s#runs/ablations#$RUNS/ablations#g" recipes/eval/demo.yaml > "$RUNS/eval_recipe.yaml"
+sceneadapt evaluate -c "$RUNS/eval_recipe.yaml" --out "$RUNS/report" $EVAL_ARGS
 
 say "done in $(( $(date +%s) - t0 )) s; report: $RUNS/report/report.md"
