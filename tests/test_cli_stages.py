@@ -67,6 +67,9 @@ def test_fit_then_generate(recipe: Path, tmp_path: Path):
     assert res.returncode == 0, res.stderr[-3000:]
     assert _step(last) == 6
 
+    # `sceneadapt test` runs the validation loss on the test split from a checkpoint
+    assert main(["test", "-c", str(recipe), f"--trainer.default_root_dir={root}", "--ckpt_path", str(last)]) == 0
+
     out = tmp_path / "gen"
     rc = main(["generate", "--ckpt", str(last), "--text", "a person walks forward", "--seconds", "2", "--num", "2",
                "--steps", "3", "--video", "gif", "--out", str(out)])

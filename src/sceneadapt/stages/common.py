@@ -146,6 +146,15 @@ class MotionDiffusionModule(L.LightningModule):
     def backbone_pad_mask(self, pad_mask: Tensor) -> Tensor | None:
         return pad_mask if self.mask_frames else None
 
+    @property
+    def eval_prefix(self) -> str:
+        """``"test"`` under ``sceneadapt test`` (``test_step`` is the validation step), else ``"val"``."""
+        trainer = self._trainer
+        return "test" if trainer is not None and trainer.testing else "val"
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        return self.validation_step(batch, batch_idx)
+
     def log_losses(self, prefix: str, losses: dict[str, Tensor], batch_size: int) -> None:
         for k, v in losses.items():
             self.log(f"{prefix}/{k}", v, prog_bar=(k == "loss"), batch_size=batch_size, sync_dist=prefix != "train")

@@ -96,7 +96,7 @@ class Inbetweening(AdaptedStage):
         key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
         t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
         x_t = self.schedule.q_sample(x0, t, torch.randn(x0.shape, generator=g).to(x0))
-        self.log_losses("val", self.loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad), x0.shape[0])
+        self.log_losses(self.eval_prefix, self.loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad), x0.shape[0])
 
     # ------------------------------------------------------------------ sampling
     def sample_inbetween(

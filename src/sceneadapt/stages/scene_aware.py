@@ -163,7 +163,7 @@ class SceneAware(AdaptedStage):
         t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
         x_t = self.schedule.q_sample(x0, t, torch.randn(x0.shape, generator=g).to(x0))
         no_drop = torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
-        self.log_losses("val", self._scene_loss(sb, t, x_t, drop=no_drop), x0.shape[0])
+        self.log_losses(self.eval_prefix, self._scene_loss(sb, t, x_t, drop=no_drop), x0.shape[0])
 
     # ------------------------------------------------------------------ sampling
     def sample_scene(

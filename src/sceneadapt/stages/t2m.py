@@ -75,7 +75,7 @@ class TextToMotion(MotionDiffusionModule):
         t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
         noise = torch.randn(x0.shape, generator=g).to(x0)
         x0_hat = self.backbone(self.schedule.q_sample(x0, t, noise), t, batch["text_emb"], pad_mask=self.backbone_pad_mask(pad))
-        self.log_losses("val", self.loss(x0, x0_hat, pad), x0.shape[0])
+        self.log_losses(self.eval_prefix, self.loss(x0, x0_hat, pad), x0.shape[0])
         if batch_idx == 0:
             self._log_sample_stats(batch)
 
@@ -87,10 +87,10 @@ class TextToMotion(MotionDiffusionModule):
         j = self.to_joints(x)
         valid = (~pad).float()
         speed = (j[:, 1:] - j[:, :-1]).norm(dim=-1).mean(-1) * self.fps  # (n, T-1) m/s
-        self.log("val/sample_joint_speed", (speed * valid[:, 1:]).sum() / valid[:, 1:].sum().clamp(min=1), batch_size=n, sync_dist=True)
+        self.log(f"{self.eval_prefix}/sample_joint_speed", (speed * valid[:, 1:]).sum() / valid[:, 1:].sum().clamp(min=1), batch_size=n, sync_dist=True)
         last = (batch["lengths"][:n] - 1).clamp(min=0)
         travel = (j[torch.arange(n), last, 0, :][:, [0, 2]] - j[:, 0, 0, [0, 2]]).norm(dim=-1).mean()
-        self.log("val/sample_root_travel", travel, batch_size=n, sync_dist=True)
+        self.log(f"{self.eval_prefix}/sample_root_travel", travel, batch_size=n, sync_dist=True)
 
     # ------------------------------------------------------------------ sampling
     def _model_fn(self, x: Tensor, t: Tensor, c: dict) -> Tensor:
