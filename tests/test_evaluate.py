@@ -43,8 +43,8 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert res["machine"]["cpu_count"] >= 1 and res["machine"]["platform"]
     assert res["timings"]["total_s"] > 0 and res["recipe"]["w_s"] == [0.0, 0.5, 1.0]
     scene = {r["name"]: r for r in res["tables"]["scene_t2m"]}
-    assert [r["role"] for r in res["tables"]["scene_t2m"]] == ["real", "shuffled", "stage0", "sceneadapt", "sceneadapt",
-                                                               "sceneadapt", "single_stage"]
+    assert [r["role"] for r in res["tables"]["scene_t2m"]] == ["real", "shuffled", "shuffled_time", "stage0", "sceneadapt",
+                                                               "sceneadapt", "sceneadapt", "single_stage"]
     assert "absent ablation: not evaluated" in " ".join(res["notes"])
     roles = [r["role"] for r in res["tables"]["inbetween"]]
     assert roles == ["gt", "imputation", "lora", "cakey", "cakey_dense"]  # sparse=False found from the file's config
@@ -65,7 +65,7 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     imputation = res["tables"]["inbetween"][1]["metrics"]
     assert imputation["mjpe_key"]["mean"] < 1e-5 < imputation["mjpe_all"]["mean"]  # imputed keyframes are exact
     assert {c["status"] for c in res["claims"]} <= {"reproduced", "within noise", "not reproduced", "not evaluated"}
-    assert len(res["claims"]) == 9  # with the single-stage ablation (found from its adapter kinds)
+    assert len(res["claims"]) == 10  # with the single-stage ablation (found from its adapter kinds)
 
 
 def test_report_files_render_the_tables_and_plots(run):

@@ -67,6 +67,7 @@ def _row(name: str, role: str, w_s=None, **metrics) -> dict:
 def _scene_rows(cfr_by_ws: dict[float, float], ci: float = 0.005, rp_half: float = 0.72) -> list[dict]:
     rows = [_row("real", "real", rp3=(0.8, 0.01), fid=(0.05, 0.01)),
             _row("shuffled", "shuffled", rp3=(0.2, 0.01), fid=(5.0, 0.1)),
+            _row("in time", "shuffled_time", rp3=(0.5, 0.01), fid=(1.0, 0.1)),
             _row("Stage 0", "stage0", rp3=(0.75, 0.01), fid=(0.5, 0.1), cfr=(0.30, ci), mmp=(0.3, ci), jcr=(0.3, ci))]
     for w, c in cfr_by_ws.items():
         rows.append(_row(f"SA {w}", "sceneadapt", w_s=w, rp3=(rp_half if w == 0.5 else 0.7, 0.01), fid=(1.0, 0.1),

@@ -145,10 +145,13 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
                         f"Cells are mean ± 95% interval (1.96·std/√reps) over replications. "
                         f"Total wall time {results['timings']['total_s']:.0f} s on {results['machine']['summary']}."))
     blocks.append(("h2", "Table 1: scene-aware text-to-motion"))
-    blocks.append(("p", "Real-motion rows judge the evaluator: real test motions against real training motions "
-                        "(FID should be small, R-P high) and real motions with their frames shuffled in time (FID "
-                        "should be large). Real motions are placed at the same start poses, so their CFR is that of "
-                        "scene-unaware real motion. R-P in batches of 32 (chance: top-1 0.031, top-3 0.094)."))
+    blocks.append(("p", "Real-motion rows judge the evaluator, all three against real training motions: real test "
+                        "motions (FID should be small, R-P high), the same clips with every feature channel shuffled "
+                        "across clips and frames (FID should be large), and with their frames shuffled in time "
+                        "(poses kept, motion destroyed: how much the evaluator sees temporal order). Generated rows' "
+                        "FID is against the ground-truth clips of the same entries. Real test motions are placed at "
+                        "the same start poses, so their CFR is that of scene-unaware real motion. R-P in batches of "
+                        "32 (chance: top-1 0.031, top-3 0.094)."))
     blocks.append(("table", table_rows(t["scene_t2m"], SCENE_COLUMNS)))
     for key, caption in (("scene_vs_ws", "CFR / MMP / JCR versus w_s"), ("text_vs_ws", "R-P top-3 and FID versus w_s"),
                          ("depth_hist", "Penetration depth over colliding frames")):

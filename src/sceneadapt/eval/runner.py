@@ -191,7 +191,8 @@ class Evaluation:
         if n < r.num_samples:
             self.notes.append(f"num_samples {r.num_samples} > {n_all} usable entries: each replication uses all {n}.")
         self.real_row = Row("Real motion (test vs train)", "real", "scene")
-        self.shuffled_row = Row("Real motion, frames shuffled in time", "shuffled", "scene")
+        self.shuffled_row = Row("Real motion, features shuffled across clips", "shuffled", "scene")
+        self.time_shuffled_row = Row("Real motion, frames shuffled in time", "shuffled_time", "scene")
         self.gt_row = Row("Ground truth", "gt", "inbetween")
         t0 = time.perf_counter()
         for rep in range(r.replications):
@@ -204,7 +205,7 @@ class Evaluation:
                 self._run_inbetween_row(out, rep, ids, row)
             self.log(f"replication {rep + 1}/{r.replications} done ({time.perf_counter() - t0:.0f} s)")
         self.timings["run_s"] = time.perf_counter() - t0
-        scene = [self.real_row, self.shuffled_row] + self.scene_rows
+        scene = [self.real_row, self.shuffled_row, self.time_shuffled_row] + self.scene_rows
         inbetween = ([self.gt_row] + self.inbetween_rows) if self.inbetween_rows else []
         return {"scene_t2m": [x.result() for x in scene], "inbetween": [x.result() for x in inbetween]}
 
@@ -231,11 +232,18 @@ class Evaluation:
             rec["world_joints"] = world.numpy()
         self._finish(out, self.real_row, rep, rec, train_ref, self.train_emb[train_ids])
         self.real_ref = self.real_row.files[-1]["record"]
-        shuffled = [f[rng.permutation(len(f))] for f in (self.real.features[i] for i in ids)]
-        feats, lens = P.pad_clips(shuffled)
-        srec = {"entry": ids, "lengths": lens.numpy(), "motion_emb": self.embedder.motion(feats, lens),
-                "text_emb": self.eval_text[ids]}
-        self._finish(out, self.shuffled_row, rep, srec, self.real_ref, self.real_emb[ids])
+        # Two degradations of the same clips, both against the training reference as the real row:
+        # every feature channel permuted across all frames of all clips (per-channel marginals kept, the
+        # body's structure lost), and each clip's frames permuted in time (poses kept, motion lost).
+        clips = [self.real.features[i] for i in ids]
+        flat = np.concatenate(clips)
+        flat = np.take_along_axis(flat, np.argsort(rng.random(flat.shape), axis=0), axis=0)
+        mixed = np.split(flat, np.cumsum([len(c) for c in clips])[:-1])
+        for row, degraded in ((self.shuffled_row, mixed), (self.time_shuffled_row, [c[rng.permutation(len(c))] for c in clips])):
+            feats, lens = P.pad_clips(degraded)
+            srec = {"entry": ids, "lengths": lens.numpy(), "motion_emb": self.embedder.motion(feats, lens),
+                    "text_emb": self.eval_text[ids]}
+            self._finish(out, row, rep, srec, train_ref, self.train_emb[train_ids])
         if self.inbetween_rows:
             gt = P.inbetween_scores(joints, joints, P.valid_mask(lengths, T), lengths, self.stage0.fps)
             grec = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids],

@@ -129,12 +129,22 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict]) -> list[dic
     claims = []
     if real and shuffled and _m(real, "fid") is not None and _m(shuffled, "fid") is not None:
         chance = 3 / RP_BATCH
-        ok = _m(real, "rp3") >= 3 * chance and _m(real, "fid") < 0.25 * _m(shuffled, "fid")
+        ratio = _m(real, "fid") / max(_m(shuffled, "fid"), 1e-12)
+        ok = _m(real, "rp3") >= 3 * chance and ratio < 0.5
         claims.append(_claim(
             "The evaluator separates real motion: real R-P top-3 well above chance (≥ 3× the 3/32 chance) and "
-            "FID(real test vs real train) small next to FID(real vs frame-shuffled real) (< 1/4 of it).", ok,
+            "FID(real test vs real train) small next to FID(feature-shuffled real vs real train) (< 1/2 of it; with few "
+            "samples FID has a large small-sample floor, which the real row measures).", ok,
             f"R-P@3 real {_fmt(real, 'rp3')} (chance {chance:.3f}); FID test-vs-train {_fmt(real, 'fid')} vs "
-            f"shuffled {_fmt(shuffled, 'fid')}."))
+            f"feature-shuffled {_fmt(shuffled, 'fid')} (ratio {ratio:.2f})."))
+    in_time = next(iter(by_role(scene_rows, "shuffled_time")), None)
+    if real and in_time and _m(real, "fid") is not None and _m(in_time, "fid") is not None:
+        ok = _m(in_time, "fid") > 2 * _m(real, "fid") and _m(in_time, "rp3") < _m(real, "rp3")
+        claims.append(_claim(
+            "The evaluator sees temporal order: frames shuffled in time raise FID (> 2× real's) and lower R-P top-3.",
+            ok, f"FID {_fmt(in_time, 'fid')} vs real {_fmt(real, 'fid')}; R-P@3 {_fmt(in_time, 'rp3')} vs "
+                f"{_fmt(real, 'rp3')}. (Not a claim of the paper: it says how far FID can be trusted to see jitter.)",
+            _overlap(in_time, real, "rp3")))
     if len(sweep) >= 2:
         parts, falls, noise = [], [], False
         for key in ("cfr", "mmp", "jcr"):
