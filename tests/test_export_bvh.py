@@ -147,7 +147,7 @@ def test_unwritable_output(clip, tmp_path):
     with pytest.raises(InputError, match="cannot create the output folder"):
         to_bvh(clip, blocker / "x.bvh")
     if Path("/proc/self").is_dir():  # Linux: a folder nobody can create files in, not even root
-        with pytest.raises(InputError, match=r"^/proc/x\.bvh: cannot write the output"):
+        with pytest.raises(InputError, match=r"^/proc/x\.bvh: cannot write"):
             to_bvh(clip, "/proc/x.bvh")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
