@@ -27,7 +27,6 @@ import sys
 import time
 from pathlib import Path
 
-from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write
 
 FORMAT, VERSION = "sceneadapt-evaluation", 1
