@@ -23,8 +23,8 @@ data:
     text_encoder: minilm
     max_motion_length: 120
 trainer:
-  max_steps: 400
-  val_check_interval: 200
+  max_steps: 350
+  val_check_interval: 175
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

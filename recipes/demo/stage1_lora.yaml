@@ -21,8 +21,8 @@ data:
     text_encoder: minilm
     max_motion_length: 120
 trainer:
-  max_steps: 300
-  val_check_interval: 150
+  max_steps: 250
+  val_check_interval: 125
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

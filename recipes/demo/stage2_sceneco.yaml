@@ -32,9 +32,9 @@ data:
     max_frames: 120
     clip_frames: 120
 trainer:
-  max_steps: 400
+  max_steps: 300
   gradient_clip_val: 1.0
-  val_check_interval: 200
+  val_check_interval: 150
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25
