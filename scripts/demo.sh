@@ -68,7 +68,7 @@ EVALSET="$RUNS/report/evalset.json"
 [ -f "$EVALSET" ] || sceneadapt evalset --world "$WORLD" --out "$EVALSET" --num 256 --seed 0 --split test
 read -r ROOM START < <(python -c "import json,sys; e=json.load(open(sys.argv[1]))['entries'][0]; print(e['scene'], f\"{e['x']},{e['z']},{e['heading']}\")" "$EVALSET")
 sceneadapt generate --ckpt "$S0" --adapters "$A2" --text "a person runs forward" --scene "$WORLD/trumans/Scene/$ROOM.npy" \
-  --start "$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
+  --start="$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
 
 say "7/8 text-motion evaluator (contrastive, for FID / R-precision)"
 fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d" $(steps "$EV_STEPS")

@@ -41,7 +41,8 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ws", type=float, default=0.5, help="scene guidance w_s (with --scene)")
     p.add_argument("--scene", help="scene mesh (.obj/.ply/.glb/.off) or TRUMANS occupancy grid (.npy)")
     p.add_argument("--z-up", action="store_true", help="the scene mesh is Z-up")
-    p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z)")
+    p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z); "
+                   "write --start=-1.2,0.3,2.0 when x is negative")
     p.add_argument("--steps", type=int, default=50, help="respaced sampling steps")
     p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
     p.add_argument("--seed", type=int, default=0)
