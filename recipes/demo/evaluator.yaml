@@ -24,8 +24,8 @@ data:
     abs_root: false
     text_encoder: minilm
 trainer:
-  max_steps: 200
-  val_check_interval: 100
+  max_steps: 400
+  val_check_interval: 200
   check_val_every_n_epoch: null
   limit_val_batches: 4
   log_every_n_steps: 25

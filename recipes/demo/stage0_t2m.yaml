@@ -31,8 +31,8 @@ data:
     text_encoder: minilm
     max_motion_length: 120   # 6 s windows keep a CPU step short; the paper's 196 in recipes/stage0_t2m.yaml
 trainer:
-  max_steps: 700
-  val_check_interval: 350
+  max_steps: 1200
+  val_check_interval: 400
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

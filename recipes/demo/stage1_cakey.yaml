@@ -11,7 +11,7 @@ model:
     time_embedding: true
     modulator: mlp
     keyframe_stride: 20
-    lr: 4.0e-4
+    lr: 1.0e-3
     sample_steps: 20
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
@@ -23,8 +23,8 @@ data:
     text_encoder: minilm
     max_motion_length: 120
 trainer:
-  max_steps: 350
-  val_check_interval: 175
+  max_steps: 800
+  val_check_interval: 400
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

@@ -9,7 +9,7 @@ model:
     lora_rank: 16
     lora_alpha: 16.0
     keyframe_stride: 20
-    lr: 4.0e-4
+    lr: 1.0e-3
     sample_steps: 20
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
@@ -21,8 +21,8 @@ data:
     text_encoder: minilm
     max_motion_length: 120
 trainer:
-  max_steps: 250
-  val_check_interval: 125
+  max_steps: 400
+  val_check_interval: 200
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

@@ -32,9 +32,9 @@ data:
     max_frames: 120
     clip_frames: 120
 trainer:
-  max_steps: 300
+  max_steps: 500
   gradient_clip_val: 1.0
-  val_check_interval: 150
+  val_check_interval: 250
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25
