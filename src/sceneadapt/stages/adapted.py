@@ -66,7 +66,7 @@ class AdaptedStage(MotionDiffusionModule):
 
     # ------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        checkpoint["sceneadapt_class"] = type(self).__name__
+        super().on_save_checkpoint(checkpoint)
         checkpoint["state_dict"] = {k: v for k, v in checkpoint["state_dict"].items() if not k.startswith("backbone.")}
         trainer = self._trainer
         if trainer is not None and trainer.is_global_zero and trainer.checkpoint_callback is not None:
@@ -85,13 +85,3 @@ class AdaptedStage(MotionDiffusionModule):
         from sceneadapt.adapters import save_adapters
 
         return save_adapters(self.handle, path)
-
-    @classmethod
-    def _from_checkpoint(cls, hp: dict[str, Any], ckpt: dict[str, Any], path: Path):
-        module = cls(**hp)
-        sd = dict(ckpt["state_dict"])
-        module.on_load_checkpoint({"state_dict": sd})
-        missing, unexpected = module.load_state_dict(sd, strict=False)
-        if missing or unexpected:
-            raise InputError(path, f"state dict does not match {cls.__name__}: missing {missing[:5]}, unexpected {unexpected[:5]}")
-        return module

@@ -182,6 +182,22 @@ class MotionDiffusionModule(L.LightningModule):
             self.train(was_training)
         return x.clone().masked_fill(pad[..., None], 0.0)
 
+    # ------------------------------------------------------------------ checkpoints
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["sceneadapt_class"] = type(self).__name__  # what load_stage rebuilds
+
+    @classmethod
+    def _from_checkpoint(cls, hp: dict[str, Any], ckpt: dict[str, Any], path: Path) -> "MotionDiffusionModule":
+        """Rebuild from hyperparameters and load the state strictly (``on_load_checkpoint`` first, so a
+        stage can restore what it leaves out of its checkpoints)."""
+        module = cls(**hp)
+        sd = dict(ckpt["state_dict"])
+        module.on_load_checkpoint({"state_dict": sd})
+        missing, unexpected = module.load_state_dict(sd, strict=False)
+        if missing or unexpected:
+            raise InputError(path, f"state dict does not match {cls.__name__}: missing {missing[:5]}, unexpected {unexpected[:5]}")
+        return module
+
     # ------------------------------------------------------------------ denormalised outputs
     def to_joints(self, x: Tensor) -> Tensor:
         """Normalised features ``(B, T, 263)`` -> joints ``(B, T, 22, 3)`` in the clip's canonical frame."""

@@ -7,7 +7,6 @@ baseline (``sample(..., keyframes=..., key_mask=..., impute=True)``).
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, Sequence
 
 import torch
@@ -150,15 +149,3 @@ class TextToMotion(MotionDiffusionModule):
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"], "text": batch.get("text")}
-
-    # ------------------------------------------------------------------ checkpoints
-    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        checkpoint["sceneadapt_class"] = type(self).__name__
-
-    @classmethod
-    def _from_checkpoint(cls, hp: dict[str, Any], ckpt: dict[str, Any], path: Path) -> "TextToMotion":
-        module = cls(**hp)
-        missing, unexpected = module.load_state_dict(ckpt["state_dict"], strict=False)
-        if missing or unexpected:
-            raise InputError(path, f"state dict does not match {cls.__name__}: missing {missing[:5]}, unexpected {unexpected[:5]}")
-        return module
