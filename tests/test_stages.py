@@ -189,3 +189,66 @@ def test_load_stage_refuses_foreign_files(stage0_ckpt, tmp_path):
         load_stage(other)
     with pytest.raises(InputError, match="not a Stage 0 checkpoint"):
         Inbetweening(base_ckpt=str(other))
+
+
+def test_lr_warmup_and_cosine_decay_follow_the_schedule(tmp_path):
+    """The learning rate ramps over lr_warmup_steps, then falls by a cosine to MIN_LR_RATIO * lr at max_steps."""
+    import math
+
+    from sceneadapt.stages.common import MIN_LR_RATIO
+
+    class Record(L.Callback):
+        def __init__(self):
+            self.lrs = []
+
+        def on_train_batch_start(self, trainer, *args):
+            self.lrs.append(trainer.optimizers[0].param_groups[0]["lr"])
+
+    rec = Record()
+    m = TextToMotion(**TINY, lr=1e-2, lr_warmup_steps=4, lr_decay="cosine")
+    trainer = L.Trainer(max_steps=20, default_root_dir=tmp_path, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, limit_val_batches=0, enable_checkpointing=False, callbacks=[rec])
+    trainer.fit(m, FakeDataModule())
+    lrs = rec.lrs
+    assert len(lrs) == 20
+    assert lrs[:4] == pytest.approx([1e-2 * (i + 1) / 4 * (MIN_LR_RATIO + (1 - MIN_LR_RATIO) * 0.5 * (1 + math.cos(math.pi * i / 20)))
+                                      for i in range(4)])
+    assert all(a >= b for a, b in zip(lrs[4:], lrs[5:]))  # monotone after the warmup
+    assert lrs[-1] == pytest.approx(1e-2 * (MIN_LR_RATIO + (1 - MIN_LR_RATIO) * 0.5 * (1 + math.cos(math.pi * 19 / 20))))
+    # the paper's default: one constant rate, no scheduler
+    assert isinstance(TextToMotion(**TINY).configure_optimizers(), torch.optim.AdamW)
+
+
+def test_lr_schedule_bad_values():
+    with pytest.raises(InputError, match="lr_decay"):
+        TextToMotion(**TINY, lr_decay="linear")
+    with pytest.raises(InputError, match="lr_warmup_steps"):
+        TextToMotion(**TINY, lr_warmup_steps=-1)
+    with pytest.raises(InputError, match="max_steps"):
+        TextToMotion(**TINY, lr_decay="cosine").configure_optimizers()  # no trainer: nowhere to end the decay
+
+
+def test_keyframe_loss_weight_adds_the_keyframe_rows_term(stage0_ckpt):
+    torch.manual_seed(0)
+    paper = Inbetweening(base_ckpt=str(stage0_ckpt))
+    weighted = Inbetweening(base_ckpt=str(stage0_ckpt), keyframe_loss_weight=5.0, lambda_joints=0.5)
+    x0, x0_hat = torch.randn(2, 24, 263), torch.randn(2, 24, 263)
+    pad = torch.zeros(2, 24, dtype=torch.bool)
+    pad[1, 20:] = True
+    key = sample_keyframe_mask(torch.tensor([24, 20]), 24, stride=8, generator=torch.Generator().manual_seed(0))
+    base = paper.keyframe_loss(x0, x0_hat, pad, key)
+    assert torch.equal(base["loss"], paper.loss(x0, x0_hat, pad)["loss"])  # weight 0: the paper's Stage 0 loss
+    w = weighted.keyframe_loss(x0, x0_hat, pad, key)
+    rows = key & ~pad
+    key_l2 = ((x0_hat - x0) ** 2)[rows].mean()
+    j, j_hat = weighted.to_joints(x0), weighted.to_joints(x0_hat)
+    key_joints = ((j_hat - j) ** 2).sum(-1)[rows].mean()  # abs root: per-frame joints
+    assert torch.allclose(w["key_l2"], key_l2) and torch.allclose(w["key_joints"], key_joints, rtol=1e-4)
+    expected = weighted.loss(x0, x0_hat, pad)["loss"] + 5.0 * (key_l2 + 0.5 * key_joints)
+    assert torch.allclose(w["loss"], expected, rtol=1e-5)
+    # exact keyframes: the extra term vanishes whatever the other frames do
+    exact = torch.where(key[..., None], x0, x0_hat)
+    e = weighted.keyframe_loss(x0, exact, pad, key)
+    assert float(e["key_l2"]) == 0.0 and float(e["key_joints"]) < 1e-10
+    with pytest.raises(InputError, match="keyframe_loss_weight"):
+        Inbetweening(base_ckpt=str(stage0_ckpt), keyframe_loss_weight=-1.0)

@@ -18,7 +18,11 @@ model:
     mask_frames: true
     lambda_joints: 1.0
     lambda_vel: 100.0
-    lr: 4.0e-4
+    # a short CPU run: a larger rate with a warmup and a cosine decay (the paper: constant 1e-4 for
+    # 500k+ steps); measured in benchmarks/RESULTS.md ("Demo recipes: learning-rate schedule")
+    lr: 1.0e-3
+    lr_warmup_steps: 100
+    lr_decay: cosine
     guidance: 2.5
     sample_steps: 20
 data:
@@ -31,8 +35,8 @@ data:
     text_encoder: minilm
     max_motion_length: 120   # 6 s windows keep a CPU step short; the paper's 196 in recipes/stage0_t2m.yaml
 trainer:
-  max_steps: 1200
-  val_check_interval: 400
+  max_steps: 1500
+  val_check_interval: 500
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

@@ -11,7 +11,12 @@ model:
     time_embedding: true
     modulator: mlp
     keyframe_stride: 20
-    lr: 1.0e-3
+    # 800 steps instead of 200k: weight the keyframe rows up (they are ~5% of the frames; see
+    # Inbetweening's docstring) and use a warmup + cosine decay. The paper recipe keeps both off.
+    keyframe_loss_weight: 20.0
+    lr: 2.0e-3
+    lr_warmup_steps: 50
+    lr_decay: cosine
     sample_steps: 20
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule

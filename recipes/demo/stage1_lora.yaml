@@ -10,6 +10,8 @@ model:
     lora_alpha: 16.0
     keyframe_stride: 20
     lr: 1.0e-3
+    lr_warmup_steps: 50
+    lr_decay: cosine
     sample_steps: 20
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule

@@ -20,6 +20,8 @@ model:
     scene_drop: 0.1
     mask_text_token: true
     lr: 4.0e-4
+    lr_warmup_steps: 50
+    lr_decay: cosine
     sample_steps: 20
 data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule

@@ -31,14 +31,16 @@ BASE_KEYS = (
 class AdaptedStage(MotionDiffusionModule):
     """Base class of :class:`Inbetweening` and :class:`SceneAware`; ``self.handle`` holds the adapters."""
 
-    def __init__(self, base_ckpt: str, lr: float, weight_decay: float, lambda_joints: float, lambda_vel: float):
+    def __init__(self, base_ckpt: str, lr: float, weight_decay: float, lambda_joints: float, lambda_vel: float,
+                 lr_warmup_steps: int = 0, lr_decay: str = "constant"):
         ckpt = read_checkpoint(base_ckpt)
         hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
         missing = [k for k in ("latent_dim", "num_layers", "text_encoder") if k not in hp]
         if missing:
             raise InputError(base_ckpt, f"not a Stage 0 checkpoint (hyperparameters lack {missing})")
         super().__init__(**{k: hp[k] for k in BASE_KEYS if k in hp}, lr=lr, weight_decay=weight_decay,
-                         lambda_joints=lambda_joints, lambda_vel=lambda_vel)
+                         lambda_joints=lambda_joints, lambda_vel=lambda_vel, lr_warmup_steps=lr_warmup_steps,
+                         lr_decay=lr_decay)
         base = {k[len("backbone."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("backbone.")}
         try:
             self.backbone.load_state_dict(base, strict=True)

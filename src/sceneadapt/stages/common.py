@@ -7,6 +7,7 @@ buffers travel in the state dict, so generation needs no dataset on disk.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from sceneadapt.errors import InputError
 from sceneadapt.text.factory import text_encoder_dim
 
 NFEATS = 263
+MIN_LR_RATIO = 0.1  # where a cosine decay ends, as a fraction of lr (nanoGPT's choice)
 
 
 def sample_keyframe_mask(lengths: Tensor, T: int, stride: int, generator: torch.Generator | None = None) -> Tensor:
@@ -83,8 +85,15 @@ class MotionDiffusionModule(L.LightningModule):
         weight_decay: float = 0.0,
         max_frames: int = 196,
         fps: float = 20.0,
+        lr_warmup_steps: int = 0,
+        lr_decay: str = "constant",
     ):
         super().__init__()
+        if lr_decay not in ("constant", "cosine"):
+            raise InputError("lr_decay", f"must be 'constant' or 'cosine', got {lr_decay!r}")
+        if lr_warmup_steps < 0:
+            raise InputError("lr_warmup_steps", f"must be >= 0, got {lr_warmup_steps}")
+        self.lr_warmup_steps, self.lr_decay = int(lr_warmup_steps), lr_decay
         self.text_encoder_name = text_encoder
         self.text_dim = text_encoder_dim(text_encoder)
         self.backbone = MDM(
@@ -160,8 +169,27 @@ class MotionDiffusionModule(L.LightningModule):
             self.log(f"{prefix}/{k}", v, prog_bar=(k == "loss"), batch_size=batch_size, sync_dist=prefix != "train")
 
     def configure_optimizers(self):
+        """AdamW at ``lr`` (the paper's constant rate by default). ``lr_warmup_steps`` ramps it up
+        linearly; ``lr_decay="cosine"`` takes it down to ``MIN_LR_RATIO * lr`` at ``trainer.max_steps``:
+        short CPU runs (the demo recipes) converge much further with both than at a constant rate."""
         params = [p for p in self.parameters() if p.requires_grad]
-        return torch.optim.AdamW(params, lr=self.lr, weight_decay=self.weight_decay)
+        opt = torch.optim.AdamW(params, lr=self.lr, weight_decay=self.weight_decay)
+        if self.lr_warmup_steps == 0 and self.lr_decay == "constant":
+            return opt
+        total = int(self.trainer.max_steps) if self._trainer is not None else -1
+        if self.lr_decay == "cosine" and total <= 0:
+            raise InputError("lr_decay", "'cosine' needs trainer.max_steps (the step the decay ends at)")
+        warmup, decay = self.lr_warmup_steps, self.lr_decay
+
+        def factor(step: int) -> float:
+            f = min(1.0, (step + 1) / warmup) if warmup else 1.0
+            if decay == "cosine":
+                progress = min(1.0, step / total)
+                f *= MIN_LR_RATIO + (1.0 - MIN_LR_RATIO) * 0.5 * (1.0 + math.cos(math.pi * progress))
+            return f
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
     def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", eta=0.0, impute=None, seed=None,
                     progress=True, autocast_dtype=None) -> Tensor:

@@ -13,6 +13,12 @@ Adapters (``adapter=``):
   keyframes enter as CondMDI does (reference-facts §3.2): the keyframe frames of ``x_t`` are replaced
   by the clean keyframes, in training and at every sampling step, and x̂0 is imputed at keyframes.
 
+``keyframe_loss_weight`` (default 0: the paper's loss) adds ``λ_key · L_key``, the loss over the keyframe
+rows alone (:meth:`Inbetweening.keyframe_loss`).
+Keyframe rows are ~5% of the frames, so under the plain Stage 0 loss the adapter's gradient is mostly
+about the frames in between and keyframe fidelity comes late (the paper trains 200k steps); the CPU
+demo recipe (800 steps) weights them up. Measured in benchmarks/RESULTS.md ("Stage 1 keyframe weight").
+
 MDM's imputation baseline needs no training: ``TextToMotion.sample(..., keyframes=, key_mask=)``.
 """
 
@@ -38,6 +44,8 @@ class Inbetweening(AdaptedStage):
         sparse, adaptive, time_embedding, modulator: CaKey switches (Supplementary Table 7).
         lora_rank, lora_alpha: LoRA size.
         keyframe_stride: ``s_k`` (paper: 20, one keyframe per second at 20 fps).
+        keyframe_loss_weight: ``λ_key`` of the extra keyframe-row L2 term (0: the paper's loss).
+        lr_warmup_steps, lr_decay: learning-rate schedule (see ``MotionDiffusionModule.configure_optimizers``).
         lr, weight_decay, lambda_joints, lambda_vel: as Stage 0 (paper: AdamW 1e-4; λ 1 and 100).
         sample_steps: respaced DDIM steps for ``predict_step``.
     """
@@ -53,17 +61,24 @@ class Inbetweening(AdaptedStage):
         lora_rank: int = 16,
         lora_alpha: float = 16.0,
         keyframe_stride: int = 20,
+        keyframe_loss_weight: float = 0.0,
         lr: float = 1e-4,
         weight_decay: float = 0.0,
+        lr_warmup_steps: int = 0,
+        lr_decay: str = "constant",
         lambda_joints: float = 1.0,
         lambda_vel: float = 100.0,
         sample_steps: int = 50,
     ):
-        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel)
+        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel,
+                         lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay)
         self.save_hyperparameters()
         if adapter not in ("cakey", "lora"):
             raise InputError("adapter", f"must be 'cakey' or 'lora', got {adapter!r}")
         self.adapter_kind, self.keyframe_stride, self.sample_steps = adapter, keyframe_stride, sample_steps
+        if keyframe_loss_weight < 0:
+            raise InputError("keyframe_loss_weight", f"must be >= 0, got {keyframe_loss_weight}")
+        self.keyframe_loss_weight = float(keyframe_loss_weight)
         if adapter == "cakey":
             config: Any = CaKeyConfig(sparse=sparse, adaptive=adaptive, time_embedding=time_embedding, modulator=modulator)
         else:
@@ -86,9 +101,32 @@ class Inbetweening(AdaptedStage):
         x0, pad = batch["motion"], batch["pad_mask"]
         key_mask = sample_keyframe_mask(batch["lengths"], x0.shape[1], self.keyframe_stride)
         x_t, t = self.noisy(x0)
-        losses = self.loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad)
+        losses = self.keyframe_loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad, key_mask)
         self.log_losses("train", losses, x0.shape[0])
         return losses["loss"]
+
+    def keyframe_loss(self, x0: Tensor, x0_hat: Tensor, pad: Tensor, key_mask: Tensor) -> dict[str, Tensor]:
+        """The Stage 0 loss plus ``λ_key · L_key``: over keyframe rows only, the feature L2 plus
+        ``λ_joints`` times the joint-position L2 in metres² (logged as ``key_l2`` and ``key_joints``).
+
+        The joint term is there because the global root is 2 of 263 normalised channels but moves
+        every joint: a feature L2 alone leaves the keyframes' root tens of centimetres off."""
+        losses = self.loss(x0, x0_hat, pad)
+        key = key_mask & ~pad
+        if not bool(key.any()):
+            losses["key_l2"] = losses["key_joints"] = x0.new_zeros(())
+            return losses
+        target, pred = x0[key], x0_hat[key]  # (N, 263)
+        losses["key_l2"] = ((pred - target) ** 2).mean()
+        if self.abs_root:  # a frame's joints depend on that frame alone
+            j, j_hat = (self.to_joints(r[:, None])[:, 0] for r in (target, pred))  # (N, 22, 3)
+            losses["key_joints"] = ((j_hat - j) ** 2).sum(-1).mean()
+        else:  # relative root: positions integrate every earlier frame
+            losses["key_joints"] = x0.new_zeros(())
+        if self.keyframe_loss_weight:
+            key_loss = losses["key_l2"] + self.lambda_joints * losses["key_joints"]
+            losses["loss"] = losses["loss"] + self.keyframe_loss_weight * key_loss
+        return losses
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         x0, pad = batch["motion"], batch["pad_mask"]
@@ -96,7 +134,8 @@ class Inbetweening(AdaptedStage):
         key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
         t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
         x_t = self.schedule.q_sample(x0, t, torch.randn(x0.shape, generator=g).to(x0))
-        self.log_losses(self.eval_prefix, self.loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad), x0.shape[0])
+        losses = self.keyframe_loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad, key_mask)
+        self.log_losses(self.eval_prefix, losses, x0.shape[0])
 
     # ------------------------------------------------------------------ sampling
     def sample_inbetween(

@@ -68,13 +68,16 @@ class SceneAware(AdaptedStage):
         mask_text_token: bool = True,
         lr: float = 1e-4,
         weight_decay: float = 0.0,
+        lr_warmup_steps: int = 0,
+        lr_decay: str = "constant",
         lambda_joints: float = 1.0,
         lambda_vel: float = 100.0,
         guidance: float = 2.5,
         scene_guidance: float = 0.5,
         sample_steps: int = 50,
     ):
-        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel)
+        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel,
+                         lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay)
         self.save_hyperparameters()
         for name, p in (("text_drop", text_drop), ("scene_drop", scene_drop)):
             if not 0.0 <= p < 1.0:

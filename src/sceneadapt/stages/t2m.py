@@ -47,6 +47,8 @@ class TextToMotion(MotionDiffusionModule):
         weight_decay: float = 0.0,
         max_frames: int = 196,
         fps: float = 20.0,
+        lr_warmup_steps: int = 0,
+        lr_decay: str = "constant",
         guidance: float = 2.5,
         sample_steps: int = 50,
     ):
@@ -55,6 +57,7 @@ class TextToMotion(MotionDiffusionModule):
             ff_size=ff_size, dropout=dropout, cond_mask_prob=cond_mask_prob, diffusion_steps=diffusion_steps,
             noise_schedule=noise_schedule, abs_root=abs_root, mask_frames=mask_frames, lambda_joints=lambda_joints,
             lambda_vel=lambda_vel, lr=lr, weight_decay=weight_decay, max_frames=max_frames, fps=fps,
+            lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay,
         )
         self.save_hyperparameters()
         self.guidance, self.sample_steps = guidance, sample_steps
