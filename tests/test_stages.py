@@ -252,3 +252,32 @@ def test_keyframe_loss_weight_adds_the_keyframe_rows_term(stage0_ckpt):
     assert float(e["key_l2"]) == 0.0 and float(e["key_joints"]) < 1e-10
     with pytest.raises(InputError, match="keyframe_loss_weight"):
         Inbetweening(base_ckpt=str(stage0_ckpt), keyframe_loss_weight=-1.0)
+
+
+def test_stage2_validation_logs_scene_gain(stage0_ckpt, stage1_adapters, tmp_path):
+    """val/scene_gain = loss with the null scene - loss with the scene: exactly 0 at the zero-initialised
+    start (SceneCo is the identity), non-zero once SceneCo has trained."""
+    torch.manual_seed(0)
+    s2 = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), **TINY_VIT)
+    trainer = L.Trainer(default_root_dir=tmp_path, logger=False, enable_progress_bar=False, enable_model_summary=False,
+                        limit_val_batches=1)
+    first = trainer.validate(s2, FakeDataModule(mixed=True), verbose=False)[0]
+    assert first["val/scene_gain"] == 0.0 and first["val/loss"] > 0
+    _fit(s2, FakeDataModule(mixed=True), tmp_path, steps=3)
+    again = trainer.validate(s2, FakeDataModule(mixed=True), verbose=False)[0]
+    assert again["val/scene_gain"] != 0.0
+
+
+def test_stage2_keyframe_free_share_of_scene_samples(stage0_ckpt, stage1_adapters):
+    """keyframe_free_prob empties the keyframe mask of that share of scene samples (the sampling case)."""
+    x0, lengths = torch.randn(400, 24, 263), torch.full((400,), 24)
+    paper = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), **TINY_VIT)
+    assert paper._keyframe_inputs(x0, lengths, torch.Generator().manual_seed(0))["key_mask"].any(1).all()
+    free = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), keyframe_free_prob=0.25, **TINY_VIT)
+    mask = free._keyframe_inputs(x0, lengths, torch.Generator().manual_seed(0))["key_mask"]
+    share = float((~mask.any(1)).float().mean())
+    assert 0.18 < share < 0.32  # ~25% of 400
+    kept = mask[mask.any(1)]
+    assert kept[:, 0].all() and kept[:, -1].all()  # the others keep the paper's mask
+    with pytest.raises(InputError, match="keyframe_free_prob"):
+        SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), keyframe_free_prob=1.0, **TINY_VIT)

@@ -9,6 +9,10 @@ Training mixes, every step (``SceneAdaptDataModule`` yields ``{"scene": ..., "pr
 - a text–motion *prior* batch (prior preservation): the Stage 0 loss with text (dropped for
   ``text_drop`` = 10%), the null scene and no keyframes.
 
+``keyframe_free_prob`` (default 0: the paper) gives that share of the scene samples an all-zero keyframe
+mask. Text + scene sampling has no keyframes, a case the paper's Stage 2 never trains; its stride
+ablation (sparser keyframes, more scene-awareness) points the same way. Measured in RESULTS.md.
+
 Frozen: MDM and CaKey. Trained: SceneCo and the voxel ViT. ``adapters=None`` is the paper's
 "w/o inbetweening" ablation (SceneCo on the bare Stage 0 model; no keyframes then reach the model,
 so its scene batches are plain scene–motion denoising).
@@ -43,6 +47,7 @@ class SceneAware(AdaptedStage):
         vit_width, vit_depth, vit_heads, patch_size, grid_size, grid_channels: the voxel ViT
             (paper: 512, 4, 4, 6 on a 24³ grid -> 64 patches).
         keyframe_stride: ``s_k`` for the scene batches (Table 4 / stride ablation: 20, 40, 60, 80).
+        keyframe_free_prob: share of scene samples trained with no keyframes at all (0: the paper).
         prior_loss: add the text–motion prior loss (ablation: off). prior_weight: its weight.
         text_drop: text dropout on the prior batch. scene_drop: null-scene rate on scene batches.
         mask_text_token: SceneCo leaves the text token untouched (ablation: off).
@@ -61,6 +66,7 @@ class SceneAware(AdaptedStage):
         grid_size: int = 24,
         grid_channels: int = 1,
         keyframe_stride: int = 20,
+        keyframe_free_prob: float = 0.0,
         prior_loss: bool = True,
         prior_weight: float = 1.0,
         text_drop: float = 0.1,
@@ -79,11 +85,11 @@ class SceneAware(AdaptedStage):
         super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel,
                          lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay)
         self.save_hyperparameters()
-        for name, p in (("text_drop", text_drop), ("scene_drop", scene_drop)):
+        for name, p in (("text_drop", text_drop), ("scene_drop", scene_drop), ("keyframe_free_prob", keyframe_free_prob)):
             if not 0.0 <= p < 1.0:
                 raise InputError(name, f"must be in [0, 1), got {p}")
         self.keyframe_stride, self.prior_loss, self.prior_weight = keyframe_stride, prior_loss, prior_weight
-        self.text_drop, self.scene_drop = text_drop, scene_drop
+        self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
         self.guidance, self.scene_guidance, self.sample_steps = guidance, scene_guidance, sample_steps
         spec = self.backbone.backbone_spec()
         vit = VoxelViT(grid_size=grid_size, patch_size=patch_size, in_channels=grid_channels, width=vit_width,
@@ -115,12 +121,16 @@ class SceneAware(AdaptedStage):
         return enc(grid.to(self.device, torch.float32))
 
     # ------------------------------------------------------------------ training
-    def _keyframe_inputs(self, x0: Tensor, lengths: Tensor) -> dict[str, Tensor]:
+    def _keyframe_inputs(self, x0: Tensor, lengths: Tensor, generator: torch.Generator | None = None) -> dict[str, Tensor]:
         if not self.has_cakey:
             return {}
-        return {"keyframes": x0, "key_mask": sample_keyframe_mask(lengths, x0.shape[1], self.keyframe_stride)}
+        mask = sample_keyframe_mask(lengths.cpu(), x0.shape[1], self.keyframe_stride, generator=generator)
+        if self.keyframe_free_prob:  # the sampling condition: text + scene, no keyframes
+            mask[torch.rand(mask.shape[0], generator=generator) < self.keyframe_free_prob] = False
+        return {"keyframes": x0, "key_mask": mask.to(x0.device)}
 
-    def _scene_loss(self, sb: dict, t: Tensor | None = None, x_t: Tensor | None = None, drop: Tensor | None = None) -> dict:
+    def _scene_loss(self, sb: dict, t: Tensor | None = None, x_t: Tensor | None = None, drop: Tensor | None = None,
+                    generator: torch.Generator | None = None) -> dict:
         x0, pad = sb["motion"], sb["pad_mask"]
         if x_t is None:
             x_t, t = self.noisy(x0)
@@ -131,7 +141,7 @@ class SceneAware(AdaptedStage):
         has_scene &= ~drop
         null_text = torch.zeros(B, self.text_dim, device=x0.device)
         x0_hat = self.adapted_call(x_t, t, null_text, True, pad, scene=self.encode_scene(sb["scene"]),
-                                   has_scene=has_scene, **self._keyframe_inputs(x0, sb["lengths"]))
+                                   has_scene=has_scene, **self._keyframe_inputs(x0, sb["lengths"], generator))
         return self.loss(x0, x0_hat, pad)
 
     def _prior_loss(self, pb: dict, t: Tensor | None = None, x_t: Tensor | None = None, drop: Tensor | None = None) -> dict:
@@ -160,13 +170,19 @@ class SceneAware(AdaptedStage):
         return loss
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
-        g = torch.Generator().manual_seed(3000 + batch_idx)
+        """Scene-motion loss with the scene, and ``scene_gain``: the same loss with the null scene minus it
+        (same t, noise and keyframes). A gain above zero says the SceneCo layers use the scene."""
         sb = batch["scene"] if "scene" in batch and isinstance(batch["scene"], dict) else batch
         x0 = sb["motion"]
+        g = torch.Generator().manual_seed(3000 + batch_idx)
         t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
         x_t = self.schedule.q_sample(x0, t, torch.randn(x0.shape, generator=g).to(x0))
+        state = g.get_state()
         no_drop = torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
-        self.log_losses(self.eval_prefix, self._scene_loss(sb, t, x_t, drop=no_drop), x0.shape[0])
+        losses = self._scene_loss(sb, t, x_t, drop=no_drop, generator=g)
+        null = self._scene_loss(sb, t, x_t, drop=~no_drop, generator=torch.Generator().set_state(state))
+        losses["scene_gain"] = null["loss"] - losses["loss"]
+        self.log_losses(self.eval_prefix, losses, x0.shape[0])
 
     # ------------------------------------------------------------------ sampling
     def sample_scene(
