@@ -4,8 +4,8 @@
 #   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
-# DEMO_PROFILE=full (`make demo-full`) trains Stage 0-2 ~2.5-4x longer, adds the CaKey-dense and single-stage
-# SceneCo ablations and evaluates with more replications (sized for ~1.5 hours on this 2-core CPU, <= 2).
+# DEMO_PROFILE=full (`make demo-full`) trains Stage 0-2 2-4x longer, adds the CaKey-dense and single-stage
+# SceneCo ablations and evaluates with more replications (sized for ~75 min on this 2-core CPU).
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
@@ -13,8 +13,8 @@ SIZE=${DEMO_SIZE:-full}
 PROFILE=${DEMO_PROFILE:-quick}
 if [ "$PROFILE" = full ]; then
   # ablations get the steps of the row they are compared with (CaKey dense vs CaKey, single-stage vs SceneCo)
-  S0_STEPS=4000; S1_STEPS=2000; LORA_STEPS=2000; S2_STEPS=2000; EV_STEPS=1000
-  EVAL_ARGS="--replications 5 --num-samples 64"
+  S0_STEPS=3000; S1_STEPS=1600; LORA_STEPS=1600; S2_STEPS=1500; EV_STEPS=800
+  EVAL_ARGS="--replications 3 --num-samples 64"
 else
   S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; EVAL_ARGS=
 fi

@@ -64,6 +64,7 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert gt["mjpe_all"]["mean"] == 0.0 and gt["mjpe_key"]["mean"] == 0.0
     imputation = res["tables"]["inbetween"][1]["metrics"]
     assert imputation["mjpe_key"]["mean"] < 1e-5 < imputation["mjpe_all"]["mean"]  # imputed keyframes are exact
+    assert gt["mjpe_key_local"]["mean"] == 0.0 and imputation["mjpe_key_local"]["mean"] < 1e-5
     assert {c["status"] for c in res["claims"]} <= {"reproduced", "within noise", "not reproduced", "not evaluated"}
     assert len(res["claims"]) == 10  # with the single-stage ablation (found from its adapter kinds)
 

@@ -165,3 +165,22 @@ def test_batched_relative_conversion_equals_per_clip_conversion():
     for i, n in enumerate(lengths.tolist()):
         torch.testing.assert_close(out[i, :n], to_rel_root(x[i, :n]))
         assert out[i, n:].abs().sum() == 0
+
+
+def test_inbetween_scores_split_a_misplaced_root_from_a_wrong_pose():
+    """A clip moved 0.3 m as a whole has MJPE key 0.3 m and root-relative MJPE key 0; a bent arm is the reverse case."""
+    from sceneadapt.eval.protocol import inbetween_scores
+
+    torch.manual_seed(0)
+    gt = torch.randn(2, 30, 22, 3)
+    key = torch.zeros(2, 30, dtype=torch.bool)
+    key[:, ::10] = True
+    lengths = torch.tensor([30, 25])
+    shifted = inbetween_scores(gt + torch.tensor([0.3, 0.0, 0.0]), gt, key, lengths, fps=20.0)
+    np.testing.assert_allclose(shifted["mjpe_key"], 0.3, rtol=1e-5)
+    np.testing.assert_allclose(shifted["mjpe_key_local"], 0.0, atol=1e-6)
+    bent = gt.clone()
+    bent[:, :, 20] += torch.tensor([0.0, 0.22, 0.0])  # one wrist, 22 cm: 1 cm per joint on average
+    posed = inbetween_scores(bent, gt, key, lengths, fps=20.0)
+    np.testing.assert_allclose(posed["mjpe_key_local"], 0.01, rtol=1e-5)
+    np.testing.assert_allclose(posed["mjpe_key"], posed["mjpe_key_local"], rtol=1e-6)

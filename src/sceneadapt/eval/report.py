@@ -20,7 +20,8 @@ from sceneadapt.io import atomic_path, atomic_write
 SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
                  ("diversity", "Diversity →"), ("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"),
                  ("zr", "ZR (%) ↑"), ("p50", "P50 (m) ↓"), ("p90", "P90 (m) ↓"), ("seconds_per_sample", "s/sample ↓"))
-INBETWEEN_COLUMNS = (("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mjpe_key", "MJPE key (m) ↓"), ("mjpe_all", "MJPE all (m) ↓"),
+INBETWEEN_COLUMNS = (("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mjpe_key", "MJPE key (m) ↓"),
+                     ("mjpe_key_local", "MJPE key, root-rel. (m) ↓"), ("mjpe_all", "MJPE all (m) ↓"),
                      ("foot_skating", "Foot skating ↓"), ("skating_ratio", "Skating ratio ↓"),
                      ("seconds_per_sample", "s/sample ↓"))
 MAIN_COLUMNS = ("rp3", "fid", "cfr", "mmp", "jcr", "seconds_per_sample")
@@ -161,7 +162,8 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
         blocks.append(("h2", "Table 3: motion inbetweening"))
         blocks.append(("p", f"Ground-truth test clips with keyframes every {r['keyframe_stride']} frames (random "
                             "phase; first and last frames always), no text: the same input for every row. MJPE in "
-                            "metres; foot skating (GMD) and skating ratio (both feet) as fractions of transitions."))
+                            "metres (root-rel.: every frame's pelvis at the origin, so a wrong pose shows apart from a "
+                            "misplaced root); foot skating (GMD) and skating ratio (both feet) as fractions of transitions."))
         blocks.append(("table", table_rows(t["inbetween"], INBETWEEN_COLUMNS)))
     blocks.append(("h2", "Claims"))
     blocks.append(("claims", results["claims"]))

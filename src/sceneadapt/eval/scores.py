@@ -19,7 +19,7 @@ RP_BATCH = 32  # reference-facts §5.2: R-precision in batches of exactly 32
 
 TEXT_KEYS = ("rp1", "rp2", "rp3", "fid", "mmdist", "diversity")
 SCENE_KEYS = ("cfr", "mmp", "jcr", "zr", "p50", "p90")
-INBETWEEN_KEYS = ("mjpe_key", "mjpe_all", "foot_skating", "skating_ratio")
+INBETWEEN_KEYS = ("mjpe_key", "mjpe_key_local", "mjpe_all", "foot_skating", "skating_ratio")
 
 
 def load_record(path: str | Path) -> dict[str, np.ndarray]:
@@ -52,11 +52,15 @@ def scene_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
 
 
 def inbetween_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
-    """MJPE key/all (m, mean over clips), foot skating and skating ratio (mean over clips)."""
+    """MJPE key/all (m, mean over clips; key also root-relative, where the record has it), foot
+    skating and skating ratio (mean over clips)."""
     has = rec["has_key"].astype(bool)
-    return {"mjpe_key": float(rec["mjpe_key"][has].mean()) if has.any() else float("nan"),
-            "mjpe_all": float(rec["mjpe_all"].mean()), "foot_skating": float(rec["foot_skating"].mean()),
-            "skating_ratio": float(rec["skating_ratio"].mean())}
+    out = {"mjpe_key": float(rec["mjpe_key"][has].mean()) if has.any() else float("nan"),
+           "mjpe_all": float(rec["mjpe_all"].mean()), "foot_skating": float(rec["foot_skating"].mean()),
+           "skating_ratio": float(rec["skating_ratio"].mean())}
+    if "mjpe_key_local" in rec:  # records written before it existed lack it
+        out["mjpe_key_local"] = float(rec["mjpe_key_local"][has].mean()) if has.any() else float("nan")
+    return out
 
 
 def record_metrics(rec: dict[str, np.ndarray], reference_emb: np.ndarray | None, seed: int,
@@ -206,7 +210,9 @@ def _inbetween_claims(rows: list[dict]) -> list[dict[str, str]]:
         out.append(_claim(
             f"CaKey beats imputation on MJPE(all) and keeps keyframe MJPE near zero (≤ {KEY_MJPE_NEAR_ZERO} m).", ok,
             f"MJPE(all) CaKey {_fmt(cakey, 'mjpe_all')} m vs imputation {_fmt(imp, 'mjpe_all')} m; "
-            f"MJPE(key) CaKey {_fmt(cakey, 'mjpe_key')} m.", _overlap(cakey, imp, "mjpe_all")))
+            f"MJPE(key) CaKey {_fmt(cakey, 'mjpe_key')} m"
+            + (f" (root-relative {_fmt(cakey, 'mjpe_key_local')} m)" if _m(cakey, "mjpe_key_local") is not None else "")
+            + ".", _overlap(cakey, imp, "mjpe_all")))
     else:
         out.append(_claim("CaKey beats imputation on MJPE(all) with keyframe MJPE near zero.", None,
                           "Needs the imputation and CaKey rows."))
