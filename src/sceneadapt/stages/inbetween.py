@@ -17,7 +17,8 @@ Adapters (``adapter=``):
 rows alone (:meth:`Inbetweening.keyframe_loss`).
 Keyframe rows are ~5% of the frames, so under the plain Stage 0 loss the adapter's gradient is mostly
 about the frames in between and keyframe fidelity comes late (the paper trains 200k steps); the CPU
-demo recipe (800 steps) weights them up. Measured in benchmarks/RESULTS.md ("Stage 1 keyframe weight").
+demo recipe (800 steps) weights them up. Measured in benchmarks/RESULTS.md ("Demo recipes: learning-rate schedule and the Stage 1
+keyframe term").
 
 MDM's imputation baseline needs no training: ``TextToMotion.sample(..., keyframes=, key_mask=)``.
 """
@@ -44,7 +45,7 @@ class Inbetweening(AdaptedStage):
         sparse, adaptive, time_embedding, modulator: CaKey switches (Supplementary Table 7).
         lora_rank, lora_alpha: LoRA size.
         keyframe_stride: ``s_k`` (paper: 20, one keyframe per second at 20 fps).
-        keyframe_loss_weight: ``λ_key`` of the extra keyframe-row L2 term (0: the paper's loss).
+        keyframe_loss_weight: ``λ_key`` of the extra keyframe-row term (:meth:`keyframe_loss`; 0: the paper's loss).
         lr_warmup_steps, lr_decay: learning-rate schedule (see ``MotionDiffusionModule.configure_optimizers``).
         lr, weight_decay, lambda_joints, lambda_vel: as Stage 0 (paper: AdamW 1e-4; λ 1 and 100).
         sample_steps: respaced DDIM steps for ``predict_step``.
