@@ -3,6 +3,8 @@
 from sceneadapt.scene.local import (
     DEFAULT_EXTENT,
     DEFAULT_SHAPE,
+    LEGACY_GRID,
+    LocalGridSpec,
     heading_from_direction,
     local_cell_centres,
     local_grid,
@@ -17,6 +19,8 @@ from sceneadapt.scene.voxel import TRUMANS_LAYOUT, GridLayout, OccupancyGrid, vo
 __all__ = [
     "DEFAULT_EXTENT",
     "DEFAULT_SHAPE",
+    "LEGACY_GRID",
+    "LocalGridSpec",
     "SUPPORTED_SUFFIXES",
     "TRUMANS_LAYOUT",
     "VoxelViT",

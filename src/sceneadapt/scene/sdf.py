@@ -9,13 +9,23 @@ sample to the nearest occupied sample and ``D_occ`` from an occupied sample to t
 ``D_free − h/2`` in free space and ``−(D_occ − h/2)`` inside, ``h`` the mean spacing: the surface is
 taken half-way between an occupied and a free sample, so trilinear interpolation crosses zero there.
 
-Outside-the-grid policy: space beyond the grid is **free**. The EDT sees one free layer around the
-grid (an object cut by the grid edge has its boundary there), and a query point outside the
-sample box gets ``sqrt(dist_to_box² + max(sdf(clamped point), 0)²)``: positive, growing with the
-distance, and equal to the in-grid value on the box face where that value is non-negative.
-For TRUMANS grids (y ∈ [0, 2] m) this makes everything under the floor free: a foot below y = 0 is
-not a scene collision (floor contact is judged by the foot metrics), and the depth of a point inside
-an object standing on the floor is at most its height above y = 0 plus half a voxel.
+Outside-the-grid policy, ``outside``:
+
+* ``"free"`` (the default, for a scene given as a mesh): space beyond the grid is free. The EDT sees
+  one free layer around the grid (an object cut by the grid edge has its boundary there), and a query
+  point outside the sample box gets ``sqrt(dist_to_box² + max(sdf(clamped point), 0)²)``: positive,
+  growing with the distance, and equal to the in-grid value on the box face where that value is
+  non-negative.
+* ``"solid"`` (TRUMANS ``Scene/`` grids: its own loader treats out-of-bounds cells as occupied, so a
+  room is closed): space beyond the grid's **x and z faces** is solid. The EDT sees an occupied layer
+  there, so depth keeps growing into the boundary, and a query point beyond those faces gets
+  ``sdf(clamped point) − dist_to_box_xz``: negative and deepening with the distance, continuous on the
+  face (where the surface lies half a sample beyond the last one). Below and above the grid stays free
+  in both policies.
+
+For TRUMANS grids (y ∈ [0, 2] m) everything under the floor is free: a foot below y = 0 is not a scene
+collision (floor contact is judged by the foot metrics), and the depth of a point inside an object
+standing on the floor is at most its height above y = 0 plus half a voxel.
 """
 
 from __future__ import annotations
@@ -28,6 +38,9 @@ import torch.nn.functional as F
 from scipy import ndimage
 
 from sceneadapt.scene.voxel import GridLayout, OccupancyGrid
+
+OUTSIDE_POLICIES = ("free", "solid")
+COLLISION_DELTA = 0.02  # m: a joint deeper than this counts as colliding (paper "Evaluation Metrics", δ = 2 cm)
 
 
 @dataclass
@@ -43,11 +56,21 @@ class SDFGrid:
     values: torch.Tensor
     origin: torch.Tensor
     spacing: torch.Tensor
+    outside: str = "free"  # "free" | "solid" (beyond the x/z faces), module docstring
+
+    def __post_init__(self) -> None:
+        if self.outside not in OUTSIDE_POLICIES:
+            raise ValueError(f"outside must be one of {OUTSIDE_POLICIES}, got {self.outside!r}")
 
     @classmethod
-    def from_occupancy(cls, grid: OccupancyGrid) -> "SDFGrid":
-        """EDT signed distance of an :class:`OccupancyGrid` (module docstring)."""
-        occ = np.pad(grid.occupancy, 1, constant_values=False)  # outside the grid is free
+    def from_occupancy(cls, grid: OccupancyGrid, outside: str = "free") -> "SDFGrid":
+        """EDT signed distance of an :class:`OccupancyGrid` under the ``outside`` policy (module docstring)."""
+        if outside not in OUTSIDE_POLICIES:
+            raise ValueError(f"outside must be one of {OUTSIDE_POLICIES}, got {outside!r}")
+        occ = np.pad(grid.occupancy, 1, constant_values=False)
+        if outside == "solid":  # an occupied layer beyond the x and z faces; floor and ceiling stay free
+            occ[0], occ[-1], occ[:, :, 0], occ[:, :, -1] = True, True, True, True
+            occ[:, 0], occ[:, -1] = False, False
         spacing = grid.spacing
         half = 0.5 * float(spacing.mean())
         if not occ.any():
@@ -63,6 +86,7 @@ class SDFGrid:
             torch.from_numpy(np.ascontiguousarray(values)),
             torch.as_tensor(grid.origin, dtype=torch.float64),
             torch.as_tensor(grid.spacing, dtype=torch.float64),
+            outside,
         )
 
     @property
@@ -79,7 +103,7 @@ class SDFGrid:
 
     def to(self, device: torch.device | str) -> "SDFGrid":
         """A copy whose tensors live on ``device`` (origin/spacing stay float64)."""
-        return SDFGrid(self.values.to(device), self.origin.to(device), self.spacing.to(device))
+        return SDFGrid(self.values.to(device), self.origin.to(device), self.spacing.to(device), self.outside)
 
     def __getstate__(self) -> dict:
         # Workers / DDP pickling: send the values once, not the cached permuted copy as well.
@@ -121,6 +145,11 @@ class SDFGrid:
             outside = torch.nonzero(beyond.any(dim=-1)).squeeze(-1)
             # border padding returned the value at the clamped point; add the distance to the box.
             go = g[outside]
-            gap = torch.linalg.vector_norm((go - go.clamp(-1.0, 1.0)) / scale.to(dtype), dim=-1)
-            d = d.index_put((outside,), torch.sqrt(gap**2 + torch.clamp(d[outside], min=0.0) ** 2))
+            over = (go - go.clamp(-1.0, 1.0)) / scale.to(dtype)  # (M, 3) metres beyond each face
+            do = d[outside]
+            if self.outside == "solid":  # beyond the x/z faces: deeper into the solid boundary
+                do = do - torch.linalg.vector_norm(over[:, [0, 2]], dim=-1)
+                over = over[:, 1:2]
+            gap = torch.linalg.vector_norm(over, dim=-1)
+            d = d.index_put((outside,), torch.where(gap > 0, torch.sqrt(gap**2 + torch.clamp(do, min=0.0) ** 2), do))
         return d.reshape(lead)

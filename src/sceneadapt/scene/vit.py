@@ -6,6 +6,10 @@ pre-norm transformer (width 512, 4 layers, 4 heads in the paper). It returns the
 ``s = ViT(V) (B, P, d_s)`` that SceneCo attends to, and the class token (the global-vector baseline of
 Table 5). A TSDF grid (float, one channel) goes through the same encoder; ``in_channels`` > 1 takes
 several stacked grids.
+
+The encoder also records the local grid it is trained on (:class:`~sceneadapt.scene.LocalGridSpec`:
+extent and occupancy rule), so that sampling and evaluation build the grid the same way; a saved config
+without one is an encoder of the earlier grid (:data:`~sceneadapt.scene.LEGACY_GRID`).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from sceneadapt.errors import InputError
+from sceneadapt.scene.local import LEGACY_GRID, LocalGridSpec
 
 
 class VoxelViT(nn.Module):
@@ -29,13 +34,18 @@ class VoxelViT(nn.Module):
         heads: int = 4,
         mlp_ratio: float = 4.0,
         dropout: float = 0.0,
+        local_grid: dict | None = None,
     ):
         super().__init__()
         if grid_size % patch_size:
             raise ValueError(f"VoxelViT: patch_size {patch_size} must divide grid_size {grid_size}")
+        spec = LocalGridSpec.from_dict(local_grid) if local_grid is not None else LocalGridSpec(shape=(grid_size,) * 3)
+        if spec.shape != (grid_size,) * 3:
+            raise ValueError(f"VoxelViT: local_grid shape {spec.shape} is not the {grid_size}³ grid the encoder takes")
+        self.grid_spec = spec
         self._config = dict(
             grid_size=grid_size, patch_size=patch_size, in_channels=in_channels, width=width,
-            depth=depth, heads=heads, mlp_ratio=mlp_ratio, dropout=dropout,
+            depth=depth, heads=heads, mlp_ratio=mlp_ratio, dropout=dropout, local_grid=spec.to_dict(),
         )
         self.grid_size, self.in_channels, self.width = grid_size, in_channels, width
         self.num_patches = (grid_size // patch_size) ** 3
@@ -53,6 +63,9 @@ class VoxelViT(nn.Module):
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> "VoxelViT":
+        """Rebuild from :meth:`to_config`; a config from before grids were recorded gets the legacy grid."""
+        config = dict(config)
+        config.setdefault("local_grid", {**LEGACY_GRID.to_dict(), "shape": [int(config.get("grid_size", 24))] * 3})
         return cls(**config)
 
     def forward(self, grid: Tensor) -> tuple[Tensor, Tensor]:

@@ -22,9 +22,9 @@ from typing import Sequence, Union
 
 import torch
 
-from sceneadapt.scene.sdf import SDFGrid
+from sceneadapt.scene.sdf import COLLISION_DELTA, SDFGrid
 
-DEFAULT_DELTA = 0.02  # metres, the paper's 2 cm tolerance
+DEFAULT_DELTA = COLLISION_DELTA  # metres, the paper's 2 cm tolerance (one home: sceneadapt.scene.sdf)
 
 SDFArg = Union[SDFGrid, Sequence[SDFGrid]]
 
