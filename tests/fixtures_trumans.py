@@ -34,6 +34,7 @@ class SequenceSpec:
     frames: int
     speed: float = 1.1  # m/s
     seated: bool = False  # pelvis lowered to ~0.45 m, standing still (a sitting posture)
+    body_scale: float = 1.0  # the body is this times the T2M skeleton (real TRUMANS bodies are not T2M-sized)
 
 
 DEFAULT_SEQUENCES = [
@@ -80,7 +81,7 @@ def _descendants(j: int) -> list[int]:
 
 def animate(spec: SequenceSpec) -> np.ndarray:
     """(frames, 22, 3) world joints of a walk along ``spec.waypoints`` (facing along the path)."""
-    rest = rest_pose()
+    rest = rest_pose() * spec.body_scale
     wp = np.asarray(spec.waypoints + spec.waypoints[:1], dtype=np.float64)
     seg = np.diff(wp, axis=0)
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])

@@ -186,3 +186,67 @@ def test_bad_inputs_raise_one_line(fixture, tmp_path):
     np.save(root / "scene_flag.npy", np.load(root / "scene_flag.npy") + 1)
     with pytest.raises(InputError, match=r"scene_flag.npy: frame 1220 has scene index 2, past scene_list.npy"):
         TrumansDataModule(str(root), cache_dir=CACHE(fixture)).setup()
+
+
+# Bodies of other proportions, walking past (and into) room_a's boxes: the features retarget them to the
+# T2M skeleton, which scales the trajectory; the scene must go through the same transform.
+SCALED = [SequenceSpec("seq_small", "room_a", [(1.7, -1.5), (1.7, 2.6), (0.6, 2.6), (0.6, -1.5)], 430, speed=1.0,
+                       body_scale=0.85),
+          SequenceSpec("seq_tall", "room_a", [(-2.2, -3.3), (-0.8, -3.3), (-0.8, -1.6), (-2.2, -1.6)], 430, speed=0.9,
+                       body_scale=1.15)]
+
+
+def test_registration_holds_on_bodies_of_any_proportions(tmp_path):
+    """The DataModule's features, recovered and placed back with the clip's start pose and its recorded
+    scale and floor (docs/scene.md, "Registration"), land within 2 cm of the raw joints on every frame,
+    and every clip collides with its own scene on exactly the frames the raw clip does."""
+    from sceneadapt.metrics.scene import frame_collisions
+
+    fx = write_trumans_fixture(tmp_path / "tr", sequences=SCALED, bad_frames=None)
+    dm = TrumansDataModule(str(fx.root), batch_size=4, cache_dir=CACHE(fx))
+    raw = np.load(fx.root / "human_joints.npy")[:, :22].astype(np.float64)
+    starts = dict(zip([s.seg_name for s in SCALED], fx.starts))
+    sdf = dm.sdf("room_a")
+    ds = dm.dataset("train")
+    assert len(ds) >= 2
+    scales, hits = [], 0
+    for i in range(len(ds)):
+        item = ds[i]
+        canon = joints_from_features(dm.normalizer.denormalize(item["motion"]), abs_root=True).double()
+        seg, frame = item["name"].split("@")
+        first = starts[seg] + int(frame)
+        expected = torch.from_numpy(raw[first : first + 2 * 196 : 2])
+        pose = (item["start_xz"].double(), item["start_heading"].double(), item["start_scale"].double(),
+                item["start_floor"].double())
+        world = to_world(canon, *pose)
+        err = (world - expected).norm(dim=-1).max()
+        assert float(err) < 0.02, f"{item['name']}: {float(err):.4f} m"
+        unscaled = to_world(canon, pose[0], pose[1])  # the earlier placement, without scale and floor
+        assert float((unscaled - expected).norm(dim=-1).max()) > 0.05
+        got, want = frame_collisions(world[None].float(), [sdf]), frame_collisions(expected[None].float(), [sdf])
+        assert torch.equal(got.colliding, want.colliding), item["name"]
+        hits += int(want.colliding.sum())
+        scales.append(float(item["start_scale"]))
+    assert hits > 20  # the walks do run into the boxes: the comparison is not vacuous
+    np.testing.assert_allclose(sorted(set(np.round(scales, 3))), [1 / 1.15, 1 / 0.85], atol=2e-3)
+    # the local grid sees the box where the scaled motion meets it: the frames colliding in the world
+    # collide with the canonical grid's occupied cells
+    spec = dm.grid_spec
+    item = ds[0]
+    canon = joints_from_features(dm.normalizer.denormalize(item["motion"]), abs_root=True).double()
+    occ = item["scene"][0]
+    idx = ((canon[..., [0, 1, 2]] - torch.tensor([e[0] for e in spec.extent])) /
+           torch.tensor([(e[1] - e[0]) / n for e, n in zip(spec.extent, spec.shape)])).floor().long()
+    inside = ((idx >= 0) & (idx < torch.tensor(spec.shape))).all(-1)
+    world = to_world(canon, item["start_xz"].double(), item["start_heading"].double(), item["start_scale"].double(),
+                     item["start_floor"].double())
+    deep = sdf.query(world.float()) < -0.1
+    sel = deep & inside
+    assert sel.any() and bool(occ[idx[sel][:, 0], idx[sel][:, 1], idx[sel][:, 2]].all())
+
+
+def test_scene_that_does_not_contain_the_trajectory_is_refused(tmp_path):
+    out = [SequenceSpec("seq_out", "room_a", [(0.0, -2.0), (3.4, -2.0), (3.4, 1.0)], 420)]
+    fx = write_trumans_fixture(tmp_path / "tr", sequences=out, bad_frames=None)
+    with pytest.raises(InputError, match=r"room_a\.npy.*does not contain sequence 'seq_out'.*frames \d+-\d+"):
+        TrumansDataModule(str(fx.root), cache_dir=CACHE(fx)).setup()

@@ -36,7 +36,7 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         root: folder holding ``humanml3d/`` and ``trumans/`` (names configurable).
         scene_batch_size, prior_batch_size: batch sizes of the two streams.
         text_encoder: caption encoder of the prior batches (must be the Stage 0 model's).
-        clip_frames, clip_stride, source_fps, target_fps, grid_extent, val_fraction, test_fraction,
+        clip_frames, clip_stride, source_fps, target_fps, grid_extent, scene_outside, val_fraction, test_fraction,
             joints_file: passed to :class:`TrumansDataModule`.
         max_frames: padded length T of both streams (196).
         cache_dir: cache folder for both (default: each dataset's own).
@@ -57,6 +57,7 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         source_fps: int = 30,
         target_fps: int = 15,
         grid_extent: list[float] | None = None,
+        scene_outside: str = "solid",
         joints_file: str = "human_joints.npy",
         val_fraction: float = 0.05,
         test_fraction: float = 0.05,
@@ -79,11 +80,16 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         self._scene_kwargs: dict[str, Any] = dict(
             batch_size=scene_batch_size, num_workers=num_workers, joints_file=joints_file, source_fps=source_fps,
             target_fps=target_fps, clip_frames=clip_frames, clip_stride=clip_stride, max_frames=max_frames,
-            grid_extent=grid_extent, val_fraction=val_fraction, test_fraction=test_fraction,
+            grid_extent=grid_extent, scene_outside=scene_outside, val_fraction=val_fraction, test_fraction=test_fraction,
             cache_dir=sub_cache("trumans"),
         )
         self._trumans_root = str(self.root / trumans_dir)
         self._scene: TrumansDataModule | None = None
+
+    @property
+    def grid_spec(self):
+        """The local grid the scene batches carry (:class:`~sceneadapt.scene.LocalGridSpec`)."""
+        return self.scene.grid_spec
 
     @property
     def normalizer(self) -> Normalizer:

@@ -9,17 +9,22 @@ Per sequence (a contiguous run of one ``seg_name``, see :mod:`~sceneadapt.datamo
    (reference-facts §1.1). Sequences shorter than one clip are skipped and counted
    (``stats["short_sequences"]``); a clip whose 30 fps span touches a bad frame is skipped
    (``stats["bad_clips"]``).
-3. **Canonical frame.** The features put the frame-0 pelvis at the origin facing +Z
-   (reference-facts §1.3). The clip records where that frame is in the scene: ``start_xz`` = world
-   frame-0 pelvis (x, z) and ``start_heading`` = the angle about +Y from +Z to the body's frame-0 forward
-   direction (:func:`~sceneadapt.datamodules.trumans_release.body_heading` on the uniform skeleton the
-   features use), so ``world = R_y(heading) · canonical + (x, 0, z)``. The trajectory is scaled by the
-   uniform-skeleton leg ratio (1 for T2M-sized bodies), as HumanML3D's pipeline does.
+3. **Canonical frame.** The features put the frame-0 pelvis at the origin facing +Z, retargeted to the
+   T2M skeleton, which scales the whole trajectory by the leg-length ratio and moves the clip's lowest
+   point to y = 0, as HumanML3D's pipeline does (docs/formats.md). The clip records that transform
+   (:class:`~sceneadapt.motion.CanonicalFrame`): ``start_xz`` = world frame-0 pelvis (x, z),
+   ``start_heading`` (radians about +Y from +Z to the frame-0 forward direction), ``start_scale`` and
+   ``start_floor``, so ``world = R_y(heading) · (canonical + (0, floor, 0)) / scale + (x, 0, z)``
+   (:func:`sceneadapt.scene.to_world`). **The scene goes through the same transform** (step 5): a body
+   of any proportions meets in its canonical frame the obstacles it met in the capture
+   (docs/scene.md, "Registration"). ``scale = 1, floor = 0`` for T2M-sized bodies on the floor.
 4. **Global root** (:func:`~sceneadapt.motion.to_abs_root`), the form the paper trains on.
-5. **Local scene grid**: :func:`sceneadapt.scene.local_grid` around the frame-0 pelvis and heading (the
-   canonical frame of step 3), 24³ cells over ``grid_extent``, looked up in the scene's SDF grid (built
-   from ``Scene/<name>.npy``; ``Scene_mesh/`` is not needed). The same SDF grid is the metrics' handle
-   (:meth:`TrumansDataModule.sdf`).
+5. **Local scene grid**: :meth:`~sceneadapt.scene.LocalGridSpec.grid` in the clip's canonical frame
+   (step 3): 24³ cells over ``grid_extent`` (default :data:`sceneadapt.scene.DEFAULT_EXTENT`), occupied
+   where a joint would collide, looked up in the scene's SDF grid (built from ``Scene/<name>.npy``, out of
+   bounds solid; ``Scene_mesh/`` is not needed). The same SDF grid is the metrics' handle
+   (:meth:`TrumansDataModule.sdf`). A sequence whose pelvis leaves its ``Scene/`` grid is refused
+   (:class:`~sceneadapt.errors.InputError` naming the frames): its scene cannot be what it moved in.
 
 Preprocessed clips (raw features, grids, start poses) are cached in one ``.npz`` (no pickle, written
 atomically) keyed by the preprocessing settings and the source files' sizes and mtimes; a second
@@ -52,15 +57,16 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from sceneadapt.datamodules.batch import SCENE_SHAPE, MotionCollate, collate_motion
-from sceneadapt.datamodules.trumans_release import TrumansRelease, body_heading
+from sceneadapt.datamodules.trumans_release import TrumansRelease
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write
-from sceneadapt.motion import Normalizer, features_from_joints, to_abs_root, uniform_skeleton
+from sceneadapt.motion import Normalizer, canonical_frame, features_from_joints, to_abs_root
 from sceneadapt.motion.skeleton import FEET_THRESHOLD
+from sceneadapt.scene import LocalGridSpec
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: canonical frame (scale, floor) per clip, grid spec with its occupancy rule
 SPLITS = ("train", "val", "test")
 
 
@@ -76,27 +82,20 @@ def preprocess_release(
     step: int = 2,
     clip_frames: int = 196,
     clip_stride: int = 196,
-    grid_shape: Sequence[int] = (24, 24, 24),
-    grid_extent: Sequence[float] | None = None,
+    grid: LocalGridSpec | None = None,
     feet_threshold: float = FEET_THRESHOLD,
     progress: bool = False,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Steps 1–5 of the module docstring over every sequence of ``release``.
 
     Returns arrays for M clips — ``features`` (M, L, 263) float32 raw abs-root features, ``grid``
-    (M, *grid_shape) bool, ``start_xz`` (M, 2), ``start_heading`` (M,), ``scene_index`` (M,),
-    ``seg_name`` (M,) str, ``frame_id`` (M,) (first frame) — and counts (``sequences``,
-    ``short_sequences``, ``bad_clips``, ``clips``).
+    (M, *grid.shape) bool, ``start_xz`` (M, 2), ``start_heading`` (M,), ``start_scale`` (M,),
+    ``start_floor`` (M,), ``scene_index`` (M,), ``seg_name`` (M,) str, ``frame_id`` (M,) (first frame)
+    — and counts (``sequences``, ``short_sequences``, ``bad_clips``, ``clips``).
     """
-    from sceneadapt.scene import local_grid
-
-    grid_kwargs: dict[str, Any] = {"shape": tuple(int(s) for s in grid_shape)}
-    if grid_extent is not None:
-        e = [float(v) for v in grid_extent]
-        if len(e) != 6:
-            raise ValueError(f"grid_extent must be [xlo, xhi, ylo, yhi, zlo, zhi], got {grid_extent}")
-        grid_kwargs["extent"] = ((e[0], e[1]), (e[2], e[3]), (e[4], e[5]))
-    out: dict[str, list] = {k: [] for k in ("features", "start_xz", "start_heading", "scene_index", "seg_name", "frame_id")}
+    grid = LocalGridSpec() if grid is None else grid
+    keys = ("features", "start_xz", "start_heading", "start_scale", "start_floor", "scene_index", "seg_name", "frame_id")
+    out: dict[str, list] = {k: [] for k in keys}
     stats = {"sequences": 0, "short_sequences": 0, "bad_clips": 0, "clips": 0}
     seqs = release.sequences()
     if progress:
@@ -105,6 +104,7 @@ def preprocess_release(
         seqs = tqdm(seqs, desc="TRUMANS clips", unit="seq")
     for seq in seqs:
         stats["sequences"] += 1
+        check_inside_scene(release, seq)
         frames = np.arange(seq.start, seq.stop, step)  # 30 -> 15 fps (step 1)
         offsets = clip_offsets(len(frames), clip_frames, clip_stride)
         if not offsets:
@@ -119,33 +119,53 @@ def preprocess_release(
             name = f"{seq.seg_name}@{int(release.frame_id[raw[0]])}"
             feats = to_abs_root(features_from_joints(joints, feet_threshold, where=f"{release.root.name}:{name}"))
             out["features"].append(feats.astype(np.float32))
-            out["start_xz"].append(joints[0, 0, [0, 2]].astype(np.float64))
-            # the heading the features canonicalise with: frame 0 of the uniform skeleton (step 3)
-            out["start_heading"].append(float(body_heading(uniform_skeleton(joints[:1].astype(np.float64)))[0]))
+            frame = canonical_frame(joints)  # the transform the features applied (step 3)
+            out["start_xz"].append(np.asarray(frame.origin_xz, np.float64))
+            out["start_heading"].append(frame.heading)
+            out["start_scale"].append(frame.scale)
+            out["start_floor"].append(frame.floor)
             out["scene_index"].append(seq.scene_index)
             out["seg_name"].append(seq.seg_name)
             out["frame_id"].append(int(release.frame_id[raw[0]]))
             stats["clips"] += 1
     # step 5, batched per scene (one SDF lookup pass per chunk of clips)
-    shape = tuple(int(s) for s in grid_shape)
-    grids = np.zeros((stats["clips"], *shape), dtype=bool)
+    grids = np.zeros((stats["clips"], *grid.shape), dtype=bool)
     scene_index = np.asarray(out["scene_index"], np.int64)
     origins, headings = np.asarray(out["start_xz"]).reshape(-1, 2), np.asarray(out["start_heading"])
+    scales, floors = np.asarray(out["start_scale"], np.float64), np.asarray(out["start_floor"], np.float64)
     for s in np.unique(scene_index):
         sdf = release.sdf(release.scene_list[int(s)])
         sel = np.flatnonzero(scene_index == s)
-        for chunk in np.array_split(sel, max(1, int(np.ceil(len(sel) / 256)))):
-            grids[chunk] = local_grid(sdf, origins[chunk], headings[chunk], **grid_kwargs).cpu().numpy() > 0.5
+        for chunk in np.array_split(sel, max(1, int(np.ceil(len(sel) / 64)))):
+            grids[chunk] = grid.grid(sdf, origins[chunk], headings[chunk], scales[chunk], floors[chunk]).cpu().numpy() > 0.5
     arrays = {
         "features": np.stack(out["features"]) if out["features"] else np.zeros((0, clip_frames, 263), np.float32),
         "grid": grids,
         "start_xz": origins.astype(np.float32),
         "start_heading": headings.astype(np.float32),
+        "start_scale": scales.astype(np.float32),
+        "start_floor": floors.astype(np.float32),
         "scene_index": scene_index,
         "seg_name": np.asarray(out["seg_name"], dtype=str),
         "frame_id": np.asarray(out["frame_id"], np.int64),
     }
     return arrays, stats
+
+
+def check_inside_scene(release: TrumansRelease, seq) -> None:
+    """A sequence's pelvis must stay inside its ``Scene/`` grid (x and z): outside it the scene is solid,
+    so a trajectory that leaves it was not recorded in that scene (wrong scene, or misaligned frames)."""
+    grid = release.occupancy(release.scene_list[seq.scene_index])
+    lo, hi = grid.layout.sample_bounds
+    pelvis = np.asarray(release.joints[seq.start:seq.stop, 0], dtype=np.float64)
+    out = (pelvis[:, [0, 2]] < lo[[0, 2]]) | (pelvis[:, [0, 2]] > hi[[0, 2]])
+    bad = np.flatnonzero(out.any(-1))
+    if bad.size:
+        a, b = int(bad[0]), int(bad[-1])
+        raise InputError(release.scene_path(release.scene_list[seq.scene_index]),
+                         f"does not contain sequence {seq.seg_name!r}: its pelvis leaves the grid on {bad.size} frames "
+                         f"(frames {a}-{b} of the sequence, e.g. x, z = {pelvis[a, 0]:.2f}, {pelvis[a, 2]:.2f} m; "
+                         f"grid x {lo[0]:.2f}..{hi[0]:.2f}, z {lo[2]:.2f}..{hi[2]:.2f})")
 
 
 AUGMENT_SUFFIX = "_augment"  # the release probably carries augmented copies under this suffix (reference-facts §4.1)
@@ -182,17 +202,21 @@ class TrumansClips(Dataset):
             "scene": torch.from_numpy(a["grid"][k].astype(np.float32))[None],
             "start_xz": torch.from_numpy(a["start_xz"][k]),
             "start_heading": torch.tensor(float(a["start_heading"][k])),
+            "start_scale": torch.tensor(float(a["start_scale"][k])),
+            "start_floor": torch.tensor(float(a["start_floor"][k])),
             "scene_name": self.scene_list[int(a["scene_index"][k])],
         }
 
 
 class TrumansCollate(MotionCollate):
-    """:func:`collate_motion` plus ``start_xz`` (B, 2), ``start_heading`` (B,), ``scene_name`` list[str]."""
+    """:func:`collate_motion` plus ``start_xz`` (B, 2), ``start_heading``, ``start_scale``, ``start_floor``
+    (B,) and ``scene_name`` list[str]."""
 
     def __call__(self, samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
         batch = collate_motion(samples, self.max_frames)
         batch["start_xz"] = torch.stack([s["start_xz"] for s in samples]).float()
-        batch["start_heading"] = torch.stack([s["start_heading"] for s in samples]).float()
+        for key in ("start_heading", "start_scale", "start_floor"):
+            batch[key] = torch.stack([s[key] for s in samples]).float()
         batch["scene_name"] = [s["scene_name"] for s in samples]
         return batch
 
@@ -240,6 +264,7 @@ class TrumansDataModule(pl.LightningDataModule):
         clip_stride: int | None = None,
         max_frames: int = 196,
         grid_extent: list[float] | None = None,  # [xlo, xhi, ylo, yhi, zlo, zhi]; None = scene.DEFAULT_EXTENT
+        scene_outside: str = "solid",  # SDF beyond the Scene/ grids' x/z faces: "solid" (TRUMANS) | "free"
         text_dim: int = 384,
         val_fraction: float = 0.05,
         test_fraction: float = 0.05,
@@ -263,6 +288,8 @@ class TrumansDataModule(pl.LightningDataModule):
         self.clip_frames, self.clip_stride = int(clip_frames), int(clip_stride or clip_frames)
         self.max_frames, self.grid_shape = int(max_frames), tuple(SCENE_SHAPE[1:])  # the batch contract's 24³
         self.grid_extent = None if grid_extent is None else [float(e) for e in grid_extent]
+        self.grid_spec = LocalGridSpec.from_flat_extent(self.grid_extent, shape=self.grid_shape)
+        self.scene_outside = scene_outside
         self.text_dim, self.val_fraction, self.test_fraction = int(text_dim), float(val_fraction), float(test_fraction)
         self.cache_dir = Path(cache_dir) if cache_dir else self.root / ".sceneadapt_cache"
         self.shuffle, self.drop_last, self.progress = shuffle, drop_last, progress
@@ -277,7 +304,7 @@ class TrumansDataModule(pl.LightningDataModule):
     def _settings(self) -> dict[str, Any]:
         return {"version": CACHE_VERSION, "joints_file": self.joints_file, "step": self.step,
                 "clip_frames": self.clip_frames, "clip_stride": self.clip_stride,
-                "grid_shape": list(self.grid_shape), "grid_extent": self.grid_extent}
+                "grid": self.grid_spec.to_dict(), "scene_outside": self.scene_outside}
 
     def cache_path(self) -> Path:
         """The cache file for these settings and the current source files."""
@@ -297,7 +324,8 @@ class TrumansDataModule(pl.LightningDataModule):
                 arrays = {k: z[k] for k in z.files}
         except (OSError, ValueError, EOFError):
             return False
-        need = {"features", "grid", "start_xz", "start_heading", "scene_index", "seg_name", "frame_id", "stats"}
+        need = {"features", "grid", "start_xz", "start_heading", "start_scale", "start_floor", "scene_index", "seg_name",
+                "frame_id", "stats"}
         if not need <= set(arrays):
             return False
         self.stats = json.loads(str(arrays.pop("stats")))
@@ -318,14 +346,14 @@ class TrumansDataModule(pl.LightningDataModule):
     def _load_or_build(self) -> None:
         if self.arrays is not None:
             return
-        self.release = TrumansRelease.open(self.root, self.joints_file, cache_dir=self.cache_dir)
+        self.release = TrumansRelease.open(self.root, self.joints_file, cache_dir=self.cache_dir, outside=self.scene_outside)
         path = self.cache_path()
         if path.is_file() and self._load_cache(path):
             self.loaded_from_cache = True
             return
         self.arrays, self.stats = preprocess_release(
             self.release, step=self.step, clip_frames=self.clip_frames, clip_stride=self.clip_stride,
-            grid_shape=self.grid_shape, grid_extent=self.grid_extent, progress=self.progress,
+            grid=self.grid_spec, progress=self.progress,
         )
         log.info("TRUMANS %s: %d clips from %d sequences; skipped %d sequences shorter than a clip and %d clips "
                  "touching bad frames", self.root, self.stats["clips"], self.stats["sequences"],

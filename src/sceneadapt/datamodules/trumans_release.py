@@ -13,6 +13,12 @@ Layout read (all frame-indexed arrays have the same length N, 30 fps):
 - ``bad_frames.npy`` (optional): either a **bool mask of shape (N,)** (True = bad) or a **1-d integer
   array of frame indices** in [0, N). An integer array is always read as indices, never as a 0/1 mask.
 - ``Scene/<name>.npy``: occupancy grids (read by :class:`sceneadapt.scene.OccupancyGrid`).
+
+Out of bounds is solid. A ``Scene/`` grid covers the room (x ∈ [−3, 3], z ∈ [−4, 4] m); TRUMANS' own
+loader treats cells outside it as occupied, so a body walking off the grid is inside a wall, not in
+free space. :meth:`TrumansRelease.sdf` builds its SDF with ``outside="solid"`` (beyond the x/z faces;
+under the floor and above the grid stay free) unless ``outside="free"`` is asked for
+(:mod:`sceneadapt.scene.sdf`).
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from sceneadapt.motion.kinematics import facing_direction
 from sceneadapt.motion.skeleton import T2M_SKELETON
 
 BODY_JOINTS = 22  # the SMPL / T2M body joints every downstream module expects
-SDF_CACHE_VERSION = 1
+SDF_CACHE_VERSION = 2  # 2: the outside policy is part of the key
 
 
 def body_heading(joints: np.ndarray) -> np.ndarray:
@@ -78,12 +84,14 @@ class TrumansRelease:
     bad: np.ndarray  # (N,) bool, True = bad frame
     fps: float = 30.0
     cache_dir: Path | None = None  # default <root>/.sceneadapt_cache
+    outside: str = "solid"  # SDF policy beyond the Scene/ grid's x/z faces (module docstring)
     _grids: dict = field(default_factory=dict, repr=False)
     _sdfs: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def open(
-        cls, root: str | Path, joints_file: str = "human_joints.npy", fps: float = 30.0, cache_dir: str | Path | None = None
+        cls, root: str | Path, joints_file: str = "human_joints.npy", fps: float = 30.0, cache_dir: str | Path | None = None,
+        outside: str = "solid",
     ) -> "TrumansRelease":
         """Open and validate ``root``; every fault raises :class:`InputError` naming the file."""
         root = Path(root)
@@ -123,7 +131,11 @@ class TrumansRelease:
             )
         bad = cls._read_bad_frames(root / "bad_frames.npy", n)
         cache = Path(cache_dir) if cache_dir is not None else root / ".sceneadapt_cache"
-        return cls(root, joints, seg_name, frame_id.astype(np.int64), scene_list, scene_flag, bad, fps, cache)
+        from sceneadapt.scene.sdf import OUTSIDE_POLICIES
+
+        if outside not in OUTSIDE_POLICIES:
+            raise InputError("outside", f"must be one of {OUTSIDE_POLICIES}, got {outside!r}")
+        return cls(root, joints, seg_name, frame_id.astype(np.int64), scene_list, scene_flag, bad, fps, cache, outside)
 
     @staticmethod
     def _read_bad_frames(path: Path, n: int) -> np.ndarray:
@@ -180,18 +192,19 @@ class TrumansRelease:
             return self._sdfs[name]
         grid = self.occupancy(name)
         st = self.scene_path(name).stat()
-        key = hashlib.sha256(f"{SDF_CACHE_VERSION}:{st.st_size}:{st.st_mtime_ns}:{grid.origin.tolist()}:{grid.spacing.tolist()}".encode()).hexdigest()[:16]
+        key = hashlib.sha256(f"{SDF_CACHE_VERSION}:{self.outside}:{st.st_size}:{st.st_mtime_ns}:{grid.origin.tolist()}:{grid.spacing.tolist()}".encode()).hexdigest()[:16]
         cached = self.cache_dir / "sdf" / f"{name}-{key}.npy"
         sdf = None
         if cached.is_file():
             try:
                 values = load_npy(cached, shape=grid.shape, dtype_kind="f", finite=True)
                 sdf = SDFGrid(torch.from_numpy(np.ascontiguousarray(values, dtype=np.float32)),
-                              torch.as_tensor(grid.origin, dtype=torch.float64), torch.as_tensor(grid.spacing, dtype=torch.float64))
+                              torch.as_tensor(grid.origin, dtype=torch.float64), torch.as_tensor(grid.spacing, dtype=torch.float64),
+                              self.outside)
             except InputError:
                 sdf = None  # a damaged cache file is rebuilt below
         if sdf is None:
-            sdf = SDFGrid.from_occupancy(grid)
+            sdf = SDFGrid.from_occupancy(grid, self.outside)
             try:
                 save_npy(cached, sdf.values.cpu().numpy())
             except (InputError, OSError):

@@ -3,6 +3,8 @@ normalisation, mirroring, IK/FK and BVH import (reference-facts §1, §3.1)."""
 
 from sceneadapt.motion.bvh import bvh_to_t2m, load_bvh
 from sceneadapt.motion.features import (
+    CanonicalFrame,
+    canonical_frame,
     canonical_joints,
     check_features,
     check_joints,
@@ -34,6 +36,8 @@ __all__ = [
     "Skeleton",
     "T2M_SKELETON",
     "bvh_to_t2m",
+    "CanonicalFrame",
+    "canonical_frame",
     "canonical_joints",
     "check_features",
     "check_joints",

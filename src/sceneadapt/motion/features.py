@@ -8,6 +8,7 @@ for the training losses. :func:`to_abs_root` / :func:`to_rel_root` convert to an
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from os import PathLike
 from typing import TypeVar
 
@@ -15,7 +16,7 @@ import numpy as np
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.motion.kinematics import FORWARD, facing_direction, inverse_kinematics, uniform_skeleton
+from sceneadapt.motion.kinematics import FORWARD, facing_direction, inverse_kinematics, retarget_scale, uniform_skeleton
 from sceneadapt.motion.quaternion import qbetween, qfix, qinv, qmul, qrot, quat_to_cont6d
 from sceneadapt.motion.skeleton import FEATURE_DIM, FEET_THRESHOLD, NUM_JOINTS, T2M_SKELETON
 
@@ -49,19 +50,47 @@ def check_features(features: object, where: str | PathLike | None = None, *, fin
         raise InputError(where, f"features contain {int((~np.isfinite(features)).sum())} NaN/inf values")
 
 
+@dataclass(frozen=True)
+class CanonicalFrame:
+    """The similarity transform :func:`canonical_joints` applies to a clip (the root exactly; the other
+    joints exactly when the body has the T2M proportions up to a uniform scale):
+    ``p_canon = scale · R_y(heading)ᵀ (p − (x0, 0, z0)) − (0, floor, 0)``, with (x0, z0) = ``origin_xz``,
+    the world frame-0 pelvis. :func:`sceneadapt.scene.to_world` inverts it (its conventions)."""
+
+    origin_xz: tuple[float, float]
+    heading: float  # radians about +Y, 0 = facing +Z
+    scale: float  # target / source lower-leg length (uniform_skeleton)
+    floor: float  # canonical metres: the retargeted clip's lowest point, moved to y = 0
+
+
+def _canonicalise(joints: np.ndarray, where: str | PathLike | None) -> tuple[np.ndarray, CanonicalFrame]:
+    raw = check_joints(joints, where).astype(np.float64)
+    pos = uniform_skeleton(raw)
+    scale = retarget_scale(raw)
+    floor = float(pos[..., 1].min())
+    pos[..., 1] -= floor
+    origin = pos[0, 0] * np.array([1.0, 0.0, 1.0])
+    pos -= origin
+    forward0 = facing_direction(pos[:1], _SKEL.face_joints, reference_hip_order=False)
+    heading = float(np.arctan2(forward0[0, 0], forward0[0, 2]))
+    frame = CanonicalFrame((float(raw[0, 0, 0]), float(raw[0, 0, 2])), heading, scale, floor)
+    return qrot(qbetween(forward0, FORWARD)[None], pos), frame
+
+
 def canonical_joints(joints: np.ndarray, *, where: str | PathLike | None = None) -> np.ndarray:
     """(T, 22, 3) global joints -> (T, 22, 3) float64 joints as the features see them.
 
-    Steps 1-4 of the reference ``process_file`` (reference-facts §1.3): uniform skeleton (target
+    Steps 1-4 of the reference ``process_file`` (docs/formats.md): uniform skeleton (target
     bone lengths), lowest point at y = 0, frame-0 root x/z at the origin, frame 0 facing +Z
     (across vector with the correct hip order). ``joints_from_features(features_from_joints(j))``
     gives back ``canonical_joints(j)[:-1]``.
     """
-    pos = uniform_skeleton(check_joints(joints, where).astype(np.float64))
-    pos[..., 1] -= pos[..., 1].min()
-    pos -= pos[0, 0] * np.array([1.0, 0.0, 1.0])
-    forward0 = facing_direction(pos[:1], _SKEL.face_joints, reference_hip_order=False)
-    return qrot(qbetween(forward0, FORWARD)[None], pos)
+    return _canonicalise(joints, where)[0]
+
+
+def canonical_frame(joints: np.ndarray, *, where: str | PathLike | None = None) -> CanonicalFrame:
+    """Where :func:`canonical_joints` puts a clip: the transform that registers its scene (docs/scene.md)."""
+    return _canonicalise(joints, where)[1]
 
 
 def features_from_joints(

@@ -137,9 +137,13 @@ def uniform_skeleton(joints: np.ndarray, skeleton: Skeleton = T2M_SKELETON) -> n
     Root positions scale by target/source lower-leg length (frame 0's offsets of joints 5 and 8);
     bones keep their directions and take the target lengths.
     """
-    src = bone_offsets(joints[0], skeleton)
-    tgt = skeleton.target_offsets
-    leg = list(LEG_SCALE_JOINTS)
-    scale = np.abs(tgt[leg]).max(-1).sum() / np.abs(src[leg]).max(-1).sum()
     quats = inverse_kinematics(joints, skeleton.face_joints, skeleton=skeleton)
-    return forward_kinematics(quats, joints[:, 0] * scale, tgt, skeleton=skeleton)
+    return forward_kinematics(quats, joints[:, 0] * retarget_scale(joints, skeleton), skeleton.target_offsets, skeleton=skeleton)
+
+
+def retarget_scale(joints: np.ndarray, skeleton: Skeleton = T2M_SKELETON) -> float:
+    """The factor :func:`uniform_skeleton` scales root positions by: target / source lower-leg length
+    (frame 0's offsets of joints 5 and 8)."""
+    src = bone_offsets(joints[0], skeleton)
+    leg = list(LEG_SCALE_JOINTS)
+    return float(np.abs(skeleton.target_offsets[leg]).max(-1).sum() / np.abs(src[leg]).max(-1).sum())
