@@ -147,11 +147,18 @@ def test_scene_sequences_clear_of_their_own_room(world):
     assert (tr / "Scene_mesh" / f"{names[0]}.obj").is_file()
     for s, name in enumerate(names):
         grid = OccupancyGrid.load(tr / "Scene" / f"{name}.npy")
-        assert grid.occupancy.shape == (300, 100, 400) and 0.001 < grid.occupancy.mean() < 0.3
-        sdf = SDFGrid.from_occupancy(grid)
+        # a closed room: walls fill the scene volume around the interior, which is mostly free
+        assert grid.occupancy.shape == (300, 100, 400) and 0.3 < grid.occupancy.mean() < 0.9
+        assert grid.occupancy[[0, -1]].all() and grid.occupancy[:, :, [0, -1]].all()  # solid to the grid's faces
+        assert not grid.occupancy[150, :, 200].all()  # the room's centre column has free space
+        sdf = SDFGrid.from_occupancy(grid, "solid")
         d = sdf.query(torch.from_numpy(joints[flag == s]))
         collide = (d < -0.02).any(-1)  # CFR definition: any joint deeper than 2 cm
         assert not collide.any() and float(d.min()) > 0.0
+        # walking out of the room means walking into geometry: beyond each wall, and beyond the grid
+        hx = float(np.abs(joints[flag == s][:, 0, 0]).max()) + 1.0
+        out = torch.tensor([[hx, 1.0, 0.0], [0.0, 1.0, 4.5], [-3.5, 1.0, 0.0]])
+        assert (sdf.query(out) < -0.02).all()
     # the walks stop (speed ~0) and move (> 0.5 m/s) within each sequence, at 30 fps, without skating
     grid = OccupancyGrid.load(tr / "Scene" / f"{names[0]}.npy")
     cmap = ClearanceMap.from_occupancy(grid.occupancy, (grid.origin[0], grid.origin[2]), float(grid.spacing[0]))

@@ -162,6 +162,17 @@ def locomote(lengths: np.ndarray, fps: float, root_xz: np.ndarray, heading: np.n
     return J[pad:pad + T]
 
 
-def clip_frames(rng: np.random.Generator, fps: float, lo_s: float = 2.0, hi_s: float = 9.8) -> int:
-    """A clip length in frames for a duration drawn in [lo_s, hi_s] (HumanML3D: 40..196 feature frames)."""
+# HumanML3D's motions were captured on motion-capture stages a few metres across (AMASS), so a clip
+# that keeps moving one way is short: the world's locomotion clips last at most STAGE_TRAVEL / speed
+# (never under their family's shortest duration). It also keeps the clips inside a local scene grid
+# around their start (docs/scene.md, "Local grid extent").
+STAGE_TRAVEL = 5.0  # m
+
+
+def clip_frames(rng: np.random.Generator, fps: float, lo_s: float = 2.0, hi_s: float = 9.8,
+                speed: float | None = None) -> int:
+    """A clip length in frames for a duration drawn in [lo_s, hi_s] (HumanML3D: 40..196 feature frames);
+    with ``speed`` (m/s) the longest duration is ``STAGE_TRAVEL / speed`` (at least ``lo_s``)."""
+    if speed is not None:
+        hi_s = max(lo_s, min(hi_s, STAGE_TRAVEL / max(float(speed), 1e-6)))
     return int(round(rng.uniform(lo_s, hi_s) * fps)) + 1

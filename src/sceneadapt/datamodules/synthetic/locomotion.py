@@ -1,8 +1,9 @@
 """Locomotion families: a speed profile and a movement/facing direction per frame, then
 :func:`~sceneadapt.datamodules.synthetic.kit.locomote`. Each ``gen_<family>(rng, fps, L)`` returns
 a :class:`~sceneadapt.datamodules.synthetic.kit.Clip` whose slots fill its caption templates.
-Long straight walks, runs and circles are here on purpose: placed in a room they would run into
-furniture, which is what Stage 2's scene adapters must learn to avoid (issue 3 part 5)."""
+Straight walks, runs and circles are here on purpose: placed in a room they run into furniture and
+walls, which is what Stage 2's scene adapters must learn to avoid. Clips that keep moving are as long
+as a capture stage allows (:data:`~sceneadapt.datamodules.synthetic.kit.STAGE_TRAVEL`)."""
 
 from __future__ import annotations
 
@@ -32,8 +33,8 @@ def _speed_word(v: float, slow: float, fast: float) -> str:
 
 
 def _straight(rng, fps, L, family, v_lo, v_hi, gait_kw, offset=0.0, p_overlay=0.3, slow=None, fast=None):
-    T = clip_frames(rng, fps)
     v = rng.uniform(v_lo, v_hi)
+    T = clip_frames(rng, fps, speed=v)
     start_standing = rng.random() < 0.25
     keys = [(0.0, 0.0), (0.8, v)] if start_standing else [(0.0, v)]
     speed = speed_profile(T, fps, keys + [(T / fps, v)])
@@ -75,8 +76,8 @@ def gen_sidestep_right(rng, fps, L):
 
 
 def gen_crouch_walk(rng, fps, L):
-    T = clip_frames(rng, fps, 3.0, 9.8)
     v = rng.uniform(0.4, 0.8)
+    T = clip_frames(rng, fps, 3.0, 9.8, speed=v)
     speed = speed_profile(T, fps, [(0.0, v), (T / fps, v)])
     direction = np.full(T, rng.uniform(-np.pi, np.pi))
     root = integrate_path(speed, direction, fps)
@@ -113,8 +114,8 @@ def gen_spin(rng, fps, L):
 
 
 def gen_walk_turn(rng, fps, L):
-    T = clip_frames(rng, fps, 4.0, 9.8)
     v = rng.uniform(0.9, 1.5)
+    T = clip_frames(rng, fps, 4.0, 9.8, speed=v)
     sign = float(rng.choice([1.0, -1.0]))
     angle = np.deg2rad(float(rng.choice([90, 90, 180]))) * sign
     t_turn = rng.uniform(0.3, 0.6) * T / fps
@@ -144,8 +145,8 @@ def gen_circle(rng, fps, L):
 
 
 def gen_zigzag(rng, fps, L):
-    T = clip_frames(rng, fps, 4.0, 9.8)
     v = rng.uniform(0.9, 1.6)
+    T = clip_frames(rng, fps, 4.0, 9.8, speed=v)
     seg = rng.uniform(0.9, 1.5)
     amp = np.deg2rad(rng.uniform(30, 50))
     d0 = rng.uniform(-np.pi, np.pi)
@@ -158,8 +159,8 @@ def gen_zigzag(rng, fps, L):
 
 
 def gen_stop_and_go(rng, fps, L):
-    T = clip_frames(rng, fps, 5.0, 9.8)
     v = rng.uniform(0.9, 1.5)
+    T = clip_frames(rng, fps, 5.0, 9.8, speed=v)
     stops = 1 if T / fps < 7.5 else int(rng.choice([1, 2]))
     dur = T / fps
     keys = [(0.0, v)]
@@ -176,8 +177,8 @@ def gen_stop_and_go(rng, fps, L):
 
 
 def gen_walk_stop(rng, fps, L):
-    T = clip_frames(rng, fps, 3.5, 9.8)
     v = rng.uniform(0.9, 1.6)
+    T = clip_frames(rng, fps, 3.5, 9.8, speed=v)
     t_stop = T / fps - rng.uniform(1.0, 1.8)
     speed = speed_profile(T, fps, [(0, v), (t_stop - 0.8, v), (t_stop, 0.0), (T / fps, 0.0)], sigma_s=0.08)
     direction = np.full(T, rng.uniform(-np.pi, np.pi))

@@ -1,6 +1,16 @@
-"""Procedural rooms for the scene-motion corpus: four walls inside the TRUMANS scene volume
-(x in [-3, 3], z in [-4, 4], reference-facts §4.1) and furniture (tables with chairs, beds, sofas,
-shelves, single chairs, pillars) built from watertight trimesh primitives.
+"""Procedural rooms for the scene-motion corpus: a closed room inside the TRUMANS scene volume
+(x in [-3, 3], z in [-4, 4], docs/formats.md) and furniture (tables with chairs, desks, beds, sofas,
+shelves, cabinets, single chairs, pillars) built from watertight trimesh primitives.
+
+Geometry a body can really hit (the collision metrics count a joint more than δ = 2 cm inside):
+
+* **Walls are solid to the edge of the scene volume**: everything between the room's interior and the
+  grid's x/z faces is wall (15-80 cm thick), and the SDF treats beyond the grid as solid too
+  (:mod:`sceneadapt.datamodules.trumans_release`), so a body that walks out of the room is inside
+  geometry for as long as it stays out.
+* **Furniture is solid volumes**: beds, sofas, shelves and cabinets are blocks to the floor; desks
+  stand on solid drawer pedestals; tables and chairs have 8 cm tops and seats (deepest SDF −4 cm),
+  aprons and square legs, so walking into one registers at δ = 2 cm.
 
 Pieces stand on the floor (y = 0); the floor itself is not geometry (feet stand on it, and an
 occupied floor layer would make every planted foot a "collision"). Furniture footprints are kept
@@ -14,9 +24,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-WALL_HEIGHT, WALL_THICK = 2.4, 0.10
+WALL_HEIGHT = 2.4
+VOLUME_HALF_X, VOLUME_HALF_Z = 3.0, 4.0  # the TRUMANS scene volume the walls fill up to
 GAP = 0.75  # free space kept between footprints (m): a 0.3 m body radius each side plus margin
-MAX_HALF_X, MAX_HALF_Z = 2.85, 3.85  # interior half extents that keep the walls inside the grid
+# Interior half extents (m) and furniture counts: sized so that real text-driven motion started at the
+# evaluation start poses collides on 25-40% of its frames, as MDM's does in TRUMANS rooms (~30%, the
+# paper's Table 1); measured in benchmarks/RESULTS.md ("Embedded world: collisions"). The upper
+# bounds keep walls at least 15 cm thick inside the scene grid.
+ROOM_HALF_X, ROOM_HALF_Z = (1.35, 1.9), (1.75, 2.5)
+FURNITURE_COUNT = (6, 9)
+BOARD = 0.08  # table tops, desk tops and chair seats: deep enough (SDF -4 cm) to count at δ = 2 cm
 
 
 def _box(extents, centre) -> trimesh.Trimesh:
@@ -41,11 +58,15 @@ class Piece:
 
 
 def table(rng) -> Piece:
-    w, d, h = rng.uniform(0.9, 1.6), rng.uniform(0.6, 0.9), rng.uniform(0.70, 0.76)
-    parts = [_box((w, 0.04, d), (0, h - 0.02, 0))]
+    w, d, h = rng.uniform(0.9, 1.6), rng.uniform(0.6, 0.9), rng.uniform(0.72, 0.78)
+    parts = [_box((w, BOARD, d), (0, h - BOARD / 2, 0))]
+    apron_y = h - BOARD - 0.06  # a 12 cm frame under the top, at knee-to-thigh height
+    for sz in (-1, 1):
+        parts.append(_box((w - 0.1, 0.12, 0.05), (0, apron_y, sz * (d / 2 - 0.05))))
     for sx in (-1, 1):
+        parts.append(_box((0.05, 0.12, d - 0.1), (sx * (w / 2 - 0.05), apron_y, 0)))
         for sz in (-1, 1):
-            parts.append(_cylinder(0.03, h - 0.04, (sx * (w / 2 - 0.06), (h - 0.04) / 2, sz * (d / 2 - 0.06))))
+            parts.append(_box((0.07, h - BOARD, 0.07), (sx * (w / 2 - 0.06), (h - BOARD) / 2, sz * (d / 2 - 0.06))))
     hx, hz = w / 2, d / 2
     for sz in (-1, 1):  # chairs tucked along both long sides
         if rng.random() < 0.8:
@@ -58,17 +79,17 @@ def table(rng) -> Piece:
 
 
 def chair(rng) -> Piece:
-    s, seat_h = 0.44, 0.45
-    parts = [_box((s, 0.04, s), (0, seat_h, 0)), _box((s, 0.46, 0.04), (0, seat_h + 0.25, -s / 2 + 0.02))]
+    s, seat_h = 0.46, 0.47
+    parts = [_box((s, BOARD, s), (0, seat_h - BOARD / 2, 0)), _box((s, 0.46, 0.07), (0, seat_h + 0.23, -s / 2 + 0.035))]
     for sx in (-1, 1):
         for sz in (-1, 1):
-            parts.append(_cylinder(0.02, seat_h - 0.02, (sx * (s / 2 - 0.03), (seat_h - 0.02) / 2, sz * (s / 2 - 0.03))))
+            parts.append(_box((0.05, seat_h - BOARD, 0.05), (sx * (s / 2 - 0.03), (seat_h - BOARD) / 2, sz * (s / 2 - 0.03))))
     return Piece("chair", parts, (s / 2, s / 2), False)
 
 
 def bed(rng) -> Piece:
     w, l = rng.uniform(1.0, 1.7), rng.uniform(1.9, 2.1)
-    parts = [_box((w, 0.5, l), (0, 0.25, 0)), _box((w, 1.0, 0.08), (0, 0.5, -l / 2 + 0.04))]
+    parts = [_box((w, 0.5, l), (0, 0.25, 0)), _box((w, 1.0, 0.12), (0, 0.5, -l / 2 + 0.06))]
     return Piece("bed", parts, (w / 2, l / 2), True)
 
 
@@ -85,12 +106,27 @@ def shelf(rng) -> Piece:
     return Piece("shelf", [_box((w, h, d), (0, h / 2, 0))], (w / 2, d / 2), True)
 
 
+def cabinet(rng) -> Piece:
+    w, h, d = rng.uniform(0.6, 1.4), rng.uniform(0.8, 1.1), rng.uniform(0.45, 0.6)
+    return Piece("cabinet", [_box((w, h, d), (0, h / 2, 0))], (w / 2, d / 2), True)
+
+
+def desk(rng) -> Piece:
+    """A desk on two solid drawer pedestals (a body cannot walk through it below the top either)."""
+    w, d, h = rng.uniform(1.2, 1.8), rng.uniform(0.6, 0.8), rng.uniform(0.72, 0.78)
+    parts = [_box((w, BOARD, d), (0, h - BOARD / 2, 0))]
+    for sx in (-1, 1):
+        parts.append(_box((0.4, h - BOARD, d - 0.04), (sx * (w / 2 - 0.2), (h - BOARD) / 2, 0)))
+    return Piece("desk", parts, (w / 2, d / 2), True)
+
+
 def pillar(rng) -> Piece:
     r = rng.uniform(0.15, 0.25)
     return Piece("pillar", [_cylinder(r, WALL_HEIGHT, (0, WALL_HEIGHT / 2, 0))], (r, r), False)
 
 
-BUILDERS = {"table": table, "bed": bed, "sofa": sofa, "shelf": shelf, "chair": chair, "pillar": pillar}
+BUILDERS = {"table": table, "bed": bed, "sofa": sofa, "shelf": shelf, "chair": chair, "pillar": pillar,
+            "cabinet": cabinet, "desk": desk}
 
 
 @dataclass
@@ -107,14 +143,24 @@ class Room:
         return trimesh.util.concatenate(self.parts)
 
 
-def make_room(rng: np.random.Generator, name: str, n_furniture: tuple[int, int] = (4, 7)) -> Room:
+def walls(hx: float, hz: float) -> list[trimesh.Trimesh]:
+    """Solid walls filling the scene volume around an interior of half extents (hx, hz), 10 cm past
+    its edge (the voxeliser then sees them reach the grid's faces)."""
+    X, Z, H = VOLUME_HALF_X + 0.1, VOLUME_HALF_Z + 0.1, WALL_HEIGHT
+    out = [_box((2 * X, H, Z - hz), (0, H / 2, s * (hz + Z) / 2)) for s in (-1, 1)]
+    return out + [_box((X - hx, H, 2 * hz), (s * (hx + X) / 2, H / 2, 0)) for s in (-1, 1)]
+
+
+FURNITURE_KINDS = ("table", "sofa", "bed", "shelf", "pillar", "chair", "shelf", "table", "pillar", "cabinet", "desk",
+                   "cabinet")
+
+
+def make_room(rng: np.random.Generator, name: str, n_furniture: tuple[int, int] = FURNITURE_COUNT) -> Room:
     """A random room: walls plus ``n_furniture`` pieces placed without overlapping (``GAP`` apart)."""
-    hx, hz = rng.uniform(2.2, MAX_HALF_X), rng.uniform(2.8, MAX_HALF_Z)
+    hx, hz = rng.uniform(*ROOM_HALF_X), rng.uniform(*ROOM_HALF_Z)
     room = Room(name, (hx, hz))
-    t, H = WALL_THICK, WALL_HEIGHT
-    room.parts += [_box((2 * hx + 2 * t, H, t), (0, H / 2, s * (hz + t / 2))) for s in (-1, 1)]
-    room.parts += [_box((t, H, 2 * hz), (s * (hx + t / 2), H / 2, 0)) for s in (-1, 1)]
-    kinds = ["table", "sofa", "bed", "shelf", "pillar", "chair", "shelf", "table", "pillar"]
+    room.parts += walls(hx, hz)
+    kinds = FURNITURE_KINDS
     want = int(rng.integers(n_furniture[0], n_furniture[1] + 1))
     order = [kinds[i] for i in rng.permutation(len(kinds))][:want]
     rects: list[tuple[float, float, float, float]] = []  # placed footprints (x0, z0, x1, z1)

@@ -37,6 +37,8 @@ PLAN_RADIUS = 0.45  # m: body half-width plus the stride reach ahead of the pelv
 MIN_CLEARANCE = 0.04  # m: every joint keeps this floor-plan distance to any occupied column, so its
                       # 3-D signed distance is >= 0.04 - one voxel > -0.02 (the CFR tolerance)
 GLITCH_LIFT = 0.25
+OPEN_CLEARANCE = 0.65  # m: where sequences start and goals in the open lie
+MIN_OPEN_POINTS = 40  # 10 cm lattice points that open (0.4 m²): fewer and planning fails; the room is redrawn
 
 
 def _wrap(a: float) -> float:
@@ -46,7 +48,7 @@ def _wrap(a: float) -> float:
 def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndarray,
                   duration: tuple[float, float] = (14.0, 40.0)) -> np.ndarray | None:
     """Joints (T, 22, 3) at 30 fps of one sequence of walks, turns and stops, or None if planning failed."""
-    open_pts = free_points(cmap, 0.65)
+    open_pts = free_points(cmap, OPEN_CLEARANCE)
     near_pts = free_points(cmap, PLAN_RADIUS + 0.02)
     near_pts = near_pts[cmap.at(near_pts) < 0.65]
     if len(open_pts) == 0:
@@ -61,7 +63,7 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
         tries += 1
         pool = near_pts if (len(near_pts) and rng.random() < 0.7) else open_pts
         goal = pool[int(rng.integers(len(pool)))]
-        if np.linalg.norm(goal - pos) < 1.5:
+        if np.linalg.norm(goal - pos) < 1.0:  # small rooms: a goal a metre away is still a walk
             continue
         path = plan_path(cmap, pos, goal, PLAN_RADIUS)
         if path is None:
@@ -100,13 +102,17 @@ def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int,
     min_clear, skipped = np.inf, 0
     bar = tqdm(total=n_rooms * seqs_per_room, desc="scene-motion sequences", unit="seq", disable=not progress)
     for r in range(n_rooms):
-        room = make_room(np.random.default_rng([seed, 2, r]), f"room_{r:03d}")
+        room_rng = np.random.default_rng([seed, 2, r])
+        for _ in range(20):  # a room too crowded to walk in is drawn again (same stream: still seeded)
+            room = make_room(room_rng, f"room_{r:03d}")
+            grid = voxelize(room.parts, layout=TRUMANS_LAYOUT)
+            cmap = ClearanceMap.from_occupancy(grid.occupancy, (grid.origin[0], grid.origin[2]), float(grid.spacing[0]))
+            if len(free_points(cmap, OPEN_CLEARANCE)) >= MIN_OPEN_POINTS:
+                break
         names.append(room.name)
-        grid = voxelize(room.parts, layout=TRUMANS_LAYOUT)
         grid.save(root / "Scene" / f"{room.name}.npy")
         with atomic_path(root / "Scene_mesh" / f"{room.name}.obj") as tmp:
             room.mesh().export(tmp, file_type="obj", include_normals=False, include_texture=False)
-        cmap = ClearanceMap.from_occupancy(grid.occupancy, (grid.origin[0], grid.origin[2]), float(grid.spacing[0]))
         for q in range(seqs_per_room):
             rng = np.random.default_rng([seed, 2, r, q])
             for _ in range(6):
