@@ -68,6 +68,7 @@ def write_recipe(path: Path, world: Path, files: dict[str, Path], out: Path, eva
                              "optional": True}]},
         "inbetween": {"keyframe_stride": 20, "lora": str(files["lora"]), "cakey": str(files["cakey"]),
                       "extra": [{"name": "CaKey w/o sparse modulation", "adapters": str(files["dense"])}]},
+        "scene_inbetween": {"keyframe_stride": 40, "split": "train", "clip_stride": 60},  # the tiny world's scene clips
         "out": str(out),
         "save_joints": True,
     }

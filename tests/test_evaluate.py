@@ -66,7 +66,17 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert imputation["mjpe_key"]["mean"] < 1e-5 < imputation["mjpe_all"]["mean"]  # imputed keyframes are exact
     assert gt["mjpe_key_local"]["mean"] == 0.0 and imputation["mjpe_key_local"]["mean"] < 1e-5
     assert {c["status"] for c in res["claims"]} <= {"reproduced", "within noise", "not reproduced", "not evaluated"}
-    assert len(res["claims"]) == 10  # with the single-stage ablation (found from its adapter kinds)
+    # + the world's two checks and Table 4's claim
+    assert len(res["claims"]) == 13  # with the single-stage ablation (found from its adapter kinds)
+    # Table 4: the scene clips themselves never collide (the world plans them clear of the furniture), sit in
+    # their grid and match themselves; SceneCo starts as the identity, so Stage 2 inbetweens as Stage 1 does
+    t4 = {r["role"]: r["metrics"] for r in res["tables"]["scene_inbetween"]}
+    assert set(t4) == {"scene_gt", "stage1", "stage2"}
+    assert t4["scene_gt"]["cfr"]["mean"] == 0.0 and t4["scene_gt"]["mjpe_all"]["mean"] < 1e-6
+    assert t4["scene_gt"]["grid_coverage"]["mean"] > 0.95
+    for key in ("cfr", "mjpe_all", "mjpe_key"):
+        assert t4["stage2"][key]["mean"] == pytest.approx(t4["stage1"][key]["mean"], abs=1e-4), key
+    assert 0.0 <= scene["Real motion (test vs train)"]["metrics"]["grid_coverage"]["mean"] <= 1.0
 
 
 def test_report_files_render_the_tables_and_plots(run):

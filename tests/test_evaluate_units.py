@@ -125,8 +125,18 @@ def test_recipe_validation_and_overrides(tmp_path):
         with pytest.raises(InputError, match=msg.replace("[", r"\[").replace("]", r"\]")) as e:
             load_recipe(_write(tmp_path / "b.yaml", base + extra))
         assert str(tmp_path / "b.yaml") in str(e.value)
-    with pytest.raises(InputError, match="must name 'stage0'"):
-        load_recipe(_write(tmp_path / "c.yaml", "evaluator: e\nout: o\n"))
+    # a world check (no stage0, no evaluator) is a recipe; model rows without their base, a Stage 0
+    # without an evaluator, and a recipe left with no rows at all are not
+    world = "out: o\nevalset: {path: es.json}\ndata: {world: w}\n"
+    r = load_recipe(_write(tmp_path / "w.yaml", world + "protocol: {max_frames: 120}\n"))
+    assert r.stage0 is None and r.evaluator is None and r.max_frames == 120 and r.required_files() == []
+    for text, msg in ((world + "scene: {sceneadapt: a.safetensors}\n", "names scene.sceneadapt but no stage0"),
+                      (world + "real_motion: false\n", "no rows at all"),
+                      (world + "stage0: s.ckpt\n", "no evaluator"),
+                      (world + "scene_inbetween: {split: dev}\n", "scene_inbetween.split"),
+                      ("evaluator: e\nout: o\n", "data needs humanml3d")):
+        with pytest.raises(InputError, match=msg):
+            load_recipe(_write(tmp_path / "c.yaml", text))
     with pytest.raises(InputError, match="not a readable recipe"):
         load_recipe(_write(tmp_path / "y.yaml", "a: [1,\n"))
 

@@ -13,6 +13,7 @@ model:
     vit_heads: 4
     patch_size: 6
     grid_size: 24
+    grid_extent: ${data.init_args.grid_extent}   # the local grid's canonical box: the data's (docs/scene.md)
     keyframe_stride: 40
     prior_loss: true
     prior_weight: 1.0
@@ -26,6 +27,9 @@ model:
 data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule
   init_args:
+    # x, y, z in metres around the frame-0 pelvis, facing +z: holds >= 95% of the scene clips' and the
+    # evaluation clips' pelvis positions (benchmarks/RESULTS.md, "Local grid coverage")
+    grid_extent: [-4.4, 4.4, 0.0, 2.4, -4.0, 4.8]
     root: data/world
     scene_batch_size: 16
     prior_batch_size: 16

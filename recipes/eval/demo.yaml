@@ -41,5 +41,9 @@ inbetween:
     - name: CaKey w/o sparse modulation
       adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors
       optional: true
+scene_inbetween:                    # Table 4: Stage 1 vs Stage 2 on TRUMANS test clips, no text
+  keyframe_stride: 40               # Stage 2's (recipes/demo/stage2_sceneco.yaml)
+  split: test
+  w_s: 1.0
 out: runs/demo/report
 save_joints: true                 # world joints per sample (~25 MB), for `sceneadapt view runs/demo/report`

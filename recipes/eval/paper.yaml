@@ -46,5 +46,9 @@ inbetween:
     - {name: w/o time embedding, adapters: runs/ablations/cakey_no_time/checkpoints/adapters-last.safetensors, optional: true}
     - {name: w/o adaptivity, adapters: runs/ablations/cakey_not_adaptive/checkpoints/adapters-last.safetensors, optional: true}
     - {name: w/o sparse modulation, adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors, optional: true}
+scene_inbetween:                    # Table 4 at Stage 2's stride (recipes/stage2_sceneco.yaml)
+  keyframe_stride: 20
+  split: test
+  w_s: 1.0
 out: runs/paper/report
 save_joints: false

@@ -86,6 +86,7 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
         "format": FORMAT, "version": VERSION, "recipe_path": str(recipe_path), "recipe": recipe.to_dict(),
         "seed": recipe.seed, "versions": _versions(), "machine": _machine(device),
         "protocol": {"replications": recipe.replications, "num_samples": min(recipe.num_samples, len(ev.real.entries)),
+                     "max_frames": ev.max_frames, "local_grid": ev.grid_spec.to_dict(),
                      "interval": "1.96 * std / sqrt(replications), std with ddof 0 (T2M protocol)",
                      "r_precision_batch": 32, "diversity_pairs": min(recipe.diversity_pairs,
                                                                      min(recipe.num_samples, len(ev.real.entries)) - 1),
@@ -93,7 +94,7 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
         "evalset": {"path": recipe.evalset, "entries": len(ev.real.entries), "dropped": ev.real.dropped},
         "tables": tables, "notes": ev.notes,
     }
-    results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"])
+    results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"], tables["scene_inbetween"])
     if recipe.save_joints:  # the viewer plays the saved world joints of the Table 1 rows side by side
         results["viewer"] = f"sceneadapt view {out_dir}"
     results["timings"] = {**{k: round(v, 3) for k, v in ev.timings.items()}, "total_s": round(time.perf_counter() - t0, 3)}

@@ -207,26 +207,28 @@ class Scenes:
         from sceneadapt.datamodules.trumans_release import TrumansRelease
 
         self.release = TrumansRelease.open(trumans)
-        self._local: dict[int, torch.Tensor] = {}
+        self._local: dict[tuple, torch.Tensor] = {}
 
     def sdf(self, scene: str):
         if scene not in self.release.scene_list:
             raise InputError(self.release.root, f"the evaluation set names scene {scene!r}, not in scene_list.npy")
         return self.release.sdf(scene)
 
-    def local_grids(self, entries: Sequence[EvalEntry], ids: Sequence[int]) -> torch.Tensor:
-        """``(B, 1, 24, 24, 24)`` canonical local occupancy at each entry's start pose (cached by id)."""
-        from sceneadapt.scene import local_grid
+    def local_grids(self, entries: Sequence[EvalEntry], ids: Sequence[int], spec=None) -> torch.Tensor:
+        """``(B, 1, *spec.shape)`` canonical local occupancy at each entry's start pose, built with ``spec``
+        (:class:`~sceneadapt.scene.LocalGridSpec`, default the default grid); cached by (spec, id)."""
+        from sceneadapt.scene import LocalGridSpec
 
-        todo = [(k, e) for k, e in zip(ids, entries) if k not in self._local]
+        spec = LocalGridSpec() if spec is None else spec
+        todo = [(k, e) for k, e in zip(ids, entries) if (spec, k) not in self._local]
         for scene in sorted({e.scene for _, e in todo}):
             group = [(k, e) for k, e in todo if e.scene == scene]
             origin = torch.tensor([[e.x, e.z] for _, e in group], dtype=torch.float64)
             heading = torch.tensor([e.heading for _, e in group], dtype=torch.float64)
-            grids = local_grid(self.sdf(scene), origin, heading)
+            grids = spec.grid(self.sdf(scene), origin, heading)
             for (k, _), g in zip(group, grids):
-                self._local[k] = g
-        return torch.stack([self._local[k] for k in ids])[:, None]
+                self._local[(spec, k)] = g
+        return torch.stack([self._local[(spec, k)] for k in ids])[:, None]
 
 
 def place_in_scene(joints: torch.Tensor, entries: Sequence[EvalEntry]) -> torch.Tensor:
@@ -264,6 +266,21 @@ def scene_scores(world_joints: torch.Tensor, lengths: torch.Tensor, sdfs: Sequen
         "colliding_depth": fc.max_depth[fc.colliding].numpy().astype(np.float64),
         "colliding_offsets": np.concatenate([[0], np.cumsum(counts.numpy())]).astype(np.int64),
     }
+
+
+def concat_records(parts: list[dict]) -> dict[str, np.ndarray]:
+    """Per-batch score dicts -> one record: arrays concatenated, ``colliding_offsets`` rebuilt."""
+    rec = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "colliding_offsets"}
+    if "colliding_frames" in rec:
+        rec["colliding_offsets"] = np.concatenate([[0], np.cumsum(rec["colliding_frames"])]).astype(np.int64)
+    return rec
+
+
+def coverage_scores(canonical_joints: torch.Tensor, lengths: torch.Tensor, spec) -> dict[str, np.ndarray]:
+    """``inside_frames (B,)``: valid frames whose pelvis lies inside the local grid ``spec`` (canonical
+    frame); ``grid_coverage`` is their share of the valid frames (:func:`~sceneadapt.eval.scores.scene_metrics`)."""
+    inside = spec.covers(canonical_joints[:, :, 0].double()) & valid_mask(lengths, canonical_joints.shape[1])
+    return {"inside_frames": inside.sum(1).numpy().astype(np.int64)}
 
 
 def inbetween_scores(pred_joints: torch.Tensor, gt_joints: torch.Tensor, key_mask: torch.Tensor,

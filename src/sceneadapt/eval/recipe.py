@@ -8,14 +8,23 @@ training recipes. See ``recipes/eval/demo.yaml`` for a commented example; the ke
     stage0:    CKPT                                      # MDM baseline, base of every adapter file
     sampling:  {steps: 50, w_t: 2.5, batch_size: 64, bf16: false}
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
-    protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300}
+    protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
     scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}]}
     inbetween: {keyframe_stride: 20, imputation: true, lora: FILE, cakey: FILE, extra: [...]}
+    scene_inbetween: {keyframe_stride: 40, split: test, clip_stride: null, w_s: 1.0}   # Table 4
+    real_motion: true                                    # the real-motion rows (no model needed)
     out:       DIR
     save_joints: false                                   # also keep world joints per sample
 
 A method file may be ``null`` (the row is left out); an ``extra`` row with ``optional: true`` whose
 file is absent is reported as "not evaluated" instead of failing the run.
+
+A recipe with no ``stage0`` and no ``evaluator`` is a **world check**: only the real-motion rows, with
+their scene metrics and grid coverage, in a minute (``protocol.max_frames``, default 196, caps the clips
+then; with a Stage 0 model its window does). Without an evaluator the text metrics (R-precision, FID)
+are left out. ``scene_inbetween`` (the paper's Table 4: scene-aware inbetweening on the scene clips of
+a TRUMANS split, Stage 1 CaKey against Stage 2 at Stage 2's keyframe stride, no text) runs when the
+recipe has both ``inbetween.cakey`` and ``scene.sceneadapt``.
 """
 
 from __future__ import annotations
@@ -29,7 +38,8 @@ from sceneadapt.errors import InputError
 
 DEFAULT_W_S = (0.0, 0.3, 0.5, 1.0, 2.0)
 KNOWN_KEYS = {"data", "evalset", "evaluator", "stage0", "sampling", "w_s", "protocol", "scene", "inbetween", "out",
-              "save_joints"}
+              "save_joints", "scene_inbetween", "real_motion"}
+DEFAULT_MAX_FRAMES = 196  # clip cap of a world check (no Stage 0 window): the paper's window
 
 
 @dataclass(frozen=True)
@@ -48,9 +58,10 @@ class EvalRecipe:
     trumans: str
     evalset: str
     evaluator_kind: str  # "contrastive" | "t2m"
-    evaluator: str
-    stage0: str
+    evaluator: str | None
+    stage0: str | None
     out: str
+    max_frames: int | None = None
     evalset_num: int | None = None
     evalset_seed: int = 0
     evalset_split: str = "test"
@@ -70,6 +81,12 @@ class EvalRecipe:
     lora: str | None = None
     cakey: str | None = None
     inbetween_extra: list[ExtraRow] = field(default_factory=list)
+    scene_inbetween: bool = True
+    scene_keyframe_stride: int = 40
+    scene_split: str = "test"
+    scene_clip_stride: int | None = None
+    scene_w_s: float = 1.0
+    real_motion: bool = True
     save_joints: bool = False
 
     def to_dict(self) -> dict[str, Any]:
@@ -77,7 +94,7 @@ class EvalRecipe:
 
     def required_files(self) -> list[tuple[str, str]]:
         """``(recipe key, path)`` of every file the run cannot do without (checked before any work)."""
-        files = [("stage0", self.stage0), ("evaluator", self.evaluator)]
+        files = [(k, v) for k, v in (("stage0", self.stage0), ("evaluator", self.evaluator)) if v]
         files += [(k, v) for k, v in (("scene.sceneadapt", self.sceneadapt), ("inbetween.lora", self.lora),
                                       ("inbetween.cakey", self.cakey)) if v]
         files += [(f"extra row {r.name!r}", r.adapters) for r in self.scene_extra + self.inbetween_extra if not r.optional]
@@ -140,28 +157,47 @@ def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> Ev
     unknown = set(raw) - KNOWN_KEYS
     if unknown:
         raise InputError(p, f"unknown keys {sorted(unknown)} (known: {sorted(KNOWN_KEYS)})")
-    for key in ("stage0", "evaluator", "out"):
-        if not raw.get(key):
-            raise InputError(p, f"the recipe must name {key!r}")
+    if not raw.get("out"):
+        raise InputError(p, "the recipe must name 'out'")
+    sc, ib, sib = raw.get("scene") or {}, raw.get("inbetween") or {}, raw.get("scene_inbetween") or {}
+    models = [k for k, v in (("scene.sceneadapt", sc.get("sceneadapt")), ("inbetween.lora", ib.get("lora")),
+                             ("inbetween.cakey", ib.get("cakey"))) if v] + [f"{k}.extra" for k, d in (("scene", sc), ("inbetween", ib)) if d.get("extra")]
+    if models and not raw.get("stage0"):
+        raise InputError(p, f"names {', '.join(models)} but no stage0 (every adapter row is built on it)")
+    real_motion = raw.get("real_motion", True)
+    if not isinstance(real_motion, bool):
+        raise InputError(p, f"real_motion must be true or false, got {real_motion!r}")
+    if not raw.get("stage0") and not real_motion:
+        raise InputError(p, "has no rows at all: no stage0 (so no model rows) and real_motion: false")
     data = raw.get("data") or {}
     world = data.get("world")
     hml = data.get("humanml3d") or (f"{world}/humanml3d" if world else None)
     tru = data.get("trumans") or (f"{world}/trumans" if world else None)
     if not hml or not tru:
         raise InputError(p, "data needs humanml3d and trumans folders (or a world folder holding both)")
-    ev = raw["evaluator"]
+    ev = raw.get("evaluator")
     if isinstance(ev, str):
         ev = {"kind": "contrastive", "path": ev}
-    if not isinstance(ev, dict) or ev.get("kind", "contrastive") not in ("contrastive", "t2m") or not ev.get("path"):
+    if ev is None:
+        if raw.get("stage0"):
+            raise InputError(p, "names a stage0 but no evaluator: model rows need one for R-precision and FID")
+        ev = {"kind": "contrastive", "path": None}
+    elif not isinstance(ev, dict) or ev.get("kind", "contrastive") not in ("contrastive", "t2m") or not ev.get("path"):
         raise InputError(p, "evaluator must be a checkpoint path or {kind: contrastive|t2m, path: ...}")
     es = raw.get("evalset") or {}
     if not es.get("path"):
         raise InputError(p, "evalset.path is required (the file is built there when missing)")
     sm, pr = raw.get("sampling") or {}, raw.get("protocol") or {}
-    sc, ib = raw.get("scene") or {}, raw.get("inbetween") or {}
+    unknown = set(sib) - {"keyframe_stride", "split", "clip_stride", "w_s", "enabled"}
+    if unknown:
+        raise InputError(p, f"scene_inbetween has unknown keys {sorted(unknown)}")
+    if str(sib.get("split", "test")) not in ("train", "val", "test"):
+        raise InputError(p, f"scene_inbetween.split must be train, val or test, got {sib.get('split')!r}")
     recipe = EvalRecipe(
         humanml3d=str(hml), trumans=str(tru), evalset=str(es["path"]), evaluator_kind=ev.get("kind", "contrastive"),
-        evaluator=str(ev["path"]), stage0=str(raw["stage0"]), out=str(raw["out"]),
+        evaluator=None if ev["path"] is None else str(ev["path"]),
+        stage0=str(raw["stage0"]) if raw.get("stage0") else None, out=str(raw["out"]),
+        max_frames=None if pr.get("max_frames") is None else _number(p, "protocol.max_frames", pr["max_frames"], integer=True, low=2),
         evalset_num=None if es.get("num") is None else _number(p, "evalset.num", es["num"], integer=True, low=1),
         evalset_seed=_number(p, "evalset.seed", es.get("seed", 0), integer=True),
         evalset_split=str(es.get("split", "test")),
@@ -178,6 +214,12 @@ def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> Ev
         keyframe_stride=_number(p, "inbetween.keyframe_stride", ib.get("keyframe_stride", 20), integer=True, low=1),
         imputation=bool(ib.get("imputation", True)), lora=ib.get("lora"), cakey=ib.get("cakey"),
         inbetween_extra=_extra_rows(p, "inbetween.extra", ib.get("extra")),
+        scene_inbetween=bool(sib.get("enabled", True)),
+        scene_keyframe_stride=_number(p, "scene_inbetween.keyframe_stride", sib.get("keyframe_stride", 40), integer=True, low=1),
+        scene_split=str(sib.get("split", "test")),
+        scene_clip_stride=None if sib.get("clip_stride") is None else _number(p, "scene_inbetween.clip_stride", sib["clip_stride"], integer=True, low=1),
+        scene_w_s=_number(p, "scene_inbetween.w_s", sib.get("w_s", 1.0), low=0.0),
+        real_motion=real_motion,
         save_joints=bool(raw.get("save_joints", False)),
     )
     return recipe

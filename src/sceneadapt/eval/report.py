@@ -19,12 +19,16 @@ from sceneadapt.io import atomic_path, atomic_write
 
 SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
                  ("diversity", "Diversity →"), ("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"),
-                 ("zr", "ZR (%) ↑"), ("p50", "P50 (m) ↓"), ("p90", "P90 (m) ↓"), ("seconds_per_sample", "s/sample ↓"))
+                 ("zr", "ZR (%) ↑"), ("p50", "P50 (m) ↓"), ("p90", "P90 (m) ↓"), ("grid_coverage", "in grid ↑"),
+                 ("seconds_per_sample", "s/sample ↓"))
+SCENE_INBETWEEN_COLUMNS = (("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"), ("mjpe_key", "MJPE key (m) ↓"),
+                           ("mjpe_all", "MJPE all (m) ↓"), ("foot_skating", "Foot skating ↓"), ("grid_coverage", "in grid ↑"),
+                           ("seconds_per_sample", "s/sample ↓"))
 INBETWEEN_COLUMNS = (("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mjpe_key", "MJPE key (m) ↓"),
                      ("mjpe_key_local", "MJPE key, root-rel. (m) ↓"), ("mjpe_all", "MJPE all (m) ↓"),
                      ("foot_skating", "Foot skating ↓"), ("skating_ratio", "Skating ratio ↓"),
                      ("seconds_per_sample", "s/sample ↓"))
-MAIN_COLUMNS = ("rp3", "fid", "cfr", "mmp", "jcr", "seconds_per_sample")
+MAIN_COLUMNS = ("rp3", "fid", "cfr", "mmp", "jcr", "grid_coverage", "seconds_per_sample")
 
 
 def cell(metric: dict | None, digits: int = 3) -> str:
@@ -54,9 +58,14 @@ def html_table(head: list[str], body: list[list[str]]) -> str:
 
 
 def main_table(results: dict) -> str:
-    """The compact Table 1 the CLI prints (R-P@3, FID, CFR, MMP, JCR, s/sample)."""
+    """The compact Table 1 the CLI prints (R-P@3, FID, CFR, MMP, JCR, grid coverage, s/sample), and Table 4
+    when the run has it."""
     cols = [c for c in SCENE_COLUMNS if c[0] in MAIN_COLUMNS]
-    return markdown_table(*table_rows(results["tables"]["scene_t2m"], cols))
+    text = markdown_table(*table_rows(results["tables"]["scene_t2m"], cols))
+    if results["tables"].get("scene_inbetween"):
+        text += "\n\nTable 4 (scene-aware inbetweening):\n" + markdown_table(
+            *table_rows(results["tables"]["scene_inbetween"], SCENE_INBETWEEN_COLUMNS))
+    return text
 
 
 # --------------------------------------------------------------------------- plots
@@ -140,10 +149,12 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
     r, t = results["recipe"], results["tables"]
     proto = results["protocol"]
     blocks: list[tuple[str, Any]] = [("h1", "SceneAdapt evaluation report")]
-    blocks.append(("p", f"Evaluation set {r['evalset']} ({results['evalset']['entries']} usable entries); "
+    models = (f"{r['steps']} DDIM steps, w_t = {r['w_t']:g}; evaluator {r['evaluator_kind']} ({r['evaluator']})"
+              if r.get("stage0", "") is not None else "no model rows (a world check: real motion at the start poses)")
+    cap = f", clips of at most {proto['max_frames']} frames" if "max_frames" in proto else ""
+    blocks.append(("p", f"Evaluation set {r['evalset']} ({results['evalset']['entries']} usable entries{cap}); "
                         f"{proto['replications']} replication(s) × {proto['num_samples']} samples, seed {r['seed']}; "
-                        f"{r['steps']} DDIM steps, w_t = {r['w_t']:g}; evaluator {r['evaluator_kind']} ({r['evaluator']}). "
-                        f"Cells are mean ± 95% interval (1.96·std/√reps) over replications. "
+                        f"{models}. Cells are mean ± 95% interval (1.96·std/√reps) over replications. "
                         f"Total wall time {results['timings']['total_s']:.0f} s on {results['machine']['summary']}."))
     blocks.append(("h2", "Table 1: scene-aware text-to-motion"))
     blocks.append(("p", "Real-motion rows judge the evaluator, all three against real training motions: real test "
@@ -152,7 +163,8 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
                         "(poses kept, motion destroyed: how much the evaluator sees temporal order). Generated rows' "
                         "FID is against the ground-truth clips of the same entries. Real test motions are placed at "
                         "the same start poses, so their CFR is that of scene-unaware real motion. R-P in batches of "
-                        "32 (chance: top-1 0.031, top-3 0.094)."))
+                        "32 (chance: top-1 0.031, top-3 0.094). \"in grid\": the share of frames whose pelvis lies "
+                        "inside the local scene grid the scene model sees."))
     blocks.append(("table", table_rows(t["scene_t2m"], SCENE_COLUMNS)))
     for key, caption in (("scene_vs_ws", "CFR / MMP / JCR versus w_s"), ("text_vs_ws", "R-P top-3 and FID versus w_s"),
                          ("depth_hist", "Penetration depth over colliding frames")):
@@ -165,6 +177,13 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
                             "metres (root-rel.: every frame's pelvis at the origin, so a wrong pose shows apart from a "
                             "misplaced root); foot skating (GMD) and skating ratio (both feet) as fractions of transitions."))
         blocks.append(("table", table_rows(t["inbetween"], INBETWEEN_COLUMNS)))
+    if t.get("scene_inbetween"):
+        blocks.append(("h2", "Table 4: scene-aware inbetweening"))
+        blocks.append(("p", f"Scene clips of the TRUMANS {r['scene_split']} split with keyframes every "
+                            f"{r['scene_keyframe_stride']} frames (Stage 2's stride; random phase, first and last frames "
+                            "always), no text; Stage 2 samples with its scene (w_t = 0) and Stage 1 without. Each clip is "
+                            "placed back with its own start pose and scored against its own scene."))
+        blocks.append(("table", table_rows(t["scene_inbetween"], SCENE_INBETWEEN_COLUMNS)))
     blocks.append(("h2", "Claims"))
     blocks.append(("claims", results["claims"]))
     if results.get("notes"):

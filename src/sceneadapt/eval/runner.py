@@ -25,9 +25,10 @@ import torch
 
 from sceneadapt.errors import InputError
 from sceneadapt.eval import protocol as P
-from sceneadapt.eval.recipe import EvalRecipe
+from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
 from sceneadapt.eval.scores import aggregate, record_metrics
 from sceneadapt.io import atomic_write
+from sceneadapt.scene import LocalGridSpec
 
 
 @dataclass
@@ -74,11 +75,19 @@ class Evaluation:
         from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
 
         r, t0 = self.recipe, time.perf_counter()
+        self.scene_rows: list[Row] = []
+        self.inbetween_rows: list[Row] = []
+        self.grid_spec = LocalGridSpec()  # the grid coverage is measured against (the SceneAdapt model's, below)
+        self.stage0 = None
+        self.embedder = None if r.evaluator is None else P.load_embedder(r.evaluator_kind, r.evaluator)
+        if r.stage0 is None:  # a world check: real-motion rows only
+            self.timings["load_models_s"] = time.perf_counter() - t0
+            return self
         self.stage0 = load_stage(r.stage0, TextToMotion).to(self.device)
         s0 = self.stage0
         amp = torch.bfloat16 if r.bf16 else None
         common = dict(steps=r.steps, progress=False, autocast_dtype=amp)
-        self.scene_rows: list[Row] = [Row(
+        self.scene_rows = [Row(
             "MDM (Stage 0)", "stage0", "scene", s0, source=r.stage0,
             sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.w_t, seed=b["seed"], **common))]
         scene_files = ([("SceneAdapt", "sceneadapt", r.sceneadapt, r.w_s, False)] if r.sceneadapt else [])
@@ -90,10 +99,11 @@ class Evaluation:
             if role == "scene_extra" and "cakey" not in _adapter_kinds(path)["kinds"]:
                 role = "single_stage"  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
             model = SceneAware.from_adapter_file(r.stage0, path).to(self.device)
+            if role == "sceneadapt":
+                self.grid_spec = model.grid_spec
             for w in grid:
                 self.scene_rows.append(Row(f"{name} (w_s = {w:g})", role, "scene", model, w_s=w, source=path,
                                            sample=self._scene_sampler(model, w, common)))
-        self.inbetween_rows: list[Row] = []
         if r.imputation:
             self.inbetween_rows.append(Row("MDM (imputation)", "imputation", "inbetween", s0, source=r.stage0,
                                            sample=lambda b: s0.sample_from_embeddings(
@@ -116,13 +126,13 @@ class Evaluation:
             model = Inbetweening.from_adapter_file(r.stage0, path).to(self.device)
             self.inbetween_rows.append(Row(name, role, "inbetween", model, source=path,
                                            sample=self._inbetween_sampler(model, common)))
-        self.embedder = P.load_embedder(r.evaluator_kind, r.evaluator)
         self.timings["load_models_s"] = time.perf_counter() - t0
         return self
 
     def _scene_sampler(self, model, w: float, common: dict):
         r = self.recipe
-        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"], w_t=r.w_t, w_s=w, seed=b["seed"], **common)
+        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"][model.grid_spec], w_t=r.w_t, w_s=w,
+                                            seed=b["seed"], **common)
 
     @staticmethod
     def _inbetween_sampler(model, common: dict):
@@ -139,20 +149,23 @@ class Evaluation:
             write_evalset(r.evalset, build_evalset(r.humanml3d, r.trumans, num=r.evalset_num, seed=r.evalset_seed,
                                                    split=r.evalset_split))
         entries = load_evalset(r.evalset)
-        self.real = P.load_real_clips(r.humanml3d, entries, r.evalset_split, self.stage0.max_frames, r.num_samples)
+        self.max_frames = r.max_frames or (self.stage0.max_frames if self.stage0 is not None else DEFAULT_MAX_FRAMES)
+        self.real = P.load_real_clips(r.humanml3d, entries, r.evalset_split, self.max_frames, r.num_samples)
         if self.real.dropped:
             self.notes.append(f"{self.real.dropped} evaluation-set entries have no clip in the HumanML3D "
                               f"{r.evalset_split} index (length filter) and were left out.")
         self.scenes = P.Scenes(r.trumans)
         ents = self.real.entries
-        with torch.inference_mode():
-            self.gen_text = self.stage0.encode_text([e.caption for e in ents]).cpu()
-        self.eval_text = self.embedder.text([e.caption for e in ents], [e.tokens for e in ents])
-        feats, lengths = P.pad_clips(self.real.features)
-        self.real_emb = self.embedder.motion(feats, lengths)
         self.real_joints = [P.rel_joints(torch.from_numpy(f)) for f in self.real.features]  # canonical (L, 22, 3)
-        tf, tl = P.pad_clips(self.real.train_features)
-        self.train_emb = self.embedder.motion(tf, tl)
+        if self.stage0 is not None:
+            with torch.inference_mode():
+                self.gen_text = self.stage0.encode_text([e.caption for e in ents]).cpu()
+        if self.embedder is not None:
+            self.eval_text = self.embedder.text([e.caption for e in ents], [e.tokens for e in ents])
+            feats, lengths = P.pad_clips(self.real.features)
+            self.real_emb = self.embedder.motion(feats, lengths)
+            tf, tl = P.pad_clips(self.real.train_features)
+            self.train_emb = self.embedder.motion(tf, tl)
         self.timings["load_data_s"] = time.perf_counter() - t0
         return self
 
@@ -194,20 +207,39 @@ class Evaluation:
         self.shuffled_row = Row("Real motion, features shuffled across clips", "shuffled", "scene")
         self.time_shuffled_row = Row("Real motion, frames shuffled in time", "shuffled_time", "scene")
         self.gt_row = Row("Ground truth", "gt", "inbetween")
+        self.real_ref = None  # the real row's record, named as the FID reference of the generated rows
+        scene_ib = self._scene_inbetween()
         t0 = time.perf_counter()
         for rep in range(r.replications):
             rng = np.random.default_rng([r.seed, rep])
             ids = np.sort(rng.choice(n_all, n, replace=False))
-            self._real_rows(out, rep, ids, rng)
+            if r.real_motion:
+                self._real_rows(out, rep, ids, rng)
             for row in self.scene_rows:
                 self._run_scene_row(out, rep, ids, row)
             for row in self.inbetween_rows:
                 self._run_inbetween_row(out, rep, ids, row)
+            if scene_ib is not None:
+                scene_ib.run_replication(out, rep)
             self.log(f"replication {rep + 1}/{r.replications} done ({time.perf_counter() - t0:.0f} s)")
         self.timings["run_s"] = time.perf_counter() - t0
-        scene = [self.real_row, self.shuffled_row, self.time_shuffled_row] + self.scene_rows
+        real = [self.real_row] + ([self.shuffled_row, self.time_shuffled_row] if self.embedder is not None else [])
+        scene = (real if r.real_motion else []) + self.scene_rows
         inbetween = ([self.gt_row] + self.inbetween_rows) if self.inbetween_rows else []
-        return {"scene_t2m": [x.result() for x in scene], "inbetween": [x.result() for x in inbetween]}
+        return {"scene_t2m": [x.result() for x in scene], "inbetween": [x.result() for x in inbetween],
+                "scene_inbetween": scene_ib.results() if scene_ib is not None else []}
+
+    def _scene_inbetween(self):
+        """Table 4's runner when the recipe has both a Stage 1 CaKey file and a SceneAdapt file, else None."""
+        from sceneadapt.eval.scene_inbetween import SceneInbetween
+
+        r = self.recipe
+        stage1 = next((x for x in self.inbetween_rows if x.role == "cakey"), None)
+        stage2 = next((x for x in self.scene_rows if x.role == "sceneadapt"), None)
+        if not (r.scene_inbetween and stage1 and stage2):
+            return None
+        return SceneInbetween(r, self.stage0, stage1.model, stage2.model, self.embedder, self.scenes, self.log,
+                              self._finish, self.device)
 
     def _finish(self, out: Path, row: Row, rep: int, rec: dict, reference: str | None, ref_emb) -> None:
         name = self._save(out, f"{_slug(row.name)}_rep{rep}", rec)
@@ -217,19 +249,23 @@ class Evaluation:
 
     def _real_rows(self, out: Path, rep: int, ids: np.ndarray, rng: np.random.Generator) -> None:
         r, ents = self.recipe, self.real.entries
-        train_ids = rng.choice(len(self.train_emb), min(len(ids), len(self.train_emb)), replace=False)
-        train_ref = self._save(out, f"real_train_rep{rep}", {"motion_emb": self.train_emb[train_ids]})
         lengths = torch.from_numpy(self.real.lengths[ids])
         T = int(lengths.max())
         joints = torch.zeros(len(ids), T, 22, 3)
         for k, i in enumerate(ids):
             joints[k, : len(self.real_joints[i])] = self.real_joints[i]
         world = P.place_in_scene(joints, [ents[i] for i in ids])
-        rec = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids], "text_emb": self.eval_text[ids],
-               **self._placement(ids),
-               **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids])}
+        rec = {"entry": ids, "lengths": lengths.numpy(), **self._placement(ids),
+               **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids]),
+               **P.coverage_scores(joints, lengths, self.grid_spec)}
         if r.save_joints:
             rec["world_joints"] = world.numpy()
+        if self.embedder is None:  # a world check: scene metrics only
+            self._finish(out, self.real_row, rep, rec, None, None)
+            return
+        train_ids = rng.choice(len(self.train_emb), min(len(ids), len(self.train_emb)), replace=False)
+        train_ref = self._save(out, f"real_train_rep{rep}", {"motion_emb": self.train_emb[train_ids]})
+        rec.update(motion_emb=self.real_emb[ids], text_emb=self.eval_text[ids])
         self._finish(out, self.real_row, rep, rec, train_ref, self.train_emb[train_ids])
         self.real_ref = self.real_row.files[-1]["record"]
         # Two degradations of the same clips, both against the training reference as the real row:
@@ -255,33 +291,25 @@ class Evaluation:
         ents = [self.real.entries[i] for i in ids]
         return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents])}
 
-    def _collect(self, parts: list[dict]) -> dict[str, np.ndarray]:
-        rec: dict[str, np.ndarray] = {}
-        for key in parts[0]:
-            if key == "colliding_offsets":
-                continue
-            rec[key] = np.concatenate([p[key] for p in parts])
-        if "colliding_offsets" in parts[0]:
-            counts = np.concatenate([p["colliding_frames"] for p in parts])
-            rec["colliding_offsets"] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        return rec
-
     def _run_scene_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
         ents, parts, seconds = self.real.entries, [], 0.0
         for _, chunk, seed in self._batches(ids, rep):
             lengths = torch.from_numpy(self.real.lengths[chunk])
             batch = {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed}
             if row.role != "stage0":
-                batch["grids"] = self.scenes.local_grids([ents[i] for i in chunk], list(chunk))
+                spec = row.model.grid_spec
+                batch["grids"] = {spec: self.scenes.local_grids([ents[i] for i in chunk], list(chunk), spec)}
             t0 = time.perf_counter()
             with torch.inference_mode():
                 x = row.sample(batch)
             seconds += time.perf_counter() - t0
             with torch.inference_mode():
-                world = P.place_in_scene(row.model.to_joints(x).cpu(), [ents[i] for i in chunk])
+                canon = row.model.to_joints(x).cpu()
+                world = P.place_in_scene(canon, [ents[i] for i in chunk])
             part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
                     "text_emb": self.eval_text[chunk], **self._placement(chunk),
-                    **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk])}
+                    **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk]),
+                    **P.coverage_scores(canon, lengths, self.grid_spec)}
             if self.recipe.save_joints:
                 part["world_joints"] = [w for w in world.numpy()]
             parts.append(part)
@@ -293,7 +321,7 @@ class Evaluation:
     def _collect_joints(self, parts: list[dict]) -> dict[str, np.ndarray]:
         """Like :meth:`_collect`, with per-clip joints padded to one length when saved."""
         joints = [j for p in parts for j in p.pop("world_joints", [])]
-        rec = self._collect(parts)
+        rec = P.concat_records(parts)
         if joints:
             T = max(len(j) for j in joints)
             rec["world_joints"] = np.stack([np.pad(j, ((0, T - len(j)), (0, 0), (0, 0))) for j in joints])
@@ -317,7 +345,7 @@ class Evaluation:
             parts.append({"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
                           "text_emb": self.eval_text[chunk], "key_frames": key_mask.sum(1).numpy(),
                           **P.inbetween_scores(pred_j, gt_j, key_mask, lengths, self.stage0.fps)})
-        rec = self._collect(parts)
+        rec = P.concat_records(parts)
         rec["seconds"] = np.array(seconds)
         row.seconds += seconds
         self._finish(out, row, rep, rec, self.real_ref, self.real_emb[rec["entry"]])

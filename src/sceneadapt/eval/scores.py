@@ -18,7 +18,7 @@ from sceneadapt.metrics.functional import diversity, fid, mm_dist, r_precision
 RP_BATCH = 32  # reference-facts §5.2: R-precision in batches of exactly 32
 
 TEXT_KEYS = ("rp1", "rp2", "rp3", "fid", "mmdist", "diversity")
-SCENE_KEYS = ("cfr", "mmp", "jcr", "zr", "p50", "p90")
+SCENE_KEYS = ("cfr", "mmp", "jcr", "zr", "p50", "p90", "grid_coverage")
 INBETWEEN_KEYS = ("mjpe_key", "mjpe_key_local", "mjpe_all", "foot_skating", "skating_ratio")
 
 
@@ -46,9 +46,12 @@ def scene_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
     depth = rec["colliding_depth"]
     ratio = lambda a, b: a / b if b > 0 else 0.0  # noqa: E731
     p50, p90 = (np.quantile(depth, [0.5, 0.9]) if depth.size else (0.0, 0.0))
-    return {"cfr": ratio(coll, valid), "mmp": ratio(float(rec["depth_sum"].sum()), coll),
-            "jcr": ratio(float(rec["joint_fraction_sum"].sum()), coll), "zr": 100.0 * (1.0 - ratio(coll, valid)),
-            "p50": float(p50), "p90": float(p90)}
+    out = {"cfr": ratio(coll, valid), "mmp": ratio(float(rec["depth_sum"].sum()), coll),
+           "jcr": ratio(float(rec["joint_fraction_sum"].sum()), coll), "zr": 100.0 * (1.0 - ratio(coll, valid)),
+           "p50": float(p50), "p90": float(p90)}
+    if "inside_frames" in rec:  # share of frames whose pelvis is inside the local scene grid
+        out["grid_coverage"] = ratio(float(rec["inside_frames"].sum()), valid)
+    return out
 
 
 def inbetween_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
@@ -66,13 +69,13 @@ def inbetween_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
 def record_metrics(rec: dict[str, np.ndarray], reference_emb: np.ndarray | None, seed: int,
                    diversity_pairs: int) -> dict[str, float]:
     """Every metric a record has the arrays for, plus ``seconds_per_sample`` when timed."""
-    out = text_metrics(rec, reference_emb, seed, diversity_pairs)
+    out = text_metrics(rec, reference_emb, seed, diversity_pairs) if "motion_emb" in rec else {}
     if "valid_frames" in rec:
         out.update(scene_metrics(rec))
     if "mjpe_all" in rec:
         out.update(inbetween_metrics(rec))
     if "seconds" in rec and float(rec["seconds"]) > 0:
-        out["seconds_per_sample"] = float(rec["seconds"]) / len(rec["motion_emb"])
+        out["seconds_per_sample"] = float(rec["seconds"]) / len(rec["lengths"] if "lengths" in rec else rec["motion_emb"])
     return out
 
 
@@ -123,14 +126,19 @@ def _claim(text: str, ok: bool | None, evidence: str, noise: bool = False) -> di
     return {"claim": text, "status": status, "evidence": evidence}
 
 
-def check_claims(scene_rows: list[dict], inbetween_rows: list[dict]) -> list[dict[str, str]]:
-    """The paper's claims (Tables 1 and 3, issues 5–7) against this run's rows, stated plainly."""
+REAL_CFR_RANGE = (0.25, 0.40)  # real motion at the start poses: MDM's regime in TRUMANS (~0.30, Table 1)
+MIN_GRID_COVERAGE = 0.95  # share of frames whose pelvis the local grid holds
+
+
+def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
+                 scene_inbetween_rows: list[dict] = ()) -> list[dict[str, str]]:
+    """The paper's claims (Tables 1, 3 and 4) and the world's calibration against this run's rows, stated plainly."""
     by_role = lambda rows, role: [r for r in rows if r.get("role") == role]  # noqa: E731
     real = next(iter(by_role(scene_rows, "real")), None)
     shuffled = next(iter(by_role(scene_rows, "shuffled")), None)
     stage0 = next(iter(by_role(scene_rows, "stage0")), None)
     sweep = sorted(by_role(scene_rows, "sceneadapt"), key=lambda r: r["w_s"])
-    claims = []
+    claims = _world_claims(real)
     if real and shuffled and _m(real, "fid") is not None and _m(shuffled, "fid") is not None:
         chance = 3 / RP_BATCH
         ratio = _m(real, "fid") / max(_m(shuffled, "fid"), 1e-12)
@@ -195,7 +203,39 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict]) -> list[dic
             f"R-P@3 {_fmt(single, 'rp3')} vs {_fmt(twin, 'rp3')}; FID {_fmt(single, 'fid')} vs {_fmt(twin, 'fid')}.",
             _overlap(single, twin, "rp3") or _overlap(single, twin, "fid")))
     claims += _inbetween_claims(inbetween_rows)
+    claims += _scene_inbetween_claims(list(scene_inbetween_rows))
     return claims
+
+
+def _world_claims(real: dict | None) -> list[dict[str, str]]:
+    """Whether the scenes can measure scene-awareness at all (docs/scene.md): real motion collides as MDM's
+    does in TRUMANS, and the local grid holds where the motion goes."""
+    if real is None or _m(real, "cfr") is None:  # a run without real-motion rows checks no world
+        return []
+    lo, hi = REAL_CFR_RANGE
+    out = [_claim(f"The world measures collisions: real motion at the start poses collides on {lo:.0%}–{hi:.0%} of its "
+                  "frames (MDM in TRUMANS rooms: ~30%, the paper's Table 1).", lo <= _m(real, "cfr") <= hi,
+                  f"Real-motion CFR {_fmt(real, 'cfr')}.")]
+    if _m(real, "grid_coverage") is not None:
+        out.append(_claim(f"The local scene grid holds the motion: ≥ {MIN_GRID_COVERAGE:.0%} of real-motion frames have "
+                          "the pelvis inside it.", _m(real, "grid_coverage") >= MIN_GRID_COVERAGE,
+                          f"Grid coverage {_fmt(real, 'grid_coverage')}."))
+    return out
+
+
+def _scene_inbetween_claims(rows: list[dict]) -> list[dict[str, str]]:
+    if not rows:  # no Table 4 in this run
+        return []
+    role = lambda name: next((r for r in rows if r.get("role") == name), None)  # noqa: E731
+    s1, s2 = role("stage1"), role("stage2")
+    text = ("Scene-aware inbetweening (Table 4): Stage 2 collides less than Stage 1 on scene clips at the Stage 2 "
+            "keyframe stride, 95% intervals apart.")
+    if not (s1 and s2) or _m(s1, "cfr") is None:
+        return [_claim(text, None, "Needs a Stage 1 CaKey file and a SceneAdapt file (and TRUMANS clips in the split).")]
+    return [_claim(text, _m(s2, "cfr") < _m(s1, "cfr"),
+                   f"CFR Stage 2 {_fmt(s2, 'cfr')} vs Stage 1 {_fmt(s1, 'cfr')}; MJPE(all) {_fmt(s2, 'mjpe_all')} vs "
+                   f"{_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs {_fmt(s1, 'mjpe_key')} m.",
+                   _overlap(s1, s2, "cfr"))]
 
 
 KEY_MJPE_NEAR_ZERO = 0.05  # m: "keyframe MJPE near zero" (the paper's CaKey: 0.0018 m)

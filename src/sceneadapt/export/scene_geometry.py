@@ -128,8 +128,9 @@ def colliding_joints(joints: np.ndarray, scene: object, delta: float | None = No
 
     if isinstance(scene, SDFGrid):
         sdf = scene
+    elif isinstance(scene, OccupancyGrid):  # a TRUMANS Scene/ grid: solid beyond its x/z faces
+        sdf = SDFGrid.from_occupancy(scene, "solid")
     else:
-        grid = scene if isinstance(scene, OccupancyGrid) else voxelize(as_parts(scene), voxel=0.02)
-        sdf = SDFGrid.from_occupancy(grid)
+        sdf = SDFGrid.from_occupancy(voxelize(as_parts(scene), voxel=0.02))
     d = joint_signed_distance(torch.as_tensor(np.asarray(joints), dtype=torch.float32)[None].to(sdf.device), sdf)[0]
     return (d < -(DEFAULT_DELTA if delta is None else delta)).cpu().numpy()

@@ -241,7 +241,9 @@ def footprint_and_grid(scene: object) -> tuple[Footprint | None, object]:
     """(footprint for drawing, the scene as an SDF for collisions) from a loaded scene."""
     from sceneadapt.scene import OccupancyGrid, SDFGrid, as_parts, voxelize
 
-    grid = scene if isinstance(scene, OccupancyGrid) else voxelize(as_parts(scene), voxel=0.02)
+    if isinstance(scene, OccupancyGrid):  # a TRUMANS Scene/ grid: solid beyond its x/z faces
+        return footprint(scene), SDFGrid.from_occupancy(scene, "solid")
+    grid = voxelize(as_parts(scene), voxel=0.02)
     return footprint(grid), SDFGrid.from_occupancy(grid)
 
 

@@ -63,7 +63,8 @@ def _parse_start(s: str) -> tuple[float, float, float]:
 
 
 def load_world_scene(path: str | Path, z_up: bool = False):
-    """A scene file -> (OccupancyGrid, SDFGrid): a mesh is voxelised at 2 cm, a .npy is a TRUMANS grid."""
+    """A scene file -> (OccupancyGrid, SDFGrid): a mesh is voxelised at 2 cm (space beyond its bounds is
+    free), a .npy is a TRUMANS ``Scene/`` grid (beyond its x/z faces is solid, as TRUMANS' loader has it)."""
     from sceneadapt.scene import OccupancyGrid, SDFGrid, voxelize
 
     path = Path(path)
@@ -71,10 +72,10 @@ def load_world_scene(path: str | Path, z_up: bool = False):
         raise InputError(path, "scene file not found")
     if path.suffix.lower() == ".npy":
         grid = OccupancyGrid.load(path)
-    else:
-        from sceneadapt.scene import load_scene
+        return grid, SDFGrid.from_occupancy(grid, "solid")
+    from sceneadapt.scene import load_scene
 
-        grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
+    grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
     return grid, SDFGrid.from_occupancy(grid)
 
 
@@ -131,10 +132,9 @@ def generate_main(args: argparse.Namespace) -> int:
                   autocast_dtype=torch.bfloat16 if args.bf16 else None)
     if isinstance(model, SceneAware):
         local = None
-        if sdf is not None:
-            from sceneadapt.scene import local_grid
-
-            local = local_grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None].repeat(args.num, 1, 1, 1, 1)
+        if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)
+            local = model.grid_spec.grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None]
+            local = local.repeat(args.num, 1, 1, 1, 1)
         x = model.sample_scene(emb, lengths, local, w_t=args.wt, w_s=args.ws, **(keys or {}), **common)
     elif isinstance(model, TextToMotion):  # with keyframes: MDM's imputation baseline
         x = model.sample_from_embeddings(emb, lengths, guidance=args.wt, **(keys or {}), **common)

@@ -34,6 +34,7 @@ from torch import Tensor
 from sceneadapt.adapters import SceneCoConfig, inject, load_adapters
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
 from sceneadapt.errors import InputError
+from sceneadapt.scene import LocalGridSpec
 from sceneadapt.scene.vit import VoxelViT
 from sceneadapt.stages.adapted import AdaptedStage
 from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask
@@ -47,6 +48,9 @@ class SceneAware(AdaptedStage):
         sceneco_heads: SceneCo attention heads.
         vit_width, vit_depth, vit_heads, patch_size, grid_size, grid_channels: the voxel ViT
             (paper: 512, 4, 4, 6 on a 24³ grid -> 64 patches).
+        grid_extent: the local grid's canonical ``[xlo, xhi, ylo, yhi, zlo, zhi]`` (None: the default,
+            :data:`sceneadapt.scene.DEFAULT_EXTENT`); must be the data's (recipes interpolate it), and is
+            saved with the encoder so that sampling builds the same grid.
         keyframe_stride: ``s_k`` for the scene batches (Table 4 / stride ablation: 20, 40, 60, 80).
         keyframe_free_prob: share of scene samples trained with no keyframes at all (0: the paper).
         prior_loss: add the text–motion prior loss (ablation: off). prior_weight: its weight.
@@ -66,6 +70,7 @@ class SceneAware(AdaptedStage):
         patch_size: int = 6,
         grid_size: int = 24,
         grid_channels: int = 1,
+        grid_extent: list[float] | None = None,
         keyframe_stride: int = 20,
         keyframe_free_prob: float = 0.0,
         prior_loss: bool = True,
@@ -93,8 +98,9 @@ class SceneAware(AdaptedStage):
         self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
         self.guidance, self.scene_guidance, self.sample_steps = guidance, scene_guidance, sample_steps
         spec = self.backbone.backbone_spec()
+        grid = LocalGridSpec.from_flat_extent(grid_extent, shape=(grid_size,) * 3)
         vit = VoxelViT(grid_size=grid_size, patch_size=patch_size, in_channels=grid_channels, width=vit_width,
-                       depth=vit_depth, heads=vit_heads)
+                       depth=vit_depth, heads=vit_heads, local_grid=grid.to_dict())
         sceneco = SceneCoConfig(scene_tokens=scene_tokens, scene_dim=vit_width, num_patches=vit.num_patches,
                                 heads=sceneco_heads, mask_text_token=mask_text_token)
         self.has_cakey = adapters is not None
@@ -112,6 +118,18 @@ class SceneAware(AdaptedStage):
     @property
     def scene_encoder(self) -> VoxelViT:
         return self.handle.extras["scene_encoder"]
+
+    @property
+    def grid_spec(self) -> LocalGridSpec:
+        """The local grid the scene encoder takes (extent, occupancy rule): build sampling grids with it."""
+        return self.scene_encoder.grid_spec
+
+    def on_fit_start(self) -> None:
+        dm = getattr(self.trainer, "datamodule", None)
+        theirs = getattr(dm, "grid_spec", None)
+        if theirs is not None and theirs != self.grid_spec:
+            raise InputError("grid_extent", f"the data's local grid {theirs.to_dict()} is not the model's "
+                                            f"{self.grid_spec.to_dict()}: set model.init_args.grid_extent to the data's")
 
     def encode_scene(self, grid: Tensor) -> tuple[Tensor, Tensor]:
         """``(B, C, G, G, G)`` occupancy -> (patch tokens ``(B, P, d_s)``, class token ``(B, d_s)``)."""
@@ -207,7 +225,8 @@ class SceneAware(AdaptedStage):
 
         Args:
             text_emb: ``(B, D)`` (zeros = null text). lengths: ``(B,)``.
-            scene: ``(B, 1, 24, 24, 24)`` local occupancy grids in each clip's canonical frame, or None.
+            scene: ``(B, 1, 24, 24, 24)`` local occupancy grids in each clip's canonical frame (built with
+                :attr:`grid_spec`), or None.
             w_t, w_s: guidance weights (None: the module's defaults).
             keyframes, key_mask: optional ``(B, T, 263)`` / ``(B, T)`` (a goal pose: one late keyframe).
         Returns:
