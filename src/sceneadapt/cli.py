@@ -14,6 +14,7 @@ import importlib
 import sys
 from typing import Sequence
 
+from sceneadapt.checks import OneLineArgumentParser, join_negative_values
 from sceneadapt.errors import InputError
 
 LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
@@ -60,9 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         module, prefix, help_ = COMMANDS[name]
         mod = importlib.import_module(module)
-        parser = argparse.ArgumentParser(prog=f"sceneadapt {name}", description=help_)
+        parser = OneLineArgumentParser(prog=f"sceneadapt {name}", description=help_)
         getattr(mod, f"{prefix}_arguments")(parser)
-        args = parser.parse_args(rest)
+        args = parser.parse_args(join_negative_values(parser, rest))
         return int(getattr(mod, f"{prefix}_main")(args) or 0)
     except InputError as e:
         print(f"sceneadapt {name}: error: {e}", file=sys.stderr)

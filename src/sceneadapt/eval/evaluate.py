@@ -27,7 +27,8 @@ import sys
 import time
 from pathlib import Path
 
-from sceneadapt.io import atomic_write
+from sceneadapt.checks import check_device
+from sceneadapt.io import atomic_write, check_output_dir, staged_output
 
 FORMAT, VERSION = "sceneadapt-evaluation", 1
 
@@ -69,19 +70,29 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
         log=print) -> tuple[dict, dict]:
     """Evaluate a recipe; returns ``(results, report paths)``. Importable for tests and benchmarks."""
     from sceneadapt.eval.recipe import check_files, load_recipe
-    from sceneadapt.eval.report import write_report
     from sceneadapt.eval.runner import Evaluation
-    from sceneadapt.eval.scores import check_claims
 
     t0 = time.perf_counter()
     recipe = load_recipe(recipe_path, overrides)
     if out:
         recipe.out = str(out)
     check_files(recipe, recipe_path)
+    check_device(device)
+    out_dir = Path(recipe.out)
+    check_output_dir(out_dir, ["results.json", "report.md", "report.html"])
     ev = Evaluation(recipe, device=device, log=log).load()
     ev.load_data()
-    out_dir = Path(recipe.out)
-    tables = ev.run(out_dir)
+    with staged_output(out_dir) as stage:  # the report set appears whole or not at all
+        results, paths = _run_into(ev, recipe, recipe_path, device, stage, out_dir, t0)
+    return results, {k: out_dir / Path(p).relative_to(stage) for k, p in paths.items()}
+
+
+def _run_into(ev, recipe, recipe_path, device: str, stage: Path, out_dir: Path, t0: float) -> tuple[dict, dict]:
+    """Run the evaluation writing every file into ``stage`` (``out_dir`` is where they will live)."""
+    from sceneadapt.eval.report import write_report
+    from sceneadapt.eval.scores import check_claims
+
+    tables = ev.run(stage)
     results = {
         "format": FORMAT, "version": VERSION, "recipe_path": str(recipe_path), "recipe": recipe.to_dict(),
         "seed": recipe.seed, "versions": _versions(), "machine": _machine(device),
@@ -98,8 +109,8 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
     if recipe.save_joints:  # the viewer plays the saved world joints of the Table 1 rows side by side
         results["viewer"] = f"sceneadapt view {out_dir}"
     results["timings"] = {**{k: round(v, 3) for k, v in ev.timings.items()}, "total_s": round(time.perf_counter() - t0, 3)}
-    paths = write_report(results, out_dir)
-    with atomic_write(out_dir / "results.json", "w") as f:
+    paths = write_report(results, stage)
+    with atomic_write(stage / "results.json", "w") as f:
         json.dump(results, f, indent=1, allow_nan=False)
         f.write("\n")
     return results, paths

@@ -16,7 +16,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import save_npy
+from sceneadapt.io import check_output_dir, save_npy, staged_output
+from sceneadapt.limits import check_limit
 from sceneadapt.motion.bvh_maps import map_to_t2m
 from sceneadapt.motion.features import features_from_joints, joints_from_features
 from sceneadapt.motion.kinematics import UP
@@ -24,6 +25,7 @@ from sceneadapt.motion.quaternion import qbetween, qrot
 from sceneadapt.motion.skeleton import FPS, T2M_SKELETON
 
 _AXES = {"x": 0, "y": 1, "z": 2}
+MAX_FPS = 1000.0  # output frame rates above this are a typo, not a dataset
 # metres per file unit we recognise, tried against the skeleton's size (see detect_unit)
 UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
 # CMU's ASF-derived BVH files measure in (1/0.45) inch (ASF "length 0.45"); tried for CMU only
@@ -112,8 +114,11 @@ def _parse_motion(lines: list[str], start: int, skel: BvhSkeleton, where: str) -
         frame_time = float(header["frame time"])
     except (KeyError, ValueError):
         raise InputError(where, "MOTION block lacks valid 'Frames:' and 'Frame Time:' lines (truncated?)") from None
-    if num_frames < 1 or not frame_time > 0:
+    if num_frames < 1 or not (frame_time > 0 and np.isfinite(frame_time)):
         raise InputError(where, f"MOTION header has Frames: {num_frames}, Frame Time: {frame_time}")
+    # resampling allocates duration x fps frames: a huge Frame Time would ask for terabytes
+    check_limit(where, num_frames * frame_time, "SCENEADAPT_MAX_BVH_SECONDS",
+                f"Frames: {num_frames} x Frame Time: {frame_time:g}")
     width = sum(len(c) for c in skel.channels)
     try:
         values = np.array(" ".join(lines[i:]).split(), dtype=np.float64)
@@ -254,6 +259,8 @@ def _convert(
 ) -> tuple[np.ndarray, str]:
     """:func:`bvh_to_t2m` plus a one-line description of what was detected."""
     where = str(path)
+    if not (np.isfinite(fps) and 0 < fps <= MAX_FPS):
+        raise InputError("--fps", f"must be a frame rate in (0, {MAX_FPS:g}], got {fps:g}")
     skel, motion, src_fps = read_bvh(path)
     raw = _forward_kinematics(skel, motion, where)
     joints, family = map_to_t2m(raw, skel.names, skel.parents, where)
@@ -266,8 +273,8 @@ def _convert(
         up = np.eye(3)[_AXES[key]] * (-1.0 if up_axis.startswith("-") else 1.0)
     joints = qrot(qbetween(up, UP)[None, None], joints)
     unit, scale = ("given", unit_scale) if unit_scale is not None else detect_unit(joints, family)
-    if not scale > 0:
-        raise InputError(where, f"unit scale must be positive, got {scale}")
+    if not (scale > 0 and np.isfinite(scale)):
+        raise InputError(where, f"unit scale must be a positive finite number, got {scale}")
     joints = resample(joints * scale, src_fps, fps)
     if len(joints) < 2:
         raise InputError(where, f"clip is {len(joints)} frame(s) long at {fps:g} fps; need at least 2")
@@ -292,14 +299,17 @@ def import_bvh_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def import_bvh_main(args: argparse.Namespace) -> int:
+    check_output_dir(args.out_dir)
     joints, info = _convert(args.bvh, args.fps, args.unit_scale, args.up)
     features = features_from_joints(joints, where=args.bvh)
     recovered = joints_from_features(features).numpy()  # as the release's new_joints (T-1 frames)
     name = args.name or args.bvh.stem
     if not name or "/" in name or "\\" in name or name.startswith("."):
         raise InputError(args.name, "clip name must be a plain file stem")
-    save_npy(args.out_dir / "new_joint_vecs" / f"{name}.npy", features)
-    save_npy(args.out_dir / "new_joints" / f"{name}.npy", recovered)
+    pair = [f"new_joint_vecs/{name}.npy", f"new_joints/{name}.npy"]
+    with staged_output(args.out_dir, pair) as stage:  # both files of the clip, or neither
+        save_npy(stage / pair[0], features)
+        save_npy(stage / pair[1], recovered)
     height = float(np.median(recovered[:, T2M_SKELETON.index("head"), 1]))
     print(f"{args.bvh}: {info}; {len(features)} frames, head height {height:.2f} m "
           f"-> {args.out_dir}/new_joint_vecs/{name}.npy, {args.out_dir}/new_joints/{name}.npy")

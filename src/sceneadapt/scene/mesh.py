@@ -60,6 +60,11 @@ def load_scene(path: str | os.PathLike, z_up: bool = False) -> list[trimesh.Trim
         raise InputError(path, f"unsupported scene file type {suffix or '(none)'!r}; expected one of {', '.join(SUPPORTED_SUFFIXES)}")
     if not path.is_file():
         raise InputError(path, "file not found")
+    if suffix in (".obj", ".off"):  # text formats: trimesh would guess an encoding for other bytes
+        try:
+            path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise InputError(path, f"not a text {suffix[1:].upper()} file (byte {e.start} is not UTF-8 text)") from None
     try:
         # process=False: keep the file's faces exactly (merging/removing happens per part below,
         # after the NaN check, so a corrupt file is reported instead of silently cleaned).

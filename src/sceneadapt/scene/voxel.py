@@ -44,6 +44,7 @@ from scipy import ndimage
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import load_npy, save_npy
+from sceneadapt.limits import check_limit
 from sceneadapt.scene.mesh import SceneLike, as_parts, scene_bounds
 
 AXES = "xyz"
@@ -307,7 +308,13 @@ def voxelize(
         if bounds is None:
             b = scene_bounds(parts)
             bounds = np.stack([b[0] - voxel, b[1] + voxel])
+        b = np.asarray(bounds, dtype=np.float64)
+        extent = b[1] - b[0] if b.shape == (2, 3) else np.zeros(3)
+        cells = float(np.prod(np.maximum(np.ceil(extent / voxel), 1))) if voxel > 0 else 0.0
+        check_limit(where, cells, "SCENEADAPT_MAX_GRID_CELLS",
+                    f"a {' x '.join(f'{e:.3g}' for e in extent)} m scene at {voxel:g} m voxels")
         layout = GridLayout.from_bounds(bounds, voxel)
+    check_limit(where, float(np.prod(layout.shape)), "SCENEADAPT_MAX_GRID_CELLS", f"grid {layout.shape}")
     shape = np.asarray(layout.shape)
     occ = np.zeros(layout.shape, dtype=bool)
     surface = np.zeros(layout.shape, dtype=bool)

@@ -239,14 +239,10 @@ class MotionDiffusionModule(L.LightningModule):
 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """Load a Lightning checkpoint without pickle; bad files raise :class:`InputError`."""
+    from sceneadapt.io import load_torch_file
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises several types for torn/foreign files
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise InputError(path, f"not a readable checkpoint ({first[:200]})") from None
+    ckpt = load_torch_file(path)
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
         raise InputError(path, "not a sceneadapt/Lightning checkpoint (no state_dict / hyper_parameters)")
     return ckpt

@@ -23,7 +23,9 @@ import numpy as np
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_write, save_npy
+from sceneadapt.checks import check_device, check_finite
+from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
+from sceneadapt.limits import check_limit
 
 
 def generate_arguments(p: argparse.ArgumentParser) -> None:
@@ -75,7 +77,12 @@ def load_world_scene(path: str | Path, z_up: bool = False):
         return grid, SDFGrid.from_occupancy(grid, "solid")
     from sceneadapt.scene import load_scene
 
-    grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
+    try:
+        grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
+    except InputError as e:  # voxelize sees parts, not the file: name the file
+        if e.where != "<scene>":
+            raise
+        raise InputError(path, e.fault) from None
     return grid, SDFGrid.from_occupancy(grid)
 
 
@@ -110,6 +117,7 @@ def generate_main(args: argparse.Namespace) -> int:
             raise InputError(f"--{name}", f"must be a finite number >= 0, got {v}")
     start = _parse_start(args.start)
     out = Path(args.out)
+    _check_args(args, out)
     if not text and not args.keyframes:
         raise InputError("--text", "empty caption (describe the motion, or give --keyframes to a Stage 1 model)")
     model = _build_model(args).to(args.device)
@@ -148,9 +156,20 @@ def generate_main(args: argparse.Namespace) -> int:
         from sceneadapt.scene import to_world
 
         joints = to_world(joints.double(), torch.tensor([start[0], start[1]], dtype=torch.float64), torch.tensor(start[2], dtype=torch.float64)).float()
-    summary = _write(out, text, feats.numpy(), joints.numpy(), scene, sdf, args)
+    with staged_output(out) as stage:  # the sample set appears whole or not at all
+        summary = _write(out, text, feats.numpy(), joints.numpy(), scene, sdf, args, stage=stage)
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def _check_args(args: argparse.Namespace, out: Path) -> None:
+    """Numbers, device and output folder, checked before a model is loaded."""
+    check_finite("--seconds", args.seconds, positive=True)
+    check_limit("--num", args.num, "SCENEADAPT_MAX_SAMPLES")
+    check_device(args.device)
+    stems = [f"sample{i:02d}" for i in range(args.num)]
+    videos = [f"{s}.{args.video}" for s in stems] if args.video != "none" else []
+    check_output_dir(out, [f"{s}_{k}.npy" for s in stems for k in ("joints", "features")] + videos + ["samples.json"])
 
 
 def _keyframes(args: argparse.Namespace, model, frames: int) -> dict[str, torch.Tensor]:
@@ -193,17 +212,18 @@ def _warn_if_blocked(sdf, start) -> None:
               f"{'inside an obstacle' if d < 0 else 'close to an obstacle'} (clearance {d:.2f} m at pelvis height)", file=sys.stderr)
 
 
-def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, sdf, args) -> dict:
+def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, sdf, args, stage: Path | None = None) -> dict:
     from sceneadapt.export.scene_geometry import colliding_joints
     from sceneadapt.export.video import to_video
 
-    out.mkdir(parents=True, exist_ok=True)
+    dest = out if stage is None else stage  # files go to the staging folder; rows name their final place
+    dest.mkdir(parents=True, exist_ok=True)
     rows = []
     for i in range(feats.shape[0]):
         stem = f"sample{i:02d}"
         row = {"text": text, "joints": str(out / f"{stem}_joints.npy"), "features": str(out / f"{stem}_features.npy")}
-        save_npy(row["joints"], joints[i].astype(np.float32))
-        save_npy(row["features"], feats[i].astype(np.float32))
+        save_npy(dest / f"{stem}_joints.npy", joints[i].astype(np.float32))
+        save_npy(dest / f"{stem}_features.npy", feats[i].astype(np.float32))
         colliding = None
         if sdf is not None:
             from sceneadapt.metrics.scene import scene_metrics_per_clip
@@ -213,8 +233,9 @@ def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, s
             colliding = colliding_joints(joints[i], sdf)  # (T, 22): the joints drawn red
             print(f"sample {i}: CFR {row['cfr']:.3f}  MMP {row['mmp']:.3f} m  JCR {row['jcr']:.3f}")
         if args.video != "none":
-            row["video"] = str(to_video(joints[i], out / f"{stem}.{args.video}", scene=scene, colliding=colliding, title=text[:40]))
+            to_video(joints[i], dest / f"{stem}.{args.video}", scene=scene, colliding=colliding, title=text[:40])
+            row["video"] = str(out / f"{stem}.{args.video}")
         rows.append(row)
-    with atomic_write(out / "samples.json", "w") as f:
+    with atomic_write(dest / "samples.json", "w") as f:
         json.dump({"args": {k: v for k, v in vars(args).items()}, "samples": rows}, f, indent=2)
     return {"out": str(out), "samples": rows}

@@ -24,7 +24,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_path
+from sceneadapt.io import atomic_path, load_torch_file
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -36,7 +36,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
     def load_checkpoint(self, path, map_location=None, weights_only=None) -> dict[str, Any]:
         # No pickle on any load path: every state we save is plain tensors/containers/primitives.
-        return torch.load(path, map_location=map_location or "cpu", weights_only=True)
+        # Loaded to CPU; Lightning moves the states onto the module's device as it restores them.
+        return load_torch_file(path)
 
 
 class SceneAdaptCLI(LightningCLI):

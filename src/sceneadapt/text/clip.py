@@ -38,6 +38,10 @@ class CLIPTextEncoder:
         weights = next((path / w for w in _WEIGHT_FILES if (path / w).is_file()), None)
         if weights is None:
             raise InputError(path, "no CLIP weights (model.safetensors) in this folder; copy them there first")
+        if weights.suffix == ".bin":  # a torch pickle: checked here, so hostile code is named, never run
+            from sceneadapt.io import load_torch_file
+
+            load_torch_file(weights, "weights file", mmap=True)
         from transformers import CLIPTextConfig, CLIPTextModelWithProjection, CLIPTokenizer
 
         try:

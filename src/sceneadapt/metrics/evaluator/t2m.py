@@ -28,8 +28,6 @@ can differ only through the convolutions' receptive field at the last unit.
 from __future__ import annotations
 
 import os
-import pickle
-import re
 from pathlib import Path
 
 import numpy as np
@@ -195,18 +193,10 @@ class T2MEvaluator(nn.Module):
 
     def load_released_state(self, path: str | os.PathLike) -> None:
         """Load a ``finest.tar``-style checkpoint; every fault is an InputError naming the file."""
+        from sceneadapt.io import load_torch_file
+
         path = Path(path)
-        try:
-            ckpt = torch.load(path, map_location="cpu", weights_only=True)
-        except pickle.UnpicklingError as e:
-            found = re.search(r"Unsupported global: GLOBAL (\S+)", str(e))
-            if found:
-                raise InputError(path, f"holds a pickled object ({found.group(1)}), refused by the weights-only "
-                                 "loader: only tensors and plain containers are read") from None
-            raise InputError(path, "not a readable torch checkpoint (the weights-only loader cannot parse it)") \
-                from None
-        except (RuntimeError, EOFError, OSError, ValueError) as e:
-            raise InputError(path, f"not a readable torch checkpoint ({type(e).__name__}: {str(e)[:120]})") from None
+        ckpt = load_torch_file(path, "evaluator checkpoint")
         if not isinstance(ckpt, dict):
             raise InputError(path, f"expected a dict of state dicts, got {type(ckpt).__name__}")
         parts = {"movement_encoder": self.movement_encoder, "text_encoder": self.text_encoder,
