@@ -118,6 +118,11 @@ class HumanML3DDataset(Dataset):
             self._rng_key = key
         return self._rng
 
+    def reseed(self, seed: int) -> None:
+        """Start a new random-crop stream in the main process; :class:`~sceneadapt.stages.resume.
+        ResumableLoader` calls it at each pass so that a resumed run replays the same crops."""
+        self._rng, self._rng_key = np.random.default_rng(seed), "main"
+
     def __getitem__(self, i: int) -> MotionSample:
         rng = self._generator(i)
         idx = self.index

@@ -25,6 +25,8 @@ from lightning.pytorch.cli import LightningCLI
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path, load_torch_file
+from sceneadapt.stages.resume import LOG_VERSION_KEY, ExactResume
+from sceneadapt.stages.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -41,15 +43,45 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
 
 class SceneAdaptCLI(LightningCLI):
+    _resume_ckpt: dict | None = None
+
+    def _parse_ckpt_path(self) -> None:
+        # LightningCLI reads --ckpt_path's hyperparameters with a bare torch.load: read it ourselves,
+        # without pickle, so a hostile, torn or missing file is one line naming it.
+        sub = self.config.get("subcommand")
+        if not sub:
+            return
+        ckpt_path = self.config[sub].get("ckpt_path")
+        ckpt = check_ckpt_path(ckpt_path)
+        resumed = ckpt
+        if ckpt is None and ckpt_path == "last" and sub == "fit":
+            last = Path(self.config[sub].trainer.get("default_root_dir") or ".") / "checkpoints" / "last.ckpt"
+            resumed = check_ckpt_path(str(last)) if last.exists() else None
+        self._resume_ckpt = resumed if sub == "fit" else None
+        hparams = dict((ckpt or {}).get("hyper_parameters", {}))
+        hparams.pop("_instantiator", None)
+        if not hparams:
+            return
+        if "_class_path" in hparams:
+            hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
+        self.config = self.parser.parse_object({sub: {"model": hparams}}, self.config)
+
+    def before_instantiate_classes(self) -> None:
+        check_run_config(self.config[self.subcommand] if self.subcommand else self.config, self.subcommand or "")
+
     def instantiate_trainer(self, **kwargs: Any):
         # Default loggers: CSV and TensorBoard side by side under default_root_dir/logs, unless the
         # recipe names its own (``trainer.logger``) or turns logging off (``trainer.logger: false``).
+        # A resumed fit continues the log version of the run it resumes (one version per run).
         cfg = self.config_init[self.subcommand]["trainer"] if self.subcommand else self.config_init["trainer"]
         if cfg.get("logger") in (None, True):
             from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
             root = cfg.get("default_root_dir") or "."
-            csv = CSVLogger(root, name="logs")
+            resumed = self._resume_ckpt or {}
+            csv = CSVLogger(root, name="logs", version=resumed.get(LOG_VERSION_KEY))
+            if LOG_VERSION_KEY in resumed:
+                keep_rows_before(csv, int(resumed.get("global_step", 0)))
             cfg["logger"] = [csv, TensorBoardLogger(root, name="logs", version=csv.version)]
         trainer = super().instantiate_trainer(**kwargs)
         # Checkpoints at a fixed place, <default_root_dir>/checkpoints/{last,best}.ckpt, so that the next
@@ -58,6 +90,27 @@ class SceneAdaptCLI(LightningCLI):
             if getattr(cb, "dirpath", None) is None:
                 cb.dirpath = str(Path(trainer.default_root_dir) / "checkpoints")
         return trainer
+
+
+def keep_rows_before(csv_logger, step: int) -> None:
+    """A resumed run logs into the same version: keep the metrics rows logged before ``step`` (the
+    checkpoint's), drop the ones the killed run logged after it (they are logged again)."""
+    import csv as csv_module
+
+    path = Path(csv_logger.log_dir) / "metrics.csv"
+    if not path.is_file():
+        return
+    with open(path, newline="") as f:
+        reader = csv_module.DictReader(f)
+        header, rows = reader.fieldnames or [], [r for r in reader if r.get("step", "") and int(r["step"]) < step]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "logs directory is not empty": it is ours, kept on purpose
+        writer = csv_logger.experiment  # the writer clears the version's metrics.csv as it starts
+    writer.metrics_keys = list(header)
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        out = csv_module.DictWriter(f, fieldnames=header)
+        out.writeheader()
+        out.writerows(rows)
 
 
 def _trainer_defaults() -> dict[str, Any]:
@@ -71,7 +124,9 @@ def _trainer_defaults() -> dict[str, Any]:
                 save_top_k=1,
                 save_last=True,
                 enable_version_counter=False,
-            )
+            ),
+            ExactResume(),
+            ReleaseStartupLog(),
         ],
         "plugins": [{"class_path": "sceneadapt.stages.lightning_cli.AtomicCheckpointIO"}],
     }
@@ -109,7 +164,8 @@ def run_lightning_cli(args: list[str]) -> int:
     warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python.*")
     warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)` is deprecated.*")
     try:
-        build_cli(args)
+        with StartupLog():
+            build_cli(args)
     except InputError:
         raise
     except (ArgumentError, ValueError) as e:
