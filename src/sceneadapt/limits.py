@@ -45,6 +45,6 @@ def check_limit(where: str | PathLike | None, value: float, env: str, detail: st
     cap = limit(env)
     if not math.isfinite(value) or value > cap:
         _, unit = DEFAULTS[env]
-        shown = f"{value:.3g}" if math.isfinite(value) else str(value)
-        raise InputError(where, f"{detail + ': ' if detail else ''}{shown} {unit} exceeds the limit of {cap:.3g} "
+        shown = f"{value:.6g}" if math.isfinite(value) else str(value)
+        raise InputError(where, f"{detail + ': ' if detail else ''}{shown} {unit} exceeds the limit of {cap:.6g} "
                                 f"that protects memory (set {env}={shown} to allow it)")

@@ -299,14 +299,14 @@ def import_bvh_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def import_bvh_main(args: argparse.Namespace) -> int:
-    check_output_dir(args.out_dir)
-    joints, info = _convert(args.bvh, args.fps, args.unit_scale, args.up)
-    features = features_from_joints(joints, where=args.bvh)
-    recovered = joints_from_features(features).numpy()  # as the release's new_joints (T-1 frames)
     name = args.name or args.bvh.stem
     if not name or "/" in name or "\\" in name or name.startswith("."):
         raise InputError(args.name, "clip name must be a plain file stem")
     pair = [f"new_joint_vecs/{name}.npy", f"new_joints/{name}.npy"]
+    check_output_dir(args.out_dir, pair)  # before the work: a file where a folder goes fails now
+    joints, info = _convert(args.bvh, args.fps, args.unit_scale, args.up)
+    features = features_from_joints(joints, where=args.bvh)
+    recovered = joints_from_features(features).numpy()  # as the release's new_joints (T-1 frames)
     with staged_output(args.out_dir, pair) as stage:  # both files of the clip, or neither
         save_npy(stage / pair[0], features)
         save_npy(stage / pair[1], recovered)
