@@ -114,10 +114,10 @@ def test_kill_and_resume_continues_from_the_saved_step(recipe: Path, tmp_path: P
                       f"--trainer.max_steps={saved + 2}", "--ckpt_path", "last")
     assert res.returncode == 0, res.stderr[-3000:]
     assert _step(last) == saved + 2
-    versions = sorted((root / "logs").glob("version_*"), key=lambda p: int(p.name.split("_")[1]))
-    with open(versions[-1] / "metrics.csv") as f:
+    (version,) = (root / "logs").glob("version_*")  # the resumed run continues the killed run's log
+    with open(version / "metrics.csv") as f:
         steps = [int(r["step"]) for r in csv.DictReader(f) if r.get("train/loss")]
-    assert steps and min(steps) >= saved - 1  # the resumed run started where the killed one stopped
+    assert steps == sorted(set(steps)) and steps[-1] == saved + 1  # no step logged twice
 
 
 @pytest.mark.slow
