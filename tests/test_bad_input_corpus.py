@@ -24,6 +24,7 @@ import torch
 import yaml
 
 from sceneadapt.cli import main
+from stage_fakes import FakeDataModule
 
 TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
 TINY_VIT = dict(vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
@@ -49,6 +50,14 @@ Frames: FRAMES
 Frame Time: FRAME_TIME
 ROWS
 """
+
+
+class EncodedFakes(FakeDataModule):
+    """The in-memory batches, declaring the text encoder they were embedded with."""
+
+    def __init__(self, text_encoder: str = "hash:16", n: int = 8, T: int = 16, batch_size: int = 4):
+        super().__init__(n=n, T=T, batch_size=batch_size)
+        self.save_hyperparameters()
 
 
 class Hostile:
@@ -107,6 +116,7 @@ def ws(tmp_path_factory) -> dict[str, Path]:
     nan = joints.copy()
     nan[3, 4, 1] = np.nan
     np.save(f.setdefault("nan_joints", root / "nan_joints.npy"), nan)
+    np.save(f.setdefault("huge_joints", root / "huge_joints.npy"), joints * np.float32(1e30))
     np.save(f.setdefault("object_npy", root / "objects.npy"), np.array([{"a": 1}], dtype=object), allow_pickle=True)
     f["bvh_long"] = _bvh(root / "long.bvh", frame_time="1e9")
     f["bvh_inf"] = _bvh(root / "inf.bvh", frame_time="inf")
@@ -152,6 +162,10 @@ def ws(tmp_path_factory) -> dict[str, Path]:
     clip_recipe = yaml.safe_load(yaml.safe_dump(fit_recipe))
     clip_recipe["model"]["init_args"]["text_encoder"] = f"clip:{f['clip']}"
     _put(f, "fit_clip", root / "fit_clip.yaml").write_text(yaml.safe_dump(clip_recipe))
+    stage1 = {**yaml.safe_load(yaml.safe_dump(fit_recipe)),
+              "model": {"class_path": "sceneadapt.stages.Inbetweening", "init_args": {"base_ckpt": str(f["s0"])}},
+              "data": {"class_path": "test_bad_input_corpus.EncodedFakes", "init_args": {"text_encoder": "hash:32"}}}
+    _put(f, "fit_stage1", root / "fit_stage1.yaml").write_text(yaml.safe_dump(stage1))
     return f
 
 
@@ -239,6 +253,7 @@ CASES = [
     Case("gen-scene-needs-stage2", G("--scene", "{huge_obj}"), P("{huge_obj}")),
     Case("gen-keyframes-bad-shape", G("--keyframes", "{bad_shape}"), P("{bad_shape}")),
     Case("gen-keyframes-nan", G("--keyframes", "{nan_joints}"), P("{nan_joints}")),
+    Case("gen-keyframes-scaled-1e30", G("--keyframes", "{huge_joints}"), P("{huge_joints}"), also="m from the origin"),
     Case("gen-keyframes-pickled", G("--keyframes", "{object_npy}"), P("{object_npy}")),
     # ---- import-bvh (table rows 5-7)
     Case("bvh-frame-time-1e9", A("import-bvh", "{bvh_long}", "{out}"), P("{bvh_long}"),
@@ -308,6 +323,8 @@ CASES = [
     Case("fit-root-dir-is-a-file", A("fit", "-c", "{fit}", "--trainer.default_root_dir={file}"), P("{file}")),
     Case("fit-clip-weights-hold-code", A("fit", "-c", "{fit_clip}", "--trainer.default_root_dir={out}"),
          P("{clip}/pytorch_model.bin"), also=PICKLE),
+    Case("fit-stage1-text-encoder-differs", A("fit", "-c", "{fit_stage1}", "--trainer.default_root_dir={out}"),
+         P("data.text_encoder"), also="hash:32"),
     Case("fit-unknown-key", A("fit", "-c", "{fit}", "--trainer.default_root_dir={out}", "--model.init_args.latnt=3"),
          P("latnt")),
     Case("validate-ckpt-pickled-code", A("validate", "-c", "{fit}", "--trainer.default_root_dir={out}",

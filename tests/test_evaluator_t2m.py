@@ -179,7 +179,7 @@ def test_checkpoint_of_another_architecture(tmp_path, evaluator):
 
 def test_checkpoint_with_pickled_objects_is_refused(tmp_path, evaluator):
     root = _write_release(tmp_path, evaluator, {"movement_encoder": {}, "opt": _Opaque()})
-    with pytest.raises(InputError, match=r"pickled object \(test_evaluator_t2m\._Opaque\), refused"):
+    with pytest.raises(InputError, match=r"holds pickled code \(test_evaluator_t2m\._Opaque\), which is never loaded"):
         T2MEvaluator.from_checkpoint(root)
     (root / "t2m" / "text_mot_match" / "model" / "finest.tar").write_bytes(b"not a checkpoint")
     with pytest.raises(InputError, match="not a readable torch checkpoint"):

@@ -113,6 +113,12 @@ class MotionDiffusionModule(L.LightningModule):
     # ------------------------------------------------------------------ data statistics, text
     def setup(self, stage: str) -> None:
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        hparams = getattr(dm, "hparams", None)
+        data_encoder = hparams.get("text_encoder") if hasattr(hparams, "get") else None
+        if data_encoder is not None and str(data_encoder).strip() != str(self.text_encoder_name).strip():
+            # embeddings of another encoder mean nothing to this backbone, even at the same width
+            raise InputError("data.text_encoder", f"{data_encoder!r} differs from the model's text encoder "
+                                                  f"{self.text_encoder_name!r} (for Stage 1/2: its base checkpoint's)")
         norm = getattr(dm, "normalizer", None)
         if norm is None:
             return

@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,9 @@ from sceneadapt.errors import InputError
 from sceneadapt.checks import check_device, check_finite
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
 from sceneadapt.limits import check_limit
+
+
+MAX_KEYFRAME_REACH = 1000.0  # metres from the origin: any room, any walk; beyond it the file is not metres
 
 
 def generate_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,7 +82,11 @@ def load_world_scene(path: str | Path, z_up: bool = False):
     from sceneadapt.scene import load_scene
 
     try:
-        grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
+        for w in caught:  # an open or one-sided mesh is usable (its surface layer): say so in one line
+            print(f"sceneadapt generate: warning: {path}: {w.message}", file=sys.stderr)
     except InputError as e:  # voxelize sees parts, not the file: name the file
         if e.where != "<scene>":
             raise
@@ -178,6 +186,10 @@ def _keyframes(args: argparse.Namespace, model, frames: int) -> dict[str, torch.
     from sceneadapt.motion import features_from_joints, to_abs_root
 
     joints = load_npy(args.keyframes, shape=(None, 22, 3), finite=True, dtype_kind="f")
+    reach = float(np.abs(joints).max()) if joints.size else 0.0
+    if reach > MAX_KEYFRAME_REACH:  # finite but absurd (a unit or scale slip): features would overflow
+        raise InputError(args.keyframes, f"a joint lies {reach:.3g} m from the origin; keyframes are joints in metres "
+                                         f"(at most {MAX_KEYFRAME_REACH:g} m away)")
     feats = features_from_joints(np.asarray(joints, np.float32), where=args.keyframes)
     if model.abs_root:
         feats = to_abs_root(feats)

@@ -21,7 +21,7 @@ import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.callbacks import ModelCheckpoint
-from lightning.pytorch.cli import LightningCLI
+from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path, load_torch_file
@@ -40,6 +40,23 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         # No pickle on any load path: every state we save is plain tensors/containers/primitives.
         # Loaded to CPU; Lightning moves the states onto the module's device as it restores them.
         return load_torch_file(path)
+
+
+class LateSaveConfigCallback(SaveConfigCallback):
+    """Writes ``config.yaml`` once set-up has passed (data, model, optimiser, restore), so a run
+    refused during set-up (mismatched statistics or text encoder) leaves no file behind."""
+
+    _stage: str | None = None
+
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        self._stage = stage
+
+    def _save(self, trainer, pl_module) -> None:
+        if self._stage is not None:
+            stage, self._stage = self._stage, None
+            super().setup(trainer, pl_module, stage)
+
+    on_fit_start = on_validation_start = on_test_start = on_predict_start = _save
 
 
 class SceneAdaptCLI(LightningCLI):
@@ -83,6 +100,9 @@ class SceneAdaptCLI(LightningCLI):
             if LOG_VERSION_KEY in resumed:
                 keep_rows_before(csv, int(resumed.get("global_step", 0)))
             cfg["logger"] = [csv, TensorBoardLogger(root, name="logs", version=csv.version)]
+            # Lightning creates the loggers' folders at set-up; a run refused there removes them again
+            version_dir = Path(root) / "logs" / f"version_{csv.version}"
+            _NEW_DIRS.extend(p for p in (version_dir, version_dir.parent, Path(root)) if not p.exists())
         trainer = super().instantiate_trainer(**kwargs)
         # Checkpoints at a fixed place, <default_root_dir>/checkpoints/{last,best}.ckpt, so that the next
         # stage's recipe can name its base and `--ckpt_path last` resumes whatever the logger version.
@@ -90,6 +110,22 @@ class SceneAdaptCLI(LightningCLI):
             if getattr(cb, "dirpath", None) is None:
                 cb.dirpath = str(Path(trainer.default_root_dir) / "checkpoints")
         return trainer
+
+
+_NEW_DIRS: list[Path] = []  # folders this command's loggers will create (deepest first)
+
+
+def _remove_new_dirs() -> None:
+    import shutil
+
+    for i, folder in enumerate(_NEW_DIRS):
+        if i == 0:
+            shutil.rmtree(folder, ignore_errors=True)
+        else:
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
 
 
 def keep_rows_before(csv_logger, step: int) -> None:
@@ -138,6 +174,7 @@ def build_cli(args: list[str], run: bool = True) -> LightningCLI:
         LightningDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
+        save_config_callback=LateSaveConfigCallback,
         save_config_kwargs={"overwrite": True},
         trainer_defaults=_trainer_defaults(),
         parser_kwargs={"parser_mode": "omegaconf", "exit_on_error": False},
@@ -163,14 +200,17 @@ def run_lightning_cli(args: list[str]) -> int:
 
     warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python.*")
     warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)` is deprecated.*")
+    _NEW_DIRS.clear()
     try:
         with StartupLog():
             build_cli(args)
     except InputError:
+        _remove_new_dirs()
         raise
     except (ArgumentError, ValueError) as e:
         if isinstance(e, ValueError) and "Does not validate against any of the Union subtypes" not in str(e):
             raise
+        _remove_new_dirs()
         msg = _one_line(str(e))
         print(f"sceneadapt {args[0] if args else ''}: recipe error: {msg}", file=sys.stderr)
         return 2
