@@ -182,7 +182,7 @@ def test_checkpoint_with_pickled_objects_is_refused(tmp_path, evaluator):
     with pytest.raises(InputError, match=r"holds pickled code \(test_evaluator_t2m\._Opaque\), which is never loaded"):
         T2MEvaluator.from_checkpoint(root)
     (root / "t2m" / "text_mot_match" / "model" / "finest.tar").write_bytes(b"not a checkpoint")
-    with pytest.raises(InputError, match="not a readable torch checkpoint"):
+    with pytest.raises(InputError, match="not a torch evaluator checkpoint file"):
         T2MEvaluator.from_checkpoint(root)
 
 
