@@ -14,42 +14,24 @@ import pickle
 import subprocess
 import sys
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest
 import torch
 import yaml
+from stage_fakes import FakeDataModule
+from test_bvh import TINY as BVH_TINY
 
 from sceneadapt.cli import main
-from stage_fakes import FakeDataModule
 
-TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
-TINY_VIT = dict(vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
+TINY = {"text_encoder": "hash:16", "latent_dim": 32, "num_layers": 2, "num_heads": 2, "ff_size": 64, "diffusion_steps": 20}
+TINY_VIT = {"vit_width": 32, "vit_depth": 1, "vit_heads": 2, "sceneco_heads": 2}
 PWNED = Path(__file__).with_name(".pwned-by-corpus")  # a refused pickle would create this file
 
-BVH = """HIERARCHY
-ROOT Hips
-{
-  OFFSET 0 0 0
-  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
-  JOINT Spine
-  {
-    OFFSET 0 10 0
-    CHANNELS 3 Zrotation Xrotation Yrotation
-    End Site
-    {
-      OFFSET 0 10 0
-    }
-  }
-}
-MOTION
-Frames: FRAMES
-Frame Time: FRAME_TIME
-ROWS
-"""
+HIERARCHY = BVH_TINY.split("MOTION")[0]  # two joints, nine channels
 
 
 class EncodedFakes(FakeDataModule):
@@ -74,7 +56,7 @@ def _put(f: dict, key: str, path: Path) -> Path:
 
 def _bvh(path: Path, frames: int = 2, frame_time: str = "0.05", rows: str | None = None) -> Path:
     rows = rows if rows is not None else "\n".join("0 90 0 0 0 0 0 0 0" for _ in range(frames))
-    path.write_text(BVH.replace("FRAMES", str(frames)).replace("FRAME_TIME", frame_time).replace("ROWS", rows))
+    path.write_text(f"{HIERARCHY}MOTION\nFrames: {frames}\nFrame Time: {frame_time}\n{rows}\n")
     return path
 
 
@@ -385,7 +367,7 @@ def test_bad_input_in_a_real_process(name: str, ws, tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]),
            "OMP_NUM_THREADS": "1"}
     res = subprocess.run([sys.executable, "-m", "sceneadapt", *case.argv(ws, tmp_path)], capture_output=True,
-                         text=True, timeout=120, env=env, cwd=tmp_path)
+                         text=True, timeout=120, env=env, cwd=tmp_path, check=False)
     _check_line(res.returncode, res.stdout, res.stderr, case.names(ws, tmp_path), case.also)
     assert _files(ws["root"], tmp_path) == before
     assert not PWNED.exists()

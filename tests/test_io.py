@@ -11,10 +11,9 @@ from sceneadapt.io import atomic_write, inside_root, load_npy, save_npy
 
 def test_atomic_write_leaves_nothing_on_failure(tmp_path):
     target = tmp_path / "out.bin"
-    with pytest.raises(RuntimeError):
-        with atomic_write(target) as f:
-            f.write(b"half")
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError), atomic_write(target) as f:
+        f.write(b"half")
+        raise RuntimeError("boom")
     assert not target.exists() and list(tmp_path.iterdir()) == []
 
 
@@ -75,10 +74,9 @@ def test_staged_output_is_whole_or_absent(tmp_path):
     from sceneadapt.io import staged_output
 
     out = tmp_path / "deep" / "out"
-    with pytest.raises(RuntimeError):
-        with staged_output(out) as stage:
-            save_npy(stage / "a.npy", np.zeros(3))
-            raise RuntimeError("the second file failed")
+    with pytest.raises(RuntimeError), staged_output(out) as stage:
+        save_npy(stage / "a.npy", np.zeros(3))
+        raise RuntimeError("the second file failed")
     assert list(tmp_path.iterdir()) == []  # neither the file, the stage nor the parents it made
     with staged_output(out) as stage:
         save_npy(stage / "a.npy", np.zeros(3))
@@ -87,10 +85,9 @@ def test_staged_output_is_whole_or_absent(tmp_path):
     assert sorted(p.name for p in out.parent.iterdir()) == ["out"]  # no stage left beside it
     # into an existing folder: a name taken by a folder (found only at the end) moves nothing
     (out / "c.npy").mkdir()
-    with pytest.raises(InputError, match="c.npy"):
-        with staged_output(out) as stage:
-            save_npy(stage / "a.npy", np.full(3, 7.0))
-            save_npy(stage / "c.npy", np.zeros(3))
+    with pytest.raises(InputError, match="c.npy"), staged_output(out) as stage:
+        save_npy(stage / "a.npy", np.full(3, 7.0))
+        save_npy(stage / "c.npy", np.zeros(3))
     assert np.load(out / "a.npy").tolist() == [0.0, 0.0, 0.0]  # the old a.npy, untouched
     assert sorted(p.name for p in out.parent.iterdir()) == ["out"]
 

@@ -14,7 +14,6 @@ import pytest
 import torch
 import yaml
 from lightning.pytorch.callbacks import Callback
-
 from test_cli_stages import RECIPE
 
 STEPS, KILL_AT = 20, 17  # 14 batches an epoch: the kill lands mid-way through the second pass
@@ -36,7 +35,7 @@ def _fit(recipe: Path, root: Path, *extra: str) -> subprocess.CompletedProcess:
            "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
     return subprocess.run([sys.executable, "-m", "sceneadapt", "fit", "-c", str(recipe),
                            f"--trainer.default_root_dir={root}", f"--trainer.max_steps={STEPS}", *extra],
-                          capture_output=True, text=True, timeout=300, env=env)
+                          capture_output=True, text=True, timeout=300, env=env, check=False)
 
 
 def _losses(root: Path) -> list[tuple[int, str]]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
-from typing import Sequence
+from collections.abc import Sequence
 
 from sceneadapt.errors import InputError
 

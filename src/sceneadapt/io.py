@@ -5,8 +5,9 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import IO, Iterator, Sequence
+from typing import IO
 
 import numpy as np
 
@@ -275,7 +276,7 @@ def _pickled_global(data: bytes) -> str | None:
                 return "an object"
             if isinstance(arg, str):
                 strings.append(arg)
-    except Exception:  # not a pickle stream at all
+    except Exception:  # noqa: BLE001 -- not a pickle stream at all (genops raises many types)
         return None
     return None
 
@@ -315,7 +316,7 @@ def load_torch_file(path: str | os.PathLike, what: str = "checkpoint", *, mmap: 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch warns about pickle protocols before failing
             return torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
-    except Exception as e:  # torch raises several types for foreign, torn and hostile files
+    except Exception as e:  # noqa: BLE001 -- torch raises several types for foreign, torn and hostile files
         text = str(e)
         found = re.search(r"GLOBAL (\S+?)(?: whose|\s|$)", text)
         name = found.group(1) if found else next(filter(None, map(_pickled_global, _pickle_streams(path))), None)

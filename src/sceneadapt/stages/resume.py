@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import random
 from collections import deque
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import torch
@@ -61,7 +62,7 @@ def set_rng_states(states: dict[str, Any]) -> None:
 class ResumableLoader:
     """A train DataLoader that can say, and later restore, where its current pass stands."""
 
-    def __init__(self, loader: DataLoader, owner: "ExactResume"):
+    def __init__(self, loader: DataLoader, owner: ExactResume):
         self.loader, self.owner = loader, owner
         self._pending: deque[tuple[int, int]] = deque()  # (pass id, index) of yielded, unconsumed batches
         self._passes: dict[int, dict] = {}  # pass id -> random state at its start

@@ -14,14 +14,14 @@ import logging
 import math
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from lightning.pytorch.callbacks import Callback
 
 from sceneadapt.errors import InputError
 
 _LOGGERS = ("lightning.pytorch", "lightning.fabric")
-_ACTIVE: list["StartupLog"] = []
+_ACTIVE: list[StartupLog] = []
 
 
 class _Hold(logging.Handler):
@@ -37,7 +37,7 @@ class StartupLog:
     """Context manager: Lightning's log records and Python warnings are held, replayed by
     :meth:`release` (called when the run starts, or on a clean exit) and dropped on an exception."""
 
-    def __enter__(self) -> "StartupLog":
+    def __enter__(self) -> Self:
         self.held: list[tuple] = []
         self.saved = {}
         for name in _LOGGERS:
@@ -84,7 +84,7 @@ class ReleaseStartupLog(Callback):
     """Replays the held start-up lines once the run has passed set-up (data, model, optimiser, restore)."""
 
     def _release(self, *args: Any) -> None:
-        for held in list(_ACTIVE):
+        for held in _ACTIVE:
             held.release()
 
     on_fit_start = on_validation_start = on_test_start = on_predict_start = on_sanity_check_start = _release
