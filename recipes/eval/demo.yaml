@@ -43,6 +43,7 @@ inbetween:
       optional: true
 scene_inbetween:                    # Table 4: Stage 1 vs Stage 2 on TRUMANS test clips, no text
   keyframe_stride: 40               # Stage 2's (recipes/demo/stage2_sceneco.yaml)
+  clip_stride: 60                   # overlapping 120-frame clips: about twice as many test clips
   split: test
   w_s: 1.0
 out: runs/demo/report

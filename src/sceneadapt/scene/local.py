@@ -141,11 +141,11 @@ class LocalGridSpec:
     rule: str = "collision"
 
     def __post_init__(self) -> None:
-        shape, extent = check_grid(self.shape, self.extent, "local grid")
+        shape, extent = check_grid(self.shape, self.extent, "grid_extent")
         object.__setattr__(self, "shape", shape)
         object.__setattr__(self, "extent", extent)
         if self.rule not in OCCUPANCY_RULES:
-            raise InputError("local grid", f"rule must be one of {OCCUPANCY_RULES}, got {self.rule!r}")
+            raise InputError("grid_extent", f"rule must be one of {OCCUPANCY_RULES}, got {self.rule!r}")
 
     def to_dict(self) -> dict:
         return {"shape": list(self.shape), "extent": [list(e) for e in self.extent], "rule": self.rule}
