@@ -61,8 +61,11 @@ def _bvh(path: Path, frames: int = 2, frame_time: str = "0.05", rows: str | None
 
 
 @pytest.fixture(scope="module")
-def ws(tmp_path_factory) -> dict[str, Path]:
-    """The corpus's files: tiny models, hostile/torn/foreign files, meshes, motions, recipes."""
+def ws(tmp_path_factory, tiny_world) -> dict[str, Path]:
+    """The corpus's files: tiny models, hostile/torn/foreign files, meshes, motions, recipes, worlds."""
+    import shutil
+
+    from fixtures_trumans import SequenceSpec, write_trumans_fixture
     from sceneadapt.stages import SceneAware, TextToMotion
 
     root = tmp_path_factory.mktemp("corpus")
@@ -148,6 +151,28 @@ def ws(tmp_path_factory) -> dict[str, Path]:
               "model": {"class_path": "sceneadapt.stages.Inbetweening", "init_args": {"base_ckpt": str(f["s0"])}},
               "data": {"class_path": "test_bad_input_corpus.EncodedFakes", "init_args": {"text_encoder": "hash:32"}}}
     _put(f, "fit_stage1", root / "fit_stage1.yaml").write_text(yaml.safe_dump(stage1))
+    # scenes: a TRUMANS sequence that walks off its Scene/ grid; a world without Scene/; a recipe of no rows
+    leaves = [SequenceSpec("seq_out", "room_a", [(0.0, -2.0), (3.4, -2.0), (3.4, 1.0)], 420)]
+    f["tru_out"] = write_trumans_fixture(root / "tru_out", sequences=leaves, bad_frames=None).root
+    trumans_fit = {**yaml.safe_load(yaml.safe_dump(fit_recipe)),
+                   "data": {"class_path": "sceneadapt.datamodules.TrumansDataModule",
+                            "init_args": {"root": str(f["tru_out"]), "text_dim": 16}}}
+    _put(f, "fit_trumans_out", root / "fit_trumans_out.yaml").write_text(yaml.safe_dump(trumans_fit))
+    f["world_noscene"] = root / "world_noscene"
+    shutil.copytree(tiny_world / "humanml3d", f["world_noscene"] / "humanml3d")
+    shutil.copytree(tiny_world / "trumans", f["world_noscene"] / "trumans", ignore=shutil.ignore_patterns("Scene", ".*"))
+    world_check = {"data": {"world": str(f["world_noscene"])}, "evalset": {"path": str(root / "es_world.json")},
+                   "out": str(root / "world_out")}
+    _put(f, "eval_noscene", root / "eval_noscene.yaml").write_text(yaml.safe_dump(world_check))
+    _put(f, "eval_norows", root / "eval_norows.yaml").write_text(yaml.safe_dump({**world_check, "real_motion": False,
+                                                                                "data": {"world": str(tiny_world)}}))
+    stage2 = {**yaml.safe_load(yaml.safe_dump(fit_recipe)),
+              "model": {"class_path": "sceneadapt.stages.SceneAware",
+                        "init_args": {"base_ckpt": str(f["s0"]), **TINY_VIT, "grid_extent": "${data.init_args.grid_extent}"}},
+              "data": {"class_path": "sceneadapt.datamodules.SceneAdaptDataModule",
+                       "init_args": {"root": str(tiny_world), "text_encoder": "hash:16", "max_frames": 64, "clip_frames": 64,
+                                     "grid_extent": [-4.4, 4.4, 0.0, 2.4, -4.0, 4.8]}}}
+    _put(f, "fit_stage2", root / "fit_stage2.yaml").write_text(yaml.safe_dump(stage2))
     return f
 
 
@@ -315,6 +340,20 @@ CASES = [
                                  "--ckpt_path", "{junk}"), P("{junk}")),
     Case("test-ckpt-empty", A("test", "-c", "{fit}", "--trainer.default_root_dir={out}", "--ckpt_path", "{empty}"),
          P("{empty}")),
+    # ---- scenes (issue 12): a trajectory its scene does not contain, empty grid extents, a world without
+    # scenes, an evaluation recipe with no rows at all
+    Case("fit-scene-misses-trajectory", A("fit", "-c", "{fit_trumans_out}", "--trainer.default_root_dir={out}"),
+         P("{tru_out}/Scene/room_a.npy"), also="does not contain sequence 'seq_out'"),
+    Case("fit-grid-extent-lo-equals-hi", A("fit", "-c", "{fit_stage2}", "--trainer.default_root_dir={out}",
+                                           "--data.init_args.grid_extent=[1,1,0,2.4,-1,1]"), P("grid_extent"), also="lo < hi"),
+    Case("fit-grid-extent-reversed", A("fit", "-c", "{fit_stage2}", "--trainer.default_root_dir={out}",
+                                       "--data.init_args.grid_extent=[-1,1,2.4,0,-1,1]"), P("grid_extent"), also="on y"),
+    Case("fit-grid-extent-five-numbers", A("fit", "-c", "{fit_stage2}", "--trainer.default_root_dir={out}",
+                                           "--data.init_args.grid_extent=[-1,1,0,2.4,-1]"), P("grid_extent")),
+    Case("eval-world-without-scenes", A("evaluate", "-c", "{eval_noscene}", "--out", "{out}"),
+         P("{world_noscene}/trumans/Scene"), also="no scenes"),
+    Case("eval-recipe-with-no-rows", A("evaluate", "-c", "{eval_norows}", "--out", "{out}"), P("{eval_norows}"),
+         also="no rows at all"),
 ]
 
 

@@ -233,3 +233,5 @@ def check_files(recipe: EvalRecipe, recipe_path: str | Path) -> None:
     for key, d in (("data.humanml3d", recipe.humanml3d), ("data.trumans", recipe.trumans)):
         if not Path(d).is_dir():
             raise InputError(d, f"folder not found (recipe {recipe_path}, {key})")
+    if not (Path(recipe.trumans) / "Scene").is_dir():
+        raise InputError(Path(recipe.trumans) / "Scene", f"folder not found: the world has no scenes (recipe {recipe_path}, data.trumans)")
