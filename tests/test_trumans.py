@@ -250,3 +250,18 @@ def test_scene_that_does_not_contain_the_trajectory_is_refused(tmp_path):
     fx = write_trumans_fixture(tmp_path / "tr", sequences=out, bad_frames=None)
     with pytest.raises(InputError, match=r"room_a\.npy.*does not contain sequence 'seq_out'.*frames \d+-\d+"):
         TrumansDataModule(str(fx.root), cache_dir=CACHE(fx)).setup()
+
+
+def test_nonfinite_frames_skip_their_clip_with_a_count(fixture, tmp_path):
+    """A NaN joint on a frame bad_frames.npy does not mark: its clip is skipped, counted and warned about."""
+    root = linked_copy(fixture.root, tmp_path / "t", fixture.sequences)
+    joints = np.load(root / "human_joints.npy")
+    joints[fixture.starts[0] + 10, 3, 1] = np.nan  # inside seq_walk_a0's first clip
+    (root / "human_joints.npy").unlink()
+    np.save(root / "human_joints.npy", joints)
+    clean = TrumansDataModule(str(linked_copy(fixture.root, tmp_path / "c", fixture.sequences)), cache_dir=CACHE(fixture))
+    clean.setup()
+    dm = TrumansDataModule(str(root), cache_dir=CACHE(fixture))
+    with pytest.warns(UserWarning, match=r"human_joints\.npy: 1 clips skipped.*NaN"):
+        dm.setup()
+    assert dm.stats["nonfinite_clips"] == 1 and dm.stats["clips"] == clean.stats["clips"] - 1

@@ -8,7 +8,8 @@ Per sequence (a contiguous run of one ``seg_name``, see :mod:`~sceneadapt.datamo
    frames, because :func:`~sceneadapt.motion.features_from_joints` returns T − 1 features for T joints
    (reference-facts §1.1). Sequences shorter than one clip are skipped and counted
    (``stats["short_sequences"]``); a clip whose 30 fps span touches a bad frame is skipped
-   (``stats["bad_clips"]``).
+   (``stats["bad_clips"]``), and so is one whose joints hold NaN/inf on frames the release does not mark
+   bad (``stats["nonfinite_clips"]``, with a warning naming the count).
 3. **Canonical frame.** The features put the frame-0 pelvis at the origin facing +Z, retargeted to the
    T2M skeleton, which scales the whole trajectory by the leg-length ratio and moves the clip's lowest
    point to y = 0, as HumanML3D's pipeline does (docs/formats.md). The clip records that transform
@@ -96,7 +97,7 @@ def preprocess_release(
     grid = LocalGridSpec() if grid is None else grid
     keys = ("features", "start_xz", "start_heading", "start_scale", "start_floor", "scene_index", "seg_name", "frame_id")
     out: dict[str, list] = {k: [] for k in keys}
-    stats = {"sequences": 0, "short_sequences": 0, "bad_clips": 0, "clips": 0}
+    stats = {"sequences": 0, "short_sequences": 0, "bad_clips": 0, "nonfinite_clips": 0, "clips": 0}
     seqs = release.sequences()
     if progress:
         from tqdm.auto import tqdm
@@ -116,6 +117,9 @@ def preprocess_release(
                 stats["bad_clips"] += 1
                 continue
             joints = release.body_joints(int(raw[0]), int(raw[-1]) + 1, step)
+            if not np.isfinite(joints).all():  # a tracking gap the release did not mark bad: skipped and counted
+                stats["nonfinite_clips"] += 1
+                continue
             name = f"{seq.seg_name}@{int(release.frame_id[raw[0]])}"
             feats = to_abs_root(features_from_joints(joints, feet_threshold, where=f"{release.root.name}:{name}"))
             out["features"].append(feats.astype(np.float32))
@@ -358,6 +362,9 @@ class TrumansDataModule(pl.LightningDataModule):
         log.info("TRUMANS %s: %d clips from %d sequences; skipped %d sequences shorter than a clip and %d clips "
                  "touching bad frames", self.root, self.stats["clips"], self.stats["sequences"],
                  self.stats["short_sequences"], self.stats["bad_clips"])
+        if self.stats["nonfinite_clips"]:
+            warnings.warn(f"{self.root / self.joints_file}: {self.stats['nonfinite_clips']} clips skipped: their joints hold "
+                          "NaN/inf on frames bad_frames.npy does not mark", stacklevel=2)
         self._write_cache(path)
 
     # -- splits, normalisation, loaders -----------------------------------------------------------
