@@ -84,8 +84,9 @@ def test_report_files_render_the_tables_and_plots(run):
     md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
     for row in res["tables"]["scene_t2m"] + res["tables"]["inbetween"]:
         assert row["name"] in md and row["name"].replace("&", "&amp;") in page
-    assert "Table 1" in md and "Table 3" in md and "## Claims" in md
-    for png in ("scene_vs_ws.png", "text_vs_ws.png", "penetration_depth.png"):
+    assert "Table 1" in md and "Table 3" in md and "Table 4" in md and "## Claims" in md
+    for png in ("scene_vs_ws.png", "text_vs_ws.png", "penetration_depth.png", "tradeoff.png", "family_cfr.png",
+                "entry_in_room.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert png in md and png in page
     s0 = next(r for r in res["tables"]["scene_t2m"] if r["role"] == "stage0")["metrics"]["cfr"]

@@ -159,6 +159,8 @@ def test_report_renders_from_results_and_samples(tmp_path):
     assert "| SA 0.5 |" in md and "0.200 ± 0.005" in md and "Table 3" not in md and "- a note" in md
     assert {"scene_vs_ws", "text_vs_ws", "depth_hist"} <= set(paths)
     assert "<table>" in paths["html"].read_text() and "SA 0.5" in main_table(results)
+    # the trade-off plot needs only the rows; the claims are one table (claim, metric, threshold, measured, verdict)
+    assert "tradeoff" in paths and "| Claim | Metric | Threshold | Measured | Verdict |" in md
     json.dumps(results, allow_nan=False)  # everything the report reads is JSON-clean
 
 

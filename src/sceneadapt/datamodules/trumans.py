@@ -12,7 +12,7 @@ Per sequence (a contiguous run of one ``seg_name``, see :mod:`~sceneadapt.datamo
    bad (``stats["nonfinite_clips"]``, with a warning naming the count).
 3. **Canonical frame.** The features put the frame-0 pelvis at the origin facing +Z, retargeted to the
    T2M skeleton, which scales the whole trajectory by the leg-length ratio and moves the clip's lowest
-   point to y = 0, as HumanML3D's pipeline does (docs/formats.md). The clip records that transform
+   point to y = 0, as HumanML3D's pipeline does (docs/facts.md §1.3). The clip records that transform
    (:class:`~sceneadapt.motion.CanonicalFrame`): ``start_xz`` = world frame-0 pelvis (x, z),
    ``start_heading`` (radians about +Y from +Z to the frame-0 forward direction), ``start_scale`` and
    ``start_floor``, so ``world = R_y(heading) · (canonical + (0, floor, 0)) / scale + (x, 0, z)``

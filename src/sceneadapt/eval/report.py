@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from sceneadapt.eval import figures
 from sceneadapt.io import atomic_path, atomic_write
 
 SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
@@ -66,6 +67,12 @@ def main_table(results: dict) -> str:
         text += "\n\nTable 4 (scene-aware inbetweening):\n" + markdown_table(
             *table_rows(results["tables"]["scene_inbetween"], SCENE_INBETWEEN_COLUMNS))
     return text
+
+
+def claims_table(claims: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """The claims as one table: claim, metric, threshold, measured (the evidence), verdict."""
+    head = ["Claim", "Metric", "Threshold", "Measured", "Verdict"]
+    return head, [[c["claim"], c.get("metric", ""), c.get("threshold", ""), c["evidence"], c["status"]] for c in claims]
 
 
 # --------------------------------------------------------------------------- plots
@@ -166,7 +173,10 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
                         "32 (chance: top-1 0.031, top-3 0.094). \"in grid\": the share of frames whose pelvis lies "
                         "inside the local scene grid the scene model sees."))
     blocks.append(("table", table_rows(t["scene_t2m"], SCENE_COLUMNS)))
-    for key, caption in (("scene_vs_ws", "CFR / MMP / JCR versus w_s"), ("text_vs_ws", "R-P top-3 and FID versus w_s"),
+    for key, caption in (("tradeoff", "Scene guidance: CFR against R-P top-3, one point per w_s (95% intervals)"),
+                         ("scene_vs_ws", "CFR / MMP / JCR versus w_s"), ("text_vs_ws", "R-P top-3 and FID versus w_s"),
+                         ("family_cfr", "CFR per action family"),
+                         ("entry_in_room", "One evaluation entry at the lowest and the highest w_s, in its room"),
                          ("depth_hist", "Penetration depth over colliding frames")):
         if key in plots:
             blocks.append(("img", (plots[key], caption)))
@@ -214,7 +224,7 @@ def _markdown(blocks) -> str:
         elif kind == "link":
             out.append(f"{x[1]} ([{x[0]}]({x[0]}))")
         elif kind == "claims":
-            out.append("\n".join(f"- **{c['status'].upper()}**: {c['claim']} {c['evidence']}" for c in x))
+            out.append(markdown_table(*claims_table(x)))
     return "\n\n".join(out) + "\n"
 
 
@@ -241,9 +251,11 @@ def _html(blocks) -> str:
         elif kind == "link":
             out.append(f'<p>{html.escape(x[1])} (<a href="{html.escape(x[0])}">{html.escape(x[0])}</a>)</p>')
         elif kind == "claims":
-            out.append("<ul>" + "".join(
-                f'<li><b class="{c["status"].replace(" ", "-")}">{html.escape(c["status"].upper())}</b>: '
-                f'{html.escape(c["claim"])} {html.escape(c["evidence"])}</li>' for c in x) + "</ul>")
+            head, body = claims_table(x)
+            th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+            trs = "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in r[:-1])
+                          + f'<td class="{r[-1].lower().replace(" ", "-")}"><b>{html.escape(r[-1])}</b></td></tr>' for r in body)
+            out.append(f"<table><thead><tr>{th}</tr></thead><tbody>{trs}</tbody></table>")
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>SceneAdapt evaluation</title>"
             f"<style>{STYLE}</style></head><body>{''.join(out)}</body></html>\n")
 
@@ -258,6 +270,12 @@ def write_report(results: dict, out: str | Path) -> dict[str, Path]:
         plots["text_vs_ws"] = "text_vs_ws.png"
     if _plot_depth_histogram(results, out, out / "penetration_depth.png"):
         plots["depth_hist"] = "penetration_depth.png"
+    if figures.plot_tradeoff(results, out / "tradeoff.png"):
+        plots["tradeoff"] = "tradeoff.png"
+    if figures.plot_family_cfr(results, out, out / "family_cfr.png"):
+        plots["family_cfr"] = "family_cfr.png"
+    if figures.plot_entry_in_room(results, out, out / "entry_in_room.png"):
+        plots["entry_in_room"] = "entry_in_room.png"
     blocks = _sections(results, plots)
     paths = {"markdown": out / "report.md", "html": out / "report.html"}
     with atomic_write(paths["markdown"], "w") as f:

@@ -287,9 +287,11 @@ class Evaluation:
             self._finish(out, self.gt_row, rep, grec, train_ref, self.train_emb[train_ids])
 
     def _placement(self, ids: np.ndarray) -> dict[str, np.ndarray]:
-        """Where each clip was placed: ``scene`` (N,) names and ``start`` (N, 3) = x, z, heading."""
+        """Where each clip was placed: ``scene`` (N,) names and ``start`` (N, 3) = x, z, heading; and the
+        caption's clip (``text_id``, for per-family tables)."""
         ents = [self.real.entries[i] for i in ids]
-        return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents])}
+        return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents]),
+                "text_id": np.array([e.text_id for e in ents])}
 
     def _run_scene_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
         ents, parts, seconds = self.real.entries, [], 0.0

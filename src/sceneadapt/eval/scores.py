@@ -112,7 +112,8 @@ def _overlap(a: dict, b: dict, key: str) -> bool:
     return abs(sa["mean"] - sb["mean"]) <= sa["ci"] + sb["ci"]
 
 
-def _claim(text: str, ok: bool | None, evidence: str, noise: bool = False) -> dict[str, str]:
+def _claim(text: str, ok: bool | None, evidence: str, noise: bool = False, *, metric: str = "",
+           threshold: str = "") -> dict[str, str]:
     """Status: "reproduced" (the direction holds and the compared 95% intervals are apart),
     "within noise" (it holds but they overlap), "not reproduced", or "not evaluated"."""
     if ok is None:
@@ -123,7 +124,7 @@ def _claim(text: str, ok: bool | None, evidence: str, noise: bool = False) -> di
         status = "within noise" if noise else "reproduced"
     if ok and noise:
         evidence += " The direction holds, but the 95% intervals overlap: more replications/samples would settle it."
-    return {"claim": text, "status": status, "evidence": evidence}
+    return {"claim": text, "metric": metric, "threshold": threshold, "status": status, "evidence": evidence}
 
 
 REAL_CFR_RANGE = (0.25, 0.40)  # real motion at the start poses: MDM's regime in TRUMANS (~0.30, Table 1)
@@ -148,7 +149,7 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
             "FID(real test vs real train) small next to FID(feature-shuffled real vs real train) (< 1/2 of it; with few "
             "samples FID has a large small-sample floor, which the real row measures).", ok,
             f"R-P@3 real {_fmt(real, 'rp3')} (chance {chance:.3f}); FID test-vs-train {_fmt(real, 'fid')} vs "
-            f"feature-shuffled {_fmt(shuffled, 'fid')} (ratio {ratio:.2f})."))
+            f"feature-shuffled {_fmt(shuffled, 'fid')} (ratio {ratio:.2f}).", metric='R-P@3; FID ratio', threshold='R-P@3 ≥ 3 × 3/32; FID(real)/FID(shuffled) < 0.5'))
     in_time = next(iter(by_role(scene_rows, "shuffled_time")), None)
     if real and in_time and _m(real, "fid") is not None and _m(in_time, "fid") is not None:
         ok = _m(in_time, "fid") > 2 * _m(real, "fid") and _m(in_time, "rp3") < _m(real, "rp3")
@@ -156,7 +157,7 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
             "The evaluator sees temporal order: frames shuffled in time raise FID (> 2× real's) and lower R-P top-3.",
             ok, f"FID {_fmt(in_time, 'fid')} vs real {_fmt(real, 'fid')}; R-P@3 {_fmt(in_time, 'rp3')} vs "
                 f"{_fmt(real, 'rp3')}. (Not a claim of the paper: it says how far FID can be trusted to see jitter.)",
-            _overlap(in_time, real, "rp3")))
+            _overlap(in_time, real, "rp3"), metric='FID, R-P@3', threshold="FID > 2 × real's; R-P@3 < real's"))
     if len(sweep) >= 2:
         parts, falls, noise = [], [], False
         for key in ("cfr", "mmp", "jcr"):
@@ -165,18 +166,18 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
             noise |= _overlap(sweep[0], sweep[-1], key)
             parts.append(f"{key.upper()} " + " → ".join(f"{v:.3f}" for v in vals))
         grid = ", ".join(f"{r['w_s']:g}" for r in sweep)
-        claims.append(_claim(f"CFR, MMP and JCR fall as w_s rises ({grid}).", all(falls), "; ".join(parts) + ".", noise))
+        claims.append(_claim(f"CFR, MMP and JCR fall as w_s rises ({grid}).", all(falls), "; ".join(parts) + ".", noise, metric='CFR, MMP, JCR over w_s', threshold='non-increasing, last < first'))
     else:
-        claims.append(_claim("CFR, MMP and JCR fall as w_s rises.", None, "No SceneAdapt sweep in this run."))
+        claims.append(_claim("CFR, MMP and JCR fall as w_s rises.", None, "No SceneAdapt sweep in this run.", metric='CFR, MMP, JCR over w_s', threshold='non-increasing, last < first'))
     high = [r for r in sweep if r["w_s"] >= 0.5]
     if stage0 and high:
         ok = all(_m(r, "cfr") < _m(stage0, "cfr") for r in high)
         claims.append(_claim(
             "SceneAdapt at w_s ≥ 0.5 collides less than Stage 0 (CFR).", ok,
             f"Stage 0 CFR {_fmt(stage0, 'cfr')}; " + "; ".join(f"w_s={r['w_s']:g}: {_fmt(r, 'cfr')}" for r in high) + ".",
-            any(_overlap(r, stage0, "cfr") for r in high)))
+            any(_overlap(r, stage0, "cfr") for r in high), metric='CFR', threshold="< Stage 0's at every w_s ≥ 0.5"))
     else:
-        claims.append(_claim("SceneAdapt at w_s ≥ 0.5 collides less than Stage 0.", None, "Needs Stage 0 and w_s ≥ 0.5 rows."))
+        claims.append(_claim("SceneAdapt at w_s ≥ 0.5 collides less than Stage 0.", None, "Needs Stage 0 and w_s ≥ 0.5 rows.", metric='CFR', threshold="< Stage 0's at every w_s ≥ 0.5"))
     half = next((r for r in sweep if abs(r["w_s"] - 0.5) < 1e-9), None)
     if stage0 and half:
         keep = _m(half, "rp3") / max(_m(stage0, "rp3"), 1e-12)
@@ -184,14 +185,14 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
         claims.append(_claim(
             "SceneAdapt at w_s = 0.5 keeps ≥ 90% of Stage 0's R-P top-3 while lowering CFR.", ok,
             f"R-P@3 {_fmt(half, 'rp3')} vs Stage 0 {_fmt(stage0, 'rp3')} ({100 * keep:.0f}%); CFR {_fmt(half, 'cfr')} "
-            f"vs {_fmt(stage0, 'cfr')}.", _overlap(half, stage0, "cfr")))
+            f"vs {_fmt(stage0, 'cfr')}.", _overlap(half, stage0, "cfr"), metric='R-P@3 ratio; CFR', threshold="R-P@3 ≥ 90% of Stage 0's; CFR < Stage 0's"))
     else:
         claims.append(_claim("SceneAdapt at w_s = 0.5 keeps ≥ 90% of Stage 0's R-P top-3 while lowering CFR.", None,
-                             "Needs Stage 0 and a w_s = 0.5 row."))
+                             "Needs Stage 0 and a w_s = 0.5 row.", metric='R-P@3 ratio; CFR', threshold="R-P@3 ≥ 90% of Stage 0's; CFR < Stage 0's"))
     if stage0 and real:
         ratio = _m(stage0, "rp3") / max(_m(real, "rp3"), 1e-12)
         claims.append(_claim("Stage 0's R-P top-3 is close to real motion's (within 10%).", ratio >= 0.9,
-                             f"Stage 0 {_fmt(stage0, 'rp3')} vs real {_fmt(real, 'rp3')} ({100 * ratio:.0f}%)."))
+                             f"Stage 0 {_fmt(stage0, 'rp3')} vs real {_fmt(real, 'rp3')} ({100 * ratio:.0f}%).", metric='R-P@3 ratio', threshold="≥ 90% of real motion's"))
     for single in by_role(scene_rows, "single_stage"):
         twin = next((r for r in sweep if abs(r["w_s"] - single["w_s"]) < 1e-9), None)
         if twin is None:
@@ -201,7 +202,7 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
             f"Without Stage 1 (single-stage SceneCo) text-to-motion degrades: lower R-P top-3 and higher FID than "
             f"SceneAdapt at w_s = {single['w_s']:g} (Table 6).", ok,
             f"R-P@3 {_fmt(single, 'rp3')} vs {_fmt(twin, 'rp3')}; FID {_fmt(single, 'fid')} vs {_fmt(twin, 'fid')}.",
-            _overlap(single, twin, "rp3") or _overlap(single, twin, "fid")))
+            _overlap(single, twin, "rp3") or _overlap(single, twin, "fid"), metric='R-P@3; FID', threshold="R-P@3 < SceneAdapt's; FID > SceneAdapt's"))
     claims += _inbetween_claims(inbetween_rows)
     claims += _scene_inbetween_claims(list(scene_inbetween_rows))
     return claims
@@ -215,11 +216,11 @@ def _world_claims(real: dict | None) -> list[dict[str, str]]:
     lo, hi = REAL_CFR_RANGE
     out = [_claim(f"The world measures collisions: real motion at the start poses collides on {lo:.0%}–{hi:.0%} of its "
                   "frames (MDM in TRUMANS rooms: ~30%, the paper's Table 1).", lo <= _m(real, "cfr") <= hi,
-                  f"Real-motion CFR {_fmt(real, 'cfr')}.")]
+                  f"Real-motion CFR {_fmt(real, 'cfr')}.", metric='CFR (real motion)', threshold='in [0.25, 0.40]')]
     if _m(real, "grid_coverage") is not None:
         out.append(_claim(f"The local scene grid holds the motion: ≥ {MIN_GRID_COVERAGE:.0%} of real-motion frames have "
                           "the pelvis inside it.", _m(real, "grid_coverage") >= MIN_GRID_COVERAGE,
-                          f"Grid coverage {_fmt(real, 'grid_coverage')}."))
+                          f"Grid coverage {_fmt(real, 'grid_coverage')}.", metric='grid coverage (real motion)', threshold='≥ 0.95'))
     return out
 
 
@@ -231,11 +232,11 @@ def _scene_inbetween_claims(rows: list[dict]) -> list[dict[str, str]]:
     text = ("Scene-aware inbetweening (Table 4): Stage 2 collides less than Stage 1 on scene clips at the Stage 2 "
             "keyframe stride, 95% intervals apart.")
     if not (s1 and s2) or _m(s1, "cfr") is None:
-        return [_claim(text, None, "Needs a Stage 1 CaKey file and a SceneAdapt file (and TRUMANS clips in the split).")]
+        return [_claim(text, None, "Needs a Stage 1 CaKey file and a SceneAdapt file (and TRUMANS clips in the split).", metric='CFR (Table 4)', threshold='Stage 2 < Stage 1')]
     return [_claim(text, _m(s2, "cfr") < _m(s1, "cfr"),
                    f"CFR Stage 2 {_fmt(s2, 'cfr')} vs Stage 1 {_fmt(s1, 'cfr')}; MJPE(all) {_fmt(s2, 'mjpe_all')} vs "
                    f"{_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs {_fmt(s1, 'mjpe_key')} m.",
-                   _overlap(s1, s2, "cfr"))]
+                   _overlap(s1, s2, "cfr"), metric='CFR (Table 4)', threshold='Stage 2 < Stage 1')]
 
 
 KEY_MJPE_NEAR_ZERO = 0.05  # m: "keyframe MJPE near zero" (the paper's CaKey: 0.0018 m)
@@ -252,26 +253,26 @@ def _inbetween_claims(rows: list[dict]) -> list[dict[str, str]]:
             f"MJPE(all) CaKey {_fmt(cakey, 'mjpe_all')} m vs imputation {_fmt(imp, 'mjpe_all')} m; "
             f"MJPE(key) CaKey {_fmt(cakey, 'mjpe_key')} m"
             + (f" (root-relative {_fmt(cakey, 'mjpe_key_local')} m)" if _m(cakey, "mjpe_key_local") is not None else "")
-            + ".", _overlap(cakey, imp, "mjpe_all")))
+            + ".", _overlap(cakey, imp, "mjpe_all"), metric='MJPE all; MJPE key', threshold="all: < imputation's; key ≤ 0.05 m"))
     else:
         out.append(_claim("CaKey beats imputation on MJPE(all) with keyframe MJPE near zero.", None,
-                          "Needs the imputation and CaKey rows."))
+                          "Needs the imputation and CaKey rows.", metric='MJPE all; MJPE key', threshold="all: < imputation's; key ≤ 0.05 m"))
     if imp and lora and cakey:
         a, lo, c = _m(imp, "mjpe_all"), _m(lora, "mjpe_all"), _m(cakey, "mjpe_all")
         where = "between imputation and CaKey" if c < lo < a else ("better than CaKey" if lo <= c else
                                                                     "worse than imputation" if lo >= a else "elsewhere")
         out.append(_claim("MDM + LoRA sits between imputation and CaKey on MJPE(all) (the paper's ordering).",
                           c < lo < a, f"LoRA {lo:.3f} m lands {where} (imputation {a:.3f}, CaKey {c:.3f}).",
-                          _overlap(lora, imp, "mjpe_all") or _overlap(lora, cakey, "mjpe_all")))
+                          _overlap(lora, imp, "mjpe_all") or _overlap(lora, cakey, "mjpe_all"), metric='MJPE all', threshold='CaKey < LoRA < imputation'))
     else:
-        out.append(_claim("MDM + LoRA sits between imputation and CaKey on MJPE(all).", None, "Needs the three rows."))
+        out.append(_claim("MDM + LoRA sits between imputation and CaKey on MJPE(all).", None, "Needs the three rows.", metric='MJPE all', threshold='CaKey < LoRA < imputation'))
     if dense and cakey:
         ok = _m(dense, "mjpe_all") > _m(cakey, "mjpe_all")
         out.append(_claim("Without sparse modulation (sparse=False) the non-keyframe motion degrades.", ok,
                           f"MJPE(all) {_fmt(dense, 'mjpe_all')} m vs CaKey {_fmt(cakey, 'mjpe_all')} m; FID "
                           f"{_fmt(dense, 'fid')} vs {_fmt(cakey, 'fid')}; foot skating {_fmt(dense, 'foot_skating')} "
-                          f"vs {_fmt(cakey, 'foot_skating')}.", _overlap(dense, cakey, "mjpe_all")))
+                          f"vs {_fmt(cakey, 'foot_skating')}.", _overlap(dense, cakey, "mjpe_all"), metric='MJPE all', threshold='dense > CaKey'))
     else:
         out.append(_claim("Without sparse modulation (sparse=False) the non-keyframe motion degrades.", None,
-                          "No sparse=False CaKey ablation file in the recipe."))
+                          "No sparse=False CaKey ablation file in the recipe.", metric='MJPE all', threshold='dense > CaKey'))
     return out

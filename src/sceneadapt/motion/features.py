@@ -80,7 +80,7 @@ def _canonicalise(joints: np.ndarray, where: str | PathLike | None) -> tuple[np.
 def canonical_joints(joints: np.ndarray, *, where: str | PathLike | None = None) -> np.ndarray:
     """(T, 22, 3) global joints -> (T, 22, 3) float64 joints as the features see them.
 
-    Steps 1-4 of the reference ``process_file`` (docs/formats.md): uniform skeleton (target
+    Steps 1-4 of the reference ``process_file`` (docs/facts.md §1.3): uniform skeleton (target
     bone lengths), lowest point at y = 0, frame-0 root x/z at the origin, frame 0 facing +Z
     (across vector with the correct hip order). ``joints_from_features(features_from_joints(j))``
     gives back ``canonical_joints(j)[:-1]``.

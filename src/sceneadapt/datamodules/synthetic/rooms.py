@@ -1,5 +1,5 @@
 """Procedural rooms for the scene-motion corpus: a closed room inside the TRUMANS scene volume
-(x in [-3, 3], z in [-4, 4], docs/formats.md) and furniture (tables with chairs, desks, beds, sofas,
+(x in [-3, 3], z in [-4, 4], docs/facts.md §4.1) and furniture (tables with chairs, desks, beds, sofas,
 shelves, cabinets, single chairs, pillars) built from watertight trimesh primitives.
 
 Geometry a body can really hit (the collision metrics count a joint more than δ = 2 cm inside):
