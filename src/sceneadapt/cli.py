@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "import-bvh": ("sceneadapt.motion.bvh", "import_bvh", "BVH mocap -> HumanML3D new_joints/ + new_joint_vecs/"),
     "synth": ("sceneadapt.datamodules.synthetic.cli", "synth", "write the embedded procedural world (HumanML3D + TRUMANS layouts)"),
     "evalset": ("sceneadapt.eval.evalset", "evalset", "build the text-scene-start-pose evaluation set"),
+    "import-mdm": ("sceneadapt.stages.import_mdm", "import_mdm", "MDM's released weights -> a Stage 0 checkpoint"),
     "generate": ("sceneadapt.stages.generate", "generate", "generate motion for a text (optionally in a scene)"),
     "evaluate": ("sceneadapt.eval.evaluate", "evaluate", "run methods over the evaluation set and write the report"),
     "export": ("sceneadapt.export.cli", "export", "export a saved sample to bvh | glb | mp4 | gif | npy"),

@@ -1,7 +1,7 @@
 """MDM: the text-to-motion diffusion transformer of Tevet et al. (ICLR 2023), the paper's Stage 0.
 
 One token per frame plus one condition token in front, through a plain post-norm
-``nn.TransformerEncoder`` (reference-facts §2.1)::
+``nn.TransformerEncoder`` (docs/facts.md §2.1)::
 
     token 0      = embed_text(mask_cond(text_emb)) + embed_timestep(t)       ("emb_policy = add")
     tokens 1..T  = input_process(x_t[:, i])                                   Linear 263 -> d
@@ -35,13 +35,18 @@ from sceneadapt.errors import InputError
 
 
 def sinusoidal_table(max_len: int, dim: int) -> Tensor:
-    """``(max_len, dim)`` table: ``pe[p, 2i] = sin(p / 10000^(2i/d))``, ``pe[p, 2i+1] = cos(...)``."""
-    position = torch.arange(max_len, dtype=torch.float64)[:, None]
-    div_term = torch.exp(torch.arange(0, dim, 2, dtype=torch.float64) * (-math.log(10000.0) / dim))
-    pe = torch.zeros(max_len, dim, dtype=torch.float64)
+    """``(max_len, dim)`` table: ``pe[p, 2i] = sin(p / 10000^(2i/d))``, ``pe[p, 2i+1] = cos(...)``.
+
+    Computed in float32 in the same order of operations as MDM's ``PositionalEncoding``, so the table
+    equals the ``sequence_pos_encoder.pe`` saved in MDM's checkpoints (a float64 table differs from it
+    by up to 6e-5 at the diffusion step rows, enough to shift an imported model's outputs).
+    """
+    position = torch.arange(max_len, dtype=torch.float32)[:, None]
+    div_term = torch.exp(torch.arange(0, dim, 2, dtype=torch.float32) * (-math.log(10000.0) / dim))
+    pe = torch.zeros(max_len, dim)
     pe[:, 0::2] = torch.sin(position * div_term)
     pe[:, 1::2] = torch.cos(position * div_term)
-    return pe.float()
+    return pe
 
 
 class PositionalEncoding(nn.Module):

@@ -270,7 +270,17 @@ def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None
     if expected is not None and not issubclass(cls, expected):
         names = expected.__name__ if isinstance(expected, type) else " or ".join(e.__name__ for e in expected)
         raise InputError(path, f"checkpoint holds a {cls.__name__}, expected {names}")
+    if "text_encoder" in overrides:
+        _check_text_width(path, ckpt, overrides["text_encoder"])
     hp.update(overrides)
     module = cls._from_checkpoint(hp, ckpt, Path(path))
     module.eval()
     return module
+
+
+def _check_text_width(path, ckpt: dict[str, Any], text_encoder: str) -> None:
+    """A text encoder given at load time must give the width the backbone's ``embed_text`` takes."""
+    w = ckpt["state_dict"].get("backbone.embed_text.weight")
+    if w is not None and text_encoder_dim(text_encoder) != w.shape[1]:
+        raise InputError(path, f"text_encoder={text_encoder!r} gives {text_encoder_dim(text_encoder)}-d embeddings, "
+                               f"this checkpoint's backbone takes {w.shape[1]}-d")

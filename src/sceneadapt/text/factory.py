@@ -10,6 +10,7 @@ from sceneadapt.errors import InputError
 from sceneadapt.text.base import TextEncoder
 from sceneadapt.text.cache import CachedTextEncoder
 
+MDM_CLIP = "clip:ViT-B/32"  # MDM's encoder named without weights (an imported MDM checkpoint): 512-d
 CHOICES = "'minilm', 'hash', 'hash:<dim>', 'clip:<folder>', or a folder holding a CLIP or sentence-transformers model"
 
 
@@ -39,6 +40,9 @@ def build_text_encoder(
         if not dim.isdigit() or int(dim) < 1:
             raise InputError(f"text_encoder={spec}", "hash dimension must be a positive integer")
         encoder = HashTextEncoder(dim=int(dim))
+    elif key == MDM_CLIP.lower():
+        raise InputError(f"text_encoder={spec}", "names MDM's CLIP ViT-B/32 without a local copy; supply its folder "
+                         "(load_stage(ckpt, text_encoder='clip:/path/to/clip-vit-base-patch32'), --text-encoder)")
     elif key.startswith("clip:"):
         encoder = CLIPTextEncoder(spec[5:], device=device)
     elif Path(spec).is_dir():
@@ -75,4 +79,14 @@ def text_encoder_dim(name_or_path: str) -> int:
         if not d.isdigit() or int(d) < 1:
             raise InputError(f"text_encoder={name_or_path}", "hash dimension must be a positive integer")
         return int(d)
+    if key == MDM_CLIP.lower():
+        return 512
+    folder = Path(str(name_or_path).strip()[5:] if key.startswith("clip:") else str(name_or_path).strip())
+    if (key.startswith("clip:") or _is_clip(folder)) and folder.is_dir():
+        try:  # the projection width is in config.json: no need to load the weights to know it
+            dim = json.loads((folder / "config.json").read_text()).get("projection_dim")
+        except (OSError, ValueError):
+            dim = None
+        if isinstance(dim, int) and dim > 0:
+            return dim
     return int(build_text_encoder(name_or_path).dim)
