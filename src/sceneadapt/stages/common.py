@@ -252,6 +252,20 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     return ckpt
 
 
+def write_checkpoint(module: MotionDiffusionModule, path: str | os.PathLike, **extra: Any) -> Path:
+    """Write ``module`` as a checkpoint :func:`load_stage` reads, without a Trainer (imported weights,
+    a fresh model); ``extra`` entries are stored beside the state. Atomic."""
+    from sceneadapt.io import atomic_path
+
+    ckpt = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+            "sceneadapt_class": type(module).__name__, **extra}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save(ckpt, tmp)
+    return path
+
+
 def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None = None, **overrides: Any):
     """Rebuild a stage module from its checkpoint (eval mode, CPU).
 
@@ -276,6 +290,14 @@ def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None
     module = cls._from_checkpoint(hp, ckpt, Path(path))
     module.eval()
     return module
+
+
+def use_text_encoder(module: MotionDiffusionModule, text_encoder: str) -> None:
+    """Switch a loaded module's text encoder (built on first use) to one of the same width."""
+    if text_encoder_dim(text_encoder) != module.text_dim:
+        raise InputError(f"text_encoder={text_encoder}", f"gives {text_encoder_dim(text_encoder)}-d embeddings, "
+                                                         f"the backbone takes {module.text_dim}-d")
+    module.text_encoder_name, module._text_encoder = text_encoder, None
 
 
 def _check_text_width(path, ckpt: dict[str, Any], text_encoder: str) -> None:

@@ -28,15 +28,19 @@ from sceneadapt.io import atomic_write, save_npy
 
 def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ckpt", required=True, help="Stage 0 checkpoint (TextToMotion), or a Stage 1/2 Lightning checkpoint")
+    p.add_argument("--text-encoder", default=None, help="text encoder replacing the checkpoint's (same width), "
+                   "e.g. clip:/path/to/clip-vit-base-patch32 for an imported MDM")
     p.add_argument("--adapters", help="adapter file (.safetensors): Stage 1 (CaKey) or Stage 2 (CaKey + SceneCo + encoder)")
     p.add_argument("--text", default="", help="the caption (ignored by a Stage 1 inbetweening model)")
+    p.add_argument("--prompts", help="text file, one caption per line, each optionally ending in '#<seconds>' "
+                                     "(e.g. 'a person jumps#3.5'); --num samples of each")
     p.add_argument("--keyframes", help="joints .npy (T, 22, 3) whose frames become keyframes: inbetweening (Stage 1), "
                                         "imputation (Stage 0) or a goal pose (Stage 2)")
     p.add_argument("--key-frames", default="", help="comma-separated frame indices to keep (negative: from the end), "
                                                    "e.g. 0,-1 for start + goal pose; default: every --key-stride frames + the last")
     p.add_argument("--key-stride", type=int, default=20, help="keyframe stride s_k when --key-frames is not given")
     p.add_argument("--seconds", type=float, default=6.0, help="clip length (at most the trained maximum)")
-    p.add_argument("--num", type=int, default=1, help="samples to draw")
+    p.add_argument("--num", "--repetitions", dest="num", type=int, default=1, help="samples to draw per caption")
     p.add_argument("--guidance", "--wt", dest="wt", type=float, default=2.5, help="text guidance w_t")
     p.add_argument("--ws", type=float, default=0.5, help="scene guidance w_s (with --scene)")
     p.add_argument("--scene", help="scene mesh (.obj/.ply/.glb/.off) or TRUMANS occupancy grid (.npy)")
@@ -79,26 +83,40 @@ def load_world_scene(path: str | Path, z_up: bool = False):
 
 
 def _build_model(args: argparse.Namespace):
-    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
-    from sceneadapt.stages.common import read_checkpoint
+    return build_model(args.ckpt, args.adapters, text_encoder=getattr(args, "text_encoder", None), scene=bool(args.scene))
 
-    if args.adapters is None:
-        return load_stage(args.ckpt)
+
+def build_model(ckpt: str | Path, adapters: str | Path | None = None, *, text_encoder: str | None = None,
+                scene: bool = False):
+    """The model a Stage 0 checkpoint (plus a Stage 1/2 adapter file) describes, in eval mode.
+
+    ``text_encoder`` replaces the checkpoint's (same width), e.g. the CLIP folder of an imported MDM.
+    """
+    from sceneadapt.stages import Inbetweening, SceneAware, load_stage
+    from sceneadapt.stages.common import read_checkpoint, use_text_encoder
+
+    if adapters is None:
+        return load_stage(ckpt) if text_encoder is None else load_stage(ckpt, text_encoder=text_encoder)
     from sceneadapt.adapters import read_adapter_config
 
-    kinds = read_adapter_config(args.adapters)["kinds"]
-    hp = read_checkpoint(args.ckpt)["hyper_parameters"]
+    kinds = read_adapter_config(adapters)["kinds"]
+    hp = read_checkpoint(ckpt)["hyper_parameters"]
     if "base_ckpt" in hp:
-        raise InputError(args.ckpt, "with --adapters, --ckpt must be the Stage 0 checkpoint the adapters were trained on")
+        raise InputError(ckpt, "with --adapters, --ckpt must be the Stage 0 checkpoint the adapters were trained on")
     if "sceneco" in kinds:
-        return SceneAware.from_adapter_file(args.ckpt, args.adapters)
-    if args.scene:
-        raise InputError(args.adapters, f"holds only {kinds}: a scene needs a Stage 2 adapter file (with SceneCo)")
-    return Inbetweening.from_adapter_file(args.ckpt, args.adapters)
+        model = SceneAware.from_adapter_file(ckpt, adapters)
+    elif scene:
+        raise InputError(adapters, f"holds only {kinds}: a scene needs a Stage 2 adapter file (with SceneCo)")
+    else:
+        model = Inbetweening.from_adapter_file(ckpt, adapters)
+    if text_encoder is not None:
+        use_text_encoder(model, text_encoder)
+    return model
 
 
 def generate_main(args: argparse.Namespace) -> int:
-    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+    from sceneadapt.stages import Inbetweening, SceneAware
+    from sceneadapt.stages.prompts import read_prompts
 
     text = args.text.strip()
     if args.num < 1 or args.steps < 1:
@@ -109,48 +127,79 @@ def generate_main(args: argparse.Namespace) -> int:
             raise InputError(f"--{name}", f"must be a finite number >= 0, got {v}")
     start = _parse_start(args.start)
     out = Path(args.out)
-    if not text and not args.keyframes:
+    if args.prompts and text:
+        raise InputError("--prompts", "give either --text or --prompts, not both")
+    jobs = read_prompts(args.prompts, args.seconds) if args.prompts else [(text, args.seconds)]
+    if not text and not args.keyframes and not args.prompts:
         raise InputError("--text", "empty caption (describe the motion, or give --keyframes to a Stage 1 model)")
     model = _build_model(args).to(args.device)
-    if not text and not isinstance(model, Inbetweening):
+    if not text and not args.prompts and not isinstance(model, Inbetweening):
         raise InputError("--text", "empty caption (pass a description of the motion)")
-    frames = int(round(args.seconds * model.fps))
-    if frames < 1 or frames > model.max_frames:
-        raise InputError("--seconds", f"{args.seconds} s = {frames} frames; this model generates 1..{model.max_frames} "
-                                      f"frames ({model.max_frames / model.fps:.1f} s at {model.fps:g} fps)")
-    keys = _keyframes(args, model, frames) if args.keyframes else None
     scene = sdf = None
     if args.scene:
         if not isinstance(model, SceneAware):
             raise InputError(args.scene, "a scene needs a Stage 2 model (--adapters with SceneCo)")
         scene, sdf = load_world_scene(args.scene, z_up=args.z_up)
         _warn_if_blocked(sdf, start)
-    emb = model.encode_text([text] * args.num)
-    lengths = [frames] * args.num
-    common = dict(steps=args.steps, sampler=args.sampler, seed=args.seed, progress=True,
-                  autocast_dtype=torch.bfloat16 if args.bf16 else None)
+    samples = []  # (text, seed, features (T, 263), joints (T, 22, 3)) per sample
+    for j, (caption, seconds) in enumerate(jobs):
+        frames = check_frames(model, seconds)
+        keys = _keyframes(args, model, frames) if args.keyframes else None
+        feats, joints = sample_motion(
+            model, caption, frames, args.num, sdf=sdf, start=start, keys=keys, w_t=args.wt, w_s=args.ws,
+            steps=args.steps, sampler=args.sampler, seed=args.seed + j, autocast_dtype=torch.bfloat16 if args.bf16 else None,
+        )
+        samples += [(caption, args.seed + j, f, jt) for f, jt in zip(feats.numpy(), joints.numpy())]
+    summary = _write(out, samples, scene, sdf, args)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def check_frames(model, seconds: float) -> int:
+    """``seconds`` -> frames at the model's rate; beyond its trained maximum is an error, never a clamp."""
+    frames = int(round(seconds * model.fps))
+    if frames < 1 or frames > model.max_frames:
+        raise InputError("--seconds", f"{seconds} s = {frames} frames; this model generates 1..{model.max_frames} "
+                                      f"frames ({model.max_frames / model.fps:.1f} s at {model.fps:g} fps)")
+    return frames
+
+
+def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0.0, 0.0, 0.0),
+                  keys: dict[str, torch.Tensor] | None = None, w_t: float = 2.5, w_s: float = 0.5, steps: int = 50,
+                  sampler: str = "ddim", seed: int | None = 0, progress: bool = True,
+                  autocast_dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``num`` samples of one caption from any stage's model.
+
+    Returns de-normalised features ``(num, frames, 263)`` (canonical frame) and joints
+    ``(num, frames, 22, 3)`` (the scene's world frame, placed at ``start`` = (x, z, heading), when
+    ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``) make it inbetweening (Stage 1),
+    imputation (Stage 0) or a goal pose (Stage 2).
+    """
+    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+
+    emb = model.encode_text([text] * num)
+    lengths = [frames] * num
+    common = dict(steps=steps, sampler=sampler, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
     if isinstance(model, SceneAware):
         local = None
         if sdf is not None:
             from sceneadapt.scene import local_grid
 
-            local = local_grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None].repeat(args.num, 1, 1, 1, 1)
-        x = model.sample_scene(emb, lengths, local, w_t=args.wt, w_s=args.ws, **(keys or {}), **common)
+            local = local_grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None].repeat(num, 1, 1, 1, 1)
+        x = model.sample_scene(emb, lengths, local, w_t=w_t, w_s=w_s, **(keys or {}), **common)
     elif isinstance(model, TextToMotion):  # with keyframes: MDM's imputation baseline
-        x = model.sample_from_embeddings(emb, lengths, guidance=args.wt, **(keys or {}), **common)
-    elif keys is not None:
+        x = model.sample_from_embeddings(emb, lengths, guidance=w_t, **(keys or {}), **common)
+    elif keys is not None and isinstance(model, Inbetweening):
         x = model.sample_inbetween(keys["keyframes"], keys["key_mask"], lengths, **common)
     else:
-        raise InputError(args.adapters, "a Stage 1 (inbetweening) model needs --keyframes")
+        raise InputError("--keyframes", "a Stage 1 (inbetweening) model needs keyframes")
     feats = model.denormalize(x).cpu()
     joints = model.to_joints(x).cpu()
-    if args.scene:
+    if sdf is not None:
         from sceneadapt.scene import to_world
 
         joints = to_world(joints.double(), torch.tensor([start[0], start[1]], dtype=torch.float64), torch.tensor(start[2], dtype=torch.float64)).float()
-    summary = _write(out, text, feats.numpy(), joints.numpy(), scene, sdf, args)
-    print(json.dumps(summary, indent=2))
-    return 0
+    return feats, joints
 
 
 def _keyframes(args: argparse.Namespace, model, frames: int) -> dict[str, torch.Tensor]:
@@ -193,28 +242,33 @@ def _warn_if_blocked(sdf, start) -> None:
               f"{'inside an obstacle' if d < 0 else 'close to an obstacle'} (clearance {d:.2f} m at pelvis height)", file=sys.stderr)
 
 
-def _write(out: Path, text: str, feats: np.ndarray, joints: np.ndarray, scene, sdf, args) -> dict:
+def _write(out: Path, samples: list, scene, sdf, args) -> dict:
+    """Per sample ``sampleNN_{joints,features}.npy`` (+ video), ``samples.json`` and the ``results.npz`` bundle."""
     from sceneadapt.export.scene_geometry import colliding_joints
     from sceneadapt.export.video import to_video
+    from sceneadapt.stages.prompts import write_bundle
 
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for i in range(feats.shape[0]):
+    for i, (text, seed, feats, joints) in enumerate(samples):
         stem = f"sample{i:02d}"
-        row = {"text": text, "joints": str(out / f"{stem}_joints.npy"), "features": str(out / f"{stem}_features.npy")}
-        save_npy(row["joints"], joints[i].astype(np.float32))
-        save_npy(row["features"], feats[i].astype(np.float32))
+        row = {"text": text, "seed": seed, "joints": str(out / f"{stem}_joints.npy"),
+               "features": str(out / f"{stem}_features.npy")}
+        save_npy(row["joints"], joints.astype(np.float32))
+        save_npy(row["features"], feats.astype(np.float32))
         colliding = None
         if sdf is not None:
             from sceneadapt.metrics.scene import scene_metrics_per_clip
 
-            clip = torch.from_numpy(joints[i : i + 1])
+            clip = torch.from_numpy(joints[None])
             row.update({k: float(v) for k, v in scene_metrics_per_clip(clip, sdf).items()})
-            colliding = colliding_joints(joints[i], sdf)  # (T, 22): the joints drawn red
+            colliding = colliding_joints(joints, sdf)  # (T, 22): the joints drawn red
             print(f"sample {i}: CFR {row['cfr']:.3f}  MMP {row['mmp']:.3f} m  JCR {row['jcr']:.3f}")
         if args.video != "none":
-            row["video"] = str(to_video(joints[i], out / f"{stem}.{args.video}", scene=scene, colliding=colliding, title=text[:40]))
+            row["video"] = str(to_video(joints, out / f"{stem}.{args.video}", scene=scene, colliding=colliding, title=text[:40]))
         rows.append(row)
+    write_bundle(out / "results.npz", [s[3] for s in samples], [s[2] for s in samples], [s[0] for s in samples],
+                 [s[1] for s in samples])
     with atomic_write(out / "samples.json", "w") as f:
         json.dump({"args": {k: v for k, v in vars(args).items()}, "samples": rows}, f, indent=2)
-    return {"out": str(out), "samples": rows}
+    return {"out": str(out), "bundle": str(out / "results.npz"), "samples": rows}

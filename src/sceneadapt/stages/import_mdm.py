@@ -27,7 +27,6 @@ from typing import Any
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_path
 from sceneadapt.text.factory import MDM_CLIP
 
 MDM_DEFAULTS = {"diffusion_steps": 1000, "noise_schedule": "cosine", "mask_frames": False, "cond_mask_prob": 0.1}
@@ -87,6 +86,7 @@ def import_mdm(
     """
     from sceneadapt.backbones.mdm_weights import MDMKeyError, convert_mdm_state_dict, mdm_shape
     from sceneadapt.motion import Normalizer
+    from sceneadapt.stages.common import write_checkpoint
     from sceneadapt.stages.t2m import TextToMotion
 
     weights = Path(weights)
@@ -114,16 +114,7 @@ def import_mdm(
     module.backbone.load_state_dict(converted, strict=True)
     module.mean.copy_(torch.from_numpy(norm.mean))
     module.std.copy_(torch.from_numpy(norm.std))
-    checkpoint = {
-        "state_dict": module.state_dict(),
-        "hyper_parameters": dict(module.hparams),
-        "sceneadapt_class": type(module).__name__,
-        "sceneadapt_source": {"mdm_weights": weights.name, "sha256": file_sha256(weights)},
-    }
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out) as tmp:
-        torch.save(checkpoint, tmp)
+    out = write_checkpoint(module, out, sceneadapt_source={"mdm_weights": weights.name, "sha256": file_sha256(weights)})
     return out
 
 

@@ -1,0 +1,150 @@
+"""``SceneAdaptPipeline``: text (and a scene) in, :class:`Motion` out, for notebooks and scripts.
+
+    from sceneadapt import SceneAdaptPipeline
+
+    pipe = SceneAdaptPipeline.from_checkpoints("stage0.ckpt", adapters="stage2.safetensors")
+    motion = pipe("a person walks to the sofa", scene="room.glb", start=(0.5, -1.0, 1.57), seconds=6,
+                  w_t=2.5, w_s=0.5, seed=0)
+    motion.joints            # (T, 22, 3), metres, Y up; in the scene's frame when a scene is given
+    motion.to_glb("walk.glb")
+
+The diffusers habit (``Pipeline.from_pretrained(...)(prompt)``) over the same code ``sceneadapt generate``
+runs (:func:`sceneadapt.stages.generate.sample_motion`), so both give the same samples for the same
+seed. It sits on top of the stages and the exporters, beside ``cli.py``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from sceneadapt.errors import InputError
+
+
+@dataclass
+class Motion:
+    """One generated motion.
+
+    Attributes:
+        joints: ``(T, 22, 3)`` float32 joint positions (world frame of ``scene`` when there is one).
+        features: ``(T, 263)`` de-normalised features in the clip's canonical frame (global root when
+            the model is the paper's, relative root for an imported MDM: see ``abs_root``).
+        text, seed, fps: what it was drawn from. scene: the scene file it was placed in, if any.
+    """
+
+    joints: np.ndarray
+    features: np.ndarray
+    text: str
+    seed: int | None
+    fps: float = 20.0
+    abs_root: bool = True
+    scene: str | None = None
+    z_up: bool = False
+    grids: tuple[Any, Any] | None = field(default=None, repr=False)  # the scene's (OccupancyGrid, SDFGrid)
+
+    @property
+    def seconds(self) -> float:
+        return len(self.joints) / self.fps
+
+    def to_bvh(self, path: str | os.PathLike, **kwargs: Any) -> Path:
+        """BVH of the joints (:func:`sceneadapt.export.to_bvh`)."""
+        from sceneadapt.export import to_bvh
+
+        return to_bvh(self.joints, path, fps=self.fps, **kwargs)
+
+    def to_glb(self, path: str | os.PathLike, with_scene: bool = True, **kwargs: Any) -> Path:
+        """glTF binary: the animated skeleton, with the scene mesh when there is one."""
+        from sceneadapt.export import to_glb
+        from sceneadapt.export.cli import load_scene_arg
+
+        scene = load_scene_arg(Path(self.scene), self.z_up) if with_scene and self.scene is not None else None
+        return to_glb(self.joints, path, scene=scene, fps=self.fps, **kwargs)
+
+    def to_video(self, path: str | os.PathLike, **kwargs: Any) -> Path:
+        """MP4 or GIF (by suffix) following the root; in a scene, its footprint and the colliding joints in red."""
+        from sceneadapt.export import colliding_joints, to_video
+
+        kwargs.setdefault("title", self.text[:40])
+        if self.grids is not None:
+            kwargs.setdefault("colliding", colliding_joints(self.joints, self.grids[1]))
+        return to_video(self.joints, path, scene=None if self.grids is None else self.grids[0], fps=self.fps, **kwargs)
+
+
+class SceneAdaptPipeline:
+    """A loaded model (Stage 0, or Stage 0 + a Stage 1/2 adapter file) that draws :class:`Motion`."""
+
+    def __init__(self, model: Any, device: str = "cpu"):
+        self.model = model.to(device).eval()
+        self.device = device
+        self._scenes: dict[tuple[str, bool], Any] = {}
+
+    @classmethod
+    def from_checkpoints(cls, stage0: str | os.PathLike, adapters: str | os.PathLike | None = None, *,
+                         text_encoder: str | None = None, device: str = "cpu") -> "SceneAdaptPipeline":
+        """Load ``stage0`` (a TextToMotion checkpoint, e.g. from ``fit`` or ``import-mdm``) and, optionally,
+        the adapter file of Stage 1 (CaKey) or Stage 2 (CaKey + SceneCo + scene encoder)."""
+        from sceneadapt.stages.generate import build_model
+
+        return cls(build_model(stage0, adapters, text_encoder=text_encoder), device=device)
+
+    def _scene(self, scene: str | os.PathLike, z_up: bool):
+        key = (str(Path(scene).resolve()), z_up)
+        if key not in self._scenes:  # voxelising a room takes seconds: once per pipeline
+            from sceneadapt.stages.generate import load_world_scene
+
+            self._scenes[key] = load_world_scene(scene, z_up=z_up)
+        return self._scenes[key]
+
+    def __call__(
+        self,
+        text: str,
+        scene: str | os.PathLike | None = None,
+        start: Sequence[float] | None = None,
+        seconds: float = 6.0,
+        w_t: float = 2.5,
+        w_s: float = 0.5,
+        seed: int | None = 0,
+        *,
+        steps: int | None = None,
+        z_up: bool = False,
+        progress: bool = False,
+    ) -> Motion:
+        """One motion for ``text``.
+
+        Args:
+            text: the caption. scene: a mesh (``.obj/.ply/.glb/.off``) or a TRUMANS occupancy grid
+                (``.npy``); needs a Stage 2 adapter file. start: ``(x, z, heading)`` in the scene
+                (metres, metres, radians; 0 faces +Z); default the origin.
+            seconds: length (at most the model's trained maximum). w_t, w_s: text and scene guidance
+                weights (paper's dual CFG). seed: the same seed gives the same motion.
+            steps: respaced DDIM steps (default the model's ``sample_steps``, 50, at most its diffusion
+                steps). z_up: the scene mesh is Z-up.
+        """
+        from sceneadapt.stages import SceneAware
+        from sceneadapt.stages.generate import check_frames, sample_motion
+
+        if not isinstance(text, str) or not text.strip():
+            raise InputError("text", "empty caption (describe the motion)")
+        grids = sdf = None
+        if scene is not None:
+            if not isinstance(self.model, SceneAware):
+                raise InputError(scene, "a scene needs a Stage 2 model (from_checkpoints(..., adapters=<stage 2 file>))")
+            grids = self._scene(scene, z_up)
+            sdf = grids[1]
+        if start is not None and len(start) != 3:
+            raise InputError("start", f"expected (x, z, heading), got {start!r}")
+        start = tuple(float(v) for v in (start or (0.0, 0.0, 0.0)))
+        frames = check_frames(self.model, seconds)
+        if steps is None:
+            steps = min(int(getattr(self.model, "sample_steps", 50)), self.model.schedule.num_timesteps)
+        with torch.no_grad():
+            feats, joints = sample_motion(self.model, text.strip(), frames, 1, sdf=sdf, start=start, w_t=w_t, w_s=w_s,
+                                          steps=steps, seed=seed, progress=progress)
+        return Motion(joints=joints[0].numpy().astype(np.float32), features=feats[0].numpy().astype(np.float32),
+                      text=text.strip(), seed=seed, fps=float(self.model.fps), abs_root=bool(self.model.abs_root),
+                      scene=None if scene is None else str(scene), z_up=z_up, grids=grids)

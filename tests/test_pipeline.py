@@ -1,0 +1,97 @@
+"""The Python API and bulk generation: the README's pipeline example as written, ``generate --prompts``
+with repetitions and its ``results.npz`` bundle, and the two giving the same motion for a seed."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sceneadapt import Motion, SceneAdaptPipeline
+from sceneadapt.cli import main
+from sceneadapt.errors import InputError
+from sceneadapt.stages.prompts import read_bundle
+from tiny_stage_files import write_room, write_stage0, write_stage2
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("pipe")
+    s0 = write_stage0(root / "stage0.ckpt")
+    write_stage2(s0, root / "stage2.safetensors")
+    write_room(root / "room.glb")
+    return root
+
+
+def readme_block(heading: str) -> str:
+    text = README.read_text()
+    section = text[text.index(heading):]
+    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+
+
+def test_readme_pipeline_example_runs_as_written(files, monkeypatch, capsys):
+    monkeypatch.chdir(files)
+    scope: dict = {}
+    exec(compile(readme_block("### Python API"), "README.md", "exec"), scope)
+    motion = scope["motion"]
+    assert isinstance(motion, Motion) and motion.joints.shape == (120, 22, 3) and motion.features.shape == (120, 263)
+    assert "(120, 22, 3) (120, 263)" in capsys.readouterr().out
+    assert (files / "walk.glb").stat().st_size > 1000
+    # placed in the room: the canonical motion moved to the start pose (x, z, heading)
+    import torch
+
+    from sceneadapt.motion import joints_from_features
+    from sceneadapt.scene import to_world
+
+    canonical = joints_from_features(torch.from_numpy(motion.features), abs_root=motion.abs_root)
+    placed = to_world(canonical.double(), torch.tensor([0.5, -1.0], dtype=torch.float64), torch.tensor(1.57, dtype=torch.float64))
+    np.testing.assert_allclose(motion.joints, placed.numpy(), atol=1e-4)
+
+
+def test_pipeline_is_seeded_and_matches_generate(files, tmp_path):
+    pipe = SceneAdaptPipeline.from_checkpoints(files / "stage0.ckpt")
+    a = pipe("a person jumps", seconds=1.5, seed=3, steps=4)
+    b = pipe("a person jumps", seconds=1.5, seed=3, steps=4)
+    c = pipe("a person jumps", seconds=1.5, seed=4, steps=4)
+    np.testing.assert_array_equal(a.joints, b.joints)
+    assert np.abs(a.joints - c.joints).max() > 1e-3
+    assert main(["generate", "--ckpt", str(files / "stage0.ckpt"), "--text", "a person jumps", "--seconds", "1.5",
+                 "--steps", "4", "--seed", "3", "--video", "none", "--out", str(tmp_path)]) == 0
+    np.testing.assert_allclose(np.load(tmp_path / "sample00_joints.npy"), a.joints, atol=1e-6)
+    a.to_bvh(tmp_path / "a.bvh")
+    assert (tmp_path / "a.bvh").read_text().startswith("HIERARCHY")
+    with pytest.raises(InputError, match="Stage 2"):
+        pipe("a person walks", scene=files / "room.glb")
+
+
+def test_generate_prompts_writes_every_repetition_and_the_bundle(files, tmp_path):
+    prompts = tmp_path / "prompts.txt"
+    prompts.write_text("a person walks forward\n\na person waves#1.5\na person sits down # 1\n")
+    out = tmp_path / "out"
+    rc = main(["generate", "--ckpt", str(files / "stage0.ckpt"), "--prompts", str(prompts), "--repetitions", "2",
+               "--seconds", "2", "--steps", "2", "--video", "none", "--out", str(out)])
+    assert rc == 0
+    assert sorted(p.name for p in out.glob("*_joints.npy")) == [f"sample{i:02d}_joints.npy" for i in range(6)]
+    b = read_bundle(out / "results.npz")
+    assert b["joints"].shape == (6, 40, 22, 3) and b["features"].shape == (6, 40, 263)
+    assert b["lengths"].tolist() == [40, 40, 30, 30, 20, 20]
+    assert b["texts"].tolist() == ["a person walks forward"] * 2 + ["a person waves"] * 2 + ["a person sits down"] * 2
+    assert b["seeds"].tolist() == [0, 0, 1, 1, 2, 2]
+    for i, n in enumerate(b["lengths"]):
+        np.testing.assert_array_equal(b["joints"][i, :n], np.load(out / f"sample{i:02d}_joints.npy"))
+        assert not b["joints"][i, n:].any()
+
+
+@pytest.mark.parametrize("line, fault", [("a person walks#soon", "'#soon' is not a length"),
+                                         ("#3", "empty caption"), ("a person runs#-2", "positive number")])
+def test_bad_prompt_line_is_one_error_naming_the_line(files, tmp_path, capsys, line, fault):
+    prompts = tmp_path / "p.txt"
+    prompts.write_text(f"a person walks\n{line}\n")
+    rc = main(["generate", "--ckpt", str(files / "stage0.ckpt"), "--prompts", str(prompts), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and f"p.txt:2: " in err and fault in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "o").exists()

@@ -1,0 +1,37 @@
+"""Untrained tiny stage files for tests of generation plumbing (file sets, APIs), not of quality."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from sceneadapt.stages import SceneAware, TextToMotion
+from sceneadapt.stages.common import write_checkpoint
+
+TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
+TINY_VIT = dict(vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
+
+
+def write_stage0(path: Path, seed: int = 0) -> Path:
+    torch.manual_seed(seed)
+    return write_checkpoint(TextToMotion(**TINY), path)
+
+
+def write_stage2(stage0: Path, path: Path, seed: int = 0) -> Path:
+    torch.manual_seed(seed)
+    return SceneAware(base_ckpt=str(stage0), **TINY_VIT).save_adapter_file(path)
+
+
+def write_room(path: Path) -> Path:
+    """A 4 m x 4 m floor slab with one 0.6 m box (a table) at (1, 0.4, 1)."""
+    floor = trimesh.creation.box((4.0, 0.05, 4.0), trimesh.transformations.translation_matrix((0, -0.025, 0)))
+    table = trimesh.creation.box((0.6, 0.8, 0.6), trimesh.transformations.translation_matrix((1.0, 0.4, 1.0)))
+    trimesh.Scene([floor, table]).export(str(path))
+    return path
+
+
+def finite(a: np.ndarray) -> bool:
+    return bool(np.isfinite(a).all())
