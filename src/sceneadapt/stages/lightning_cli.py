@@ -4,6 +4,7 @@
   ``data.class_path`` (see ``recipes/``), and ``${...}`` interpolation works inside recipes;
 - the config is saved next to the logs, overwriting on a rerun (a rerun never aborts);
 - checkpoints: ``last.ckpt`` plus the best by ``val/loss``; resume with ``--ckpt_path last``;
+- ``predict`` writes ``<default_root_dir>/predictions/results.npz`` (:class:`MotionPredictionWriter`);
 - CSV and TensorBoard loggers; Lightning's own progress bar and strategies (``--trainer.strategy=ddp``,
   ``--trainer.devices``, ``--trainer.num_nodes``);
 - checkpoint files are written atomically (temp file + rename) by :class:`AtomicCheckpointIO`;
@@ -25,6 +26,7 @@ from lightning.pytorch.cli import LightningCLI
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path
+from sceneadapt.stages.predict_writer import MotionPredictionWriter
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -70,7 +72,8 @@ def _trainer_defaults() -> dict[str, Any]:
                 save_top_k=1,
                 save_last=True,
                 enable_version_counter=False,
-            )
+            ),
+            MotionPredictionWriter(),  # `predict` writes <default_root_dir>/predictions/results.npz
         ],
         "plugins": [{"class_path": "sceneadapt.stages.lightning_cli.AtomicCheckpointIO"}],
     }
