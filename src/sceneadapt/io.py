@@ -146,3 +146,14 @@ def inside_root(root: str | os.PathLike, rel: str | os.PathLike) -> Path:
     if p != root_r and root_r not in p.parents:
         raise InputError(rel, f"path escapes the dataset root {root_r}")
     return p
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

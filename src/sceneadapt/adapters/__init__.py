@@ -16,10 +16,10 @@ from sceneadapt.adapters.base import (
 )
 from sceneadapt.adapters.cakey import CaKeyAdapter, CaKeyConfig
 from sceneadapt.adapters.inject import AdapterHandle, inject, match_blocks
-from sceneadapt.adapters.io import config_path, load_adapters, read_adapter_config, save_adapters
+from sceneadapt.adapters.io import backbone_fingerprint, config_path, load_adapters, read_adapter_config, save_adapters
 from sceneadapt.adapters.lora import LoRAAdapter, LoRAConfig
 from sceneadapt.adapters.sceneco import SceneCoAdapter, SceneCoConfig
-from sceneadapt.backbones.spec import BackboneSpec, infer_transformer_encoder_spec, transformer_encoder_spec
+from sceneadapt.backbones.spec import BackboneSpec, infer_spec, infer_transformer_encoder_spec, transformer_encoder_spec
 
 register_adapter("cakey", CaKeyConfig, CaKeyAdapter)
 register_adapter("sceneco", SceneCoConfig, SceneCoAdapter)
@@ -38,8 +38,10 @@ __all__ = [
     "SceneCoAdapter",
     "SceneCoConfig",
     "TokenLayout",
+    "backbone_fingerprint",
     "config_path",
     "get_adapter_kind",
+    "infer_spec",
     "infer_transformer_encoder_spec",
     "inject",
     "load_adapters",

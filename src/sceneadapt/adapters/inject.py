@@ -78,6 +78,10 @@ def _hook_module(block_name: str, block: nn.Module, spec: BackboneSpec) -> nn.Mo
     embed_dim = getattr(mod, "embed_dim", None)
     if isinstance(mod, nn.MultiheadAttention) and embed_dim != spec.width:
         raise InputError("BackboneSpec.width", f"spec says width {spec.width}, but {block_name}.{spec.hook} has embed_dim {embed_dim}")
+    if isinstance(mod, nn.MultiheadAttention) and mod.batch_first != (spec.layout == "batch_first"):
+        # the attention output is in the attention's own layout: the wrong one would mix batch and time
+        raise InputError("BackboneSpec.layout", f"spec says {spec.layout!r}, but {block_name}.{spec.hook} runs "
+                                                f"batch_first={mod.batch_first}")
     return mod
 
 
@@ -290,19 +294,28 @@ class AdapterHandle(nn.Module):
         return f"kinds={self.kinds}, blocks={self.num_blocks}, spec={self.spec}"
 
 
-def inject(model: nn.Module, spec: BackboneSpec, adapters: Mapping[str, Any]) -> AdapterHandle:
+def inject(model: nn.Module, spec: BackboneSpec | Mapping[str, Any] | None = None,
+           adapters: Mapping[str, Any] | None = None) -> AdapterHandle:
     """Attach ``adapters`` (kind name -> config, applied in this order) to ``model`` at ``spec``.
+
+    ``spec=None`` (or ``inject(model, {"cakey": ...})``) infers it
+    (:func:`~sceneadapt.backbones.spec.infer_spec`): the model's own ``backbone_spec()``, or its one
+    ``nn.TransformerEncoder`` with one prefix token, in whichever layout that encoder runs.
 
     >>> handle = inject(mdm, mdm.backbone_spec(), {"cakey": CaKeyConfig()})
     >>> with handle.conditions(t=t, keyframes=x0, key_mask=m, pad_mask=pad):
     ...     x0_hat = mdm(x_t, t, text_emb, pad_mask=pad)
     """
+    from sceneadapt.backbones.spec import infer_spec
+
+    if adapters is None and isinstance(spec, Mapping):
+        spec, adapters = None, spec
     live = _LIVE.get(model)
     if live is not None:
         raise ValueError(f"{type(model).__name__} already carries adapters {live.kinds}; use handle.add(kind, config)")
     if not adapters:
         raise ValueError("inject: no adapters given")
-    handle = AdapterHandle(model, spec)
+    handle = AdapterHandle(model, spec if spec is not None else infer_spec(model))
     try:
         for kind, config in adapters.items():
             handle.add(kind, config)

@@ -1,4 +1,4 @@
-"""Adapter files: ``<name>.safetensors`` + ``<name>.adapter_config.json`` (design.md, "Adapter files").
+"""Adapter files: ``<name>.safetensors`` + ``<name>.adapter_config.json`` (docs/architecture.md, "Adapter files").
 
 The safetensors file holds every tensor under a prefix per kind (``cakey.3.modulator.0.weight``,
 ``sceneco.``, ``lora.``) and per extra module (``scene_encoder.``); its header metadata holds the
@@ -6,13 +6,20 @@ whole config as JSON under ``sceneadapt.adapter_config``, so the file is self-co
 disagree with its tensors. The sibling JSON holds the same config for people to read (PEFT habit);
 when present at load time it must match the metadata. The config names the kinds and their
 configs, the spec, extra modules (class + config) and the backbone signature (block count, width,
-layout, prefix tokens, sceneadapt version). Both files are written atomically; nothing is pickled.
+layout, prefix tokens, sceneadapt version) and which backbone the adapters were trained on:
+``backbone.shape_sha256`` hashes the spec and every parameter/buffer name and shape of the model
+(:func:`backbone_fingerprint`; a file loaded onto a backbone of another shape is refused), and
+``backbone.checkpoint_sha256``, when the stage knows its base checkpoint, hashes that file (another
+checkpoint of the same shape only warns: fine-tuned bases are legitimate). Both files are written
+atomically; nothing is pickled.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -26,7 +33,7 @@ from sceneadapt.adapters.base import get_adapter_kind
 from sceneadapt.adapters.inject import AdapterHandle, _model_dtype_device, inject, match_blocks
 from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_path, atomic_write
+from sceneadapt.io import atomic_path, atomic_write, file_sha256
 
 META_KEY = "sceneadapt.adapter_config"
 FORMAT = "sceneadapt-adapters/1"
@@ -40,6 +47,13 @@ def config_path(path: str | os.PathLike) -> Path:
 
 def backbone_signature(spec: BackboneSpec, num_blocks: int) -> dict[str, Any]:
     return {"num_blocks": num_blocks, "width": spec.width, "layout": spec.layout, "prefix_tokens": spec.prefix_tokens}
+
+
+def backbone_fingerprint(model: nn.Module, spec: BackboneSpec) -> str:
+    """SHA-256 of the spec and of every parameter/buffer name and shape of ``model`` (not the values)."""
+    shapes = sorted((k, list(v.shape)) for k, v in model.state_dict().items())
+    text = json.dumps({"spec": spec.to_dict(), "tensors": shapes}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _fmt(sig: Mapping[str, Any]) -> str:
@@ -63,9 +77,12 @@ def adapter_tensors(handle: AdapterHandle, extra_modules: Mapping[str, nn.Module
 
 
 def save_adapters(
-    handle: AdapterHandle, path: str | os.PathLike, extra_modules: Mapping[str, nn.Module] | None = None
+    handle: AdapterHandle, path: str | os.PathLike, extra_modules: Mapping[str, nn.Module] | None = None,
+    *, base_checkpoint: str | os.PathLike | None = None,
 ) -> Path:
     """Write ``handle``'s adapters (and ``handle.extras`` + ``extra_modules``) to ``path``; returns it.
+
+    ``base_checkpoint``: the file the backbone's weights came from, recorded by its SHA-256.
 
     An extra module is rebuilt at load time when its class has ``to_config()``/``from_config()`` and
     is one sceneadapt knows (``VoxelViT``); otherwise pass an instance to :func:`load_adapters`.
@@ -84,6 +101,10 @@ def save_adapters(
         "configs": {k: handle.configs[k].to_dict() for k in handle.layers},
         "spec": handle.spec.to_dict(),
         "signature": backbone_signature(handle.spec, handle.num_blocks),
+        "backbone": {
+            "shape_sha256": backbone_fingerprint(handle.model, handle.spec),
+            "checkpoint_sha256": file_sha256(base_checkpoint) if base_checkpoint is not None else None,
+        },
         "extra_modules": {
             name: {"class": type(m).__name__, "config": m.to_config() if hasattr(m, "to_config") else None}
             for name, m in extras.items()
@@ -131,17 +152,26 @@ def read_adapter_config(path: str | os.PathLike) -> dict[str, Any]:
 def load_adapters(
     model: nn.Module,
     path: str | os.PathLike,
-    spec: BackboneSpec,
+    spec: BackboneSpec | None = None,
     extra_modules: Mapping[str, nn.Module] | None = None,
+    *,
+    base_checkpoint: str | os.PathLike | None = None,
 ) -> AdapterHandle:
-    """Rebuild the adapters of ``path`` on ``model`` (described by ``spec``) and load their weights.
+    """Rebuild the adapters of ``path`` on ``model`` and load their weights.
 
-    Refuses (with :class:`InputError` naming both sides) a backbone signature that differs from the
-    file's, an unknown adapter kind, missing or unexpected tensors, and a wrong dtype or shape.
+    ``spec`` defaults to the one the file stores. Refuses (with :class:`InputError` naming both
+    sides) a backbone signature or shape fingerprint that differs from the file's, an unknown adapter
+    kind, missing or unexpected tensors, and a wrong dtype or shape; warns when ``base_checkpoint`` is
+    not the checkpoint the file records.
     Extra modules are loaded into the given instances or rebuilt; they end up in ``handle.extras``.
     """
     path = Path(path)
     config = read_adapter_config(path)
+    if spec is None:
+        try:
+            spec = BackboneSpec.from_dict(config["spec"])
+        except (TypeError, ValueError) as e:
+            raise InputError(path, f"bad stored spec ({e})") from None
     kinds = {}
     for kind in config["kinds"]:
         entry = get_adapter_kind(kind, where=str(path))
@@ -153,6 +183,7 @@ def load_adapters(
     theirs = config["signature"]
     if any(theirs.get(k) != v for k, v in ours.items()):
         raise InputError(path, f"backbone signature mismatch: file has {_fmt(theirs)}, this backbone has {_fmt(ours)}")
+    _check_backbone(path, config.get("backbone") or {}, model, spec, base_checkpoint)
     handle = inject(model, spec, kinds)
     try:
         device = _model_dtype_device(model)[1]
@@ -163,6 +194,22 @@ def load_adapters(
         handle.remove()
         raise
     return handle
+
+
+def _check_backbone(path: Path, recorded: Mapping[str, Any], model: nn.Module, spec: BackboneSpec,
+                    base_checkpoint: str | os.PathLike | None) -> None:
+    """The file's record of its backbone against this one (files without a record pass)."""
+    theirs = recorded.get("shape_sha256")
+    if theirs is not None:
+        ours = backbone_fingerprint(model, spec)
+        if ours != theirs:
+            raise InputError(path, f"trained on another backbone: its shape fingerprint is {theirs[:12]}, "
+                                   f"this {type(model).__name__}'s is {ours[:12]} (same blocks and width, other "
+                                   "parameters or spec)")
+    want = recorded.get("checkpoint_sha256")
+    if want is not None and base_checkpoint is not None and file_sha256(base_checkpoint) != want:
+        warnings.warn(f"{path}: trained on a checkpoint with SHA-256 {want[:12]}, loaded onto {base_checkpoint} "
+                      "(another file); outputs differ from the training run's", stacklevel=3)
 
 
 def _extras_for(path: Path, config: dict[str, Any], given: Mapping[str, nn.Module] | None) -> dict[str, nn.Module]:

@@ -78,3 +78,27 @@ def infer_transformer_encoder_spec(model: Any, encoder_path: str, *, prefix_toke
         prefix_tokens=prefix_tokens,
         hook=hook,
     )
+
+
+def infer_spec(model: Any, *, prefix_tokens: int = 1, hook: str = "self_attn") -> BackboneSpec:
+    """The spec of ``model`` when it can be read off the model itself.
+
+    A model with a ``backbone_spec()`` method (our :class:`~sceneadapt.backbones.MDM`) gives its own;
+    otherwise the model must hold exactly one ``nn.TransformerEncoder``, whose width, depth and layout
+    (``batch_first`` or not) are read from its layers (:func:`infer_transformer_encoder_spec`).
+    ``prefix_tokens`` is the one fact no module records: how many condition tokens precede the motion
+    frames in the sequence (MDM: 1, its text+time token).
+    """
+    from torch import nn
+
+    from sceneadapt.errors import InputError
+
+    own = getattr(model, "backbone_spec", None)
+    if callable(own):
+        return own()
+    encoders = [name for name, m in model.named_modules() if isinstance(m, nn.TransformerEncoder)]
+    if len(encoders) != 1:
+        found = f"{len(encoders)} ({', '.join(repr(e) for e in encoders)})" if encoders else "none"
+        raise InputError(type(model).__name__, f"cannot infer a BackboneSpec: nn.TransformerEncoder modules found: {found}; "
+                                               "pass spec=BackboneSpec(...) or transformer_encoder_spec(...)")
+    return infer_transformer_encoder_spec(model, encoders[0], prefix_tokens=prefix_tokens, hook=hook)

@@ -52,6 +52,7 @@ class AdaptedStage(MotionDiffusionModule):
             getattr(self, name).copy_(ckpt["state_dict"][name])
         self.backbone.requires_grad_(False)
         self.backbone.eval()
+        self.base_checkpoint = str(base_ckpt)  # recorded (by hash) in the adapter files this stage writes
         self.handle = None  # set by the subclass (an AdapterHandle, a child module)
 
     def train(self, mode: bool = True):
@@ -86,4 +87,5 @@ class AdaptedStage(MotionDiffusionModule):
     def save_adapter_file(self, path: str | Path) -> Path:
         from sceneadapt.adapters import save_adapters
 
-        return save_adapters(self.handle, path)
+        base = self.base_checkpoint if Path(self.base_checkpoint).is_file() else None
+        return save_adapters(self.handle, path, base_checkpoint=base)

@@ -18,7 +18,6 @@ as MDM's samplers do. What the tensors do tell (widths, depth) is read off them.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -27,6 +26,7 @@ from typing import Any
 import torch
 
 from sceneadapt.errors import InputError
+from sceneadapt.io import file_sha256
 from sceneadapt.text.factory import MDM_CLIP
 
 MDM_DEFAULTS = {"diffusion_steps": 1000, "noise_schedule": "cosine", "mask_frames": False, "cond_mask_prob": 0.1}
@@ -116,14 +116,6 @@ def import_mdm(
     module.std.copy_(torch.from_numpy(norm.std))
     out = write_checkpoint(module, out, sceneadapt_source={"mdm_weights": weights.name, "sha256": file_sha256(weights)})
     return out
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _key_error(weights: Path, e: Exception) -> InputError:

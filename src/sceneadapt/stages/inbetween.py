@@ -215,4 +215,4 @@ class Inbetweening(AdaptedStage):
         from sceneadapt.adapters import load_adapters
 
         self.handle.remove()
-        self.handle = load_adapters(self.backbone, path, self.backbone.backbone_spec())
+        self.handle = load_adapters(self.backbone, path, self.backbone.backbone_spec(), base_checkpoint=self.base_checkpoint)
