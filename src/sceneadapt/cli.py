@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "generate": ("sceneadapt.stages.generate", "generate", "generate motion for a text (optionally in a scene)"),
     "evaluate": ("sceneadapt.eval.evaluate", "evaluate", "run methods over the evaluation set and write the report"),
     "export": ("sceneadapt.export.cli", "export", "export a saved sample to bvh | glb | mp4 | gif | npy"),
+    "export-smpl": ("sceneadapt.export.smpl", "export_smpl", "fit an SMPL body (.npz model) to saved joints -> OBJ meshes"),
     "view": ("sceneadapt.export.viewer", "view", "write a self-contained HTML viewer for samples"),
 }
 
