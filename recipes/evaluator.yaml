@@ -2,7 +2,7 @@
 # without released evaluator weights; with HumanML3D itself, the released T2M evaluator gives
 # paper-comparable numbers (recipes/eval/paper.yaml, evaluator.kind: t2m).
 # Evaluators read RELATIVE features normalised with the dataset's Mean/Std (abs_root: false,
-# reference-facts §8.2); `sceneadapt evaluate` converts generated global-root motion to that form
+# docs/facts.md §8.2); `sceneadapt evaluate` converts generated global-root motion to that form
 # and takes the statistics from this run's checkpoint (the DataModule state Lightning stores).
 #   sceneadapt fit -c recipes/evaluator.yaml --data.init_args.root=/path/to/HumanML3D
 seed_everything: 20

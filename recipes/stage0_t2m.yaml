@@ -1,5 +1,5 @@
 # Stage 0: MDM on HumanML3D text-motion pairs (paper "Motion Diffusion Model", Supplementary 8.A).
-# MDM's hyperparameters (reference-facts §2.1): latent 512, 8 layers, 4 heads, FF 1024, dropout 0.1,
+# MDM's hyperparameters (docs/facts.md §2.1): latent 512, 8 layers, 4 heads, FF 1024, dropout 0.1,
 # cond_mask_prob 0.1, AdamW lr 1e-4, batch 64, 600k steps, cosine schedule T=1000, x0 prediction;
 # global-root features (CondMDI abs_3d) with L_joints (λ=1) and L_vel (λ=100).
 # Required: --data.init_args.root=/path/to/HumanML3D

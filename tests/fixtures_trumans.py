@@ -1,4 +1,4 @@
-"""A tiny TRUMANS-layout directory for tests (reference-facts §4.1), written exactly as the release is.
+"""A tiny TRUMANS-layout directory for tests (docs/facts.md §4.1), written exactly as the release is.
 
 Two scenes (``room_a``, ``room_b``) as (300, 100, 400) bool occupancy grids over x ∈ [−3, 3],
 y ∈ [0, 2], z ∈ [−4, 4] m, each with box furniture, and four 30 fps sequences of procedurally

@@ -33,7 +33,7 @@ def test_shapes_and_default_sizes():
     m = tiny().eval()
     x, t, c = inputs()
     assert m(x, t, c).shape == (3, 10, 263)
-    full = MDM()  # MDM's defaults (reference-facts §2.1)
+    full = MDM()  # MDM's defaults (docs/facts.md §2.1)
     layer = full.seqTransEncoder.layers[0]
     assert len(full.seqTransEncoder.layers) == 8 and full.latent_dim == 512
     assert layer.self_attn.num_heads == 4 and layer.linear1.out_features == 1024

@@ -1,4 +1,4 @@
-"""Joints <-> 263-d features against the released HumanML3D sample (reference-facts §1, §3.1)."""
+"""Joints <-> 263-d features against the released HumanML3D sample (docs/facts.md §1, §3.1)."""
 
 from __future__ import annotations
 

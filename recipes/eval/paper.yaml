@@ -1,4 +1,4 @@
-# The paper's protocol on the real data (reference-facts §5.2): 20 replications x 1000 samples,
+# The paper's protocol on the real data (docs/facts.md §5.2): 20 replications x 1000 samples,
 # 50 DDIM steps, w_t 2.5, w_s in {0, 0.3, 0.5, 1, 2}, R-precision in batches of 32, Diversity 300
 # pairs, mean ± 1.96·std/√20. The evaluation set is the paper's construction (3K HumanML3D test
 # captions x TRUMANS start poses with the top-10% clearance, Supplementary §1).

@@ -42,7 +42,7 @@ class AdapterConfig:
 
 @dataclass
 class AdapterContext:
-    """Per-call conditions the hooks read (design.md, "How a denoiser call flows with adapters").
+    """Per-call conditions the hooks read (docs/architecture.md, "How a denoiser call flows with adapters").
 
     Set it with ``handle.conditions(...)``; every tensor is batched like the backbone call it
     accompanies (a sampler that stacks 2B or 3B guidance terms into one call stacks these too).

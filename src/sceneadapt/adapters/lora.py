@@ -5,7 +5,7 @@ adapter starts as the identity. Targets, per block, are module paths relative to
 (``LoRAConfig.targets``; default: the spec's hook module, or the Linears inside it). Strict: a pattern matching no
 ``nn.Linear``/``nn.MultiheadAttention`` in a block raises, naming what the block holds.
 
-How it attaches without editing the backbone (style.md: PEFT needs a special case here):
+How it attaches without editing the backbone (PEFT needs a special case here too):
 
 - ``nn.Linear`` target: a forward hook adds ``scale * B(A(dropout(x)))`` to the output.
 - ``nn.MultiheadAttention`` target: its fused ``in_proj_weight`` (q, k, v) is a bare parameter and

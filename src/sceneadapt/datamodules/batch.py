@@ -13,7 +13,7 @@ pads and stacks them into the batch every stage consumes::
     has_scene (B,) bool            False for text-motion clips (Stage 2 uses the null scene)
     scene     (B, 1, 24, 24, 24)   float32 occupancy, only when some sample carries a scene
 
-Padding is zero *in normalised space* (MDM, reference-facts §1.5). A dataset may yield raw
+Padding is zero *in normalised space* (MDM, docs/facts.md §1.5). A dataset may yield raw
 windows and let the collate's ``transform`` convert and normalise the padded batch in one
 vectorised call (it must be causal along T, so padding cannot leak into valid frames).
 """

@@ -1,4 +1,4 @@
-"""The HumanML3D release read once into a cached, pickle-free index (reference-facts §1.5).
+"""The HumanML3D release read once into a cached, pickle-free index (docs/facts.md §1.5).
 
 For one split file (``train.txt`` ...) the index lists every *sample* the reference loader would
 make: a whole clip with its whole-clip captions (``start == end == 0``), plus one sample per
@@ -37,7 +37,7 @@ INDEX_VERSION = 1
 
 @dataclass(frozen=True)
 class IndexConfig:
-    """Filters of the reference t2m loader (reference-facts §1.5)."""
+    """Filters of the reference t2m loader (docs/facts.md §1.5)."""
 
     motion_dir: str = "new_joint_vecs"
     text_dir: str = "texts"

@@ -1,4 +1,4 @@
-"""HumanML3D text-motion data as a LightningDataModule (reference-facts §1.5, §3.1).
+"""HumanML3D text-motion data as a LightningDataModule (docs/facts.md §1.5, §3.1).
 
 Reads the release layout (``new_joint_vecs/``, ``texts/``, ``train/val/test.txt``, ``Mean.npy``,
 ``Std.npy``) through a cached index (:mod:`.hml_index`) and yields the shared batch of

@@ -6,11 +6,11 @@ Per sequence (a contiguous run of one ``seg_name``, see :mod:`~sceneadapt.datamo
    TRUMANS's slow motion then matches HumanML3D's 20 fps speed).
 2. **196-frame clips**, ``clip_stride`` frames apart. A clip of L feature frames takes L + 1 resampled
    frames, because :func:`~sceneadapt.motion.features_from_joints` returns T − 1 features for T joints
-   (reference-facts §1.1). Sequences shorter than one clip are skipped and counted
+   (docs/facts.md §1.1). Sequences shorter than one clip are skipped and counted
    (``stats["short_sequences"]``); a clip whose 30 fps span touches a bad frame is skipped
    (``stats["bad_clips"]``).
 3. **Canonical frame.** The features put the frame-0 pelvis at the origin facing +Z
-   (reference-facts §1.3). The clip records where that frame is in the scene: ``start_xz`` = world
+   (docs/facts.md §1.3). The clip records where that frame is in the scene: ``start_xz`` = world
    frame-0 pelvis (x, z) and ``start_heading`` = the angle about +Y from +Z to the body's frame-0 forward
    direction (:func:`~sceneadapt.datamodules.trumans_release.body_heading` on the uniform skeleton the
    features use), so ``world = R_y(heading) · canonical + (x, 0, z)``. The trajectory is scaled by the
@@ -148,7 +148,7 @@ def preprocess_release(
     return arrays, stats
 
 
-AUGMENT_SUFFIX = "_augment"  # the release probably carries augmented copies under this suffix (reference-facts §4.1)
+AUGMENT_SUFFIX = "_augment"  # the release probably carries augmented copies under this suffix (docs/facts.md §4.1)
 
 
 def hash_split(seg_name: str, val_fraction: float, test_fraction: float) -> str:

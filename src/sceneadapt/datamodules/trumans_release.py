@@ -1,4 +1,4 @@
-"""Reader for the TRUMANS release arrays (reference-facts §4.1), shared by the datamodule and the
+"""Reader for the TRUMANS release arrays (docs/facts.md §4.1), shared by the datamodule and the
 evaluation-set builder.
 
 Layout read (all frame-indexed arrays have the same length N, 30 fps):
@@ -36,7 +36,7 @@ SDF_CACHE_VERSION = 1
 def body_heading(joints: np.ndarray) -> np.ndarray:
     """(T, 22, 3) world joints -> (T,) heading in radians: the angle about +Y from +Z to the body's
     forward direction (forward = (sin h, 0, cos h), :mod:`sceneadapt.scene.local`'s convention), with forward from the hips + shoulders across
-    vector in the *correct* order, as HumanML3D's initial face-+Z step (reference-facts §1.3 step 3.4)."""
+    vector in the *correct* order, as HumanML3D's initial face-+Z step (docs/facts.md §1.3 step 3.4)."""
     from sceneadapt.scene.local import heading_from_direction
 
     forward = facing_direction(np.asarray(joints, dtype=np.float64), T2M_SKELETON.face_joints, reference_hip_order=False)

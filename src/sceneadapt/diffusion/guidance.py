@@ -5,7 +5,7 @@ weight per term after the first. Term 0 is the base (every condition null)::
 
     x̂0 = D_0 + Σ_k w_k (D_k − D_0)
 
-- text CFG (MDM, reference-facts §2.2): terms ``("null", "text")``,
+- text CFG (MDM, docs/facts.md §2.2): terms ``("null", "text")``,
   ``x̂0 = D(∅) + w (D(T) − D(∅))``;
 - the paper's dual CFG (§"Sampling"): terms ``("null", "text", "scene")``,
   ``x̂0 = D(∅,∅) + w_t (D(T,∅) − D(∅,∅)) + w_s (D(∅,S) − D(∅,∅))``.

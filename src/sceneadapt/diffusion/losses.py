@@ -3,7 +3,7 @@
 Supplementary §8.A ("MDM Pretraining") trains with::
 
     L = L_t2m + λ_joints L_joints + λ_vel L_vel,          λ_joints = 1, λ_vel = 100
-    L_t2m    = ‖x0 − x̂0‖²                                   (MDM's masked_l2, reference-facts §2.1)
+    L_t2m    = ‖x0 − x̂0‖²                                   (MDM's masked_l2, docs/facts.md §2.1)
     L_joints = ‖FK(x0) − FK(x̂0)‖²
     L_vel    = ‖diff(FK(x0)) − diff(FK(x̂0))‖²              (diff = temporal difference of joints)
 

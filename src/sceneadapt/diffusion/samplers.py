@@ -4,7 +4,7 @@ Both loops call a generic ``denoise_fn(x_t (B, T, F), t (B,), cond) -> x̂0 (B, 
 (a bare backbone wrapper, or a :class:`~sceneadapt.diffusion.guidance.GuidedDenoiser` that evaluates
 all guidance terms in one batched call); ``t`` is the *original* timestep of a respaced schedule.
 
-Per step, from ``x_t`` at respaced index i (reference-facts §2.1, §2.3):
+Per step, from ``x_t`` at respaced index i (docs/facts.md §2.1, §2.3):
 
 1. ``x̂0 = denoise_fn(x_t, timestep_map[i], cond)`` (MDM samples with ``clip_denoised=False``: no clamp);
 2. imputation (MDM's inbetweening baseline, optional): ``x̂0 = where(mask, keyframes, x̂0)``;

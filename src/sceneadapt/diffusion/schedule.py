@@ -2,7 +2,7 @@
 
 Timesteps are indexed ``t = 0 .. T-1`` (``t = 0`` is the least noisy step, ``x_0`` is the data), as in
 MDM / improved-diffusion. The cosine schedule (Nichol & Dhariwal 2021, MDM's ``noise_schedule='cosine'``,
-reference-facts §2.1)::
+docs/facts.md §2.1)::
 
     ᾱ(s) = cos²((s + 0.008) / 1.008 · π/2),   s = t / T ∈ [0, 1]
     β_t  = min(1 − ᾱ((t+1)/T) / ᾱ(t/T), 0.999)

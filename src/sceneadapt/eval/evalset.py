@@ -158,7 +158,7 @@ class Caption:
 
 def read_split_captions(hml_root: str | Path, split: str = "test") -> list[Caption]:
     """All captions of the ids listed in ``<hml_root>/<split>.txt`` (``texts/<id>.txt`` lines
-    ``caption#tokens#start#end``, reference-facts §1.5), in file order."""
+    ``caption#tokens#start#end``, docs/facts.md §1.5), in file order."""
     hml_root = Path(hml_root)
     out: list[Caption] = []
     for text_id in read_split(hml_root, split):

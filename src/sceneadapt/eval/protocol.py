@@ -1,7 +1,7 @@
 """The pieces of an evaluation run: the evaluator's embeddings, the real clips behind the evaluation
 set, the scenes, and per-sample scoring of generated motion.
 
-Feature spaces (reference-facts §8.2): the stages generate *normalised global-root* features; the
+Feature spaces (docs/facts.md §8.2): the stages generate *normalised global-root* features; the
 evaluators expect *relative* features normalised with their own statistics. Each generated clip is
 therefore de-normalised with the stage's statistics, converted with
 :func:`~sceneadapt.motion.to_rel_root` over its valid frames only (its last frame extrapolates the
@@ -268,7 +268,7 @@ def scene_scores(world_joints: torch.Tensor, lengths: torch.Tensor, sdfs: Sequen
 
 def inbetween_scores(pred_joints: torch.Tensor, gt_joints: torch.Tensor, key_mask: torch.Tensor,
                      lengths: torch.Tensor, fps: float) -> dict[str, np.ndarray]:
-    """Per-clip MJPE at keyframes / over valid frames (m) and the two skating ratios (reference-facts §3.3, §6).
+    """Per-clip MJPE at keyframes / over valid frames (m) and the two skating ratios (docs/facts.md §3.3, §6).
 
     ``mjpe_key_local`` is the keyframe MJPE of root-relative joints (every frame's pelvis moved to the
     origin): next to ``mjpe_key`` it tells a misplaced global root from a wrong pose."""

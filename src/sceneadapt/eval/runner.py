@@ -1,7 +1,7 @@
 """One evaluation run: load everything a recipe names, generate every method row over the
 evaluation set for each replication, score per sample, save the arrays and aggregate.
 
-Protocol (reference-facts §5.2, scaled by the recipe): each replication draws ``num_samples``
+Protocol (docs/facts.md §5.2, scaled by the recipe): each replication draws ``num_samples``
 evaluation-set entries without replacement (seeded by ``(seed, r)``); every method row sees the
 same entries, lengths (the ground-truth segment's, at most the model's 196 frames), batches and
 sampling seeds (common random numbers, so differences between rows are not sampling noise of the

@@ -1,7 +1,7 @@
 """Metrics of one (method row, replication) from its saved per-sample arrays, the mean ± 95%
 interval over replications, and the paper's claims checked against the rows.
 
-Interval (reference-facts §5.2, the T2M protocol): ``1.96 · std / √reps`` with the population std
+Interval (docs/facts.md §5.2, the T2M protocol): ``1.96 · std / √reps`` with the population std
 (``np.std``, ddof 0) of the per-replication values, as the reference scripts compute it.
 """
 
@@ -15,7 +15,7 @@ import numpy as np
 
 from sceneadapt.metrics.functional import diversity, fid, mm_dist, r_precision
 
-RP_BATCH = 32  # reference-facts §5.2: R-precision in batches of exactly 32
+RP_BATCH = 32  # docs/facts.md §5.2: R-precision in batches of exactly 32
 
 TEXT_KEYS = ("rp1", "rp2", "rp3", "fid", "mmdist", "diversity")
 SCENE_KEYS = ("cfr", "mmp", "jcr", "zr", "p50", "p90")

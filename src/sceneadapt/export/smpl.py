@@ -12,7 +12,7 @@ blend skinning with the model's pose correctives).
 
 The body model is read from its ``.npz`` form with ``allow_pickle=False`` (a ``.pkl`` is never
 unpickled): ``v_template (V, 3)``, ``shapedirs (V, 3, S)``, ``posedirs (V, 3, 9(J-1))``,
-``J_regressor (J, V)``, ``weights (V, J)``, ``kintree_table (2, J)``, ``f (F, 3)`` (docs/formats.md,
+``J_regressor (J, V)``, ``weights (V, J)``, ``kintree_table (2, J)``, ``f (F, 3)`` (docs/facts.md,
 "Body models"). Output: one ``.obj`` per frame (``frame0000.obj``...) and ``smpl_params.npz``
 (``poses (T, J, 3)`` axis-angle, ``trans (T, 3)``, ``betas (S,)``, ``joint_error (T,)`` metres).
 """

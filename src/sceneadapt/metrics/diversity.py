@@ -1,4 +1,4 @@
-"""Diversity: mean distance of random embedding pairs (reference-facts §5.2)."""
+"""Diversity: mean distance of random embedding pairs (docs/facts.md §5.2)."""
 
 from __future__ import annotations
 

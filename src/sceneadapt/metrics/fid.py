@@ -1,4 +1,4 @@
-"""FID over motion embeddings (reference-facts §5.2)."""
+"""FID over motion embeddings (docs/facts.md §5.2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""GMD foot-skating ratio (reference-facts §6)."""
+"""GMD foot-skating ratio (docs/facts.md §6)."""
 
 from __future__ import annotations
 

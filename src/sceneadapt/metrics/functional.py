@@ -2,7 +2,7 @@
 
 Each function computes on whole arrays (no accumulation, no DDP); the ``Metric`` classes in this
 package accumulate states across batches and processes and call these same functions in
-``compute()``, so there is one home per formula. Definitions follow reference-facts §5.2 (T2M
+``compute()``, so there is one home per formula. Definitions follow docs/facts.md §5.2 (T2M
 evaluation), §3.3 (keyframe error) and §6 (foot skating).
 
 Order independence: R-precision, Diversity and MultiModality draw batches / pairs from the set of
@@ -40,7 +40,7 @@ __all__ = [
     "FEET",
 ]
 
-FEET = (10, 11)  # L_foot, R_foot of the 22-joint HumanML3D skeleton (reference-facts §1.2, §6)
+FEET = (10, 11)  # L_foot, R_foot of the 22-joint HumanML3D skeleton (docs/facts.md §1.2, §6)
 
 
 # --------------------------------------------------------------------------- input checks
@@ -112,7 +112,7 @@ def canonical_order(rows: torch.Tensor | np.ndarray, seed: int = 0) -> np.ndarra
 
 # --------------------------------------------------------------------------- FID
 def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma2: np.ndarray) -> float:
-    """Fréchet distance between N(mu1, sigma1) and N(mu2, sigma2) (reference-facts §5.2).
+    """Fréchet distance between N(mu1, sigma1) and N(mu2, sigma2) (docs/facts.md §5.2).
 
     d² = |mu1 − mu2|² + tr(S1) + tr(S2) − 2 tr((S1 S2)^½). The trace term is computed as
     Σ sqrt(eig(A S2 A)) with A = S1^½ (both symmetric PSD, so ``eigh`` applies and the result is
@@ -132,7 +132,7 @@ def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma
 
 
 def _gaussian(emb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # np.cov with rowvar=False: unbiased (N − 1), as the reference (reference-facts §5.2)
+    # np.cov with rowvar=False: unbiased (N − 1), as the reference (docs/facts.md §5.2)
     return emb.mean(axis=0), np.atleast_2d(np.cov(emb, rowvar=False))
 
 
@@ -193,7 +193,7 @@ def mm_dist(text_emb: torch.Tensor | np.ndarray, motion_emb: torch.Tensor | np.n
 # --------------------------------------------------------------------------- Diversity, MultiModality
 def diversity(emb: torch.Tensor | np.ndarray, pairs: int = 300, seed: int | None = 0) -> float:
     """Mean L2 over ``pairs`` random pairs: two independent index draws without replacement
-    (reference-facts §5.2). Needs more than ``pairs`` samples."""
+    (docs/facts.md §5.2). Needs more than ``pairs`` samples."""
     e = _as_np64(emb)
     if len(e) <= pairs:
         raise InputError("Diversity", f"needs more than pairs={pairs} embeddings, got {len(e)}")
@@ -211,7 +211,7 @@ def multimodality(
     pairs: int = 10,
     seed: int | None = 0,
 ) -> float:
-    """Mean L2 between random pairs of generations of the same caption (reference-facts §5.2).
+    """Mean L2 between random pairs of generations of the same caption (docs/facts.md §5.2).
 
     For every caption id (in sorted order), ``pairs`` first and ``pairs`` second indices are drawn
     without replacement among that caption's generations; the result is the mean over all pairs.
@@ -243,7 +243,7 @@ def keyframe_mjpe(
     key_mask: torch.Tensor,
     valid: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-sequence mean joint position errors (metres), reference-facts §3.3 (``traj_only=False``).
+    """Per-sequence mean joint position errors (metres), docs/facts.md §3.3 (``traj_only=False``).
 
     pred_joints, gt_joints (B, T, J, 3); key_mask (B, T) bool, True = keyframe; valid (B, T) bool,
     True = real frame (None: all frames). The per-frame error is the mean over joints of the 3-D
@@ -283,7 +283,7 @@ def foot_skating(
     padded_denominator: bool = False,
     feet: tuple[int, int] = FEET,
 ) -> np.ndarray:
-    """GMD foot-skating ratio per sequence (reference-facts §6). joints (B, T, 22, 3), Y up, metres.
+    """GMD foot-skating ratio per sequence (docs/facts.md §6). joints (B, T, 22, 3), Y up, metres.
 
     For transition t → t+1 of either foot: contact = y < height_thresh in both frames; skating =
     contact ∧ xz speed > speed_thresh (m/s, speed = |Δxz|·fps) ∧ the ``window``-frame
@@ -319,7 +319,7 @@ def skating_ratio(
     height_thresh: float = 0.05,
     feet: tuple[int, int] = FEET,
 ) -> np.ndarray:
-    """Marker-style skating ratio (MOJO/SAGA family, reference-facts §6) adapted to joints.
+    """Marker-style skating ratio (MOJO/SAGA family, docs/facts.md §6) adapted to joints.
 
     Adaptation (documented, not the reference's markers): the heel markers LHEE/RHEE on a Z-up body
     become joints 10/11 (L_foot/R_foot) with Y up. A transition t → t+1 skates when **both** feet

@@ -1,4 +1,4 @@
-"""Mean joint position error at keyframes and over all frames (reference-facts §3.3)."""
+"""Mean joint position error at keyframes and over all frames (docs/facts.md §3.3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Multimodal distance ("matching score", reference-facts §5.2)."""
+"""Multimodal distance ("matching score", docs/facts.md §5.2)."""
 
 from __future__ import annotations
 

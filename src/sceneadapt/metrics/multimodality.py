@@ -1,4 +1,4 @@
-"""MultiModality: spread of repeated generations per caption (reference-facts §5.2)."""
+"""MultiModality: spread of repeated generations per caption (docs/facts.md §5.2)."""
 
 from __future__ import annotations
 

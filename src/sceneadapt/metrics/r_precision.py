@@ -1,4 +1,4 @@
-"""R-precision top-1..k in batches of 32 (reference-facts §5.2)."""
+"""R-precision top-1..k in batches of 32 (docs/facts.md §5.2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Marker-style skating ratio (MOJO/SAGA family, reference-facts §6) adapted to joints."""
+"""Marker-style skating ratio (MOJO/SAGA family, docs/facts.md §6) adapted to joints."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """sceneadapt.motion: the T2M skeleton, 263-d HumanML3D features and their inverse, root forms,
-normalisation, mirroring, IK/FK and BVH import (reference-facts §1, §3.1)."""
+normalisation, mirroring, IK/FK and BVH import (docs/facts.md §1, §3.1)."""
 
 from sceneadapt.motion.bvh import bvh_to_t2m, load_bvh
 from sceneadapt.motion.features import (

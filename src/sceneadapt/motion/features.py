@@ -1,6 +1,6 @@
 """Joints <-> 263-d HumanML3D features, and the relative <-> global ("abs") root forms.
 
-:func:`features_from_joints` is the reference ``process_file`` (reference-facts §1.3 step 3) and
+:func:`features_from_joints` is the reference ``process_file`` (docs/facts.md §1.3 step 3) and
 :func:`joints_from_features` its ``recover_from_ric`` (§1.4), batched and differentiable in torch
 for the training losses. :func:`to_abs_root` / :func:`to_rel_root` convert to and from CondMDI's
 "abs_3d" root channels (§3.1) that the paper trains on.
@@ -52,7 +52,7 @@ def check_features(features: object, where: str | PathLike | None = None, *, fin
 def canonical_joints(joints: np.ndarray, *, where: str | PathLike | None = None) -> np.ndarray:
     """(T, 22, 3) global joints -> (T, 22, 3) float64 joints as the features see them.
 
-    Steps 1-4 of the reference ``process_file`` (reference-facts §1.3): uniform skeleton (target
+    Steps 1-4 of the reference ``process_file`` (docs/facts.md §1.3): uniform skeleton (target
     bone lengths), lowest point at y = 0, frame-0 root x/z at the origin, frame 0 facing +Z
     (across vector with the correct hip order). ``joints_from_features(features_from_joints(j))``
     gives back ``canonical_joints(j)[:-1]``.
@@ -155,7 +155,7 @@ def joints_from_features(features: np.ndarray | torch.Tensor, abs_root: bool = F
 
 
 def to_abs_root(features: ArrayT) -> ArrayT:
-    """(..., T, 263) relative features -> CondMDI "abs_3d" features (reference-facts §3.1).
+    """(..., T, 263) relative features -> CondMDI "abs_3d" features (docs/facts.md §3.1).
 
     Channel 0 becomes the integrated root half-angle (rad), channels 1-2 the global root x/z (m) in
     the canonical frame; channels 3: are unchanged. Same type (numpy/torch) and dtype out.

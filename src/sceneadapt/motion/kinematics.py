@@ -1,4 +1,4 @@
-"""Inverse and forward kinematics of the T2M skeleton (reference-facts §1.2, §1.3 step 3.1).
+"""Inverse and forward kinematics of the T2M skeleton (docs/facts.md §1.2, §1.3 step 3.1).
 
 One IK for everything that needs joint rotations from positions: the 263-d features (with
 ``smooth_forward=True``), the uniform-skeleton retargeting, and the BVH exporter.
@@ -20,7 +20,7 @@ from sceneadapt.motion.skeleton import LEG_SCALE_JOINTS, T2M_SKELETON, Skeleton
 
 UP = np.array([0.0, 1.0, 0.0])
 FORWARD = np.array([0.0, 0.0, 1.0])
-FORWARD_SMOOTHING_SIGMA = 20  # frames (reference-facts §1.1)
+FORWARD_SMOOTHING_SIGMA = 20  # frames (docs/facts.md §1.1)
 
 
 def facing_direction(
@@ -31,7 +31,7 @@ def facing_direction(
     ``face_joint_idx = (r_hip, l_hip, r_shoulder, l_shoulder)``. The across vector is
     ``(r_hip - l_hip) + (r_shoulder - l_shoulder)`` and forward = up × across. With
     ``reference_hip_order`` the hips are swapped exactly as the reference IK unpacks them
-    (reference-facts §1.2 "Known bug"): across = ``(l_hip - r_hip) + (r_shoulder - l_shoulder)``.
+    (docs/facts.md §1.2 "Known bug"): across = ``(l_hip - r_hip) + (r_shoulder - l_shoulder)``.
     """
     r_hip, l_hip, r_sdr, l_sdr = face_joint_idx
     if reference_hip_order:

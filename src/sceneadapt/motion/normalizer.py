@@ -1,4 +1,4 @@
-"""Feature normalisation statistics (reference-facts §1.3 step 4, §3.1 for the abs-root form)."""
+"""Feature normalisation statistics (docs/facts.md §1.3 step 4, §3.1 for the abs-root form)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Unit quaternions in the reference's (w, x, y, z) order, numpy, broadcasting over leading dims.
 
 The HumanML3D pipeline is written against WXYZ quaternions (``common/quaternion.py``); keeping the
-same order here makes the reference-facts formulas (e.g. ``arcsin(q.y)`` for the root rotation
+same order here makes the docs/facts.md formulas (e.g. ``arcsin(q.y)`` for the root rotation
 velocity, §1.1) read literally. roma and scipy use XYZW: convert with :func:`to_xyzw`/:func:`from_xyzw`.
 """
 

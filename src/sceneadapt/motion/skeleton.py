@@ -1,4 +1,4 @@
-"""The T2M 22-joint skeleton and the 263-d feature layout (reference-facts §1.1, §1.2).
+"""The T2M 22-joint skeleton and the 263-d feature layout (docs/facts.md §1.1, §1.2).
 
 Everything here is a constant that other modules import: joint names and parents, the kinematic
 chains the IK/FK walk, the unit rest directions ("raw offsets"), the target skeleton's bone
@@ -14,7 +14,7 @@ import numpy as np
 NUM_JOINTS = 22
 FEATURE_DIM = 263
 
-# Feature groups of the 263-d vector (reference-facts §1.1). Also the groups whose std the
+# Feature groups of the 263-d vector (docs/facts.md §1.1). Also the groups whose std the
 # reference replaces by the group mean (§1.3 step 4), in this order.
 FEATURE_GROUPS: dict[str, slice] = {
     "root_rot": slice(0, 1),  # root Y rotation velocity (half-angle, rad/frame); abs form: angle
@@ -85,7 +85,7 @@ T2M_SKELETON = Skeleton(
          [0, -1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [0, 1, 0], [1, 0, 0], [-1, 0, 0], [0, 0, 1],
          [0, -1, 0], [0, -1, 0], [0, -1, 0], [0, -1, 0], [0, -1, 0], [0, -1, 0]], dtype=np.float64)),
     # Bone lengths of the reference target skeleton (frame 0 of HumanML3D joints/000021.npy,
-    # reference-facts §1.2). Derived: the per-frame bone lengths of the released
+    # docs/facts.md §1.2). Derived: the per-frame bone lengths of the released
     # new_joints/012314.npy, constant to 2e-6 m, agreeing with the facts' 3-decimal values.
     target_bone_lengths=_frozen(np.array(
         [0.0, 0.1030740, 0.1098834, 0.1315682, 0.3936232, 0.3901882, 0.1431902, 0.4324330,
@@ -100,5 +100,5 @@ T2M_SKELETON = Skeleton(
 
 # Lower-leg joints whose offsets set the leg-length scale of the uniform skeleton (l_idx1, l_idx2).
 LEG_SCALE_JOINTS = (5, 8)
-FEET_THRESHOLD = 0.002  # squared per-frame displacement, m² (reference-facts §1.3 step 5)
+FEET_THRESHOLD = 0.002  # squared per-frame displacement, m² (docs/facts.md §1.3 step 5)
 FPS = 20

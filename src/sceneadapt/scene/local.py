@@ -8,13 +8,13 @@ Conventions (shared by the TRUMANS DataModule, the generator and the evaluation 
 * The canonical frame of a clip has the frame-0 pelvis at the origin in x and z (y is kept: the floor
   stays at y = 0) and the body facing +Z:
   ``p_world = R_y(θ) · p_canon + (x0, 0, z0)`` and ``p_canon = R_y(θ)ᵀ · (p_world − (x0, 0, z0))``,
-  with ``R_y(θ) = [[cos θ, 0, sin θ], [0, 1, 0], [−sin θ, 0, cos θ]]`` (reference-facts §4.2: the TRUMANS
+  with ``R_y(θ) = [[cos θ, 0, sin θ], [0, 1, 0], [−sin θ, 0, cos θ]]`` (docs/facts.md §4.2: the TRUMANS
   loader subtracts the frame-0 pelvis (x, 0, z) and rotates about Y by −heading).
 * A local grid has axis order (x, y, z) in the canonical frame; cell ``(i, j, k)`` is the box of size
   ``(extent_hi − extent_lo) / shape`` whose centre is sampled. Default extent x, z ∈ [−2.4, 2.4] m,
-  y ∈ [0, 2.4] m (SceneMI's, reference-facts §4.4), default shape 24³ (20 cm cells).
+  y ∈ [0, 2.4] m (SceneMI's, docs/facts.md §4.4), default shape 24³ (20 cm cells).
 * A cell is occupied iff the world SDF at its centre is below half its largest side: SceneMI's rule
-  "the nearest scene point is closer than half a cell" (reference-facts §4.4, cubic 10 cm cells
+  "the nearest scene point is closer than half a cell" (docs/facts.md §4.4, cubic 10 cm cells
   there). Taking the largest side for non-cubic cells (the default 24³ cells are 20 × 10 × 20 cm)
   keeps a thin wall or board (2 cm) visible in some cell whatever its orientation and the heading.
 """

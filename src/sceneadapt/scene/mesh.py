@@ -20,7 +20,7 @@ from sceneadapt.errors import InputError
 
 SUPPORTED_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off")
 
-# Z-up source -> Y-up: rotate -90 degrees about +X, so (x, y, z) -> (x, z, -y) (reference-facts §4.1:
+# Z-up source -> Y-up: rotate -90 degrees about +X, so (x, y, z) -> (x, z, -y) (docs/facts.md §4.1:
 # TRUMANS is Y-up; Blender/3ds Max exports are usually Z-up).
 Z_UP_TO_Y_UP = np.array(
     [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]

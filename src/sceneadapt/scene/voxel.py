@@ -78,7 +78,7 @@ class GridLayout:
     @classmethod
     def trumans(cls) -> "GridLayout":
         """The TRUMANS ``Scene/`` layout: (300, 100, 400) samples spanning x∈[−3, 3], y∈[0, 2],
-        z∈[−4, 4] m *endpoint-inclusive*, i.e. ``x = i·(300/299)/50 − 3`` (reference-facts §4.4),
+        z∈[−4, 4] m *endpoint-inclusive*, i.e. ``x = i·(300/299)/50 − 3`` (docs/facts.md §4.4),
         a spacing of 6/299, 2/99, 8/399 m (≈ 2 cm)."""
         return cls((-3.0, 0.0, -4.0), (6.0 / 299.0, 2.0 / 99.0, 8.0 / 399.0), (300, 100, 400))
 

@@ -20,7 +20,7 @@ from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengt
 class TextToMotion(MotionDiffusionModule):
     """MDM + cosine-schedule x0 diffusion on (global-root) HumanML3D features.
 
-    Hyperparameters are MDM's (reference-facts §2.1) unless a recipe says otherwise; see
+    Hyperparameters are MDM's (docs/facts.md §2.1) unless a recipe says otherwise; see
     :class:`~sceneadapt.stages.common.MotionDiffusionModule` for the shared ones.
 
     Args:
@@ -117,7 +117,7 @@ class TextToMotion(MotionDiffusionModule):
 
         ``guidance`` is w_t (None: the module's; 1 = plain conditional; an all-zero ``text_emb`` row
         samples unconditionally). ``keyframes``/``key_mask`` impose frames by imputation (MDM's
-        inbetweening baseline, reference-facts §2.3).
+        inbetweening baseline, docs/facts.md §2.3).
         """
         B = text_emb.shape[0]
         lengths = check_lengths(lengths, B, self.max_frames, self.device)

@@ -3,7 +3,7 @@
 An encoder maps a list of captions to one embedding per caption, ``(B, D)`` float32 on the CPU.
 The empty string is the *null text* of classifier-free guidance (MDM ``cond_mask_prob``): every
 encoder returns an exact zero vector for it, so a dropped caption and a missing caption look the
-same to the backbone (reference-facts §2.2).
+same to the backbone (docs/facts.md §2.2).
 """
 
 from __future__ import annotations

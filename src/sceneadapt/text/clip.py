@@ -2,7 +2,7 @@
 
 MDM encodes a caption with ``clip.encode_text`` (77-token context, truncated): the final-layer
 state at the end-of-text token through ``ln_final`` and the text projection, 512-d, not normalised
-(reference-facts §2.1). ``transformers.CLIPTextModelWithProjection.text_embeds`` is that same
+(docs/facts.md §2.1). ``transformers.CLIPTextModelWithProjection.text_embeds`` is that same
 quantity. We never download: the folder must hold ``config.json``, the weights and the tokenizer
 files (e.g. a local copy of ``openai/clip-vit-base-patch32``). An offline tokenizer load without
 ``vocab.json``/``tokenizer.json`` silently returns a 2-token vocabulary that maps every word to

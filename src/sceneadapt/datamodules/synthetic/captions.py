@@ -1,7 +1,7 @@
 """Paraphrased captions for the action families and the HumanML3D ``word/POS`` token field.
 
 Each family has several templates; :func:`captions_for` fills 3-4 different ones from a clip's
-slots. :func:`tokens` reproduces the shape of HumanML3D's spaCy field (reference-facts §1.5:
+slots. :func:`tokens` reproduces the shape of HumanML3D's spaCy field (docs/facts.md §1.5:
 lower-case alphabetic words, NOUN/VERB lemmatised except "left") from a closed lexicon
 (:mod:`~sceneadapt.datamodules.synthetic.lexicon`) that covers every template word.
 """

@@ -1,5 +1,5 @@
 """Closed word -> (lemma, POS) lexicon for the caption templates (spaCy-style universal tags as
-in HumanML3D's token field, reference-facts §1.5 and §5.1; NOUN/VERB lemmatised except "left")."""
+in HumanML3D's token field, docs/facts.md §1.5 and §5.1; NOUN/VERB lemmatised except "left")."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Procedural rooms for the scene-motion corpus: four walls inside the TRUMANS scene volume
-(x in [-3, 3], z in [-4, 4], reference-facts §4.1) and furniture (tables with chairs, beds, sofas,
+(x in [-3, 3], z in [-4, 4], docs/facts.md §4.1) and furniture (tables with chairs, beds, sofas,
 shelves, single chairs, pillars) built from watertight trimesh primitives.
 
 Pieces stand on the floor (y = 0); the floor itself is not geometry (feet stand on it, and an

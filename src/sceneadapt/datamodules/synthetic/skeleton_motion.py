@@ -1,4 +1,4 @@
-"""Kinematic body on the T2M skeleton (reference-facts §1.2): 22 joints, Y-up, metres, facing +Z at
+"""Kinematic body on the T2M skeleton (docs/facts.md §1.2): 22 joints, Y-up, metres, facing +Z at
 yaw 0, +X is the body's left; a positive yaw turns the body to its left (counter-clockwise seen
 from above).
 
@@ -8,7 +8,7 @@ A clip is built without physics, in four layers:
 2. feet (:class:`Feet`): toe position, yaw and heel-raise pitch per foot. :func:`gait_feet` advances
    a gait phase with speed and turn rate, holds it in double support while the body stands, plants
    the toe at one fixed world point for each stance interval (so joints 10/11 cannot slide: foot
-   skating is zero by construction, reference-facts §6) and lifts the toe above the skating
+   skating is zero by construction, docs/facts.md §6) and lifts the toe above the skating
    metric's 5 cm contact height before it moves fast;
 3. legs by analytic two-bone IK from the hip to the ankle (knee pole = forward), with the pelvis
    lowered wherever a nearly straight stance leg could not reach its planted foot;
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# joint indices of the T2M skeleton (reference-facts §1.2)
+# joint indices of the T2M skeleton (docs/facts.md §1.2)
 (PELVIS, L_HIP, R_HIP, SPINE1, L_KNEE, R_KNEE, SPINE2, L_ANKLE, R_ANKLE, SPINE3, L_FOOT, R_FOOT,
  NECK, L_COLLAR, R_COLLAR, HEAD, L_SHOULDER, R_SHOULDER, L_ELBOW, R_ELBOW, L_WRIST, R_WRIST) = range(22)
 HIPS, KNEES, ANKLES, TOES = (L_HIP, R_HIP), (L_KNEE, R_KNEE), (L_ANKLE, R_ANKLE), (L_FOOT, R_FOOT)

@@ -1,4 +1,4 @@
-"""Write the procedural text-motion corpus in the HumanML3D release layout (reference-facts §1.5):
+"""Write the procedural text-motion corpus in the HumanML3D release layout (docs/facts.md §1.5):
 
     humanml3d/new_joints/<id>.npy       (T-1, 22, 3) float32, recovered from the features (as released)
     humanml3d/new_joint_vecs/<id>.npy   (T-1, 263) float32, features_from_joints of the 20 fps clip

@@ -1,4 +1,4 @@
-"""Write the procedural scene-motion corpus in the TRUMANS release layout (reference-facts §4.1):
+"""Write the procedural scene-motion corpus in the TRUMANS release layout (docs/facts.md §4.1):
 
     trumans/human_joints.npy  (N, 22, 3) float32, 30 fps, world frame of each frame's scene
     trumans/seg_name.npy      (N,) unicode, one name per sequence (``<room>_seq<k>``)

@@ -1,6 +1,6 @@
 """The T2M evaluator's word vectors: the released GloVe subset and the word/POS token field.
 
-Facts (reference-facts §1.5, §5.1): HumanML3D captions carry a token field of space-separated
+Facts (docs/facts.md §1.5, §5.1): HumanML3D captions carry a token field of space-separated
 ``word/POS`` items (spaCy tags). The evaluator text encoder reads, per token, a 300-d GloVe vector
 plus a one-hot over 15 POS classes; words in the five "VIP" lists override their tag with the
 list's class (only for words in the vocabulary), and words outside the vocabulary become ``unk``
@@ -35,7 +35,7 @@ POS_CLASSES = ("VERB", "NOUN", "DET", "ADP", "NUM", "AUX", "PRON", "ADJ", "ADV",
                "Loc_VIP", "Body_VIP", "Obj_VIP", "Act_VIP", "Desc_VIP", "OTHER")
 _POS_INDEX = {p: i for i, p in enumerate(POS_CLASSES)}
 
-# VIP word lists; the first list that holds a word gives its class (reference-facts §5.1)
+# VIP word lists; the first list that holds a word gives its class (docs/facts.md §5.1)
 VIP_WORDS: dict[str, frozenset[str]] = {
     "Loc_VIP": frozenset("left right clockwise counterclockwise anticlockwise forward back backward "
                          "up down straight curve".split()),

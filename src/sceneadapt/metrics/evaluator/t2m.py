@@ -1,6 +1,6 @@
 """The official T2M text–motion evaluator (Guo et al. 2022) and a pickle-free loader for its release.
 
-Architecture (reference-facts §5.1), written here from those facts; the submodule and parameter
+Architecture (docs/facts.md §5.1), written here from those facts; the submodule and parameter
 names follow the released checkpoint's state-dict layout so ``finest.tar`` loads as is:
 
 - ``movement_encoder`` = MovementConvEncoder(259, 512, 512): motion without the 4 foot-contact
@@ -107,7 +107,7 @@ class T2MEvaluator(nn.Module):
     """The T2M evaluator: ``embed_motion`` and ``embed_text`` → 512-d co-embeddings.
 
     ``mean``/``std`` (263,) are the evaluator's normalisation statistics (``t2m_mean/std``, not
-    HumanML3D's Mean/Std: reference-facts §8.2); ``vocabulary`` is needed for :meth:`embed_text`.
+    HumanML3D's Mean/Std: docs/facts.md §8.2); ``vocabulary`` is needed for :meth:`embed_text`.
     Always in eval mode with frozen parameters: it is a measuring instrument, never trained here.
     """
 
