@@ -73,14 +73,15 @@ def test_fit_recovers_its_own_posed_joints_within_1cm(body):
 
 
 def test_fit_with_betas_recovers_another_body_shape(body):
-    """Bone lengths of another shape: the IK guess alone misses; the optimisation over the shared betas fits."""
+    """Bone lengths of another shape: the rest-shape guess misses; fitting the shared betas recovers them."""
     _, model = body
     betas = torch.tensor([2.5, -2.0, 1.5, 0, 0, 0, 0, 0, 0, 0])
     target, _, _ = posed_joints(model, T=6, seed=3, betas=betas)
     guess_only = fit_smpl(target, model, steps=0)
     assert float(guess_only["joint_error"].max()) > 0.01
-    fit = fit_smpl(target, model, fit_betas=True, steps=300, lr=0.02)
+    fit = fit_smpl(target, model, fit_betas=True)
     assert float(fit["joint_error"].max()) <= 0.01, fit["joint_error"]
+    torch.testing.assert_close(fit["betas"][:3], betas[:3], atol=0.1, rtol=0)
 
 
 def test_skinning_at_rest_and_under_a_root_rotation(body):

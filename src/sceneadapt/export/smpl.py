@@ -137,6 +137,8 @@ def fit_smpl(joints: Tensor | np.ndarray, body: BodyModel, *, steps: int = 200, 
     T, J = target.shape[0], body.num_joints
     S = body.shapedirs.shape[-1]
     beta = torch.zeros(S) if betas is None else torch.as_tensor(betas, dtype=torch.float32).reshape(S).clone()
+    if fit_betas:  # bone lengths do not depend on the pose: fit the shape to them first
+        beta = _fit_bone_lengths(target, body, beta)
     beta.requires_grad_(fit_betas)
     _, rest = body.rest_joints(beta.detach())
     rotvec = ik_init(target, rest[:NUM_FITTED], body.parents[:NUM_FITTED]).requires_grad_(True)
@@ -154,7 +156,7 @@ def fit_smpl(joints: Tensor | np.ndarray, body: BodyModel, *, steps: int = 200, 
         posed = _fitted_joints(body, rotvec, beta, trans, J)
         loss = (posed - target).square().sum(-1).mean() + twist_weight * (rotvec - guess)[:, leaves].square().sum(-1).mean()
         if fit_betas:
-            loss = loss + 1e-4 * beta.square().sum()
+            loss = loss + 1e-7 * beta.square().sum()  # a weak prior: the data term is in m² (~1e-4 at 1 cm)
         loss.backward()
         opt.step()
         sched.step()
@@ -166,6 +168,22 @@ def fit_smpl(joints: Tensor | np.ndarray, body: BodyModel, *, steps: int = 200, 
         poses[:, :NUM_FITTED] = rotvec
     return {"poses": poses, "trans": trans.detach(), "betas": beta.detach(),
             "joint_error": (posed - target).norm(dim=-1).mean(-1)}
+
+
+def _fit_bone_lengths(target: Tensor, body: BodyModel, beta: Tensor, steps: int = 300) -> Tensor:
+    """Betas whose rest bone lengths match the clip's mean bone lengths (least squares, Adam)."""
+    parents = torch.tensor(body.parents[1:NUM_FITTED])
+    kids = torch.arange(1, NUM_FITTED)
+    want = (target[:, kids] - target[:, parents]).norm(dim=-1).mean(0)
+    beta = beta.clone().requires_grad_(True)
+    opt = torch.optim.Adam([beta], lr=0.1)
+    for _ in range(steps):
+        opt.zero_grad()
+        rest = body.rest_joints(beta)[1]
+        loss = ((rest[kids] - rest[parents]).norm(dim=-1) - want).square().sum() + 1e-7 * beta.square().sum()
+        loss.backward()
+        opt.step()
+    return beta.detach()
 
 
 def ik_init(target: Tensor, rest: Tensor, parents: list[int]) -> Tensor:
