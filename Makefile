@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 WORLD ?= data/world
 RUNS ?= runs/demo
 
-.PHONY: demo demo-full test test-fast install clean-demo
+.PHONY: demo demo-full test test-fast lint install clean-demo
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -19,6 +19,9 @@ install: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)  # also part of `make test` (tests/test_lint.py)
+	$(BIN)/python -m ruff check src tests benchmarks scripts
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -76,7 +76,7 @@ def naive_rate(root: Path, names: list[str], norm: Normalizer, n: int, batch: in
     collate, rng = MotionCollate(196), np.random.default_rng(0)
     emb = torch.zeros(384)
     clock = Clock().__enter__()
-    for b in range(0, n, batch):
+    for _ in range(0, n, batch):
         items = []
         for name in rng.choice(names, batch):
             clip = np.load(root / "new_joint_vecs" / f"{name}.npy")

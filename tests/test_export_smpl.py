@@ -13,7 +13,7 @@ import trimesh
 
 from sceneadapt.cli import main
 from sceneadapt.errors import InputError
-from sceneadapt.export.smpl import BodyModel, fit_smpl, write_smpl_sequence
+from sceneadapt.export.smpl import BodyModel, fit_smpl
 from sceneadapt.motion.skeleton import T2M_SKELETON
 
 SMPL_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21]

@@ -93,5 +93,5 @@ def test_bad_prompt_line_is_one_error_naming_the_line(files, tmp_path, capsys, l
     prompts.write_text(f"a person walks\n{line}\n")
     rc = main(["generate", "--ckpt", str(files / "stage0.ckpt"), "--prompts", str(prompts), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and f"p.txt:2: " in err and fault in err and len(err.splitlines()) == 1
+    assert rc == 2 and "p.txt:2: " in err and fault in err and len(err.splitlines()) == 1
     assert not (tmp_path / "o").exists()

@@ -13,7 +13,8 @@ from sceneadapt.scene import as_parts, load_scene, scene_bounds
 def _two_part_scene() -> trimesh.Scene:
     scene = trimesh.Scene()
     scene.add_geometry(trimesh.creation.box(extents=(1.0, 0.5, 1.0)), node_name="table", transform=trimesh.transformations.translation_matrix((1.0, 0.25, 0.0)))
-    scene.add_geometry(trimesh.creation.box(extents=(0.2, 2.0, 0.2)), node_name="pillar", transform=trimesh.transformations.translation_matrix((-1.0, 1.0, 2.0)))
+    scene.add_geometry(trimesh.creation.box(extents=(0.2, 2.0, 0.2)), node_name="pillar",
+                       transform=trimesh.transformations.translation_matrix((-1.0, 1.0, 2.0)))
     return scene
 
 

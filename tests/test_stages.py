@@ -9,7 +9,7 @@ import lightning as L
 import pytest
 import torch
 
-from sceneadapt.adapters import read_adapter_config, save_adapters
+from sceneadapt.adapters import read_adapter_config
 from sceneadapt.errors import InputError
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage, sample_keyframe_mask
 from stage_fakes import FakeDataModule

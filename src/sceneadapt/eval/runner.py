@@ -303,7 +303,7 @@ class Evaluation:
         from sceneadapt.stages import sample_keyframe_mask
 
         parts, seconds = [], 0.0
-        for b, chunk, seed in self._batches(ids, rep):
+        for _, chunk, seed in self._batches(ids, rep):
             gt, lengths = self._gt_batch(chunk)
             g = torch.Generator().manual_seed(seed)
             key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.keyframe_stride, generator=g)

@@ -60,7 +60,6 @@ def inverse_kinematics(
     :func:`forward_kinematics` reproduces the bone directions exactly.
     """
     joints = np.asarray(joints, dtype=np.float64)
-    num_frames = joints.shape[0]
     forward = facing_direction(joints, face_joint_idx, reference_hip_order)
     if smooth_forward:
         forward = gaussian_filter1d(forward, FORWARD_SMOOTHING_SIGMA, axis=0, mode="nearest")

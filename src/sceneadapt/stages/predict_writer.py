@@ -13,7 +13,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Sequence
 
-import numpy as np
 from lightning.pytorch.callbacks import BasePredictionWriter
 
 
