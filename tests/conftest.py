@@ -5,9 +5,14 @@ skip with a clear reason when it is absent (a user's fresh clone)."""
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
+
+# Dataset caches (indexes, statistics, TRUMANS clips, SDF grids) go to a folder of this session,
+# never to the user's ~/.cache/sceneadapt (the policy: sceneadapt.io.cache_dir_for).
+os.environ["SCENEADAPT_CACHE"] = tempfile.mkdtemp(prefix="sceneadapt-test-cache-")
 
 REPO = Path(__file__).resolve().parents[1]
 

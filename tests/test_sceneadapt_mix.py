@@ -13,6 +13,7 @@ from fixtures_trumans import DEFAULT_SEQUENCES, shared_trumans_fixture, write_tr
 from sceneadapt.datamodules.batch import check_batch
 from sceneadapt.datamodules.sceneadapt_mix import SceneAdaptDataModule
 from sceneadapt.errors import InputError
+from sceneadapt.io import cache_dir_for
 
 
 @pytest.fixture(scope="module")
@@ -25,8 +26,8 @@ def world(tmp_path_factory, hml_sample):
     for f in (shared.root / "Scene").glob("*.npy"):
         os.link(f, root / "trumans" / "Scene" / f.name)
     (root / "cache" / "trumans").mkdir(parents=True)
-    (shared.root / ".sceneadapt_cache" / "sdf").mkdir(parents=True, exist_ok=True)
-    os.symlink(shared.root / ".sceneadapt_cache" / "sdf", root / "cache" / "trumans" / "sdf")  # built once
+    (cache_dir_for("trumans", shared.root) / "sdf").mkdir(parents=True, exist_ok=True)
+    os.symlink(cache_dir_for("trumans", shared.root) / "sdf", root / "cache" / "trumans" / "sdf")  # built once
     (root / "trumans" / "train.txt").write_text("seq_walk_a0\nseq_walk_a1\nseq_walk_b0\n")
     (root / "trumans" / "val.txt").write_text("seq_walk_b0\n")
     return root, shared

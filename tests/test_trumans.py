@@ -15,6 +15,7 @@ from sceneadapt.datamodules.batch import check_batch
 from sceneadapt.datamodules.trumans import TrumansDataModule, clip_offsets, hash_split, resolve_normalizer
 from sceneadapt.datamodules.trumans_release import body_heading
 from sceneadapt.errors import InputError
+from sceneadapt.io import cache_dir_for
 from sceneadapt.motion import Normalizer, joints_from_features
 from sceneadapt.scene import local_cell_centres, to_world
 
@@ -22,7 +23,7 @@ ALL_TRAIN = dict(val_fraction=0.0, test_fraction=0.0)
 
 
 def CACHE(src) -> str:  # noqa: N802
-    return str(src.root / ".sceneadapt_cache")
+    return str(cache_dir_for("trumans", src.root))
 
 
 @pytest.fixture(scope="module")

@@ -157,3 +157,13 @@ def file_sha256(path: str | os.PathLike) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def cache_dir_for(kind: str, root: str | os.PathLike) -> Path:
+    """The one cache policy for datasets: ``$SCENEADAPT_CACHE`` (default ``~/.cache/sceneadapt``) /
+    ``<kind>-<hash of the resolved dataset root>``; never inside the dataset (which may be read-only)
+    unless a ``cache_dir`` is passed explicitly."""
+    import hashlib
+
+    base = Path(os.environ.get("SCENEADAPT_CACHE") or "~/.cache/sceneadapt").expanduser()
+    return base / f"{kind}-{hashlib.blake2b(str(Path(root).resolve()).encode(), digest_size=6).hexdigest()}"

@@ -17,7 +17,6 @@ Validation and test crops and captions are seeded per sample, so every epoch see
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 from pathlib import Path
@@ -31,7 +30,7 @@ from torch.utils.data import DataLoader, Dataset, get_worker_info
 from sceneadapt.datamodules.batch import MotionCollate, MotionSample
 from sceneadapt.datamodules.hml_index import HmlIndex, IndexConfig, open_index
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_write, inside_root
+from sceneadapt.io import atomic_write, cache_dir_for, inside_root
 from sceneadapt.motion import FEATURE_DIM, Normalizer, to_abs_root
 from sceneadapt.text import CachedTextEncoder, TextEncoder, build_text_encoder
 
@@ -39,9 +38,9 @@ log = logging.getLogger(__name__)
 
 
 def default_cache_dir(root: str | os.PathLike) -> Path:
-    """``$SCENEADAPT_CACHE`` (default ``~/.cache/sceneadapt``) / ``humanml3d-<hash of root>``."""
-    base = Path(os.environ.get("SCENEADAPT_CACHE", "~/.cache/sceneadapt")).expanduser()
-    return base / f"humanml3d-{hashlib.blake2b(str(Path(root).resolve()).encode(), digest_size=6).hexdigest()}"
+    """``$SCENEADAPT_CACHE`` (default ``~/.cache/sceneadapt``) / ``humanml3d-<hash of root>``
+    (:func:`sceneadapt.io.cache_dir_for`)."""
+    return cache_dir_for("humanml3d", root)
 
 
 class FeatureTransform:
@@ -251,6 +250,12 @@ class HumanML3DDataModule(L.LightningDataModule):
         if self._normalizer is None:
             self._normalizer = self._abs_stats() if self.abs_root else self._released_stats()
         return self._normalizer
+
+    def use_normalizer(self, normalizer: Normalizer) -> None:
+        """Normalise with given statistics (a checkpoint's, when fine-tuning it) instead of the folder's;
+        datasets already built are rebuilt on next use (the cached index is kept)."""
+        self._normalizer = normalizer
+        self._datasets.clear()
 
     def _released_stats(self) -> Normalizer:
         return Normalizer.from_files(inside_root(self.root, "Mean.npy"), inside_root(self.root, "Std.npy"))

@@ -54,7 +54,7 @@ from torch.utils.data import DataLoader, Dataset
 from sceneadapt.datamodules.batch import SCENE_SHAPE, MotionCollate, collate_motion
 from sceneadapt.datamodules.trumans_release import TrumansRelease, body_heading
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_write
+from sceneadapt.io import atomic_write, cache_dir_for
 from sceneadapt.motion import Normalizer, features_from_joints, to_abs_root, uniform_skeleton
 from sceneadapt.motion.skeleton import FEET_THRESHOLD
 
@@ -264,7 +264,7 @@ class TrumansDataModule(pl.LightningDataModule):
         self.max_frames, self.grid_shape = int(max_frames), tuple(SCENE_SHAPE[1:])  # the batch contract's 24³
         self.grid_extent = None if grid_extent is None else [float(e) for e in grid_extent]
         self.text_dim, self.val_fraction, self.test_fraction = int(text_dim), float(val_fraction), float(test_fraction)
-        self.cache_dir = Path(cache_dir) if cache_dir else self.root / ".sceneadapt_cache"
+        self.cache_dir = Path(cache_dir) if cache_dir else cache_dir_for("trumans", self.root)  # never in the dataset
         self.shuffle, self.drop_last, self.progress = shuffle, drop_last, progress
         self.release: TrumansRelease | None = None
         self.arrays: dict[str, np.ndarray] | None = None

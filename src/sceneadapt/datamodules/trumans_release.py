@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import inside_root, load_npy, save_npy
+from sceneadapt.io import cache_dir_for, inside_root, load_npy, save_npy
 from sceneadapt.motion.kinematics import facing_direction
 from sceneadapt.motion.skeleton import T2M_SKELETON
 
@@ -77,7 +77,7 @@ class TrumansRelease:
     scene_flag: np.ndarray  # (N,) int
     bad: np.ndarray  # (N,) bool, True = bad frame
     fps: float = 30.0
-    cache_dir: Path | None = None  # default <root>/.sceneadapt_cache
+    cache_dir: Path | None = None  # default sceneadapt.io.cache_dir_for("trumans", root)
     _grids: dict = field(default_factory=dict, repr=False)
     _sdfs: dict = field(default_factory=dict, repr=False)
 
@@ -122,7 +122,7 @@ class TrumansRelease:
                 + (f"; {past.size} such frames" if past.size > 1 else ""),
             )
         bad = cls._read_bad_frames(root / "bad_frames.npy", n)
-        cache = Path(cache_dir) if cache_dir is not None else root / ".sceneadapt_cache"
+        cache = Path(cache_dir) if cache_dir is not None else cache_dir_for("trumans", root)
         return cls(root, joints, seg_name, frame_id.astype(np.int64), scene_list, scene_flag, bad, fps, cache)
 
     @staticmethod

@@ -1,9 +1,10 @@
 """One LightningModule per stage: ``TextToMotion`` (0), ``Inbetweening`` (1), ``SceneAware`` (2)."""
 
 from sceneadapt.stages.common import MotionDiffusionModule, load_stage, read_checkpoint, sample_keyframe_mask
+from sceneadapt.stages.finetune import FineTune
 from sceneadapt.stages.inbetween import Inbetweening
 from sceneadapt.stages.scene_aware import SceneAware
 from sceneadapt.stages.t2m import TextToMotion
 
-__all__ = ["Inbetweening", "MotionDiffusionModule", "SceneAware", "TextToMotion", "load_stage", "read_checkpoint",
+__all__ = ["FineTune", "Inbetweening", "MotionDiffusionModule", "SceneAware", "TextToMotion", "load_stage", "read_checkpoint",
            "sample_keyframe_mask"]

@@ -121,7 +121,9 @@ class MotionDiffusionModule(L.LightningModule):
         if bool((self.std != 1).any() or (self.mean != 0).any()) and not (
             torch.allclose(self.mean.cpu(), mean) and torch.allclose(self.std.cpu(), std)
         ):
-            raise InputError("datamodule", "normalisation statistics differ from the ones this model was trained with")
+            raise InputError("datamodule", "normalisation statistics differ from the ones this model was trained with "
+                                           "(to fine-tune on other data use sceneadapt.stages.FineTune: README, "
+                                           "'Fine-tuning on other data')")
         self.mean.copy_(mean)
         self.std.copy_(std)
         if getattr(dm, "abs_root", self.abs_root) != self.abs_root:
