@@ -14,6 +14,7 @@ import importlib
 import sys
 from typing import Sequence
 
+from sceneadapt import __version__
 from sceneadapt.errors import InputError
 
 LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
@@ -32,6 +33,32 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 }
 
 
+# one example per subcommand, shown under its --help (defaults are shown by the formatter)
+EXAMPLES: dict[str, str] = {
+    "import-bvh": "sceneadapt import-bvh my_clip.bvh my_hml3d/",
+    "synth": "sceneadapt synth data/world --seed 0 --size full",
+    "evalset": "sceneadapt evalset --world data/world --out runs/demo/evalset.json",
+    "import-mdm": "sceneadapt import-mdm model000475000.pt --clip clip-vit-base-patch32 --stats HumanML3D --out stage0_mdm.ckpt",
+    "generate": 'sceneadapt generate --ckpt stage0.ckpt --text "a person walks in a circle" --seconds 6 --num 3 --out out/\n'
+                "  sceneadapt generate --ckpt stage0.ckpt --prompts prompts.txt --repetitions 3 --out out/",
+    "evaluate": "sceneadapt evaluate -c recipes/eval/demo.yaml",
+    "export": "sceneadapt export out/sample00_joints.npy --to glb --scene room.glb",
+    "export-smpl": "sceneadapt export-smpl out/sample00_joints.npy --body-model SMPL_NEUTRAL.npz --out out/body00/",
+    "view": "sceneadapt view out_ws0/ out_ws05/ -o compare.html",
+}
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults after each option's help (unless it names its default, or there is none to show);
+    descriptions and examples printed as written."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        help_ = action.help or ""
+        if "default" in help_.lower() or action.default in (None, False, argparse.SUPPRESS):
+            return help_
+        return super()._get_help_string(action)
+
+
 def _run_lightning(argv: Sequence[str]) -> int:
     from sceneadapt.stages.lightning_cli import run_lightning_cli
 
@@ -39,7 +66,14 @@ def _run_lightning(argv: Sequence[str]) -> int:
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sceneadapt", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="sceneadapt", formatter_class=HelpFormatter,
+        description="Make any text-to-motion diffusion transformer scene-aware (SceneAdapt).",
+        epilog="examples:\n  sceneadapt fit -c recipes/demo/stage0_t2m.yaml\n"
+               '  sceneadapt generate --ckpt stage0.ckpt --text "a person walks" --out out/\n'
+               "run `sceneadapt COMMAND --help` for a command's options.",
+    )
+    p.add_argument("-V", "--version", action="version", version=f"sceneadapt {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in LIGHTNING_SUBCOMMANDS:
         sub.add_parser(name, help=f"LightningCLI {name} (see `sceneadapt {name} --help`)", add_help=False)
@@ -50,6 +84,9 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("-V", "--version"):
+        print(f"sceneadapt {__version__}")
+        return 0
     if not argv or argv[0] in ("-h", "--help"):
         _build_parser().print_help()
         return 0 if argv else 2
@@ -62,8 +99,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         module, prefix, help_ = COMMANDS[name]
         mod = importlib.import_module(module)
-        parser = argparse.ArgumentParser(prog=f"sceneadapt {name}", description=help_)
+        parser = argparse.ArgumentParser(prog=f"sceneadapt {name}", description=help_, formatter_class=HelpFormatter)
         getattr(mod, f"{prefix}_arguments")(parser)
+        if not parser.epilog and name in EXAMPLES:
+            parser.epilog = f"example:\n  {EXAMPLES[name]}"
         args = parser.parse_args(rest)
         return int(getattr(mod, f"{prefix}_main")(args) or 0)
     except InputError as e:

@@ -262,7 +262,7 @@ def evalset_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", required=True, help="folder holding humanml3d/ and trumans/ (the layouts of the releases)")
     parser.add_argument("--out", required=True, help="output JSON file")
     parser.add_argument("--num", type=int, default=None, help="number of entries (default: every eligible caption)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the caption and start-pose draws")
     parser.add_argument("--split", default="test", help="HumanML3D split whose captions are used")
     parser.add_argument("--humanml3d", default=None, help="HumanML3D folder (default: WORLD/humanml3d)")
     parser.add_argument("--trumans", default=None, help="TRUMANS folder (default: WORLD/trumans)")
@@ -271,7 +271,7 @@ def evalset_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"drop frames whose pelvis is lower (sitting/lying), m (default {MIN_ROOT_HEIGHT})")
     parser.add_argument("--top-fraction", type=float, default=TOP_FRACTION,
                         help=f"keep this fraction of frames with the most clearance (default {TOP_FRACTION})")
-    parser.add_argument("--joints-file", default="human_joints.npy")
+    parser.add_argument("--joints-file", default="human_joints.npy", help="TRUMANS joints array inside the world's trumans/ folder")
 
 
 def evalset_main(args: argparse.Namespace) -> int:

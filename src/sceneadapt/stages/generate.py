@@ -48,11 +48,11 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z); "
                    "write --start=-1.2,0.3,2.0 when x is negative")
     p.add_argument("--steps", type=int, default=50, help="respaced sampling steps")
-    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim", help="DDIM (deterministic, eta 0) or ancestral DDPM")
+    p.add_argument("--seed", type=int, default=0, help="random seed; with --prompts, caption i uses seed + i")
+    p.add_argument("--device", default="cpu", help="torch device to sample on (cpu, cuda, cuda:1, ...)")
     p.add_argument("--bf16", action="store_true", help="autocast the denoiser to bfloat16")
-    p.add_argument("--video", choices=("mp4", "gif", "none"), default="mp4")
+    p.add_argument("--video", choices=("mp4", "gif", "none"), default="mp4", help="a video per sample, or none")
     p.add_argument("--out", required=True, help="output folder")
 
 

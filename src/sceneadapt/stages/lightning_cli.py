@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.pytorch import LightningDataModule, LightningModule
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
 from lightning.pytorch.cli import LightningCLI
 
 from sceneadapt.errors import InputError
@@ -41,6 +41,20 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         return torch.load(path, map_location=map_location or "cpu", weights_only=True)
 
 
+class StepProgressBar(RichProgressBar):
+    """Lightning's rich bar, described for step-budgeted runs: ``Epoch 3 · step 120/3000`` where the
+    stock bar prints ``Epoch 3/-2`` (``max_epochs - 1`` with no epoch limit)."""
+
+    def _get_train_description(self, current_epoch: int) -> str:
+        trainer = self.trainer
+        text = f"Epoch {current_epoch}"
+        if trainer.max_epochs is not None and trainer.max_epochs > 0:
+            text += f"/{trainer.max_epochs - 1}"
+        if trainer.max_steps is not None and trainer.max_steps > 0:
+            text += f" · step {trainer.global_step}/{trainer.max_steps}"
+        return f"{text:{len(self.validation_description)}}"
+
+
 class SceneAdaptCLI(LightningCLI):
     def instantiate_trainer(self, **kwargs: Any):
         # Default loggers: CSV and TensorBoard side by side under default_root_dir/logs, unless the
@@ -53,6 +67,9 @@ class SceneAdaptCLI(LightningCLI):
             csv = CSVLogger(root, name="logs")
             cfg["logger"] = [csv, TensorBoardLogger(root, name="logs", version=csv.version)]
         trainer = super().instantiate_trainer(**kwargs)
+        for i, cb in enumerate(trainer.callbacks):  # Lightning's default bar -> one that reads right
+            if type(cb) is RichProgressBar:
+                trainer.callbacks[i] = StepProgressBar()
         # Checkpoints at a fixed place, <default_root_dir>/checkpoints/{last,best}.ckpt, so that the next
         # stage's recipe can name its base and `--ckpt_path last` resumes whatever the logger version.
         for cb in trainer.checkpoint_callbacks:

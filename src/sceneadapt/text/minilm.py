@@ -23,6 +23,14 @@ def _force_offline() -> None:
     # Read by huggingface_hub at import time; local_files_only below covers an earlier import.
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+    # quiet loads: transformers draws a "Loading weights 0/103" bar for every local model it opens
+    os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+    try:
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()
+    except ImportError:  # the MiniLM package brings transformers; CLIP asks for it itself
+        pass
 
 
 def minilm_model_dir() -> Path:

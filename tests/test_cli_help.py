@@ -1,0 +1,68 @@
+"""The CLI as a new user meets it: --version, help with defaults and an example per command, quiet
+model loads, and a training bar that reads right for step-budgeted runs."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sceneadapt import __version__
+from sceneadapt.cli import COMMANDS, EXAMPLES, HelpFormatter, main
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"sceneadapt {__version__}"
+
+
+def test_top_level_help_is_plain_text(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "``" not in out and "examples:" in out and "--version" in out
+    assert all(name in out for name in COMMANDS)
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_each_command_shows_defaults_and_an_example(name, capsys):
+    module, prefix, help_ = COMMANDS[name]
+    parser = argparse.ArgumentParser(prog=f"sceneadapt {name}", formatter_class=HelpFormatter)
+    getattr(importlib.import_module(module), f"{prefix}_arguments")(parser)
+    with pytest.raises(SystemExit) as e:
+        main([name, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "example" in out and (name in EXAMPLES or parser.epilog)
+    for action in parser._actions:
+        if action.help in (None, argparse.SUPPRESS) or action.default in (None, False, argparse.SUPPRESS):
+            continue
+        assert action.help and "default" in HelpFormatter("x")._get_help_string(action).lower(), (name, action.dest)
+    assert all(a.help for a in parser._actions if a.option_strings), f"{name}: an option without help"
+
+
+def test_loading_the_text_encoder_draws_no_bar(capfd):
+    from sceneadapt.text import build_text_encoder
+
+    build_text_encoder("minilm").encode(["a person walks"])
+    err = capfd.readouterr().err
+    assert "Loading weights" not in err and "it/s" not in err
+
+
+def test_fit_bar_describes_steps_not_negative_epochs(tiny_world: Path, tmp_path: Path):
+    from sceneadapt.stages.lightning_cli import StepProgressBar, build_cli
+    from test_cli_stages import RECIPE
+
+    r = yaml.safe_load(yaml.safe_dump(RECIPE))
+    r["data"]["init_args"]["root"] = str(tiny_world / "humanml3d")
+    r["trainer"]["enable_progress_bar"] = True
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(yaml.safe_dump(r))
+    cli = build_cli(["-c", str(recipe), f"--trainer.default_root_dir={tmp_path}"], run=False)
+    bar = cli.trainer.progress_bar_callback
+    assert isinstance(bar, StepProgressBar)
+    bar._trainer = cli.trainer  # what Lightning sets when the run starts
+    text = bar._get_train_description(0)
+    assert "step 0/4" in text and "-2" not in text
