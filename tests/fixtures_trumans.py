@@ -1,4 +1,4 @@
-"""A tiny TRUMANS-layout directory for tests (reference-facts §4.1), written exactly as the release is.
+"""A tiny TRUMANS-layout directory for tests (docs/facts.md §4.1), written exactly as the release is.
 
 Two scenes (``room_a``, ``room_b``) as (300, 100, 400) bool occupancy grids over x ∈ [−3, 3],
 y ∈ [0, 2], z ∈ [−4, 4] m, each with box furniture, and four 30 fps sequences of procedurally
@@ -186,7 +186,7 @@ _SHARED: TrumansFixture | None = None
 
 def shared_trumans_fixture(tmp_path_factory) -> TrumansFixture:
     """One default fixture per test session (pass pytest's ``tmp_path_factory``), shared by the test
-    modules so the scenes' SDF grids are built once (they are cached in ``root/.sceneadapt_cache``)."""
+    modules so the scenes' SDF grids are built once (cached in ``cache_dir_for("trumans", root)``)."""
     global _SHARED
     if _SHARED is None or not _SHARED.root.is_dir():
         _SHARED = write_trumans_fixture(tmp_path_factory.getbasetemp() / "trumans_shared" / "trumans")

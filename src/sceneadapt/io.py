@@ -330,3 +330,23 @@ def load_torch_file(path: str | os.PathLike, what: str = "checkpoint", *, mmap: 
 
         kind = "a zip archive without torch's records" if zipfile.is_zipfile(path) else "unrecognised format"
         raise InputError(path, f"not a torch {what} file ({kind})") from None
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def cache_dir_for(kind: str, root: str | os.PathLike) -> Path:
+    """The one cache policy for datasets: ``$SCENEADAPT_CACHE`` (default ``~/.cache/sceneadapt``) /
+    ``<kind>-<hash of the resolved dataset root>``; never inside the dataset (which may be read-only)
+    unless a ``cache_dir`` is passed explicitly."""
+    import hashlib
+
+    base = Path(os.environ.get("SCENEADAPT_CACHE") or "~/.cache/sceneadapt").expanduser()
+    return base / f"{kind}-{hashlib.blake2b(str(Path(root).resolve()).encode(), digest_size=6).hexdigest()}"

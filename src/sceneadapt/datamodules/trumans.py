@@ -6,7 +6,7 @@ Per sequence (a contiguous run of one ``seg_name``, see :mod:`~sceneadapt.datamo
    TRUMANS's slow motion then matches HumanML3D's 20 fps speed).
 2. **196-frame clips**, ``clip_stride`` frames apart. A clip of L feature frames takes L + 1 resampled
    frames, because :func:`~sceneadapt.motion.features_from_joints` returns T − 1 features for T joints
-   (reference-facts §1.1). Sequences shorter than one clip are skipped and counted
+   (docs/facts.md §1.1). Sequences shorter than one clip are skipped and counted
    (``stats["short_sequences"]``); a clip whose 30 fps span touches a bad frame is skipped
    (``stats["bad_clips"]``), and so is one whose joints hold NaN/inf on frames the release does not mark
    bad (``stats["nonfinite_clips"]``, with a warning naming the count).
@@ -60,7 +60,7 @@ from torch.utils.data import DataLoader, Dataset
 from sceneadapt.datamodules.batch import SCENE_SHAPE, MotionCollate, collate_motion
 from sceneadapt.datamodules.trumans_release import TrumansRelease
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_write
+from sceneadapt.io import atomic_write, cache_dir_for
 from sceneadapt.motion import Normalizer, canonical_frame, features_from_joints, to_abs_root
 from sceneadapt.motion.skeleton import FEET_THRESHOLD
 from sceneadapt.scene import LocalGridSpec
@@ -172,7 +172,7 @@ def check_inside_scene(release: TrumansRelease, seq) -> None:
                          f"grid x {lo[0]:.2f}..{hi[0]:.2f}, z {lo[2]:.2f}..{hi[2]:.2f})")
 
 
-AUGMENT_SUFFIX = "_augment"  # the release probably carries augmented copies under this suffix (reference-facts §4.1)
+AUGMENT_SUFFIX = "_augment"  # the release probably carries augmented copies under this suffix (docs/facts.md §4.1)
 
 
 def hash_split(seg_name: str, val_fraction: float, test_fraction: float) -> str:
@@ -295,7 +295,7 @@ class TrumansDataModule(pl.LightningDataModule):
         self.grid_spec = LocalGridSpec.from_flat_extent(self.grid_extent, shape=self.grid_shape)
         self.scene_outside = scene_outside
         self.text_dim, self.val_fraction, self.test_fraction = int(text_dim), float(val_fraction), float(test_fraction)
-        self.cache_dir = Path(cache_dir) if cache_dir else self.root / ".sceneadapt_cache"
+        self.cache_dir = Path(cache_dir) if cache_dir else cache_dir_for("trumans", self.root)  # never in the dataset
         self.shuffle, self.drop_last, self.progress = shuffle, drop_last, progress
         self.release: TrumansRelease | None = None
         self.arrays: dict[str, np.ndarray] | None = None

@@ -1,4 +1,4 @@
-"""Reader for the TRUMANS release arrays (reference-facts §4.1), shared by the datamodule and the
+"""Reader for the TRUMANS release arrays (docs/facts.md §4.1), shared by the datamodule and the
 evaluation-set builder.
 
 Layout read (all frame-indexed arrays have the same length N, 30 fps):
@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import inside_root, load_npy, save_npy
+from sceneadapt.io import cache_dir_for, inside_root, load_npy, save_npy
 from sceneadapt.motion.kinematics import facing_direction
 from sceneadapt.motion.skeleton import T2M_SKELETON
 
@@ -42,7 +42,7 @@ SDF_CACHE_VERSION = 2  # 2: the outside policy is part of the key
 def body_heading(joints: np.ndarray) -> np.ndarray:
     """(T, 22, 3) world joints -> (T,) heading in radians: the angle about +Y from +Z to the body's
     forward direction (forward = (sin h, 0, cos h), :mod:`sceneadapt.scene.local`'s convention), with forward from the hips + shoulders across
-    vector in the *correct* order, as HumanML3D's initial face-+Z step (reference-facts §1.3 step 3.4)."""
+    vector in the *correct* order, as HumanML3D's initial face-+Z step (docs/facts.md §1.3 step 3.4)."""
     from sceneadapt.scene.local import heading_from_direction
 
     forward = facing_direction(np.asarray(joints, dtype=np.float64), T2M_SKELETON.face_joints, reference_hip_order=False)
@@ -83,7 +83,7 @@ class TrumansRelease:
     scene_flag: np.ndarray  # (N,) int
     bad: np.ndarray  # (N,) bool, True = bad frame
     fps: float = 30.0
-    cache_dir: Path | None = None  # default <root>/.sceneadapt_cache
+    cache_dir: Path | None = None  # default sceneadapt.io.cache_dir_for("trumans", root)
     outside: str = "solid"  # SDF policy beyond the Scene/ grid's x/z faces (module docstring)
     _grids: dict = field(default_factory=dict, repr=False)
     _sdfs: dict = field(default_factory=dict, repr=False)
@@ -130,7 +130,7 @@ class TrumansRelease:
                 + (f"; {past.size} such frames" if past.size > 1 else ""),
             )
         bad = cls._read_bad_frames(root / "bad_frames.npy", n)
-        cache = Path(cache_dir) if cache_dir is not None else root / ".sceneadapt_cache"
+        cache = Path(cache_dir) if cache_dir is not None else cache_dir_for("trumans", root)
         from sceneadapt.scene.sdf import OUTSIDE_POLICIES
 
         if outside not in OUTSIDE_POLICIES:

@@ -1,7 +1,7 @@
 """One evaluation run: load everything a recipe names, generate every method row over the
 evaluation set for each replication, score per sample, save the arrays and aggregate.
 
-Protocol (reference-facts §5.2, scaled by the recipe): each replication draws ``num_samples``
+Protocol (docs/facts.md §5.2, scaled by the recipe): each replication draws ``num_samples``
 evaluation-set entries without replacement (seeded by ``(seed, r)``); every method row sees the
 same entries, lengths (the ground-truth segment's, at most the model's 196 frames), batches and
 sampling seeds (common random numbers, so differences between rows are not sampling noise of the
@@ -333,7 +333,7 @@ class Evaluation:
         from sceneadapt.stages import sample_keyframe_mask
 
         parts, seconds = [], 0.0
-        for b, chunk, seed in self._batches(ids, rep):
+        for _, chunk, seed in self._batches(ids, rep):
             gt, lengths = self._gt_batch(chunk)
             g = torch.Generator().manual_seed(seed)
             key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.keyframe_stride, generator=g)

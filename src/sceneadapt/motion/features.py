@@ -1,6 +1,6 @@
 """Joints <-> 263-d HumanML3D features, and the relative <-> global ("abs") root forms.
 
-:func:`features_from_joints` is the reference ``process_file`` (reference-facts §1.3 step 3) and
+:func:`features_from_joints` is the reference ``process_file`` (docs/facts.md §1.3 step 3) and
 :func:`joints_from_features` its ``recover_from_ric`` (§1.4), batched and differentiable in torch
 for the training losses. :func:`to_abs_root` / :func:`to_rel_root` convert to and from CondMDI's
 "abs_3d" root channels (§3.1) that the paper trains on.
@@ -184,7 +184,7 @@ def joints_from_features(features: np.ndarray | torch.Tensor, abs_root: bool = F
 
 
 def to_abs_root(features: ArrayT) -> ArrayT:
-    """(..., T, 263) relative features -> CondMDI "abs_3d" features (reference-facts §3.1).
+    """(..., T, 263) relative features -> CondMDI "abs_3d" features (docs/facts.md §3.1).
 
     Channel 0 becomes the integrated root half-angle (rad), channels 1-2 the global root x/z (m) in
     the canonical frame; channels 3: are unchanged. Same type (numpy/torch) and dtype out.

@@ -127,7 +127,9 @@ class MotionDiffusionModule(L.LightningModule):
         if bool((self.std != 1).any() or (self.mean != 0).any()) and not (
             torch.allclose(self.mean.cpu(), mean) and torch.allclose(self.std.cpu(), std)
         ):
-            raise InputError("datamodule", "normalisation statistics differ from the ones this model was trained with")
+            raise InputError("datamodule", "normalisation statistics differ from the ones this model was trained with "
+                                           "(to fine-tune on other data use sceneadapt.stages.FineTune: README, "
+                                           "'Fine-tuning on other data')")
         self.mean.copy_(mean)
         self.std.copy_(std)
         if getattr(dm, "abs_root", self.abs_root) != self.abs_root:
@@ -254,6 +256,20 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     return ckpt
 
 
+def write_checkpoint(module: MotionDiffusionModule, path: str | os.PathLike, **extra: Any) -> Path:
+    """Write ``module`` as a checkpoint :func:`load_stage` reads, without a Trainer (imported weights,
+    a fresh model); ``extra`` entries are stored beside the state. Atomic."""
+    from sceneadapt.io import atomic_path
+
+    ckpt = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+            "sceneadapt_class": type(module).__name__, **extra}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save(ckpt, tmp)
+    return path
+
+
 def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None = None, **overrides: Any):
     """Rebuild a stage module from its checkpoint (eval mode, CPU).
 
@@ -272,7 +288,25 @@ def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None
     if expected is not None and not issubclass(cls, expected):
         names = expected.__name__ if isinstance(expected, type) else " or ".join(e.__name__ for e in expected)
         raise InputError(path, f"checkpoint holds a {cls.__name__}, expected {names}")
+    if "text_encoder" in overrides:
+        _check_text_width(path, ckpt, overrides["text_encoder"])
     hp.update(overrides)
     module = cls._from_checkpoint(hp, ckpt, Path(path))
     module.eval()
     return module
+
+
+def use_text_encoder(module: MotionDiffusionModule, text_encoder: str) -> None:
+    """Switch a loaded module's text encoder (built on first use) to one of the same width."""
+    if text_encoder_dim(text_encoder) != module.text_dim:
+        raise InputError(f"text_encoder={text_encoder}", f"gives {text_encoder_dim(text_encoder)}-d embeddings, "
+                                                         f"the backbone takes {module.text_dim}-d")
+    module.text_encoder_name, module._text_encoder = text_encoder, None
+
+
+def _check_text_width(path, ckpt: dict[str, Any], text_encoder: str) -> None:
+    """A text encoder given at load time must give the width the backbone's ``embed_text`` takes."""
+    w = ckpt["state_dict"].get("backbone.embed_text.weight")
+    if w is not None and text_encoder_dim(text_encoder) != w.shape[1]:
+        raise InputError(path, f"text_encoder={text_encoder!r} gives {text_encoder_dim(text_encoder)}-d embeddings, "
+                               f"this checkpoint's backbone takes {w.shape[1]}-d")

@@ -4,6 +4,7 @@
   ``data.class_path`` (see ``recipes/``), and ``${...}`` interpolation works inside recipes;
 - the config is saved next to the logs, overwriting on a rerun (a rerun never aborts);
 - checkpoints: ``last.ckpt`` plus the best by ``val/loss``; resume with ``--ckpt_path last``;
+- ``predict`` writes ``<default_root_dir>/predictions/results.npz`` (:class:`MotionPredictionWriter`);
 - CSV and TensorBoard loggers; Lightning's own progress bar and strategies (``--trainer.strategy=ddp``,
   ``--trainer.devices``, ``--trainer.num_nodes``);
 - checkpoint files are written atomically (temp file + rename) by :class:`AtomicCheckpointIO`;
@@ -20,11 +21,12 @@ from typing import Any
 import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.pytorch import LightningDataModule, LightningModule
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path, load_torch_file
+from sceneadapt.stages.predict_writer import MotionPredictionWriter
 from sceneadapt.stages.resume import LOG_VERSION_KEY, ExactResume
 from sceneadapt.stages.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
 
@@ -57,6 +59,20 @@ class LateSaveConfigCallback(SaveConfigCallback):
             super().setup(trainer, pl_module, stage)
 
     on_fit_start = on_validation_start = on_test_start = on_predict_start = _save
+
+
+class StepProgressBar(RichProgressBar):
+    """Lightning's rich bar, described for step-budgeted runs: ``Epoch 3 · step 120/3000`` where the
+    stock bar prints ``Epoch 3/-2`` (``max_epochs - 1`` with no epoch limit)."""
+
+    def _get_train_description(self, current_epoch: int) -> str:
+        trainer = self.trainer
+        text = f"Epoch {current_epoch}"
+        if trainer.max_epochs is not None and trainer.max_epochs > 0:
+            text += f"/{trainer.max_epochs - 1}"
+        if trainer.max_steps is not None and trainer.max_steps > 0:
+            text += f" · step {trainer.global_step}/{trainer.max_steps}"
+        return f"{text:{len(self.validation_description)}}"
 
 
 class SceneAdaptCLI(LightningCLI):
@@ -104,6 +120,9 @@ class SceneAdaptCLI(LightningCLI):
             version_dir = Path(root) / "logs" / f"version_{csv.version}"
             _NEW_DIRS.extend(p for p in (version_dir, version_dir.parent, Path(root)) if not p.exists())
         trainer = super().instantiate_trainer(**kwargs)
+        for i, cb in enumerate(trainer.callbacks):  # Lightning's default bar -> one that reads right
+            if type(cb) is RichProgressBar:
+                trainer.callbacks[i] = StepProgressBar()
         # Checkpoints at a fixed place, <default_root_dir>/checkpoints/{last,best}.ckpt, so that the next
         # stage's recipe can name its base and `--ckpt_path last` resumes whatever the logger version.
         for cb in trainer.checkpoint_callbacks:
@@ -163,6 +182,7 @@ def _trainer_defaults() -> dict[str, Any]:
             ),
             ExactResume(),
             ReleaseStartupLog(),
+            MotionPredictionWriter(),  # `predict` writes <default_root_dir>/predictions/results.npz
         ],
         "plugins": [{"class_path": "sceneadapt.stages.lightning_cli.AtomicCheckpointIO"}],
     }
