@@ -85,7 +85,7 @@ def test_stage1_starts_as_identity_and_trains_only_adapters(stage0_ckpt, tmp_pat
     key[:, [0, 8, 15]] = True
     pad = torch.zeros(2, 16, dtype=torch.bool)
     with torch.no_grad():
-        ref = base.backbone(x, t, torch.zeros(2, 16), pad_mask=pad, uncond=True)
+        ref = base.predict_x0(x, t, torch.zeros(2, 16), pad_mask=pad, uncond=True)
         out = m.denoise(x, t, torch.randn(2, 16, 263), key, pad)
     torch.testing.assert_close(out, ref, atol=1e-6, rtol=0)
     trainable = {n for n, p in m.named_parameters() if p.requires_grad}

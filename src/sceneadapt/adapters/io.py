@@ -6,7 +6,10 @@ whole config as JSON under ``sceneadapt.adapter_config``, so the file is self-co
 disagree with its tensors. The sibling JSON holds the same config for people to read (PEFT habit);
 when present at load time it must match the metadata. The config names the kinds and their
 configs, the spec, extra modules (class + config) and the backbone signature (block count, width,
-layout, prefix tokens, sceneadapt version). Both files are written atomically; nothing is pickled.
+layout, prefix tokens, sceneadapt version) and, when the caller gives one, the base denoiser's
+signature (its parameterisation: adapters learnt against an x0-predicting base do not fit a
+preconditioned one of the same shape; files without it came from x0 bases, the only kind there was).
+Both files are written atomically; nothing is pickled.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from sceneadapt.io import atomic_path, atomic_write
 
 META_KEY = "sceneadapt.adapter_config"
 FORMAT = "sceneadapt-adapters/1"
+LEGACY_DENOISER = {"parameterisation": "x0"}  # what a file without a "denoiser" entry was trained on
 
 
 def config_path(path: str | os.PathLike) -> Path:
@@ -63,9 +67,13 @@ def adapter_tensors(handle: AdapterHandle, extra_modules: Mapping[str, nn.Module
 
 
 def save_adapters(
-    handle: AdapterHandle, path: str | os.PathLike, extra_modules: Mapping[str, nn.Module] | None = None
+    handle: AdapterHandle,
+    path: str | os.PathLike,
+    extra_modules: Mapping[str, nn.Module] | None = None,
+    denoiser: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``handle``'s adapters (and ``handle.extras`` + ``extra_modules``) to ``path``; returns it.
+    ``denoiser`` is the base's parameterisation signature, checked by :func:`load_adapters`.
 
     An extra module is rebuilt at load time when its class has ``to_config()``/``from_config()`` and
     is one sceneadapt knows (``VoxelViT``); otherwise pass an instance to :func:`load_adapters`.
@@ -89,6 +97,8 @@ def save_adapters(
             for name, m in extras.items()
         },
     }
+    if denoiser is not None:
+        config["denoiser"] = dict(denoiser)
     text = json.dumps(config, indent=2, sort_keys=True)
     tensors = {k: v.detach().contiguous().cpu() for k, v in adapter_tensors(handle, extra_modules).items()}
     with atomic_path(path) as tmp:
@@ -133,11 +143,13 @@ def load_adapters(
     path: str | os.PathLike,
     spec: BackboneSpec,
     extra_modules: Mapping[str, nn.Module] | None = None,
+    denoiser: Mapping[str, Any] | None = None,
 ) -> AdapterHandle:
     """Rebuild the adapters of ``path`` on ``model`` (described by ``spec``) and load their weights.
 
     Refuses (with :class:`InputError` naming both sides) a backbone signature that differs from the
-    file's, an unknown adapter kind, missing or unexpected tensors, and a wrong dtype or shape.
+    file's, a base ``denoiser`` signature (when given) other than the file's, an unknown adapter
+    kind, missing or unexpected tensors, and a wrong dtype or shape.
     Extra modules are loaded into the given instances or rebuilt; they end up in ``handle.extras``.
     """
     path = Path(path)
@@ -153,6 +165,7 @@ def load_adapters(
     theirs = config["signature"]
     if any(theirs.get(k) != v for k, v in ours.items()):
         raise InputError(path, f"backbone signature mismatch: file has {_fmt(theirs)}, this backbone has {_fmt(ours)}")
+    check_denoiser(path, config, denoiser)
     handle = inject(model, spec, kinds)
     try:
         device = _model_dtype_device(model)[1]
@@ -163,6 +176,15 @@ def load_adapters(
         handle.remove()
         raise
     return handle
+
+
+def check_denoiser(path: str | os.PathLike, config: Mapping[str, Any], denoiser: Mapping[str, Any] | None) -> None:
+    """Refuse an adapter file whose base denoiser signature differs from ``denoiser`` (None: no check)."""
+    if denoiser is None:
+        return
+    theirs = dict(config.get("denoiser") or LEGACY_DENOISER)
+    if theirs != dict(denoiser):
+        raise InputError(path, f"adapters were trained on a base denoiser with {theirs}, this base has {dict(denoiser)}")
 
 
 def _extras_for(path: Path, config: dict[str, Any], given: Mapping[str, nn.Module] | None) -> dict[str, nn.Module]:

@@ -1,15 +1,18 @@
-"""sceneadapt.diffusion: the schedule, x0 losses, DDPM/DDIM samplers, guidance and imputation."""
+"""sceneadapt.diffusion: the schedule, the denoiser parameterisation, x0 losses, DDPM/DDIM samplers, guidance and imputation."""
 
 from sceneadapt.diffusion.guidance import Guidance, GuidedDenoiser, combine_guidance, stack_conditions
 from sceneadapt.diffusion.losses import masked_l2, x0_losses
+from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS, Parameterisation
 from sceneadapt.diffusion.samplers import Imputation, ddim_sample_loop, p_sample_loop
 from sceneadapt.diffusion.schedule import DiffusionSchedule, cosine_alpha_bar, cosine_betas, space_timesteps
 
 __all__ = [
+    "PARAMETERISATIONS",
     "DiffusionSchedule",
     "Guidance",
     "GuidedDenoiser",
     "Imputation",
+    "Parameterisation",
     "combine_guidance",
     "cosine_alpha_bar",
     "cosine_betas",

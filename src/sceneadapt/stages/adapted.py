@@ -24,7 +24,8 @@ from sceneadapt.stages.common import MotionDiffusionModule, read_checkpoint
 # Stage 0 hyperparameters that define the backbone, the schedule and the feature space.
 BASE_KEYS = (
     "text_encoder", "latent_dim", "num_layers", "num_heads", "ff_size", "dropout", "cond_mask_prob",
-    "diffusion_steps", "noise_schedule", "abs_root", "mask_frames", "max_frames", "fps",
+    "diffusion_steps", "noise_schedule", "abs_root", "mask_frames", "max_frames", "fps", "parameterisation",
+    "sigma_data",
 )
 
 
@@ -64,7 +65,7 @@ class AdaptedStage(MotionDiffusionModule):
                      **conditions: Any) -> Tensor:
         """One backbone call with the adapters' per-call conditions (keyframes, key_mask, scene, ...)."""
         with self.handle.conditions(t=t, pad_mask=pad_mask, **conditions):
-            return self.backbone(x_t, t, text_emb, pad_mask=self.backbone_pad_mask(pad_mask), uncond=uncond)
+            return self.predict_x0(x_t, t, text_emb, pad_mask=self.backbone_pad_mask(pad_mask), uncond=uncond)
 
     # ------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
@@ -86,4 +87,11 @@ class AdaptedStage(MotionDiffusionModule):
     def save_adapter_file(self, path: str | Path) -> Path:
         from sceneadapt.adapters import save_adapters
 
-        return save_adapters(self.handle, path)
+        return save_adapters(self.handle, path, denoiser=self.parameterisation.signature())
+
+    def load_adapters(self, path: str | Path):
+        """The adapters of an adapter file on this stage's backbone, refusing a file trained on a base
+        of another shape or another parameterisation; returns the new handle."""
+        from sceneadapt.adapters import load_adapters
+
+        return load_adapters(self.backbone, path, self.backbone.backbone_spec(), denoiser=self.parameterisation.signature())

@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from sceneadapt.backbones.mdm import MDM
-from sceneadapt.diffusion import DiffusionSchedule, ddim_sample_loop, p_sample_loop, x0_losses
+from sceneadapt.diffusion import DiffusionSchedule, Parameterisation, ddim_sample_loop, p_sample_loop, x0_losses
 from sceneadapt.errors import InputError
 from sceneadapt.text.factory import text_encoder_dim
 
@@ -87,6 +87,8 @@ class MotionDiffusionModule(L.LightningModule):
         fps: float = 20.0,
         lr_warmup_steps: int = 0,
         lr_decay: str = "constant",
+        parameterisation: str = "x0",
+        sigma_data: float = 1.0,
     ):
         super().__init__()
         if lr_decay not in ("constant", "cosine"):
@@ -101,6 +103,8 @@ class MotionDiffusionModule(L.LightningModule):
             num_heads=num_heads, ff_size=ff_size, dropout=dropout, cond_mask_prob=cond_mask_prob,
         )
         self.schedule = DiffusionSchedule(diffusion_steps, noise_schedule)
+        # what the backbone outputs (x0 = MDM's; "edm" preconditioning), converted to x̂0 in predict_x0
+        self.parameterisation = Parameterisation(parameterisation, self.schedule, sigma_data)
         self.abs_root, self.mask_frames = abs_root, mask_frames
         self.lambda_joints, self.lambda_vel = lambda_joints, lambda_vel
         self.lr, self.weight_decay = lr, weight_decay
@@ -144,6 +148,14 @@ class MotionDiffusionModule(L.LightningModule):
         """``(x_t, t)`` for a training batch: uniform timesteps, ``q_sample`` (forward process)."""
         t = self.schedule.sample_timesteps(x0.shape[0], device=x0.device)
         return self.schedule.q_sample(x0, t), t
+
+    def predict_x0(self, x_t: Tensor, t: Tensor, text_emb: Tensor, pad_mask: Tensor | None = None,
+                   uncond: bool | Tensor = False) -> Tensor:
+        """``x̂0 (B, T, 263)``: one backbone call on ``x_t (B, T, 263)``, ``t (B,)``, its output converted
+        by the module's parameterisation (the only place the backbone is called as a denoiser, so
+        losses, guidance, samplers and adapters all see x̂0). ``pad_mask`` goes to the backbone as is."""
+        return self.parameterisation.x0(
+            lambda x: self.backbone(x, t, text_emb, pad_mask=pad_mask, uncond=uncond), x_t, t)
 
     def loss(self, x0: Tensor, x0_hat: Tensor, pad_mask: Tensor | None) -> dict[str, Tensor]:
         """L = L_t2m + λ_joints L_joints + λ_vel L_vel (Supplementary eq. "final loss")."""

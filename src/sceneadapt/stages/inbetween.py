@@ -212,7 +212,5 @@ class Inbetweening(AdaptedStage):
 
     def load_adapter_weights(self, path: str | Path) -> None:
         """Replace the fresh adapters by those of an adapter file (signature-checked)."""
-        from sceneadapt.adapters import load_adapters
-
         self.handle.remove()
-        self.handle = load_adapters(self.backbone, path, self.backbone.backbone_spec())
+        self.handle = self.load_adapters(path)

@@ -31,7 +31,7 @@ from typing import Any, Literal, Sequence
 import torch
 from torch import Tensor
 
-from sceneadapt.adapters import SceneCoConfig, inject, load_adapters
+from sceneadapt.adapters import SceneCoConfig, inject
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
 from sceneadapt.errors import InputError
 from sceneadapt.scene.vit import VoxelViT
@@ -99,7 +99,7 @@ class SceneAware(AdaptedStage):
                                 heads=sceneco_heads, mask_text_token=mask_text_token)
         self.has_cakey = adapters is not None
         if adapters is not None:
-            self.handle = load_adapters(self.backbone, adapters, spec)
+            self.handle = self.load_adapters(adapters)
             if "cakey" not in self.handle.kinds:
                 self.handle.remove()
                 raise InputError(adapters, f"holds {self.handle.kinds}; Stage 2 builds on a CaKey (Stage 1) adapter file")
@@ -271,7 +271,7 @@ class SceneAware(AdaptedStage):
                      patch_size=vit.get("patch_size", 6), grid_size=vit.get("grid_size", 24),
                      grid_channels=vit.get("in_channels", 1), mask_text_token=sc.get("mask_text_token", True))
         module.handle.remove()
-        module.handle = load_adapters(module.backbone, adapters, module.backbone.backbone_spec())
+        module.handle = module.load_adapters(adapters)
         module.has_cakey = "cakey" in module.handle.kinds
         return module.eval()
 

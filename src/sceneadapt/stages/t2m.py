@@ -26,6 +26,9 @@ class TextToMotion(MotionDiffusionModule):
     Args:
         guidance: w_t used by ``predict_step`` and validation samples (MDM's ``guidance_param`` 2.5).
         sample_steps: respaced DDIM steps for predict/validation sampling.
+        parameterisation, sigma_data: what the backbone outputs (``"x0"``: MDM's and the paper's, the
+            default, and what MDM weights expect; ``"edm"``: c_skip/c_out/c_in preconditioning, see
+            :mod:`sceneadapt.diffusion.parameterisation`). Saved in the checkpoint's hyperparameters.
     """
 
     def __init__(
@@ -51,13 +54,15 @@ class TextToMotion(MotionDiffusionModule):
         lr_decay: str = "constant",
         guidance: float = 2.5,
         sample_steps: int = 50,
+        parameterisation: str = "x0",
+        sigma_data: float = 1.0,
     ):
         super().__init__(
             text_encoder=text_encoder, latent_dim=latent_dim, num_layers=num_layers, num_heads=num_heads,
             ff_size=ff_size, dropout=dropout, cond_mask_prob=cond_mask_prob, diffusion_steps=diffusion_steps,
             noise_schedule=noise_schedule, abs_root=abs_root, mask_frames=mask_frames, lambda_joints=lambda_joints,
             lambda_vel=lambda_vel, lr=lr, weight_decay=weight_decay, max_frames=max_frames, fps=fps,
-            lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay,
+            lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay, parameterisation=parameterisation, sigma_data=sigma_data,
         )
         self.save_hyperparameters()
         self.guidance, self.sample_steps = guidance, sample_steps
@@ -66,7 +71,7 @@ class TextToMotion(MotionDiffusionModule):
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
         x0, pad = batch["motion"], batch["pad_mask"]
         x_t, t = self.noisy(x0)
-        x0_hat = self.backbone(x_t, t, batch["text_emb"], pad_mask=self.backbone_pad_mask(pad))
+        x0_hat = self.predict_x0(x_t, t, batch["text_emb"], pad_mask=self.backbone_pad_mask(pad))
         losses = self.loss(x0, x0_hat, pad)
         self.log_losses("train", losses, x0.shape[0])
         return losses["loss"]
@@ -76,7 +81,7 @@ class TextToMotion(MotionDiffusionModule):
         g = torch.Generator(device="cpu").manual_seed(1000 + batch_idx)  # same noise every epoch
         t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
         noise = torch.randn(x0.shape, generator=g).to(x0)
-        x0_hat = self.backbone(self.schedule.q_sample(x0, t, noise), t, batch["text_emb"], pad_mask=self.backbone_pad_mask(pad))
+        x0_hat = self.predict_x0(self.schedule.q_sample(x0, t, noise), t, batch["text_emb"], pad_mask=self.backbone_pad_mask(pad))
         self.log_losses(self.eval_prefix, self.loss(x0, x0_hat, pad), x0.shape[0])
         if batch_idx == 0:
             self._log_sample_stats(batch)
@@ -96,7 +101,7 @@ class TextToMotion(MotionDiffusionModule):
 
     # ------------------------------------------------------------------ sampling
     def _model_fn(self, x: Tensor, t: Tensor, c: dict) -> Tensor:
-        return self.backbone(x, t, c["text_emb"], pad_mask=c["pad_mask"], uncond=c["uncond"])
+        return self.predict_x0(x, t, c["text_emb"], pad_mask=c["pad_mask"], uncond=c["uncond"])
 
     def sample_from_embeddings(
         self,
