@@ -25,6 +25,9 @@ model:
     lr_decay: cosine
     guidance: 2.5
     sample_steps: 20
+    # MDM's x0 output. "edm" (c_skip/c_out preconditioning) returns a clean clip at t = 0 within 0.002
+    # but, at this budget, walks less and is worse at mid noise: benchmarks/RESULTS.md ("Denoiser parameterisation")
+    parameterisation: x0
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:

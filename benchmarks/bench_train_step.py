@@ -1,0 +1,148 @@
+"""One training step per stage at the demo sizes, against this run's GEMM peak.
+
+    python benchmarks/bench_train_step.py [--threads 2] [--reps 5] [--parameterisation x0]
+
+A step is what the Trainer runs: the stage's ``training_step`` (forward with its adapters + the x0
+losses with forward kinematics), ``backward``, gradient clipping at 1.0 and AdamW. Sizes are the
+demo recipes' (recipes/demo/): Stage 0 MDM 192-d × 4 layers, FF 384, batch 32 × 120 frames; Stage 1
+CaKey on it (keyframes every 20 frames, keyframe term × 20); Stage 2 SceneCo + a 128-d × 2 voxel ViT
+on it with the CaKey file frozen, 16 scene + 16 prior clips. Batches are random normalised motion
+(the cost does not depend on the values) with lengths drawn in [60, 120].
+
+FLOPs are counted by ``torch.utils.flop_counter`` over forward and backward (matmuls, attention);
+forward kinematics and the other elementwise work are not counted, so GFLOP/s is a lower bound of
+the arithmetic done. Each figure is given by the wall clock and by this process's CPU time / threads
+(what the step costs with the cores to itself; the shared machine's other jobs inflate the wall
+clock), against the fp32 GEMM peak measured the same two ways in the same run.
+
+Precision: fp32, and bf16 autocast only where the CPU does bf16 natively (AMX or AVX512-BF16 in
+/proc/cpuinfo); elsewhere bf16 matmul is emulated (measured 0.28 against fp32's 125 GFLOP/s on an
+AVX2 EPYC) and the row is skipped with the reason printed, never run silently.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from bench_denoiser import gemm_peak, timed
+from torch.utils.flop_counter import FlopCounterMode
+
+from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+
+FRAMES, TEXT_DIM = 120, 384  # demo windows; MiniLM width (the hash encoder of the same width stands in)
+STAGE0 = dict(text_encoder="hash:384", latent_dim=192, num_layers=4, num_heads=4, ff_size=384, dropout=0.0,
+              diffusion_steps=50, max_frames=FRAMES, lr=1e-3)
+VIT = dict(vit_width=128, vit_depth=2, vit_heads=4, sceneco_heads=4, keyframe_stride=40)
+
+
+def native_bf16() -> tuple[bool, str]:
+    """Whether this CPU has bf16 matmul units (AMX-BF16 or AVX512-BF16), and which flag says so."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags")).split()
+    except (OSError, StopIteration):
+        return False, "no /proc/cpuinfo flags"
+    for flag in ("amx_bf16", "avx512_bf16"):
+        if flag in flags:
+            return True, flag
+    return False, f"no amx_bf16 / avx512_bf16 (torch CPU capability {torch.backends.cpu.get_cpu_capability()})"
+
+
+def motion_batch(B: int, g: torch.Generator, scene: bool = False) -> dict:
+    lengths = torch.randint(FRAMES // 2, FRAMES + 1, (B,), generator=g)
+    pad = torch.arange(FRAMES)[None] >= lengths[:, None]
+    batch = {"motion": torch.randn(B, FRAMES, 263, generator=g).masked_fill(pad[..., None], 0.0), "pad_mask": pad,
+             "lengths": lengths, "text_emb": torch.randn(B, TEXT_DIM, generator=g)}
+    if scene:
+        batch.update(scene=(torch.rand(B, 1, 24, 24, 24, generator=g) > 0.9).float(), has_scene=torch.ones(B, dtype=torch.bool),
+                     text_emb=torch.zeros(B, TEXT_DIM))
+    return batch
+
+
+def build(tmp: Path, parameterisation: str) -> dict[str, tuple[torch.nn.Module, dict]]:
+    """The three stage modules at demo size and one batch each (Stage 1/2 on a fresh Stage 0)."""
+    g = torch.Generator().manual_seed(0)
+    s0 = TextToMotion(**STAGE0, parameterisation=parameterisation)
+    ckpt = tmp / "stage0.ckpt"
+    torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"}, ckpt)
+    s1 = Inbetweening(base_ckpt=str(ckpt), keyframe_loss_weight=20.0, lr=2e-3)
+    adapters = s1.save_adapter_file(tmp / "cakey.safetensors")
+    s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters), lr=4e-4, **VIT)
+    return {
+        "Stage 0 (MDM)": (s0, motion_batch(32, g)),
+        "Stage 1 (CaKey)": (s1, motion_batch(32, g)),
+        "Stage 2 (SceneCo + ViT, CaKey frozen)": (s2, {"scene": motion_batch(16, g, scene=True), "prior": motion_batch(16, g)}),
+    }
+
+
+def step_fns(module: torch.nn.Module, batch: dict, dtype: torch.dtype | None):
+    """(forward + losses, backward, optimiser) callables sharing one step's state."""
+    module.train()
+    module.log = lambda *a, **k: None  # no Trainer here: Lightning's logging is not part of the cost
+    params = [p for p in module.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=1e-4)
+    state: dict = {}
+
+    def forward():
+        with torch.autocast("cpu", dtype=dtype, enabled=dtype is not None):
+            state["loss"] = module.training_step(batch, 0)
+
+    def backward():
+        state["loss"].backward()
+
+    def optimise():
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+
+    return forward, backward, optimise
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--parameterisation", default="x0", choices=("x0", "edm"))
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    bf16, why = native_bf16()
+    precisions: list[tuple[str, torch.dtype | None]] = [("fp32", None)] + ([("bf16", torch.bfloat16)] if bf16 else [])
+    peak = gemm_peak(torch.float32)
+    print(f"threads={args.threads}  load average (1 min) at start: {os.getloadavg()[0]:.2f}  torch {torch.__version__}  "
+          f"parameterisation={args.parameterisation}")
+    print(f"fp32 GEMM peak (2048^3), wall | CPU-time: {peak[0]:.0f} | {peak[1]:.0f} GFLOP/s")
+    print(f"bf16: {'measured (' + why + ')' if bf16 else 'skipped: ' + why + ' (bf16 matmul would be emulated)'}\n")
+    print(f"best of {args.reps} steps; 'CPU' columns use this process's CPU time / threads")
+    print("| stage | precision | GFLOP / step | forward + losses ms | backward ms | optimiser ms | step ms (wall) "
+          "| step ms (CPU) | GFLOP/s (wall) | % fp32 peak (wall) | GFLOP/s (CPU) | % fp32 peak (CPU) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (module, batch) in build(Path(tmp), args.parameterisation).items():
+            for prec, dtype in precisions:
+                forward, backward, optimise = step_fns(module, batch, dtype)
+                with FlopCounterMode(display=False) as counter:
+                    forward()
+                    backward()
+                optimise()
+                flops = counter.get_total_flops()
+                rows = [[timed(fn, reps=1, warmup=0)[0] for fn in (forward, backward, optimise)]  # each phase on its own
+                        for _ in range(args.reps)]
+                wall = [sum(r[k][0] for k in range(3)) for r in rows]
+                cpu = [sum(r[k][1] for k in range(3)) for r in rows]
+                best = min(range(args.reps), key=lambda i: wall[i])
+                ms = [1e3 * rows[best][k][0] for k in range(3)]
+                w, c = min(wall), min(cpu)
+                print(f"| {name} | {prec} | {flops / 1e9:.2f} | {ms[0]:.0f} | {ms[1]:.0f} | {ms[2]:.0f} | {1e3 * w:.0f} | "
+                      f"{1e3 * c:.0f} | {flops / w / 1e9:.0f} | {100 * flops / w / 1e9 / peak[0]:.0f}% | "
+                      f"{flops / c / 1e9:.0f} | {100 * flops / c / 1e9 / peak[1]:.0f}% |")
+    end = gemm_peak(torch.float32)
+    print(f"\nload average (1 min) at end: {os.getloadavg()[0]:.2f}; fp32 GEMM peak re-measured at end, wall | CPU: "
+          f"{end[0]:.0f} | {end[1]:.0f} GFLOP/s")
+
+
+if __name__ == "__main__":
+    main()
