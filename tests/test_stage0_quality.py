@@ -9,7 +9,7 @@ CPUs (AVX2, AVX-512, AMX kernels round differently) a trained model still differ
 seed does, so the bar must hold with margin over seeds. Measured on the project's AMD EPYC (AVX2)
 machine, 2026-12-17, this recipe (walk / turn / jump / wave / circle; 1 thread unless said):
 
-    seed 0, 16 samples   1.00 / 1.00 / 0.00 / 0.00 / 0.88   (this test's seed and settings)
+    seed 0, 16 samples   1.00 / 1.00 / 0.00 / 0.00 / 0.88   (this test's run there: the same rates)
     seed 1, 16 samples   0.94 / 0.88 / 0.00 / 0.00 / 0.75
     seed 2, 16 samples   1.00 / 1.00 / 0.00 / 0.00 / 0.94
     seed 0, 8 samples, 2 threads   1.00 / 1.00 / 0.00 / 0.25 / 0.50
@@ -17,7 +17,7 @@ machine, 2026-12-17, this recipe (walk / turn / jump / wave / circle; 1 thread u
 One thread, because on a shared machine two threads spin-wait (the 2-thread run took 39 min at load
 ~8) and because the rates above were measured with it; 16 samples, because 8 leave a 0.75-rate
 family near the 0.5 bar by sampling alone (the 2-thread row). About 2.5 min on a quiet core
-(800 steps at ~0.17 s of CPU each).
+(800 steps at ~0.17 s of CPU each; measured here: 224 s wall, 148 s CPU at load ~5).
 
 The bar. The issue asks for >= 4 of 5 families; the first form of this test (500 steps, constant lr
 1e-3, 4 samples) got 3, 2 and 4 of 5 over seeds 0-2 there, because jump was never generated (0.0 in
