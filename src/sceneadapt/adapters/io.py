@@ -10,8 +10,10 @@ layout, prefix tokens, sceneadapt version) and which backbone the adapters were 
 ``backbone.shape_sha256`` hashes the spec and every parameter/buffer name and shape of the model
 (:func:`backbone_fingerprint`; a file loaded onto a backbone of another shape is refused), and
 ``backbone.checkpoint_sha256``, when the stage knows its base checkpoint, hashes that file (another
-checkpoint of the same shape only warns: fine-tuned bases are legitimate). Both files are written
-atomically; nothing is pickled.
+checkpoint of the same shape only warns: fine-tuned bases are legitimate). When the caller gives one,
+it also holds the base denoiser's signature (its parameterisation: adapters learnt against an
+x0-predicting base do not fit a preconditioned one of the same shape; files without it came from x0
+bases, the only kind there was). Both files are written atomically; nothing is pickled.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from sceneadapt.io import atomic_path, atomic_write, file_sha256
 
 META_KEY = "sceneadapt.adapter_config"
 FORMAT = "sceneadapt-adapters/1"
+LEGACY_DENOISER = {"parameterisation": "x0"}  # what a file without a "denoiser" entry was trained on
 
 
 def config_path(path: str | os.PathLike) -> Path:
@@ -78,9 +81,10 @@ def adapter_tensors(handle: AdapterHandle, extra_modules: Mapping[str, nn.Module
 
 def save_adapters(
     handle: AdapterHandle, path: str | os.PathLike, extra_modules: Mapping[str, nn.Module] | None = None,
-    *, base_checkpoint: str | os.PathLike | None = None,
+    *, base_checkpoint: str | os.PathLike | None = None, denoiser: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``handle``'s adapters (and ``handle.extras`` + ``extra_modules``) to ``path``; returns it.
+    ``denoiser`` is the base's parameterisation signature, checked by :func:`load_adapters`.
 
     ``base_checkpoint``: the file the backbone's weights came from, recorded by its SHA-256.
 
@@ -110,6 +114,8 @@ def save_adapters(
             for name, m in extras.items()
         },
     }
+    if denoiser is not None:
+        config["denoiser"] = dict(denoiser)
     text = json.dumps(config, indent=2, sort_keys=True)
     tensors = {k: v.detach().contiguous().cpu() for k, v in adapter_tensors(handle, extra_modules).items()}
     with atomic_path(path) as tmp:
@@ -156,13 +162,15 @@ def load_adapters(
     extra_modules: Mapping[str, nn.Module] | None = None,
     *,
     base_checkpoint: str | os.PathLike | None = None,
+    denoiser: Mapping[str, Any] | None = None,
 ) -> AdapterHandle:
     """Rebuild the adapters of ``path`` on ``model`` and load their weights.
 
     ``spec`` defaults to the one the file stores. Refuses (with :class:`InputError` naming both
-    sides) a backbone signature or shape fingerprint that differs from the file's, an unknown adapter
-    kind, missing or unexpected tensors, and a wrong dtype or shape; warns when ``base_checkpoint`` is
-    not the checkpoint the file records.
+    sides) a backbone signature or shape fingerprint that differs from the file's, a base ``denoiser``
+    signature (when given) other than the file's, an unknown adapter kind, missing or unexpected
+    tensors, and a wrong dtype or shape; warns when ``base_checkpoint`` is not the checkpoint the file
+    records.
     Extra modules are loaded into the given instances or rebuilt; they end up in ``handle.extras``.
     """
     path = Path(path)
@@ -184,6 +192,7 @@ def load_adapters(
     if any(theirs.get(k) != v for k, v in ours.items()):
         raise InputError(path, f"backbone signature mismatch: file has {_fmt(theirs)}, this backbone has {_fmt(ours)}")
     _check_backbone(path, config.get("backbone") or {}, model, spec, base_checkpoint)
+    check_denoiser(path, config, denoiser)
     handle = inject(model, spec, kinds)
     try:
         device = _model_dtype_device(model)[1]
@@ -210,6 +219,15 @@ def _check_backbone(path: Path, recorded: Mapping[str, Any], model: nn.Module, s
     if want is not None and base_checkpoint is not None and file_sha256(base_checkpoint) != want:
         warnings.warn(f"{path}: trained on a checkpoint with SHA-256 {want[:12]}, loaded onto {base_checkpoint} "
                       "(another file); outputs differ from the training run's", stacklevel=3)
+
+
+def check_denoiser(path: str | os.PathLike, config: Mapping[str, Any], denoiser: Mapping[str, Any] | None) -> None:
+    """Refuse an adapter file whose base denoiser signature differs from ``denoiser`` (None: no check)."""
+    if denoiser is None:
+        return
+    theirs = dict(config.get("denoiser") or LEGACY_DENOISER)
+    if theirs != dict(denoiser):
+        raise InputError(path, f"adapters were trained on a base denoiser with {theirs}, this base has {dict(denoiser)}")
 
 
 def _extras_for(path: Path, config: dict[str, Any], given: Mapping[str, nn.Module] | None) -> dict[str, nn.Module]:

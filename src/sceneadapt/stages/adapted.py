@@ -23,7 +23,8 @@ from sceneadapt.stages.common import MotionDiffusionModule, read_checkpoint
 # Stage 0 hyperparameters that define the backbone, the schedule and the feature space.
 BASE_KEYS = (
     "text_encoder", "latent_dim", "num_layers", "num_heads", "ff_size", "dropout", "cond_mask_prob",
-    "diffusion_steps", "noise_schedule", "abs_root", "mask_frames", "max_frames", "fps",
+    "diffusion_steps", "noise_schedule", "abs_root", "mask_frames", "max_frames", "fps", "parameterisation",
+    "sigma_data",
 )
 
 
@@ -64,7 +65,7 @@ class AdaptedStage(MotionDiffusionModule):
                      **conditions: Any) -> Tensor:
         """One backbone call with the adapters' per-call conditions (keyframes, key_mask, scene, ...)."""
         with self.handle.conditions(t=t, pad_mask=pad_mask, **conditions):
-            return self.backbone(x_t, t, text_emb, pad_mask=self.backbone_pad_mask(pad_mask), uncond=uncond)
+            return self.predict_x0(x_t, t, text_emb, pad_mask=self.backbone_pad_mask(pad_mask), uncond=uncond)
 
     # ------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
@@ -87,4 +88,13 @@ class AdaptedStage(MotionDiffusionModule):
         from sceneadapt.adapters import save_adapters
 
         base = self.base_checkpoint if Path(self.base_checkpoint).is_file() else None
-        return save_adapters(self.handle, path, base_checkpoint=base)
+        return save_adapters(self.handle, path, base_checkpoint=base, denoiser=self.parameterisation.signature())
+
+    def load_adapters(self, path: str | Path):
+        """The adapters of an adapter file on this stage's backbone, refusing a file trained on a base
+        of another shape or another parameterisation (and warning on another base checkpoint); returns
+        the new handle."""
+        from sceneadapt.adapters import load_adapters
+
+        return load_adapters(self.backbone, path, self.backbone.backbone_spec(), base_checkpoint=self.base_checkpoint,
+                             denoiser=self.parameterisation.signature())
