@@ -192,7 +192,8 @@ class TrumansRelease:
             return self._sdfs[name]
         grid = self.occupancy(name)
         st = self.scene_path(name).stat()
-        key = hashlib.sha256(f"{SDF_CACHE_VERSION}:{self.outside}:{st.st_size}:{st.st_mtime_ns}:{grid.origin.tolist()}:{grid.spacing.tolist()}".encode()).hexdigest()[:16]
+        fingerprint = f"{SDF_CACHE_VERSION}:{self.outside}:{st.st_size}:{st.st_mtime_ns}:{grid.origin.tolist()}:{grid.spacing.tolist()}"
+        key = hashlib.sha256(fingerprint.encode()).hexdigest()[:16]
         cached = self.cache_dir / "sdf" / f"{name}-{key}.npy"
         sdf = None
         if cached.is_file():

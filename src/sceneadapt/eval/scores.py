@@ -149,7 +149,8 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
             "FID(real test vs real train) small next to FID(feature-shuffled real vs real train) (< 1/2 of it; with few "
             "samples FID has a large small-sample floor, which the real row measures).", ok,
             f"R-P@3 real {_fmt(real, 'rp3')} (chance {chance:.3f}); FID test-vs-train {_fmt(real, 'fid')} vs "
-            f"feature-shuffled {_fmt(shuffled, 'fid')} (ratio {ratio:.2f}).", metric='R-P@3; FID ratio', threshold='R-P@3 ≥ 3 × 3/32; FID(real)/FID(shuffled) < 0.5'))
+            f"feature-shuffled {_fmt(shuffled, 'fid')} (ratio {ratio:.2f}).",
+                metric='R-P@3; FID ratio', threshold='R-P@3 ≥ 3 × 3/32; FID(real)/FID(shuffled) < 0.5'))
     in_time = next(iter(by_role(scene_rows, "shuffled_time")), None)
     if real and in_time and _m(real, "fid") is not None and _m(in_time, "fid") is not None:
         ok = _m(in_time, "fid") > 2 * _m(real, "fid") and _m(in_time, "rp3") < _m(real, "rp3")
@@ -166,9 +167,11 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
             noise |= _overlap(sweep[0], sweep[-1], key)
             parts.append(f"{key.upper()} " + " → ".join(f"{v:.3f}" for v in vals))
         grid = ", ".join(f"{r['w_s']:g}" for r in sweep)
-        claims.append(_claim(f"CFR, MMP and JCR fall as w_s rises ({grid}).", all(falls), "; ".join(parts) + ".", noise, metric='CFR, MMP, JCR over w_s', threshold='non-increasing, last < first'))
+        claims.append(_claim(f"CFR, MMP and JCR fall as w_s rises ({grid}).", all(falls), "; ".join(parts) + ".", noise,
+            metric='CFR, MMP, JCR over w_s', threshold='non-increasing, last < first'))
     else:
-        claims.append(_claim("CFR, MMP and JCR fall as w_s rises.", None, "No SceneAdapt sweep in this run.", metric='CFR, MMP, JCR over w_s', threshold='non-increasing, last < first'))
+        claims.append(_claim("CFR, MMP and JCR fall as w_s rises.", None, "No SceneAdapt sweep in this run.",
+            metric='CFR, MMP, JCR over w_s', threshold='non-increasing, last < first'))
     high = [r for r in sweep if r["w_s"] >= 0.5]
     if stage0 and high:
         ok = all(_m(r, "cfr") < _m(stage0, "cfr") for r in high)
@@ -177,7 +180,8 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
             f"Stage 0 CFR {_fmt(stage0, 'cfr')}; " + "; ".join(f"w_s={r['w_s']:g}: {_fmt(r, 'cfr')}" for r in high) + ".",
             any(_overlap(r, stage0, "cfr") for r in high), metric='CFR', threshold="< Stage 0's at every w_s ≥ 0.5"))
     else:
-        claims.append(_claim("SceneAdapt at w_s ≥ 0.5 collides less than Stage 0.", None, "Needs Stage 0 and w_s ≥ 0.5 rows.", metric='CFR', threshold="< Stage 0's at every w_s ≥ 0.5"))
+        claims.append(_claim("SceneAdapt at w_s ≥ 0.5 collides less than Stage 0.", None, "Needs Stage 0 and w_s ≥ 0.5 rows.",
+            metric='CFR', threshold="< Stage 0's at every w_s ≥ 0.5"))
     half = next((r for r in sweep if abs(r["w_s"] - 0.5) < 1e-9), None)
     if stage0 and half:
         keep = _m(half, "rp3") / max(_m(stage0, "rp3"), 1e-12)
@@ -192,7 +196,8 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
     if stage0 and real:
         ratio = _m(stage0, "rp3") / max(_m(real, "rp3"), 1e-12)
         claims.append(_claim("Stage 0's R-P top-3 is close to real motion's (within 10%).", ratio >= 0.9,
-                             f"Stage 0 {_fmt(stage0, 'rp3')} vs real {_fmt(real, 'rp3')} ({100 * ratio:.0f}%).", metric='R-P@3 ratio', threshold="≥ 90% of real motion's"))
+                             f"Stage 0 {_fmt(stage0, 'rp3')} vs real {_fmt(real, 'rp3')} ({100 * ratio:.0f}%).",
+                                 metric='R-P@3 ratio', threshold="≥ 90% of real motion's"))
     for single in by_role(scene_rows, "single_stage"):
         twin = next((r for r in sweep if abs(r["w_s"] - single["w_s"]) < 1e-9), None)
         if twin is None:
@@ -232,7 +237,8 @@ def _scene_inbetween_claims(rows: list[dict]) -> list[dict[str, str]]:
     text = ("Scene-aware inbetweening (Table 4): Stage 2 collides less than Stage 1 on scene clips at the Stage 2 "
             "keyframe stride, 95% intervals apart.")
     if not (s1 and s2) or _m(s1, "cfr") is None:
-        return [_claim(text, None, "Needs a Stage 1 CaKey file and a SceneAdapt file (and TRUMANS clips in the split).", metric='CFR (Table 4)', threshold='Stage 2 < Stage 1')]
+        return [_claim(text, None, "Needs a Stage 1 CaKey file and a SceneAdapt file (and TRUMANS clips in the split).",
+            metric='CFR (Table 4)', threshold='Stage 2 < Stage 1')]
     return [_claim(text, _m(s2, "cfr") < _m(s1, "cfr"),
                    f"CFR Stage 2 {_fmt(s2, 'cfr')} vs Stage 1 {_fmt(s1, 'cfr')}; MJPE(all) {_fmt(s2, 'mjpe_all')} vs "
                    f"{_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs {_fmt(s1, 'mjpe_key')} m.",
@@ -265,7 +271,8 @@ def _inbetween_claims(rows: list[dict]) -> list[dict[str, str]]:
                           c < lo < a, f"LoRA {lo:.3f} m lands {where} (imputation {a:.3f}, CaKey {c:.3f}).",
                           _overlap(lora, imp, "mjpe_all") or _overlap(lora, cakey, "mjpe_all"), metric='MJPE all', threshold='CaKey < LoRA < imputation'))
     else:
-        out.append(_claim("MDM + LoRA sits between imputation and CaKey on MJPE(all).", None, "Needs the three rows.", metric='MJPE all', threshold='CaKey < LoRA < imputation'))
+        out.append(_claim("MDM + LoRA sits between imputation and CaKey on MJPE(all).", None, "Needs the three rows.",
+            metric='MJPE all', threshold='CaKey < LoRA < imputation'))
     if dense and cakey:
         ok = _m(dense, "mjpe_all") > _m(cakey, "mjpe_all")
         out.append(_claim("Without sparse modulation (sparse=False) the non-keyframe motion degrades.", ok,
