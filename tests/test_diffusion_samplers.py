@@ -1,4 +1,4 @@
-"""sceneadapt.diffusion.samplers: DDPM / DDIM loops, respacing, imputation, bf16, inference mode."""
+"""sceneadapt.diffusion.samplers: DDPM / DDIM / DPM-Solver++(2M) loops, respacing, imputation, bf16, inference mode."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from sceneadapt.diffusion import (
     GuidedDenoiser,
     Imputation,
     ddim_sample_loop,
+    dpmpp_2m_sample_loop,
     p_sample_loop,
     stack_conditions,
 )
@@ -32,7 +33,8 @@ def clean_sample(shape=(2, 7, 263)):
     return torch.randn(shape, generator=torch.Generator().manual_seed(5))
 
 
-@pytest.mark.parametrize("loop, kw", [(ddim_sample_loop, {}), (ddim_sample_loop, {"eta": 1.0}), (p_sample_loop, {})])
+@pytest.mark.parametrize("loop, kw", [(ddim_sample_loop, {}), (ddim_sample_loop, {"eta": 1.0}), (p_sample_loop, {}),
+                                      (dpmpp_2m_sample_loop, {})])
 @pytest.mark.parametrize("T, steps", [(50, None), (1000, 20)])
 def test_oracle_denoiser_returns_the_clean_sample(loop, kw, T, steps):
     x_clean = clean_sample()
@@ -54,7 +56,7 @@ def gaussian_denoiser(schedule: DiffusionSchedule, mu: float, s: float):
 
 
 @pytest.mark.parametrize("loop, steps, rel", [(p_sample_loop, None, 0.02), (ddim_sample_loop, None, 0.02),
-                                              (ddim_sample_loop, 50, 0.05)])
+                                              (ddim_sample_loop, 50, 0.05), (dpmpp_2m_sample_loop, 20, 0.02)])
 def test_exact_denoiser_samples_the_data_distribution(loop, steps, rel):
     """With the Bayes-optimal x0 denoiser of a Gaussian, samples have the data's mean and std
     (T = 1000: at 50 steps ancestral sampling with x̂0 = E[x0 | x_t] is ~8% under-dispersed)."""
@@ -105,7 +107,7 @@ def test_dual_cfg_sampler_with_zero_scene_weight_equals_text_sampler():
     assert not torch.allclose(with_scene, text_only, atol=1e-3)
 
 
-@pytest.mark.parametrize("loop", [ddim_sample_loop, p_sample_loop])
+@pytest.mark.parametrize("loop", [ddim_sample_loop, p_sample_loop, dpmpp_2m_sample_loop])
 def test_imputation_per_frame_key_mask(loop):
     gt = clean_sample((2, 10, 263))
     key = torch.zeros(2, 10, dtype=torch.bool)

@@ -64,6 +64,7 @@ class AdapterContext:
     scene: Tensor | tuple[Tensor, Tensor] | None = None
     has_scene: Tensor | None = None
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+    _static: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
 
     def cached(self, key: str, compute: Callable[[], Any]) -> Any:
         """A value derived from the conditions, computed once per backbone call and shared by every
@@ -72,6 +73,30 @@ class AdapterContext:
         if key not in self._cache:
             self._cache[key] = compute()
         return self._cache[key]
+
+    @property
+    def static_active(self) -> bool:
+        """True inside ``handle.static_cache()`` with autograd off: :meth:`static` then reuses values."""
+        return self._static is not None and not torch.is_grad_enabled()
+
+    def static(self, key: str, sources: tuple[Tensor | None, ...], compute: Callable[[], Any]) -> Any:
+        """A value that depends only on ``sources`` (condition tensors and the adapter's own
+        parameters), computed once per ``handle.static_cache()`` scope and reused by later backbone
+        calls, e.g. SceneCo's scene keys/values at every sampling step.
+
+        A stored value is reused only while every source is the *same object* at the same version
+        counter (in-place writes bump it; inference tensors have none, and cannot be written in place
+        outside inference mode); anything else recomputes. Outside a scope, or with autograd on
+        (training), it is just ``compute()``."""
+        if not self.static_active:
+            return compute()
+        tag = tuple(_version(t) for t in sources)
+        hit = self._static.get(key)
+        if hit is not None and len(hit[0]) == len(sources) and all(a is b for a, b in zip(hit[0], sources)) and hit[1] == tag:
+            return hit[2]
+        value = compute()
+        self._static[key] = (sources, tag, value)  # holding the sources keeps their ids from being reused
+        return value
 
     @property
     def batch_size(self) -> int | None:
@@ -120,6 +145,15 @@ class AdapterContext:
                 raise InputError("scene", f"batch size {s.shape[0]} does not match the other conditions' {B}")
             if not torch.isfinite(s).all():
                 raise InputError("scene", "scene tokens contain NaN/inf values")
+
+
+def _version(t: Tensor | None) -> int | None:
+    if t is None:
+        return None
+    try:
+        return t._version
+    except RuntimeError:  # an inference tensor: no version counter
+        return -1
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,7 @@ class AdapterHandle(nn.Module):
         self._blocks = [b for _, b in blocks]
         self._hook_points = [_hook_module(n, b, spec) for n, b in blocks]
         self._ctx: AdapterContext | None = None
+        self._static_store: dict[str, Any] | None = None  # set by static_cache()
         self._enabled = True
         self._off: set[str] = set()  # kinds skipped by disabled(*kinds)
         self._removed = False
@@ -238,11 +239,27 @@ class AdapterHandle(nn.Module):
         self._check_alive()
         ctx = AdapterContext(t=t, keyframes=keyframes, key_mask=key_mask, pad_mask=pad_mask, scene=scene, has_scene=has_scene)
         ctx.validate()
+        ctx._static = self._static_store
         prev, self._ctx = self._ctx, ctx
         try:
             yield ctx
         finally:
             self._ctx = prev
+
+    @contextlib.contextmanager
+    def static_cache(self) -> Iterator[None]:
+        """Inside the block, values the adapters derive from the conditions alone (not from x_t or t),
+        such as SceneCo's scene keys/values, are computed at the first backbone call and reused by the
+        next ones (:meth:`AdapterContext.static`). The samplers enter it for one sampling run; it is
+        emptied on exit, and it is inactive while autograd records (training)."""
+        if self._static_store is not None:  # nested: the outer scope's store serves
+            yield
+            return
+        self._static_store = {}
+        try:
+            yield
+        finally:
+            self._static_store = None
 
     @contextlib.contextmanager
     def disabled(self, *kinds: str) -> Iterator[None]:

@@ -11,6 +11,17 @@ are returned bit for bit unchanged). A learnable null-scene sequence replaces ``
 absent (``scene=None``) or dropped for a sample (``has_scene`` False). Each layer owns its null
 sequence: it lives in scene-token space (P, d_s) like ``s`` and is only ever seen through this layer's
 ``W_K, W_V``, so one per layer is the per-layer form of the paper's single ``∅_scene``.
+
+Sampling (inside ``handle.static_cache()``, autograd off) reuses what depends on the scene alone:
+the keys and values of ``s`` are the same at every denoising step, so they are computed once per
+sampling run, and folded into the query and output projections (per head ``h``, scale ``1/√d_h``)::
+
+    scores_h = LN(h) (W_Q,h^T K_h^T / √d_h) + b_Q,h K_h^T / √d_h      # (T, P): one (d, H·P) matrix
+    out      = Σ_h softmax(scores_h) (V_h W_O,h^T) + b_O             # one (H·P, d) matrix
+
+which is exact (the same sums, reordered) and turns the per-step work from two ``d × d`` projections
+plus attention into two ``d × H·P`` products (H·P = 256 for 4 heads over 64 patches, d = 512).
+Training keeps the direct form above.
 """
 
 from __future__ import annotations
@@ -95,17 +106,46 @@ class SceneCoAdapter(Adapter):
             s = torch.where(ctx.has_scene[:, None, None], s, null)
         return s
 
+    def _keys_values(self, ctx: AdapterContext, B: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        """``(B, P, H, d_h)`` keys and values of the scene tokens (or the null scene)."""
+        s = self.norm_kv(self.scene_tokens(ctx, B, dtype))
+        nh, hd = self.heads, self.attn_dim // self.heads
+        return self.w_k(s).view(B, -1, nh, hd), self.w_v(s).view(B, -1, nh, hd)
+
+    def _folded(self, ctx: AdapterContext, B: int, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+        """The scene-only factors of the module docstring: ``M (B, d, H·P)``, ``c (B, 1, H·P)``,
+        ``N (B, H·P, d)``."""
+        k, v = self._keys_values(ctx, B, dtype)
+        nh, hd = self.heads, self.attn_dim // self.heads
+        scale = hd**-0.5
+        wq = self.w_q.weight.view(nh, hd, -1).to(k.dtype)  # (H, d_h, d)
+        m = torch.einsum("hjd,bphj->bdhp", wq, k).flatten(2) * scale
+        c = torch.einsum("hj,bphj->bhp", self.w_q.bias.view(nh, hd).to(k.dtype), k).reshape(B, 1, -1) * scale
+        wo = self.w_o.weight.view(-1, nh, hd).to(v.dtype)  # (d, H, d_h)
+        n = torch.einsum("bphj,ehj->bhpe", v, wo).flatten(1, 2)
+        return m, c, n
+
+    def _static_sources(self, ctx: AdapterContext) -> tuple[Tensor | None, ...]:
+        scene = ctx.scene if isinstance(ctx.scene, tuple) else (ctx.scene,)
+        return (*scene, ctx.has_scene, *self.parameters())
+
     def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
         B, S, d = h.shape
         P = layout.prefix_tokens if self.config.mask_text_token else 0
         motion = h[:, P:]  # queries: motion frames only (the text token gets exactly nothing) unless ablated
-        s = self.norm_kv(self.scene_tokens(ctx, B, h.dtype))
         nh, hd = self.heads, self.attn_dim // self.heads
-        q = self.w_q(self.norm_q(motion)).view(B, -1, nh, hd).transpose(1, 2)
-        k = self.w_k(s).view(B, -1, nh, hd).transpose(1, 2)
-        v = self.w_v(s).view(B, -1, nh, hd).transpose(1, 2)
-        att = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, -1, self.attn_dim)
-        new = motion + self.w_o(att)
+        q_in = self.norm_q(motion)
+        key = f"sceneco{self.block_index}_{B}_{h.dtype}"
+        if ctx.static_active and nh * self.config.num_tokens <= self.attn_dim:  # folded form: fewer FLOPs
+            m, c, n = ctx.static(key, self._static_sources(ctx), lambda: self._folded(ctx, B, h.dtype))
+            scores = torch.baddbmm(c.to(q_in.dtype), q_in, m.to(q_in.dtype))  # (B, T, H·P)
+            weights = scores.unflatten(-1, (nh, -1)).softmax(-1).flatten(-2)
+            new = motion + torch.baddbmm(self.w_o.bias.to(weights.dtype), weights, n.to(weights.dtype))
+        else:
+            k, v = ctx.static(key, self._static_sources(ctx), lambda: self._keys_values(ctx, B, h.dtype))
+            q = self.w_q(q_in).view(B, -1, nh, hd).transpose(1, 2)
+            att = F.scaled_dot_product_attention(q, k.transpose(1, 2), v.transpose(1, 2))
+            new = motion + self.w_o(att.transpose(1, 2).reshape(B, -1, self.attn_dim))
         if ctx.pad_mask is not None:  # padded frames keep their value bit for bit
             pad = ctx.pad_mask
             if P != layout.prefix_tokens:  # ablation: the prefix tokens are queries too, never padded

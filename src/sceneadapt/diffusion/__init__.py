@@ -1,11 +1,20 @@
-"""sceneadapt.diffusion: the schedule, x0 losses, DDPM/DDIM samplers, guidance and imputation."""
+"""sceneadapt.diffusion: the schedule, x0 losses, DDPM/DDIM/DPM-Solver++(2M) samplers, guidance and imputation."""
 
 from sceneadapt.diffusion.guidance import Guidance, GuidedDenoiser, combine_guidance, stack_conditions
 from sceneadapt.diffusion.losses import masked_l2, x0_losses
-from sceneadapt.diffusion.samplers import Imputation, ddim_sample_loop, p_sample_loop
+from sceneadapt.diffusion.samplers import (
+    SAMPLERS,
+    Imputation,
+    check_sampler,
+    ddim_sample_loop,
+    dpmpp_2m_sample_loop,
+    p_sample_loop,
+    sample_loop,
+)
 from sceneadapt.diffusion.schedule import DiffusionSchedule, cosine_alpha_bar, cosine_betas, space_timesteps
 
 __all__ = [
+    "SAMPLERS",
     "DiffusionSchedule",
     "Guidance",
     "GuidedDenoiser",
@@ -13,9 +22,12 @@ __all__ = [
     "combine_guidance",
     "cosine_alpha_bar",
     "cosine_betas",
+    "check_sampler",
     "ddim_sample_loop",
+    "dpmpp_2m_sample_loop",
     "masked_l2",
     "p_sample_loop",
+    "sample_loop",
     "space_timesteps",
     "stack_conditions",
     "x0_losses",

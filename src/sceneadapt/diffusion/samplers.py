@@ -1,6 +1,7 @@
-"""Ancestral DDPM and DDIM sampling loops over an x0-predicting denoiser, with keyframe imputation.
+"""Ancestral DDPM, DDIM and DPM-Solver++(2M) sampling loops over an x0-predicting denoiser, with
+keyframe imputation.
 
-Both loops call a generic ``denoise_fn(x_t (B, T, F), t (B,), cond) -> x̂0 (B, T, F)`` once per step
+Every loop calls a generic ``denoise_fn(x_t (B, T, F), t (B,), cond) -> x̂0 (B, T, F)`` once per step
 (a bare backbone wrapper, or a :class:`~sceneadapt.diffusion.guidance.GuidedDenoiser` that evaluates
 all guidance terms in one batched call); ``t`` is the *original* timestep of a respaced schedule.
 
@@ -12,6 +13,28 @@ Per step, from ``x_t`` at respaced index i (reference-facts §2.1, §2.3):
    DDIM (Song et al. 2021): ``ε = (x_t/√ᾱ_i − x̂0)/√(1/ᾱ_i − 1)``,
    ``σ = η √((1−ᾱ_{i-1})/(1−ᾱ_i)) √(1 − ᾱ_i/ᾱ_{i-1})``,
    ``x_{i-1} = √ᾱ_{i-1} x̂0 + √(1−ᾱ_{i-1}−σ²) ε + σ z``; no noise at the last step.
+   DPM-Solver++(2M) (Lu et al. 2022, Algorithm 2; docs/sampling.md): with ``α_i = √ᾱ_i``,
+   ``σ_i = √(1−ᾱ_i)``, ``λ_i = log(α_i/σ_i)`` and ``h = λ_{i-1} − λ_i``,
+   ``x_{i-1} = (σ_{i-1}/σ_i) x_i − α_{i-1} (e^{−h} − 1) D``, with ``D = x̂0`` at the first and the
+   final update (there it is exactly DDIM's deterministic update) and otherwise the multistep
+   estimate ``D = (1 + 1/(2r)) x̂0_i − 1/(2r) x̂0_{i+1}``, ``r = h_prev / h``: one denoiser call per
+   step as DDIM, but second order in the step size along the probability-flow ODE. The final update
+   (into the schedule's t = 0) is first order, as the solver authors' "lower order final": on the
+   cosine schedule its λ-step is several times the previous one (λ 1.7 -> 5.0 at 10 evenly spaced
+   steps of 1000), and extrapolating x̂0 over that (r ≈ 0.2) triples the 10-step error on Gaussian
+   data (tests/test_dpm_solver.py) instead of reducing it.
+
+The loops only ever ask the denoiser for x̂0, so any parameterisation converted to x0 before
+guidance works with all of them.
+   DPM-Solver++(2M) (Lu et al. 2022, "DPM-Solver++", Algorithm 2; docs/sampling.md): with
+   ``α_i = √ᾱ_i``, ``σ_i = √(1−ᾱ_i)``, ``λ_i = log(α_i/σ_i)`` and ``h = λ_{i-1} − λ_i``,
+   ``x_{i-1} = (σ_{i-1}/σ_i) x_i − α_{i-1} (e^{−h} − 1) D``, where ``D = x̂0`` at the first and last
+   step (there it is exactly DDIM's deterministic update) and otherwise the second-order multistep
+   estimate ``D = (1 + 1/(2r)) x̂0_i − 1/(2r) x̂0_{i+1}``, ``r = h_prev / h``: one denoiser call per
+   step, like DDIM, but second order in the step size along the probability-flow ODE.
+
+The denoiser is only ever asked for x̂0 (a preconditioned parameterisation converts to x0 before
+guidance, so every loop works with any of them).
 
 The loops run without autograd: under ``torch.inference_mode`` (results are inference tensors:
 ``.clone()`` them before using them in autograd), or, with ``autocast_dtype`` (e.g. bf16 on CPU or
@@ -176,3 +199,66 @@ def ddim_sample_loop(
             if i > 0 and eta > 0:
                 x = x + sigma * torch.randn(x.shape, device=x.device, generator=generator)
     return x
+
+
+def dpmpp_2m_sample_loop(
+    denoise_fn: DenoiseFn,
+    shape: tuple[int, ...],
+    schedule: DiffusionSchedule,
+    *,
+    cond: Any = None,
+    steps: int | None = None,
+    impute: Imputation | None = None,
+    noise: Tensor | None = None,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+    autocast_dtype: torch.dtype | None = None,
+    progress: bool = True,
+) -> Tensor:
+    """DPM-Solver++(2M) in the x0 (data-prediction) form: deterministic, one denoiser call per step,
+    second order (module docstring). Arguments as :func:`p_sample_loop`; returns ``(B, T, F)`` float32."""
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
+    B = shape[0]
+    ab, ab_prev = spaced.alphas_cumprod, spaced.alphas_cumprod_prev
+    x0_prev, h_prev = None, 0.0
+    with _no_grad_region(x.device, autocast_dtype):
+        for i in tqdm(range(spaced.num_timesteps - 1, -1, -1), desc="DPM++2M", disable=not progress, leave=False):
+            x0 = denoise_fn(x, _model_t(spaced, i, B, x.device), cond).float()
+            if impute is not None:
+                x0 = impute.apply(x0)
+            if i == 0:  # σ = 0 next: the ODE ends at the (imputed) x0 prediction, as DDIM's last step does
+                x = x0
+                break
+            a, s = math.sqrt(float(ab[i])), math.sqrt(1.0 - float(ab[i]))
+            a_next, s_next = math.sqrt(float(ab_prev[i])), math.sqrt(1.0 - float(ab_prev[i]))
+            h = math.log(a_next / s_next) - math.log(a / s)  # λ_{i-1} − λ_i > 0
+            d = x0
+            if x0_prev is not None and i > 1:  # second-order multistep correction from the previous x̂0
+                r = h_prev / h
+                d = (1.0 + 0.5 / r) * x0 - (0.5 / r) * x0_prev
+            x = (s_next / s) * x - (a_next * math.expm1(-h)) * d
+            x0_prev, h_prev = x0, h
+    return x
+
+
+SAMPLERS = ("ddim", "ddpm", "dpm++2m")
+"""The sampler names every sampling entry point accepts (``--sampler``, recipes)."""
+
+
+def check_sampler(name: str, where: str = "sampler") -> str:
+    """``name`` if it is one of :data:`SAMPLERS`, else :class:`InputError` naming ``where``."""
+    if name not in SAMPLERS:
+        raise InputError(where, f"must be one of {' | '.join(SAMPLERS)}, got {name!r}")
+    return name
+
+
+def sample_loop(sampler: str, denoise_fn: DenoiseFn, shape: tuple[int, ...], schedule: DiffusionSchedule, *,
+                eta: float = 0.0, **kw: Any) -> Tensor:
+    """Run the loop named ``sampler`` (:data:`SAMPLERS`); ``eta`` is DDIM's, the others take none.
+    Keyword arguments as :func:`p_sample_loop`; returns the ``(B, T, F)`` float32 sample."""
+    check_sampler(sampler)
+    if sampler == "ddim":
+        return ddim_sample_loop(denoise_fn, shape, schedule, eta=eta, **kw)
+    if sampler == "ddpm":
+        return p_sample_loop(denoise_fn, shape, schedule, **kw)
+    return dpmpp_2m_sample_loop(denoise_fn, shape, schedule, **kw)

@@ -7,6 +7,7 @@ buffers travel in the state dict, so generation needs no dataset on disk.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from pathlib import Path
@@ -17,7 +18,7 @@ import torch
 from torch import Tensor
 
 from sceneadapt.backbones.mdm import MDM
-from sceneadapt.diffusion import DiffusionSchedule, ddim_sample_loop, p_sample_loop, x0_losses
+from sceneadapt.diffusion import DiffusionSchedule, check_sampler, sample_loop, x0_losses
 from sceneadapt.errors import InputError
 from sceneadapt.text.factory import text_encoder_dim
 
@@ -199,19 +200,19 @@ class MotionDiffusionModule(L.LightningModule):
 
     def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", eta=0.0, impute=None, seed=None,
                     progress=True, autocast_dtype=None) -> Tensor:
-        """Run DDIM/DDPM with ``denoise_fn`` in eval mode; returns ``(B, T, 263)`` zeroed past ``pad``."""
-        if sampler not in ("ddim", "ddpm"):
-            raise InputError("sample", f"sampler must be 'ddim' or 'ddpm', got {sampler!r}")
+        """Run ``sampler`` (ddim | ddpm | dpm++2m) with ``denoise_fn`` in eval mode, inside the adapters'
+        static cache when the stage has adapters (what depends on neither x_t nor t is computed once
+        per run); returns ``(B, T, 263)`` zeroed past ``pad``."""
+        check_sampler(sampler, "sample")
         gen = torch.Generator(device=self.device).manual_seed(seed) if seed is not None else None
         kw = dict(cond=cond, steps=steps, impute=impute, generator=gen, device=self.device, progress=progress,
                   autocast_dtype=autocast_dtype)
         was_training = self.training
         self.eval()
+        handle = getattr(self, "handle", None)
         try:
-            if sampler == "ddim":
-                x = ddim_sample_loop(denoise_fn, shape, self.schedule, eta=eta, **kw)
-            else:
-                x = p_sample_loop(denoise_fn, shape, self.schedule, **kw)
+            with handle.static_cache() if handle is not None else contextlib.nullcontext():
+                x = sample_loop(sampler, denoise_fn, shape, self.schedule, eta=eta, **kw)
         finally:
             self.train(was_training)
         return x.clone().masked_fill(pad[..., None], 0.0)
