@@ -52,6 +52,13 @@ def lengths_to_pad_mask(lengths: Tensor, T: int) -> Tensor:
     return torch.arange(T, device=lengths.device)[None, :] >= lengths[:, None]
 
 
+def sampling_pad_mask(pad_mask: Tensor) -> Tensor | None:
+    """The ``(B, T)`` pad mask a sampling run hands the denoiser: ``None`` when no frame is padded
+    (equal lengths), decided once per sample, so no step builds or applies an all-pass attention
+    mask; the same outputs to float tolerance."""
+    return pad_mask if bool(pad_mask.any()) else None
+
+
 def check_lengths(lengths, batch: int, max_frames: int, device) -> Tensor:
     lengths = torch.as_tensor(lengths, dtype=torch.long, device=device).reshape(-1)
     if lengths.shape[0] != batch:

@@ -35,7 +35,7 @@ from sceneadapt.adapters import CaKeyConfig, LoRAConfig, inject
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation
 from sceneadapt.errors import InputError
 from sceneadapt.stages.adapted import AdaptedStage
-from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask
+from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 
 
 class Inbetweening(AdaptedStage):
@@ -172,7 +172,7 @@ class Inbetweening(AdaptedStage):
             raise InputError("keyframes", "keyframe values contain NaN/inf")
         pad = lengths_to_pad_mask(lengths, T)
         keyframes = torch.where(key_mask[..., None], keyframes, torch.zeros_like(keyframes))
-        cond = {"keyframes": keyframes, "key_mask": key_mask, "pad_mask": pad}
+        cond = {"keyframes": keyframes, "key_mask": key_mask, "pad_mask": sampling_pad_mask(pad)}
 
         def model_fn(x, t, c):
             return self.denoise(x, t, c["keyframes"], c["key_mask"], c["pad_mask"])

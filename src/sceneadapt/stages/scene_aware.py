@@ -20,11 +20,15 @@ so its scene batches are plain scene–motion denoising).
 
 Sampling (§"Text to Scene-aware Motion Generation"): all-zero keyframe mask, and
 ``x̂0 = D(∅,∅) + w_t (D(T,∅) − D(∅,∅)) + w_s (D(∅,S) − D(∅,∅))`` with the three terms in one batched
-backbone call per step; the scene is encoded once per sample. A goal pose is one late keyframe.
+backbone call per step. Nothing that depends on neither x_t nor t is recomputed per step: the ViT
+runs once per sample, SceneCo's scene keys/values once per sampling run (``handle.static_cache``),
+the pad mask is dropped once when nothing is padded, and sparse CaKey, the identity under the
+all-zero keyframe mask, is switched off rather than evaluated. A goal pose is one late keyframe.
 """
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
@@ -37,7 +41,7 @@ from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.scene.vit import VoxelViT
 from sceneadapt.stages.adapted import AdaptedStage
-from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask
+from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 
 
 class SceneAware(AdaptedStage):
@@ -247,23 +251,28 @@ class SceneAware(AdaptedStage):
             with torch.inference_mode():
                 tokens = self.encode_scene(scene)  # once per sample, reused at every step
             has = torch.ones(B, dtype=torch.bool, device=self.device)
-        keys = {}
+        keys, skip_cakey = {}, False
         if self.has_cakey:
-            if key_mask is None:
-                key_mask = torch.zeros(B, T, dtype=torch.bool, device=self.device)  # m^{1:N} = 0
+            if key_mask is None:  # m^{1:N} = 0
+                # sparse CaKey is then exactly the identity: skipped outright; the dense ablation is not
+                skip_cakey = bool(self.handle.configs["cakey"].sparse)
+                key_mask = torch.zeros(B, T, dtype=torch.bool, device=self.device)
                 keyframes = torch.zeros(B, T, 263, device=self.device)
             elif keyframes is None or keyframes.shape != (B, T, 263) or key_mask.dtype != torch.bool:
                 raise InputError("keyframes", f"need keyframes ({B}, {T}, 263) and a bool key_mask ({B}, {T})")
-            keys = {"keyframes": keyframes.to(self.device), "key_mask": key_mask.to(self.device)}
+            if not skip_cakey:
+                keys = {"keyframes": keyframes.to(self.device), "key_mask": key_mask.to(self.device)}
         elif key_mask is not None:
             raise InputError("keyframes", "this model was trained without Stage 1 (no CaKey): it cannot take keyframes")
         yes = torch.ones(B, dtype=torch.bool, device=self.device)
         no = ~yes
+        mp = sampling_pad_mask(pad)
         per_term = []
         for text_null, scene_on in ((yes, no), (text_emb.abs().sum(-1) == 0, no), (yes, has)):  # (∅,∅) (T,∅) (∅,S)
-            per_term.append({"text_emb": text_emb, "uncond": text_null, "pad_mask": pad, "patch": tokens[0],
+            per_term.append({"text_emb": text_emb, "uncond": text_null, "pad_mask": mp, "patch": tokens[0],
                              "cls": tokens[1], "has_scene": scene_on, **keys})
         cond = stack_conditions(per_term)
+        skip = self.handle.disabled("cakey") if skip_cakey else contextlib.nullcontext()
 
         def model_fn(x, t, c):
             extra = {k: c[k] for k in ("keyframes", "key_mask") if k in c}
@@ -271,8 +280,9 @@ class SceneAware(AdaptedStage):
             return self.adapted_call(x, t, c["text_emb"], c["uncond"], c["pad_mask"], scene=scene_in,
                                      has_scene=c["has_scene"], **extra)
 
-        return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, steps=steps, sampler=sampler,
-                                eta=eta, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
+        with skip:
+            return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, steps=steps,
+                                    sampler=sampler, eta=eta, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
 
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":

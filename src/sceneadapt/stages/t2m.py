@@ -14,7 +14,7 @@ from torch import Tensor
 
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, stack_conditions
 from sceneadapt.errors import InputError
-from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengths_to_pad_mask
+from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengths_to_pad_mask, sampling_pad_mask
 
 
 class TextToMotion(MotionDiffusionModule):
@@ -126,7 +126,7 @@ class TextToMotion(MotionDiffusionModule):
         w = self.guidance if guidance is None else guidance
         text_emb = text_emb.to(self.device, torch.float32)
         null = text_emb.abs().sum(-1) == 0
-        mp = self.backbone_pad_mask(pad)
+        mp = self.backbone_pad_mask(sampling_pad_mask(pad))
         if w == 1.0:
             g = Guidance.conditional()
             cond = {"text_emb": text_emb, "pad_mask": mp, "uncond": null}

@@ -1,0 +1,53 @@
+"""Stage-level reuse across sampling steps (issue 15): Stage 2 text + scene sampling runs the ViT once
+per sample, SceneCo's scene keys/values once per run, never CaKey's modulator under the all-zero
+keyframe mask, and gives the same motion (float tolerance) as the uncached path with CaKey evaluated."""
+
+from __future__ import annotations
+
+import contextlib
+
+import pytest
+import torch
+from test_sceneco import perturb
+from test_stages import TINY, TINY_VIT, stage0_ckpt, stage1_adapters  # noqa: F401 (module fixtures)
+
+from sceneadapt.backbones import MDM
+from sceneadapt.stages import SceneAware
+
+torch.set_num_threads(2)
+
+
+def count(module: torch.nn.Module) -> list[int]:
+    n = [0]
+    module.register_forward_hook(lambda *_: n.__setitem__(0, n[0] + 1))
+    return n
+
+
+@pytest.mark.parametrize("sampler, lengths", [("dpm++2m", [16, 16]), ("ddim", [16, 11])])
+def test_stage2_sampling_reuses_scene_work_and_skips_cakey(stage0_ckpt, stage1_adapters, sampler, lengths):  # noqa: F811
+    s2 = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), **TINY_VIT).eval()
+    perturb(s2.handle.layers["sceneco"], scale=0.3, seed=3)  # a trained SceneCo: far from the identity
+    vit, keys = count(s2.scene_encoder), count(s2.handle.layers["sceneco"][0].w_k)
+    cakey = count(s2.handle.layers["cakey"][0])
+    emb = torch.randn(2, 16, generator=torch.Generator().manual_seed(0))
+    grid = (torch.rand(2, 1, 24, 24, 24, generator=torch.Generator().manual_seed(1)) > 0.8).float()
+    kw = dict(w_t=2.0, w_s=1.5, steps=4, seed=5, sampler=sampler, progress=False)
+    fast = s2.sample_scene(emb, lengths, grid, **kw)
+    assert (vit[0], keys[0], cakey[0]) == (1, 1, 0)
+
+    s2.handle.static_cache = contextlib.nullcontext  # the uncached path, with CaKey evaluated on m = 0
+    T = max(lengths)
+    zeros_mask = torch.zeros(2, T, dtype=torch.bool)
+    ref = s2.sample_scene(emb, lengths, grid, keyframes=torch.zeros(2, T, 263), key_mask=zeros_mask, **kw)
+    assert keys[0] == 1 + 4 and cakey[0] == 4  # one key projection and one CaKey call per step
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(fast, s2.sample_scene(emb, lengths, None, **kw), atol=1e-3)  # the scene matters
+
+
+def test_an_all_false_pad_mask_is_the_same_as_none():
+    torch.manual_seed(0)
+    m = MDM(text_dim=16, latent_dim=32, num_layers=2, num_heads=4, ff_size=64, dropout=0.0).eval()
+    x, t, text = torch.randn(3, 9, 263), torch.tensor([0, 5, 900]), torch.randn(3, 16)
+    with torch.inference_mode():
+        torch.testing.assert_close(m(x, t, text, pad_mask=torch.zeros(3, 9, dtype=torch.bool)), m(x, t, text, pad_mask=None),
+                                   rtol=1e-5, atol=1e-5)
