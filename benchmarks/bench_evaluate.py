@@ -103,7 +103,8 @@ def main() -> None:
     print(f"| {'row':28} | {'precision':9} | {'s/sample':>9} | {'vs Stage 0':>10} | {'s per 1,000':>11} |")
     print(f"|{'-' * 30}|{'-' * 11}|{'-' * 11}|{'-' * 12}|{'-' * 13}|")
     for label, bf16 in runs:
-        recipe["sampling"]["bf16"] = bf16
+        recipe["sampling"].pop("bf16", None)
+        recipe["sampling"]["precision"] = "bf16" if bf16 else "fp32"
         (tmp / "r.yaml").write_text(yaml.safe_dump(recipe))
         t0 = time.perf_counter()
         res, _ = evaluate.run(tmp / "r.yaml", log=lambda s: None, device=args.device)

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from tiny_backbones import call, cond, make_inputs
 from test_sceneco import DS, NP, perturb, scene, stage1
+from tiny_backbones import call, cond, make_inputs
 
 from sceneadapt.adapters import AdapterContext, BackboneSpec, SceneCoAdapter, SceneCoConfig, TokenLayout
 
@@ -47,7 +47,7 @@ def test_cached_layer_equals_direct_and_computes_keys_once(tokens, heads, attn_d
 
 
 def test_handle_cache_over_steps_recomputes_on_a_new_scene_and_is_off_with_autograd():
-    model, spec, handle = stage1("mdm")
+    model, _, handle = stage1("mdm")
     handle.add("sceneco", SceneCoConfig(scene_dim=DS, num_patches=NP))
     perturb(handle.layers["sceneco"], scale=0.3)
     calls = counting(handle.layers["sceneco"][0])

@@ -3,8 +3,8 @@
 # Sized for a 2-core CPU: 11 rows x 32 entries x 2 replications, 10 DDIM steps (the demo models'
 # schedule has 50). Measured (benchmarks/bench_evaluate.py, this shared 2-core machine under load):
 # ~0.67 s per generated sample in fp32, ~0.46 s with bf16 autocast, i.e. ~8 min (fp32) / ~5.5 min
-# (bf16) for these 704 samples; an idle 2-core CPU is ~2-3x faster. `sampling.bf16: true` pays only
-# on CPUs with AMX/AVX512-BF16. Tighter intervals: `--replications N --num-samples N`.
+# (bf16) for these 704 samples; an idle 2-core CPU is ~2-3x faster. bf16 pays only on CPUs with
+# AMX/AVX512-BF16, which `precision: auto` detects. Tighter intervals: `--replications N --num-samples N`.
 data:
   world: data/world                 # holds humanml3d/ and trumans/ (sceneadapt synth data/world --size full)
 evalset:
@@ -15,10 +15,11 @@ evalset:
 evaluator: runs/demo/evaluator/checkpoints/last.ckpt   # sceneadapt fit -c recipes/demo/evaluator.yaml
 stage0: runs/demo/stage0/checkpoints/last.ckpt
 sampling:
+  sampler: ddim                     # ddim | ddpm | dpm++2m
   steps: 10
   w_t: 2.5
   batch_size: 64
-  bf16: false
+  precision: auto                   # auto | fp32 | bf16
 w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
 protocol:
   replications: 2

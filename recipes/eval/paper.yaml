@@ -20,10 +20,11 @@ evaluator:                          # the released T2M evaluator (paper-comparab
   # path: runs/evaluator/checkpoints/last.ckpt
 stage0: runs/stage0/checkpoints/last.ckpt
 sampling:
+  sampler: ddim                     # the paper's protocol (50 DDIM steps)
   steps: 50
   w_t: 2.5
   batch_size: 64
-  bf16: false
+  precision: auto                   # bf16 only where the CPU/GPU multiplies it natively
 w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
 protocol:
   replications: 20

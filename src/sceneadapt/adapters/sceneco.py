@@ -130,7 +130,7 @@ class SceneCoAdapter(Adapter):
         return (*scene, ctx.has_scene, *self.parameters())
 
     def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
-        B, S, d = h.shape
+        B = h.shape[0]
         P = layout.prefix_tokens if self.config.mask_text_token else 0
         motion = h[:, P:]  # queries: motion frames only (the text token gets exactly nothing) unless ablated
         nh, hd = self.heads, self.attn_dim // self.heads

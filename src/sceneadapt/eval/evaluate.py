@@ -28,7 +28,9 @@ import time
 from pathlib import Path
 
 from sceneadapt.checks import check_device
+from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.io import atomic_write, check_output_dir, staged_output
+from sceneadapt.precision import add_precision_argument
 
 FORMAT, VERSION = "sceneadapt-evaluation", 1
 
@@ -39,6 +41,8 @@ def evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--replications", type=int, help="override protocol.replications")
     p.add_argument("--num-samples", type=int, help="override protocol.num_samples (>= 32, R-precision batches)")
     p.add_argument("--steps", type=int, help="override sampling.steps")
+    p.add_argument("--sampler", choices=SAMPLERS, help="override sampling.sampler (ddim | ddpm | dpm++2m)")
+    add_precision_argument(p)
     p.add_argument("--device", default="cpu", help="torch device for generation (cpu, cuda)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -121,7 +125,8 @@ def evaluate_main(args: argparse.Namespace) -> int:
 
     overrides = {}
     for key, value in (("protocol.replications", args.replications), ("protocol.num_samples", args.num_samples),
-                       ("sampling.steps", args.steps)):
+                       ("sampling.steps", args.steps), ("sampling.sampler", args.sampler),
+                       ("sampling.precision", args.precision)):
         if value is not None:
             overrides[key] = value
     log = (lambda s: None) if args.quiet else (lambda s: print(f"sceneadapt evaluate: {s}", file=sys.stderr))

@@ -6,7 +6,7 @@ training recipes. See ``recipes/eval/demo.yaml`` for a commented example; the ke
     evalset:   {path: FILE, num: N, seed: S, split: test}  # built with the Scenes builder if missing
     evaluator: CKPT | {kind: contrastive, path: CKPT} | {kind: t2m, path: DIR}
     stage0:    CKPT                                      # MDM baseline, base of every adapter file
-    sampling:  {steps: 50, w_t: 2.5, batch_size: 64, bf16: false}
+    sampling:  {sampler: ddim, steps: 50, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
     protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
     scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}]}
@@ -34,7 +34,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.errors import InputError
+from sceneadapt.precision import PRECISIONS
 
 DEFAULT_W_S = (0.0, 0.3, 0.5, 1.0, 2.0)
 KNOWN_KEYS = {"data", "evalset", "evaluator", "stage0", "sampling", "w_s", "protocol", "scene", "inbetween", "out",
@@ -65,10 +67,11 @@ class EvalRecipe:
     evalset_num: int | None = None
     evalset_seed: int = 0
     evalset_split: str = "test"
+    sampler: str = "ddim"  # the paper's protocol; dpm++2m reaches it in fewer steps (benchmarks/bench_sampler_quality.py)
     steps: int = 50
     w_t: float = 2.5
     batch_size: int = 64
-    bf16: bool = False
+    precision: str = "auto"
     w_s: tuple[float, ...] = DEFAULT_W_S
     replications: int = 20
     num_samples: int = 1000
@@ -109,6 +112,23 @@ def _number(path: str, key: str, v: Any, *, integer: bool = False, low: float | 
         kind = "an integer" if integer else "a finite number"
         raise InputError(path, f"{key} must be {kind}{f' >= {low:g}' if low is not None else ''}, got {v!r}")
     return int(v) if integer else float(v)
+
+
+def _choice(path: str, key: str, v: Any, allowed: tuple[str, ...]) -> str:
+    if v not in allowed:
+        raise InputError(path, f"{key} must be one of {' | '.join(allowed)}, got {v!r}")
+    return str(v)
+
+
+def _precision(path: str, sampling: dict) -> str:
+    """``sampling.precision``; the old ``sampling.bf16: true|false`` means ``bf16`` / ``fp32``."""
+    if "bf16" in sampling:
+        if "precision" in sampling:
+            raise InputError(path, "give sampling.precision or the old sampling.bf16, not both")
+        if not isinstance(sampling["bf16"], bool):
+            raise InputError(path, f"sampling.bf16 must be true or false, got {sampling['bf16']!r}")
+        return "bf16" if sampling["bf16"] else "fp32"
+    return _choice(path, "sampling.precision", sampling.get("precision", "auto"), PRECISIONS)
 
 
 def _weights(path: str, key: str, v: Any) -> tuple[float, ...]:
@@ -204,7 +224,8 @@ def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> Ev
         steps=_number(p, "sampling.steps", sm.get("steps", 50), integer=True, low=1),
         w_t=_number(p, "sampling.w_t", sm.get("w_t", 2.5), low=0.0),
         batch_size=_number(p, "sampling.batch_size", sm.get("batch_size", 64), integer=True, low=1),
-        bf16=bool(sm.get("bf16", False)),
+        sampler=_choice(p, "sampling.sampler", sm.get("sampler", "ddim"), SAMPLERS),
+        precision=_precision(p, sm),
         w_s=_weights(p, "w_s", raw.get("w_s", list(DEFAULT_W_S))),
         replications=_number(p, "protocol.replications", pr.get("replications", 20), integer=True, low=1),
         num_samples=_number(p, "protocol.num_samples", pr.get("num_samples", 1000), integer=True, low=32),

@@ -149,7 +149,7 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
     r, t = results["recipe"], results["tables"]
     proto = results["protocol"]
     blocks: list[tuple[str, Any]] = [("h1", "SceneAdapt evaluation report")]
-    models = (f"{r['steps']} DDIM steps, w_t = {r['w_t']:g}; evaluator {r['evaluator_kind']} ({r['evaluator']})"
+    models = (f"{r['steps']} {r.get('sampler', 'ddim').upper()} steps, w_t = {r['w_t']:g}; evaluator {r['evaluator_kind']} ({r['evaluator']})"
               if r.get("stage0", "") is not None else "no model rows (a world check: real motion at the start poses)")
     cap = f", clips of at most {proto['max_frames']} frames" if "max_frames" in proto else ""
     blocks.append(("p", f"Evaluation set {r['evalset']} ({results['evalset']['entries']} usable entries{cap}); "

@@ -85,8 +85,10 @@ class Evaluation:
             return self
         self.stage0 = load_stage(r.stage0, TextToMotion).to(self.device)
         s0 = self.stage0
-        amp = torch.bfloat16 if r.bf16 else None
-        common = dict(steps=r.steps, progress=False, autocast_dtype=amp)
+        from sceneadapt.precision import resolve_precision
+
+        amp = resolve_precision(r.precision, self.device, "sampling.precision")
+        common = dict(steps=r.steps, sampler=r.sampler, progress=False, autocast_dtype=amp)
         self.scene_rows = [Row(
             "MDM (Stage 0)", "stage0", "scene", s0, source=r.stage0,
             sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.w_t, seed=b["seed"], **common))]

@@ -23,10 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sceneadapt.diffusion import SAMPLERS
 from sceneadapt.errors import InputError
 from sceneadapt.checks import check_device, check_finite
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
 from sceneadapt.limits import check_limit
+from sceneadapt.precision import add_precision_argument, resolve_precision
 
 
 MAX_KEYFRAME_REACH = 1000.0  # metres from the origin: any room, any walk; beyond it the file is not metres
@@ -49,11 +51,13 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--z-up", action="store_true", help="the scene mesh is Z-up")
     p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z); "
                    "write --start=-1.2,0.3,2.0 when x is negative")
-    p.add_argument("--steps", type=int, default=50, help="respaced sampling steps")
-    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim")
+    p.add_argument("--steps", type=int, default=20, help="respaced sampling steps (denoiser calls per sample)")
+    p.add_argument("--sampler", choices=SAMPLERS, default="dpm++2m",
+                   help="dpm++2m (default: second-order ODE solver, 20 steps), ddim (the paper's, 50 steps) or ddpm")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--bf16", action="store_true", help="autocast the denoiser to bfloat16")
+    add_precision_argument(p)
+    p.add_argument("--bf16", action="store_true", help=argparse.SUPPRESS)  # old spelling of --precision bf16
     p.add_argument("--video", choices=("mp4", "gif", "none"), default="mp4")
     p.add_argument("--out", required=True, help="output folder")
 
@@ -144,8 +148,9 @@ def generate_main(args: argparse.Namespace) -> int:
         _warn_if_blocked(sdf, start)
     emb = model.encode_text([text] * args.num)
     lengths = [frames] * args.num
+    precision = "bf16" if args.bf16 and args.precision is None else (args.precision or "auto")
     common = dict(steps=args.steps, sampler=args.sampler, seed=args.seed, progress=True,
-                  autocast_dtype=torch.bfloat16 if args.bf16 else None)
+                  autocast_dtype=resolve_precision(precision, args.device))
     if isinstance(model, SceneAware):
         local = None
         if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)

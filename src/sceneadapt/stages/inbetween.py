@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 
 from sceneadapt.adapters import CaKeyConfig, LoRAConfig, inject
-from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, check_sampler
 from sceneadapt.errors import InputError
 from sceneadapt.stages.adapted import AdaptedStage
 from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
@@ -48,7 +48,8 @@ class Inbetweening(AdaptedStage):
         keyframe_loss_weight: ``λ_key`` of the extra keyframe-row term (:meth:`keyframe_loss`; 0: the paper's loss).
         lr_warmup_steps, lr_decay: learning-rate schedule (see ``MotionDiffusionModule.configure_optimizers``).
         lr, weight_decay, lambda_joints, lambda_vel: as Stage 0 (paper: AdamW 1e-4; λ 1 and 100).
-        sample_steps: respaced DDIM steps for ``predict_step``.
+        sample_steps: respaced steps of ``sampler`` for ``predict_step``.
+        sampler: ``predict_step``'s sampler: ddim | ddpm | dpm++2m.
     """
 
     def __init__(
@@ -70,6 +71,7 @@ class Inbetweening(AdaptedStage):
         lambda_joints: float = 1.0,
         lambda_vel: float = 100.0,
         sample_steps: int = 50,
+        sampler: str = "ddim",
     ):
         super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel,
                          lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay)
@@ -77,6 +79,7 @@ class Inbetweening(AdaptedStage):
         if adapter not in ("cakey", "lora"):
             raise InputError("adapter", f"must be 'cakey' or 'lora', got {adapter!r}")
         self.adapter_kind, self.keyframe_stride, self.sample_steps = adapter, keyframe_stride, sample_steps
+        self.sampler = check_sampler(sampler, "sampler")
         if keyframe_loss_weight < 0:
             raise InputError("keyframe_loss_weight", f"must be >= 0, got {keyframe_loss_weight}")
         self.keyframe_loss_weight = float(keyframe_loss_weight)
@@ -188,7 +191,7 @@ class Inbetweening(AdaptedStage):
         if key_mask is None:
             g = torch.Generator().manual_seed(batch_idx)
             key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
-        x = self.sample_inbetween(x0, key_mask, batch["lengths"], steps=self.sample_steps, progress=False)
+        x = self.sample_inbetween(x0, key_mask, batch["lengths"], steps=self.sample_steps, sampler=self.sampler, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "key_mask": key_mask, "lengths": batch["lengths"]}
 
     @classmethod

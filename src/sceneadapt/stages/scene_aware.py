@@ -36,7 +36,7 @@ import torch
 from torch import Tensor
 
 from sceneadapt.adapters import SceneCoConfig, inject, load_adapters
-from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, check_sampler, stack_conditions
 from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.scene.vit import VoxelViT
@@ -60,6 +60,7 @@ class SceneAware(AdaptedStage):
         prior_loss: add the text–motion prior loss (ablation: off). prior_weight: its weight.
         text_drop: text dropout on the prior batch. scene_drop: null-scene rate on scene batches.
         mask_text_token: SceneCo leaves the text token untouched (ablation: off).
+        sample_steps, sampler: ``predict_step``'s respaced steps and sampler (ddim | ddpm | dpm++2m).
     """
 
     def __init__(
@@ -91,6 +92,7 @@ class SceneAware(AdaptedStage):
         guidance: float = 2.5,
         scene_guidance: float = 0.5,
         sample_steps: int = 50,
+        sampler: str = "ddim",
     ):
         super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel,
                          lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay)
@@ -101,6 +103,7 @@ class SceneAware(AdaptedStage):
         self.keyframe_stride, self.prior_loss, self.prior_weight = keyframe_stride, prior_loss, prior_weight
         self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
         self.guidance, self.scene_guidance, self.sample_steps = guidance, scene_guidance, sample_steps
+        self.sampler = check_sampler(sampler, "sampler")
         spec = self.backbone.backbone_spec()
         grid = LocalGridSpec.from_flat_extent(grid_extent, shape=(grid_size,) * 3)
         vit = VoxelViT(grid_size=grid_size, patch_size=patch_size, in_channels=grid_channels, width=vit_width,
@@ -305,5 +308,6 @@ class SceneAware(AdaptedStage):
         return module.eval()
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
-        x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps, progress=False)
+        x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps,
+                              sampler=self.sampler, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}

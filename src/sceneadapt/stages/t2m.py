@@ -12,7 +12,7 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
-from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, stack_conditions
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, check_sampler, stack_conditions
 from sceneadapt.errors import InputError
 from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengths_to_pad_mask, sampling_pad_mask
 
@@ -25,7 +25,8 @@ class TextToMotion(MotionDiffusionModule):
 
     Args:
         guidance: w_t used by ``predict_step`` and validation samples (MDM's ``guidance_param`` 2.5).
-        sample_steps: respaced DDIM steps for predict/validation sampling.
+        sample_steps: respaced steps of ``sampler`` for predict/validation sampling.
+        sampler: ``predict_step``'s sampler: ddim | ddpm | dpm++2m.
     """
 
     def __init__(
@@ -51,6 +52,7 @@ class TextToMotion(MotionDiffusionModule):
         lr_decay: str = "constant",
         guidance: float = 2.5,
         sample_steps: int = 50,
+        sampler: str = "ddim",
     ):
         super().__init__(
             text_encoder=text_encoder, latent_dim=latent_dim, num_layers=num_layers, num_heads=num_heads,
@@ -61,6 +63,7 @@ class TextToMotion(MotionDiffusionModule):
         )
         self.save_hyperparameters()
         self.guidance, self.sample_steps = guidance, sample_steps
+        self.sampler = check_sampler(sampler, "sampler")
 
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
@@ -150,5 +153,5 @@ class TextToMotion(MotionDiffusionModule):
         return self.sample_from_embeddings(self.encode_text(list(texts)), lengths, **kwargs)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
-        x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, progress=False)
+        x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, sampler=self.sampler, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"], "text": batch.get("text")}
