@@ -7,7 +7,10 @@
 - CSV and TensorBoard loggers; Lightning's own progress bar and strategies (``--trainer.strategy=ddp``,
   ``--trainer.devices``, ``--trainer.num_nodes``);
 - checkpoint files are written atomically (temp file + rename) by :class:`AtomicCheckpointIO`;
-- a recipe with an unknown key or a wrong type gives jsonargparse's message as one line, exit 2.
+- a recipe with an unknown key or a wrong type gives jsonargparse's message as one line, exit 2;
+- ``trainer.precision`` defaults to the machine's choice (:func:`sceneadapt.precision.lightning_precision`
+  of ``auto``): ``bf16-mixed`` where the GPU, or else the CPU, multiplies bf16 natively, ``32-true``
+  elsewhere; a recipe or ``--trainer.precision`` that names one wins.
 """
 
 from __future__ import annotations
@@ -150,7 +153,11 @@ def keep_rows_before(csv_logger, step: int) -> None:
 
 
 def _trainer_defaults() -> dict[str, Any]:
+    from sceneadapt.precision import lightning_precision
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"  # where Lightning's "auto" accelerator trains
     return {
+        "precision": lightning_precision("auto", device),
         "callbacks": [
             ModelCheckpoint(
                 filename="best",
