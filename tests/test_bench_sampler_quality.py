@@ -1,0 +1,44 @@
+"""benchmarks/bench_sampler_quality.py (issue 15): the sampler × steps quality grid runs end to end on
+tiny models through the evaluation machinery, and its match criterion does what its docstring says."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+from evaluate_fixtures import build_models, write_recipe
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_sampler_quality as Q  # noqa: E402
+
+
+def _row(**metrics) -> dict:
+    return {"metrics": {k: {"mean": m, "ci": c} for k, (m, c) in metrics.items()}}
+
+
+def test_match_criterion():
+    ref = _row(fid=(1.0, 0.2), rp3=(0.5, 0.05), cfr=(0.10, 0.02))
+    assert Q.matches(_row(fid=(1.15, 0.3), rp3=(0.46, 0.05), cfr=(0.11, 0.02)), ref) is True
+    assert Q.matches(_row(fid=(1.3, 0.01), rp3=(0.5, 0.05), cfr=(0.1, 0.0)), ref) is False  # FID outside
+    assert Q.matches(_row(fid=(1.0, 0.0), rp3=(0.5, 0.0), cfr=(0.13, 0.0)), ref) is False  # CFR worse
+    assert Q.matches(_row(fid=(1.0, 0.0), rp3=(0.5, 0.0), cfr=(0.05, 0.0)), ref) is True  # CFR better is fine
+    assert Q.matches(_row(mjpe_key=(0.2, 0.0)), _row(mjpe_key=(0.1, 0.05))) is False
+    assert Q.matches(_row(), ref) is None  # nothing comparable
+
+
+@pytest.mark.slow
+def test_grid_runs_on_tiny_models(tiny_world, tmp_path):
+    files = build_models(tiny_world, tmp_path / "models")
+    recipe = write_recipe(tmp_path / "eval.yaml", tiny_world, files, tmp_path / "unused", tmp_path / "evalset.json",
+                          w_s=[0.5], protocol={"replications": 1, "num_samples": 32, "seed": 0},
+                          scene={"sceneadapt": str(files["stage2"])},
+                          inbetween={"keyframe_stride": 20, "imputation": False, "cakey": str(files["cakey"])})
+    assert Q.main(["-c", str(recipe), "--samplers", "ddim", "dpm++2m", "--steps", "2", "--out", str(tmp_path / "q")]) == 0
+    table = (tmp_path / "q" / "quality.md").read_text()
+    lines = [ln for ln in table.splitlines() if ln.startswith("| ") and "sampler" not in ln]
+    names = {ln.split(" | ")[0][2:] for ln in lines}
+    assert names == {"MDM (Stage 0)", "SceneAdapt (w_s = 0.5)", "CaKey (ours)"}
+    assert len(lines) == 6 and sum("| reference |" in ln for ln in lines) == 3
+    assert all(ln.rstrip(" |").endswith(("yes", "no")) for ln in lines if "dpm++2m" in ln)
+    assert (tmp_path / "q" / "dpmpp2m_2" / "results.json").is_file()
