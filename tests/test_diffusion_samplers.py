@@ -85,7 +85,8 @@ def test_ddim_eta0_is_deterministic_given_noise():
     assert torch.equal(a, b) and a.is_inference() and a.dtype == torch.float32
 
 
-def test_dual_cfg_sampler_with_zero_scene_weight_equals_text_sampler():
+@pytest.mark.parametrize("loop", [ddim_sample_loop, dpmpp_2m_sample_loop])
+def test_dual_cfg_sampler_with_zero_scene_weight_equals_text_sampler(loop):
     torch.manual_seed(0)
     m = MDM(text_dim=8, latent_dim=32, num_layers=1, num_heads=4, ff_size=64, dropout=0.0).eval()
     B, text = 2, torch.randn(2, 8)
@@ -98,8 +99,8 @@ def test_dual_cfg_sampler_with_zero_scene_weight_equals_text_sampler():
         return {"text_emb": text, "uncond": torch.full((B,), not use_text), "has_scene": torch.full((B,), use_scene)}
 
     noise, sched = torch.randn(B, 4, 263), DiffusionSchedule(50)
-    run = lambda g, terms: ddim_sample_loop(GuidedDenoiser(model_fn, g), (B, 4, 263), sched,  # noqa: E731
-                                            cond=stack_conditions(terms), steps=5, noise=noise, progress=False)
+    run = lambda g, terms: loop(GuidedDenoiser(model_fn, g), (B, 4, 263), sched,  # noqa: E731
+                                cond=stack_conditions(terms), steps=5, noise=noise, progress=False)
     dual = run(Guidance.dual(2.5, 0.0), [term(False, False), term(True, False), term(False, True)])
     text_only = run(Guidance.text(2.5), [term(False, False), term(True, False)])
     torch.testing.assert_close(dual, text_only, rtol=1e-5, atol=1e-5)

@@ -1,6 +1,7 @@
 """DPM-Solver++(2M) (issue 15): on Gaussian data, where the exact x0 predictor and the exact
 probability-flow ODE solution are known in closed form, it is closer to the ODE solution at 10 steps
-than DDIM; its first step is DDIM's; it runs under text and dual CFG; the name dispatch."""
+than DDIM; its first step is DDIM's; the name dispatch. (Dual CFG, imputation and the oracle and
+exact-Gaussian checks run for every loop in test_diffusion_samplers.py.)"""
 
 from __future__ import annotations
 
@@ -12,12 +13,9 @@ import torch
 from sceneadapt.diffusion import (
     SAMPLERS,
     DiffusionSchedule,
-    Guidance,
-    GuidedDenoiser,
     ddim_sample_loop,
     dpmpp_2m_sample_loop,
     sample_loop,
-    stack_conditions,
 )
 from sceneadapt.errors import InputError
 
@@ -79,29 +77,6 @@ def test_short_schedules_and_respacing_end_at_the_prediction(steps):
     target = torch.randn(2, 3, 4, generator=torch.Generator().manual_seed(2))
     out = dpmpp_2m_sample_loop(lambda x, t, c: target, (2, 3, 4), DiffusionSchedule(50), steps=steps, progress=False)
     torch.testing.assert_close(out, target, rtol=1e-5, atol=1e-5)
-
-
-def test_runs_under_text_and_dual_guidance():
-    """x̂0 from GuidedDenoiser is all the solver sees: dual CFG with w_s = 0 equals text CFG."""
-    torch.manual_seed(0)
-    B = 2
-    text_shift, scene_shift = torch.randn(B, 1, 4), torch.randn(B, 1, 4)
-
-    def model_fn(x, t, c):
-        return 0.5 * x + (~c["uncond"]).float()[:, None, None] * text_shift.repeat(3, 1, 1)[: x.shape[0]] \
-            + c["has_scene"].float()[:, None, None] * scene_shift.repeat(3, 1, 1)[: x.shape[0]]
-
-    def term(use_text, use_scene):
-        return {"uncond": torch.full((B,), not use_text), "has_scene": torch.full((B,), use_scene)}
-
-    noise, sched = torch.randn(B, 3, 4), DiffusionSchedule(50)
-    run = lambda g, terms: dpmpp_2m_sample_loop(GuidedDenoiser(model_fn, g), (B, 3, 4), sched,  # noqa: E731
-                                                cond=stack_conditions(terms), steps=6, noise=noise, progress=False)
-    dual0 = run(Guidance.dual(2.5, 0.0), [term(False, False), term(True, False), term(False, True)])
-    text = run(Guidance.text(2.5), [term(False, False), term(True, False)])
-    torch.testing.assert_close(dual0, text, rtol=1e-5, atol=1e-5)
-    dual1 = run(Guidance.dual(2.5, 1.0), [term(False, False), term(True, False), term(False, True)])
-    assert not torch.allclose(dual1, text, atol=1e-3)
 
 
 def test_bf16_autocast_and_names():
