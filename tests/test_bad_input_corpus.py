@@ -126,7 +126,7 @@ def ws(tmp_path_factory, tiny_world) -> dict[str, Path]:
     np.save(t2m / "glove" / "our_vab_data.npy", np.zeros((4, 300), np.float32))
     (t2m / "glove" / "our_vab_idx.json").write_text(json.dumps({"unk": 0, "sos": 1, "eos": 2, "a": 3}))
     f["finest"] = t2m / "t2m" / "text_mot_match" / "model" / "finest.tar"
-    for d in ("hml", "tru"):
+    for d in ("hml", "tru", "tru/Scene"):  # folders that pass the recipe's checks, so later faults show
         (root / d).mkdir()
     eval_recipe = {"data": {"humanml3d": str(root / "hml"), "trumans": str(root / "tru")},
                    "evalset": {"path": str(root / "evalset.json")}, "evaluator": {"kind": "t2m", "path": str(t2m)},

@@ -23,10 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sceneadapt.diffusion import SAMPLERS
 from sceneadapt.errors import InputError
 from sceneadapt.checks import check_device, check_finite
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
 from sceneadapt.limits import check_limit
+from sceneadapt.precision import add_precision_argument, resolve_precision
 
 
 MAX_KEYFRAME_REACH = 1000.0  # metres from the origin: any room, any walk; beyond it the file is not metres
@@ -53,11 +55,13 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--z-up", action="store_true", help="the scene mesh is Z-up")
     p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z); "
                    "write --start=-1.2,0.3,2.0 when x is negative")
-    p.add_argument("--steps", type=int, default=50, help="respaced sampling steps")
-    p.add_argument("--sampler", choices=("ddim", "ddpm"), default="ddim", help="DDIM (deterministic, eta 0) or ancestral DDPM")
+    p.add_argument("--steps", type=int, default=20, help="respaced sampling steps (denoiser calls per sample)")
+    p.add_argument("--sampler", choices=SAMPLERS, default="dpm++2m",
+                   help="dpm++2m (second-order ODE solver, 20 steps), ddim (the paper's, 50 steps) or ddpm (ancestral)")
     p.add_argument("--seed", type=int, default=0, help="random seed; with --prompts, caption i uses seed + i")
     p.add_argument("--device", default="cpu", help="torch device to sample on (cpu, cuda, cuda:1, ...)")
-    p.add_argument("--bf16", action="store_true", help="autocast the denoiser to bfloat16")
+    add_precision_argument(p)
+    p.add_argument("--bf16", action="store_true", help=argparse.SUPPRESS)  # old spelling of --precision bf16
     p.add_argument("--video", choices=("mp4", "gif", "none"), default="mp4", help="a video per sample, or none")
     p.add_argument("--out", required=True, help="output folder")
 
@@ -158,13 +162,15 @@ def generate_main(args: argparse.Namespace) -> int:
             raise InputError(args.scene, "a scene needs a Stage 2 model (--adapters with SceneCo)")
         scene, sdf = load_world_scene(args.scene, z_up=args.z_up)
         _warn_if_blocked(sdf, start)
+    precision = "bf16" if args.bf16 and args.precision is None else (args.precision or "auto")
+    autocast_dtype = resolve_precision(precision, args.device)
     samples = []  # (text, seed, features (T, 263), joints (T, 22, 3)) per sample
     for j, (caption, seconds) in enumerate(jobs):
         frames = check_frames(model, seconds)
         keys = _keyframes(args, model, frames) if args.keyframes else None
         feats, joints = sample_motion(
             model, caption, frames, args.num, sdf=sdf, start=start, keys=keys, w_t=args.wt, w_s=args.ws,
-            steps=args.steps, sampler=args.sampler, seed=args.seed + j, autocast_dtype=torch.bfloat16 if args.bf16 else None,
+            steps=args.steps, sampler=args.sampler, seed=args.seed + j, autocast_dtype=autocast_dtype,
         )
         samples += [(caption, args.seed + j, f, jt) for f, jt in zip(feats.numpy(), joints.numpy())]
     with staged_output(out) as stage:  # the sample set appears whole or not at all

@@ -12,9 +12,9 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
-from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, stack_conditions
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, check_sampler, stack_conditions
 from sceneadapt.errors import InputError
-from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengths_to_pad_mask
+from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengths_to_pad_mask, sampling_pad_mask
 
 
 class TextToMotion(MotionDiffusionModule):
@@ -25,7 +25,8 @@ class TextToMotion(MotionDiffusionModule):
 
     Args:
         guidance: w_t used by ``predict_step`` and validation samples (MDM's ``guidance_param`` 2.5).
-        sample_steps: respaced DDIM steps for predict/validation sampling.
+        sample_steps: respaced steps of ``sampler`` for predict/validation sampling.
+        sampler: ``predict_step``'s sampler: ddim | ddpm | dpm++2m.
         parameterisation, sigma_data: what the backbone outputs (``"x0"``: MDM's and the paper's, the
             default, and what MDM weights expect; ``"edm"``: c_skip/c_out/c_in preconditioning, see
             :mod:`sceneadapt.diffusion.parameterisation`). Saved in the checkpoint's hyperparameters.
@@ -56,6 +57,7 @@ class TextToMotion(MotionDiffusionModule):
         sample_steps: int = 50,
         parameterisation: str = "x0",
         sigma_data: float = 1.0,
+        sampler: str = "ddim",
     ):
         super().__init__(
             text_encoder=text_encoder, latent_dim=latent_dim, num_layers=num_layers, num_heads=num_heads,
@@ -66,6 +68,7 @@ class TextToMotion(MotionDiffusionModule):
         )
         self.save_hyperparameters()
         self.guidance, self.sample_steps = guidance, sample_steps
+        self.sampler = check_sampler(sampler, "sampler")
 
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
@@ -131,7 +134,7 @@ class TextToMotion(MotionDiffusionModule):
         w = self.guidance if guidance is None else guidance
         text_emb = text_emb.to(self.device, torch.float32)
         null = text_emb.abs().sum(-1) == 0
-        mp = self.backbone_pad_mask(pad)
+        mp = self.backbone_pad_mask(sampling_pad_mask(pad))
         if w == 1.0:
             g = Guidance.conditional()
             cond = {"text_emb": text_emb, "pad_mask": mp, "uncond": null}
@@ -155,5 +158,5 @@ class TextToMotion(MotionDiffusionModule):
         return self.sample_from_embeddings(self.encode_text(list(texts)), lengths, **kwargs)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
-        x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, progress=False)
+        x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, sampler=self.sampler, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"], "text": batch.get("text")}
