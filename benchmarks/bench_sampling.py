@@ -259,7 +259,7 @@ def main(argv: list[str] | None = None) -> None:
     print("\nPer denoiser call (best of reps); rows = batch rows the backbone runs; % of this run's fp32 GEMM peak")
     print("| B | call | rows | ms (wall) | ms (CPU) | GFLOP | GFLOP/s (wall) | % peak (wall) | GFLOP/s (CPU) | % peak (CPU) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for B, rows, st2, st2_plain, st2_keys, st2_cakey in per_call:
+    for B, rows, *_ in per_call:
         for name, n, times, flops in rows:
             w, c = min(t[0] for t in times), min(t[1] for t in times)
             print(f"| {B} | {name} | {n} | {1e3 * w:.1f} | {1e3 * c:.1f} | {flops / 1e9:.2f} | {flops / w / 1e9:.0f} | "
