@@ -69,7 +69,7 @@ def test_batch_contract_and_shapes(dm):
 def test_clip_counts_short_and_bad_skips(dm):
     # 420 -> 210 frames: 1 clip; 800 -> 400: 2 clips (seq_walk_a1's second touches bad 1000..1009);
     # 200 -> 100: shorter than a clip
-    assert dm.stats == {"sequences": 4, "short_sequences": 1, "bad_clips": 1, "clips": 4}
+    assert dm.stats == {"sequences": 4, "short_sequences": 1, "bad_clips": 1, "nonfinite_clips": 0, "clips": 4}
     names = sorted(f"{s}@{f}" for s, f in zip(dm.arrays["seg_name"], dm.arrays["frame_id"]))
     assert names == ["seq_walk_a0@0", "seq_walk_a1@0", "seq_walk_b0@0", "seq_walk_b0@392"]
 
