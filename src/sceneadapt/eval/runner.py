@@ -89,6 +89,7 @@ class Evaluation:
 
         amp = resolve_precision(r.precision, self.device, "sampling.precision")
         common = dict(steps=r.steps, sampler=r.sampler, progress=False, autocast_dtype=amp)
+        self.common = common  # every generated row samples alike (Table 4 too)
         self.scene_rows = [Row(
             "MDM (Stage 0)", "stage0", "scene", s0, source=r.stage0,
             sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.w_t, seed=b["seed"], **common))]
@@ -240,8 +241,8 @@ class Evaluation:
         stage2 = next((x for x in self.scene_rows if x.role == "sceneadapt"), None)
         if not (r.scene_inbetween and stage1 and stage2):
             return None
-        return SceneInbetween(r, self.stage0, stage1.model, stage2.model, self.embedder, self.scenes, self.log,
-                              self._finish, self.device)
+        return SceneInbetween(r, self.stage0, stage1.model, stage2.model, self.scenes, self.log, self._finish,
+                              self.device, self.common)
 
     def _finish(self, out: Path, row: Row, rep: int, rec: dict, reference: str | None, ref_emb) -> None:
         name = self._save(out, f"{_slug(row.name)}_rep{rep}", rec)

@@ -31,13 +31,14 @@ class SceneInbetween:
     """Runs Table 4 next to an :class:`~sceneadapt.eval.runner.Evaluation`, one replication at a time
     (each replication: every clip of the split, new keyframe phases and sampling seeds)."""
 
-    def __init__(self, recipe, stage0, stage1, stage2, embedder, scenes: P.Scenes, log: Callable[[str], None],
-                 finish: Callable, device: torch.device):
+    def __init__(self, recipe, stage0, stage1, stage2, scenes: P.Scenes, log: Callable[[str], None],
+                 finish: Callable, device: torch.device, common: dict):
         from sceneadapt.datamodules import TrumansDataModule
         from sceneadapt.eval.runner import Row
 
         self.recipe, self.stage0, self.stage1, self.stage2 = recipe, stage0, stage1, stage2
         self.scenes, self.log, self.finish, self.device = scenes, log, finish, device
+        self.common = common  # steps, sampler, precision: as the evaluation's other rows
         spec = stage2.grid_spec
         frames = int(stage0.max_frames)
         dm = TrumansDataModule(recipe.trumans, normalizer={"mean": stage0.mean.cpu(), "std": stage0.std.cpu()},
@@ -70,7 +71,6 @@ class SceneInbetween:
         r = self.recipe
         parts: dict[str, list[dict]] = {row.role: [] for row in self.rows}
         seconds = {row.role: 0.0 for row in self.rows}
-        amp = torch.bfloat16 if r.bf16 else None
         for b, batch in self._batches():
             seed = r.seed * 100_003 + rep * 1009 + b + 77_777
             gt, lengths = batch["motion"], batch["lengths"]
@@ -88,7 +88,7 @@ class SceneInbetween:
                     if row.role == "scene_gt":
                         pred = gt_j
                     else:
-                        common = dict(steps=r.steps, seed=seed, progress=False, autocast_dtype=amp)
+                        common = dict(self.common, seed=seed)
                         if row.role == "stage1":
                             x = row.model.sample_inbetween(gt, key_mask, lengths, **common)
                         else:
