@@ -111,6 +111,8 @@ class SceneAdaptPipeline:
         seed: int | None = 0,
         *,
         steps: int | None = None,
+        sampler: str = "dpm++2m",
+        precision: str = "auto",
         z_up: bool = False,
         progress: bool = False,
     ) -> Motion:
@@ -122,9 +124,12 @@ class SceneAdaptPipeline:
                 (metres, metres, radians; 0 faces +Z); default the origin.
             seconds: length (at most the model's trained maximum). w_t, w_s: text and scene guidance
                 weights (paper's dual CFG). seed: the same seed gives the same motion.
-            steps: respaced DDIM steps (default the model's ``sample_steps``, 50, at most its diffusion
-                steps). z_up: the scene mesh is Z-up.
+            steps: respaced sampling steps (default the model's ``sample_steps``, at most its diffusion
+                steps). sampler: ``dpm++2m`` (as ``sceneadapt generate``), ``ddim`` or ``ddpm``.
+            precision: ``auto`` (bf16 only where the machine has it natively), ``fp32`` or ``bf16``.
+            z_up: the scene mesh is Z-up.
         """
+        from sceneadapt.precision import resolve_precision
         from sceneadapt.stages import SceneAware
         from sceneadapt.stages.generate import check_frames, sample_motion
 
@@ -144,7 +149,8 @@ class SceneAdaptPipeline:
             steps = min(int(getattr(self.model, "sample_steps", 50)), self.model.schedule.num_timesteps)
         with torch.no_grad():
             feats, joints = sample_motion(self.model, text.strip(), frames, 1, sdf=sdf, start=start, w_t=w_t, w_s=w_s,
-                                          steps=steps, seed=seed, progress=progress)
+                                          steps=steps, sampler=sampler, seed=seed, progress=progress,
+                                          autocast_dtype=resolve_precision(precision, self.model.device))
         return Motion(joints=joints[0].numpy().astype(np.float32), features=feats[0].numpy().astype(np.float32),
                       text=text.strip(), seed=seed, fps=float(self.model.fps), abs_root=bool(self.model.abs_root),
                       scene=None if scene is None else str(scene), z_up=z_up, grids=grids)
