@@ -174,8 +174,9 @@ def plot_entry_in_room(results: dict, out: Path, path: Path) -> bool:
         ax.set_aspect("equal")
         ax.legend(fontsize=7, loc="lower right")
     axes[0].set_ylabel("z (m)")
-    fig.suptitle(f"Evaluation entry {int(a['entry'][ka])} in {scene}, seen from above (grey: furniture and walls)",
-                 fontsize=10)
+    fig.suptitle(f"Evaluation entry {int(a['entry'][ka])} in {scene}, seen from above (grey: furniture and walls); "
+                 "chosen as the entry whose colliding frames differ most between the two, so not a typical one",
+                 fontsize=9)
     fig.tight_layout()
     _save(fig, path)
     return True

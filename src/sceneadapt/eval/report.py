@@ -176,7 +176,8 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
     for key, caption in (("tradeoff", "Scene guidance: CFR against R-P top-3, one point per w_s (95% intervals)"),
                          ("scene_vs_ws", "CFR / MMP / JCR versus w_s"), ("text_vs_ws", "R-P top-3 and FID versus w_s"),
                          ("family_cfr", "CFR per action family"),
-                         ("entry_in_room", "One evaluation entry at the lowest and the highest w_s, in its room"),
+                         ("entry_in_room", "One evaluation entry at the lowest and the highest w_s, in its room (the entry where "
+                                           "they differ most: an illustration, not a typical case)"),
                          ("depth_hist", "Penetration depth over colliding frames")):
         if key in plots:
             blocks.append(("img", (plots[key], caption)))
