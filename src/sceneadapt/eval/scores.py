@@ -241,8 +241,26 @@ def _scene_inbetween_claims(rows: list[dict]) -> list[dict[str, str]]:
             metric='CFR (Table 4)', threshold='Stage 2 < Stage 1')]
     return [_claim(text, _m(s2, "cfr") < _m(s1, "cfr"),
                    f"CFR Stage 2 {_fmt(s2, 'cfr')} vs Stage 1 {_fmt(s1, 'cfr')}; MJPE(all) {_fmt(s2, 'mjpe_all')} vs "
-                   f"{_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs {_fmt(s1, 'mjpe_key')} m.",
-                   _overlap(s1, s2, "cfr"), metric='CFR (Table 4)', threshold='Stage 2 < Stage 1')]
+                   f"{_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs {_fmt(s1, 'mjpe_key')} m"
+                   + _root_drift(s1, s2) + ".", _overlap(s1, s2, "cfr"), metric='CFR (Table 4)', threshold='Stage 2 < Stage 1')]
+
+
+ROOT_DRIFT = 0.2  # m: keyframe error this much above its root-relative part is a misplaced global root
+
+
+def _root_drift(s1: dict, s2: dict) -> str:
+    """Why collisions may not follow the scene: when the keyframes' pose lands (root-relative error small)
+    but their global position does not, the whole clip is displaced, into geometry the scene cannot move."""
+    parts = []
+    for name, row in (("Stage 1", s1), ("Stage 2", s2)):
+        key, local = _m(row, "mjpe_key"), _m(row, "mjpe_key_local")
+        if key is not None and local is not None and key - local > ROOT_DRIFT:
+            parts.append(f"{name} {key:.2f} m at keyframes but {local:.2f} m root-relative")
+    if not parts:
+        return ""
+    return ("; both rows' keyframes land in pose but not in place (" + "; ".join(parts) + "): the whole clip is "
+            "displaced globally (the frozen Stage 0's low-noise root drift), so where it collides is set by that "
+            "offset more than by the scene")
 
 
 KEY_MJPE_NEAR_ZERO = 0.05  # m: "keyframe MJPE near zero" (the paper's CaKey: 0.0018 m)
