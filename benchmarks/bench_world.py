@@ -48,7 +48,7 @@ def real_motion(world: Path, entries, window: int, spec: LocalGridSpec) -> tuple
 
 def training_coverage(world: Path, window: int, spec: LocalGridSpec, cache: str) -> tuple[int, float]:
     dm = TrumansDataModule(str(world / "trumans"), clip_frames=window, max_frames=window, cache_dir=cache,
-                           grid_extent=[v for e in spec.extent for v in e])
+                           grid_extent=spec.flat_extent())
     ds = dm.dataset("train")
     inside = valid = 0
     for i in range(len(ds)):

@@ -169,6 +169,7 @@ def test_grid_spec_validation_and_legacy():
     assert LocalGridSpec.from_dict(spec.to_dict()) == spec
     assert LocalGridSpec.from_dict(None) == LEGACY_GRID
     assert LocalGridSpec.from_flat_extent([-1, 1, 0, 2, -1, 3]).extent == ((-1, 1), (0, 2), (-1, 3))
+    assert LocalGridSpec.from_flat_extent(spec.flat_extent()) == spec
     covered = spec.covers(torch.tensor([[0.0, 1.0, 4.7], [0.0, 1.0, -4.1], [4.5, 1.0, 0.0]]))
     assert covered.tolist() == [True, False, False]
     for bad, msg in (({"extent": ((1, 1), (0, 2), (-1, 1))}, "lo < hi"), ({"shape": (24, 0, 24)}, "cells"),

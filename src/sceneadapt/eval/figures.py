@@ -40,11 +40,11 @@ def _save(fig, path: Path) -> None:
     _plt().close(fig)
 
 
-def _sweep(results: dict) -> list[dict]:
+def sweep_rows(results: dict) -> list[dict]:
     return sorted((r for r in results["tables"]["scene_t2m"] if r["role"] == "sceneadapt"), key=lambda r: r["w_s"])
 
 
-def _role(results: dict, role: str) -> dict | None:
+def role_row(results: dict, role: str) -> dict | None:
     return next((r for r in results["tables"]["scene_t2m"] if r["role"] == role), None)
 
 
@@ -55,7 +55,7 @@ def _mean_ci(row: dict, key: str) -> tuple[float, float] | None:
 
 def plot_tradeoff(results: dict, path: Path) -> bool:
     """CFR (x) against R-P top-3 (y), one point per w_s with both intervals."""
-    sweep = [r for r in _sweep(results) if _mean_ci(r, "cfr") and _mean_ci(r, "rp3")]
+    sweep = [r for r in sweep_rows(results) if _mean_ci(r, "cfr") and _mean_ci(r, "rp3")]
     if len(sweep) < 2:
         return False
     plt = _plt()
@@ -67,7 +67,7 @@ def plot_tradeoff(results: dict, path: Path) -> bool:
     for r, (x, _), (y, _) in zip(sweep, xs, ys):
         ax.annotate(f"$w_s$={r['w_s']:g}", (x, y), textcoords="offset points", xytext=(5, 5), fontsize=8)
     for role, marker, name in (("stage0", "s", "MDM (Stage 0)"), ("real", "*", "real motion")):
-        ref = _role(results, role)
+        ref = role_row(results, role)
         if ref and _mean_ci(ref, "cfr") and _mean_ci(ref, "rp3"):
             (x, dx), (y, dy) = _mean_ci(ref, "cfr"), _mean_ci(ref, "rp3")
             ax.errorbar([x], [y], xerr=[dx], yerr=[dy], marker=marker, ls="none", capsize=3, label=name)
@@ -94,8 +94,8 @@ def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
     families = _families(results)
     if families is None:
         return False
-    sweep = _sweep(results)
-    rows = [r for r in [_role(results, "real"), _role(results, "stage0")] + ([sweep[0], sweep[-1]] if sweep else []) if r]
+    sweep = sweep_rows(results)
+    rows = [r for r in [role_row(results, "real"), role_row(results, "stage0")] + ([sweep[0], sweep[-1]] if sweep else []) if r]
     per_row: dict[str, dict[str, np.ndarray]] = {}
     for r in rows:
         acc: dict[str, np.ndarray] = {}
@@ -133,7 +133,7 @@ def plot_entry_in_room(results: dict, out: Path, path: Path) -> bool:
     """One entry at the sweep's lowest and highest w_s, side by side, from above, in its room."""
     from sceneadapt.datamodules.trumans_release import TrumansRelease
 
-    sweep = _sweep(results)
+    sweep = sweep_rows(results)
     if len(sweep) < 2 or not sweep[0]["files"] or "trumans" not in results["recipe"]:
         return False
     ends = [sweep[0], sweep[-1]]

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from sceneadapt.eval import figures
+from sceneadapt.eval.figures import role_row, sweep_rows
 from sceneadapt.io import atomic_path, atomic_write
 
 SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
@@ -76,21 +77,13 @@ def claims_table(claims: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 
 # --------------------------------------------------------------------------- plots
-def _sweep(results: dict) -> list[dict]:
-    return sorted((r for r in results["tables"]["scene_t2m"] if r["role"] == "sceneadapt"), key=lambda r: r["w_s"])
-
-
-def _role(results: dict, role: str) -> dict | None:
-    return next((r for r in results["tables"]["scene_t2m"] if r["role"] == role), None)
-
-
 def _plot_vs_ws(results: dict, keys: list[tuple[str, str]], path: Path) -> bool:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sweep = _sweep(results)
+    sweep = sweep_rows(results)
     if len(sweep) < 2:
         return False
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4))
@@ -100,7 +93,7 @@ def _plot_vs_ws(results: dict, keys: list[tuple[str, str]], path: Path) -> bool:
         ci = [r["metrics"][key]["ci"] for r in sweep]
         ax.errorbar(ws, mean, yerr=ci, marker="o", capsize=3, label="SceneAdapt")
         for role, style, name in (("stage0", "--", "MDM (Stage 0)"), ("real", ":", "real motion")):
-            ref = _role(results, role)
+            ref = role_row(results, role)
             if ref and ref["metrics"].get(key, {}).get("mean") is not None:
                 m = ref["metrics"][key]
                 ax.axhline(m["mean"], ls=style, color="gray" if role == "real" else "C1", label=name)
@@ -124,7 +117,7 @@ def _plot_depth_histogram(results: dict, out: Path, path: Path) -> bool:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in ([_role(results, "stage0")] + _sweep(results)) if r]
+    rows = [r for r in ([role_row(results, "stage0")] + sweep_rows(results)) if r]
     depths = {}
     for r in rows:
         parts = []

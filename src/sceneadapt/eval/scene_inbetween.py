@@ -43,7 +43,7 @@ class SceneInbetween:
         frames = int(stage0.max_frames)
         dm = TrumansDataModule(recipe.trumans, normalizer={"mean": stage0.mean.cpu(), "std": stage0.std.cpu()},
                                batch_size=recipe.batch_size, clip_frames=frames, max_frames=frames,
-                               clip_stride=recipe.scene_clip_stride or frames, grid_extent=[v for e in spec.extent for v in e],
+                               clip_stride=recipe.scene_clip_stride or frames, grid_extent=spec.flat_extent(),
                                shuffle=False)
         self.data = dm.dataset(recipe.scene_split)
         self.spec = spec

@@ -167,6 +167,10 @@ class LocalGridSpec:
             raise InputError("grid_extent", f"must be [xlo, xhi, ylo, yhi, zlo, zhi], got {list(extent)}")
         return cls(extent=((e[0], e[1]), (e[2], e[3]), (e[4], e[5])), **kw)
 
+    def flat_extent(self) -> list[float]:
+        """``[xlo, xhi, ylo, yhi, zlo, zhi]``, the recipes' form (inverse of :meth:`from_flat_extent`)."""
+        return [v for lo_hi in self.extent for v in lo_hi]
+
     def grid(self, sdf: SDFGrid, origin_xz: Scalarish, heading: Scalarish, scale: Scalarish = 1.0,
              floor: Scalarish = 0.0) -> torch.Tensor:
         """:func:`local_grid` with this spec: ``(*B, X, Y, Z)`` float32 0/1."""
