@@ -109,9 +109,9 @@ def main() -> None:
             "CaKey, no keyframes": ({"cakey": CaKeyConfig()}, dict(key_mask=torch.zeros_like(key))),
             "CaKey hidden=d/2 (sparse)": ({"cakey": CaKeyConfig(hidden=d // 2)}, dict(key_mask=key)),
             "CaKey dense (ablation)": ({"cakey": CaKeyConfig(sparse=False)}, dict(key_mask=key)),
-            "CaKey + SceneCo (cached scene)": ({"cakey": CaKeyConfig(), "sceneco": SceneCoConfig()}, dict(key_mask=key, scene=scene)),
+            "CaKey + SceneCo (cached scene)": ({"cakey": CaKeyConfig(), "sceneco": SceneCoConfig(scene_dim=d, num_patches=64)}, dict(key_mask=key, scene=scene)),
             "CaKey + SceneCo attn_dim=d/2": (
-                {"cakey": CaKeyConfig(), "sceneco": SceneCoConfig(attn_dim=d // 2)}, dict(key_mask=key, scene=scene)
+                {"cakey": CaKeyConfig(), "sceneco": SceneCoConfig(scene_dim=d, num_patches=64, attn_dim=d // 2)}, dict(key_mask=key, scene=scene)
             ),
         }
         runs = {}

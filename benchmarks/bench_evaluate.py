@@ -28,12 +28,15 @@ import yaml
 def _models(root: Path) -> dict[str, Path]:
     from sceneadapt.metrics.evaluator import ContrastiveEvaluator
     from sceneadapt.motion import Normalizer
+    from sceneadapt.backbones import MDMConfig
+    from sceneadapt.diffusion import DiffusionConfig
+    from sceneadapt.scene import VoxelViTConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
 
     root.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
-    s0 = TextToMotion(text_encoder="hash:384", latent_dim=256, num_layers=4, num_heads=4, ff_size=512,
-                      diffusion_steps=50)
+    s0 = TextToMotion(text_encoder="hash:384", backbone=MDMConfig(latent_dim=256, num_layers=4, num_heads=4, ff_size=512),
+                      diffusion=DiffusionConfig(steps=50))
     files = {"stage0": root / "stage0.ckpt", "evaluator": root / "evaluator.ckpt"}
     torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"},
                files["stage0"])
@@ -44,8 +47,8 @@ def _models(root: Path) -> dict[str, Path]:
                files["evaluator"])
     for kind in ("cakey", "lora"):
         files[kind] = Inbetweening(base_ckpt=str(files["stage0"]), adapter=kind).save_adapter_file(root / f"{kind}.safetensors")
-    files["stage2"] = SceneAware(base_ckpt=str(files["stage0"]), adapters=str(files["cakey"]), vit_width=128, vit_depth=2,
-                                 vit_heads=4).save_adapter_file(root / "stage2.safetensors")
+    files["stage2"] = SceneAware(base_ckpt=str(files["stage0"]), adapters=str(files["cakey"]),
+                                 vit=VoxelViTConfig(width=128, depth=2, heads=4)).save_adapter_file(root / "stage2.safetensors")
     return files
 
 

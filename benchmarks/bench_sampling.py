@@ -84,16 +84,21 @@ def reference_step(model: ReferenceMDM, spaced: DiffusionSchedule, x: Tensor, i:
 # --------------------------------------------------------------------------- sceneadapt stages
 def build_stages(size: dict, folder: Path):
     """Stage 0, and a Stage 2 on a Stage 1 (CaKey) adapter file, at ``size``, random weights."""
+    from sceneadapt.backbones import MDMConfig
+    from sceneadapt.diffusion import DiffusionConfig
+    from sceneadapt.scene import VoxelViTConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
 
     torch.manual_seed(0)
-    s0 = TextToMotion(text_encoder=f"hash:{size['text_dim']}", latent_dim=size["d"], num_layers=size["layers"],
-                      num_heads=size["heads"], ff_size=size["ff"], diffusion_steps=1000).eval()
+    s0 = TextToMotion(text_encoder=f"hash:{size['text_dim']}", diffusion=DiffusionConfig(steps=1000),
+                      backbone=MDMConfig(latent_dim=size["d"], num_layers=size["layers"], num_heads=size["heads"],
+                                         ff_size=size["ff"])).eval()
     ckpt = folder / "stage0.ckpt"
     torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"}, ckpt)
     s1 = Inbetweening(base_ckpt=str(ckpt))
     adapters = s1.save_adapter_file(folder / "stage1.safetensors")
-    s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters), vit_width=size["vit"], vit_depth=size["vit_depth"]).eval()
+    s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters),
+                    vit=VoxelViTConfig(width=size["vit"], depth=size["vit_depth"])).eval()
     with torch.no_grad():  # a "trained" SceneCo (its output layer starts at zero)
         for layer in s2.handle.layers["sceneco"]:
             layer.w_o.weight.normal_(0, 0.02)

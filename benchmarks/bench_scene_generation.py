@@ -30,9 +30,10 @@ def gemm_peak(dtype: torch.dtype, n: int = 2048, reps: int = 3) -> float:
 
 def build(tmp: Path):
     """Stage 0 at MDM size (untrained: speed only), Stage 1 (CaKey) and Stage 2 (CaKey + SceneCo + ViT)."""
+    from sceneadapt.diffusion import DiffusionConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
 
-    s0 = TextToMotion(text_encoder="hash:512", diffusion_steps=1000)
+    s0 = TextToMotion(text_encoder="hash:512", diffusion=DiffusionConfig(steps=1000))
     torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"},
                tmp / "s0.ckpt")
     s1 = Inbetweening(base_ckpt=str(tmp / "s0.ckpt"))

@@ -31,12 +31,17 @@ import torch
 from bench_denoiser import gemm_peak, timed
 from torch.utils.flop_counter import FlopCounterMode
 
+from sceneadapt.adapters import SceneCoConfig
+from sceneadapt.backbones import MDMConfig
+from sceneadapt.diffusion import DiffusionConfig
+from sceneadapt.scene import VoxelViTConfig
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+from sceneadapt.stages.optim import OptimConfig
 
 FRAMES, TEXT_DIM = 120, 384  # demo windows; MiniLM width (the hash encoder of the same width stands in)
-STAGE0 = dict(text_encoder="hash:384", latent_dim=192, num_layers=4, num_heads=4, ff_size=384, dropout=0.0,
-              diffusion_steps=50, max_frames=FRAMES, lr=1e-3)
-VIT = dict(vit_width=128, vit_depth=2, vit_heads=4, sceneco_heads=4, keyframe_stride=40)
+STAGE0 = dict(text_encoder="hash:384", max_frames=FRAMES, optim=OptimConfig(lr=1e-3),
+              backbone=MDMConfig(latent_dim=192, num_layers=4, num_heads=4, ff_size=384, dropout=0.0))
+VIT = dict(vit=VoxelViTConfig(width=128, depth=2, heads=4), sceneco=SceneCoConfig(heads=4), keyframe_stride=40)
 
 
 def native_bf16() -> tuple[bool, str]:
@@ -65,12 +70,12 @@ def motion_batch(B: int, g: torch.Generator, scene: bool = False) -> dict:
 def build(tmp: Path, parameterisation: str) -> dict[str, tuple[torch.nn.Module, dict]]:
     """The three stage modules at demo size and one batch each (Stage 1/2 on a fresh Stage 0)."""
     g = torch.Generator().manual_seed(0)
-    s0 = TextToMotion(**STAGE0, parameterisation=parameterisation)
+    s0 = TextToMotion(**STAGE0, diffusion=DiffusionConfig(steps=50, parameterisation=parameterisation))
     ckpt = tmp / "stage0.ckpt"
     torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"}, ckpt)
-    s1 = Inbetweening(base_ckpt=str(ckpt), keyframe_loss_weight=20.0, lr=2e-3)
+    s1 = Inbetweening(base_ckpt=str(ckpt), keyframe_loss_weight=20.0, optim=OptimConfig(lr=2e-3))
     adapters = s1.save_adapter_file(tmp / "cakey.safetensors")
-    s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters), lr=4e-4, **VIT)
+    s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters), optim=OptimConfig(lr=4e-4), **VIT)
     return {
         "Stage 0 (MDM)": (s0, motion_batch(32, g)),
         "Stage 1 (CaKey)": (s1, motion_batch(32, g)),

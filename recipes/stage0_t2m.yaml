@@ -8,22 +8,27 @@ model:
   class_path: sceneadapt.stages.TextToMotion
   init_args:
     text_encoder: ${data.init_args.text_encoder}
-    latent_dim: 512
-    num_layers: 8
-    num_heads: 4
-    ff_size: 1024
-    dropout: 0.1
-    cond_mask_prob: 0.1
-    diffusion_steps: 1000
-    noise_schedule: cosine
+    backbone:
+      latent_dim: 512
+      num_layers: 8
+      num_heads: 4
+      ff_size: 1024
+      dropout: 0.1
+      cond_mask_prob: 0.1
+    diffusion:
+      steps: 1000
+      noise_schedule: cosine
     abs_root: ${data.init_args.abs_root}
     mask_frames: true
-    lambda_joints: 1.0
-    lambda_vel: 100.0
-    lr: 1.0e-4
-    weight_decay: 0.0
-    guidance: 2.5
-    sample_steps: 50
+    losses:
+      lambda_joints: 1.0
+      lambda_vel: 100.0
+    optim:
+      lr: 1.0e-4
+      weight_decay: 0.0
+    sampling:
+      w_t: 2.5
+      steps: 50
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:

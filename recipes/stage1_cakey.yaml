@@ -8,14 +8,17 @@ model:
   init_args:
     # base_ckpt: runs/stage0/checkpoints/last.ckpt   (required)
     adapter: cakey
-    sparse: true
-    adaptive: true
-    time_embedding: true
-    modulator: mlp
+    cakey:
+      sparse: true
+      adaptive: true
+      time_embedding: true
+      modulator: mlp
     keyframe_stride: 20
-    lr: 1.0e-4
-    lambda_joints: 1.0
-    lambda_vel: 100.0
+    optim:
+      lr: 1.0e-4
+    losses:
+      lambda_joints: 1.0
+      lambda_vel: 100.0
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:

@@ -10,21 +10,24 @@ model:
   init_args:
     # base_ckpt: runs/stage0/checkpoints/last.ckpt                  (required)
     # adapters: runs/stage1_cakey/checkpoints/adapters-last.safetensors
-    scene_tokens: patch
-    sceneco_heads: 4
-    vit_width: 512
-    vit_depth: 4
-    vit_heads: 4
-    patch_size: 6
-    grid_size: 24
+    sceneco:
+      scene_tokens: patch
+      heads: 4
+      mask_text_token: true
+    vit:
+      width: 512
+      depth: 4
+      heads: 4
+      patch_size: 6
+      grid_size: 24
     grid_extent: ${data.init_args.grid_extent}   # the local grid's canonical box: the data's (docs/scene.md)
     keyframe_stride: 20
     prior_loss: true
     prior_weight: 1.0
     text_drop: 0.1
     scene_drop: 0.1
-    mask_text_token: true
-    lr: 1.0e-4
+    optim:
+      lr: 1.0e-4
 data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule
   init_args:

@@ -14,9 +14,9 @@ from pathlib import Path
 import lightning as L
 import torch
 import yaml
+from tiny_stage_files import TINY, TINY_VIT
 
-TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
-TINY_VIT = dict(vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
+from sceneadapt.adapters import CaKeyConfig
 
 
 def _fit(module, dm, root: Path, steps: int) -> L.Trainer:
@@ -46,7 +46,7 @@ def build_models(world: Path, out: Path) -> dict[str, Path]:
     base = str(files["stage0"])
     Inbetweening(base_ckpt=base, adapter="cakey").save_adapter_file(files["cakey"])
     Inbetweening(base_ckpt=base, adapter="lora").save_adapter_file(files["lora"])
-    Inbetweening(base_ckpt=base, adapter="cakey", sparse=False).save_adapter_file(files["dense"])
+    Inbetweening(base_ckpt=base, adapter="cakey", cakey=CaKeyConfig(sparse=False)).save_adapter_file(files["dense"])
     SceneAware(base_ckpt=base, adapters=str(files["cakey"]), **TINY_VIT).save_adapter_file(files["stage2"])
     SceneAware(base_ckpt=base, adapters=None, **TINY_VIT).save_adapter_file(files["single"])
     return files

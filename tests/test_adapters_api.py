@@ -18,6 +18,7 @@ from sceneadapt.adapters import (
     get_adapter_kind,
     inject,
     register_adapter,
+    registered_kinds,
     unregister_adapter,
 )
 from sceneadapt.errors import InputError
@@ -284,6 +285,47 @@ def test_registry():
         get_adapter_kind("film")
     with pytest.raises(ValueError, match="already registered"):
         register_adapter("cakey", LoRAConfig, get_adapter_kind("lora").layer_cls)
+
+
+def test_registration_refuses_what_an_adapter_file_could_not_save():
+    """A config class must be a frozen AdapterConfig dataclass whose default survives the file's JSON, and a
+    layer must have one of the two declared forms; both are refused when registered, not at the first save."""
+    from dataclasses import dataclass, field
+
+    from sceneadapt.adapters import AdapterConfig, WeightSwapAdapter
+
+    layer = get_adapter_kind("cakey").layer_cls
+
+    @dataclass(frozen=True)
+    class Plain:  # a dataclass, but no to_dict/from_dict
+        width: int = 4
+
+    @dataclass(frozen=True)
+    class Opaque(AdapterConfig):
+        scale: complex = 1j  # json cannot store it
+
+    @dataclass(frozen=True)
+    class Good(AdapterConfig):
+        widths: list[int] = field(default_factory=lambda: [2, 3])
+
+    class NoForm(Adapter):
+        pass
+
+    class NoAttach(WeightSwapAdapter):
+        pass
+
+    for config_cls, match in ((dict, "must be a dataclass"), (Plain, "must subclass sceneadapt.adapters.AdapterConfig"),
+                              (Opaque, "does not survive an adapter file's JSON")):
+        with pytest.raises(TypeError, match=match):
+            register_adapter("probe", config_cls, layer)
+    for layer_cls, match in ((torch.nn.Linear, "must subclass"), (NoForm, "neither forward"), (NoAttach, "without attach")):
+        with pytest.raises(TypeError, match=match):
+            register_adapter("probe", Good, layer_cls)
+    assert "probe" not in registered_kinds()
+    register_adapter("probe", Good, layer)  # what passes
+    unregister_adapter("probe")
+    assert issubclass(get_adapter_kind("lora").layer_cls, WeightSwapAdapter)
+    assert not issubclass(get_adapter_kind("sceneco").layer_cls, WeightSwapAdapter)
 
 
 def test_entry_point_kinds_are_discovered(monkeypatch):

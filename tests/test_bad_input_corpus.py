@@ -27,8 +27,10 @@ from test_bvh import TINY as BVH_TINY
 
 from sceneadapt.cli import main
 
-TINY = {"text_encoder": "hash:16", "latent_dim": 32, "num_layers": 2, "num_heads": 2, "ff_size": 64, "diffusion_steps": 20}
-TINY_VIT = {"vit_width": 32, "vit_depth": 1, "vit_heads": 2, "sceneco_heads": 2}
+# plain dicts: what a recipe's init_args hold, and what the stages take as well
+TINY = {"text_encoder": "hash:16", "backbone": {"latent_dim": 32, "num_layers": 2, "num_heads": 2, "ff_size": 64},
+        "diffusion": {"steps": 20}}
+TINY_VIT = {"vit": {"width": 32, "depth": 1, "heads": 2}, "sceneco": {"heads": 2}}
 PWNED = Path(__file__).with_name(".pwned-by-corpus")  # a refused pickle would create this file
 
 HIERARCHY = BVH_TINY.split("MOTION")[0]  # two joints, nine channels
@@ -314,8 +316,8 @@ CASES = [
     Case("fit-max-steps-negative", A("fit", "-c", "{fit}", "--trainer.default_root_dir={out}",
                                      "--trainer.max_steps=-5"), P("trainer.max_steps")),
     Case("fit-lr-negative", A("fit", "-c", "{fit}", "--trainer.default_root_dir={out}",
-                              "--model.init_args.lr=-1"), P("model.init_args.lr")),
-    Case("fit-lr-nan", A("fit", "-c", "{fit}", "--trainer.default_root_dir={out}", "--model.init_args.lr=nan"),
+                              "--model.init_args.optim.lr=-1"), P("model.init_args.optim.lr")),
+    Case("fit-lr-nan", A("fit", "-c", "{fit}", "--trainer.default_root_dir={out}", "--model.init_args.optim.lr=nan"),
          P("lr"), also="nan"),
     Case("fit-batch-size-zero", A("fit", "-c", "{fit}", "--trainer.default_root_dir={out}",
                                   "--data.init_args.batch_size=0"), P("data.init_args.batch_size")),

@@ -21,8 +21,9 @@ RECIPE = {
     "seed_everything": 1,
     "model": {
         "class_path": "sceneadapt.stages.TextToMotion",
-        "init_args": {"text_encoder": "${data.init_args.text_encoder}", "latent_dim": 32, "num_layers": 2,
-                      "num_heads": 2, "ff_size": 64, "diffusion_steps": 20, "sample_steps": 3},
+        "init_args": {"text_encoder": "${data.init_args.text_encoder}",
+                      "backbone": {"latent_dim": 32, "num_layers": 2, "num_heads": 2, "ff_size": 64},
+                      "diffusion": {"steps": 20}, "sampling": {"steps": 3}},
     },
     "data": {
         "class_path": "sceneadapt.datamodules.HumanML3DDataModule",
@@ -134,7 +135,7 @@ def test_recipe_errors_are_one_line(recipe: Path, capsys):
     assert main(["fit", "-c", str(recipe), "--model.init_args.latnt_dim=3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "latnt_dim" in err[0]
-    assert main(["fit", "-c", str(recipe), "--model.init_args.latent_dim=abc"]) == 2
+    assert main(["fit", "-c", str(recipe), "--model.init_args.backbone.latent_dim=abc"]) == 2
     assert "latent_dim" in capsys.readouterr().err
     assert main(["fit", "-c", str(recipe), "--data.init_args.root=/nonexistent/hml"]) == 2
     assert "/nonexistent/hml" in capsys.readouterr().err

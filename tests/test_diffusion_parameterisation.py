@@ -13,14 +13,18 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 from stage_fakes import FakeDataModule
+from tiny_stage_files import TINY, TINY_VIT
 
 from sceneadapt.adapters import read_adapter_config
 from sceneadapt.adapters.io import META_KEY, config_path
-from sceneadapt.diffusion import DiffusionSchedule, Parameterisation
+from sceneadapt.diffusion import DiffusionConfig, DiffusionSchedule, Parameterisation
 from sceneadapt.errors import InputError
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
 
-TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
+
+
+def tiny(parameterisation: str) -> dict:
+    return {**TINY, "diffusion": DiffusionConfig(steps=20, parameterisation=parameterisation)}
 
 
 def test_x0_passes_the_network_output_through():
@@ -62,7 +66,7 @@ def test_bad_parameterisation_is_one_clear_error():
     with pytest.raises(InputError, match="sigma_data"):
         Parameterisation("edm", DiffusionSchedule(10), 0.0)
     with pytest.raises(InputError, match="parameterisation"):
-        TextToMotion(**TINY, parameterisation="v")
+        TextToMotion(**{**TINY, "diffusion": {"steps": 20, "parameterisation": "v"}})
 
 
 def test_edm_is_the_identity_at_low_noise_at_init_and_x0_is_not():
@@ -72,7 +76,7 @@ def test_edm_is_the_identity_at_low_noise_at_init_and_x0_is_not():
     emb = torch.randn(4, 16)
     err = {}
     for kind in ("x0", "edm"):
-        m = TextToMotion(**TINY, parameterisation=kind).eval()
+        m = TextToMotion(**tiny(kind)).eval()
         with torch.no_grad():
             x0_hat = m.predict_x0(m.schedule.q_sample(x0, t, torch.zeros_like(x0)), t, emb)
         err[kind] = float(((x0_hat - x0) ** 2).mean() / (x0**2).mean())
@@ -93,7 +97,7 @@ def bases(tmp_path_factory) -> dict[str, Path]:
     out = {}
     for kind in ("x0", "edm"):
         torch.manual_seed(0)
-        trainer = _fit(TextToMotion(**TINY, parameterisation=kind), root / kind)
+        trainer = _fit(TextToMotion(**tiny(kind)), root / kind)
         out[kind] = root / f"{kind}.ckpt"
         trainer.save_checkpoint(out[kind])
     return out
@@ -101,12 +105,12 @@ def bases(tmp_path_factory) -> dict[str, Path]:
 
 def test_parameterisation_travels_in_checkpoints_and_to_adapted_stages(bases):
     m = load_stage(bases["edm"], TextToMotion)
-    assert m.parameterisation.kind == "edm" and m.hparams["parameterisation"] == "edm"
+    assert m.parameterisation.kind == "edm" and m.hparams["diffusion"]["parameterisation"] == "edm"
     assert load_stage(bases["x0"], TextToMotion).parameterisation.kind == "x0"
     assert Inbetweening(base_ckpt=str(bases["edm"])).parameterisation.kind == "edm"
     # an old checkpoint without the key (MDM-era) is x0
     ckpt = torch.load(bases["x0"], weights_only=True)
-    del ckpt["hyper_parameters"]["parameterisation"], ckpt["hyper_parameters"]["sigma_data"]
+    del ckpt["hyper_parameters"]["diffusion"]["parameterisation"], ckpt["hyper_parameters"]["diffusion"]["sigma_data"]
     old = bases["x0"].with_name("old.ckpt")
     torch.save(ckpt, old)
     assert load_stage(old, TextToMotion).parameterisation.kind == "x0"
@@ -120,7 +124,7 @@ def test_adapter_files_refuse_a_base_of_the_other_parameterisation(bases, tmp_pa
     with pytest.raises(InputError, match="trained on a base denoiser with .*edm.*this base has .*x0"):
         Inbetweening.from_adapter_file(bases["x0"], path)
     with pytest.raises(InputError, match="edm"):
-        SceneAware(base_ckpt=str(bases["x0"]), adapters=str(path), vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
+        SceneAware(base_ckpt=str(bases["x0"]), adapters=str(path), **TINY_VIT)
     # a file written before the entry existed came from an x0 base
     legacy = Inbetweening(base_ckpt=str(bases["x0"])).save_adapter_file(tmp_path / "legacy.safetensors")
     with safe_open(str(legacy), framework="pt") as f:

@@ -3,27 +3,29 @@ caches under $SCENEADAPT_CACHE, never inside a dataset folder unless asked."""
 
 from __future__ import annotations
 
+import dataclasses
+
 from pathlib import Path
 
 import lightning as L
 import numpy as np
 import pytest
 import torch
+from tiny_stage_files import TINY
 
 from sceneadapt.datamodules import HumanML3DDataModule, TrumansDataModule
 from sceneadapt.errors import InputError
 from sceneadapt.io import cache_dir_for
 from sceneadapt.stages import FineTune, TextToMotion, load_stage
 from sceneadapt.stages.common import write_checkpoint
-
-TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
+from sceneadapt.stages.optim import OptimConfig
 
 
 @pytest.fixture(scope="module")
 def other_ckpt(tmp_path_factory) -> Path:
     """A Stage 0 checkpoint "trained elsewhere": its own weights and statistics."""
     torch.manual_seed(5)
-    m = TextToMotion(**TINY, lr=1e-12)
+    m = TextToMotion(**TINY, optim=OptimConfig(lr=1e-12))
     m.mean.fill_(0.25)
     m.std.fill_(2.0)
     return write_checkpoint(m, tmp_path_factory.mktemp("ft") / "other.ckpt")
@@ -47,7 +49,7 @@ def test_training_a_loaded_checkpoint_on_other_data_names_the_way(other_ckpt, ti
 def test_finetune_starts_from_the_checkpoint_with_the_chosen_statistics(other_ckpt, tiny_world, tmp_path, stats):
     dm = _dm(tiny_world)
     torch.manual_seed(0)
-    model = TextToMotion(**TINY, lr=1e-12)  # a learning rate so small that one step leaves the weights
+    model = TextToMotion(**TINY, optim=OptimConfig(lr=1e-12))  # a learning rate so small that one step leaves the weights
     _fit(model, dm, tmp_path, [FineTune(str(other_ckpt), stats=stats)])
     start = load_stage(other_ckpt)
     for (k, a), b in zip(model.backbone.state_dict().items(), start.backbone.state_dict().values()):
@@ -62,7 +64,7 @@ def test_finetune_starts_from_the_checkpoint_with_the_chosen_statistics(other_ck
 
 def test_finetune_refuses_another_architecture(other_ckpt, tiny_world, tmp_path):
     with pytest.raises(InputError, match="does not fit"):
-        _fit(TextToMotion(**{**TINY, "latent_dim": 48}), _dm(tiny_world), tmp_path, [FineTune(str(other_ckpt))])
+        _fit(TextToMotion(**{**TINY, "backbone": dataclasses.replace(TINY["backbone"], latent_dim=48)}), _dm(tiny_world), tmp_path, [FineTune(str(other_ckpt))])
 
 
 def test_dataset_caches_live_under_the_cache_root_not_the_dataset(tiny_world, tmp_path, monkeypatch):

@@ -15,7 +15,7 @@ from test_cli_stages import RECIPE
 def test_predict_writes_the_bundle(tiny_world: Path, tmp_path: Path, capsys):
     r = yaml.safe_load(yaml.safe_dump(RECIPE))
     r["data"]["init_args"]["root"] = str(tiny_world / "humanml3d")
-    r["model"]["init_args"]["sample_steps"] = 2
+    r["model"]["init_args"]["sampling"]["steps"] = 2
     recipe = tmp_path / "tiny.yaml"
     recipe.write_text(yaml.safe_dump(r))
     root = tmp_path / "run"

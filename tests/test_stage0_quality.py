@@ -73,7 +73,10 @@ def train_and_judge(root, cache, seed: int = SEED, threads: int = THREADS) -> di
 
     from sceneadapt.datamodules import HumanML3DDataModule
     from sceneadapt.eval.families import judge_model
+    from sceneadapt.backbones import MDMConfig
+    from sceneadapt.diffusion import DiffusionConfig
     from sceneadapt.stages import TextToMotion
+    from sceneadapt.stages.optim import OptimConfig
 
     saved = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(threads)
@@ -82,9 +85,9 @@ def train_and_judge(root, cache, seed: int = SEED, threads: int = THREADS) -> di
         L.seed_everything(seed, verbose=False)
         dm = HumanML3DDataModule(str(root), batch_size=16, text_encoder="minilm", max_motion_length=120,
                                  cache_dir=str(cache))
-        model = TextToMotion(text_encoder="minilm", latent_dim=128, num_layers=3, num_heads=4, ff_size=256, dropout=0.0,
-                             diffusion_steps=50, max_frames=120, lr=2e-3, lr_warmup_steps=50,
-                             lr_decay="cosine")
+        model = TextToMotion(text_encoder="minilm", max_frames=120,
+                             backbone=MDMConfig(latent_dim=128, num_layers=3, num_heads=4, ff_size=256, dropout=0.0),
+                             diffusion=DiffusionConfig(steps=50), optim=OptimConfig(lr=2e-3, warmup_steps=50, decay="cosine"))
         L.Trainer(max_steps=800, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                   enable_model_summary=False, limit_val_batches=0, num_sanity_val_steps=0, deterministic=True,
                   gradient_clip_val=1.0).fit(model, dm)

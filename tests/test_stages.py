@@ -9,13 +9,13 @@ import lightning as L
 import pytest
 import torch
 
-from sceneadapt.adapters import read_adapter_config
+from sceneadapt.adapters import LoRAConfig, read_adapter_config
+from sceneadapt.diffusion import LossConfig
 from sceneadapt.errors import InputError
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage, sample_keyframe_mask
+from sceneadapt.stages.optim import OptimConfig
 from stage_fakes import FakeDataModule
-
-TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
-TINY_VIT = dict(vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
+from tiny_stage_files import TINY, TINY_VIT
 
 
 def _fit(module, dm, root: Path, steps: int = 3) -> L.Trainer:
@@ -117,7 +117,7 @@ def test_stage1_adapter_file_rebuilds_the_same_model(stage0_ckpt, stage1_adapter
 
 
 def test_lora_baseline_trains(stage0_ckpt, tmp_path):
-    m = Inbetweening(base_ckpt=str(stage0_ckpt), adapter="lora", lora_rank=2)
+    m = Inbetweening(base_ckpt=str(stage0_ckpt), adapter="lora", lora=LoRAConfig(rank=2))
     _fit(m, FakeDataModule(), tmp_path, steps=2)
     path = m.save_adapter_file(tmp_path / "lora.safetensors")
     assert read_adapter_config(path)["kinds"] == ["lora"]
@@ -192,10 +192,10 @@ def test_load_stage_refuses_foreign_files(stage0_ckpt, tmp_path):
 
 
 def test_lr_warmup_and_cosine_decay_follow_the_schedule(tmp_path):
-    """The learning rate ramps over lr_warmup_steps, then falls by a cosine to MIN_LR_RATIO * lr at max_steps."""
+    """The learning rate ramps over optim.warmup_steps, then falls by a cosine to optim.min_lr_ratio * lr at max_steps."""
     import math
 
-    from sceneadapt.stages.common import MIN_LR_RATIO
+    MIN_LR_RATIO = OptimConfig().min_lr_ratio
 
     class Record(L.Callback):
         def __init__(self):
@@ -205,7 +205,7 @@ def test_lr_warmup_and_cosine_decay_follow_the_schedule(tmp_path):
             self.lrs.append(trainer.optimizers[0].param_groups[0]["lr"])
 
     rec = Record()
-    m = TextToMotion(**TINY, lr=1e-2, lr_warmup_steps=4, lr_decay="cosine")
+    m = TextToMotion(**TINY, optim=OptimConfig(lr=1e-2, warmup_steps=4, decay="cosine"))
     trainer = L.Trainer(max_steps=20, default_root_dir=tmp_path, logger=False, enable_progress_bar=False,
                         enable_model_summary=False, limit_val_batches=0, enable_checkpointing=False, callbacks=[rec])
     trainer.fit(m, FakeDataModule())
@@ -220,18 +220,18 @@ def test_lr_warmup_and_cosine_decay_follow_the_schedule(tmp_path):
 
 
 def test_lr_schedule_bad_values():
-    with pytest.raises(InputError, match="lr_decay"):
-        TextToMotion(**TINY, lr_decay="linear")
-    with pytest.raises(InputError, match="lr_warmup_steps"):
-        TextToMotion(**TINY, lr_warmup_steps=-1)
+    with pytest.raises(InputError, match="optim: OptimConfig.decay"):
+        TextToMotion(**TINY, optim={"decay": "linear"})
+    with pytest.raises(ValueError, match="warmup_steps"):
+        OptimConfig(warmup_steps=-1)
     with pytest.raises(InputError, match="max_steps"):
-        TextToMotion(**TINY, lr_decay="cosine").configure_optimizers()  # no trainer: nowhere to end the decay
+        TextToMotion(**TINY, optim=OptimConfig(decay="cosine")).configure_optimizers()  # no trainer: nowhere to end the decay
 
 
 def test_keyframe_loss_weight_adds_the_keyframe_rows_term(stage0_ckpt):
     torch.manual_seed(0)
     paper = Inbetweening(base_ckpt=str(stage0_ckpt))
-    weighted = Inbetweening(base_ckpt=str(stage0_ckpt), keyframe_loss_weight=5.0, lambda_joints=0.5)
+    weighted = Inbetweening(base_ckpt=str(stage0_ckpt), keyframe_loss_weight=5.0, losses=LossConfig(lambda_joints=0.5))
     x0, x0_hat = torch.randn(2, 24, 263), torch.randn(2, 24, 263)
     pad = torch.zeros(2, 24, dtype=torch.bool)
     pad[1, 20:] = True

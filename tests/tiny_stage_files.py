@@ -8,11 +8,17 @@ import numpy as np
 import torch
 import trimesh
 
+from sceneadapt.adapters import SceneCoConfig
+from sceneadapt.backbones import MDMConfig
+from sceneadapt.diffusion import DiffusionConfig
+from sceneadapt.scene import VoxelViTConfig
 from sceneadapt.stages import SceneAware, TextToMotion
 from sceneadapt.stages.common import write_checkpoint
 
-TINY = dict(text_encoder="hash:16", latent_dim=32, num_layers=2, num_heads=2, ff_size=64, diffusion_steps=20)
-TINY_VIT = dict(vit_width=32, vit_depth=1, vit_heads=2, sceneco_heads=2)
+# the tiny stage every plumbing test builds: one config per part, as a recipe gives them
+TINY = dict(text_encoder="hash:16", backbone=MDMConfig(latent_dim=32, num_layers=2, num_heads=2, ff_size=64),
+            diffusion=DiffusionConfig(steps=20))
+TINY_VIT = dict(vit=VoxelViTConfig(width=32, depth=1, heads=2), sceneco=SceneCoConfig(heads=2))
 
 
 def write_stage0(path: Path, seed: int = 0) -> Path:

@@ -2,6 +2,7 @@
 #   sceneadapt fit -c recipes/demo/stage1_cakey.yaml -c recipes/ablations/cakey_dense.yaml
 model:
   init_args:
-    sparse: false
+    cakey:
+      sparse: false
 trainer:
   default_root_dir: runs/ablations/cakey_dense

@@ -2,6 +2,7 @@
 #   sceneadapt fit -c recipes/demo/stage1_cakey.yaml -c recipes/ablations/cakey_linear.yaml
 model:
   init_args:
-    modulator: linear
+    cakey:
+      modulator: linear
 trainer:
   default_root_dir: runs/ablations/cakey_linear

@@ -2,6 +2,7 @@
 #   sceneadapt fit -c recipes/demo/stage1_cakey.yaml -c recipes/ablations/cakey_no_time.yaml
 model:
   init_args:
-    time_embedding: false
+    cakey:
+      time_embedding: false
 trainer:
   default_root_dir: runs/ablations/cakey_no_time

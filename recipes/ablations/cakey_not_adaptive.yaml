@@ -2,6 +2,7 @@
 #   sceneadapt fit -c recipes/demo/stage1_cakey.yaml -c recipes/ablations/cakey_not_adaptive.yaml
 model:
   init_args:
-    adaptive: false
+    cakey:
+      adaptive: false
 trainer:
   default_root_dir: runs/ablations/cakey_not_adaptive

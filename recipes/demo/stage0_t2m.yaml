@@ -6,28 +6,33 @@ model:
   class_path: sceneadapt.stages.TextToMotion
   init_args:
     text_encoder: ${data.init_args.text_encoder}
-    latent_dim: 192
-    num_layers: 4
-    num_heads: 4
-    ff_size: 384
-    dropout: 0.0   # a few thousand clips and < 1k steps: no need for MDM's 0.1, and it costs ~10% of a CPU step
-    cond_mask_prob: 0.1
-    diffusion_steps: 50
+    backbone:
+      latent_dim: 192
+      num_layers: 4
+      num_heads: 4
+      ff_size: 384
+      dropout: 0.0   # a few thousand clips and < 1k steps: no need for MDM's 0.1, and it costs ~10% of a CPU step
+      cond_mask_prob: 0.1
+    diffusion:
+      steps: 50
+      # MDM's x0 output. "edm" (c_skip/c_out preconditioning) returns a clean clip at t = 0 within 0.002
+      # but, at this budget, walks less and is worse at mid noise: benchmarks/RESULTS.md ("Denoiser parameterisation")
+      parameterisation: x0
     abs_root: ${data.init_args.abs_root}
     max_frames: ${data.init_args.max_motion_length}
     mask_frames: true
-    lambda_joints: 1.0
-    lambda_vel: 100.0
+    losses:
+      lambda_joints: 1.0
+      lambda_vel: 100.0
     # a short CPU run: a larger rate with a warmup and a cosine decay (the paper: constant 1e-4 for
     # 500k+ steps); measured in benchmarks/RESULTS.md ("Demo recipes: learning-rate schedule")
-    lr: 1.0e-3
-    lr_warmup_steps: 100
-    lr_decay: cosine
-    guidance: 2.5
-    sample_steps: 20
-    # MDM's x0 output. "edm" (c_skip/c_out preconditioning) returns a clean clip at t = 0 within 0.002
-    # but, at this budget, walks less and is worse at mid noise: benchmarks/RESULTS.md ("Denoiser parameterisation")
-    parameterisation: x0
+    optim:
+      lr: 1.0e-3
+      warmup_steps: 100
+      decay: cosine
+    sampling:
+      w_t: 2.5
+      steps: 20
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:

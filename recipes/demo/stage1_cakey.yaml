@@ -6,18 +6,21 @@ model:
   init_args:
     base_ckpt: runs/demo/stage0/checkpoints/last.ckpt
     adapter: cakey
-    sparse: true
-    adaptive: true
-    time_embedding: true
-    modulator: mlp
+    cakey:
+      sparse: true
+      adaptive: true
+      time_embedding: true
+      modulator: mlp
     keyframe_stride: 20
     # 800 steps instead of 200k: weight the keyframe rows up (they are ~5% of the frames; see
     # Inbetweening's docstring) and use a warmup + cosine decay. The paper recipe keeps both off.
     keyframe_loss_weight: 20.0
-    lr: 2.0e-3
-    lr_warmup_steps: 50
-    lr_decay: cosine
-    sample_steps: 20
+    optim:
+      lr: 2.0e-3
+      warmup_steps: 50
+      decay: cosine
+    sampling:
+      steps: 20
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:

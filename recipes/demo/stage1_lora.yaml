@@ -6,13 +6,16 @@ model:
   init_args:
     base_ckpt: runs/demo/stage0/checkpoints/last.ckpt
     adapter: lora
-    lora_rank: 16
-    lora_alpha: 16.0
+    lora:
+      rank: 16
+      alpha: 16.0
     keyframe_stride: 20
-    lr: 1.0e-3
-    lr_warmup_steps: 50
-    lr_decay: cosine
-    sample_steps: 20
+    optim:
+      lr: 1.0e-3
+      warmup_steps: 50
+      decay: cosine
+    sampling:
+      steps: 20
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:

@@ -6,24 +6,28 @@ model:
   init_args:
     base_ckpt: runs/demo/stage0/checkpoints/last.ckpt
     adapters: runs/demo/stage1_cakey/checkpoints/adapters-last.safetensors
-    scene_tokens: patch
-    sceneco_heads: 4
-    vit_width: 128
-    vit_depth: 2
-    vit_heads: 4
-    patch_size: 6
-    grid_size: 24
+    sceneco:
+      scene_tokens: patch
+      heads: 4
+      mask_text_token: true
+    vit:
+      width: 128
+      depth: 2
+      heads: 4
+      patch_size: 6
+      grid_size: 24
     grid_extent: ${data.init_args.grid_extent}   # the local grid's canonical box: the data's (docs/scene.md)
     keyframe_stride: 40
     prior_loss: true
     prior_weight: 1.0
     text_drop: 0.1
     scene_drop: 0.1
-    mask_text_token: true
-    lr: 4.0e-4
-    lr_warmup_steps: 50
-    lr_decay: cosine
-    sample_steps: 20
+    optim:
+      lr: 4.0e-4
+      warmup_steps: 50
+      decay: cosine
+    sampling:
+      steps: 20
 data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule
   init_args:

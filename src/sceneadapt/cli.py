@@ -31,6 +31,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "export": ("sceneadapt.export.cli", "export", "export a saved sample to bvh | glb | mp4 | gif | npy"),
     "export-smpl": ("sceneadapt.export.smpl", "export_smpl", "fit an SMPL body (.npz model) to saved joints -> OBJ meshes"),
     "view": ("sceneadapt.export.viewer", "view", "write a self-contained HTML viewer for samples"),
+    "migrate-recipe": ("sceneadapt.stages.legacy", "migrate_recipe",
+                       "rewrite a training recipe's old flat model keys (sceneco_heads, lr, ...) as the new ones"),
 }
 
 
@@ -46,6 +48,7 @@ EXAMPLES: dict[str, str] = {
     "export": "sceneadapt export out/sample00_joints.npy --to glb --scene room.glb",
     "export-smpl": "sceneadapt export-smpl out/sample00_joints.npy --body-model SMPL_NEUTRAL.npz --out out/body00/",
     "view": "sceneadapt view out_ws0/ out_ws05/ -o compare.html",
+    "migrate-recipe": "sceneadapt migrate-recipe old/stage2_sceneco.yaml -o recipes/my_stage2.yaml",
 }
 
 

@@ -1,9 +1,11 @@
-"""The adapter base class, the registry of adapter kinds and the per-call :class:`AdapterContext`.
+"""The adapter protocol, the registry of adapter kinds and the per-call :class:`AdapterContext`.
 
 An adapter *kind* is a config dataclass plus a layer class (PEFT habit: config and layer apart, one
 registration line per kind). :func:`~sceneadapt.adapters.inject.inject` builds one layer per
-backbone block and calls it from a forward hook at the spec's hook point; the layer sees the hooked
-activation in batch-first form ``(B, S, d)`` together with the :class:`AdapterContext` of the call.
+backbone block. A layer has one of two declared forms: the hook form (:class:`Adapter`) is called
+from a forward hook at the spec's hook point and sees the hooked activation in batch-first form
+``(B, S, d)`` together with the :class:`AdapterContext` of the call; the weight-swap form
+(:class:`WeightSwapAdapter`) hooks its block's own modules once, when it is attached.
 
 Third-party kinds register themselves through the entry-point group ``sceneadapt.adapters``: each
 entry point names a zero-argument callable (or a module) that calls :func:`register_adapter`.
@@ -18,26 +20,19 @@ from typing import Any, Callable, ClassVar
 
 import torch
 from torch import Tensor, nn
+from torch.utils.hooks import RemovableHandle
 
 from sceneadapt.backbones.spec import BackboneSpec
+from sceneadapt.config import Config
 from sceneadapt.errors import InputError
 
 ENTRY_POINT_GROUP = "sceneadapt.adapters"
 
 
-class AdapterConfig:
-    """Mixin for adapter config dataclasses: JSON round trip and validation in ``__post_init__``."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)  # type: ignore[call-overload]
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "AdapterConfig":
-        names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"{cls.__name__}: unknown fields {unknown} (known: {sorted(names)})")
-        return cls(**d)
+@dataclass(frozen=True)
+class AdapterConfig(Config):
+    """Base of adapter config dataclasses: JSON round trip (what an adapter file stores, rebuilt by
+    ``from_dict``) and validation in ``__post_init__``."""
 
 
 @dataclass
@@ -166,11 +161,16 @@ class TokenLayout:
 
 
 class Adapter(nn.Module):
-    """One adapter layer for one backbone block.
+    """One adapter layer for one backbone block, in one of the two declared forms:
 
-    Subclasses implement :meth:`forward` ``(h (B, S, d), ctx, layout) -> (B, S, d)``; ``h`` is the
-    hooked activation in batch-first form (a transposed view for sequence-first backbones), with
-    ``layout.prefix_tokens`` condition tokens before ``layout.num_motion`` motion frames.
+    - the **hook form** (this class; CaKey, SceneCo): :meth:`forward` ``(h (B, S, d), ctx, layout) ->
+      (B, S, d)`` runs inside the dispatch hook at the spec's hook point; ``h`` is the hooked activation
+      in batch-first form (a transposed view for sequence-first backbones), with ``layout.prefix_tokens``
+      condition tokens before ``layout.num_motion`` motion frames;
+    - the **weight-swap form** (:class:`WeightSwapAdapter`; LoRA): the layer hooks its block's own
+      modules once, in :meth:`WeightSwapAdapter.attach`, and is never dispatched.
+
+    :func:`register_adapter` refuses a layer class that implements neither.
     """
 
     kind: ClassVar[str] = ""
@@ -182,6 +182,18 @@ class Adapter(nn.Module):
 
     def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:  # pragma: no cover
         raise NotImplementedError
+
+
+class WeightSwapAdapter(Adapter):
+    """The weight-swap form: :meth:`attach` creates the layer's parameters for ``block``'s target modules
+    and hooks those modules (adding to their outputs, or substituting effective weights for one call),
+    gated by ``enabled()``; it returns the hooks, which the handle removes with the rest."""
+
+    def attach(self, block: nn.Module, block_name: str, enabled: Callable[[], bool]) -> list[RemovableHandle]:
+        raise NotImplementedError
+
+    def forward(self, *args: Any, **kwargs: Any) -> None:  # never dispatched: its hooks are its forward
+        raise RuntimeError(f"{type(self).__name__} acts through the hooks attach() installs; it has no forward")
 
 
 @dataclass(frozen=True)
@@ -196,7 +208,9 @@ _entry_points_loaded = False
 
 
 def register_adapter(name: str, config_cls: type, layer_cls: type[Adapter]) -> None:
-    """Register an adapter kind under ``name`` (also its prefix in adapter files); refuses duplicates."""
+    """Register an adapter kind under ``name`` (also its prefix in adapter files); refuses duplicates,
+    and, here rather than at the first save or load, a config class an adapter file cannot store and
+    rebuild (:func:`check_config_class`) or a layer class of neither declared form."""
     if not name.isidentifier():
         raise ValueError(f"adapter kind name must be an identifier, got {name!r}")
     if name in _REGISTRY:
@@ -204,11 +218,41 @@ def register_adapter(name: str, config_cls: type, layer_cls: type[Adapter]) -> N
         if old.config_cls is config_cls and old.layer_cls is layer_cls:
             return  # the same registration again (module re-import): harmless
         raise ValueError(f"adapter kind {name!r} is already registered ({old.layer_cls.__qualname__})")
-    if not dataclasses.is_dataclass(config_cls):
-        raise TypeError(f"{config_cls!r}: an adapter config must be a dataclass")
-    if not issubclass(layer_cls, Adapter):
-        raise TypeError(f"{layer_cls!r}: an adapter layer must subclass sceneadapt.adapters.Adapter")
+    check_config_class(config_cls, name)
+    if not (isinstance(layer_cls, type) and issubclass(layer_cls, Adapter)):
+        raise TypeError(f"adapter {name!r}: the layer {layer_cls!r} must subclass sceneadapt.adapters.Adapter")
+    if issubclass(layer_cls, WeightSwapAdapter):
+        if layer_cls.attach is WeightSwapAdapter.attach:
+            raise TypeError(f"adapter {name!r}: {layer_cls.__qualname__} is a WeightSwapAdapter without attach()")
+    elif layer_cls.forward is Adapter.forward:
+        raise TypeError(f"adapter {name!r}: {layer_cls.__qualname__} implements neither forward(h, ctx, layout) "
+                        "(the hook form) nor, as a WeightSwapAdapter, attach(block, name, enabled)")
     _REGISTRY[name] = AdapterKind(name, config_cls, layer_cls)
+
+
+def check_config_class(config_cls: Any, name: str) -> None:
+    """What an adapter file needs of a config class: a dataclass deriving from :class:`AdapterConfig`
+    (``to_dict()`` is what the file stores, ``from_dict()`` rebuilds it; frozen, as Python requires of a
+    frozen base's subclasses) whose default instance round-trips through JSON; anything else raises
+    ``TypeError`` naming the kind."""
+    import json
+
+    where = f"adapter {name!r}: config class {getattr(config_cls, '__qualname__', config_cls)!r}"
+    if not (isinstance(config_cls, type) and dataclasses.is_dataclass(config_cls)):
+        raise TypeError(f"{where} must be a dataclass")
+    if not issubclass(config_cls, AdapterConfig):
+        raise TypeError(f"{where} must subclass sceneadapt.adapters.AdapterConfig (to_dict/from_dict: what adapter "
+                        "files store and rebuild)")
+    try:
+        default = config_cls()
+    except TypeError:
+        return  # no default instance (required fields): nothing more to check here
+    try:
+        again = config_cls.from_dict(json.loads(json.dumps(default.to_dict())))
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"{where}: its default does not survive an adapter file's JSON ({e})") from None
+    if again != default:
+        raise TypeError(f"{where}: its default does not survive an adapter file's JSON ({default} -> {again})")
 
 
 def unregister_adapter(name: str) -> None:

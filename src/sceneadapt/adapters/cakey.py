@@ -28,7 +28,7 @@ from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
 
 
-@dataclass
+@dataclass(frozen=True)
 class CaKeyConfig(AdapterConfig):
     """Switches for every row of Supplementary Table 7.
 

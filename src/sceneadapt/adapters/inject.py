@@ -33,7 +33,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.hooks import RemovableHandle
 
-from sceneadapt.adapters.base import AdapterContext, TokenLayout, get_adapter_kind
+from sceneadapt.adapters.base import AdapterContext, TokenLayout, WeightSwapAdapter, get_adapter_kind
 from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
 
@@ -169,12 +169,12 @@ class AdapterHandle(nn.Module):
         layers = nn.ModuleList(entry.layer_cls(config, self.spec, i) for i in range(self.num_blocks)).to(device=device, dtype=dtype)
         self.layers[kind] = layers
         self.configs[kind] = config
-        for i, layer in enumerate(layers):
-            attach = getattr(layer, "attach", None)
-            if attach is not None:  # kinds that hook elsewhere (LoRA on the attention projections)
-                on = lambda k=kind: self._enabled and k not in self._off  # noqa: E731
-                self._hooks.extend(attach(self._blocks[i], self.block_names[i], on))
-        if not self._dispatch_installed and any(getattr(l, "attach", None) is None for l in layers):
+        swaps = issubclass(entry.layer_cls, WeightSwapAdapter)  # the two forms of adapters/base.py
+        if swaps:  # hooks on the block's own modules (LoRA on the attention projections)
+            on = lambda k=kind: self._enabled and k not in self._off  # noqa: E731
+            for i, layer in enumerate(layers):
+                self._hooks.extend(layer.attach(self._blocks[i], self.block_names[i], on))
+        elif not self._dispatch_installed:
             for i, mod in enumerate(self._hook_points):
                 self._hooks.append(mod.register_forward_hook(self._make_dispatch(i)))
             self._dispatch_installed = True
@@ -191,7 +191,7 @@ class AdapterHandle(nn.Module):
         seq_first = spec.layout == "seq_first"
 
         def dispatch(module: nn.Module, args: Any, output: Any) -> Any:
-            kinds = [k for k in self.layers if k not in self._off and getattr(self.layers[k][i], "attach", None) is None]
+            kinds = [k for k in self.layers if k not in self._off and not isinstance(self.layers[k][i], WeightSwapAdapter)]
             if not self._enabled or not kinds:
                 return None
             ctx = self._ctx

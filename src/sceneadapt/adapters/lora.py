@@ -30,12 +30,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.utils.hooks import RemovableHandle
 
-from sceneadapt.adapters.base import Adapter, AdapterConfig
+from sceneadapt.adapters.base import AdapterConfig, WeightSwapAdapter
 from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
 
 
-@dataclass
+@dataclass(frozen=True)
 class LoRAConfig(AdapterConfig):
     """``rank``, ``alpha`` (scale = alpha / rank), ``dropout`` (nn.Linear targets only) and
     ``targets``: fnmatch patterns relative to each block (empty: the spec's hook module when it is an
@@ -49,7 +49,7 @@ class LoRAConfig(AdapterConfig):
     def __post_init__(self) -> None:
         if self.rank <= 0 or not 0.0 <= self.dropout < 1.0:
             raise ValueError("LoRAConfig: rank must be positive and 0 <= dropout < 1")
-        self.targets = list(self.targets)
+        object.__setattr__(self, "targets", list(self.targets))  # a tuple from a recipe or JSON alike
 
 
 class LowRank(nn.Module):
@@ -69,8 +69,8 @@ class LowRank(nn.Module):
         return self.scale * F.linear(F.linear(x, self.A), self.B)
 
 
-class LoRAAdapter(Adapter):
-    """LoRA for one block. It hooks its targets itself (``attach``), not the spec's hook point."""
+class LoRAAdapter(WeightSwapAdapter):
+    """LoRA for one block, the weight-swap form: it hooks its targets itself (``attach``), not the spec's hook point."""
 
     kind = "lora"
 
@@ -142,6 +142,3 @@ class LoRAAdapter(Adapter):
                 mha._parameters["in_proj_weight"], mha.out_proj._parameters["weight"] = orig
 
         return [mha.register_forward_pre_hook(substitute), mha.register_forward_hook(restore, always_call=True)]
-
-    def forward(self, *args: Any, **kwargs: Any) -> None:  # pragma: no cover - LoRA works through attach()
-        raise RuntimeError("LoRAAdapter acts through hooks on its targets; it has no forward")

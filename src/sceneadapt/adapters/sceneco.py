@@ -38,17 +38,18 @@ from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
 
 
-@dataclass
+@dataclass(frozen=True)
 class SceneCoConfig(AdapterConfig):
     """``scene_tokens``: ``"patch"`` (P patch tokens, the paper) or ``"class"`` (the ViT class token
-    only, Table 5); ``scene_dim``: d_s; ``num_patches``: P (64 for a 24³ grid and patch 6);
+    only, Table 5); ``scene_dim``: d_s; ``num_patches``: P (64 for a 24³ grid and patch 6), both None
+    until the stage that owns the scene encoder sets them from it (Stage 2 does);
     ``heads``: attention heads; ``null_init_std``: scale of the null-scene initialisation;
     ``mask_text_token``: the prefix (text) token receives nothing from the scene (the paper's text
     mask; False is the "w/o text mask" ablation of Fig. "Effect of Prior Preserving Designs")."""
 
     scene_tokens: Literal["patch", "class"] = "patch"
-    scene_dim: int = 512
-    num_patches: int = 64
+    scene_dim: int | None = None
+    num_patches: int | None = None
     heads: int = 4
     attn_dim: int | None = None
     null_init_std: float = 0.02
@@ -57,12 +58,16 @@ class SceneCoConfig(AdapterConfig):
     def __post_init__(self) -> None:
         if self.scene_tokens not in ("patch", "class"):
             raise ValueError(f"SceneCoConfig.scene_tokens must be 'patch' or 'class', got {self.scene_tokens!r}")
-        if self.scene_dim <= 0 or self.num_patches <= 0 or self.heads <= 0 or (self.attn_dim is not None and self.attn_dim <= 0):
+        if any(v is not None and v <= 0 for v in (self.scene_dim, self.num_patches, self.attn_dim)) or self.heads <= 0:
             raise ValueError("SceneCoConfig: scene_dim, num_patches, heads and attn_dim must be positive")
 
     @property
     def num_tokens(self) -> int:
-        return self.num_patches if self.scene_tokens == "patch" else 1
+        if self.scene_tokens == "class":
+            return 1
+        if self.num_patches is None:
+            raise ValueError("SceneCoConfig.num_patches is unset: give it, or the scene encoder's (Stage 2 sets it)")
+        return self.num_patches
 
 
 class SceneCoAdapter(Adapter):
@@ -73,6 +78,8 @@ class SceneCoAdapter(Adapter):
     def __init__(self, config: SceneCoConfig, spec: BackboneSpec, block_index: int):
         super().__init__(config, spec, block_index)
         d, ds = spec.width, config.scene_dim
+        if ds is None:
+            raise ValueError("SceneCoConfig.scene_dim is unset: give it, or the scene encoder's width (Stage 2 sets it)")
         da = config.attn_dim or d
         if da % config.heads:
             raise ValueError(f"SceneCoConfig.heads={config.heads} must divide the attention width {da}")

@@ -25,12 +25,15 @@ NestedTensors (which hooks must never see).
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from sceneadapt.backbones.spec import BackboneSpec
+from sceneadapt.config import Config
 from sceneadapt.errors import InputError
 
 
@@ -76,40 +79,56 @@ class TimestepEmbedder(nn.Module):
         return self.time_embed(self.sequence_pos_encoder.pe[t])
 
 
+@dataclass(frozen=True)
+class MDMConfig(Config):
+    """The MDM transformer (MDM's defaults, docs/facts.md §2.1: 512, 8, 4, 1024, 0.1, "gelu").
+
+    - ``latent_dim``, ``num_layers``, ``num_heads``, ``ff_size``, ``dropout``, ``activation``: the encoder
+    - ``cond_mask_prob``: per-sample probability of zeroing the text embedding in training
+      (classifier-free guidance dropout; MDM: 0.1)
+    - ``max_len``: rows of the sinusoidal table; bounds both ``1 + T`` and the diffusion steps
+
+    The feature width and the text width are not here: they follow the data (263 HumanML3D features)
+    and the text encoder.
+    """
+
+    latent_dim: int = 512
+    num_layers: int = 8
+    num_heads: int = 4
+    ff_size: int = 1024
+    dropout: float = 0.1
+    activation: str = "gelu"
+    cond_mask_prob: float = 0.1
+    max_len: int = 5000
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.cond_mask_prob < 1.0:
+            raise ValueError(f"MDM: cond_mask_prob must be in [0, 1), got {self.cond_mask_prob}")
+        if min(self.latent_dim, self.num_layers, self.num_heads, self.ff_size, self.max_len) < 1:
+            raise ValueError("MDM: latent_dim, num_layers, num_heads, ff_size and max_len must be >= 1")
+        if self.latent_dim % self.num_heads:
+            raise ValueError(f"MDM: latent_dim {self.latent_dim} is not divisible by num_heads {self.num_heads}")
+
+
 class MDM(nn.Module):
     """MDM transformer encoder denoiser, predicting ``x0``.
 
     Args:
+        config: the network (:class:`MDMConfig`; None: MDM's); keyword ``fields`` of it replace its
+            values (``MDM(latent_dim=32, num_layers=2)``).
         nfeats: per-frame feature width (263 for HumanML3D).
         text_dim: width of the text encoder's embedding (512 CLIP ViT-B/32, 384 MiniLM).
-        latent_dim, num_layers, num_heads, ff_size, dropout, activation: the transformer
-            (MDM: 512, 8, 4, 1024, 0.1, "gelu").
-        cond_mask_prob: per-sample probability of zeroing the text embedding in training
-            (classifier-free guidance dropout; MDM: 0.1).
-        max_len: rows of the sinusoidal table; bounds both ``1 + T`` and the diffusion steps.
     """
 
-    def __init__(
-        self,
-        nfeats: int = 263,
-        text_dim: int = 512,
-        latent_dim: int = 512,
-        num_layers: int = 8,
-        num_heads: int = 4,
-        ff_size: int = 1024,
-        dropout: float = 0.1,
-        activation: str = "gelu",
-        cond_mask_prob: float = 0.1,
-        max_len: int = 5000,
-    ):
+    def __init__(self, config: MDMConfig | None = None, *, nfeats: int = 263, text_dim: int = 512, **fields):
         super().__init__()
-        if not 0.0 <= cond_mask_prob < 1.0:
-            raise ValueError(f"MDM: cond_mask_prob must be in [0, 1), got {cond_mask_prob}")
-        if latent_dim % num_heads:
-            raise ValueError(f"MDM: latent_dim {latent_dim} is not divisible by num_heads {num_heads}")
+        config = dataclasses.replace(config or MDMConfig(), **fields)
+        self.config = config
+        latent_dim, num_layers, num_heads = config.latent_dim, config.num_layers, config.num_heads
+        ff_size, dropout, activation, max_len = config.ff_size, config.dropout, config.activation, config.max_len
         self.nfeats, self.text_dim, self.latent_dim = nfeats, text_dim, latent_dim
         self.num_layers, self.num_heads, self.max_len = num_layers, num_heads, max_len
-        self.cond_mask_prob = cond_mask_prob
+        self.cond_mask_prob = config.cond_mask_prob
 
         self.input_process = nn.Linear(nfeats, latent_dim)
         self.sequence_pos_encoder = PositionalEncoding(latent_dim, dropout, max_len)

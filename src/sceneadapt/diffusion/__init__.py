@@ -1,6 +1,7 @@
 """sceneadapt.diffusion: the schedule, the denoiser parameterisation, x0 losses, DDPM/DDIM/DPM-Solver++(2M)
 samplers, guidance and imputation."""
 
+from sceneadapt.diffusion.config import DiffusionConfig, LossConfig, SamplingConfig
 from sceneadapt.diffusion.guidance import Guidance, GuidedDenoiser, combine_guidance, stack_conditions
 from sceneadapt.diffusion.losses import masked_l2, x0_losses
 from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS, Parameterisation
@@ -18,11 +19,14 @@ from sceneadapt.diffusion.schedule import DiffusionSchedule, cosine_alpha_bar, c
 __all__ = [
     "PARAMETERISATIONS",
     "SAMPLERS",
+    "DiffusionConfig",
     "DiffusionSchedule",
     "Guidance",
     "GuidedDenoiser",
     "Imputation",
+    "LossConfig",
     "Parameterisation",
+    "SamplingConfig",
     "combine_guidance",
     "cosine_alpha_bar",
     "cosine_betas",

@@ -13,7 +13,7 @@ from sceneadapt.scene.local import (
 )
 from sceneadapt.scene.mesh import SUPPORTED_SUFFIXES, as_parts, load_scene, scene_bounds
 from sceneadapt.scene.sdf import SDFGrid
-from sceneadapt.scene.vit import VoxelViT
+from sceneadapt.scene.vit import VoxelViT, VoxelViTConfig
 from sceneadapt.scene.voxel import TRUMANS_LAYOUT, GridLayout, OccupancyGrid, voxelize
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
     "SUPPORTED_SUFFIXES",
     "TRUMANS_LAYOUT",
     "VoxelViT",
+    "VoxelViTConfig",
     "GridLayout",
     "OccupancyGrid",
     "SDFGrid",

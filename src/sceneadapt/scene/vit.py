@@ -14,39 +14,69 @@ without one is an encoder of the earlier grid (:data:`~sceneadapt.scene.LEGACY_G
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from sceneadapt.config import Config
 from sceneadapt.errors import InputError
 from sceneadapt.scene.local import LEGACY_GRID, LocalGridSpec
 
 
+@dataclass(frozen=True)
+class VoxelViTConfig(Config):
+    """The scene encoder (paper: 512-d, 4 layers, 4 heads, patch 6 on a 24³ grid -> 64 patches).
+
+    ``in_channels``: stacked grids (1: occupancy); ``mlp_ratio``, ``dropout``: the transformer's;
+    ``local_grid``: the :class:`~sceneadapt.scene.LocalGridSpec` (as its ``to_dict()``) the encoder is
+    trained on; None is the default extent at ``grid_size³`` (Stage 2 fills it from its ``grid_extent``).
+    What an adapter file stores under ``extra_modules.scene_encoder.config``."""
+
+    grid_size: int = 24
+    patch_size: int = 6
+    in_channels: int = 1
+    width: int = 512
+    depth: int = 4
+    heads: int = 4
+    mlp_ratio: float = 4.0
+    dropout: float = 0.0
+    local_grid: dict | None = None
+
+    def __post_init__(self) -> None:
+        if min(self.grid_size, self.patch_size, self.in_channels, self.width, self.depth, self.heads) < 1:
+            raise ValueError("VoxelViTConfig: grid_size, patch_size, in_channels, width, depth and heads must be >= 1")
+        if self.grid_size % self.patch_size:
+            raise ValueError(f"VoxelViT: patch_size {self.patch_size} must divide grid_size {self.grid_size}")
+        if self.width % self.heads:
+            raise ValueError(f"VoxelViT: heads {self.heads} must divide width {self.width}")
+
+    @property
+    def num_patches(self) -> int:
+        return (self.grid_size // self.patch_size) ** 3
+
+    @property
+    def grid_spec(self) -> LocalGridSpec:
+        spec = LocalGridSpec.from_dict(self.local_grid) if self.local_grid is not None else LocalGridSpec(shape=(self.grid_size,) * 3)
+        if spec.shape != (self.grid_size,) * 3:
+            raise ValueError(f"VoxelViT: local_grid shape {spec.shape} is not the {self.grid_size}³ grid the encoder takes")
+        return spec
+
+
 class VoxelViT(nn.Module):
-    def __init__(
-        self,
-        grid_size: int = 24,
-        patch_size: int = 6,
-        in_channels: int = 1,
-        width: int = 512,
-        depth: int = 4,
-        heads: int = 4,
-        mlp_ratio: float = 4.0,
-        dropout: float = 0.0,
-        local_grid: dict | None = None,
-    ):
+    """Args: config (:class:`VoxelViTConfig`; None: the paper's); keyword ``fields`` of it replace its
+    values (``VoxelViT(width=32, depth=1)``)."""
+
+    def __init__(self, config: VoxelViTConfig | None = None, **fields):
         super().__init__()
-        if grid_size % patch_size:
-            raise ValueError(f"VoxelViT: patch_size {patch_size} must divide grid_size {grid_size}")
-        spec = LocalGridSpec.from_dict(local_grid) if local_grid is not None else LocalGridSpec(shape=(grid_size,) * 3)
-        if spec.shape != (grid_size,) * 3:
-            raise ValueError(f"VoxelViT: local_grid shape {spec.shape} is not the {grid_size}³ grid the encoder takes")
+        config = dataclasses.replace(config or VoxelViTConfig(), **fields)
+        spec = config.grid_spec
+        self.config = dataclasses.replace(config, local_grid=spec.to_dict())  # what to_config() saves
         self.grid_spec = spec
-        self._config = dict(
-            grid_size=grid_size, patch_size=patch_size, in_channels=in_channels, width=width,
-            depth=depth, heads=heads, mlp_ratio=mlp_ratio, dropout=dropout, local_grid=spec.to_dict(),
-        )
+        grid_size, patch_size, in_channels = config.grid_size, config.patch_size, config.in_channels
+        width, depth, heads, mlp_ratio, dropout = config.width, config.depth, config.heads, config.mlp_ratio, config.dropout
         self.grid_size, self.in_channels, self.width = grid_size, in_channels, width
         self.num_patches = (grid_size // patch_size) ** 3
         self.patch_embed = nn.Conv3d(in_channels, width, kernel_size=patch_size, stride=patch_size)
@@ -59,14 +89,20 @@ class VoxelViT(nn.Module):
         self.norm = nn.LayerNorm(width)
 
     def to_config(self) -> dict[str, Any]:
-        return dict(self._config)
+        return self.config.to_dict()
+
+    @staticmethod
+    def saved_config(config: dict[str, Any]) -> VoxelViTConfig:
+        """The :class:`VoxelViTConfig` of a saved :meth:`to_config`; one from before grids were recorded
+        gets the legacy grid."""
+        config = dict(config)
+        config.setdefault("local_grid", {**LEGACY_GRID.to_dict(), "shape": [int(config.get("grid_size", 24))] * 3})
+        return VoxelViTConfig.from_dict(config)
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> "VoxelViT":
-        """Rebuild from :meth:`to_config`; a config from before grids were recorded gets the legacy grid."""
-        config = dict(config)
-        config.setdefault("local_grid", {**LEGACY_GRID.to_dict(), "shape": [int(config.get("grid_size", 24))] * 3})
-        return cls(**config)
+        """Rebuild from :meth:`to_config` (:meth:`saved_config`)."""
+        return cls(cls.saved_config(config))
 
     def forward(self, grid: Tensor) -> tuple[Tensor, Tensor]:
         """(B, C, G, G, G) occupancy in {0, 1} (or TSDF) -> patch tokens (B, P, d_s), class token (B, d_s)."""

@@ -1,7 +1,8 @@
 """The common part of the two adaptation stages: a frozen Stage 0 base with adapters on it.
 
 - The base (backbone weights and normalisation statistics) comes from ``base_ckpt``, a Stage 0
-  checkpoint; its architecture hyperparameters are read from there, never repeated in a recipe.
+  checkpoint; its architecture hyperparameters (``backbone``, ``diffusion``, ...) are read from there,
+  never repeated in a recipe; a recipe sets only the stage's own parts (``optim``, ``losses``, the adapters').
 - The backbone is frozen *and kept in eval mode* (no dropout, no MDM text dropout): the adapters
   learn against the same function they will meet at sampling time, and the stage decides the null
   text / null scene itself.
@@ -17,30 +18,33 @@ from typing import Any
 
 from torch import Tensor
 
+from sceneadapt.diffusion import LossConfig, SamplingConfig
 from sceneadapt.errors import InputError
-from sceneadapt.stages.common import MotionDiffusionModule, read_checkpoint
+from sceneadapt.stages.common import MotionDiffusionModule, read_checkpoint, stage_hparams
+from sceneadapt.stages.optim import OptimConfig
 
 # Stage 0 hyperparameters that define the backbone, the schedule and the feature space.
-BASE_KEYS = (
-    "text_encoder", "latent_dim", "num_layers", "num_heads", "ff_size", "dropout", "cond_mask_prob",
-    "diffusion_steps", "noise_schedule", "abs_root", "mask_frames", "max_frames", "fps", "parameterisation",
-    "sigma_data",
-)
+BASE_KEYS = ("text_encoder", "backbone", "diffusion", "abs_root", "mask_frames", "max_frames", "fps")
 
 
 class AdaptedStage(MotionDiffusionModule):
-    """Base class of :class:`Inbetweening` and :class:`SceneAware`; ``self.handle`` holds the adapters."""
+    """Base of :class:`Inbetweening` and :class:`SceneAware`; ``self.handle`` holds the adapters.
 
-    def __init__(self, base_ckpt: str, lr: float, weight_decay: float, lambda_joints: float, lambda_vel: float,
-                 lr_warmup_steps: int = 0, lr_decay: str = "constant"):
+    Args:
+        base_ckpt: the Stage 0 checkpoint (backbone, schedule, statistics: :data:`BASE_KEYS` are its).
+        optim, losses, sampling: this stage's train loop and sampling, as in
+            :class:`~sceneadapt.stages.common.MotionDiffusionModule`.
+    """
+
+    def __init__(self, base_ckpt: str, optim: OptimConfig = OptimConfig(), losses: LossConfig = LossConfig(),
+                 sampling: SamplingConfig = SamplingConfig()):
         ckpt = read_checkpoint(base_ckpt)
-        hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
-        missing = [k for k in ("latent_dim", "num_layers", "text_encoder") if k not in hp]
+        hp = stage_hparams(ckpt, base_ckpt)
+        missing = [k for k in ("backbone", "text_encoder") if k not in hp]
         if missing:
             raise InputError(base_ckpt, f"not a Stage 0 checkpoint (hyperparameters lack {missing})")
-        super().__init__(**{k: hp[k] for k in BASE_KEYS if k in hp}, lr=lr, weight_decay=weight_decay,
-                         lambda_joints=lambda_joints, lambda_vel=lambda_vel, lr_warmup_steps=lr_warmup_steps,
-                         lr_decay=lr_decay)
+        super().__init__(**{k: hp[k] for k in BASE_KEYS if k in hp}, optim=optim, losses=losses, sampling=sampling)
+        self.save_config()  # this stage's arguments (base_ckpt, its adapters' configs, ...), not the base's
         base = {k[len("backbone."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("backbone.")}
         try:
             self.backbone.load_state_dict(base, strict=True)

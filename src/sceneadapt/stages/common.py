@@ -8,7 +8,7 @@ buffers travel in the state dict, so generation needs no dataset on disk.
 from __future__ import annotations
 
 import contextlib
-import math
+import inspect
 import os
 from pathlib import Path
 from typing import Any
@@ -17,13 +17,23 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from sceneadapt.backbones.mdm import MDM
-from sceneadapt.diffusion import DiffusionSchedule, Parameterisation, check_sampler, sample_loop, x0_losses
+from sceneadapt.backbones.mdm import MDM, MDMConfig
+from sceneadapt.config import plain
+from sceneadapt.diffusion import (
+    DiffusionConfig,
+    DiffusionSchedule,
+    LossConfig,
+    Parameterisation,
+    SamplingConfig,
+    check_sampler,
+    sample_loop,
+    x0_losses,
+)
 from sceneadapt.errors import InputError
+from sceneadapt.stages.optim import OptimConfig, configure_optimizers
 from sceneadapt.text.factory import text_encoder_dim
 
 NFEATS = 263
-MIN_LR_RATIO = 0.1  # where a cosine decay ends, as a fraction of lr (nanoGPT's choice)
 
 
 def sample_keyframe_mask(lengths: Tensor, T: int, stride: int, generator: torch.Generator | None = None) -> Tensor:
@@ -71,56 +81,68 @@ def check_lengths(lengths, batch: int, max_frames: int, device) -> Tensor:
 class MotionDiffusionModule(L.LightningModule):
     """Base of the stage modules: owns ``backbone`` (MDM), ``schedule`` and the ``mean``/``std`` buffers.
 
-    Subclasses implement ``training_step``; validation computes the same loss on the val split.
+    Each part has its config (a recipe sets ``model.init_args.backbone.latent_dim``, ``...optim.lr``):
+
+    Args:
+        text_encoder: the frozen text encoder's name (:func:`sceneadapt.text.build_text_encoder`).
+        backbone: the MDM network (:class:`~sceneadapt.backbones.MDMConfig`).
+        diffusion: schedule and parameterisation (:class:`~sceneadapt.diffusion.DiffusionConfig`).
+        abs_root: global-root features (CondMDI's abs_3d; the data's). mask_frames: padded frames are
+            masked out of attention. max_frames, fps: the longest clip and the frame rate.
+        optim: optimiser and learning-rate schedule (:class:`~sceneadapt.stages.optim.OptimConfig`).
+        losses: the loss's λs (:class:`~sceneadapt.diffusion.LossConfig`).
+        sampling: ``predict_step``'s sampler, steps and guidance (:class:`~sceneadapt.diffusion.SamplingConfig`).
+
+    Subclasses implement ``training_step``; validation computes the same loss on the val split. The
+    hyperparameters saved are the concrete class's arguments, configs as plain dicts (:meth:`save_config`).
     """
 
     def __init__(
         self,
         text_encoder: str = "minilm",
-        latent_dim: int = 512,
-        num_layers: int = 8,
-        num_heads: int = 4,
-        ff_size: int = 1024,
-        dropout: float = 0.1,
-        cond_mask_prob: float = 0.1,
-        diffusion_steps: int = 1000,
-        noise_schedule: str = "cosine",
+        backbone: MDMConfig = MDMConfig(),
+        diffusion: DiffusionConfig = DiffusionConfig(),
         abs_root: bool = True,
         mask_frames: bool = True,
-        lambda_joints: float = 1.0,
-        lambda_vel: float = 100.0,
-        lr: float = 1e-4,
-        weight_decay: float = 0.0,
         max_frames: int = 196,
         fps: float = 20.0,
-        lr_warmup_steps: int = 0,
-        lr_decay: str = "constant",
-        parameterisation: str = "x0",
-        sigma_data: float = 1.0,
+        optim: OptimConfig = OptimConfig(),
+        losses: LossConfig = LossConfig(),
+        sampling: SamplingConfig = SamplingConfig(),
     ):
         super().__init__()
-        if lr_decay not in ("constant", "cosine"):
-            raise InputError("lr_decay", f"must be 'constant' or 'cosine', got {lr_decay!r}")
-        if lr_warmup_steps < 0:
-            raise InputError("lr_warmup_steps", f"must be >= 0, got {lr_warmup_steps}")
-        self.lr_warmup_steps, self.lr_decay = int(lr_warmup_steps), lr_decay
+        self.save_config()
+        self.backbone_config = MDMConfig.coerce(backbone, "backbone")
+        self.diffusion_config = DiffusionConfig.coerce(diffusion, "diffusion")
+        self.optim = OptimConfig.coerce(optim, "optim")
+        self.losses = LossConfig.coerce(losses, "losses")
+        self.sampling = SamplingConfig.coerce(sampling, "sampling")
         self.text_encoder_name = text_encoder
         self.text_dim = text_encoder_dim(text_encoder)
-        self.backbone = MDM(
-            nfeats=NFEATS, text_dim=self.text_dim, latent_dim=latent_dim, num_layers=num_layers,
-            num_heads=num_heads, ff_size=ff_size, dropout=dropout, cond_mask_prob=cond_mask_prob,
-        )
-        self.schedule = DiffusionSchedule(diffusion_steps, noise_schedule)
+        self.backbone = MDM(self.backbone_config, nfeats=NFEATS, text_dim=self.text_dim)
+        d = self.diffusion_config
+        self.schedule = DiffusionSchedule(d.steps, d.noise_schedule)
         # what the backbone outputs (x0 = MDM's; "edm" preconditioning), converted to x̂0 in predict_x0
-        self.parameterisation = Parameterisation(parameterisation, self.schedule, sigma_data)
+        self.parameterisation = Parameterisation(d.parameterisation, self.schedule, d.sigma_data)
         self.abs_root, self.mask_frames = abs_root, mask_frames
-        self.lambda_joints, self.lambda_vel = lambda_joints, lambda_vel
-        self.lr, self.weight_decay = lr, weight_decay
+        self.lambda_joints, self.lambda_vel = self.losses.lambda_joints, self.losses.lambda_vel
         self.max_frames, self.fps = max_frames, fps
+        sm = self.sampling
+        self.guidance, self.scene_guidance, self.sample_steps, self.sampler = sm.w_t, sm.w_s, sm.steps, sm.sampler
         # Normalisation statistics travel with the checkpoint (copied from the DataModule in setup).
         self.register_buffer("mean", torch.zeros(NFEATS))
         self.register_buffer("std", torch.ones(NFEATS))
         self._text_encoder = None
+
+    def save_config(self) -> None:
+        """``hparams`` = the calling ``__init__``'s arguments and those of the subclasses' ``__init__``
+        frames above it (Lightning's frame walk; under LightningCLI, the parsed recipe), with every config
+        dataclass as a plain dict, so checkpoints load without pickle and rebuild with ``cls(**hp)``."""
+        self.hparams.clear()  # Lightning merges into what an earlier call saved (the base class's)
+        self.save_hyperparameters(frame=inspect.currentframe().f_back)
+        hp = plain(dict(self.hparams))
+        self.hparams.clear()
+        self.save_hyperparameters(hp)
 
     # ------------------------------------------------------------------ data statistics, text
     def setup(self, stage: str) -> None:
@@ -197,27 +219,9 @@ class MotionDiffusionModule(L.LightningModule):
             self.log(f"{prefix}/{k}", v, prog_bar=(k == "loss"), batch_size=batch_size, sync_dist=prefix != "train")
 
     def configure_optimizers(self):
-        """AdamW at ``lr`` (the paper's constant rate by default). ``lr_warmup_steps`` ramps it up
-        linearly; ``lr_decay="cosine"`` takes it down to ``MIN_LR_RATIO * lr`` at ``trainer.max_steps``:
-        short CPU runs (the demo recipes) converge much further with both than at a constant rate."""
-        params = [p for p in self.parameters() if p.requires_grad]
-        opt = torch.optim.AdamW(params, lr=self.lr, weight_decay=self.weight_decay)
-        if self.lr_warmup_steps == 0 and self.lr_decay == "constant":
-            return opt
+        """AdamW over the trainable parameters at ``optim`` (:class:`~sceneadapt.stages.optim.OptimConfig`)."""
         total = int(self.trainer.max_steps) if self._trainer is not None else -1
-        if self.lr_decay == "cosine" and total <= 0:
-            raise InputError("lr_decay", "'cosine' needs trainer.max_steps (the step the decay ends at)")
-        warmup, decay = self.lr_warmup_steps, self.lr_decay
-
-        def factor(step: int) -> float:
-            f = min(1.0, (step + 1) / warmup) if warmup else 1.0
-            if decay == "cosine":
-                progress = min(1.0, step / total)
-                f *= MIN_LR_RATIO + (1.0 - MIN_LR_RATIO) * 0.5 * (1.0 + math.cos(math.pi * progress))
-            return f
-
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+        return configure_optimizers((p for p in self.parameters() if p.requires_grad), self.optim, total)
 
     def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", eta=0.0, impute=None, seed=None,
                     progress=True, autocast_dtype=None) -> Tensor:
@@ -276,6 +280,16 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     return ckpt
 
 
+def stage_hparams(ckpt: dict[str, Any], path: str | os.PathLike) -> dict[str, Any]:
+    """A stage checkpoint's constructor arguments: LightningCLI's bookkeeping keys (``_class_path``,
+    ``_instantiator``) left out, and the flat keys of checkpoints written before each part had its config
+    moved into their sections (:mod:`sceneadapt.stages.legacy`)."""
+    from sceneadapt.stages.legacy import migrate_init_args
+
+    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
+    return migrate_init_args(hp, where=f"{path}: hyper_parameters")[0]
+
+
 def write_checkpoint(module: MotionDiffusionModule, path: str | os.PathLike, **extra: Any) -> Path:
     """Write ``module`` as a checkpoint :func:`load_stage` reads, without a Trainer (imported weights,
     a fresh model); ``extra`` entries are stored beside the state. Atomic."""
@@ -299,8 +313,7 @@ def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None
     from sceneadapt import stages
 
     ckpt = read_checkpoint(path)
-    # LightningCLI records its own bookkeeping keys (``_class_path``, ``_instantiator``) in the hparams.
-    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
+    hp = stage_hparams(ckpt, path)
     cls_name = ckpt.get("sceneadapt_class")
     cls = getattr(stages, str(cls_name), None) if cls_name else None
     if cls is None or not isinstance(cls, type) or not issubclass(cls, MotionDiffusionModule):

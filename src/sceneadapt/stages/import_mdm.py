@@ -84,7 +84,9 @@ def import_mdm(
         overrides: ``diffusion_steps``, ``noise_schedule``, ``mask_frames``, ``cond_mask_prob`` over
             ``args.json``.
     """
+    from sceneadapt.backbones.mdm import MDMConfig
     from sceneadapt.backbones.mdm_weights import MDMKeyError, convert_mdm_state_dict, mdm_shape
+    from sceneadapt.diffusion import DiffusionConfig
     from sceneadapt.motion import Normalizer
     from sceneadapt.stages.common import write_checkpoint
     from sceneadapt.stages.t2m import TextToMotion
@@ -102,8 +104,10 @@ def import_mdm(
     norm = Normalizer.from_files(stats_dir / "Mean.npy", stats_dir / "Std.npy")
     text_encoder = f"clip:{Path(clip).resolve()}" if clip is not None else MDM_CLIP
     module = TextToMotion(
-        text_encoder=text_encoder, latent_dim=shape.latent_dim, num_layers=shape.num_layers, num_heads=num_heads,
-        ff_size=shape.ff_size, dropout=0.1, abs_root=False, max_frames=196, fps=20.0, **hp,
+        text_encoder=text_encoder, abs_root=False, max_frames=196, fps=20.0, mask_frames=hp["mask_frames"],
+        backbone=MDMConfig(latent_dim=shape.latent_dim, num_layers=shape.num_layers, num_heads=num_heads,
+                           ff_size=shape.ff_size, dropout=0.1, cond_mask_prob=hp["cond_mask_prob"]),
+        diffusion=DiffusionConfig(steps=hp["diffusion_steps"], noise_schedule=hp["noise_schedule"]),
     )
     if module.text_dim != shape.text_dim:
         raise InputError(clip, f"this text encoder gives {module.text_dim}-d embeddings, MDM's embed_text takes {shape.text_dim}")

@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 
 from sceneadapt.adapters import CaKeyConfig, LoRAConfig, inject
-from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, check_sampler
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation
 from sceneadapt.errors import InputError
 from sceneadapt.stages.adapted import AdaptedStage
 from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
@@ -41,52 +41,33 @@ from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_
 class Inbetweening(AdaptedStage):
     """Args:
         base_ckpt: Stage 0 (:class:`~sceneadapt.stages.TextToMotion`) checkpoint.
-        adapter: ``"cakey"`` or ``"lora"``.
-        sparse, adaptive, time_embedding, modulator: CaKey switches (Supplementary Table 7).
-        lora_rank, lora_alpha: LoRA size.
+        adapter: ``"cakey"`` or ``"lora"``: which of the two configs below is attached.
+        cakey: the CaKey switches of Supplementary Table 7 (:class:`~sceneadapt.adapters.CaKeyConfig`).
+        lora: the LoRA baseline's size (:class:`~sceneadapt.adapters.LoRAConfig`).
         keyframe_stride: ``s_k`` (paper: 20, one keyframe per second at 20 fps).
         keyframe_loss_weight: ``λ_key`` of the extra keyframe-row term (:meth:`keyframe_loss`; 0: the paper's loss).
-        lr_warmup_steps, lr_decay: learning-rate schedule (see ``MotionDiffusionModule.configure_optimizers``).
-        lr, weight_decay, lambda_joints, lambda_vel: as Stage 0 (paper: AdamW 1e-4; λ 1 and 100).
-        sample_steps: respaced steps of ``sampler`` for ``predict_step``.
-        sampler: ``predict_step``'s sampler: ddim | ddpm | dpm++2m.
+        optim, losses, sampling: :class:`~sceneadapt.stages.adapted.AdaptedStage`'s (paper: AdamW 1e-4;
+            λ 1 and 100); ``sampling.steps``/``sampler`` are ``predict_step``'s.
     """
 
     def __init__(
         self,
         base_ckpt: str,
         adapter: Literal["cakey", "lora"] = "cakey",
-        sparse: bool = True,
-        adaptive: bool = True,
-        time_embedding: bool = True,
-        modulator: Literal["mlp", "linear"] = "mlp",
-        lora_rank: int = 16,
-        lora_alpha: float = 16.0,
+        cakey: CaKeyConfig = CaKeyConfig(),
+        lora: LoRAConfig = LoRAConfig(rank=16, alpha=16.0),
         keyframe_stride: int = 20,
         keyframe_loss_weight: float = 0.0,
-        lr: float = 1e-4,
-        weight_decay: float = 0.0,
-        lr_warmup_steps: int = 0,
-        lr_decay: str = "constant",
-        lambda_joints: float = 1.0,
-        lambda_vel: float = 100.0,
-        sample_steps: int = 50,
-        sampler: str = "ddim",
+        **kwargs: Any,
     ):
-        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel,
-                         lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay)
-        self.save_hyperparameters()
+        super().__init__(base_ckpt, **kwargs)
         if adapter not in ("cakey", "lora"):
             raise InputError("adapter", f"must be 'cakey' or 'lora', got {adapter!r}")
-        self.adapter_kind, self.keyframe_stride, self.sample_steps = adapter, keyframe_stride, sample_steps
-        self.sampler = check_sampler(sampler, "sampler")
+        self.adapter_kind, self.keyframe_stride = adapter, keyframe_stride
         if keyframe_loss_weight < 0:
             raise InputError("keyframe_loss_weight", f"must be >= 0, got {keyframe_loss_weight}")
         self.keyframe_loss_weight = float(keyframe_loss_weight)
-        if adapter == "cakey":
-            config: Any = CaKeyConfig(sparse=sparse, adaptive=adaptive, time_embedding=time_embedding, modulator=modulator)
-        else:
-            config = LoRAConfig(rank=lora_rank, alpha=lora_alpha)
+        config = CaKeyConfig.coerce(cakey, "cakey") if adapter == "cakey" else LoRAConfig.coerce(lora, "lora")
         self.handle = inject(self.backbone, self.backbone.backbone_spec(), {adapter: config})
 
     @property
@@ -196,20 +177,15 @@ class Inbetweening(AdaptedStage):
 
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "Inbetweening":
-        """Rebuild from the portable pair (Stage 0 checkpoint, adapter file) instead of a Lightning checkpoint."""
+        """Rebuild from the portable pair (Stage 0 checkpoint, adapter file) instead of a Lightning checkpoint:
+        the file's config is the stage's (``CaKeyConfig.from_dict(saved)``)."""
         from sceneadapt.adapters import read_adapter_config
 
         config = read_adapter_config(adapters)
         kinds = config["kinds"]
         if kinds not in (["cakey"], ["lora"]):
             raise InputError(adapters, f"holds adapters {kinds}; Stage 1 needs exactly one of cakey / lora")
-        kw: dict[str, Any] = {"adapter": kinds[0]}
-        c = config["configs"][kinds[0]]
-        if kinds[0] == "cakey":
-            kw.update({k: c[k] for k in ("sparse", "adaptive", "time_embedding", "modulator")})
-        else:
-            kw.update(lora_rank=c["rank"], lora_alpha=c["alpha"])
-        module = cls(str(base_ckpt), **kw)
+        module = cls(str(base_ckpt), adapter=kinds[0], **{kinds[0]: config["configs"][kinds[0]]})
         module.load_adapter_weights(adapters)
         return module.eval()
 

@@ -29,6 +29,7 @@ from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path, load_torch_file
+from sceneadapt.stages.legacy import is_stage_class, migrate_cli_args, migrate_init_args
 from sceneadapt.stages.predict_writer import MotionPredictionWriter
 from sceneadapt.stages.resume import LOG_VERSION_KEY, ExactResume
 from sceneadapt.stages.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
@@ -98,6 +99,8 @@ class SceneAdaptCLI(LightningCLI):
         hparams.pop("_instantiator", None)
         if not hparams:
             return
+        if is_stage_class(hparams.get("_class_path")):  # a checkpoint of 0.1 has flat stage keys
+            hparams = {"_class_path": hparams["_class_path"], **migrate_init_args(hparams, f"{ckpt_path}: hyper_parameters")[0]}
         if "_class_path" in hparams:
             hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
         self.config = self.parser.parse_object({sub: {"model": hparams}}, self.config)
@@ -228,6 +231,7 @@ def run_lightning_cli(args: list[str]) -> int:
     warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python.*")
     warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)` is deprecated.*")
     _NEW_DIRS.clear()
+    args = migrate_cli_args(list(args), lambda s: print(f"sceneadapt {args[0] if args else ''}: {s}", file=sys.stderr))
     try:
         with StartupLog():
             build_cli(args)

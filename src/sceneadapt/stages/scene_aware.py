@@ -29,17 +29,18 @@ all-zero keyframe mask, is switched off rather than evaluated. A goal pose is on
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Sequence
 
 import torch
 from torch import Tensor
 
 from sceneadapt.adapters import SceneCoConfig, inject
-from sceneadapt.diffusion import Guidance, GuidedDenoiser, check_sampler, stack_conditions
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
 from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
-from sceneadapt.scene.vit import VoxelViT
+from sceneadapt.scene.vit import VoxelViT, VoxelViTConfig
 from sceneadapt.stages.adapted import AdaptedStage
 from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 
@@ -48,33 +49,28 @@ class SceneAware(AdaptedStage):
     """Args:
         base_ckpt: Stage 0 checkpoint. adapters: the Stage 1 adapter file (CaKey), or None for the
             single-stage ablation.
-        scene_tokens: ``"patch"`` (paper) or ``"class"`` (Table 5 ablation).
-        sceneco_heads: SceneCo attention heads.
-        vit_width, vit_depth, vit_heads, patch_size, grid_size, grid_channels: the voxel ViT
-            (paper: 512, 4, 4, 6 on a 24³ grid -> 64 patches).
+        sceneco: the SceneCo layers (:class:`~sceneadapt.adapters.SceneCoConfig`: ``scene_tokens``
+            ``"patch"`` (paper) or ``"class"`` (Table 5), ``heads``, ``mask_text_token`` (ablation: off));
+            ``scene_dim`` and ``num_patches`` left None follow the scene encoder.
+        vit: the voxel ViT (:class:`~sceneadapt.scene.VoxelViTConfig`; paper: 512, 4, 4, 6 on a 24³
+            grid -> 64 patches).
         grid_extent: the local grid's canonical ``[xlo, xhi, ylo, yhi, zlo, zhi]`` (None: the default,
             :data:`sceneadapt.scene.DEFAULT_EXTENT`); must be the data's (recipes interpolate it), and is
-            saved with the encoder so that sampling builds the same grid.
+            saved with the encoder (``vit.local_grid``) so that sampling builds the same grid.
         keyframe_stride: ``s_k`` for the scene batches (Table 4 / stride ablation: 20, 40, 60, 80).
         keyframe_free_prob: share of scene samples trained with no keyframes at all (0: the paper).
         prior_loss: add the text–motion prior loss (ablation: off). prior_weight: its weight.
         text_drop: text dropout on the prior batch. scene_drop: null-scene rate on scene batches.
-        mask_text_token: SceneCo leaves the text token untouched (ablation: off).
-        sample_steps, sampler: ``predict_step``'s respaced steps and sampler (ddim | ddpm | dpm++2m).
+        optim, losses, sampling: :class:`~sceneadapt.stages.adapted.AdaptedStage`'s; ``sampling.w_t`` and
+            ``sampling.w_s`` are the dual guidance's defaults, ``sampling.steps``/``sampler`` ``predict_step``'s.
     """
 
     def __init__(
         self,
         base_ckpt: str,
         adapters: str | None = None,
-        scene_tokens: Literal["patch", "class"] = "patch",
-        sceneco_heads: int = 4,
-        vit_width: int = 512,
-        vit_depth: int = 4,
-        vit_heads: int = 4,
-        patch_size: int = 6,
-        grid_size: int = 24,
-        grid_channels: int = 1,
+        sceneco: SceneCoConfig = SceneCoConfig(),
+        vit: VoxelViTConfig = VoxelViTConfig(),
         grid_extent: list[float] | None = None,
         keyframe_stride: int = 20,
         keyframe_free_prob: float = 0.0,
@@ -82,34 +78,18 @@ class SceneAware(AdaptedStage):
         prior_weight: float = 1.0,
         text_drop: float = 0.1,
         scene_drop: float = 0.1,
-        mask_text_token: bool = True,
-        lr: float = 1e-4,
-        weight_decay: float = 0.0,
-        lr_warmup_steps: int = 0,
-        lr_decay: str = "constant",
-        lambda_joints: float = 1.0,
-        lambda_vel: float = 100.0,
-        guidance: float = 2.5,
-        scene_guidance: float = 0.5,
-        sample_steps: int = 50,
-        sampler: str = "ddim",
+        **kwargs: Any,
     ):
-        super().__init__(base_ckpt, lr=lr, weight_decay=weight_decay, lambda_joints=lambda_joints, lambda_vel=lambda_vel,
-                         lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay)
-        self.save_hyperparameters()
+        super().__init__(base_ckpt, **kwargs)
         for name, p in (("text_drop", text_drop), ("scene_drop", scene_drop), ("keyframe_free_prob", keyframe_free_prob)):
             if not 0.0 <= p < 1.0:
                 raise InputError(name, f"must be in [0, 1), got {p}")
         self.keyframe_stride, self.prior_loss, self.prior_weight = keyframe_stride, prior_loss, prior_weight
         self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
-        self.guidance, self.scene_guidance, self.sample_steps = guidance, scene_guidance, sample_steps
-        self.sampler = check_sampler(sampler, "sampler")
         spec = self.backbone.backbone_spec()
-        grid = LocalGridSpec.from_flat_extent(grid_extent, shape=(grid_size,) * 3)
-        vit = VoxelViT(grid_size=grid_size, patch_size=patch_size, in_channels=grid_channels, width=vit_width,
-                       depth=vit_depth, heads=vit_heads, local_grid=grid.to_dict())
-        sceneco = SceneCoConfig(scene_tokens=scene_tokens, scene_dim=vit_width, num_patches=vit.num_patches,
-                                heads=sceneco_heads, mask_text_token=mask_text_token)
+        vit_config = scene_encoder_config(VoxelViTConfig.coerce(vit, "vit"), grid_extent)
+        sceneco_config = sceneco_for(SceneCoConfig.coerce(sceneco, "sceneco"), vit_config)
+        encoder = VoxelViT(vit_config)
         self.has_cakey = adapters is not None
         if adapters is not None:
             self.handle = self.load_adapters(adapters)
@@ -117,10 +97,10 @@ class SceneAware(AdaptedStage):
                 self.handle.remove()
                 raise InputError(adapters, f"holds {self.handle.kinds}; Stage 2 builds on a CaKey (Stage 1) adapter file")
             self.handle.freeze()  # CaKey stays as Stage 1 left it
-            self.handle.add("sceneco", sceneco)
+            self.handle.add("sceneco", sceneco_config)
         else:
-            self.handle = inject(self.backbone, spec, {"sceneco": sceneco})
-        self.handle.attach_extra("scene_encoder", vit)
+            self.handle = inject(self.backbone, spec, {"sceneco": sceneco_config})
+        self.handle.attach_extra("scene_encoder", encoder)
 
     @property
     def scene_encoder(self) -> VoxelViT:
@@ -289,19 +269,21 @@ class SceneAware(AdaptedStage):
 
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":
-        """Rebuild from the portable pair (Stage 0 checkpoint, Stage 2 adapter file)."""
+        """Rebuild from the portable pair (Stage 0 checkpoint, Stage 2 adapter file): the file's configs are
+        the stage's (``SceneCoConfig.from_dict(saved)``, the scene encoder's ``VoxelViTConfig``)."""
         from sceneadapt.adapters import read_adapter_config
 
         config = read_adapter_config(adapters)
         if "sceneco" not in config["kinds"]:
             raise InputError(adapters, f"holds only {config['kinds']}: Stage 2 generation needs SceneCo")
         enc = (config.get("extra_modules") or {}).get("scene_encoder") or {}
-        vit = enc.get("config") or {}
-        sc = config["configs"]["sceneco"]
-        module = cls(str(base_ckpt), adapters=None, scene_tokens=sc.get("scene_tokens", "patch"), sceneco_heads=sc.get("heads", 4),
-                     vit_width=vit.get("width", 512), vit_depth=vit.get("depth", 4), vit_heads=vit.get("heads", 4),
-                     patch_size=vit.get("patch_size", 6), grid_size=vit.get("grid_size", 24),
-                     grid_channels=vit.get("in_channels", 1), mask_text_token=sc.get("mask_text_token", True))
+        if enc.get("config") is None:
+            raise InputError(adapters, "holds no scene encoder config (extra_modules.scene_encoder)")
+        try:
+            vit = VoxelViT.saved_config(enc["config"])
+        except (TypeError, ValueError) as e:
+            raise InputError(adapters, f"bad scene encoder config ({e})") from None
+        module = cls(str(base_ckpt), adapters=None, sceneco=config["configs"]["sceneco"], vit=vit)
         module.handle.remove()
         module.handle = module.load_adapters(adapters)
         module.has_cakey = "cakey" in module.handle.kinds
@@ -311,3 +293,24 @@ class SceneAware(AdaptedStage):
         x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps,
                               sampler=self.sampler, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}
+
+
+def scene_encoder_config(vit: VoxelViTConfig, grid_extent: list[float] | None) -> VoxelViTConfig:
+    """``vit`` with its ``local_grid`` set from the stage's ``grid_extent`` (a ``vit.local_grid`` given as
+    well must be the same grid)."""
+    if grid_extent is None:
+        return vit
+    grid = LocalGridSpec.from_flat_extent(grid_extent, shape=(vit.grid_size,) * 3)
+    if vit.local_grid is not None and LocalGridSpec.from_dict(vit.local_grid) != grid:
+        raise InputError("grid_extent", f"{list(grid_extent)} is not vit.local_grid {vit.local_grid}: give one of them")
+    return dataclasses.replace(vit, local_grid=grid.to_dict())
+
+
+def sceneco_for(sceneco: SceneCoConfig, vit: VoxelViTConfig) -> SceneCoConfig:
+    """``sceneco`` with ``scene_dim``/``num_patches`` taken from the scene encoder (set ones must agree)."""
+    want = {"scene_dim": vit.width, "num_patches": vit.num_patches}
+    for name, value in want.items():
+        given = getattr(sceneco, name)
+        if given is not None and given != value:
+            raise InputError(f"sceneco.{name}", f"is {given}, but the scene encoder gives {value} (leave it unset)")
+    return dataclasses.replace(sceneco, **want)

@@ -12,7 +12,7 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
-from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, check_sampler, stack_conditions
+from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, stack_conditions
 from sceneadapt.errors import InputError
 from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengths_to_pad_mask, sampling_pad_mask
 
@@ -20,55 +20,12 @@ from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengt
 class TextToMotion(MotionDiffusionModule):
     """MDM + cosine-schedule x0 diffusion on (global-root) HumanML3D features.
 
-    Hyperparameters are MDM's (docs/facts.md §2.1) unless a recipe says otherwise; see
-    :class:`~sceneadapt.stages.common.MotionDiffusionModule` for the shared ones.
-
-    Args:
-        guidance: w_t used by ``predict_step`` and validation samples (MDM's ``guidance_param`` 2.5).
-        sample_steps: respaced steps of ``sampler`` for predict/validation sampling.
-        sampler: ``predict_step``'s sampler: ddim | ddpm | dpm++2m.
-        parameterisation, sigma_data: what the backbone outputs (``"x0"``: MDM's and the paper's, the
-            default, and what MDM weights expect; ``"edm"``: c_skip/c_out/c_in preconditioning, see
-            :mod:`sceneadapt.diffusion.parameterisation`). Saved in the checkpoint's hyperparameters.
+    Its arguments are :class:`~sceneadapt.stages.common.MotionDiffusionModule`'s, one config per part
+    (``backbone``, ``diffusion``, ``optim``, ``losses``, ``sampling``); MDM's values (docs/facts.md §2.1)
+    unless a recipe says otherwise. ``sampling.w_t`` is the guidance ``predict_step`` and validation
+    samples use (MDM's ``guidance_param`` 2.5); ``diffusion.parameterisation`` is saved in the
+    checkpoint's hyperparameters, so every stage built on this one converts its output alike.
     """
-
-    def __init__(
-        self,
-        text_encoder: str = "minilm",
-        latent_dim: int = 512,
-        num_layers: int = 8,
-        num_heads: int = 4,
-        ff_size: int = 1024,
-        dropout: float = 0.1,
-        cond_mask_prob: float = 0.1,
-        diffusion_steps: int = 1000,
-        noise_schedule: str = "cosine",
-        abs_root: bool = True,
-        mask_frames: bool = True,
-        lambda_joints: float = 1.0,
-        lambda_vel: float = 100.0,
-        lr: float = 1e-4,
-        weight_decay: float = 0.0,
-        max_frames: int = 196,
-        fps: float = 20.0,
-        lr_warmup_steps: int = 0,
-        lr_decay: str = "constant",
-        guidance: float = 2.5,
-        sample_steps: int = 50,
-        parameterisation: str = "x0",
-        sigma_data: float = 1.0,
-        sampler: str = "ddim",
-    ):
-        super().__init__(
-            text_encoder=text_encoder, latent_dim=latent_dim, num_layers=num_layers, num_heads=num_heads,
-            ff_size=ff_size, dropout=dropout, cond_mask_prob=cond_mask_prob, diffusion_steps=diffusion_steps,
-            noise_schedule=noise_schedule, abs_root=abs_root, mask_frames=mask_frames, lambda_joints=lambda_joints,
-            lambda_vel=lambda_vel, lr=lr, weight_decay=weight_decay, max_frames=max_frames, fps=fps,
-            lr_warmup_steps=lr_warmup_steps, lr_decay=lr_decay, parameterisation=parameterisation, sigma_data=sigma_data,
-        )
-        self.save_hyperparameters()
-        self.guidance, self.sample_steps = guidance, sample_steps
-        self.sampler = check_sampler(sampler, "sampler")
 
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:

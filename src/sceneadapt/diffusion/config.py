@@ -1,0 +1,76 @@
+"""The diffusion parts' configs, as recipes name them under a stage's ``init_args``:
+
+- ``diffusion`` (:class:`DiffusionConfig`): the schedule and what the denoiser outputs, fixed by Stage 0
+  and read from its checkpoint by the adaptation stages;
+- ``losses`` (:class:`LossConfig`): the λs of the x0 loss (Supplementary eq. "final loss");
+- ``sampling`` (:class:`SamplingConfig`): how ``predict_step`` and validation samples are drawn.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sceneadapt.config import Config
+from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS
+from sceneadapt.diffusion.samplers import SAMPLERS
+
+NOISE_SCHEDULES = ("cosine", "linear")
+
+
+@dataclass(frozen=True)
+class DiffusionConfig(Config):
+    """``steps``: T (MDM: 1000, cosine); ``noise_schedule``: ``"cosine"`` (MDM) or ``"linear"`` (DDPM);
+    ``parameterisation``: ``"x0"`` (MDM's and the paper's; what MDM weights expect) or ``"edm"``
+    (c_skip/c_out/c_in preconditioning, :mod:`sceneadapt.diffusion.parameterisation`); ``sigma_data``: σ_d
+    of the ``"edm"`` form."""
+
+    steps: int = 1000
+    noise_schedule: str = "cosine"
+    parameterisation: str = "x0"
+    sigma_data: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise ValueError(f"DiffusionConfig.steps must be >= 1, got {self.steps}")
+        if self.noise_schedule not in NOISE_SCHEDULES:
+            raise ValueError(f"DiffusionConfig.noise_schedule must be one of {' | '.join(NOISE_SCHEDULES)}, got {self.noise_schedule!r}")
+        if self.parameterisation not in PARAMETERISATIONS:
+            raise ValueError(f"DiffusionConfig.parameterisation must be one of {' | '.join(PARAMETERISATIONS)}, "
+                             f"got {self.parameterisation!r}")
+
+
+@dataclass(frozen=True)
+class LossConfig(Config):
+    """``L = L_t2m + λ_joints L_joints + λ_vel L_vel`` (paper: λ 1 and 100)."""
+
+    lambda_joints: float = 1.0
+    lambda_vel: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ("lambda_joints", "lambda_vel"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"LossConfig.{name} must be a finite number >= 0, got {v}")
+
+
+@dataclass(frozen=True)
+class SamplingConfig(Config):
+    """What a stage's ``predict_step`` (and Stage 0's validation samples) use: ``steps`` respaced steps of
+    ``sampler`` (ddim | ddpm | dpm++2m), text guidance ``w_t`` (MDM's 2.5; Stages 0 and 2) and scene
+    guidance ``w_s`` (Stage 2). Stage 1 samples conditionally (no guidance weights)."""
+
+    steps: int = 50
+    sampler: str = "ddim"
+    w_t: float = 2.5
+    w_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise ValueError(f"SamplingConfig.steps must be >= 1, got {self.steps}")
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"SamplingConfig.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
+        for name in ("w_t", "w_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"SamplingConfig.{name} must be a finite number >= 0, got {v}")
