@@ -13,7 +13,8 @@ import torch
 from sceneadapt.errors import InputError
 from sceneadapt.eval.recipe import load_recipe
 from sceneadapt.eval.report import cell, main_table, write_report
-from sceneadapt.eval.scores import aggregate, check_claims, record_metrics, scene_metrics, summarize
+from sceneadapt.eval.claims import check_claims
+from sceneadapt.eval.scores import aggregate, record_metrics, scene_metrics, summarize
 
 
 def test_interval_is_1_96_std_over_sqrt_reps_and_skips_missing():
@@ -100,6 +101,33 @@ def test_claims_reproduced_within_noise_and_not_reproduced():
     assert _status(low_rp, "SceneAdapt at w_s = 0.5 keeps") == "not reproduced"
     assert _status(low_rp, "CaKey beats imputation") == "not evaluated"
     assert _status(low_rp, "Without sparse modulation") == "not evaluated"
+
+
+def test_world_table4_and_single_stage_claims_come_from_the_same_table():
+    """Every claim is a row of claims.claim_table / TABLE4 checked by evaluate_claim: the world's calibration,
+    the single-stage ablation (one claim per w_s with a SceneAdapt twin) and Table 4 with its diagnosis."""
+    from sceneadapt.eval.claims import TABLE4, ClaimSpec, Test, claim_table, evaluate_claim
+
+    rows = _scene_rows({0.0: 0.29, 0.5: 0.2})
+    rows[0]["metrics"].update(_row("", "", cfr=(0.31, 0.01), grid_coverage=(0.97, 0.01))["metrics"])
+    rows.append(_row("single", "single_stage", w_s=0.5, rp3=(0.5, 0.01), fid=(3.0, 0.1)))
+    t4 = [_row("Stage 1", "stage1", cfr=(0.16, 0.01), mjpe_all=(0.4, 0.01), mjpe_key=(0.5, 0.01), mjpe_key_local=(0.05, 0.01)),
+          _row("Stage 2", "stage2", cfr=(0.23, 0.01), mjpe_all=(0.4, 0.01), mjpe_key=(0.6, 0.01), mjpe_key_local=(0.06, 0.01))]
+    claims = check_claims(rows, [], t4)
+    assert _status(claims, "The world measures collisions") == "reproduced"
+    assert _status(claims, "The local scene grid holds") == "reproduced"
+    assert _status(claims, "Without Stage 1 (single-stage SceneCo)") == "reproduced"
+    table4 = next(c for c in claims if c["claim"].startswith("Scene-aware inbetweening (Table 4)"))
+    assert table4["status"] == "not reproduced" and (table4["metric"], table4["threshold"]) == ("CFR (Table 4)", "Stage 2 < Stage 1")
+    assert "keyframes land in pose but not in place" in table4["evidence"]
+    assert "Stage 1 0.50 m at keyframes but 0.05 m root-relative" in table4["evidence"]
+    assert check_claims(rows, [], [])[-1]["claim"].startswith("Without sparse modulation")  # no Table 4 rows: no claim
+    assert len(claim_table([0.0, 0.5], [0.5])) == len(claim_table([], [])) + 1  # the per-w_s single-stage claim
+    # a spec is data: a new claim needs no new code
+    spec = ClaimSpec("Stage 0 keeps FID under 1.", "FID", "< 1", (Test("fid", ("stage0",), "<", 1.0),))
+    assert evaluate_claim(spec, {"stage0": rows[3]})["status"] == "reproduced"
+    assert evaluate_claim(spec, {})["status"] == "not evaluated"
+    assert TABLE4.tests[0].rows == ("stage2", "stage1")
 
 
 def _write(path: Path, text: str) -> Path:

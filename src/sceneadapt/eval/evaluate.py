@@ -94,7 +94,7 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
 def _run_into(ev, recipe, recipe_path, device: str, stage: Path, out_dir: Path, t0: float) -> tuple[dict, dict]:
     """Run the evaluation writing every file into ``stage`` (``out_dir`` is where they will live)."""
     from sceneadapt.eval.report import write_report
-    from sceneadapt.eval.scores import check_claims
+    from sceneadapt.eval.claims import check_claims
 
     tables = ev.run(stage)
     results = {

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sceneadapt.eval.rows import Role
 from sceneadapt.io import atomic_path
 
 BONES = [(0, 1), (1, 4), (4, 7), (7, 10), (0, 2), (2, 5), (5, 8), (8, 11), (0, 3), (3, 6), (6, 9), (9, 12), (12, 15),
@@ -41,7 +42,7 @@ def _save(fig, path: Path) -> None:
 
 
 def sweep_rows(results: dict) -> list[dict]:
-    return sorted((r for r in results["tables"]["scene_t2m"] if r["role"] == "sceneadapt"), key=lambda r: r["w_s"])
+    return sorted((r for r in results["tables"]["scene_t2m"] if r["role"] == Role.SCENEADAPT), key=lambda r: r["w_s"])
 
 
 def role_row(results: dict, role: str) -> dict | None:
@@ -66,7 +67,7 @@ def plot_tradeoff(results: dict, path: Path) -> bool:
                 capsize=3, label="SceneAdapt")
     for r, (x, _), (y, _) in zip(sweep, xs, ys):
         ax.annotate(f"$w_s$={r['w_s']:g}", (x, y), textcoords="offset points", xytext=(5, 5), fontsize=8)
-    for role, marker, name in (("stage0", "s", "MDM (Stage 0)"), ("real", "*", "real motion")):
+    for role, marker, name in ((Role.STAGE0, "s", "MDM (Stage 0)"), (Role.REAL, "*", "real motion")):
         ref = role_row(results, role)
         if ref and _mean_ci(ref, "cfr") and _mean_ci(ref, "rp3"):
             (x, dx), (y, dy) = _mean_ci(ref, "cfr"), _mean_ci(ref, "rp3")
@@ -95,7 +96,7 @@ def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
     if families is None:
         return False
     sweep = sweep_rows(results)
-    rows = [r for r in [role_row(results, "real"), role_row(results, "stage0")] + ([sweep[0], sweep[-1]] if sweep else []) if r]
+    rows = [r for r in [role_row(results, Role.REAL), role_row(results, Role.STAGE0)] + ([sweep[0], sweep[-1]] if sweep else []) if r]
     per_row: dict[str, dict[str, np.ndarray]] = {}
     for r in rows:
         acc: dict[str, np.ndarray] = {}

@@ -36,6 +36,7 @@ from typing import Any
 
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.errors import InputError
+from sceneadapt.eval.rows import MethodRow, Role
 from sceneadapt.precision import PRECISIONS
 
 DEFAULT_W_S = (0.0, 0.3, 0.5, 1.0, 2.0)
@@ -94,6 +95,17 @@ class EvalRecipe:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def scene_methods(self) -> list[MethodRow]:
+        """Table 1's adapter rows: SceneAdapt over the ``w_s`` sweep, then the extra rows (at 0.5 unless given)."""
+        rows = [MethodRow("SceneAdapt", Role.SCENEADAPT, self.sceneadapt, self.w_s)] if self.sceneadapt else []
+        return rows + [MethodRow(x.name, Role.SCENE_EXTRA, x.adapters, x.w_s or (0.5,), x.optional) for x in self.scene_extra]
+
+    def inbetween_methods(self) -> list[MethodRow]:
+        """Table 3's adapter rows: MDM + LoRA, CaKey, then the extra rows (ablation files of either kind)."""
+        rows = [MethodRow(name, role, path, kinds=(role,)) for name, role, path in
+                (("MDM + LoRA", Role.LORA, self.lora), ("CaKey (ours)", Role.CAKEY, self.cakey)) if path]
+        return rows + [MethodRow(x.name, Role.INBETWEEN_EXTRA, x.adapters, optional=x.optional) for x in self.inbetween_extra]
 
     def required_files(self) -> list[tuple[str, str]]:
         """``(recipe key, path)`` of every file the run cannot do without (checked before any work)."""

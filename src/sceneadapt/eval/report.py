@@ -17,6 +17,7 @@ import numpy as np
 
 from sceneadapt.eval import figures
 from sceneadapt.eval.figures import role_row, sweep_rows
+from sceneadapt.eval.rows import Role
 from sceneadapt.io import atomic_path, atomic_write
 
 SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
@@ -92,12 +93,12 @@ def _plot_vs_ws(results: dict, keys: list[tuple[str, str]], path: Path) -> bool:
         mean = [r["metrics"][key]["mean"] for r in sweep]
         ci = [r["metrics"][key]["ci"] for r in sweep]
         ax.errorbar(ws, mean, yerr=ci, marker="o", capsize=3, label="SceneAdapt")
-        for role, style, name in (("stage0", "--", "MDM (Stage 0)"), ("real", ":", "real motion")):
+        for role, style, name in ((Role.STAGE0, "--", "MDM (Stage 0)"), (Role.REAL, ":", "real motion")):
             ref = role_row(results, role)
             if ref and ref["metrics"].get(key, {}).get("mean") is not None:
                 m = ref["metrics"][key]
-                ax.axhline(m["mean"], ls=style, color="gray" if role == "real" else "C1", label=name)
-                ax.axhspan(m["mean"] - m["ci"], m["mean"] + m["ci"], color="C1" if role == "stage0" else "gray", alpha=0.12)
+                ax.axhline(m["mean"], ls=style, color="gray" if role == Role.REAL else "C1", label=name)
+                ax.axhspan(m["mean"] - m["ci"], m["mean"] + m["ci"], color="C1" if role == Role.STAGE0 else "gray", alpha=0.12)
         ax.set_xlabel("scene guidance $w_s$")
         ax.set_title(label)
         ax.grid(alpha=0.3)
@@ -117,7 +118,7 @@ def _plot_depth_histogram(results: dict, out: Path, path: Path) -> bool:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in ([role_row(results, "stage0")] + sweep_rows(results)) if r]
+    rows = [r for r in ([role_row(results, Role.STAGE0)] + sweep_rows(results)) if r]
     depths = {}
     for r in rows:
         parts = []

@@ -26,6 +26,7 @@ import torch
 from sceneadapt.errors import InputError
 from sceneadapt.eval import protocol as P
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
+from sceneadapt.eval.rows import MethodRow, Role
 from sceneadapt.eval.scores import aggregate, record_metrics
 from sceneadapt.io import atomic_write
 from sceneadapt.scene import LocalGridSpec
@@ -91,46 +92,47 @@ class Evaluation:
         common = dict(steps=r.steps, sampler=r.sampler, progress=False, autocast_dtype=amp)
         self.common = common  # every generated row samples alike (Table 4 too)
         self.scene_rows = [Row(
-            "MDM (Stage 0)", "stage0", "scene", s0, source=r.stage0,
+            "MDM (Stage 0)", Role.STAGE0, "scene", s0, source=r.stage0,
             sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.w_t, seed=b["seed"], **common))]
-        scene_files = ([("SceneAdapt", "sceneadapt", r.sceneadapt, r.w_s, False)] if r.sceneadapt else [])
-        scene_files += [(x.name, "scene_extra", x.adapters, x.w_s or (0.5,), x.optional) for x in r.scene_extra]
-        for name, role, path, grid, optional in scene_files:
-            if optional and not Path(path).exists():
-                self.notes.append(f"{name}: not evaluated ({path} is absent).")
+        for m in r.scene_methods():
+            if self._absent(m):
                 continue
-            if role == "scene_extra" and "cakey" not in _adapter_kinds(path)["kinds"]:
-                role = "single_stage"  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
-            model = SceneAware.from_adapter_file(r.stage0, path).to(self.device)
-            if role == "sceneadapt":
+            role = m.role
+            if role == Role.SCENE_EXTRA and "cakey" not in _adapter_kinds(m.source)["kinds"]:
+                role = Role.SINGLE_STAGE  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
+            model = SceneAware.from_adapter_file(r.stage0, m.source).to(self.device)
+            if role == Role.SCENEADAPT:
                 self.grid_spec = model.grid_spec
-            for w in grid:
-                self.scene_rows.append(Row(f"{name} (w_s = {w:g})", role, "scene", model, w_s=w, source=path,
+            for w in m.w_s:
+                self.scene_rows.append(Row(f"{m.name} (w_s = {w:g})", role, "scene", model, w_s=w, source=m.source,
                                            sample=self._scene_sampler(model, w, common)))
         if r.imputation:
-            self.inbetween_rows.append(Row("MDM (imputation)", "imputation", "inbetween", s0, source=r.stage0,
+            self.inbetween_rows.append(Row("MDM (imputation)", Role.IMPUTATION, "inbetween", s0, source=r.stage0,
                                            sample=lambda b: s0.sample_from_embeddings(
                                                torch.zeros_like(b["text"]), b["lengths"], guidance=1.0, seed=b["seed"],
                                                keyframes=b["keyframes"], key_mask=b["key_mask"], **common)))
-        stage1 = [("MDM + LoRA", "lora", r.lora, "lora", False), ("CaKey (ours)", "cakey", r.cakey, "cakey", False)]
-        stage1 += [(x.name, "inbetween_extra", x.adapters, None, x.optional) for x in r.inbetween_extra]
-        for name, role, path, want, optional in stage1:
-            if not path:
+        for m in r.inbetween_methods():
+            if self._absent(m):
                 continue
-            if optional and not Path(path).exists():
-                self.notes.append(f"{name}: not evaluated ({path} is absent).")
-                continue
-            config = _adapter_kinds(path)
-            if want and config["kinds"] != [want]:
-                raise InputError(path, f"holds adapters {config['kinds']}; the recipe's inbetween.{want} needs a "
-                                       f"Stage 1 {want} adapter file")
-            if role == "inbetween_extra" and config["kinds"] == ["cakey"] and not config["configs"]["cakey"].get("sparse", True):
-                role = "cakey_dense"
-            model = Inbetweening.from_adapter_file(r.stage0, path).to(self.device)
-            self.inbetween_rows.append(Row(name, role, "inbetween", model, source=path,
+            config = _adapter_kinds(m.source)
+            if m.kinds and tuple(config["kinds"]) != m.kinds:
+                raise InputError(m.source, f"holds adapters {config['kinds']}; the recipe's inbetween.{m.role} needs a "
+                                           f"Stage 1 {m.role} adapter file")
+            role = m.role
+            if role == Role.INBETWEEN_EXTRA and config["kinds"] == ["cakey"] and not config["configs"]["cakey"].get("sparse", True):
+                role = Role.CAKEY_DENSE
+            model = Inbetweening.from_adapter_file(r.stage0, m.source).to(self.device)
+            self.inbetween_rows.append(Row(m.name, role, "inbetween", model, source=m.source,
                                            sample=self._inbetween_sampler(model, common)))
         self.timings["load_models_s"] = time.perf_counter() - t0
         return self
+
+    def _absent(self, m: MethodRow) -> bool:
+        """An optional row whose file is absent is noted and left out (a required one was checked before)."""
+        if m.optional and not Path(m.source).exists():
+            self.notes.append(f"{m.name}: not evaluated ({m.source} is absent).")
+            return True
+        return False
 
     def _scene_sampler(self, model, w: float, common: dict):
         r = self.recipe
@@ -206,10 +208,10 @@ class Evaluation:
         n = min(r.num_samples, n_all)
         if n < r.num_samples:
             self.notes.append(f"num_samples {r.num_samples} > {n_all} usable entries: each replication uses all {n}.")
-        self.real_row = Row("Real motion (test vs train)", "real", "scene")
-        self.shuffled_row = Row("Real motion, features shuffled across clips", "shuffled", "scene")
-        self.time_shuffled_row = Row("Real motion, frames shuffled in time", "shuffled_time", "scene")
-        self.gt_row = Row("Ground truth", "gt", "inbetween")
+        self.real_row = Row("Real motion (test vs train)", Role.REAL, "scene")
+        self.shuffled_row = Row("Real motion, features shuffled across clips", Role.SHUFFLED, "scene")
+        self.time_shuffled_row = Row("Real motion, frames shuffled in time", Role.SHUFFLED_TIME, "scene")
+        self.gt_row = Row("Ground truth", Role.GT, "inbetween")
         self.real_ref = None  # the real row's record, named as the FID reference of the generated rows
         scene_ib = self._scene_inbetween()
         t0 = time.perf_counter()
@@ -237,8 +239,8 @@ class Evaluation:
         from sceneadapt.eval.scene_inbetween import SceneInbetween
 
         r = self.recipe
-        stage1 = next((x for x in self.inbetween_rows if x.role == "cakey"), None)
-        stage2 = next((x for x in self.scene_rows if x.role == "sceneadapt"), None)
+        stage1 = next((x for x in self.inbetween_rows if x.role == Role.CAKEY), None)
+        stage2 = next((x for x in self.scene_rows if x.role == Role.SCENEADAPT), None)
         if not (r.scene_inbetween and stage1 and stage2):
             return None
         return SceneInbetween(r, self.stage0, stage1.model, stage2.model, self.scenes, self.log, self._finish,
@@ -301,7 +303,7 @@ class Evaluation:
         for _, chunk, seed in self._batches(ids, rep):
             lengths = torch.from_numpy(self.real.lengths[chunk])
             batch = {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed}
-            if row.role != "stage0":
+            if row.role != Role.STAGE0:
                 spec = row.model.grid_spec
                 batch["grids"] = {spec: self.scenes.local_grids([ents[i] for i in chunk], list(chunk), spec)}
             t0 = time.perf_counter()

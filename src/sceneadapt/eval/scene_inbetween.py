@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from sceneadapt.eval import protocol as P
+from sceneadapt.eval.rows import Role
 
 
 class SceneInbetween:
@@ -47,9 +48,9 @@ class SceneInbetween:
                                shuffle=False)
         self.data = dm.dataset(recipe.scene_split)
         self.spec = spec
-        self.rows = [Row("Ground truth (scene clips)", "scene_gt", "scene_inbetween"),
-                     Row("CaKey (Stage 1)", "stage1", "scene_inbetween", stage1),
-                     Row(f"SceneAdapt (Stage 2, w_s = {recipe.scene_w_s:g})", "stage2", "scene_inbetween", stage2,
+        self.rows = [Row("Ground truth (scene clips)", Role.SCENE_GT, "scene_inbetween"),
+                     Row("CaKey (Stage 1)", Role.STAGE1, "scene_inbetween", stage1),
+                     Row(f"SceneAdapt (Stage 2, w_s = {recipe.scene_w_s:g})", Role.STAGE2, "scene_inbetween", stage2,
                          w_s=recipe.scene_w_s)]
         if len(self.data) == 0:
             log(f"Table 4: the {recipe.scene_split} split of {recipe.trumans} has no scene clips; left out")
@@ -85,11 +86,11 @@ class SceneInbetween:
             for row in self.rows:
                 t0 = time.perf_counter()
                 with torch.inference_mode():
-                    if row.role == "scene_gt":
+                    if row.role == Role.SCENE_GT:
                         pred = gt_j
                     else:
                         common = dict(self.common, seed=seed)
-                        if row.role == "stage1":
+                        if row.role == Role.STAGE1:
                             x = row.model.sample_inbetween(gt, key_mask, lengths, **common)
                         else:
                             x = row.model.sample_scene(torch.zeros(len(gt), row.model.text_dim), lengths, grids, w_t=0.0,
@@ -103,7 +104,7 @@ class SceneInbetween:
                     **P.inbetween_scores(pred, gt_j, key_mask, lengths, self.stage0.fps)})
         for row in self.rows:
             rec = P.concat_records(parts[row.role])
-            if row.role != "scene_gt":
+            if row.role != Role.SCENE_GT:
                 rec["seconds"] = np.array(seconds[row.role])
                 row.seconds += seconds[row.role]
             self.finish(out, row, rep, rec, None, None)

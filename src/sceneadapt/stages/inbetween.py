@@ -128,13 +128,7 @@ class Inbetweening(AdaptedStage):
         keyframes: Tensor,
         key_mask: Tensor,
         lengths: Tensor | Sequence[int],
-        *,
-        steps: int | None = 50,
-        sampler: str = "ddim",
-        eta: float = 0.0,
-        seed: int | None = None,
-        progress: bool = True,
-        autocast_dtype: torch.dtype | None = None,
+        **run: Any,
     ) -> Tensor:
         """Fill in the motion between keyframes (any frames; a goal pose is one late keyframe).
 
@@ -142,6 +136,8 @@ class Inbetweening(AdaptedStage):
             keyframes: ``(B, T, 263)`` normalised motion; only rows at ``key_mask`` are read.
             key_mask: ``(B, T)`` bool, True = keyframe.
             lengths: ``(B,)`` clip lengths.
+            run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
+                sampler, eta, seed, progress, autocast_dtype).
         Returns:
             ``(B, T, 263)`` normalised motion, zero past each length.
         """
@@ -162,9 +158,7 @@ class Inbetweening(AdaptedStage):
             return self.denoise(x, t, c["keyframes"], c["key_mask"], c["pad_mask"])
 
         impute = Imputation(keyframes, key_mask) if self.keyframes_in_input else None
-        return self.run_sampler(GuidedDenoiser(model_fn, Guidance.conditional()), (B, T, 263), cond, pad, steps=steps,
-                                sampler=sampler, eta=eta, impute=impute, seed=seed, progress=progress,
-                                autocast_dtype=autocast_dtype)
+        return self.run_sampler(GuidedDenoiser(model_fn, Guidance.conditional()), (B, T, 263), cond, pad, impute=impute, **run)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x0 = batch["motion"]

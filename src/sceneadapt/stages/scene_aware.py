@@ -201,12 +201,7 @@ class SceneAware(AdaptedStage):
         w_s: float | None = None,
         keyframes: Tensor | None = None,
         key_mask: Tensor | None = None,
-        steps: int | None = 50,
-        sampler: str = "ddim",
-        eta: float = 0.0,
-        seed: int | None = None,
-        progress: bool = True,
-        autocast_dtype: torch.dtype | None = None,
+        **run: Any,
     ) -> Tensor:
         """Text + scene generation with dual CFG (all-zero keyframe mask unless keyframes are given).
 
@@ -216,6 +211,8 @@ class SceneAware(AdaptedStage):
                 :attr:`grid_spec`), or None.
             w_t, w_s: guidance weights (None: the module's defaults).
             keyframes, key_mask: optional ``(B, T, 263)`` / ``(B, T)`` (a goal pose: one late keyframe).
+            run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
+                sampler, eta, seed, progress, autocast_dtype).
         Returns:
             ``(B, T, 263)`` normalised motion, zero past each length.
         """
@@ -264,8 +261,7 @@ class SceneAware(AdaptedStage):
                                      has_scene=c["has_scene"], **extra)
 
         with skip:
-            return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, steps=steps,
-                                    sampler=sampler, eta=eta, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
+            return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, **run)
 
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":

@@ -69,20 +69,16 @@ class TextToMotion(MotionDiffusionModule):
         lengths: Tensor | Sequence[int],
         *,
         guidance: float | None = None,
-        steps: int | None = 50,
-        sampler: str = "ddim",
-        eta: float = 0.0,
         keyframes: Tensor | None = None,
         key_mask: Tensor | None = None,
-        seed: int | None = None,
-        progress: bool = True,
-        autocast_dtype: torch.dtype | None = None,
+        **run: Any,
     ) -> Tensor:
         """Generate normalised motion ``(B, T, 263)`` (zeros past each length) for ``text_emb (B, D)``.
 
         ``guidance`` is w_t (None: the module's; 1 = plain conditional; an all-zero ``text_emb`` row
         samples unconditionally). ``keyframes``/``key_mask`` impose frames by imputation (MDM's
-        inbetweening baseline, docs/facts.md §2.3).
+        inbetweening baseline, docs/facts.md §2.3). ``run``: :meth:`run_sampler`'s keywords (steps, sampler,
+        eta, seed, progress, autocast_dtype).
         """
         B = text_emb.shape[0]
         lengths = check_lengths(lengths, B, self.max_frames, self.device)
@@ -107,8 +103,7 @@ class TextToMotion(MotionDiffusionModule):
             if keyframes is None or key_mask is None:
                 raise InputError("sample", "imputation needs both keyframes and key_mask")
             impute = Imputation(keyframes[:, :T].to(self.device), key_mask[:, :T].to(self.device))
-        return self.run_sampler(GuidedDenoiser(self._model_fn, g), (B, T, 263), cond, pad, steps=steps, sampler=sampler,
-                                 eta=eta, impute=impute, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
+        return self.run_sampler(GuidedDenoiser(self._model_fn, g), (B, T, 263), cond, pad, impute=impute, **run)
 
     def sample(self, texts: Sequence[str], lengths: Tensor | Sequence[int], **kwargs: Any) -> Tensor:
         """:meth:`sample_from_embeddings` for caption strings (encoded by the module's text encoder)."""

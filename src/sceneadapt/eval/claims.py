@@ -1,0 +1,238 @@
+"""The paper's claims (Tables 1, 3, 4) and the world's calibration, as a table of specifications
+checked against a run's rows by one function, :func:`evaluate_claim`.
+
+A :class:`ClaimSpec` names the claim, the metric and threshold the report shows, and its tests: each
+:class:`Test` compares one metric of named rows (``row.metric OP factor · other.metric``, or against a
+constant, or "falls along these rows"). Row names are the rows' roles (:class:`~sceneadapt.eval.rows.Role`),
+``sceneadapt@W`` for the SceneAdapt row at ``w_s = W``, and ``single_stage@W``. Verdicts:
+
+- "reproduced": every test holds and the intervals of the spec's ``apart`` pairs do not overlap;
+- "within noise": every test holds but one of those pairs overlaps (more replications would settle it);
+- "not reproduced": a test fails; "not evaluated": a row or a metric is missing.
+"""
+
+from __future__ import annotations
+
+import operator
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from sceneadapt.eval.rows import Role
+from sceneadapt.eval.scores import RP_BATCH
+
+CHANCE_RP3 = 3 / RP_BATCH
+REAL_CFR_RANGE = (0.25, 0.40)  # real motion at the start poses: MDM's regime in TRUMANS (~0.30, Table 1)
+MIN_GRID_COVERAGE = 0.95  # share of frames whose pelvis the local grid holds
+KEY_MJPE_NEAR_ZERO = 0.05  # m: "keyframe MJPE near zero" (the paper's CaKey: 0.0018 m)
+ROOT_DRIFT = 0.2  # m: keyframe error this much above its root-relative part is a misplaced global root
+OPS: dict[str, Callable[[float, float], bool]] = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
+LABELS = {"rp3": "R-P@3", "fid": "FID", "cfr": "CFR", "mmp": "MMP", "jcr": "JCR", "mjpe_all": "MJPE(all)",
+          "mjpe_key": "MJPE(key)", "grid_coverage": "grid coverage", "foot_skating": "foot skating"}
+
+
+@dataclass(frozen=True)
+class Test:
+    """``rows[0].metric OP factor · rows[1].metric`` (two rows), ``rows[0].metric OP value`` (one row;
+    ``"in"`` takes a ``(lo, hi)`` value), or ``"falls"``: non-increasing along ``rows``, last < first."""
+
+    metric: str
+    rows: tuple[str, ...]
+    op: str
+    value: Any = None
+    factor: float = 1.0
+
+
+@dataclass(frozen=True)
+class ClaimSpec:
+    claim: str
+    metric: str
+    threshold: str
+    tests: tuple[Test, ...]
+    apart: tuple[tuple[str, str, str], ...] = ()  # (metric, row, row): overlapping intervals = "within noise"
+    needs: str = "Needs the rows it compares."  # the evidence when it cannot be evaluated
+    note: Callable[[dict[str, dict]], str] | None = None  # more evidence (a diagnosis), from the rows
+    skip_if_absent: bool = False  # a calibration check that is no claim without its rows: left out
+
+
+def _mean(row: dict | None, key: str) -> float | None:
+    s = None if row is None else row["metrics"].get(key)
+    return None if s is None or s.get("mean") is None else s["mean"]
+
+
+def _fmt(row: dict, key: str) -> str:
+    s = row["metrics"][key]
+    return f"{s['mean']:.3f} ± {s['ci']:.3f}"
+
+
+def _overlap(a: dict, b: dict, key: str) -> bool:
+    sa, sb = a["metrics"][key], b["metrics"][key]
+    return abs(sa["mean"] - sb["mean"]) <= sa["ci"] + sb["ci"]
+
+
+def _check(test: Test, rows: dict[str, dict]) -> tuple[bool, str] | None:
+    """(holds, what was measured) or None when a row or a value is missing."""
+    got = [rows.get(name) for name in test.rows]
+    if any(r is None or _mean(r, test.metric) is None for r in got):
+        return None
+    label, vals = LABELS.get(test.metric, test.metric), [_mean(r, test.metric) for r in got]
+    if test.op == "falls":
+        ok = all(b <= a for a, b in zip(vals, vals[1:])) and vals[-1] < vals[0]
+        return ok, f"{label} " + " → ".join(f"{v:.3f}" for v in vals)
+    if test.op == "in":
+        lo, hi = test.value
+        return lo <= vals[0] <= hi, f"{label} {got[0]['name']} {_fmt(got[0], test.metric)}"
+    if len(got) == 1:
+        return OPS[test.op](vals[0], test.value), f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} (vs {test.value:g})"
+    a, b = vals
+    scaled = f"{test.factor:g} × " if test.factor != 1 else ""
+    ratio = f", ratio {a / b:.2f}" if test.factor != 1 and b else ""
+    return OPS[test.op](a, test.factor * b), (f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} vs {scaled}"
+                                              f"{got[1]['name']} {_fmt(got[1], test.metric)}{ratio}")
+
+
+def evaluate_claim(spec: ClaimSpec, rows: dict[str, dict]) -> dict[str, str] | None:
+    """The report's claims-table row for ``spec`` against ``rows`` (name -> row); None for a left-out check."""
+    checks = [_check(t, rows) for t in spec.tests]
+    out = {"claim": spec.claim, "metric": spec.metric, "threshold": spec.threshold}
+    if not checks or any(c is None for c in checks):  # no tests: the rows it ranges over are absent
+        if spec.skip_if_absent:
+            return None
+        return {**out, "status": "not evaluated", "evidence": spec.needs}
+    ok = all(c[0] for c in checks)
+    evidence = "; ".join(c[1] for c in checks) + (spec.note(rows) if spec.note else "") + "."
+    noise = any(rows.get(a) and rows.get(b) and _overlap(rows[a], rows[b], m) for m, a, b in spec.apart)
+    if not ok:
+        status = "not reproduced"
+    elif noise:
+        status = "within noise"
+        evidence += " The direction holds, but the 95% intervals overlap: more replications/samples would settle it."
+    else:
+        status = "reproduced"
+    return {**out, "status": status, "evidence": evidence}
+
+
+# --------------------------------------------------------------------------- the table
+def _root_drift(rows: dict[str, dict]) -> str:
+    """Why Table 4's collisions may not follow the scene: when the keyframes' pose lands (root-relative error
+    small) but their global position does not, the whole clip is displaced, into geometry the scene cannot move."""
+    parts = []
+    for name, role in (("Stage 1", Role.STAGE1), ("Stage 2", Role.STAGE2)):
+        key, local = _mean(rows.get(role), "mjpe_key"), _mean(rows.get(role), "mjpe_key_local")
+        if key is not None and local is not None and key - local > ROOT_DRIFT:
+            parts.append(f"{name} {key:.2f} m at keyframes but {local:.2f} m root-relative")
+    if not parts:
+        return ""
+    return ("; both rows' keyframes land in pose but not in place (" + "; ".join(parts) + "): the whole clip is "
+            "displaced globally (the frozen Stage 0's low-noise root drift), so where it collides is set by that "
+            "offset more than by the scene")
+
+
+def _cakey_local(rows: dict[str, dict]) -> str:
+    row = rows[Role.CAKEY]
+    return f" (root-relative {_fmt(row, 'mjpe_key_local')} m)" if _mean(row, "mjpe_key_local") is not None else ""
+
+
+def _dense_extra(rows: dict[str, dict]) -> str:
+    dense, cakey = rows[Role.CAKEY_DENSE], rows[Role.CAKEY]
+    return "".join(f"; {LABELS[k]} {_fmt(dense, k)} vs {_fmt(cakey, k)}" for k in ("fid", "foot_skating")
+                   if _mean(dense, k) is not None and _mean(cakey, k) is not None)
+
+
+def _table4_extra(rows: dict[str, dict]) -> str:
+    s1, s2 = rows[Role.STAGE1], rows[Role.STAGE2]
+    return (f"; MJPE(all) {_fmt(s2, 'mjpe_all')} vs {_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs "
+            f"{_fmt(s1, 'mjpe_key')} m" + _root_drift(rows))
+
+
+def claim_table(sweep: list[float], single_stage: list[float]) -> list[ClaimSpec]:
+    """Every claim, in report order, for a run whose SceneAdapt rows sit at ``sweep`` (the w_s values,
+    ascending) and whose single-stage rows at ``single_stage``."""
+    lo, hi = REAL_CFR_RANGE
+    sa = [f"{Role.SCENEADAPT}@{w:g}" for w in sweep]
+    high = [name for w, name in zip(sweep, sa) if w >= 0.5]
+    grid = ", ".join(f"{w:g}" for w in sweep)
+    specs = [
+        ClaimSpec(f"The world measures collisions: real motion at the start poses collides on {lo:.0%}–{hi:.0%} of its "
+                  "frames (MDM in TRUMANS rooms: ~30%, the paper's Table 1).", "CFR (real motion)", "in [0.25, 0.40]",
+                  (Test("cfr", (Role.REAL,), "in", REAL_CFR_RANGE),), skip_if_absent=True),
+        ClaimSpec(f"The local scene grid holds the motion: ≥ {MIN_GRID_COVERAGE:.0%} of real-motion frames have the pelvis "
+                  "inside it.", "grid coverage (real motion)", "≥ 0.95",
+                  (Test("grid_coverage", (Role.REAL,), ">=", MIN_GRID_COVERAGE),), skip_if_absent=True),
+        ClaimSpec("The evaluator separates real motion: real R-P top-3 well above chance (≥ 3× the 3/32 chance) and "
+                  "FID(real test vs real train) small next to FID(feature-shuffled real vs real train) (< 1/2 of it; with "
+                  "few samples FID has a large small-sample floor, which the real row measures).", "R-P@3; FID ratio",
+                  "R-P@3 ≥ 3 × 3/32; FID(real)/FID(shuffled) < 0.5",
+                  (Test("rp3", (Role.REAL,), ">=", 3 * CHANCE_RP3), Test("fid", (Role.REAL, Role.SHUFFLED), "<", factor=0.5)),
+                  skip_if_absent=True),
+        ClaimSpec("The evaluator sees temporal order: frames shuffled in time raise FID (> 2× real's) and lower R-P top-3. "
+                  "(Not a claim of the paper: it says how far FID can be trusted to see jitter.)", "FID, R-P@3",
+                  "FID > 2 × real's; R-P@3 < real's",
+                  (Test("fid", (Role.SHUFFLED_TIME, Role.REAL), ">", factor=2.0), Test("rp3", (Role.SHUFFLED_TIME, Role.REAL), "<")),
+                  apart=(("rp3", Role.SHUFFLED_TIME, Role.REAL),), skip_if_absent=True),
+        ClaimSpec(f"CFR, MMP and JCR fall as w_s rises{f' ({grid})' if grid else ''}.", "CFR, MMP, JCR over w_s",
+                  "non-increasing, last < first",
+                  tuple(Test(k, tuple(sa), "falls") for k in ("cfr", "mmp", "jcr")) if len(sa) >= 2 else (),
+                  apart=tuple((k, sa[0], sa[-1]) for k in ("cfr", "mmp", "jcr")) if sa else (),
+                  needs="No SceneAdapt sweep in this run."),
+        ClaimSpec("SceneAdapt at w_s ≥ 0.5 collides less than Stage 0 (CFR).", "CFR", "< Stage 0's at every w_s ≥ 0.5",
+                  tuple(Test("cfr", (name, Role.STAGE0), "<") for name in high),
+                  apart=tuple(("cfr", name, Role.STAGE0) for name in high), needs="Needs Stage 0 and w_s ≥ 0.5 rows."),
+        ClaimSpec("SceneAdapt at w_s = 0.5 keeps ≥ 90% of Stage 0's R-P top-3 while lowering CFR.", "R-P@3 ratio; CFR",
+                  "R-P@3 ≥ 90% of Stage 0's; CFR < Stage 0's",
+                  (Test("rp3", (f"{Role.SCENEADAPT}@0.5", Role.STAGE0), ">=", factor=0.9),
+                   Test("cfr", (f"{Role.SCENEADAPT}@0.5", Role.STAGE0), "<")),
+                  apart=(("cfr", f"{Role.SCENEADAPT}@0.5", Role.STAGE0),), needs="Needs Stage 0 and a w_s = 0.5 row."),
+        ClaimSpec("Stage 0's R-P top-3 is close to real motion's (within 10%).", "R-P@3 ratio", "≥ 90% of real motion's",
+                  (Test("rp3", (Role.STAGE0, Role.REAL), ">=", factor=0.9),), skip_if_absent=True),
+    ]
+    for w in single_stage:
+        single, twin = f"{Role.SINGLE_STAGE}@{w:g}", f"{Role.SCENEADAPT}@{w:g}"
+        specs.append(ClaimSpec(
+            f"Without Stage 1 (single-stage SceneCo) text-to-motion degrades: lower R-P top-3 and higher FID than "
+            f"SceneAdapt at w_s = {w:g} (Table 6).", "R-P@3; FID", "R-P@3 < SceneAdapt's; FID > SceneAdapt's",
+            (Test("rp3", (single, twin), "<"), Test("fid", (single, twin), ">")),
+            apart=(("rp3", single, twin), ("fid", single, twin)), skip_if_absent=True))
+    specs += [
+        ClaimSpec(f"CaKey beats imputation on MJPE(all) and keeps keyframe MJPE near zero (≤ {KEY_MJPE_NEAR_ZERO} m).",
+                  "MJPE all; MJPE key", "all: < imputation's; key ≤ 0.05 m",
+                  (Test("mjpe_all", (Role.CAKEY, Role.IMPUTATION), "<"), Test("mjpe_key", (Role.CAKEY,), "<=", KEY_MJPE_NEAR_ZERO)),
+                  apart=(("mjpe_all", Role.CAKEY, Role.IMPUTATION),), needs="Needs the imputation and CaKey rows.",
+                  note=_cakey_local),
+        ClaimSpec("MDM + LoRA sits between imputation and CaKey on MJPE(all) (the paper's ordering).", "MJPE all",
+                  "CaKey < LoRA < imputation",
+                  (Test("mjpe_all", (Role.CAKEY, Role.LORA), "<"), Test("mjpe_all", (Role.LORA, Role.IMPUTATION), "<")),
+                  apart=(("mjpe_all", Role.LORA, Role.IMPUTATION), ("mjpe_all", Role.LORA, Role.CAKEY)),
+                  needs="Needs the three rows."),
+        ClaimSpec("Without sparse modulation (sparse=False) the non-keyframe motion degrades.", "MJPE all", "dense > CaKey",
+                  (Test("mjpe_all", (Role.CAKEY_DENSE, Role.CAKEY), ">"),), apart=(("mjpe_all", Role.CAKEY_DENSE, Role.CAKEY),),
+                  needs="No sparse=False CaKey ablation file in the recipe.", note=_dense_extra),
+    ]
+    return specs
+
+
+TABLE4 = ClaimSpec("Scene-aware inbetweening (Table 4): Stage 2 collides less than Stage 1 on scene clips at the Stage 2 "
+                   "keyframe stride, 95% intervals apart.", "CFR (Table 4)", "Stage 2 < Stage 1",
+                   (Test("cfr", (Role.STAGE2, Role.STAGE1), "<"),), apart=(("cfr", Role.STAGE2, Role.STAGE1),),
+                   needs="Needs a Stage 1 CaKey file and a SceneAdapt file (and TRUMANS clips in the split).",
+                   note=_table4_extra)
+
+
+def named_rows(rows: list[dict]) -> dict[str, dict]:
+    """Rows by role (the first of each), and the w_s-indexed ones as ``role@w``."""
+    out: dict[str, dict] = {}
+    for r in rows:
+        out.setdefault(r["role"], r)
+        if r.get("w_s") is not None:
+            out.setdefault(f"{r['role']}@{r['w_s']:g}", r)
+    return out
+
+
+def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
+                 scene_inbetween_rows: list[dict] = ()) -> list[dict[str, str]]:
+    """The claims table of a run: :func:`evaluate_claim` over :func:`claim_table` (and Table 4's claim when
+    the run has Table 4)."""
+    rows = named_rows([*scene_rows, *inbetween_rows, *scene_inbetween_rows])
+    sweep = sorted(r["w_s"] for r in scene_rows if r["role"] == Role.SCENEADAPT)
+    single = [r["w_s"] for r in scene_rows if r["role"] == Role.SINGLE_STAGE and f"{Role.SCENEADAPT}@{r['w_s']:g}" in rows]
+    specs = claim_table(sweep, single) + ([TABLE4] if scene_inbetween_rows else [])
+    return [c for c in (evaluate_claim(s, rows) for s in specs) if c is not None]

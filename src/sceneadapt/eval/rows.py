@@ -1,0 +1,29 @@
+"""The evaluation's rows: the roles they play (the contract between the runner, the claims and the report)
+and the method rows a recipe asks for, as small typed records instead of tuples read by position."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+class Role:
+    """What a row is, as ``results.json`` and the claims name it."""
+
+    REAL, SHUFFLED, SHUFFLED_TIME = "real", "shuffled", "shuffled_time"  # real-motion rows (Table 1)
+    STAGE0, SCENEADAPT, SCENE_EXTRA, SINGLE_STAGE = "stage0", "sceneadapt", "scene_extra", "single_stage"
+    GT, IMPUTATION, LORA, CAKEY, CAKEY_DENSE, INBETWEEN_EXTRA = "gt", "imputation", "lora", "cakey", "cakey_dense", "inbetween_extra"
+    SCENE_GT, STAGE1, STAGE2 = "scene_gt", "stage1", "stage2"  # Table 4
+
+
+@dataclass(frozen=True)
+class MethodRow:
+    """A generated row a recipe asks for: its display ``name``, ``role``, the adapter file it comes from
+    (``source``), the scene guidance weights to run it at (scene rows), whether an absent file only
+    leaves it out (``optional``), and the adapter kinds the file must hold (``kinds``; None: any)."""
+
+    name: str
+    role: str
+    source: str
+    w_s: tuple[float, ...] | None = None
+    optional: bool = False
+    kinds: tuple[str, ...] | None = None
