@@ -80,6 +80,17 @@ def test_demo_script_overrides_still_apply(capsys, tmp_path):
     assert init["vit"]["width"] == 128 and init["grid_extent"] == cfg["data"]["init_args"]["grid_extent"]
 
 
+@pytest.mark.parametrize("recipe", sorted((REPO / "recipes" / "eval").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_evaluation_recipe_parses_into_its_typed_sections(recipe):
+    from sceneadapt.eval.recipe import EvalRecipe, SamplingSpec, load_recipe
+
+    r = load_recipe(recipe)
+    assert isinstance(r, EvalRecipe) and isinstance(r.sampling, SamplingSpec) and r.data.humanml3d and r.data.trumans
+    assert r.out == yaml.safe_load(recipe.read_text())["out"]
+    rows = r.scene_methods() + r.inbetween_methods()
+    assert all(m.source for m in rows) and (r.stage0 is not None or not rows)
+
+
 # --------------------------------------------------------------------------- old recipes
 @pytest.mark.parametrize("old", sorted(LEGACY_RECIPES.glob("*.yaml")), ids=lambda p: p.stem)
 def test_old_recipes_read_as_the_new_keys_and_migrate_recipe_writes_the_same(old, capsys, tmp_path):

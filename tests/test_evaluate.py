@@ -151,8 +151,8 @@ def _one_error_line(capsys) -> str:
     ("evaluator_is_stage0", "expected a ContrastiveEvaluator"),
     ("cakey_is_lora", "needs a Stage 1 cakey adapter file"),
     ("sceneadapt_is_cakey", "needs SceneCo"),
-    ("too_few_samples", "num_samples must be an integer >= 32"),
-    ("unknown_key", "unknown keys"),
+    ("too_few_samples", "num_samples must be a finite number >= 32"),
+    ("unknown_key", "unknown key"),
 ])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(run, tmp_path, capsys, change, expect):
     files = dict(run["files"])

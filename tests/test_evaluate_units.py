@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.eval.recipe import load_recipe
+from sceneadapt.eval.recipe import DataPaths, EvalRecipe, EvalSetSpec, EvaluatorSpec, SamplingSpec, load_recipe
 from sceneadapt.eval.report import cell, main_table, write_report
 from sceneadapt.eval.claims import check_claims
 from sceneadapt.eval.scores import aggregate, record_metrics, scene_metrics, summarize
@@ -136,33 +136,37 @@ def _write(path: Path, text: str) -> Path:
 
 
 def test_recipe_validation_and_overrides(tmp_path):
-    base = "evaluator: e.ckpt\nstage0: s.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n"
-    r = load_recipe(_write(tmp_path / "a.yaml", base + "w_s: [0, 1]\n"), {"protocol.replications": 3})
-    assert r.humanml3d == "w/humanml3d" and r.w_s == (0.0, 1.0) and r.replications == 3 and r.evaluator_kind == "contrastive"
-    assert load_recipe(_write(tmp_path / "d.yaml", base)).w_s == (0.0, 0.3, 0.5, 1.0, 2.0)
+    base = "stage0: s.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n"
+    r = load_recipe(_write(tmp_path / "a.yaml", base + "evaluator: e.ckpt\nw_s: [0, 1]\n"), {"protocol.replications": 3})
+    assert r.data.humanml3d == "w/humanml3d" and r.w_s == (0.0, 1.0) and r.protocol.replications == 3
+    assert r.evaluator == EvaluatorSpec("e.ckpt", "contrastive")  # a bare path is a contrastive evaluator
+    assert load_recipe(_write(tmp_path / "d.yaml", base + "evaluator: e.ckpt\n")).w_s == (0.0, 0.3, 0.5, 1.0, 2.0)
     bad = {
         "w_s: [0, -1]\n": "w_s[1] must be a finite number >= 0",
         "w_s: [.nan]\n": "w_s[0] must be a finite number",
-        "protocol: {num_samples: 31}\n": "protocol.num_samples must be an integer >= 32",
-        "sampling: {steps: 2.5}\n": "sampling.steps must be an integer",
-        "scene: {extra: [{name: x}]}\n": "needs a name and an adapters file",
-        "inbetween: {extra: [{name: x, adapters: y, weight: 1}]}\n": "unknown keys",
-        "colour: red\n": "unknown keys",
+        "protocol: {num_samples: 31}\n": "protocol.num_samples must be a finite number >= 32",
+        "sampling: {steps: 2.5}\n": 'key "sampling.steps": Expected a <class \'int\'>',
+        "scene: {extra: [{name: x}]}\n": "required: adapters",
+        "scene: {extra: [{name: '', adapters: y}]}\n": "needs a name and an adapters file",
+        "inbetween: {extra: [{name: x, adapters: y, weight: 1}]}\n": "Option 'weight' is not accepted",
+        "colour: red\n": "unknown key: option 'colour'",
+        "evaluator: {kind: onnx, path: e}\n": "evaluator",
     }
     for extra, msg in bad.items():
         with pytest.raises(InputError, match=msg.replace("[", r"\[").replace("]", r"\]")) as e:
-            load_recipe(_write(tmp_path / "b.yaml", base + extra))
+            load_recipe(_write(tmp_path / "b.yaml", base + ("" if extra.startswith("evaluator") else "evaluator: e.ckpt\n") + extra))
         assert str(tmp_path / "b.yaml") in str(e.value)
     # a world check (no stage0, no evaluator) is a recipe; model rows without their base, a Stage 0
     # without an evaluator, and a recipe left with no rows at all are not
     world = "out: o\nevalset: {path: es.json}\ndata: {world: w}\n"
     r = load_recipe(_write(tmp_path / "w.yaml", world + "protocol: {max_frames: 120}\n"))
-    assert r.stage0 is None and r.evaluator is None and r.max_frames == 120 and r.required_files() == []
+    assert r.stage0 is None and r.evaluator is None and r.protocol.max_frames == 120 and r.required_files() == []
     for text, msg in ((world + "scene: {sceneadapt: a.safetensors}\n", "names scene.sceneadapt but no stage0"),
                       (world + "real_motion: false\n", "no rows at all"),
                       (world + "stage0: s.ckpt\n", "no evaluator"),
                       (world + "scene_inbetween: {split: dev}\n", "scene_inbetween.split"),
-                      ("evaluator: e\nout: o\n", "data needs humanml3d")):
+                      ("evaluator: e\nout: o\nevalset: {path: es.json}\n", "data needs humanml3d"),
+                      ("evaluator: e\nout: o\n", "required: evalset.path")):
         with pytest.raises(InputError, match=msg):
             load_recipe(_write(tmp_path / "c.yaml", text))
     with pytest.raises(InputError, match="not a readable recipe"):
@@ -175,8 +179,8 @@ def test_report_renders_from_results_and_samples(tmp_path):
         np.savez(tmp_path / f"{r['role']}{r['w_s']}.npz", colliding_depth=np.linspace(0.02, 0.3, 20))
         r["files"] = [{"record": f"{r['role']}{r['w_s']}.npz", "fid_reference": None}]
     results = {
-        "recipe": {"evalset": "es.json", "seed": 0, "steps": 10, "w_t": 2.5, "evaluator_kind": "contrastive",
-                   "evaluator": "e.ckpt", "keyframe_stride": 20},
+        "recipe": EvalRecipe(out="o", evalset=EvalSetSpec("es.json"), data=DataPaths(world="w"), evaluator="e.ckpt",
+                             stage0="s.ckpt", sampling=SamplingSpec(steps=10)).to_dict(),
         "evalset": {"entries": 64}, "protocol": {"replications": 3, "num_samples": 64},
         "timings": {"total_s": 12.0}, "machine": {"summary": "test box"},
         "versions": {"sceneadapt": "0", "torch": "0", "lightning": "0", "numpy": "0"},

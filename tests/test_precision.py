@@ -85,13 +85,13 @@ def _recipe(tmp_path: Path, sampling: str):
 
 def test_eval_recipe_precision_and_sampler_keys(tmp_path):
     r = _recipe(tmp_path, "{steps: 20}")
-    assert (r.precision, r.sampler, r.steps) == ("auto", "ddim", 20)
-    assert _recipe(tmp_path, "{precision: fp32, sampler: dpm++2m}").precision == "fp32"
-    assert _recipe(tmp_path, "{sampler: dpm++2m}").sampler == "dpm++2m"
-    assert _recipe(tmp_path, "{bf16: true}").precision == "bf16"  # the old key
-    assert _recipe(tmp_path, "{bf16: false}").precision == "fp32"
+    assert (r.sampling.mode, r.sampling.sampler, r.sampling.steps) == ("auto", "ddim", 20)
+    assert _recipe(tmp_path, "{precision: fp32, sampler: dpm++2m}").sampling.mode == "fp32"
+    assert _recipe(tmp_path, "{sampler: dpm++2m}").sampling.sampler == "dpm++2m"
+    assert _recipe(tmp_path, "{bf16: true}").sampling.mode == "bf16"  # the old key
+    assert _recipe(tmp_path, "{bf16: false}").sampling.mode == "fp32"
     for sampling, msg in (("{bf16: true, precision: auto}", "not both"),
-                          ("{bf16: 1}", "sampling.bf16 must be true or false"),
+                          ("{bf16: 1}", 'key "sampling.bf16"'),
                           ("{precision: fp16}", r"sampling.precision must be one of auto \| fp32 \| bf16"),
                           ("{sampler: euler}", r"sampling.sampler must be one of ddim \| ddpm \| dpm\+\+2m")):
         with pytest.raises(InputError, match=msg):

@@ -12,6 +12,7 @@ Python), as a plain dict (a checkpoint's hyperparameters) or as None (the defaul
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -55,6 +56,13 @@ class Config:
         except (TypeError, ValueError) as e:
             raise InputError(where, str(e)) from None
         raise InputError(where, f"must be a {cls.__name__} or a mapping of its fields, got {type(value).__name__}")
+
+
+def at_least(key: str, value: float | None, low: float) -> None:
+    """A config's range check: ``value`` (None passes) must be a finite number >= ``low``; a ``ValueError``
+    names ``key``."""
+    if value is not None and not (math.isfinite(value) and value >= low):
+        raise ValueError(f"{key} must be a finite number >= {low:g}, got {value!r}")
 
 
 def plain(value: Any) -> Any:

@@ -8,10 +8,9 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from sceneadapt.config import Config
+from sceneadapt.config import Config, at_least
 from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS
 from sceneadapt.diffusion.samplers import SAMPLERS
 
@@ -49,9 +48,7 @@ class LossConfig(Config):
 
     def __post_init__(self) -> None:
         for name in ("lambda_joints", "lambda_vel"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"LossConfig.{name} must be a finite number >= 0, got {v}")
+            at_least(f"LossConfig.{name}", getattr(self, name), 0.0)
 
 
 @dataclass(frozen=True)
@@ -66,11 +63,7 @@ class SamplingConfig(Config):
     w_s: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.steps < 1:
-            raise ValueError(f"SamplingConfig.steps must be >= 1, got {self.steps}")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"SamplingConfig.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
-        for name in ("w_t", "w_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"SamplingConfig.{name} must be a finite number >= 0, got {v}")
+        for name, low in (("steps", 1), ("w_t", 0.0), ("w_s", 0.0)):
+            at_least(f"SamplingConfig.{name}", getattr(self, name), low)

@@ -79,7 +79,7 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
     t0 = time.perf_counter()
     recipe = load_recipe(recipe_path, overrides)
     if out:
-        recipe.out = str(out)
+        recipe = recipe.with_out(out)
     check_files(recipe, recipe_path)
     check_device(device)
     out_dir = Path(recipe.out)
@@ -99,14 +99,14 @@ def _run_into(ev, recipe, recipe_path, device: str, stage: Path, out_dir: Path, 
     tables = ev.run(stage)
     results = {
         "format": FORMAT, "version": VERSION, "recipe_path": str(recipe_path), "recipe": recipe.to_dict(),
-        "seed": recipe.seed, "versions": _versions(), "machine": _machine(device),
-        "protocol": {"replications": recipe.replications, "num_samples": min(recipe.num_samples, len(ev.real.entries)),
+        "seed": recipe.protocol.seed, "versions": _versions(), "machine": _machine(device),
+        "protocol": {"replications": recipe.protocol.replications, "num_samples": min(recipe.protocol.num_samples, len(ev.real.entries)),
                      "max_frames": ev.max_frames, "local_grid": ev.grid_spec.to_dict(),
                      "interval": "1.96 * std / sqrt(replications), std with ddof 0 (T2M protocol)",
-                     "r_precision_batch": 32, "diversity_pairs": min(recipe.diversity_pairs,
-                                                                     min(recipe.num_samples, len(ev.real.entries)) - 1),
+                     "r_precision_batch": 32, "diversity_pairs": min(recipe.protocol.diversity_pairs,
+                                                                     min(recipe.protocol.num_samples, len(ev.real.entries)) - 1),
                      "fid_reference": "ground-truth test motions of the same entries (real row: training motions)"},
-        "evalset": {"path": recipe.evalset, "entries": len(ev.real.entries), "dropped": ev.real.dropped},
+        "evalset": {"path": recipe.evalset.path, "entries": len(ev.real.entries), "dropped": ev.real.dropped},
         "tables": tables, "notes": ev.notes,
     }
     results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"], tables["scene_inbetween"])

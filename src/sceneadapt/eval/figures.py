@@ -83,7 +83,7 @@ def plot_tradeoff(results: dict, path: Path) -> bool:
 
 
 def _families(results: dict) -> dict[str, str] | None:
-    csv_path = Path(results["recipe"].get("humanml3d", "")) / "clips.csv"
+    csv_path = Path(results["recipe"]["data"].get("humanml3d") or "") / "clips.csv"
     if not csv_path.is_file():
         return None
     with open(csv_path, newline="", encoding="utf-8") as f:
@@ -135,7 +135,7 @@ def plot_entry_in_room(results: dict, out: Path, path: Path) -> bool:
     from sceneadapt.datamodules.trumans_release import TrumansRelease
 
     sweep = sweep_rows(results)
-    if len(sweep) < 2 or not sweep[0]["files"] or "trumans" not in results["recipe"]:
+    if len(sweep) < 2 or not sweep[0]["files"] or not results["recipe"]["data"].get("trumans"):
         return False
     ends = [sweep[0], sweep[-1]]
     recs = []
@@ -151,7 +151,7 @@ def plot_entry_in_room(results: dict, out: Path, path: Path) -> bool:
     if not shared:
         return False
     ka, kb = max(shared, key=lambda p: int(a["colliding_frames"][p[0]]) - int(b["colliding_frames"][p[1]]))
-    release = TrumansRelease.open(results["recipe"]["trumans"])
+    release = TrumansRelease.open(results["recipe"]["data"]["trumans"])
     scene = str(a["scene"][ka])
     grid = release.occupancy(scene)
     sdf = release.sdf(scene)

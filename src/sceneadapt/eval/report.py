@@ -150,11 +150,12 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
     r, t = results["recipe"], results["tables"]
     proto = results["protocol"]
     blocks: list[tuple[str, Any]] = [("h1", "SceneAdapt evaluation report")]
-    models = (f"{r['steps']} {r.get('sampler', 'ddim').upper()} steps, w_t = {r['w_t']:g}; evaluator {r['evaluator_kind']} ({r['evaluator']})"
-              if r.get("stage0", "") is not None else "no model rows (a world check: real motion at the start poses)")
+    sm, ev = r["sampling"], r["evaluator"] or {}
+    models = (f"{sm['steps']} {sm['sampler'].upper()} steps, w_t = {sm['w_t']:g}; evaluator {ev.get('kind')} ({ev.get('path')})"
+              if r.get("stage0") is not None else "no model rows (a world check: real motion at the start poses)")
     cap = f", clips of at most {proto['max_frames']} frames" if "max_frames" in proto else ""
-    blocks.append(("p", f"Evaluation set {r['evalset']} ({results['evalset']['entries']} usable entries{cap}); "
-                        f"{proto['replications']} replication(s) × {proto['num_samples']} samples, seed {r['seed']}; "
+    blocks.append(("p", f"Evaluation set {r['evalset']['path']} ({results['evalset']['entries']} usable entries{cap}); "
+                        f"{proto['replications']} replication(s) × {proto['num_samples']} samples, seed {r['protocol']['seed']}; "
                         f"{models}. Cells are mean ± 95% interval (1.96·std/√reps) over replications. "
                         f"Total wall time {results['timings']['total_s']:.0f} s on {results['machine']['summary']}."))
     blocks.append(("h2", "Table 1: scene-aware text-to-motion"))
@@ -177,15 +178,15 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
             blocks.append(("img", (plots[key], caption)))
     if t["inbetween"]:
         blocks.append(("h2", "Table 3: motion inbetweening"))
-        blocks.append(("p", f"Ground-truth test clips with keyframes every {r['keyframe_stride']} frames (random "
+        blocks.append(("p", f"Ground-truth test clips with keyframes every {r['inbetween']['keyframe_stride']} frames (random "
                             "phase; first and last frames always), no text: the same input for every row. MJPE in "
                             "metres (root-rel.: every frame's pelvis at the origin, so a wrong pose shows apart from a "
                             "misplaced root); foot skating (GMD) and skating ratio (both feet) as fractions of transitions."))
         blocks.append(("table", table_rows(t["inbetween"], INBETWEEN_COLUMNS)))
     if t.get("scene_inbetween"):
         blocks.append(("h2", "Table 4: scene-aware inbetweening"))
-        blocks.append(("p", f"Scene clips of the TRUMANS {r['scene_split']} split with keyframes every "
-                            f"{r['scene_keyframe_stride']} frames (Stage 2's stride; random phase, first and last frames "
+        blocks.append(("p", f"Scene clips of the TRUMANS {r['scene_inbetween']['split']} split with keyframes every "
+                            f"{r['scene_inbetween']['keyframe_stride']} frames (Stage 2's stride; random phase, first and last frames "
                             "always), no text; Stage 2 samples with its scene (w_t = 0) and Stage 1 without. Each clip is "
                             "placed back with its own start pose and scored against its own scene."))
         blocks.append(("table", table_rows(t["scene_inbetween"], SCENE_INBETWEEN_COLUMNS)))

@@ -80,7 +80,7 @@ class Evaluation:
         self.inbetween_rows: list[Row] = []
         self.grid_spec = LocalGridSpec()  # the grid coverage is measured against (the SceneAdapt model's, below)
         self.stage0 = None
-        self.embedder = None if r.evaluator is None else P.load_embedder(r.evaluator_kind, r.evaluator)
+        self.embedder = None if r.evaluator is None else P.load_embedder(r.evaluator.kind, r.evaluator.path)
         if r.stage0 is None:  # a world check: real-motion rows only
             self.timings["load_models_s"] = time.perf_counter() - t0
             return self
@@ -88,12 +88,12 @@ class Evaluation:
         s0 = self.stage0
         from sceneadapt.precision import resolve_precision
 
-        amp = resolve_precision(r.precision, self.device, "sampling.precision")
-        common = dict(steps=r.steps, sampler=r.sampler, progress=False, autocast_dtype=amp)
+        amp = resolve_precision(r.sampling.mode, self.device, "sampling.precision")
+        common = dict(steps=r.sampling.steps, sampler=r.sampling.sampler, progress=False, autocast_dtype=amp)
         self.common = common  # every generated row samples alike (Table 4 too)
         self.scene_rows = [Row(
             "MDM (Stage 0)", Role.STAGE0, "scene", s0, source=r.stage0,
-            sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.w_t, seed=b["seed"], **common))]
+            sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.sampling.w_t, seed=b["seed"], **common))]
         for m in r.scene_methods():
             if self._absent(m):
                 continue
@@ -106,7 +106,7 @@ class Evaluation:
             for w in m.w_s:
                 self.scene_rows.append(Row(f"{m.name} (w_s = {w:g})", role, "scene", model, w_s=w, source=m.source,
                                            sample=self._scene_sampler(model, w, common)))
-        if r.imputation:
+        if r.inbetween.imputation:
             self.inbetween_rows.append(Row("MDM (imputation)", Role.IMPUTATION, "inbetween", s0, source=r.stage0,
                                            sample=lambda b: s0.sample_from_embeddings(
                                                torch.zeros_like(b["text"]), b["lengths"], guidance=1.0, seed=b["seed"],
@@ -136,7 +136,7 @@ class Evaluation:
 
     def _scene_sampler(self, model, w: float, common: dict):
         r = self.recipe
-        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"][model.grid_spec], w_t=r.w_t, w_s=w,
+        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"][model.grid_spec], w_t=r.sampling.w_t, w_s=w,
                                             seed=b["seed"], **common)
 
     @staticmethod
@@ -148,18 +148,18 @@ class Evaluation:
         from sceneadapt.eval.evalset import build_evalset, load_evalset, write_evalset
 
         r, t0 = self.recipe, time.perf_counter()
-        if not Path(r.evalset).exists():
-            self.log(f"building the evaluation set {r.evalset} ...")
-            Path(r.evalset).parent.mkdir(parents=True, exist_ok=True)
-            write_evalset(r.evalset, build_evalset(r.humanml3d, r.trumans, num=r.evalset_num, seed=r.evalset_seed,
-                                                   split=r.evalset_split))
-        entries = load_evalset(r.evalset)
-        self.max_frames = r.max_frames or (self.stage0.max_frames if self.stage0 is not None else DEFAULT_MAX_FRAMES)
-        self.real = P.load_real_clips(r.humanml3d, entries, r.evalset_split, self.max_frames, r.num_samples)
+        if not Path(r.evalset.path).exists():
+            self.log(f"building the evaluation set {r.evalset.path} ...")
+            Path(r.evalset.path).parent.mkdir(parents=True, exist_ok=True)
+            write_evalset(r.evalset.path, build_evalset(r.data.humanml3d, r.data.trumans, num=r.evalset.num, seed=r.evalset.seed,
+                                                   split=r.evalset.split))
+        entries = load_evalset(r.evalset.path)
+        self.max_frames = r.protocol.max_frames or (self.stage0.max_frames if self.stage0 is not None else DEFAULT_MAX_FRAMES)
+        self.real = P.load_real_clips(r.data.humanml3d, entries, r.evalset.split, self.max_frames, r.protocol.num_samples)
         if self.real.dropped:
             self.notes.append(f"{self.real.dropped} evaluation-set entries have no clip in the HumanML3D "
-                              f"{r.evalset_split} index (length filter) and were left out.")
-        self.scenes = P.Scenes(r.trumans)
+                              f"{r.evalset.split} index (length filter) and were left out.")
+        self.scenes = P.Scenes(r.data.trumans)
         ents = self.real.entries
         self.real_joints = [P.rel_joints(torch.from_numpy(f)) for f in self.real.features]  # canonical (L, 22, 3)
         if self.stage0 is not None:
@@ -185,8 +185,8 @@ class Evaluation:
         """Entries sorted by length (short batches pad less), chunks of ``batch_size`` with their seeds."""
         r = self.recipe
         order = ids[np.argsort(-self.real.lengths[ids], kind="stable")]
-        for b, s in enumerate(range(0, len(order), r.batch_size)):
-            yield b, order[s:s + r.batch_size], r.seed * 100_003 + rep * 1009 + b
+        for b, s in enumerate(range(0, len(order), r.sampling.batch_size)):
+            yield b, order[s:s + r.sampling.batch_size], r.protocol.seed * 100_003 + rep * 1009 + b
 
     def _gt_batch(self, chunk: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Ground truth of ``chunk`` in the stage's feature space: normalised global root ``(B, T, 263)``."""
@@ -205,9 +205,9 @@ class Evaluation:
     def run(self, out: Path) -> dict[str, Any]:
         r = self.recipe
         n_all = len(self.real.entries)
-        n = min(r.num_samples, n_all)
-        if n < r.num_samples:
-            self.notes.append(f"num_samples {r.num_samples} > {n_all} usable entries: each replication uses all {n}.")
+        n = min(r.protocol.num_samples, n_all)
+        if n < r.protocol.num_samples:
+            self.notes.append(f"num_samples {r.protocol.num_samples} > {n_all} usable entries: each replication uses all {n}.")
         self.real_row = Row("Real motion (test vs train)", Role.REAL, "scene")
         self.shuffled_row = Row("Real motion, features shuffled across clips", Role.SHUFFLED, "scene")
         self.time_shuffled_row = Row("Real motion, frames shuffled in time", Role.SHUFFLED_TIME, "scene")
@@ -215,8 +215,8 @@ class Evaluation:
         self.real_ref = None  # the real row's record, named as the FID reference of the generated rows
         scene_ib = self._scene_inbetween()
         t0 = time.perf_counter()
-        for rep in range(r.replications):
-            rng = np.random.default_rng([r.seed, rep])
+        for rep in range(r.protocol.replications):
+            rng = np.random.default_rng([r.protocol.seed, rep])
             ids = np.sort(rng.choice(n_all, n, replace=False))
             if r.real_motion:
                 self._real_rows(out, rep, ids, rng)
@@ -226,7 +226,7 @@ class Evaluation:
                 self._run_inbetween_row(out, rep, ids, row)
             if scene_ib is not None:
                 scene_ib.run_replication(out, rep)
-            self.log(f"replication {rep + 1}/{r.replications} done ({time.perf_counter() - t0:.0f} s)")
+            self.log(f"replication {rep + 1}/{r.protocol.replications} done ({time.perf_counter() - t0:.0f} s)")
         self.timings["run_s"] = time.perf_counter() - t0
         real = [self.real_row] + ([self.shuffled_row, self.time_shuffled_row] if self.embedder is not None else [])
         scene = (real if r.real_motion else []) + self.scene_rows
@@ -241,7 +241,7 @@ class Evaluation:
         r = self.recipe
         stage1 = next((x for x in self.inbetween_rows if x.role == Role.CAKEY), None)
         stage2 = next((x for x in self.scene_rows if x.role == Role.SCENEADAPT), None)
-        if not (r.scene_inbetween and stage1 and stage2):
+        if not (r.scene_inbetween.enabled and stage1 and stage2):
             return None
         return SceneInbetween(r, self.stage0, stage1.model, stage2.model, self.scenes, self.log, self._finish,
                               self.device, self.common)
@@ -249,7 +249,7 @@ class Evaluation:
     def _finish(self, out: Path, row: Row, rep: int, rec: dict, reference: str | None, ref_emb) -> None:
         name = self._save(out, f"{_slug(row.name)}_rep{rep}", rec)
         row.files.append({"record": name, "fid_reference": reference})
-        metrics = record_metrics(rec, ref_emb, self.recipe.seed + rep, self.recipe.diversity_pairs)
+        metrics = record_metrics(rec, ref_emb, self.recipe.protocol.seed + rep, self.recipe.protocol.diversity_pairs)
         row.per_rep.append({k: (v if math.isfinite(v) else None) for k, v in metrics.items()})
 
     def _real_rows(self, out: Path, rep: int, ids: np.ndarray, rng: np.random.Generator) -> None:
@@ -341,7 +341,7 @@ class Evaluation:
         for _, chunk, seed in self._batches(ids, rep):
             gt, lengths = self._gt_batch(chunk)
             g = torch.Generator().manual_seed(seed)
-            key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.keyframe_stride, generator=g)
+            key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.inbetween.keyframe_stride, generator=g)
             batch = {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed, "keyframes": gt, "key_mask": key_mask}
             t0 = time.perf_counter()
             with torch.inference_mode():

@@ -42,24 +42,24 @@ class SceneInbetween:
         self.common = common  # steps, sampler, precision: as the evaluation's other rows
         spec = stage2.grid_spec
         frames = int(stage0.max_frames)
-        dm = TrumansDataModule(recipe.trumans, normalizer={"mean": stage0.mean.cpu(), "std": stage0.std.cpu()},
-                               batch_size=recipe.batch_size, clip_frames=frames, max_frames=frames,
-                               clip_stride=recipe.scene_clip_stride or frames, grid_extent=spec.flat_extent(),
+        dm = TrumansDataModule(recipe.data.trumans, normalizer={"mean": stage0.mean.cpu(), "std": stage0.std.cpu()},
+                               batch_size=recipe.sampling.batch_size, clip_frames=frames, max_frames=frames,
+                               clip_stride=recipe.scene_inbetween.clip_stride or frames, grid_extent=spec.flat_extent(),
                                shuffle=False)
-        self.data = dm.dataset(recipe.scene_split)
+        self.data = dm.dataset(recipe.scene_inbetween.split)
         self.spec = spec
         self.rows = [Row("Ground truth (scene clips)", Role.SCENE_GT, "scene_inbetween"),
                      Row("CaKey (Stage 1)", Role.STAGE1, "scene_inbetween", stage1),
-                     Row(f"SceneAdapt (Stage 2, w_s = {recipe.scene_w_s:g})", Role.STAGE2, "scene_inbetween", stage2,
-                         w_s=recipe.scene_w_s)]
+                     Row(f"SceneAdapt (Stage 2, w_s = {recipe.scene_inbetween.w_s:g})", Role.STAGE2, "scene_inbetween", stage2,
+                         w_s=recipe.scene_inbetween.w_s)]
         if len(self.data) == 0:
-            log(f"Table 4: the {recipe.scene_split} split of {recipe.trumans} has no scene clips; left out")
+            log(f"Table 4: the {recipe.scene_inbetween.split} split of {recipe.data.trumans} has no scene clips; left out")
 
     def _batches(self):
         from sceneadapt.datamodules.trumans import TrumansCollate
 
         collate = TrumansCollate(self.stage0.max_frames)
-        bs = self.recipe.batch_size
+        bs = self.recipe.sampling.batch_size
         for start in range(0, len(self.data), bs):
             yield start // bs, collate([self.data[i] for i in range(start, min(start + bs, len(self.data)))])
 
@@ -73,10 +73,10 @@ class SceneInbetween:
         parts: dict[str, list[dict]] = {row.role: [] for row in self.rows}
         seconds = {row.role: 0.0 for row in self.rows}
         for b, batch in self._batches():
-            seed = r.seed * 100_003 + rep * 1009 + b + 77_777
+            seed = r.protocol.seed * 100_003 + rep * 1009 + b + 77_777
             gt, lengths = batch["motion"], batch["lengths"]
             T = gt.shape[1]
-            key_mask = sample_keyframe_mask(lengths, T, r.scene_keyframe_stride, generator=torch.Generator().manual_seed(seed))
+            key_mask = sample_keyframe_mask(lengths, T, r.scene_inbetween.keyframe_stride, generator=torch.Generator().manual_seed(seed))
             grids = batch["scene"]
             place = dict(origin_xz=batch["start_xz"].double(), heading=batch["start_heading"].double(),
                          scale=batch["start_scale"].double(), floor=batch["start_floor"].double())

@@ -197,7 +197,8 @@ def _evaluate_samples(folder: Path, entries: int) -> tuple[list[ViewerSample], i
     index = folder / "results.json"
     try:
         doc = json.loads(index.read_text())
-        rows, trumans = doc["tables"]["scene_t2m"], doc["recipe"]["trumans"]
+        recipe = doc["recipe"]
+        rows, trumans = doc["tables"]["scene_t2m"], (recipe["data"] if "data" in recipe else recipe)["trumans"]  # 0.1: flat
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(index, f"not an evaluate results.json ({type(e).__name__}: {e})") from None
     records = []
