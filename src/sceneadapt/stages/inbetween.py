@@ -7,9 +7,9 @@ adapter trains.
 
 Adapters (``adapter=``):
 
-- ``"cakey"``: the paper's CaKey layers (``sparse``, ``adaptive``, ``time_embedding``, ``modulator``
+- ``"cakey"``: the paper's CaKey layers (``cakey.sparse``, ``.adaptive``, ``.time_embedding``, ``.modulator``
   switch the rows of Supplementary Table 7); keyframes reach the model through CaKey only.
-- ``"lora"``: the "MDM + LoRA" baseline of Table 3. LoRA carries no keyframe input of its own, so
+- ``"lora"``: the "MDM + LoRA" baseline of Table 3 (``lora.rank``, ``lora.alpha``). LoRA carries no keyframe input of its own, so
   keyframes enter as CondMDI does (docs/facts.md §3.2): the keyframe frames of ``x_t`` are replaced
   by the clean keyframes, in training and at every sampling step, and x̂0 is imputed at keyframes.
 
