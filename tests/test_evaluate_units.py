@@ -11,9 +11,10 @@ import pytest
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.eval.recipe import load_recipe
+from sceneadapt.eval.recipe import DataPaths, EvalRecipe, EvalSetSpec, EvaluatorSpec, SamplingSpec, load_recipe
 from sceneadapt.eval.report import cell, main_table, write_report
-from sceneadapt.eval.scores import aggregate, check_claims, record_metrics, scene_metrics, summarize
+from sceneadapt.eval.claims import check_claims
+from sceneadapt.eval.scores import aggregate, record_metrics, scene_metrics, summarize
 
 
 def test_interval_is_1_96_std_over_sqrt_reps_and_skips_missing():
@@ -102,39 +103,70 @@ def test_claims_reproduced_within_noise_and_not_reproduced():
     assert _status(low_rp, "Without sparse modulation") == "not evaluated"
 
 
+def test_world_table4_and_single_stage_claims_come_from_the_same_table():
+    """Every claim is a row of claims.claim_table / TABLE4 checked by evaluate_claim: the world's calibration,
+    the single-stage ablation (one claim per w_s with a SceneAdapt twin) and Table 4 with its diagnosis."""
+    from sceneadapt.eval.claims import TABLE4, ClaimSpec, Test, claim_table, evaluate_claim
+
+    rows = _scene_rows({0.0: 0.29, 0.5: 0.2})
+    rows[0]["metrics"].update(_row("", "", cfr=(0.31, 0.01), grid_coverage=(0.97, 0.01))["metrics"])
+    rows.append(_row("single", "single_stage", w_s=0.5, rp3=(0.5, 0.01), fid=(3.0, 0.1)))
+    t4 = [_row("Stage 1", "stage1", cfr=(0.16, 0.01), mjpe_all=(0.4, 0.01), mjpe_key=(0.5, 0.01), mjpe_key_local=(0.05, 0.01)),
+          _row("Stage 2", "stage2", cfr=(0.23, 0.01), mjpe_all=(0.4, 0.01), mjpe_key=(0.6, 0.01), mjpe_key_local=(0.06, 0.01))]
+    claims = check_claims(rows, [], t4)
+    assert _status(claims, "The world measures collisions") == "reproduced"
+    assert _status(claims, "The local scene grid holds") == "reproduced"
+    assert _status(claims, "Without Stage 1 (single-stage SceneCo)") == "reproduced"
+    table4 = next(c for c in claims if c["claim"].startswith("Scene-aware inbetweening (Table 4)"))
+    assert table4["status"] == "not reproduced" and (table4["metric"], table4["threshold"]) == ("CFR (Table 4)", "Stage 2 < Stage 1")
+    assert "keyframes land in pose but not in place" in table4["evidence"]
+    assert "Stage 1 0.50 m at keyframes but 0.05 m root-relative" in table4["evidence"]
+    assert check_claims(rows, [], [])[-1]["claim"].startswith("Without sparse modulation")  # no Table 4 rows: no claim
+    assert len(claim_table([0.0, 0.5], [0.5])) == len(claim_table([], [])) + 1  # the per-w_s single-stage claim
+    # a spec is data: a new claim needs no new code
+    spec = ClaimSpec("Stage 0 keeps FID under 1.", "FID", "< 1", (Test("fid", ("stage0",), "<", 1.0),))
+    assert evaluate_claim(spec, {"stage0": rows[3]})["status"] == "reproduced"
+    assert evaluate_claim(spec, {})["status"] == "not evaluated"
+    assert TABLE4.tests[0].rows == ("stage2", "stage1")
+
+
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
 
 
 def test_recipe_validation_and_overrides(tmp_path):
-    base = "evaluator: e.ckpt\nstage0: s.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n"
-    r = load_recipe(_write(tmp_path / "a.yaml", base + "w_s: [0, 1]\n"), {"protocol.replications": 3})
-    assert r.humanml3d == "w/humanml3d" and r.w_s == (0.0, 1.0) and r.replications == 3 and r.evaluator_kind == "contrastive"
-    assert load_recipe(_write(tmp_path / "d.yaml", base)).w_s == (0.0, 0.3, 0.5, 1.0, 2.0)
+    base = "stage0: s.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n"
+    r = load_recipe(_write(tmp_path / "a.yaml", base + "evaluator: e.ckpt\nw_s: [0, 1]\n"), {"protocol.replications": 3})
+    assert r.data.humanml3d == "w/humanml3d" and r.w_s == (0.0, 1.0) and r.protocol.replications == 3
+    assert r.evaluator == EvaluatorSpec("e.ckpt", "contrastive")  # a bare path is a contrastive evaluator
+    assert load_recipe(_write(tmp_path / "d.yaml", base + "evaluator: e.ckpt\n")).w_s == (0.0, 0.3, 0.5, 1.0, 2.0)
     bad = {
         "w_s: [0, -1]\n": "w_s[1] must be a finite number >= 0",
         "w_s: [.nan]\n": "w_s[0] must be a finite number",
-        "protocol: {num_samples: 31}\n": "protocol.num_samples must be an integer >= 32",
-        "sampling: {steps: 2.5}\n": "sampling.steps must be an integer",
-        "scene: {extra: [{name: x}]}\n": "needs a name and an adapters file",
-        "inbetween: {extra: [{name: x, adapters: y, weight: 1}]}\n": "unknown keys",
-        "colour: red\n": "unknown keys",
+        "protocol: {num_samples: 31}\n": "protocol.num_samples must be a finite number >= 32",
+        "sampling: {steps: 2.5}\n": 'key "sampling.steps": Expected a <class \'int\'>',
+        "scene: {extra: [{name: x}]}\n": "required: adapters",
+        "scene: {extra: [{name: '', adapters: y}]}\n": "needs a name and an adapters file",
+        "inbetween: {extra: [{name: x, adapters: y, weight: 1}]}\n": "Option 'weight' is not accepted",
+        "colour: red\n": "unknown key: option 'colour'",
+        "evaluator: {kind: onnx, path: e}\n": "evaluator",
     }
     for extra, msg in bad.items():
         with pytest.raises(InputError, match=msg.replace("[", r"\[").replace("]", r"\]")) as e:
-            load_recipe(_write(tmp_path / "b.yaml", base + extra))
+            load_recipe(_write(tmp_path / "b.yaml", base + ("" if extra.startswith("evaluator") else "evaluator: e.ckpt\n") + extra))
         assert str(tmp_path / "b.yaml") in str(e.value)
     # a world check (no stage0, no evaluator) is a recipe; model rows without their base, a Stage 0
     # without an evaluator, and a recipe left with no rows at all are not
     world = "out: o\nevalset: {path: es.json}\ndata: {world: w}\n"
     r = load_recipe(_write(tmp_path / "w.yaml", world + "protocol: {max_frames: 120}\n"))
-    assert r.stage0 is None and r.evaluator is None and r.max_frames == 120 and r.required_files() == []
+    assert r.stage0 is None and r.evaluator is None and r.protocol.max_frames == 120 and r.required_files() == []
     for text, msg in ((world + "scene: {sceneadapt: a.safetensors}\n", "names scene.sceneadapt but no stage0"),
                       (world + "real_motion: false\n", "no rows at all"),
                       (world + "stage0: s.ckpt\n", "no evaluator"),
                       (world + "scene_inbetween: {split: dev}\n", "scene_inbetween.split"),
-                      ("evaluator: e\nout: o\n", "data needs humanml3d")):
+                      ("evaluator: e\nout: o\nevalset: {path: es.json}\n", "data needs humanml3d"),
+                      ("evaluator: e\nout: o\n", "required: evalset.path")):
         with pytest.raises(InputError, match=msg):
             load_recipe(_write(tmp_path / "c.yaml", text))
     with pytest.raises(InputError, match="not a readable recipe"):
@@ -147,8 +179,8 @@ def test_report_renders_from_results_and_samples(tmp_path):
         np.savez(tmp_path / f"{r['role']}{r['w_s']}.npz", colliding_depth=np.linspace(0.02, 0.3, 20))
         r["files"] = [{"record": f"{r['role']}{r['w_s']}.npz", "fid_reference": None}]
     results = {
-        "recipe": {"evalset": "es.json", "seed": 0, "steps": 10, "w_t": 2.5, "evaluator_kind": "contrastive",
-                   "evaluator": "e.ckpt", "keyframe_stride": 20},
+        "recipe": EvalRecipe(out="o", evalset=EvalSetSpec("es.json"), data=DataPaths(world="w"), evaluator="e.ckpt",
+                             stage0="s.ckpt", sampling=SamplingSpec(steps=10)).to_dict(),
         "evalset": {"entries": 64}, "protocol": {"replications": 3, "num_samples": 64},
         "timings": {"total_s": 12.0}, "machine": {"summary": "test box"},
         "versions": {"sceneadapt": "0", "torch": "0", "lightning": "0", "numpy": "0"},
