@@ -15,9 +15,13 @@ model:
       cond_mask_prob: 0.1
     diffusion:
       steps: 50
-      # MDM's x0 output. "edm" (c_skip/c_out preconditioning) returns a clean clip at t = 0 within 0.002
-      # but, at this budget, walks less and is worse at mid noise: benchmarks/RESULTS.md ("Denoiser parameterisation")
-      parameterisation: x0
+      # EDM preconditioning with a small σ_d: the identity is free below σ ≈ σ_d (the last ~5 of 50 steps)
+      # and the network predicts x0 above it, so the noise that a 192-d latent cannot cancel in 263-d
+      # features stays below σ_d / 2. Against MDM's x0 output at this budget (the paper's, still the
+      # default elsewhere): clean clip at t = 0 within 0.006 (x0: 0.125), lower FID, waves learnt;
+      # CaKey's keyframes land less well. benchmarks/RESULTS.md ("Stage 0 at demo size: x0 against EDM")
+      parameterisation: edm
+      sigma_data: 0.2
     abs_root: ${data.init_args.abs_root}
     max_frames: ${data.init_args.max_motion_length}
     mask_frames: true
