@@ -35,7 +35,7 @@ def test_stage2_sampling_reuses_scene_work_and_skips_cakey(stage0_ckpt, stage1_a
     fast = s2.sample_scene(emb, lengths, grid, **kw)
     assert (vit[0], keys[0], cakey[0]) == (1, 1, 0)
 
-    s2.handle.static_cache = contextlib.nullcontext  # the uncached path, with CaKey evaluated on m = 0
+    s2.handle.static_cache = lambda **_: contextlib.nullcontext()  # the uncached path, with CaKey evaluated on m = 0
     T = max(lengths)
     zeros_mask = torch.zeros(2, T, dtype=torch.bool)
     ref = s2.sample_scene(emb, lengths, grid, keyframes=torch.zeros(2, T, 263), key_mask=zeros_mask, **kw)
@@ -51,3 +51,31 @@ def test_an_all_false_pad_mask_is_the_same_as_none():
     with torch.inference_mode():
         torch.testing.assert_close(m(x, t, text, pad_mask=torch.zeros(3, 9, dtype=torch.bool)), m(x, t, text, pad_mask=None),
                                    rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("with_keys", [False, True])
+def test_stage2_in_row_chunks_with_the_static_cache_equals_one_uncached_call(stage0_ckpt, stage1_adapters, monkeypatch, with_keys):  # noqa: F811
+    """Dual CFG (3 terms) evaluated one row per backbone call, CaKey's split modulator and SceneCo's
+    folded factors reused across steps, against one 3B-row call per step with nothing reused."""
+    import sceneadapt.diffusion.guidance as guidance
+
+    s2 = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), **TINY_VIT).eval()
+    perturb(s2.handle.layers["sceneco"], scale=0.3, seed=3)
+    perturb(s2.handle.layers["cakey"], scale=0.3, seed=4)  # a trained CaKey: far from the identity
+    emb = torch.randn(2, 16, generator=torch.Generator().manual_seed(0))
+    grid = (torch.rand(2, 1, 24, 24, 24, generator=torch.Generator().manual_seed(1)) > 0.8).float()
+    keys = {}
+    if with_keys:
+        mask = torch.zeros(2, 16, dtype=torch.bool)
+        mask[:, ::5] = True
+        keys = dict(keyframes=torch.randn(2, 16, 263, generator=torch.Generator().manual_seed(2)), key_mask=mask)
+    kw = dict(w_t=2.0, w_s=1.5, steps=4, seed=5, sampler="ddim", progress=False, **keys)
+    calls = count(s2.backbone)
+    monkeypatch.setattr(guidance, "CPU_TOKENS_PER_CALL", 16)  # one 16-frame row per call
+    fast = s2.sample_scene(emb, [16, 16], grid, **kw)
+    assert calls[0] == 4 * 6
+    monkeypatch.setattr(guidance, "CPU_TOKENS_PER_CALL", 10**6)
+    s2.handle.static_cache = lambda **_: contextlib.nullcontext()
+    ref = s2.sample_scene(emb, [16, 16], grid, **kw)
+    assert calls[0] == 4 * 6 + 4
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)

@@ -23,6 +23,7 @@ from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
 
 ENTRY_POINT_GROUP = "sceneadapt.adapters"
+STATIC_SLOTS_PER_KEY = 16  # condition sets kept per static value (row chunks of one run: a few)
 
 
 class AdapterConfig:
@@ -64,7 +65,8 @@ class AdapterContext:
     scene: Tensor | tuple[Tensor, Tensor] | None = None
     has_scene: Tensor | None = None
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
-    _static: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
+    _static: dict[Any, Any] | None = field(default=None, init=False, repr=False, compare=False)
+    _static_timesteps: Tensor | None = field(default=None, init=False, repr=False, compare=False)
 
     def cached(self, key: str, compute: Callable[[], Any]) -> Any:
         """A value derived from the conditions, computed once per backbone call and shared by every
@@ -86,17 +88,31 @@ class AdapterContext:
 
         A stored value is reused only while every source is the *same object* at the same version
         counter (in-place writes bump it; inference tensors have none, and cannot be written in place
-        outside inference mode); anything else recomputes. Outside a scope, or with autograd on
-        (training), it is just ``compute()``."""
+        outside inference mode); anything else recomputes. Values are stored per ``key`` *and* per
+        source identity, so calls on different condition tensors (e.g. a stacked batch evaluated in
+        row chunks, one condition slice per chunk) each keep their own. Outside a scope, or with
+        autograd on (training), it is just ``compute()``."""
         if not self.static_active:
             return compute()
         tag = tuple(_version(t) for t in sources)
-        hit = self._static.get(key)
-        if hit is not None and len(hit[0]) == len(sources) and all(a is b for a, b in zip(hit[0], sources)) and hit[1] == tag:
+        slots = self._static.setdefault(key, {})
+        ids = tuple(id(t) for t in sources)
+        hit = slots.get(ids)
+        if hit is not None and all(a is b for a, b in zip(hit[0], sources)) and hit[1] == tag:
             return hit[2]
         value = compute()
-        self._static[key] = (sources, tag, value)  # holding the sources keeps their ids from being reused
+        slots.pop(ids, None)
+        slots[ids] = (sources, tag, value)  # holding the sources keeps their ids from being reused
+        if len(slots) > STATIC_SLOTS_PER_KEY:  # a caller with fresh tensors every call: bounded memory
+            del slots[next(iter(slots))]
         return value
+
+    @property
+    def run_timesteps(self) -> Tensor | None:
+        """``(S,)`` the timesteps the current sampling run will call the denoiser with, when the
+        sampler declared them (``handle.static_cache(timesteps=...)``) and the cache is active: a
+        value that depends on ``t`` alone can then be tabulated for the whole run at its first call."""
+        return self._static_timesteps if self.static_active else None
 
     @property
     def batch_size(self) -> int | None:

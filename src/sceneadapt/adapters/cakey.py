@@ -11,11 +11,19 @@ applied on motion-frame positions only (the prefix/text token is never touched).
 share one modulator whose last layer is zero-initialised and produces ``(gamma - 1, beta)``, so the
 layer starts as the exact identity (Supp. §8.B). With ``sparse=True`` only keyframe rows are gathered
 and modulated, so the cost scales with the number of keyframes, not the sequence length.
+
+Sampling (inside ``handle.static_cache()``, autograd off, sparse layers) splits the modulator's
+first Linear into its column blocks, ``W [x; emb(t); a] + b = (W_x x + b) + W_t emb(t) + W_a a``
+(the same sums, reordered): the keyframes are fixed for a whole run, so ``W_x x + b`` is computed
+once per run; ``W_t emb(t)`` depends on ``t`` alone, so it is tabulated at the run's first call over
+the timesteps the sampler declared (one batched GEMM); each call then runs only ``W_a a`` and the
+last Linear on the keyframe rows. Training and calls outside a scope keep the direct form above.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -102,6 +110,54 @@ class CaKeyAdapter(Adapter):
         gb = self.modulator(torch.cat(parts, dim=-1))
         return 1.0 + gb[:, : self.width], gb[:, self.width :]
 
+    def _first_blocks(self) -> tuple[Tensor, Tensor | None, Tensor | None]:
+        """The column blocks ``W_x, W_t, W_a`` of the modulator's first Linear (views; None if absent)."""
+        w = self.modulator[0].weight
+        nx, d = self.config.motion_dim, self.width
+        nt = d if self.config.time_embedding else 0
+        return w[:, :nx], (w[:, nx : nx + nt] if nt else None), (w[:, nx + nt :] if self.config.adaptive else None)
+
+    def _time_rows(self, t: Tensor, dtype: torch.dtype) -> Tensor:
+        """``(U,) steps -> (U, n_first)``: ``W_t emb(t)``, the time columns of the first Linear."""
+        return self.time_embed(timestep_sinusoid(t, self.width).to(dtype)) @ self._first_blocks()[1].T
+
+    def _sparse_static(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
+        """The sparse layer with the per-run parts of the modulator input reused (module docstring)."""
+        params = tuple(self.parameters())
+        b_idx, f_idx, x_key = ctx.static(
+            "cakey_rows", (ctx.key_mask, ctx.keyframes),
+            lambda: (*ctx.key_mask.nonzero(as_tuple=True), ctx.keyframes[ctx.key_mask]),
+        )
+        if b_idx.numel() == 0:
+            return h
+        w_x, _, w_a = self._first_blocks()
+        first = self.modulator[0]
+        z = ctx.static(f"cakey{self.block_index}_x_{h.dtype}", (ctx.key_mask, ctx.keyframes, *params),
+                       lambda: torch.addmm(first.bias.to(h.dtype), x_key.to(h.dtype), w_x.T.to(h.dtype)))
+        if self.config.time_embedding:
+            z = z + self._time_part(ctx, b_idx, h.dtype, params)
+        a = h[b_idx, layout.prefix_tokens + f_idx]
+        if w_a is not None:
+            z = torch.addmm(z, a, w_a.T.to(h.dtype))
+        for layer in itertools.islice(self.modulator, 1, None):  # SiLU, Linear (the "mlp" modulator)
+            z = layer(z)
+        gb = z
+        out = (1.0 + gb[:, : self.width]) * a + gb[:, self.width :]
+        return h.index_put((b_idx, layout.prefix_tokens + f_idx), out)
+
+    def _time_part(self, ctx: AdapterContext, b_idx: Tensor, dtype: torch.dtype, params: tuple[Tensor, ...]) -> Tensor:
+        """``(N, n_first)`` ``W_t emb(t)`` of each keyframe row: looked up in the run's table when the
+        call's steps are among the run's declared timesteps, else computed for the call's distinct steps."""
+        run = ctx.run_timesteps
+        if run is not None:
+            where = ctx.static("cakey_t_index", (run,), lambda: _index_of(run.to(ctx.t.device)))
+            pos = ctx.cached("cakey_t_pos", lambda: where[ctx.t.clamp(0, where.shape[0] - 1)].masked_fill(ctx.t >= where.shape[0], -1))
+            if ctx.cached("cakey_t_known", lambda: bool((pos >= 0).all())):
+                table = ctx.static(f"cakey{self.block_index}_t_{dtype}", (run, *params), lambda: self._time_rows(run.to(ctx.t.device), dtype))
+                return table[pos[b_idx]]
+        steps, inverse = ctx.cached("cakey_t_unique", lambda: torch.unique(ctx.t, return_inverse=True))
+        return self._time_rows(steps, dtype)[inverse[b_idx]]
+
     def forward(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
         cfg = self.config
         if ctx.key_mask is None:
@@ -117,6 +173,8 @@ class CaKeyAdapter(Adapter):
             raise InputError("keyframes", f"has {ctx.keyframes.shape[-1]} features per frame, CaKey expects {cfg.motion_dim}")
         if cfg.time_embedding and ctx.t is None:
             raise InputError("conditions", "CaKey with time_embedding=True needs t=")
+        if cfg.sparse and ctx.static_active:
+            return self._sparse_static(h, ctx, layout)
         P = layout.prefix_tokens
         d = self.width
         sinusoid = ctx.cached(f"t_sinusoid_{d}", lambda: timestep_sinusoid(ctx.t, d)) if cfg.time_embedding else None
@@ -142,3 +200,10 @@ class CaKeyAdapter(Adapter):
         gamma, beta = self.modulation(x.reshape(B * T, -1), te, a.reshape(B * T, d))
         a_hat = (gamma * a.reshape(B * T, d) + beta).reshape(B, T, d)
         return torch.cat([h[:, :P], a_hat], dim=1)
+
+
+def _index_of(steps: Tensor) -> Tensor:
+    """``(S,)`` distinct steps -> ``(max + 1,)`` long map: ``map[steps[i]] = i``, -1 elsewhere."""
+    where = torch.full((int(steps.max()) + 1,), -1, dtype=torch.long, device=steps.device)
+    where[steps] = torch.arange(steps.shape[0], device=steps.device)
+    return where

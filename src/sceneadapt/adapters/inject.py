@@ -112,7 +112,8 @@ class AdapterHandle(nn.Module):
         self._blocks = [b for _, b in blocks]
         self._hook_points = [_hook_module(n, b, spec) for n, b in blocks]
         self._ctx: AdapterContext | None = None
-        self._static_store: dict[str, Any] | None = None  # set by static_cache()
+        self._static_store: dict[Any, Any] | None = None  # set by static_cache()
+        self._static_timesteps: Tensor | None = None
         self._enabled = True
         self._off: set[str] = set()  # kinds skipped by disabled(*kinds)
         self._removed = False
@@ -243,7 +244,7 @@ class AdapterHandle(nn.Module):
         self._check_alive()
         ctx = AdapterContext(t=t, keyframes=keyframes, key_mask=key_mask, pad_mask=pad_mask, scene=scene, has_scene=has_scene)
         ctx.validate()
-        ctx._static = self._static_store
+        ctx._static, ctx._static_timesteps = self._static_store, self._static_timesteps
         prev, self._ctx = self._ctx, ctx
         try:
             yield ctx
@@ -251,19 +252,24 @@ class AdapterHandle(nn.Module):
             self._ctx = prev
 
     @contextlib.contextmanager
-    def static_cache(self) -> Iterator[None]:
-        """Inside the block, values the adapters derive from the conditions alone (not from x_t or t),
-        such as SceneCo's scene keys/values, are computed at the first backbone call and reused by the
-        next ones (:meth:`AdapterContext.static`). The samplers enter it for one sampling run; it is
-        emptied on exit, and it is inactive while autograd records (training)."""
+    def static_cache(self, timesteps: Tensor | None = None) -> Iterator[None]:
+        """Inside the block, values the adapters derive from the conditions alone (not from x_t), such
+        as SceneCo's scene keys/values and CaKey's keyframe projections, are computed at the first
+        backbone call and reused by the next ones (:meth:`AdapterContext.static`). ``timesteps``
+        ``(S,)``, the run's denoiser timesteps, lets what depends on ``t`` alone (CaKey's time path)
+        be tabulated once for the run (:attr:`AdapterContext.run_timesteps`). The samplers enter it
+        for one sampling run; it is emptied on exit, and it is inactive while autograd records
+        (training)."""
         if self._static_store is not None:  # nested: the outer scope's store serves
             yield
             return
         self._static_store = {}
+        self._static_timesteps = None if timesteps is None else torch.as_tensor(timesteps, dtype=torch.long).reshape(-1)
         try:
             yield
         finally:
             self._static_store = None
+            self._static_timesteps = None
 
     @contextlib.contextmanager
     def disabled(self, *kinds: str) -> Iterator[None]:

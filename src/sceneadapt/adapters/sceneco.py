@@ -21,7 +21,10 @@ sampling run, and folded into the query and output projections (per head ``h``, 
 
 which is exact (the same sums, reordered) and turns the per-step work from two ``d × d`` projections
 plus attention into two ``d × H·P`` products (H·P = 256 for 4 heads over 64 patches, d = 512).
-Training keeps the direct form above.
+``b_O`` rides in the second matrix as ``b_O / H`` on every row (each head's weights sum to one), so
+the residual is the product's accumulator. When no row of the call has a scene (the null-scene
+terms of dual CFG), every row shares the null scene's factors: they are computed and stored once,
+and the products are two plain GEMMs over all rows. Training keeps the direct form above.
 """
 
 from __future__ import annotations
@@ -113,8 +116,13 @@ class SceneCoAdapter(Adapter):
         return self.w_k(s).view(B, -1, nh, hd), self.w_v(s).view(B, -1, nh, hd)
 
     def _folded(self, ctx: AdapterContext, B: int, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
-        """The scene-only factors of the module docstring: ``M (B, d, H·P)``, ``c (B, 1, H·P)``,
-        ``N (B, H·P, d)``."""
+        """The scene-only factors of the module docstring: ``M (B', d, H·P)``, ``c (B', 1, H·P)``,
+        ``N (B', H·P, d)`` with ``b_O / H`` added to every row of ``N``; ``B' = 1`` when every row of
+        the call has the null scene (shared factors), else ``B' = B``."""
+        no_scene = ctx.scene is None or (ctx.has_scene is not None and not bool(ctx.has_scene.any()))
+        if no_scene:
+            ctx = AdapterContext()  # the null scene alone, computed once for every row
+            B = 1
         k, v = self._keys_values(ctx, B, dtype)
         nh, hd = self.heads, self.attn_dim // self.heads
         scale = hd**-0.5
@@ -122,7 +130,7 @@ class SceneCoAdapter(Adapter):
         m = torch.einsum("hjd,bphj->bdhp", wq, k).flatten(2) * scale
         c = torch.einsum("hj,bphj->bhp", self.w_q.bias.view(nh, hd).to(k.dtype), k).reshape(B, 1, -1) * scale
         wo = self.w_o.weight.view(-1, nh, hd).to(v.dtype)  # (d, H, d_h)
-        n = torch.einsum("bphj,ehj->bhpe", v, wo).flatten(1, 2)
+        n = torch.einsum("bphj,ehj->bhpe", v, wo).flatten(1, 2) + self.w_o.bias.to(v.dtype) / nh
         return m, c, n
 
     def _static_sources(self, ctx: AdapterContext) -> tuple[Tensor | None, ...]:
@@ -138,9 +146,17 @@ class SceneCoAdapter(Adapter):
         key = f"sceneco{self.block_index}_{B}_{h.dtype}"
         if ctx.static_active and nh * self.config.num_tokens <= self.attn_dim:  # folded form: fewer FLOPs
             m, c, n = ctx.static(key, self._static_sources(ctx), lambda: self._folded(ctx, B, h.dtype))
-            scores = torch.baddbmm(c.to(q_in.dtype), q_in, m.to(q_in.dtype))  # (B, T, H·P)
+            m, c, n = m.to(q_in.dtype), c.to(q_in.dtype), n.to(q_in.dtype)
+            if m.shape[0] == 1:  # shared null-scene factors: one GEMM over all B·T rows
+                scores = torch.addmm(c[0], q_in.reshape(-1, q_in.shape[-1]), m[0]).view(B, -1, m.shape[-1])
+            else:
+                scores = torch.baddbmm(c, q_in, m)  # (B, T, H·P)
             weights = scores.unflatten(-1, (nh, -1)).softmax(-1).flatten(-2)
-            new = motion + torch.baddbmm(self.w_o.bias.to(weights.dtype), weights, n.to(weights.dtype))
+            if n.shape[0] == 1:
+                new = torch.addmm(motion.reshape(-1, motion.shape[-1]), weights.reshape(-1, weights.shape[-1]), n[0])
+                new = new.view(motion.shape)
+            else:
+                new = torch.baddbmm(motion, weights, n)
         else:
             k, v = ctx.static(key, self._static_sources(ctx), lambda: self._keys_values(ctx, B, h.dtype))
             q = self.w_q(q_in).view(B, -1, nh, hd).transpose(1, 2)

@@ -137,16 +137,52 @@ def stack_conditions(per_term: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     return out
 
 
+CPU_TOKENS_PER_CALL = 4096
+"""On CPU, the most frame tokens (rows × frames) one backbone call runs: a larger stacked batch is
+evaluated in row chunks. Measured on a 2-core AMD EPYC (32 MiB L3), MDM size, 196 frames, 1 thread:
+92–94 ms per row at 8–16 rows, 107 at 32, 124 at 96, because the per-block activations of a large
+batch no longer fit the last-level cache and the element-wise ops (layer norms, residual adds, the
+attention's packed-projection copies) become memory-bound (benchmarks/RESULTS.md, "Sampling")."""
+
+
 class GuidedDenoiser:
     """``denoise_fn(x_t (B, ...), t (B,), cond) -> x̂0 (B, ...)`` for the samplers.
 
     ``cond`` is the already-stacked ``(K·B, ...)`` condition object (see :func:`stack_conditions`),
-    passed untouched to ``model_fn`` together with ``x_t`` and ``t`` repeated K times, in one call.
+    passed to ``model_fn`` together with ``x_t`` and ``t`` repeated K times, in one call; on CPU a
+    stacked batch of more than ``tokens_per_call`` frame tokens is evaluated in row chunks that
+    never straddle two terms (every tensor of a ``Mapping`` cond with a leading ``K·B`` dimension is
+    sliced alike, once per run, so the adapters' static cache sees the same slices at every step).
+    Rows are independent, so the result is the one-call result to float tolerance.
     """
 
-    def __init__(self, model_fn: ModelFn, guidance: Guidance):
+    def __init__(self, model_fn: ModelFn, guidance: Guidance, tokens_per_call: int | None = None):
         self.model_fn = model_fn
         self.guidance = guidance
+        self.tokens_per_call = tokens_per_call  # None: CPU_TOKENS_PER_CALL on CPU, one call elsewhere
+        self._pieces: tuple[Any, int, list[tuple[int, int, Any]]] | None = None  # (cond, chunk, pieces)
+
+    def _chunk_rows(self, x_t: Tensor, K: int) -> int:
+        """Rows per backbone call: all ``K·B``, or a divisor-friendly share of one term's ``B``."""
+        B = x_t.shape[0]
+        budget = self.tokens_per_call if self.tokens_per_call is not None else (
+            CPU_TOKENS_PER_CALL if x_t.device.type == "cpu" else None)
+        frames = x_t.shape[1] if x_t.ndim > 1 else 1
+        if budget is None or K * B * frames <= budget:
+            return K * B
+        most = max(1, budget // frames)
+        per_term = -(-B // most)  # pieces per term
+        return -(-B // per_term)
+
+    def _split(self, cond: Any, rows: int, chunk: int) -> list[tuple[int, int, Any]]:
+        if self._pieces is not None and self._pieces[0] is cond and self._pieces[1] == chunk:
+            return self._pieces[2]
+        B = rows // self.guidance.num_terms
+        bounds = [(k * B + a, k * B + min(a + chunk, B)) for k in range(self.guidance.num_terms) for a in range(0, B, chunk)]
+        pieces = [(a, b, {key: v[a:b] if isinstance(v, Tensor) and v.ndim and v.shape[0] == rows else v
+                          for key, v in cond.items()}) for a, b in bounds]
+        self._pieces = (cond, chunk, pieces)  # holding cond keeps its id from being reused
+        return pieces
 
     def __call__(self, x_t: Tensor, t: Tensor, cond: Any = None) -> Tensor:
         K = self.guidance.num_terms
@@ -155,6 +191,13 @@ class GuidedDenoiser:
                 if isinstance(v, Tensor) and v.ndim and v.shape[0] != K * x_t.shape[0]:
                     raise InputError("guidance", f"stacked condition {key!r} has batch {v.shape[0]}, expected "
                                                  f"{K} terms x {x_t.shape[0]} = {K * x_t.shape[0]}")
+        chunk = self._chunk_rows(x_t, K)
+        if chunk < K * x_t.shape[0] and (cond is None or isinstance(cond, Mapping)):
+            x_k = x_t.repeat(K, *([1] * (x_t.ndim - 1))) if K > 1 else x_t
+            t_k = t.repeat(K) if K > 1 else t
+            pieces = self._split({} if cond is None else cond, x_k.shape[0], chunk)
+            pred = torch.cat([self.model_fn(x_k[a:b], t_k[a:b], None if cond is None else c) for a, b, c in pieces])
+            return pred if K == 1 else combine_guidance(pred, self.guidance)
         if K == 1:
             return self.model_fn(x_t, t, cond)
         pred = self.model_fn(x_t.repeat(K, *([1] * (x_t.ndim - 1))), t.repeat(K), cond)

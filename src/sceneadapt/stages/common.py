@@ -232,7 +232,8 @@ class MotionDiffusionModule(L.LightningModule):
         self.eval()
         handle = getattr(self, "handle", None)
         try:
-            with handle.static_cache() if handle is not None else contextlib.nullcontext():
+            run_t = self.schedule.respace(steps).timestep_map  # what the loop calls the denoiser with
+            with handle.static_cache(timesteps=run_t) if handle is not None else contextlib.nullcontext():
                 x = sample_loop(sampler, denoise_fn, shape, self.schedule, eta=eta, **kw)
         finally:
             self.train(was_training)
