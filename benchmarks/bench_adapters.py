@@ -5,13 +5,19 @@ a busy machine slows every row alike:
 
 - ``empty adapter``: a registered kind that returns its input; the cost of hook dispatch alone
   (fast-path guard hooks + one dispatch hook per block + the layout view);
-- ``CaKey (sparse, s_k=20)``: the paper's Stage 1 setting, keyframes every 20 frames plus the last;
+- ``CaKey (sparse, s_k=20)``: the paper's Stage 1 setting, keyframes every 20 frames plus the last,
+  as a sampling run calls it: inside ``handle.static_cache`` with the run's 50 DDIM timesteps declared
+  (keyframe projection and time path reused, ``adapters/cakey.py``); ``uncached`` is the same layer
+  in its direct (training) form, each call from scratch;
 - ``CaKey, no keyframes``: text+scene generation (all-zero mask): CaKey gathers nothing;
 - ``CaKey hidden=d/2``: a modulator half as wide (fewer weights to stream at small batch);
 - ``CaKey dense (ablation)``: ``sparse=False``, every frame modulated;
-- ``CaKey + SceneCo (cached scene)``: scene tokens encoded once (VoxelViT) and reused, as the
-  sampler does per sample; its ratio against ``CaKey`` alone is the SceneCo overhead (goal <= 20 %);
-  ``attn_dim=d/2`` is the same with a half-width attention.
+- ``CaKey + SceneCo (cached scene)``: scene tokens encoded once (VoxelViT) and SceneCo's keys/values
+  folded once per run (static cache), as the sampler does; its ratio against ``CaKey`` alone is the
+  SceneCo overhead (goal <= 20 %); ``attn_dim=d/2`` is the same with a half-width attention.
+
+Every adapter row except ``uncached`` runs inside one ``handle.static_cache`` scope entered before the
+rounds (a sampling run), so the warm-up round fills it; t is one of the run's timesteps.
 
 The last two columns time the adapter layers' own work inside each call (forward hooks on the
 adapter modules), the least noise-prone measure of what an adapter adds; the difference between
@@ -28,6 +34,7 @@ achieved FLOP/s. Usage: ``python benchmarks/bench_adapters.py [--batches 1 32] [
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import time
 
@@ -35,6 +42,7 @@ import torch
 
 from sceneadapt.adapters import Adapter, CaKeyConfig, SceneCoConfig, inject, register_adapter
 from sceneadapt.backbones import MDM
+from sceneadapt.diffusion import DiffusionSchedule
 from sceneadapt.scene.vit import VoxelViT
 
 
@@ -92,7 +100,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for B in args.batches:
         x = torch.randn(B, T, 263, device=dev)
-        t = torch.randint(0, 1000, (B,), device=dev)
+        run_t = DiffusionSchedule(1000).respace(50).timestep_map  # a 50-step DDIM run's timesteps
+        t = torch.full((B,), int(run_t[25]), device=dev)
         c = torch.randn(B, 512, device=dev)
         key = torch.zeros(B, T, dtype=torch.bool, device=dev)
         key[:, ::20] = True
@@ -106,6 +115,7 @@ def main() -> None:
             "bare backbone": ({}, {}),
             "empty adapter (hook dispatch)": ({"empty": CaKeyConfig()}, dict(key_mask=key)),
             "CaKey (sparse, s_k=20)": ({"cakey": CaKeyConfig()}, dict(key_mask=key)),
+            "CaKey (sparse, s_k=20), uncached": ({"cakey": CaKeyConfig()}, dict(key_mask=key)),
             "CaKey, no keyframes": ({"cakey": CaKeyConfig()}, dict(key_mask=torch.zeros_like(key))),
             "CaKey hidden=d/2 (sparse)": ({"cakey": CaKeyConfig(hidden=d // 2)}, dict(key_mask=key)),
             "CaKey dense (ablation)": ({"cakey": CaKeyConfig(sparse=False)}, dict(key_mask=key)),
@@ -116,9 +126,16 @@ def main() -> None:
         }
         runs = {}
         in_layers: dict[str, list[float]] = {k: [0.0] for k in configs}  # adapter-layer time of the current call
+        scopes = contextlib.ExitStack()  # one sampling run's static cache per handle, for all rounds
         for label, (kinds, ctx) in configs.items():
             m = copy.deepcopy(model)
             h = inject(m, spec, kinds) if kinds else None
+            if h is not None and "cakey" in h.layers:
+                with torch.no_grad():  # a trained CaKey (its last layer starts at zero): all of its work runs
+                    for layer in h.layers["cakey"]:
+                        layer.modulator[-1].weight.normal_(0, 0.02)
+            if h is not None and not label.endswith("uncached"):
+                scopes.enter_context(h.static_cache(timesteps=run_t))
             runs[label] = (m, h, ctx)
             for layer in [] if h is None else [l for ls in h.layers.values() for l in ls]:
                 # time each adapter layer's own work inside the call: robust to a noisy machine
@@ -151,11 +168,12 @@ def main() -> None:
                     if rep:
                         times[label].append(dt)
                         layer_times[label].append(in_layers[label][0])
+        scopes.close()
         # the minimum over rounds: on a shared machine, the least-disturbed run of each row
         med = {k: min(v) for k, v in times.items()}
         base, ck = med["bare backbone"], med["CaKey (sparse, s_k=20)"]
         for label, m in med.items():
-            vs_ck = f"{m / ck:.3f}" if label.startswith("CaKey +") else ""
+            vs_ck = f"{m / ck:.3f}" if label.startswith("CaKey +") or label.endswith("uncached") else ""
             lt = min(layer_times[label])
             print(f"| {B} | {label} | {m * 1e3:.1f} | {m / base:.3f} | {vs_ck} | {lt * 1e3:.1f} | {lt / base:.1%} |")
         fl = backbone_flops(B, T + 1, d, 2 * d, L)

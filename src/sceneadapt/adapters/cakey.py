@@ -23,12 +23,12 @@ last Linear on the keyframe rows. Training and calls outside a scope keep the di
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 from dataclasses import dataclass
 from typing import Literal
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sceneadapt.adapters.base import Adapter, AdapterConfig, AdapterContext, TokenLayout
@@ -123,38 +123,46 @@ class CaKeyAdapter(Adapter):
 
     def _sparse_static(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
         """The sparse layer with the per-run parts of the modulator input reused (module docstring)."""
-        params = tuple(self.parameters())
-        b_idx, f_idx, x_key = ctx.static(
-            "cakey_rows", (ctx.key_mask, ctx.keyframes),
-            lambda: (*ctx.key_mask.nonzero(as_tuple=True), ctx.keyframes[ctx.key_mask]),
+        P = layout.prefix_tokens
+        b_idx, tok_idx, x_key = ctx.static(
+            f"cakey_rows_{P}", (ctx.key_mask, ctx.keyframes),
+            lambda: _key_rows(ctx.key_mask, ctx.keyframes, P),
         )
         if b_idx.numel() == 0:
             return h
+        params = tuple(self.parameters())
+        z_x, w_a_t = ctx.static(f"cakey{self.block_index}_x_{h.dtype}", (ctx.key_mask, ctx.keyframes, *params),
+                                lambda: self._keyframe_part(x_key, h.dtype))
+        z = z_x if not self.config.time_embedding else z_x + self._time_part(ctx, b_idx, h.dtype, params)
+        a = h[b_idx, tok_idx]
+        if w_a_t is not None:
+            z = torch.addmm(z, a, w_a_t)
+        if self.config.modulator == "mlp":  # Linear -> SiLU -> Linear
+            out_layer = self.modulator[2]
+            # the (hidden, 2d) transposed weight, stored contiguous for the run: at a few keyframe rows
+            # its row-major product is ~25% faster than F.linear's (measured, MKL, AVX2)
+            w_out_t = ctx.static(f"cakey{self.block_index}_out_{h.dtype}", params,
+                                 lambda: out_layer.weight.T.to(h.dtype).contiguous())
+            z = torch.addmm(out_layer.bias.to(h.dtype), F.silu(z), w_out_t)
+        d = self.width
+        return h.index_put((b_idx, tok_idx), torch.addcmul(z[:, d:], 1.0 + z[:, :d], a))  # gamma * a + beta
+
+    def _keyframe_part(self, x_key: Tensor, dtype: torch.dtype) -> tuple[Tensor, Tensor | None]:
+        """``(N, n_first)`` ``W_x x + b`` of the keyframe rows, and ``W_a^T`` (a view) for the calls."""
         w_x, _, w_a = self._first_blocks()
-        first = self.modulator[0]
-        z = ctx.static(f"cakey{self.block_index}_x_{h.dtype}", (ctx.key_mask, ctx.keyframes, *params),
-                       lambda: torch.addmm(first.bias.to(h.dtype), x_key.to(h.dtype), w_x.T.to(h.dtype)))
-        if self.config.time_embedding:
-            z = z + self._time_part(ctx, b_idx, h.dtype, params)
-        a = h[b_idx, layout.prefix_tokens + f_idx]
-        if w_a is not None:
-            z = torch.addmm(z, a, w_a.T.to(h.dtype))
-        for layer in itertools.islice(self.modulator, 1, None):  # SiLU, Linear (the "mlp" modulator)
-            z = layer(z)
-        gb = z
-        out = (1.0 + gb[:, : self.width]) * a + gb[:, self.width :]
-        return h.index_put((b_idx, layout.prefix_tokens + f_idx), out)
+        z_x = torch.addmm(self.modulator[0].bias.to(dtype), x_key.to(dtype), w_x.T.to(dtype))
+        return z_x, (None if w_a is None else w_a.T.to(dtype))
 
     def _time_part(self, ctx: AdapterContext, b_idx: Tensor, dtype: torch.dtype, params: tuple[Tensor, ...]) -> Tensor:
         """``(N, n_first)`` ``W_t emb(t)`` of each keyframe row: looked up in the run's table when the
         call's steps are among the run's declared timesteps, else computed for the call's distinct steps."""
         run = ctx.run_timesteps
         if run is not None:
-            where = ctx.static("cakey_t_index", (run,), lambda: _index_of(run.to(ctx.t.device)))
-            pos = ctx.cached("cakey_t_pos", lambda: where[ctx.t.clamp(0, where.shape[0] - 1)].masked_fill(ctx.t >= where.shape[0], -1))
-            if ctx.cached("cakey_t_known", lambda: bool((pos >= 0).all())):
-                table = ctx.static(f"cakey{self.block_index}_t_{dtype}", (run, *params), lambda: self._time_rows(run.to(ctx.t.device), dtype))
-                return table[pos[b_idx]]
+            rows = ctx.cached("cakey_t_rows", lambda: _table_rows(ctx, run, b_idx))
+            if rows is not None:
+                table = ctx.static(f"cakey{self.block_index}_t_{dtype}", (run, *params),
+                                   lambda: self._time_rows(run.to(ctx.t.device), dtype))
+                return table[rows]
         steps, inverse = ctx.cached("cakey_t_unique", lambda: torch.unique(ctx.t, return_inverse=True))
         return self._time_rows(steps, dtype)[inverse[b_idx]]
 
@@ -207,3 +215,20 @@ def _index_of(steps: Tensor) -> Tensor:
     where = torch.full((int(steps.max()) + 1,), -1, dtype=torch.long, device=steps.device)
     where[steps] = torch.arange(steps.shape[0], device=steps.device)
     return where
+
+
+def _key_rows(key_mask: Tensor, keyframes: Tensor, prefix: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Keyframe rows of a call: batch index, token index (prefix tokens first), keyframe ``(N, F)``."""
+    b_idx, f_idx = key_mask.nonzero(as_tuple=True)
+    return b_idx, f_idx + prefix, keyframes[key_mask]
+
+
+def _table_rows(ctx: AdapterContext, run: Tensor, b_idx: Tensor) -> Tensor | None:
+    """``(N,)`` row of the run's time table for each keyframe row, or None when a step of the call
+    is not among the run's declared timesteps."""
+    where = ctx.static("cakey_t_index", (run,), lambda: _index_of(run.to(ctx.t.device)))
+    t = ctx.t
+    if bool(((t < 0) | (t >= where.shape[0])).any()):
+        return None
+    pos = where[t]
+    return pos[b_idx] if bool((pos >= 0).all()) else None
