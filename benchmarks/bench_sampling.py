@@ -14,7 +14,10 @@ them): Stage 0 text CFG (one batched 2B call per step) and Stage 2 text + scene 
 call per step, ViT once, SceneCo keys/values cached, CaKey skipped under the all-zero keyframe mask).
 Each stage's sampling is run once with a recording sampler to capture its denoiser and stacked
 conditions and to time the per-sample setup (scene encoding, stacking); the per-step cost is then the
-best of ``--reps`` timed denoiser calls inside the run's static cache. Every sampler makes one call per
+best of ``--reps`` timed denoiser calls inside the run's static cache (declared with the 50-step run's
+timesteps, t one of them). On CPU a stacked batch above ``CPU_TOKENS_PER_CALL`` frame tokens runs in
+row chunks (``diffusion/guidance.py``); the "one call" rows time the same step as a single K·B-row
+backbone call, for comparison. Every sampler makes one call per
 step (its update is a few elementwise ops), so s/sample = (setup + steps × step) / B for each sampler
 and step count; the reference's step is timed as a whole (two calls and its DDPM update).
 
@@ -116,17 +119,23 @@ def recording_sampler(record: dict):
         stage_common.sample_loop = real
 
 
-def measure_stage_step(model, sample, reps: int, contexts=()) -> dict:
-    """Setup time of one ``sample()`` with a recording sampler, then the best per-step call."""
+RUN_T = DiffusionSchedule(1000).respace(50).timestep_map  # the timesteps of the 50-step run timed
+
+
+def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = False) -> dict:
+    """Setup time of one ``sample()`` with a recording sampler, then the best per-step call
+    (``one_call``: the stacked batch as one backbone call, no row chunks)."""
     rec: dict = {}
     with recording_sampler(rec):
         (setup_wall, setup_cpu), = timed(sample, reps=1, warmup=1)
     B = rec["shape"][0]
     x = torch.randn(rec["shape"])
-    t = torch.full((B,), 500, dtype=torch.long)
+    t = torch.full((B,), int(RUN_T[25]), dtype=torch.long)
     handle = getattr(model, "handle", None)
 
     fn, cond = rec["denoise_fn"], rec["cond"]
+    if one_call:
+        fn.tokens_per_call = 1 << 62
     with _step_scope(handle, contexts):
         fn(x, t, cond)  # the first call of a run fills the static cache ...
         times = timed(lambda: fn(x, t, cond), reps=reps, warmup=0)  # ... the timed ones reuse it
@@ -144,7 +153,7 @@ def _step_scope(handle, contexts):
     with contextlib.ExitStack() as stack:
         stack.enter_context(torch.inference_mode())
         if handle is not None:
-            stack.enter_context(handle.static_cache())
+            stack.enter_context(handle.static_cache(timesteps=RUN_T))
             for c in contexts:
                 stack.enter_context(c(handle))
         yield
@@ -221,13 +230,17 @@ def main(argv: list[str] | None = None) -> None:
             own_flops = fc.get_total_flops()
             grid = (torch.rand(B, 1, 24, 24, 24, generator=torch.Generator().manual_seed(B)) > 0.8).float()
             lengths = [frames] * B
-            st0 = measure_stage_step(s0, lambda: s0.sample_from_embeddings(text, lengths, guidance=2.5, progress=False), args.reps)
+            stage0 = lambda: s0.sample_from_embeddings(text, lengths, guidance=2.5, progress=False)  # noqa: E731
+            st0 = measure_stage_step(s0, stage0, args.reps)
+            st0_one = measure_stage_step(s0, stage0, args.reps, one_call=True)
             scene = lambda **kw: s2.sample_scene(text, lengths, grid, w_t=2.5, w_s=0.5, progress=False, **kw)  # noqa: E731
             no_cakey = lambda h: h.disabled("cakey")  # noqa: E731  (as sample_scene does under m = 0)
             no_sceneco = lambda h: h.disabled("sceneco")  # noqa: E731
             st2 = measure_stage_step(s2, scene, args.reps, (no_cakey,))
             st2_uncached = measure_stage_step(s2, scene, args.reps, (no_cakey, no_cache))
             st2_plain = measure_stage_step(s2, scene, args.reps, (no_cakey, no_sceneco))
+            st2_one = measure_stage_step(s2, scene, args.reps, (no_cakey,), one_call=True)
+            st2_plain_one = measure_stage_step(s2, scene, args.reps, (no_cakey, no_sceneco), one_call=True)
             key_mask = torch.zeros(B, frames, dtype=torch.bool)
             key_mask[:, ::20] = True
             key_mask[:, -1] = True
@@ -245,8 +258,10 @@ def main(argv: list[str] | None = None) -> None:
                         s = (st["setup"][k] + steps * st["step"][k]) / B
                         per_sample.append((B, label, f"{name}, {sampler}", steps, s, base / s))
             call_rows = [("reference MDM call", B, ref_call, ref_flops), ("sceneadapt MDM backbone call", B, own_call, own_flops)]
-            for name, st in (("Stage 0 step (text CFG)", st0), ("Stage 2 step, SceneCo cached", st2),
+            for name, st in (("Stage 0 step (text CFG)", st0), ("Stage 0 step, one 2B call", st0_one),
+                             ("Stage 2 step, SceneCo cached", st2), ("Stage 2 step, SceneCo cached, one 3B call", st2_one),
                              ("Stage 2 step, SceneCo uncached", st2_uncached), ("Stage 2 step, no SceneCo (= CaKey-only, m = 0)", st2_plain),
+                             ("Stage 2 step, no SceneCo, one 3B call", st2_plain_one),
                              ("Stage 2 step with keyframes, CaKey + SceneCo cached", st2_keys),
                              ("Stage 2 step with keyframes, CaKey only", st2_cakey)):
                 call_rows.append((name, st["rows"], [st["step"]], st["flops"]))

@@ -23,7 +23,7 @@ from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
 
 ENTRY_POINT_GROUP = "sceneadapt.adapters"
-STATIC_SLOTS_PER_KEY = 16  # condition sets kept per static value (row chunks of one run: a few)
+STATIC_SLOTS_PER_KEY = 64  # condition sets kept per static value (the row chunks of one run: a few to tens)
 
 
 class AdapterConfig:
