@@ -271,6 +271,10 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|---|---|---|---|---|")
     for B, label, name, steps, s, ratio in per_sample:
         print(f"| {B} | {label} | {name} | {steps} | {s:.3f} | {ratio:.2f}x |")
+    end_peak = gemm_peak(torch.float32, n=256 if args.tiny else 2048)  # a shared machine's load moves it
+    print(f"fp32 GEMM peak at the end (wall | CPU) {end_peak[0]:.0f} | {end_peak[1]:.0f} GFLOP/s; % peak below uses the "
+          f"higher of the two")
+    peak = tuple(max(a, b) for a, b in zip(peak, end_peak))
     print("\nPer denoiser call (best of reps); rows = batch rows the backbone runs; % of this run's fp32 GEMM peak")
     print("| B | call | rows | ms (wall) | ms (CPU) | GFLOP | GFLOP/s (wall) | % peak (wall) | GFLOP/s (CPU) | % peak (CPU) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
