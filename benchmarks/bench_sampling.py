@@ -252,8 +252,8 @@ def main(argv: list[str] | None = None) -> None:
             for k, label in ((0, "wall"), (1, "CPU")):
                 base = 50 * ref_s[k] / B
                 per_sample.append((B, label, "MDM reference loop: text CFG, 2 calls/step, DDPM", 50, base, 1.0))
-                for name, st in (("sceneadapt Stage 0: text CFG, one 2B call/step", st0),
-                                 ("sceneadapt Stage 2: text+scene dual CFG, one 3B call/step", st2)):
+                for name, st in (("sceneadapt Stage 0: text CFG, 2 terms batched per step", st0),
+                                 ("sceneadapt Stage 2: text+scene dual CFG, 3 terms batched per step", st2)):
                     for sampler, steps in (("DDIM", 50), ("DPM++(2M)", 20), ("DPM++(2M)", 10)):
                         s = (st["setup"][k] + steps * st["step"][k]) / B
                         per_sample.append((B, label, f"{name}, {sampler}", steps, s, base / s))
