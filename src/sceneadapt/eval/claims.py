@@ -123,8 +123,8 @@ def _root_drift(rows: dict[str, dict]) -> str:
     if not parts:
         return ""
     return ("; both rows' keyframes land in pose but not in place (" + "; ".join(parts) + "): the whole clip is "
-            "displaced globally (the frozen Stage 0's low-noise root drift), so where it collides is set by that "
-            "offset more than by the scene")
+            "displaced globally (the keyframes' global root is not placed; benchmarks/RESULTS.md measures why per "
+            "Stage 0 parameterisation), so where it collides is set by that offset as much as by the scene")
 
 
 def _cakey_local(rows: dict[str, dict]) -> str:
