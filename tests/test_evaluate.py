@@ -93,6 +93,39 @@ def test_report_files_render_the_tables_and_plots(run):
     assert f"{s0['mean']:.3f} ± {s0['ci']:.3f}" in md
 
 
+def test_cfr_split_by_text_kind_recomputes_from_records_and_clip_flags(run):
+    """The report's locomotion / in-place split: each part recomputed from the saved per-sample frame counts
+    and the world's clips.csv, and the two parts pooled back give the row's frame-pooled CFR."""
+    import csv
+
+    from sceneadapt.eval.figures import cfr_by_text_kind
+
+    out, res, world = run["out"], run["results"], run["world"]
+    with open(world / "humanml3d" / "clips.csv", newline="") as f:
+        moving = {r["id"]: r["locomotion"] == "1" for r in csv.DictReader(f)}
+    split = {r["name"]: r for r in cfr_by_text_kind(res, out)}
+    rows = [r for r in res["tables"]["scene_t2m"] if r["role"] in ("real", "stage0", "sceneadapt")]
+    assert set(split) == {r["name"] for r in rows}
+    seen_kinds = set()
+    for row in rows:
+        counts = {True: np.zeros(3), False: np.zeros(3)}
+        for f in row["files"]:
+            with np.load(out / f["record"]) as z:
+                for t, c, v in zip(z["text_id"], z["colliding_frames"], z["valid_frames"]):
+                    counts[moving[str(t)]] += (c, v, 1)
+        for flag, key in ((True, "locomotion"), (False, "in_place")):
+            cfr, n = split[row["name"]][key]
+            assert n == counts[flag][2]
+            if n:
+                seen_kinds.add(key)
+                assert cfr == pytest.approx(counts[flag][0] / counts[flag][1], abs=1e-9)
+        pooled = (counts[True][0] + counts[False][0]) / (counts[True][1] + counts[False][1])
+        parts = [(split[row["name"]][k][0] or 0.0) * counts[flag][1] for k, flag in (("locomotion", True), ("in_place", False))]
+        assert sum(parts) / (counts[True][1] + counts[False][1]) == pytest.approx(pooled, abs=1e-9)
+    assert seen_kinds == {"locomotion", "in_place"}, "the evaluation set should hold both kinds of text"
+    assert "CFR, locomotion texts" in (out / "report.md").read_text()
+
+
 def test_numbers_recompute_from_the_saved_arrays(run):
     """Independent path: the torchmetrics classes on the saved embeddings and world joints."""
     from sceneadapt.datamodules.trumans_release import TrumansRelease

@@ -3,7 +3,8 @@
 - the trade-off of scene guidance: CFR against R-P top-3, one point per w_s with both 95% intervals
   (the paper's trade-off plot), Stage 0 and real motion marked;
 - CFR per action family, for real motion, Stage 0 and SceneAdapt at the lowest and highest w_s, where
-  the world lists each clip's family (the embedded world's ``humanml3d/clips.csv``);
+  the world lists each clip's family (the embedded world's ``humanml3d/clips.csv``), and the same records
+  split into locomotion and in-place texts (a table, :func:`cfr_by_text_kind`);
 - one evaluation entry inside its room at the lowest and highest w_s, side by side: the room's
   footprint (occupancy over all heights, seen from above), the pelvis path, a few body poses, and the
   frames that collide.
@@ -82,21 +83,17 @@ def plot_tradeoff(results: dict, path: Path) -> bool:
     return True
 
 
-def _families(results: dict) -> dict[str, str] | None:
+def _clip_table(results: dict) -> list[dict[str, str]] | None:
     csv_path = Path(results["recipe"]["data"].get("humanml3d") or "") / "clips.csv"
     if not csv_path.is_file():
         return None
     with open(csv_path, newline="", encoding="utf-8") as f:
-        return {row["id"]: row["family"] for row in csv.DictReader(f)}
+        return list(csv.DictReader(f))
 
 
-def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
-    """CFR per action family (frames pooled over replications) for real motion, Stage 0 and the sweep's ends."""
-    families = _families(results)
-    if families is None:
-        return False
-    sweep = sweep_rows(results)
-    rows = [r for r in [role_row(results, Role.REAL), role_row(results, Role.STAGE0)] + ([sweep[0], sweep[-1]] if sweep else []) if r]
+def _pooled_cfr(results: dict, out: Path, rows: list[dict], group_of: dict[str, str]) -> dict[str, dict[str, np.ndarray]]:
+    """``{row name: {group: [colliding frames, valid frames, samples]}}``, frames pooled over replications,
+    each sample's group looked up by its text id (``"other"`` when absent); rows without records are left out."""
     per_row: dict[str, dict[str, np.ndarray]] = {}
     for r in rows:
         acc: dict[str, np.ndarray] = {}
@@ -105,10 +102,42 @@ def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
                 if "text_id" not in z.files or "colliding_frames" not in z.files:
                     break
                 for t, c, v in zip(z["text_id"], z["colliding_frames"], z["valid_frames"]):
-                    fam = families.get(str(t), "other")
-                    acc[fam] = acc.get(fam, np.zeros(2)) + (c, v)
+                    key = group_of.get(str(t), "other")
+                    acc[key] = acc.get(key, np.zeros(3)) + (c, v, 1)
         if acc:
             per_row[r["name"]] = acc
+    return per_row
+
+
+def cfr_by_text_kind(results: dict, out: Path) -> list[dict] | None:
+    """CFR of each Table 1 row split by whether the entry's text moves the body (the world's ``locomotion``
+    flag in ``clips.csv``) or keeps it in place: ``[{name, locomotion: (cfr, samples), in_place: (cfr, samples)}]``.
+
+    Pooled CFR mixes two effects of scene guidance that can cancel (benchmarks/RESULTS.md, "make demo with the
+    EDM Stage 0"): fewer collisions on the way somewhere, and in-place texts that start to walk. None when the
+    world does not flag its clips."""
+    table = _clip_table(results)
+    if not table or "locomotion" not in table[0]:
+        return None
+    kind = {row["id"]: ("locomotion" if row["locomotion"] == "1" else "in_place") for row in table}
+    rows = [r for r in results["tables"]["scene_t2m"] if r["role"] in (Role.REAL, Role.STAGE0, Role.SCENEADAPT)]
+    out_rows = []
+    for name, acc in _pooled_cfr(results, out, rows, kind).items():
+        split = {k: (float(acc[k][0] / acc[k][1]) if acc[k][1] else None, int(acc[k][2])) if k in acc else (None, 0)
+                 for k in ("locomotion", "in_place")}
+        out_rows.append({"name": name, **split})
+    return out_rows or None
+
+
+def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
+    """CFR per action family (frames pooled over replications) for real motion, Stage 0 and the sweep's ends."""
+    table = _clip_table(results)
+    if table is None:
+        return False
+    families = {row["id"]: row["family"] for row in table}
+    sweep = sweep_rows(results)
+    rows = [r for r in [role_row(results, Role.REAL), role_row(results, Role.STAGE0)] + ([sweep[0], sweep[-1]] if sweep else []) if r]
+    per_row = _pooled_cfr(results, out, rows, families)
     if not per_row:
         return False
     names = sorted({k for acc in per_row.values() for k in acc},

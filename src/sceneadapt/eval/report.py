@@ -145,7 +145,15 @@ def _plot_depth_histogram(results: dict, out: Path, path: Path) -> bool:
 
 
 # --------------------------------------------------------------------------- documents
-def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
+def _text_kind_table(split: list[dict]) -> tuple[list[str], list[list[str]]]:
+    def cell(v: tuple[float | None, int]) -> str:
+        return "–" if v[0] is None else f"{v[0]:.3f} ({v[1]})"
+
+    return ["Method", "CFR, locomotion texts (samples)", "CFR, in-place texts (samples)"], \
+        [[r["name"], cell(r["locomotion"]), cell(r["in_place"])] for r in split]
+
+
+def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | None = None) -> list[tuple[str, Any]]:
     """(kind, payload) blocks shared by the Markdown and HTML writers."""
     r, t = results["recipe"], results["tables"]
     proto = results["protocol"]
@@ -176,6 +184,11 @@ def _sections(results: dict, plots: dict[str, str]) -> list[tuple[str, Any]]:
                          ("depth_hist", "Penetration depth over colliding frames")):
         if key in plots:
             blocks.append(("img", (plots[key], caption)))
+    if text_kinds:
+        blocks.append(("p", "CFR split by the entry's text: texts that move the body (locomotion) and texts that keep "
+                            "it in place, frames pooled over replications. Scene guidance can lower the first and raise "
+                            "the second (in-place texts that start to walk), which cancel in the pooled CFR."))
+        blocks.append(("table", _text_kind_table(text_kinds)))
     if t["inbetween"]:
         blocks.append(("h2", "Table 3: motion inbetweening"))
         blocks.append(("p", f"Ground-truth test clips with keyframes every {r['inbetween']['keyframe_stride']} frames (random "
@@ -272,7 +285,7 @@ def write_report(results: dict, out: str | Path) -> dict[str, Path]:
         plots["family_cfr"] = "family_cfr.png"
     if figures.plot_entry_in_room(results, out, out / "entry_in_room.png"):
         plots["entry_in_room"] = "entry_in_room.png"
-    blocks = _sections(results, plots)
+    blocks = _sections(results, plots, figures.cfr_by_text_kind(results, out))
     paths = {"markdown": out / "report.md", "html": out / "report.html"}
     with atomic_write(paths["markdown"], "w") as f:
         f.write(_markdown(blocks))
