@@ -106,9 +106,18 @@ def _prepare(shape, schedule, steps, noise, impute, device, generator):
     return spaced, x
 
 
-def _model_t(spaced: DiffusionSchedule, i: int, batch: int, device: torch.device) -> Tensor:
-    """``(B,)`` original timestep of respaced step ``i``: what the denoiser is called with."""
-    return torch.full((batch,), int(spaced.timestep_map[i]), device=device, dtype=torch.long)
+def _reverse_steps(spaced: DiffusionSchedule, desc: str, progress: bool):
+    """The respaced step indices ``T'-1 .. 0`` in sampling order, behind a tqdm bar named ``desc``."""
+    return tqdm(range(spaced.num_timesteps - 1, -1, -1), desc=desc, disable=not progress, leave=False)
+
+
+def _x0_at(denoise_fn: DenoiseFn, x: Tensor, spaced: DiffusionSchedule, i: int, cond: Any,
+           impute: Imputation | None) -> Tensor:
+    """x̂0 ``(B, T, F)`` float32 at respaced step ``i``, the denoiser called with that step's original
+    timestep, with the keyframes imposed when ``impute`` is given (every sampler's first move per step)."""
+    t = torch.full((x.shape[0],), int(spaced.timestep_map[i]), device=x.device, dtype=torch.long)
+    x0 = denoise_fn(x, t, cond).float()
+    return x0 if impute is None else impute.apply(x0)
 
 
 def _no_grad_region(device: torch.device, autocast_dtype: torch.dtype | None) -> contextlib.ExitStack:
@@ -152,12 +161,9 @@ def p_sample_loop(
         ``(B, T, F)`` float32 sample ``x_0``.
     """
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
-    B = shape[0]
     with _no_grad_region(x.device, autocast_dtype):
-        for i in tqdm(range(spaced.num_timesteps - 1, -1, -1), desc="DDPM", disable=not progress, leave=False):
-            x0 = denoise_fn(x, _model_t(spaced, i, B, x.device), cond).float()
-            if impute is not None:
-                x0 = impute.apply(x0)
+        for i in _reverse_steps(spaced, "DDPM", progress):
+            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
             mean, _, log_var = spaced.q_posterior_mean_variance(x0, x, i)  # i: one step for the batch
             if i > 0:
                 x = mean + math.exp(0.5 * log_var) * torch.randn(x.shape, device=x.device, generator=generator)
@@ -186,12 +192,9 @@ def ddim_sample_loop(
     if not eta >= 0:
         raise InputError("sampler", f"eta must be >= 0, got {eta}")
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
-    B = shape[0]
     with _no_grad_region(x.device, autocast_dtype):
-        for i in tqdm(range(spaced.num_timesteps - 1, -1, -1), desc="DDIM", disable=not progress, leave=False):
-            x0 = denoise_fn(x, _model_t(spaced, i, B, x.device), cond).float()
-            if impute is not None:
-                x0 = impute.apply(x0)
+        for i in _reverse_steps(spaced, "DDIM", progress):
+            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
             eps = spaced.eps_from_x0(x, i, x0)
             ab, ab_prev = float(spaced.alphas_cumprod[i]), float(spaced.alphas_cumprod_prev[i])
             sigma = eta * math.sqrt((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev))
@@ -218,14 +221,11 @@ def dpmpp_2m_sample_loop(
     """DPM-Solver++(2M) in the x0 (data-prediction) form: deterministic, one denoiser call per step,
     second order (module docstring). Arguments as :func:`p_sample_loop`; returns ``(B, T, F)`` float32."""
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
-    B = shape[0]
     ab, ab_prev = spaced.alphas_cumprod, spaced.alphas_cumprod_prev
     x0_prev, h_prev = None, 0.0
     with _no_grad_region(x.device, autocast_dtype):
-        for i in tqdm(range(spaced.num_timesteps - 1, -1, -1), desc="DPM++2M", disable=not progress, leave=False):
-            x0 = denoise_fn(x, _model_t(spaced, i, B, x.device), cond).float()
-            if impute is not None:
-                x0 = impute.apply(x0)
+        for i in _reverse_steps(spaced, "DPM++2M", progress):
+            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
             if i == 0:  # σ = 0 next: the ODE ends at the (imputed) x0 prediction, as DDIM's last step does
                 x = x0
                 break
