@@ -191,14 +191,12 @@ class GuidedDenoiser:
                 if isinstance(v, Tensor) and v.ndim and v.shape[0] != K * x_t.shape[0]:
                     raise InputError("guidance", f"stacked condition {key!r} has batch {v.shape[0]}, expected "
                                                  f"{K} terms x {x_t.shape[0]} = {K * x_t.shape[0]}")
+        x_k = x_t.repeat(K, *([1] * (x_t.ndim - 1))) if K > 1 else x_t
+        t_k = t.repeat(K) if K > 1 else t
         chunk = self._chunk_rows(x_t, K)
-        if chunk < K * x_t.shape[0] and (cond is None or isinstance(cond, Mapping)):
-            x_k = x_t.repeat(K, *([1] * (x_t.ndim - 1))) if K > 1 else x_t
-            t_k = t.repeat(K) if K > 1 else t
+        if chunk < x_k.shape[0] and (cond is None or isinstance(cond, Mapping)):
             pieces = self._split({} if cond is None else cond, x_k.shape[0], chunk)
             pred = torch.cat([self.model_fn(x_k[a:b], t_k[a:b], None if cond is None else c) for a, b, c in pieces])
-            return pred if K == 1 else combine_guidance(pred, self.guidance)
-        if K == 1:
-            return self.model_fn(x_t, t, cond)
-        pred = self.model_fn(x_t.repeat(K, *([1] * (x_t.ndim - 1))), t.repeat(K), cond)
-        return combine_guidance(pred, self.guidance)
+        else:
+            pred = self.model_fn(x_k, t_k, cond)
+        return pred if K == 1 else combine_guidance(pred, self.guidance)
