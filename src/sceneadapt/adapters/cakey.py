@@ -188,15 +188,13 @@ class CaKeyAdapter(Adapter):
         sinusoid = ctx.cached(f"t_sinusoid_{d}", lambda: timestep_sinusoid(ctx.t, d)) if cfg.time_embedding else None
         if cfg.sparse:
             # gather the keyframe rows only: (1 - m) * a + m * a_hat leaves every other row as it is
-            b_idx, f_idx, x_key = ctx.cached(
-                "key_rows", lambda: (*ctx.key_mask.nonzero(as_tuple=True), ctx.keyframes[ctx.key_mask])
-            )
+            b_idx, tok_idx, x_key = ctx.cached(f"key_rows_{P}", lambda: _key_rows(ctx.key_mask, ctx.keyframes, P))
             if b_idx.numel() == 0:
                 return h
             t_emb = self.time_embed(sinusoid.to(h.dtype))[b_idx] if cfg.time_embedding else None
-            a = h[b_idx, P + f_idx]
+            a = h[b_idx, tok_idx]
             gamma, beta = self.modulation(x_key.to(h.dtype), t_emb, a)
-            return h.index_put((b_idx, P + f_idx), gamma * a + beta)
+            return h.index_put((b_idx, tok_idx), gamma * a + beta)
         t_emb = self.time_embed(sinusoid.to(h.dtype)) if cfg.time_embedding else None
         x = ctx.keyframes.to(h.dtype)
         # dense ablation: every motion frame is modulated; x is zero off the keyframes
