@@ -175,6 +175,50 @@ def test_scene_sequences_clear_of_their_own_room(world):
     assert min(stopped_near) < 0.7  # some stops are right in front of furniture
 
 
+def _in_place_action_frames(seq: np.ndarray) -> int:
+    """Frames (30 fps) whose root stands and keeps its heading while a wrist moves > 0.5 m/s about it."""
+    from sceneadapt.datamodules.synthetic.writer_trumans import body_yaw
+
+    speed = np.linalg.norm(np.diff(seq[:, 0, [0, 2]], axis=0), axis=-1) * 30
+    turn = np.abs(np.diff(np.unwrap([body_yaw(p) for p in seq]))) * 30
+    wrist = np.linalg.norm(np.diff(seq[:, [20, 21]] - seq[:, :1], axis=0), axis=-1).max(-1) * 30
+    return int(((speed < 0.05) & (turn < 0.1) & (wrist > 0.5)).sum())
+
+
+def test_scene_sequences_hold_in_place_actions(world):
+    """Goals' pauses hold in-place actions (writer_trumans.SCENE_ACTIONS), not only walks and turns:
+    the walks-only corpus made scene guidance push in-place texts into travel (RESULTS.md)."""
+    tr = world / "trumans"
+    joints, seg = np.load(tr / "human_joints.npy"), np.load(tr / "seg_name.npy")
+    frames = [_in_place_action_frames(joints[seg == name]) for name in np.unique(seg)]
+    assert sum(frames) > 10  # the tiny world: 24 frames (walks and turns alone: 0)
+
+
+def test_splice_action_is_placed_on_the_pause_and_continuous():
+    from sceneadapt.datamodules.synthetic.writer_trumans import FPS, MIN_CLEARANCE, body_yaw, splice_action
+
+    L = target_bone_lengths()
+    wave = FAMILIES["wave"](np.random.default_rng(0), FPS, L).joints  # at the origin, its own heading
+    assert _in_place_action_frames(wave) > 10
+    rest = FAMILIES["stand"](np.random.default_rng(5), FPS, L).joints[0] + np.array([1.0, 0.0, -0.5])
+    assert abs(np.angle(np.exp(1j * (body_yaw(rest) - body_yaw(wave[0]))))) > 0.3  # another heading
+    J = np.repeat(rest[None], len(wave) + 40, 0)
+    open_floor = ClearanceMap.from_occupancy(np.zeros((200, 4, 200), bool), (-5.0, -5.0), 0.05)
+    out = splice_action(J, 20, wave, open_floor)
+    part = out[20:20 + len(wave)]
+    np.testing.assert_allclose(part[0], rest, atol=1e-6)  # starts and ends on the pause's pose
+    np.testing.assert_allclose(part[-1], rest, atol=1e-6)
+    # continuous: no joint steps further per frame than the action itself does (its quick arm raise)
+    assert np.abs(np.diff(out, axis=0)).max() <= np.abs(np.diff(wave, axis=0)).max() + 0.01
+    mid = len(wave) // 2
+    assert np.linalg.norm(part[mid, 0, [0, 2]] - rest[0, [0, 2]]) < 0.02  # on the pause's spot
+    assert abs(np.angle(np.exp(1j * (body_yaw(part[mid]) - body_yaw(rest))))) < 0.05  # facing its way
+    assert _in_place_action_frames(out) > 10
+    # an action that would reach into geometry is left out: here the spot lies outside the map (clearance 0)
+    far = J + np.array([20.0, 0.0, 0.0])
+    assert splice_action(far, 20, wave, open_floor) is far and MIN_CLEARANCE > 0
+
+
 def test_datamodules_read_the_world(world):
     from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
 

@@ -12,7 +12,12 @@
 
 Each sequence chains walks between goals planned around the furniture (:mod:`.paths`), with
 turns in place towards the next goal and pauses; most goals lie just in front of a piece of
-furniture, so the motion slows and stops before obstacles. Every sequence is checked against
+furniture, so the motion slows and stops before obstacles. At a goal the person does an in-place
+action ``ACTION_PROB`` of the time (:data:`SCENE_ACTIONS`: waves, stretches, bows, kicks, jumps in
+place...; :func:`splice_action`), as TRUMANS's captures walk to an object and act there: a corpus of
+walks alone teaches a scene-conditional model that a scene means walking, which scene guidance then
+amplifies into travel for texts that should stay in place (benchmarks/RESULTS.md, "`make demo` with
+the EDM Stage 0"). Every sequence is checked against
 its room's clearance map (all 22 joints, every frame: >= 4 cm from any occupied column, over all
 heights), so CFR is 0 by construction; the tests confirm it with ``SDFGrid``.
 """
@@ -24,13 +29,16 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from sceneadapt.datamodules.synthetic.kit import locomote
+from sceneadapt.datamodules.synthetic.actions import BODY_FAMILIES
+from sceneadapt.datamodules.synthetic.kit import locomote, smooth01
 from sceneadapt.datamodules.synthetic.locomotion import _cycle_hz
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap, free_points, plan_path, time_path
 from sceneadapt.datamodules.synthetic.rooms import make_room
 from sceneadapt.datamodules.synthetic.skeleton_motion import Gait, target_bone_lengths
 from sceneadapt.datamodules.synthetic.writer_hml import remove_stale
 from sceneadapt.io import atomic_path, save_npy
+from sceneadapt.motion import T2M_SKELETON
+from sceneadapt.motion.kinematics import facing_direction
 
 FPS = 30
 PLAN_RADIUS = 0.45  # m: body half-width plus the stride reach ahead of the pelvis
@@ -39,6 +47,14 @@ MIN_CLEARANCE = 0.04  # m: every joint keeps this floor-plan distance to any occ
 GLITCH_LIFT = 0.25
 OPEN_CLEARANCE = 0.65  # m: where sequences start and goals in the open lie
 MIN_OPEN_POINTS = 40  # 10 cm lattice points that open (0.4 m²): fewer and planning fails; the room is redrawn
+# In-place families a goal's pause can hold: feet planted at the locomotion stance's 10 cm half width
+# (squat's wider stance would slide the feet in the blend) and the heading kept (no turns or spins).
+SCENE_ACTIONS = ("wave", "clap", "raise_arms", "stretch", "bow", "look_around", "punch", "stand", "kick",
+                 "jump_in_place", "jumping_jacks")
+ACTION_PROB = 0.5
+ACTION_LEAD_S, ACTION_TAIL_S = 0.3, 0.4  # standing around an action: the steps of the walk before it
+                                         # settle, and the next walk's feet start 0.25 s early (gait_feet)
+BLEND_S = 0.4  # s: the action's first/last pose eased into the standing pose of the pause
 
 
 def _wrap(a: float) -> float:
@@ -58,6 +74,7 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
     heading = float(rng.uniform(-np.pi, np.pi))
     stand = int(rng.uniform(0.5, 1.2) * FPS)
     roots, heads = [np.repeat(pos[None], stand, 0)], [np.full(stand, heading)]
+    actions: list[tuple[int, np.ndarray]] = []  # (first frame, joints) of the in-place actions
     total, v_max, tries = stand / FPS, rng.uniform(0.9, 1.4), 0
     while total < target and tries < 30:
         tries += 1
@@ -81,6 +98,12 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
         roots.append(walk)
         heads.append(direction)
         pause = int(rng.uniform(0.5, 1.5) * FPS)
+        if rng.random() < ACTION_PROB:
+            family = SCENE_ACTIONS[int(rng.integers(len(SCENE_ACTIONS)))]
+            action = BODY_FAMILIES[family](rng, FPS, lengths).joints
+            lead, tail = int(ACTION_LEAD_S * FPS), int(ACTION_TAIL_S * FPS)
+            actions.append((sum(len(r) for r in roots) + lead, action))  # walk included
+            pause = lead + len(action) + tail
         pos, heading = walk[-1], float(direction[-1])
         roots.append(np.repeat(pos[None], pause, 0))
         heads.append(np.full(pause, heading))
@@ -89,7 +112,40 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
         return None
     root, head = np.concatenate(roots), np.unwrap(np.concatenate(heads))
     gait = Gait(cycle_hz=_cycle_hz(v_max), swing=0.40, lift=0.10)
-    return locomote(lengths, FPS, root, head, gait, rng, pad_s=0.5)
+    J = locomote(lengths, FPS, root, head, gait, rng, pad_s=0.5)
+    for start, action in actions:
+        J = splice_action(J, start, action, cmap)
+    return J
+
+
+def body_yaw(pose: np.ndarray) -> float:
+    """Yaw (the convention of ``facing``) of one pose (22, 3), from its hips and shoulders."""
+    fwd = facing_direction(pose[None], T2M_SKELETON.face_joints, reference_hip_order=False)[0]
+    return float(np.arctan2(fwd[0], fwd[2]))
+
+
+def splice_action(J: np.ndarray, start: int, action: np.ndarray, cmap: ClearanceMap) -> np.ndarray:
+    """``J`` (T, 22, 3) with frames ``[start, start + n)`` of a standing pause replaced by the in-place
+    ``action`` (n, 22, 3, any placement), turned and moved onto the pause's pose; its first and last
+    ``BLEND_S`` are eased from and back to that pose so the sequence stays continuous. An action that
+    would come closer than ``MIN_CLEARANCE`` to the furniture is left out (the pause stays a pause)."""
+    n = len(action)
+    rest, back = J[start], J[start + n - 1]
+    d = body_yaw(rest) - body_yaw(action[0])
+    c, s = np.cos(d), np.sin(d)
+    dx, dz = action[..., 0] - action[0, 0, 0], action[..., 2] - action[0, 0, 2]
+    placed = action.astype(np.float64).copy()
+    placed[..., 0] = dx * c + dz * s + rest[0, 0]  # the rotation about Y taking facing(a) to facing(a + d)
+    placed[..., 2] = -dx * s + dz * c + rest[0, 2]
+    k = np.arange(n) / FPS
+    w_in = 1.0 - smooth01(k / BLEND_S)
+    w_out = smooth01((k - (n - 1) / FPS + BLEND_S) / BLEND_S)
+    placed += w_in[:, None, None] * (rest - placed[0]) + w_out[:, None, None] * (back - placed[-1])
+    if float(cmap.at(placed[..., [0, 2]]).min()) < MIN_CLEARANCE:
+        return J
+    out = J.copy()
+    out[start:start + n] = placed
+    return out
 
 
 def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int, progress: bool = True) -> dict:
