@@ -30,9 +30,11 @@ fit() {  # fit RECIPE ROOT [overrides...]: train unless ROOT/checkpoints/last.ck
 }
 
 say "1/8 embedded world ($SIZE) -> $WORLD"
-if [ ! -f "$WORLD/.complete-$SIZE" ]; then
+# the marker names the generator's version: a world an older generator wrote is written again
+MARK="$WORLD/.complete-$SIZE-v$(python -c 'from sceneadapt.datamodules.synthetic.world import WORLD_VERSION; print(WORLD_VERSION)')"
+if [ ! -f "$MARK" ]; then
   sceneadapt synth "$WORLD" --seed 0 --size "$SIZE" --overwrite
-  touch "$WORLD/.complete-$SIZE"
+  touch "$MARK"
 else echo "(kept $WORLD)"; fi
 
 say "2/8 stage 0: MDM on text-motion"

@@ -8,6 +8,10 @@ from pathlib import Path
 
 from sceneadapt.errors import InputError
 
+WORLD_VERSION = 2
+"""Bumped whenever the generator's output changes for the same seed (2: in-place actions at the scene
+sequences' goals), so a world written by an older version is not silently reused (scripts/demo.sh)."""
+
 # size -> (text clips, rooms, sequences per room)
 SIZES: dict[str, tuple[int, int, int]] = {
     "tiny": (36, 1, 2),     # tests: a few dozen clips, one room, well under 30 s
