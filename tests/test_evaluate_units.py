@@ -71,7 +71,7 @@ def _scene_rows(cfr_by_ws: dict[float, float], ci: float = 0.005, rp_half: float
             _row("in time", "shuffled_time", rp3=(0.5, 0.01), fid=(1.0, 0.1)),
             _row("Stage 0", "stage0", rp3=(0.75, 0.01), fid=(0.5, 0.1), cfr=(0.30, ci), mmp=(0.3, ci), jcr=(0.3, ci))]
     for w, c in cfr_by_ws.items():
-        rows.append(_row(f"SA {w}", "sceneadapt", w_s=w, rp3=(rp_half if w == 0.5 else 0.7, 0.01), fid=(1.0, 0.1),
+        rows.append(_row(f"SA {w}", "sceneadapt", w_s=w, rp3=(rp_half if w == 0.5 else 0.75 if w == 0 else 0.7, 0.01), fid=(1.0, 0.1),
                          cfr=(c, ci), mmp=(c, ci), jcr=(c, ci)))
     return rows
 
@@ -128,6 +128,31 @@ def test_world_table4_and_single_stage_claims_come_from_the_same_table():
     assert evaluate_claim(spec, {"stage0": rows[3]})["status"] == "reproduced"
     assert evaluate_claim(spec, {})["status"] == "not evaluated"
     assert TABLE4.tests[0].rows == ("stage2", "stage1")
+
+
+def test_table1_shape_ablation_and_any_of_claims():
+    """Issue 14's must-shows as claims: CFR halved over the sweep with intervals apart, w_s = 0 keeping
+    Stage 0's R-P@3, patch tokens beating the class token on CFR, and the dense CaKey losing FID *or* R-P."""
+    halved = check_claims(_scene_rows({0.0: 0.30, 1.0: 0.2, 2.0: 0.14}), [])
+    assert _status(halved, "Scene guidance halves collisions") == "reproduced"
+    assert _status(halved, "SceneAdapt at w_s = 0 keeps Stage 0") == "reproduced"
+    assert _status(check_claims(_scene_rows({0.0: 0.30, 2.0: 0.16}), []), "Scene guidance halves") == "not reproduced"
+    assert _status(check_claims(_scene_rows({0.0: 0.30, 2.0: 0.14}, ci=0.1), []), "Scene guidance halves") == "within noise"
+    assert _status(check_claims(_scene_rows({0.5: 0.3, 1.0: 0.2}), []), "Scene guidance halves") == "not evaluated"
+    low0 = _scene_rows({0.0: 0.30, 2.0: 0.1})
+    low0[4]["metrics"]["rp3"] = {"mean": 0.73, "ci": 0.01, "values": [0.73] * 3}  # below 0.75 - 0.01
+    assert _status(check_claims(low0, []), "SceneAdapt at w_s = 0 keeps Stage 0") == "not reproduced"
+    rows = _scene_rows({0.0: 0.30, 0.5: 0.2}) + [_row("class", "class_token", w_s=0.5, cfr=(0.28, 0.01))]
+    assert _status(check_claims(rows, []), "SceneCo's patch tokens beat the ViT's class token") == "reproduced"
+    rows[-1]["metrics"]["cfr"]["mean"] = 0.15
+    assert _status(check_claims(rows, []), "SceneCo's patch tokens beat") == "not reproduced"
+    cakey = _row("cakey", "cakey", fid=(0.4, 0.01), rp3=(0.7, 0.01), mjpe_all=(0.6, 0.01), mjpe_key=(0.5, 0.0))
+    for dense_fid, dense_rp, status in ((0.5, 0.7, "reproduced"), (0.4, 0.6, "reproduced"), (0.3, 0.8, "not reproduced"),
+                                        (0.405, 0.7, "within noise")):
+        dense = _row("dense", "cakey_dense", fid=(dense_fid, 0.01), rp3=(dense_rp, 0.01), mjpe_all=(0.7, 0.01))
+        assert _status(check_claims([], [cakey, dense]), "Without sparse modulation") == status, (dense_fid, dense_rp)
+    only_fid = _row("dense", "cakey_dense", fid=(0.5, 0.01), mjpe_all=(0.7, 0.01))  # no R-P measured: FID decides
+    assert _status(check_claims([], [cakey, only_fid]), "Without sparse modulation") == "reproduced"
 
 
 def _write(path: Path, text: str) -> Path:

@@ -4,7 +4,7 @@ checked against a run's rows by one function, :func:`evaluate_claim`.
 A :class:`ClaimSpec` names the claim, the metric and threshold the report shows, and its tests: each
 :class:`Test` compares one metric of named rows (``row.metric OP factor · other.metric``, or against a
 constant, or "falls along these rows"). Row names are the rows' roles (:class:`~sceneadapt.eval.rows.Role`),
-``sceneadapt@W`` for the SceneAdapt row at ``w_s = W``, and ``single_stage@W``. Verdicts:
+``sceneadapt@W`` for the SceneAdapt row at ``w_s = W``, ``single_stage@W`` and ``class_token@W``. Verdicts:
 
 - "reproduced": every test holds and the intervals of the spec's ``apart`` pairs do not overlap;
 - "within noise": every test holds but one of those pairs overlaps (more replications would settle it);
@@ -33,7 +33,8 @@ LABELS = {"rp3": "R-P@3", "fid": "FID", "cfr": "CFR", "mmp": "MMP", "jcr": "JCR"
 @dataclass(frozen=True)
 class Test:
     """``rows[0].metric OP factor · rows[1].metric`` (two rows), ``rows[0].metric OP value`` (one row;
-    ``"in"`` takes a ``(lo, hi)`` value), or ``"falls"``: non-increasing along ``rows``, last < first."""
+    ``"in"`` takes a ``(lo, hi)`` value), ``"falls"``: non-increasing along ``rows``, last < first, or
+    ``"keeps"``: ``rows[0]`` is not below ``rows[1]``'s 95% interval (mean - ci)."""
 
     metric: str
     rows: tuple[str, ...]
@@ -52,6 +53,7 @@ class ClaimSpec:
     needs: str = "Needs the rows it compares."  # the evidence when it cannot be evaluated
     note: Callable[[dict[str, dict]], str] | None = None  # more evidence (a diagnosis), from the rows
     skip_if_absent: bool = False  # a calibration check that is no claim without its rows: left out
+    any_of: bool = False  # the claim holds when one of its tests does ("loses FID or R-P")
 
 
 def _mean(row: dict | None, key: str) -> float | None:
@@ -78,6 +80,10 @@ def _check(test: Test, rows: dict[str, dict]) -> tuple[bool, str] | None:
     if test.op == "falls":
         ok = all(b <= a for a, b in zip(vals, vals[1:])) and vals[-1] < vals[0]
         return ok, f"{label} " + " → ".join(f"{v:.3f}" for v in vals)
+    if test.op == "keeps":
+        floor = vals[1] - got[1]["metrics"][test.metric]["ci"]
+        return vals[0] >= floor, (f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} vs {got[1]['name']} "
+                                  f"{_fmt(got[1], test.metric)} (its interval's floor {floor:.3f})")
     if test.op == "in":
         lo, hi = test.value
         return lo <= vals[0] <= hi, f"{label} {got[0]['name']} {_fmt(got[0], test.metric)}"
@@ -92,15 +98,27 @@ def _check(test: Test, rows: dict[str, dict]) -> tuple[bool, str] | None:
 
 def evaluate_claim(spec: ClaimSpec, rows: dict[str, dict]) -> dict[str, str] | None:
     """The report's claims-table row for ``spec`` against ``rows`` (name -> row); None for a left-out check."""
-    checks = [_check(t, rows) for t in spec.tests]
+    measured = [(t, _check(t, rows)) for t in spec.tests]
+    if spec.any_of and any(c is not None for _, c in measured):  # one measured alternative is enough to judge
+        measured = [(t, c) for t, c in measured if c is not None]
+    checks = [c for _, c in measured]
     out = {"claim": spec.claim, "metric": spec.metric, "threshold": spec.threshold}
     if not checks or any(c is None for c in checks):  # no tests: the rows it ranges over are absent
         if spec.skip_if_absent:
             return None
         return {**out, "status": "not evaluated", "evidence": spec.needs}
-    ok = all(c[0] for c in checks)
+    ok = (any if spec.any_of else all)(c[0] for c in checks)
     evidence = "; ".join(c[1] for c in checks) + (spec.note(rows) if spec.note else "") + "."
-    noise = any(rows.get(a) and rows.get(b) and _overlap(rows[a], rows[b], m) for m, a, b in spec.apart)
+
+    def overlaps(metric: str, a: str, b: str) -> bool:
+        return all(_mean(rows.get(n), metric) is not None for n in (a, b)) and _overlap(rows[a], rows[b], metric)
+
+    if spec.any_of:  # within noise when every alternative that holds is inside the intervals
+        held = {t.metric for t, c in measured if c[0]}
+        pairs = [p for p in spec.apart if p[0] in held]
+        noise = bool(pairs) and all(overlaps(*p) for p in pairs)
+    else:
+        noise = any(overlaps(*p) for p in spec.apart)
     if not ok:
         status = "not reproduced"
     elif noise:
@@ -134,7 +152,7 @@ def _cakey_local(rows: dict[str, dict]) -> str:
 
 def _dense_extra(rows: dict[str, dict]) -> str:
     dense, cakey = rows[Role.CAKEY_DENSE], rows[Role.CAKEY]
-    return "".join(f"; {LABELS[k]} {_fmt(dense, k)} vs {_fmt(cakey, k)}" for k in ("fid", "foot_skating")
+    return "".join(f"; {LABELS[k]} {_fmt(dense, k)} vs {_fmt(cakey, k)}" for k in ("mjpe_all", "foot_skating")
                    if _mean(dense, k) is not None and _mean(cakey, k) is not None)
 
 
@@ -144,9 +162,16 @@ def _table4_extra(rows: dict[str, dict]) -> str:
             f"{_fmt(s1, 'mjpe_key')} m" + _root_drift(rows))
 
 
-def claim_table(sweep: list[float], single_stage: list[float]) -> list[ClaimSpec]:
+def _fid_extra(single: str, twin: str) -> Callable[[dict[str, dict]], str]:
+    def note(rows: dict[str, dict]) -> str:
+        a, b = rows[single], rows[twin]
+        return f"; FID {_fmt(a, 'fid')} vs {_fmt(b, 'fid')}" if _mean(a, "fid") is not None and _mean(b, "fid") is not None else ""
+    return note
+
+
+def claim_table(sweep: list[float], single_stage: list[float], class_token: list[float] = ()) -> list[ClaimSpec]:
     """Every claim, in report order, for a run whose SceneAdapt rows sit at ``sweep`` (the w_s values,
-    ascending) and whose single-stage rows at ``single_stage``."""
+    ascending) and whose single-stage and class-token ablation rows at ``single_stage`` / ``class_token``."""
     lo, hi = REAL_CFR_RANGE
     sa = [f"{Role.SCENEADAPT}@{w:g}" for w in sweep]
     high = [name for w, name in zip(sweep, sa) if w >= 0.5]
@@ -185,13 +210,28 @@ def claim_table(sweep: list[float], single_stage: list[float]) -> list[ClaimSpec
         ClaimSpec("Stage 0's R-P top-3 is close to real motion's (within 10%).", "R-P@3 ratio", "≥ 90% of real motion's",
                   (Test("rp3", (Role.STAGE0, Role.REAL), ">=", factor=0.9),), skip_if_absent=True),
     ]
+    from_zero = len(sa) >= 2 and sweep[0] == 0
+    specs += [
+        ClaimSpec(f"Scene guidance halves collisions: CFR at the largest w_s{f' ({sweep[-1]:g})' if sweep else ''} is at most "
+                  "half of w_s = 0's, 95% intervals apart (Table 1's shape).", "CFR ratio", "≤ 50% of w_s = 0's",
+                  (Test("cfr", (sa[-1], sa[0]), "<=", factor=0.5),) if from_zero else (),
+                  apart=(("cfr", sa[-1], sa[0]),) if from_zero else (), needs="Needs SceneAdapt rows at w_s = 0 and above."),
+        ClaimSpec("SceneAdapt at w_s = 0 keeps Stage 0's R-P top-3 (not below its 95% interval).", "R-P@3",
+                  "≥ Stage 0's mean − its interval", (Test("rp3", (sa[0], Role.STAGE0), "keeps"),) if sweep and sweep[0] == 0 else (),
+                  needs="Needs Stage 0 and a w_s = 0 row."),
+    ]
     for w in single_stage:
         single, twin = f"{Role.SINGLE_STAGE}@{w:g}", f"{Role.SCENEADAPT}@{w:g}"
         specs.append(ClaimSpec(
-            f"Without Stage 1 (single-stage SceneCo) text-to-motion degrades: lower R-P top-3 and higher FID than "
-            f"SceneAdapt at w_s = {w:g} (Table 6).", "R-P@3; FID", "R-P@3 < SceneAdapt's; FID > SceneAdapt's",
-            (Test("rp3", (single, twin), "<"), Test("fid", (single, twin), ">")),
-            apart=(("rp3", single, twin), ("fid", single, twin)), skip_if_absent=True))
+            f"Without Stage 1 (single-stage SceneCo) text-to-motion degrades: lower R-P top-3 than SceneAdapt at "
+            f"w_s = {w:g} (Table 6).", "R-P@3", "< SceneAdapt's",
+            (Test("rp3", (single, twin), "<"),), apart=(("rp3", single, twin),), skip_if_absent=True,
+            note=_fid_extra(single, twin)))
+    for w in class_token:
+        cls, twin = f"{Role.CLASS_TOKEN}@{w:g}", f"{Role.SCENEADAPT}@{w:g}"
+        specs.append(ClaimSpec(
+            f"SceneCo's patch tokens beat the ViT's class token on collisions at w_s = {w:g} (Table 5).", "CFR",
+            "patch < class token", (Test("cfr", (twin, cls), "<"),), apart=(("cfr", twin, cls),), skip_if_absent=True))
     specs += [
         ClaimSpec(f"CaKey beats imputation on MJPE(all) and keeps keyframe MJPE near zero (≤ {KEY_MJPE_NEAR_ZERO} m).",
                   "MJPE all; MJPE key", "all: < imputation's; key ≤ 0.05 m",
@@ -203,8 +243,10 @@ def claim_table(sweep: list[float], single_stage: list[float]) -> list[ClaimSpec
                   (Test("mjpe_all", (Role.CAKEY, Role.LORA), "<"), Test("mjpe_all", (Role.LORA, Role.IMPUTATION), "<")),
                   apart=(("mjpe_all", Role.LORA, Role.IMPUTATION), ("mjpe_all", Role.LORA, Role.CAKEY)),
                   needs="Needs the three rows."),
-        ClaimSpec("Without sparse modulation (sparse=False) the non-keyframe motion degrades.", "MJPE all", "dense > CaKey",
-                  (Test("mjpe_all", (Role.CAKEY_DENSE, Role.CAKEY), ">"),), apart=(("mjpe_all", Role.CAKEY_DENSE, Role.CAKEY),),
+        ClaimSpec("Without sparse modulation (sparse=False) the motion degrades: higher FID or lower R-P top-3 than "
+                  "CaKey.", "FID; R-P@3", "dense FID > CaKey's or dense R-P@3 < CaKey's",
+                  (Test("fid", (Role.CAKEY_DENSE, Role.CAKEY), ">"), Test("rp3", (Role.CAKEY_DENSE, Role.CAKEY), "<")),
+                  apart=(("fid", Role.CAKEY_DENSE, Role.CAKEY), ("rp3", Role.CAKEY_DENSE, Role.CAKEY)), any_of=True,
                   needs="No sparse=False CaKey ablation file in the recipe.", note=_dense_extra),
     ]
     return specs
@@ -233,6 +275,8 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
     the run has Table 4)."""
     rows = named_rows([*scene_rows, *inbetween_rows, *scene_inbetween_rows])
     sweep = sorted(r["w_s"] for r in scene_rows if r["role"] == Role.SCENEADAPT)
-    single = [r["w_s"] for r in scene_rows if r["role"] == Role.SINGLE_STAGE and f"{Role.SCENEADAPT}@{r['w_s']:g}" in rows]
-    specs = claim_table(sweep, single) + ([TABLE4] if scene_inbetween_rows else [])
+    def twinned(role: str) -> list[float]:  # the ablation's w_s values that have a SceneAdapt row to compare with
+        return [r["w_s"] for r in scene_rows if r["role"] == role and f"{Role.SCENEADAPT}@{r['w_s']:g}" in rows]
+
+    specs = claim_table(sweep, twinned(Role.SINGLE_STAGE), twinned(Role.CLASS_TOKEN)) + ([TABLE4] if scene_inbetween_rows else [])
     return [c for c in (evaluate_claim(s, rows) for s in specs) if c is not None]

@@ -98,8 +98,12 @@ class Evaluation:
             if self._absent(m):
                 continue
             role = m.role
-            if role == Role.SCENE_EXTRA and "cakey" not in _adapter_kinds(m.source)["kinds"]:
-                role = Role.SINGLE_STAGE  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
+            if role == Role.SCENE_EXTRA:
+                config = _adapter_kinds(m.source)
+                if "cakey" not in config["kinds"]:
+                    role = Role.SINGLE_STAGE  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
+                elif config["configs"].get("sceneco", {}).get("scene_tokens") == "class":
+                    role = Role.CLASS_TOKEN  # Table 5: the class token instead of the patch tokens
             model = SceneAware.from_adapter_file(r.stage0, m.source).to(self.device)
             if role == Role.SCENEADAPT:
                 self.grid_spec = model.grid_spec
