@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from sceneadapt.adapters import LoRAConfig, read_adapter_config
-from sceneadapt.diffusion import LossConfig
+from sceneadapt.diffusion import DiffusionConfig, LossConfig
 from sceneadapt.errors import InputError
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage, sample_keyframe_mask
+from sceneadapt.stages.common import write_checkpoint
 from sceneadapt.stages.optim import OptimConfig
 from stage_fakes import FakeDataModule
 from tiny_stage_files import TINY, TINY_VIT
@@ -281,3 +282,71 @@ def test_stage2_keyframe_free_share_of_scene_samples(stage0_ckpt, stage1_adapter
     assert kept[:, 0].all() and kept[:, -1].all()  # the others keep the paper's mask
     with pytest.raises(InputError, match="keyframe_free_prob"):
         SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), keyframe_free_prob=1.0, **TINY_VIT)
+
+
+def test_rollout_inputs_are_one_ddim_step_of_the_model_from_a_noisier_step(stage0_ckpt):
+    torch.manual_seed(0)
+    m = Inbetweening(base_ckpt=str(stage0_ckpt), rollout_prob=1.0)
+    B, T = 4, 24
+    x0 = torch.randn(B, T, 263)
+    pad = torch.zeros(B, T, dtype=torch.bool)
+    pad[1, 20:] = True
+    key = sample_keyframe_mask(torch.tensor([24, 20, 24, 24]), T, stride=8, generator=torch.Generator().manual_seed(0))
+    last = m.schedule.num_timesteps - 1
+    t = torch.tensor([0, 3, last - 1, last])
+    x_t = m.schedule.q_sample(x0, t)
+    out = m.rollout_inputs(x0, x_t, t, key, pad, generator=torch.Generator().manual_seed(5))
+    assert torch.equal(out[3], x_t[3])  # the last step has no noisier step: its q_sample'd input stays
+    # the same draws by hand: the noisier steps s in (t, T-1], q_sample there, the model's x̂0, a DDIM step to t
+    g = torch.Generator().manual_seed(5)
+    torch.rand(4, generator=g)  # the share draw (all picked at rollout_prob 1)
+    ti = t[:3]
+    s = ti + 1 + (torch.rand(3, generator=g) * (last - ti)).long()
+    assert bool(((s > ti) & (s <= last)).all()) and int(s[2]) == last
+    # q_sample's noise is the global RNG's: the rolled inputs differ from x_t and stay finite
+    assert torch.isfinite(out).all() and not torch.allclose(out[:3], x_t[:3])
+    with torch.no_grad():
+        torch.manual_seed(7)
+        a = m.rollout_inputs(x0, x_t, t, key, pad, generator=torch.Generator().manual_seed(5))
+        torch.manual_seed(7)
+        x_s = m.schedule.q_sample(x0[:3], s)
+        x0_hat = m.denoise(x_s, s, x0[:3], key[:3], pad[:3])
+        eps = m.schedule.eps_from_x0(x_s, s, x0_hat)
+        ab = m.schedule.alphas_cumprod[ti].float()[:, None, None]
+        expected = ab.sqrt() * x0_hat + (1 - ab).sqrt() * eps
+    assert torch.allclose(a[:3], expected, atol=1e-5)
+    # rollout_prob 0 (the paper's): the training step's inputs are untouched
+    assert Inbetweening(base_ckpt=str(stage0_ckpt)).rollout_prob == 0.0
+    with pytest.raises(InputError, match="rollout_prob"):
+        Inbetweening(base_ckpt=str(stage0_ckpt), rollout_prob=1.5)
+
+
+def test_keyframe_loss_edm_t_weighting_is_one_over_c_out_squared(stage0_ckpt, tmp_path):
+    torch.manual_seed(0)
+    edm = TextToMotion(**{**TINY, "diffusion": DiffusionConfig(steps=20, parameterisation="edm", sigma_data=0.2)})
+    base = write_checkpoint(edm, tmp_path / "edm.ckpt")
+    uniform = Inbetweening(base_ckpt=str(base), keyframe_loss_weight=2.0)
+    weighted = Inbetweening(base_ckpt=str(base), keyframe_loss_weight=2.0, keyframe_loss_t_weighting="edm")
+    all_t = torch.arange(20)
+    w = weighted.keyframe_t_weights(all_t)
+    c_out = weighted.parameterisation.coefficient("c_out", all_t, 1)
+    assert torch.allclose(w, c_out.double().pow(-2).float() / c_out.double().pow(-2).float().mean(), rtol=1e-5)
+    assert abs(float(w.mean()) - 1.0) < 1e-5 and float(w[0]) > 5 * float(w[-1])  # low noise weighs most
+    x0, x0_hat = torch.randn(2, 24, 263), torch.randn(2, 24, 263)
+    pad = torch.zeros(2, 24, dtype=torch.bool)
+    key = sample_keyframe_mask(torch.tensor([24, 24]), 24, stride=8, generator=torch.Generator().manual_seed(0))
+    t = torch.tensor([0, 19])
+    u, e = uniform.keyframe_loss(x0, x0_hat, pad, key, t), weighted.keyframe_loss(x0, x0_hat, pad, key, t)
+    assert torch.equal(u["key_l2"], e["key_l2"]) and torch.equal(u["key_joints"], e["key_joints"])  # logged unweighted
+    b = key.nonzero(as_tuple=True)[0]
+    target, pred = x0[key], x0_hat[key]
+    row = ((pred - target) ** 2).mean(-1)
+    j, j_hat = (weighted.to_joints(r[:, None])[:, 0] for r in (target, pred))
+    row = row + weighted.lambda_joints * ((j_hat - j) ** 2).sum(-1).mean(-1)
+    expected = weighted.loss(x0, x0_hat, pad)["loss"] + 2.0 * (row * weighted.keyframe_t_weights(t)[b]).mean()
+    assert torch.allclose(e["loss"], expected, rtol=1e-5)
+    assert torch.equal(u["loss"], uniform.keyframe_loss(x0, x0_hat, pad, key)["loss"])  # uniform ignores t
+    # an x0-output base: c_out = 1, both weightings are the paper's
+    assert Inbetweening(base_ckpt=str(stage0_ckpt), keyframe_loss_t_weighting="edm").keyframe_t_weights(t) is None
+    with pytest.raises(InputError, match="keyframe_loss_t_weighting"):
+        Inbetweening(base_ckpt=str(base), keyframe_loss_t_weighting="snr")

@@ -20,6 +20,23 @@ about the frames in between and keyframe fidelity comes late (the paper trains 2
 demo recipe (800 steps) weights them up. Measured in benchmarks/RESULTS.md ("Demo recipes: learning-rate schedule and the Stage 1
 keyframe term").
 
+``keyframe_loss_t_weighting`` (default ``"uniform"``: every t alike, as the Stage 0 loss) can weight
+``L_key`` per clip by EDM's ``λ(σ) = 1 / c_out(t)²`` (Karras et al. 2022, eq. 8; mean 1 over t) instead:
+the sampled keyframes are the last steps' x̂0, which the network (and CaKey through it) moves by
+``c_out · F`` only, so a keyframe error ε of x̂0 at low noise is an error ε / c_out of the network's
+output; uniform weights in x̂0 leave that output untrained where it decides the final keyframes
+(c_out = 0.041 at t = 0 against ≤ 0.2 above t = 15 on the demo's EDM Stage 0). With MDM's x0 output
+c_out ≡ 1 and both weightings are the same.
+
+``rollout_prob`` (default 0: the paper's q_sample inputs) trains that share of each batch on the
+sampler's own inputs instead (:meth:`Inbetweening.rollout_inputs`). Training only ever shows the
+network x_t drawn around the *true* clip, whose keyframe rows already hold the right global root; the
+sampler's x_t hold its own earlier x̂0, and the network, which trusts x_t more the lower the noise,
+carries their error along: on the demo models the keyframes' x̂0 error is ≤ 0.21 m at every t given
+q_sample'd clips, but grows from 0.21 m to 0.51 m along a DDIM run (benchmarks/RESULTS.md, "Issue 13:
+where CaKey's global keyframe error comes from"). The remedy is the exposure-bias one (scheduled
+sampling; Ning et al. 2023 for diffusion): build x_t as the sampler would and keep the target x0.
+
 MDM's imputation baseline needs no training: ``TextToMotion.sample(..., keyframes=, key_mask=)``.
 """
 
@@ -46,6 +63,10 @@ class Inbetweening(AdaptedStage):
         lora: the LoRA baseline's size (:class:`~sceneadapt.adapters.LoRAConfig`).
         keyframe_stride: ``s_k`` (paper: 20, one keyframe per second at 20 fps).
         keyframe_loss_weight: ``λ_key`` of the extra keyframe-row term (:meth:`keyframe_loss`; 0: the paper's loss).
+        keyframe_loss_t_weighting: ``"uniform"`` (the Stage 0 loss's) or ``"edm"`` (``1 / c_out(t)²``,
+            normalised to mean 1 over t) weights of ``L_key`` over the diffusion step (module docstring).
+        rollout_prob: share of each training batch whose x_t is one DDIM step of the model's own from a
+            noisier step (:meth:`rollout_inputs`; 0: the paper's q_sample inputs only).
         optim, losses, sampling: :class:`~sceneadapt.stages.adapted.AdaptedStage`'s (paper: AdamW 1e-4;
             λ 1 and 100); ``sampling.steps``/``sampler`` are ``predict_step``'s.
     """
@@ -58,6 +79,8 @@ class Inbetweening(AdaptedStage):
         lora: LoRAConfig = LoRAConfig(rank=16, alpha=16.0),
         keyframe_stride: int = 20,
         keyframe_loss_weight: float = 0.0,
+        keyframe_loss_t_weighting: Literal["uniform", "edm"] = "uniform",
+        rollout_prob: float = 0.0,
         **kwargs: Any,
     ):
         super().__init__(base_ckpt, **kwargs)
@@ -67,6 +90,12 @@ class Inbetweening(AdaptedStage):
         if keyframe_loss_weight < 0:
             raise InputError("keyframe_loss_weight", f"must be >= 0, got {keyframe_loss_weight}")
         self.keyframe_loss_weight = float(keyframe_loss_weight)
+        if not 0.0 <= rollout_prob <= 1.0:
+            raise InputError("rollout_prob", f"must be in [0, 1], got {rollout_prob}")
+        self.rollout_prob = float(rollout_prob)
+        if keyframe_loss_t_weighting not in ("uniform", "edm"):
+            raise InputError("keyframe_loss_t_weighting", f"must be 'uniform' or 'edm', got {keyframe_loss_t_weighting!r}")
+        self.keyframe_loss_t_weighting = keyframe_loss_t_weighting
         config = CaKeyConfig.coerce(cakey, "cakey") if adapter == "cakey" else LoRAConfig.coerce(lora, "lora")
         self.handle = inject(self.backbone, self.backbone.backbone_spec(), {adapter: config})
 
@@ -86,13 +115,41 @@ class Inbetweening(AdaptedStage):
         x0, pad = batch["motion"], batch["pad_mask"]
         key_mask = sample_keyframe_mask(batch["lengths"], x0.shape[1], self.keyframe_stride)
         x_t, t = self.noisy(x0)
-        losses = self.keyframe_loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad, key_mask)
+        if self.rollout_prob:
+            x_t = self.rollout_inputs(x0, x_t, t, key_mask, pad)
+        losses = self.keyframe_loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad, key_mask, t)
         self.log_losses("train", losses, x0.shape[0])
         return losses["loss"]
 
-    def keyframe_loss(self, x0: Tensor, x0_hat: Tensor, pad: Tensor, key_mask: Tensor) -> dict[str, Tensor]:
+    def rollout_inputs(self, x0: Tensor, x_t: Tensor, t: Tensor, key_mask: Tensor, pad: Tensor,
+                       generator: torch.Generator | None = None) -> Tensor:
+        """``x_t (B, T, 263)`` with a ``rollout_prob`` share of the clips replaced by the sampler's input
+        at ``t (B,)``: from ``x_s = q_sample(x0, s)`` at a noisier step ``s`` drawn uniformly in
+        ``(t, T-1]``, the model's own x̂0 (no gradient, same keyframes) and one deterministic DDIM step
+        ``x_t = √ᾱ_t x̂0 + √(1−ᾱ_t) ε̂``. The target stays ``x0`` (module docstring). Clips at the last
+        step keep theirs; the others' q_sample'd ``x_t`` is discarded."""
+        T = self.schedule.num_timesteps
+        dev = x0.device
+        pick = (torch.rand(t.shape, generator=generator, device="cpu").to(dev) < self.rollout_prob) & (t < T - 1)
+        idx = pick.nonzero(as_tuple=True)[0]
+        if idx.numel() == 0:
+            return x_t
+        ti = t[idx]
+        si = ti + 1 + (torch.rand(ti.shape, generator=generator, device="cpu").to(dev) * (T - 1 - ti)).long()
+        with torch.no_grad():
+            x_s = self.schedule.q_sample(x0[idx], si)
+            x0_hat = self.denoise(x_s, si, x0[idx], key_mask[idx], pad[idx])
+            eps = self.schedule.eps_from_x0(x_s, si, x0_hat)
+            n = x0.ndim
+            rolled = (self.schedule.extract("sqrt_alphas_cumprod", ti, n) * x0_hat
+                      + self.schedule.extract("sqrt_one_minus_alphas_cumprod", ti, n) * eps)
+        return x_t.index_put((idx,), rolled.to(x_t.dtype))
+
+    def keyframe_loss(self, x0: Tensor, x0_hat: Tensor, pad: Tensor, key_mask: Tensor,
+                      t: Tensor | None = None) -> dict[str, Tensor]:
         """The Stage 0 loss plus ``λ_key · L_key``: over keyframe rows only, the feature L2 plus
-        ``λ_joints`` times the joint-position L2 in metres² (logged as ``key_l2`` and ``key_joints``).
+        ``λ_joints`` times the joint-position L2 in metres² (logged unweighted as ``key_l2`` and
+        ``key_joints``), each row weighted by :meth:`keyframe_t_weights` of its clip's ``t (B,)``.
 
         The joint term is there because the global root is 2 of 263 normalised channels but moves
         every joint: a feature L2 alone leaves the keyframes' root tens of centimetres off."""
@@ -102,16 +159,31 @@ class Inbetweening(AdaptedStage):
             losses["key_l2"] = losses["key_joints"] = x0.new_zeros(())
             return losses
         target, pred = x0[key], x0_hat[key]  # (N, 263)
-        losses["key_l2"] = ((pred - target) ** 2).mean()
+        w = self.keyframe_t_weights(t)
+        w = None if w is None else w[key.nonzero(as_tuple=True)[0]]  # (N,) the row's clip's weight
+        l2 = ((pred - target) ** 2).mean(-1)  # (N,)
+        losses["key_l2"] = l2.mean()
+        key_loss = l2 if w is None else l2 * w
         if self.abs_root:  # a frame's joints depend on that frame alone
             j, j_hat = (self.to_joints(r[:, None])[:, 0] for r in (target, pred))  # (N, 22, 3)
-            losses["key_joints"] = ((j_hat - j) ** 2).sum(-1).mean()
+            jl = ((j_hat - j) ** 2).sum(-1).mean(-1)  # (N,)
+            losses["key_joints"] = jl.mean()
+            key_loss = key_loss + self.lambda_joints * (jl if w is None else jl * w)
         else:  # relative root: positions integrate every earlier frame
             losses["key_joints"] = x0.new_zeros(())
         if self.keyframe_loss_weight:
-            key_loss = losses["key_l2"] + self.lambda_joints * losses["key_joints"]
-            losses["loss"] = losses["loss"] + self.keyframe_loss_weight * key_loss
+            losses["loss"] = losses["loss"] + self.keyframe_loss_weight * key_loss.mean()
         return losses
+
+    def keyframe_t_weights(self, t: Tensor | None) -> Tensor | None:
+        """``(B,)`` weights of ``L_key`` at steps ``t (B,)``: None (all 1) under ``"uniform"``; under
+        ``"edm"`` ``1 / c_out(t)²`` divided by its mean over the trained steps (module docstring); None
+        for an x0-output base too (c_out ≡ 1)."""
+        if self.keyframe_loss_t_weighting == "uniform" or t is None or self.parameterisation.kind == "x0":
+            return None
+        all_t = torch.arange(self.schedule.num_timesteps, device=t.device)
+        inv = self.parameterisation.coefficient("c_out", all_t, 1).reciprocal().square()  # (T,)
+        return inv[t] / inv.mean()
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         x0, pad = batch["motion"], batch["pad_mask"]
@@ -119,7 +191,7 @@ class Inbetweening(AdaptedStage):
         key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
         t = torch.randint(0, self.schedule.num_timesteps, (x0.shape[0],), generator=g).to(x0.device)
         x_t = self.schedule.q_sample(x0, t, torch.randn(x0.shape, generator=g).to(x0))
-        losses = self.keyframe_loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad, key_mask)
+        losses = self.keyframe_loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad, key_mask, t)
         self.log_losses(self.eval_prefix, losses, x0.shape[0])
 
     # ------------------------------------------------------------------ sampling

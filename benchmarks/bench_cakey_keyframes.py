@@ -1,0 +1,111 @@
+"""Where a Stage 1 model's keyframe error comes from: x̂0 at the keyframes against the noise level.
+
+For validation clips of a HumanML3D-format corpus (deterministic crops; never the evaluation entries),
+keyframes every ``--stride`` frames (seeded random phase, first and last frames set), per adapter file:
+
+- **given q_sample'd clips** (the training distribution): the keyframe error of x̂0 at each timestep
+  t, split into the root's ground-plane (x, z) error, the global MJPE and the root-relative MJPE (m),
+  next to the root (x, z) error of copying the input (``x_t / √ᾱ_t``) and the EDM ``c_out(t)``;
+- **along a sampling run** (DDIM, ``--steps``): the same errors of each step's x̂0, and of the step's
+  input ``x_t / √ᾱ_t``: how far the sampler's keyframe rows are from where training put them.
+
+    PYTHONPATH=src .venv/bin/python benchmarks/bench_cakey_keyframes.py \
+        --base runs/demo/stage0/checkpoints/last.ckpt --adapters runs/demo/stage1_cakey/checkpoints/adapters-last.safetensors
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from torch import Tensor
+
+from sceneadapt.datamodules import HumanML3DDataModule
+from sceneadapt.stages import Inbetweening, sample_keyframe_mask
+
+
+def val_batch(model: Inbetweening, root: str, num: int) -> dict:
+    dm = HumanML3DDataModule(root, batch_size=num, text_encoder=model.text_encoder_name, abs_root=model.abs_root,
+                             max_motion_length=model.max_frames, num_workers=0)
+    dm.setup("fit")
+    return next(iter(dm.val_dataloader()))
+
+
+def key_errors(model: Inbetweening, x0: Tensor, x0_hat: Tensor, key: Tensor) -> dict[str, float]:
+    """Keyframe errors (m) of ``x0_hat (B, T, 263)`` against ``x0`` at ``key (B, T)``: root (x, z)
+    distance, global MJPE, root-relative MJPE."""
+    j, j_hat = model.to_joints(x0)[key], model.to_joints(x0_hat)[key]  # (N, 22, 3)
+    root = (j_hat[:, 0, [0, 2]] - j[:, 0, [0, 2]]).norm(dim=-1).mean()
+    glob = (j_hat - j).norm(dim=-1).mean()
+    local = ((j_hat - j_hat[:, :1]) - (j - j[:, :1])).norm(dim=-1).mean()
+    return {"root_xz": float(root), "global": float(glob), "local": float(local)}
+
+
+@torch.inference_mode()
+def over_t(model: Inbetweening, batch: dict, key: Tensor, ts: list[int]) -> list[dict]:
+    x0, pad = batch["motion"], batch["pad_mask"]
+    noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(0))
+    rows = []
+    for ti in ts:
+        t = torch.full((x0.shape[0],), ti, dtype=torch.long)
+        x_t = model.schedule.q_sample(x0, t, noise)
+        x0_hat = model.denoise(x_t, t, x0, key, pad)
+        a = float(model.schedule.sqrt_alphas_cumprod[ti])
+        c_out = float(model.parameterisation.coefficient("c_out", t[:1], 1)) if model.parameterisation.kind == "edm" else 1.0
+        rows.append({"t": ti, "c_out": c_out, **key_errors(model, x0, x0_hat, key),
+                     "copy_root_xz": key_errors(model, x0, x_t / a, key)["root_xz"]})
+    return rows
+
+
+@torch.inference_mode()
+def along_run(model: Inbetweening, batch: dict, key: Tensor, steps: int) -> list[dict]:
+    """Each DDIM step's x̂0 and input at the keyframes (the denoiser wrapped to record them)."""
+    x0, lengths = batch["motion"], batch["lengths"]
+    rows: list[dict] = []
+    denoise = model.denoise
+
+    def recording(x_t: Tensor, t: Tensor, keyframes: Tensor, key_mask: Tensor, pad_mask) -> Tensor:
+        out = denoise(x_t, t, keyframes, key_mask, pad_mask)
+        ti = int(t[0])
+        a = float(model.schedule.sqrt_alphas_cumprod[ti])
+        rows.append({"t": ti, **key_errors(model, x0, out, key), "input_root_xz": key_errors(model, x0, x_t / a, key)["root_xz"]})
+        return out
+
+    model.denoise = recording  # instance attribute: sample_inbetween's model_fn calls self.denoise
+    try:
+        x = model.sample_inbetween(x0, key, lengths, steps=steps, sampler="ddim", seed=0, progress=False)
+    finally:
+        del model.denoise
+    rows.append({"t": "final", **key_errors(model, x0, x, key), "input_root_xz": float("nan")})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", required=True, help="Stage 0 checkpoint")
+    ap.add_argument("--adapters", nargs="+", required=True, help="Stage 1 adapter files")
+    ap.add_argument("--data", default="data/world/humanml3d")
+    ap.add_argument("--num", type=int, default=32)
+    ap.add_argument("--stride", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=10, help="DDIM steps of the sampling run (the evaluation's: 10)")
+    ap.add_argument("--ts", type=int, nargs="+", default=[0, 2, 5, 10, 15, 20, 25, 30, 35, 40, 45, 49])
+    args = ap.parse_args()
+    for path in args.adapters:
+        model = Inbetweening.from_adapter_file(args.base, path)
+        batch = val_batch(model, args.data, args.num)
+        key = sample_keyframe_mask(batch["lengths"], batch["motion"].shape[1], args.stride,
+                                   generator=torch.Generator().manual_seed(1)) & ~batch["pad_mask"]
+        print(f"\n{path}: {int(key.sum())} keyframes in {key.shape[0]} clips")
+        print("| t | c_out | x̂0 root (x,z) m | x̂0 MJPE global m | x̂0 MJPE root-rel. m | copy x_t/√ᾱ root (x,z) m |")
+        print("|---|---|---|---|---|---|")
+        for r in over_t(model, batch, key, args.ts):
+            print(f"| {r['t']} | {r['c_out']:.3f} | {r['root_xz']:.3f} | {r['global']:.3f} | {r['local']:.3f} | {r['copy_root_xz']:.3f} |")
+        print(f"\nalong DDIM {args.steps} steps (seed 0):")
+        print("| step t | x̂0 root (x,z) m | x̂0 MJPE global m | x̂0 MJPE root-rel. m | input x_t/√ᾱ root (x,z) m |")
+        print("|---|---|---|---|---|")
+        for r in along_run(model, batch, key, args.steps):
+            print(f"| {r['t']} | {r['root_xz']:.3f} | {r['global']:.3f} | {r['local']:.3f} | {r['input_root_xz']:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
