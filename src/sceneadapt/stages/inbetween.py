@@ -24,9 +24,10 @@ keyframe term").
 ``L_key`` per clip by EDM's ``λ(σ) = 1 / c_out(t)²`` (Karras et al. 2022, eq. 8; mean 1 over t) instead:
 the sampled keyframes are the last steps' x̂0, which the network (and CaKey through it) moves by
 ``c_out · F`` only, so a keyframe error ε of x̂0 at low noise is an error ε / c_out of the network's
-output; uniform weights in x̂0 leave that output untrained where it decides the final keyframes
+output; uniform weights in x̂0 weigh that output least where it decides the final keyframes
 (c_out = 0.041 at t = 0 against ≤ 0.2 above t = 15 on the demo's EDM Stage 0). With MDM's x0 output
-c_out ≡ 1 and both weightings are the same.
+c_out ≡ 1 and both weightings are the same. Measured on the demo models: a small gain on top of
+``rollout_prob`` (sampled keyframes 0.309 → 0.286 m, one seed), the rollout being the main lever.
 
 ``rollout_prob`` (default 0: the paper's q_sample inputs) trains that share of each batch on the
 sampler's own inputs instead (:meth:`Inbetweening.rollout_inputs`). Training only ever shows the
