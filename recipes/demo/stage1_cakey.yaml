@@ -15,14 +15,15 @@ model:
     # 800 steps instead of 200k: weight the keyframe rows up (they are ~5% of the frames; see
     # Inbetweening's docstring) and use a warmup + cosine decay. The paper recipe keeps both off.
     keyframe_loss_weight: 20.0
-    # Train on the sampler's own inputs (x_t = one DDIM step of the model from a noisier step, for
-    # every clip but those at the last step) and weight the keyframe term by EDM's 1/c_out(t)²: without
-    # them the keyframes' global root drifts along a sampling run (0.21 -> 0.51 m) although each step
-    # is within 0.07-0.21 m on q_sample'd inputs; Table 3 keyframe MJPE 0.544 -> 0.207 m, MJPE(all)
-    # 0.605 -> 0.307 m, ~20% more CPU per step. The paper recipe keeps both off.
+    # Train half of each batch on the sampler's own inputs (x_t = one DDIM step of the model from a
+    # noisier step) and weight the keyframe term by EDM's 1/c_out(t)²: without them the keyframes'
+    # global root drifts along a sampling run (0.21 -> 0.51 m) although each step is within 0.07-0.21 m
+    # on q_sample'd inputs. Table 3 keyframe MJPE 0.544 -> 0.261 m, MJPE(all) 0.605 -> 0.362 m at
+    # ~+27% CPU per step (~7.6 min); rollout_prob 1.0 gives 0.207 / 0.307 m at ~+55% (~9.3 min, over
+    # the demo's Stage 1 budget). The paper recipe keeps both off.
     # benchmarks/RESULTS.md ("Issue 13: where CaKey's global keyframe error comes from")
     keyframe_loss_t_weighting: edm
-    rollout_prob: 1.0
+    rollout_prob: 0.5
     optim:
       lr: 2.0e-3
       warmup_steps: 50
