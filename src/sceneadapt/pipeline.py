@@ -112,6 +112,7 @@ class SceneAdaptPipeline:
         *,
         steps: int | None = None,
         sampler: str = "dpm++2m",
+        spacing: str = "uniform",
         precision: str = "auto",
         z_up: bool = False,
         progress: bool = False,
@@ -125,7 +126,8 @@ class SceneAdaptPipeline:
             seconds: length (at most the model's trained maximum). w_t, w_s: text and scene guidance
                 weights (paper's dual CFG). seed: the same seed gives the same motion.
             steps: respaced sampling steps (default the model's ``sample_steps``, at most its diffusion
-                steps). sampler: ``dpm++2m`` (as ``sceneadapt generate``), ``ddim`` or ``ddpm``.
+                steps). sampler: ``dpm++2m`` (as ``sceneadapt generate``), ``ddim`` or ``ddpm``. spacing: where
+                the steps lie (``uniform``, MDM's; ``quadratic`` | ``logsnr`` | ``karras``, docs/sampling.md).
             precision: ``auto`` (bf16 only where the machine has it natively), ``fp32`` or ``bf16``.
             z_up: the scene mesh is Z-up.
         """
@@ -149,7 +151,7 @@ class SceneAdaptPipeline:
             steps = min(int(getattr(self.model, "sample_steps", 50)), self.model.schedule.num_timesteps)
         with torch.no_grad():
             feats, joints = sample_motion(self.model, text.strip(), frames, 1, sdf=sdf, start=start, w_t=w_t, w_s=w_s,
-                                          steps=steps, sampler=sampler, seed=seed, progress=progress,
+                                          steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress,
                                           autocast_dtype=resolve_precision(precision, self.model.device))
         return Motion(joints=joints[0].numpy().astype(np.float32), features=feats[0].numpy().astype(np.float32),
                       text=text.strip(), seed=seed, fps=float(self.model.fps), abs_root=bool(self.model.abs_root),

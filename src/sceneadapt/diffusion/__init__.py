@@ -14,11 +14,19 @@ from sceneadapt.diffusion.samplers import (
     p_sample_loop,
     sample_loop,
 )
-from sceneadapt.diffusion.schedule import DiffusionSchedule, cosine_alpha_bar, cosine_betas, space_timesteps
+from sceneadapt.diffusion.schedule import (
+    SPACINGS,
+    DiffusionSchedule,
+    check_spacing,
+    cosine_alpha_bar,
+    cosine_betas,
+    space_timesteps,
+)
 
 __all__ = [
     "PARAMETERISATIONS",
     "SAMPLERS",
+    "SPACINGS",
     "DiffusionConfig",
     "DiffusionSchedule",
     "Guidance",
@@ -31,6 +39,7 @@ __all__ = [
     "cosine_alpha_bar",
     "cosine_betas",
     "check_sampler",
+    "check_spacing",
     "ddim_sample_loop",
     "dpmpp_2m_sample_loop",
     "masked_l2",

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from sceneadapt.config import Config, at_least
 from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS
 from sceneadapt.diffusion.samplers import SAMPLERS
+from sceneadapt.diffusion.schedule import SPACINGS
 
 NOISE_SCHEDULES = ("cosine", "linear")
 
@@ -54,16 +55,20 @@ class LossConfig(Config):
 @dataclass(frozen=True)
 class SamplingConfig(Config):
     """What a stage's ``predict_step`` (and Stage 0's validation samples) use: ``steps`` respaced steps of
-    ``sampler`` (ddim | ddpm | dpm++2m), text guidance ``w_t`` (MDM's 2.5; Stages 0 and 2) and scene
+    ``sampler`` (ddim | ddpm | dpm++2m) at the timesteps ``spacing`` places (uniform | quadratic |
+    logsnr | karras; ``uniform`` is MDM's, docs/sampling.md "Timestep spacing"), text guidance ``w_t`` (MDM's 2.5; Stages 0 and 2) and scene
     guidance ``w_s`` (Stage 2). Stage 1 samples conditionally (no guidance weights)."""
 
     steps: int = 50
     sampler: str = "ddim"
+    spacing: str = "uniform"
     w_t: float = 2.5
     w_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"SamplingConfig.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
+        if self.spacing not in SPACINGS:
+            raise ValueError(f"SamplingConfig.spacing must be one of {' | '.join(SPACINGS)}, got {self.spacing!r}")
         for name, low in (("steps", 1), ("w_t", 0.0), ("w_s", 0.0)):
             at_least(f"SamplingConfig.{name}", getattr(self, name), low)

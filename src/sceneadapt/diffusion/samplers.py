@@ -93,8 +93,8 @@ class Imputation:
         return torch.where(self._full_mask().to(x0.device), self.values.to(x0), x0)
 
 
-def _prepare(shape, schedule, steps, noise, impute, device, generator):
-    spaced = schedule.respace(steps)
+def _prepare(shape, schedule, steps, noise, impute, device, generator, spacing="uniform"):
+    spaced = schedule.respace(steps, spacing)
     if noise is not None:
         if tuple(noise.shape) != tuple(shape):
             raise InputError("sampler", f"noise must be {tuple(shape)}, got {tuple(noise.shape)}")
@@ -138,6 +138,7 @@ def p_sample_loop(
     *,
     cond: Any = None,
     steps: int | None = None,
+    spacing: str = "uniform",
     impute: Imputation | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
@@ -150,7 +151,8 @@ def p_sample_loop(
     Args:
         denoise_fn: ``(x_t, t, cond) -> x̂0``.
         shape: ``(B, T, F)`` of the sample.
-        schedule: the trained schedule; ``steps`` respaces it (``None``: every trained step).
+        schedule: the trained schedule; ``steps`` respaces it (``None``: every trained step), at the
+            timesteps ``spacing`` places (:data:`~sceneadapt.diffusion.schedule.SPACINGS`; ``uniform``: MDM's).
         cond: passed to ``denoise_fn`` unchanged (stacked per-term conditions for guidance).
         impute: keyframes imposed on every x̂0 (MDM's inbetweening baseline).
         noise: ``x_T`` to start from (default: drawn with ``generator``).
@@ -160,7 +162,7 @@ def p_sample_loop(
     Returns:
         ``(B, T, F)`` float32 sample ``x_0``.
     """
-    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing)
     with _no_grad_region(x.device, autocast_dtype):
         for i in _reverse_steps(spaced, "DDPM", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
@@ -179,6 +181,7 @@ def ddim_sample_loop(
     *,
     cond: Any = None,
     steps: int | None = None,
+    spacing: str = "uniform",
     eta: float = 0.0,
     impute: Imputation | None = None,
     noise: Tensor | None = None,
@@ -191,7 +194,7 @@ def ddim_sample_loop(
     :func:`p_sample_loop`; returns the ``(B, T, F)`` float32 sample."""
     if not eta >= 0:
         raise InputError("sampler", f"eta must be >= 0, got {eta}")
-    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing)
     with _no_grad_region(x.device, autocast_dtype):
         for i in _reverse_steps(spaced, "DDIM", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
@@ -211,6 +214,7 @@ def dpmpp_2m_sample_loop(
     *,
     cond: Any = None,
     steps: int | None = None,
+    spacing: str = "uniform",
     impute: Imputation | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
@@ -220,7 +224,7 @@ def dpmpp_2m_sample_loop(
 ) -> Tensor:
     """DPM-Solver++(2M) in the x0 (data-prediction) form: deterministic, one denoiser call per step,
     second order (module docstring). Arguments as :func:`p_sample_loop`; returns ``(B, T, F)`` float32."""
-    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator)
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing)
     ab, ab_prev = spaced.alphas_cumprod, spaced.alphas_cumprod_prev
     x0_prev, h_prev = None, 0.0
     with _no_grad_region(x.device, autocast_dtype):

@@ -13,7 +13,15 @@ The forward process (paper, Preliminaries) is ``q(x_t | x_{t-1}) = N(√(1−β_
 
 Respacing (for sampling with fewer steps, e.g. 50 of 1000): keep a subset ``k_0 < ... < k_{S-1}`` of
 the trained timesteps and rebuild ``β_i = 1 − ᾱ_{k_i} / ᾱ_{k_{i-1}}`` so the kept ᾱ are unchanged; the
-denoiser is still called with the original timestep ``k_i`` (``timestep_map``).
+denoiser is still called with the original timestep ``k_i`` (``timestep_map``). Which subset is
+the ``spacing`` (:data:`SPACINGS`, docs/sampling.md "Timestep spacing"): ``uniform`` (MDM /
+improved-diffusion: evenly spaced in t, both ends kept), ``quadratic`` (DDIM's "quad", Song et al.
+2021: ``t_i ∝ i²``, denser at low noise), ``logsnr`` (evenly spaced in λ = log(α/σ), as DPM-Solver's
+"logSNR" steps) and ``karras`` (EDM's ρ = 7 spacing in σ = √((1−ᾱ)/ᾱ), Karras et al. 2022). The last
+two are defined between the two ends of the trained grid's *second* noisiest step and its least
+noisy one (the noisiest is always kept): with the cosine schedule's β clip at 0.999, t = T−1 sits at
+σ ≈ 1000 and would otherwise take most of the steps. Every spacing snaps its targets to distinct
+trained timesteps, starts at T−1 and ends at 0.
 
 Coefficients are computed in float64 and handed out in float32 on the device of ``t`` (cached per
 device), so a LightningModule's precision casts never touch them.
@@ -48,15 +56,71 @@ def linear_betas(num_timesteps: int, beta_start: float = 1e-4, beta_end: float =
     return torch.linspace(scale * beta_start, scale * beta_end, num_timesteps, dtype=torch.float64)
 
 
-def space_timesteps(num_timesteps: int, steps: int | Sequence[int]) -> list[int]:
-    """The kept timesteps: ``steps`` evenly spaced over ``[0, T-1]`` (both ends kept), or an explicit list."""
+SPACINGS = ("uniform", "quadratic", "logsnr", "karras")
+"""The timestep spacings of a respaced run (the module docstring); ``uniform`` is MDM's and the default."""
+
+KARRAS_RHO = 7.0  # EDM's ρ (Karras et al. 2022, eq. 5)
+
+
+def check_spacing(name: str, where: str = "spacing") -> str:
+    """``name`` if it is one of :data:`SPACINGS`, else :class:`InputError` naming ``where``."""
+    if name not in SPACINGS:
+        raise InputError(where, f"must be one of {' | '.join(SPACINGS)}, got {name!r}")
+    return name
+
+
+def _snap(targets: Sequence[float], num_timesteps: int) -> list[int]:
+    """Fractional timesteps, noisiest first, -> that many distinct integer ones (ascending): each the
+    nearest one below its predecessor that leaves room for the rest, so the ends stay T−1 and 0."""
+    n, out, prev = len(targets), [], num_timesteps
+    for k, u in enumerate(targets):
+        t = min(max(round(u), n - 1 - k), prev - 1)
+        out.append(t)
+        prev = t
+    return out[::-1]
+
+
+def _fractional_t(curve: Tensor, value: float) -> float:
+    """The fractional t where the monotone per-timestep ``curve (T,)`` takes ``value`` (linear between steps)."""
+    c = curve.tolist()
+    decreasing = c[0] > c[-1]
+    for t in range(len(c) - 1):
+        a, b = c[t], c[t + 1]
+        if (a - value) * (b - value) <= 0 and a != b:
+            return t + (value - a) / (b - a)
+    return 0.0 if (value >= c[0]) == decreasing else float(len(c) - 1)
+
+
+def space_timesteps(num_timesteps: int, steps: int | Sequence[int], spacing: str = "uniform",
+                    alphas_cumprod: Tensor | None = None) -> list[int]:
+    """The kept timesteps (ascending): ``steps`` of ``[0, T-1]`` placed by ``spacing`` (both ends kept;
+    ``logsnr`` / ``karras`` need the trained ``alphas_cumprod (T,)``), or an explicit list."""
     if isinstance(steps, int):
         if not 1 <= steps <= num_timesteps:
             raise InputError("respace", f"steps must be in [1, {num_timesteps}], got {steps}")
-        if steps == 1:
-            return [num_timesteps - 1]
-        stride = (num_timesteps - 1) / (steps - 1)
-        return sorted({round(i * stride) for i in range(steps)})
+        check_spacing(spacing, "respace")
+        T, n = num_timesteps, steps
+        if n == 1:
+            return [T - 1]
+        if spacing == "uniform":
+            stride = (T - 1) / (n - 1)
+            return sorted({round(i * stride) for i in range(n)})
+        if spacing == "quadratic":
+            return _snap([(T - 1) * ((n - 1 - i) / (n - 1)) ** 2 for i in range(n)], T)
+        if alphas_cumprod is None or alphas_cumprod.shape[0] != T:
+            raise InputError("respace", f"{spacing} spacing needs the schedule's {T} alphas_cumprod")
+        if n == 2 or T < 3:
+            return _snap([T - 1, 0.0], T)
+        ab = alphas_cumprod.double()
+        if spacing == "logsnr":
+            curve = 0.5 * torch.log(ab / (1 - ab))  # λ, increasing as t decreases
+            hi, lo = float(curve[T - 2]), float(curve[0])
+            values = [hi + (lo - hi) * i / (n - 2) for i in range(n - 1)]
+        else:  # karras: σ_i = (σ_max^{1/ρ} + i/(n−2) (σ_min^{1/ρ} − σ_max^{1/ρ}))^ρ
+            curve = ((1 - ab) / ab).sqrt()
+            a, b = float(curve[T - 2]) ** (1 / KARRAS_RHO), float(curve[0]) ** (1 / KARRAS_RHO)
+            values = [(a + (b - a) * i / (n - 2)) ** KARRAS_RHO for i in range(n - 1)]
+        return _snap([T - 1.0] + [_fractional_t(curve, v) for v in values], T)
     kept = sorted(set(int(k) for k in steps))
     if not kept or kept[0] < 0 or kept[-1] >= num_timesteps:
         raise InputError("respace", f"timesteps must be a non-empty subset of [0, {num_timesteps - 1}], got {list(steps)}")
@@ -155,11 +219,12 @@ class DiffusionSchedule:
         return (self.extract("sqrt_recip_alphas_cumprod", t, n) * x_t - x0) / self.extract("sqrt_recipm1_alphas_cumprod", t, n)
 
     # -- respacing ---------------------------------------------------------------------------------
-    def respace(self, steps: int | Sequence[int] | None) -> "DiffusionSchedule":
-        """A schedule over a subset of this one's timesteps (``None`` or ``T``: this schedule)."""
+    def respace(self, steps: int | Sequence[int] | None, spacing: str = "uniform") -> "DiffusionSchedule":
+        """A schedule over a subset of this one's timesteps placed by ``spacing`` (:data:`SPACINGS`;
+        ``None`` or ``T`` steps: this schedule)."""
         if steps is None or (isinstance(steps, int) and steps == self.num_timesteps):
             return self
-        kept = space_timesteps(self.num_timesteps, steps)
+        kept = space_timesteps(self.num_timesteps, steps, spacing, self.alphas_cumprod)
         ab = self.alphas_cumprod[kept]
         ab_prev = torch.cat([torch.ones(1, dtype=torch.float64), ab[:-1]])
         spaced = DiffusionSchedule(betas=1.0 - ab / ab_prev, timestep_map=self.timestep_map[kept].tolist())

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from sceneadapt.checks import check_device
 from sceneadapt.diffusion.samplers import SAMPLERS
+from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.io import atomic_write, check_output_dir, staged_output
 from sceneadapt.precision import add_precision_argument
 
@@ -42,6 +43,7 @@ def evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-samples", type=int, help="override protocol.num_samples (>= 32, R-precision batches)")
     p.add_argument("--steps", type=int, help="override sampling.steps")
     p.add_argument("--sampler", choices=SAMPLERS, help="override sampling.sampler (ddim | ddpm | dpm++2m)")
+    p.add_argument("--spacing", choices=SPACINGS, help="override sampling.spacing (uniform | quadratic | logsnr | karras)")
     add_precision_argument(p)
     p.add_argument("--device", default="cpu", help="torch device for generation (cpu, cuda)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -126,6 +128,7 @@ def evaluate_main(args: argparse.Namespace) -> int:
     overrides = {}
     for key, value in (("protocol.replications", args.replications), ("protocol.num_samples", args.num_samples),
                        ("sampling.steps", args.steps), ("sampling.sampler", args.sampler),
+                       ("sampling.spacing", args.spacing),
                        ("sampling.precision", args.precision)):
         if value is not None:
             overrides[key] = value

@@ -9,7 +9,7 @@ example; the sections::
     evalset:   {path: FILE, num: N, seed: S, split: test}  # built with the Scenes builder if missing
     evaluator: CKPT | {kind: contrastive, path: CKPT} | {kind: t2m, path: DIR}
     stage0:    CKPT                                      # MDM baseline, base of every adapter file
-    sampling:  {sampler: ddim, steps: 50, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
+    sampling:  {sampler: ddim, steps: 50, spacing: uniform, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
     protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
     scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}]}
@@ -39,6 +39,7 @@ from typing import Any, Literal, Optional, Union
 
 from sceneadapt.config import at_least
 from sceneadapt.diffusion.samplers import SAMPLERS
+from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.errors import InputError
 from sceneadapt.eval.rows import MethodRow, Role
 from sceneadapt.precision import PRECISIONS
@@ -93,6 +94,7 @@ class SamplingSpec:
 
     sampler: str = "ddim"  # the paper's protocol; dpm++2m reaches it in fewer steps (benchmarks/bench_sampler_quality.py)
     steps: int = 50
+    spacing: str = "uniform"  # uniform (MDM's) | quadratic | logsnr | karras: where the respaced steps lie
     w_t: float = 2.5
     batch_size: int = 64
     precision: Optional[str] = None
@@ -101,6 +103,8 @@ class SamplingSpec:
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampling.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
+        if self.spacing not in SPACINGS:
+            raise ValueError(f"sampling.spacing must be one of {' | '.join(SPACINGS)}, got {self.spacing!r}")
         if self.bf16 is not None and self.precision is not None:
             raise ValueError("give sampling.precision or the old sampling.bf16, not both")
         if self.mode not in PRECISIONS:

@@ -26,6 +26,7 @@ from sceneadapt.diffusion import (
     Parameterisation,
     SamplingConfig,
     check_sampler,
+    check_spacing,
     sample_loop,
     x0_losses,
 )
@@ -129,6 +130,7 @@ class MotionDiffusionModule(L.LightningModule):
         self.max_frames, self.fps = max_frames, fps
         sm = self.sampling
         self.guidance, self.scene_guidance, self.sample_steps, self.sampler = sm.w_t, sm.w_s, sm.steps, sm.sampler
+        self.spacing = sm.spacing
         # Normalisation statistics travel with the checkpoint (copied from the DataModule in setup).
         self.register_buffer("mean", torch.zeros(NFEATS))
         self.register_buffer("std", torch.ones(NFEATS))
@@ -223,20 +225,22 @@ class MotionDiffusionModule(L.LightningModule):
         total = int(self.trainer.max_steps) if self._trainer is not None else -1
         return configure_optimizers((p for p in self.parameters() if p.requires_grad), self.optim, total)
 
-    def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", eta=0.0, impute=None, seed=None,
-                    progress=True, autocast_dtype=None) -> Tensor:
-        """Run ``sampler`` (ddim | ddpm | dpm++2m) with ``denoise_fn`` in eval mode, inside the adapters'
+    def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", spacing="uniform", eta=0.0,
+                    impute=None, seed=None, progress=True, autocast_dtype=None) -> Tensor:
+        """Run ``sampler`` (ddim | ddpm | dpm++2m) over ``steps`` timesteps placed by ``spacing``
+        (uniform | quadratic | logsnr | karras) with ``denoise_fn`` in eval mode, inside the adapters'
         static cache when the stage has adapters (what depends on neither x_t nor t is computed once
         per run); returns ``(B, T, 263)`` zeroed past ``pad``."""
         check_sampler(sampler, "sample")
+        check_spacing(spacing, "sample")
         gen = torch.Generator(device=self.device).manual_seed(seed) if seed is not None else None
-        kw = dict(cond=cond, steps=steps, impute=impute, generator=gen, device=self.device, progress=progress,
+        kw = dict(cond=cond, steps=steps, spacing=spacing, impute=impute, generator=gen, device=self.device, progress=progress,
                   autocast_dtype=autocast_dtype)
         was_training = self.training
         self.eval()
         handle = getattr(self, "handle", None)
         try:
-            run_t = self.schedule.respace(steps).timestep_map  # what the loop calls the denoiser with
+            run_t = self.schedule.respace(steps, spacing).timestep_map  # what the loop calls the denoiser with
             with handle.static_cache(timesteps=run_t) if handle is not None else contextlib.nullcontext():
                 x = sample_loop(sampler, denoise_fn, shape, self.schedule, eta=eta, **kw)
         finally:

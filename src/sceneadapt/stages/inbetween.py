@@ -137,7 +137,7 @@ class Inbetweening(AdaptedStage):
             key_mask: ``(B, T)`` bool, True = keyframe.
             lengths: ``(B,)`` clip lengths.
             run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
-                sampler, eta, seed, progress, autocast_dtype).
+                sampler, spacing, eta, seed, progress, autocast_dtype).
         Returns:
             ``(B, T, 263)`` normalised motion, zero past each length.
         """
@@ -166,7 +166,8 @@ class Inbetweening(AdaptedStage):
         if key_mask is None:
             g = torch.Generator().manual_seed(batch_idx)
             key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
-        x = self.sample_inbetween(x0, key_mask, batch["lengths"], steps=self.sample_steps, sampler=self.sampler, progress=False)
+        x = self.sample_inbetween(x0, key_mask, batch["lengths"], steps=self.sample_steps, sampler=self.sampler,
+                                  spacing=self.spacing, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "key_mask": key_mask, "lengths": batch["lengths"]}
 
     @classmethod

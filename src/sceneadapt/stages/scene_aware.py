@@ -212,7 +212,7 @@ class SceneAware(AdaptedStage):
             w_t, w_s: guidance weights (None: the module's defaults).
             keyframes, key_mask: optional ``(B, T, 263)`` / ``(B, T)`` (a goal pose: one late keyframe).
             run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
-                sampler, eta, seed, progress, autocast_dtype).
+                sampler, spacing, eta, seed, progress, autocast_dtype).
         Returns:
             ``(B, T, 263)`` normalised motion, zero past each length.
         """
@@ -287,7 +287,7 @@ class SceneAware(AdaptedStage):
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps,
-                              sampler=self.sampler, progress=False)
+                              sampler=self.sampler, spacing=self.spacing, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}
 
 

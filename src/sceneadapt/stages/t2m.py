@@ -78,7 +78,7 @@ class TextToMotion(MotionDiffusionModule):
         ``guidance`` is w_t (None: the module's; 1 = plain conditional; an all-zero ``text_emb`` row
         samples unconditionally). ``keyframes``/``key_mask`` impose frames by imputation (MDM's
         inbetweening baseline, docs/facts.md §2.3). ``run``: :meth:`run_sampler`'s keywords (steps, sampler,
-        eta, seed, progress, autocast_dtype).
+        spacing, eta, seed, progress, autocast_dtype).
         """
         B = text_emb.shape[0]
         lengths = check_lengths(lengths, B, self.max_frames, self.device)
@@ -110,5 +110,6 @@ class TextToMotion(MotionDiffusionModule):
         return self.sample_from_embeddings(self.encode_text(list(texts)), lengths, **kwargs)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
-        x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, sampler=self.sampler, progress=False)
+        x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, sampler=self.sampler,
+                                        spacing=self.spacing, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"], "text": batch.get("text")}
