@@ -32,8 +32,6 @@ import argparse
 import contextlib
 import math
 import os
-import platform
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -45,7 +43,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 import sceneadapt.stages.common as stage_common
 from sceneadapt.diffusion import DiffusionSchedule
-from sceneadapt.precision import bf16_support, cpu_bf16_flags
+from sceneadapt.precision import bf16_support, cpu_bf16_flags, cpu_model_name
 
 
 # --------------------------------------------------------------------------- the reference
@@ -183,13 +181,7 @@ def no_cache(handle):
 
 # --------------------------------------------------------------------------- report
 def machine_line() -> str:
-    name = platform.processor() or platform.machine()
-    try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout.splitlines():
-            if line.startswith("Model name:"):
-                name = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
+    name = cpu_model_name()
     caps = torch.backends.cpu.get_cpu_capability()
     native = bf16_support("cpu")
     flags = sorted(cpu_bf16_flags()) or ["none"]

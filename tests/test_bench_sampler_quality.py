@@ -12,6 +12,8 @@ from evaluate_fixtures import build_models, write_recipe
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_sampler_quality as Q  # noqa: E402
 
+from sceneadapt.precision import cpu_model_name  # noqa: E402
+
 
 def _row(**metrics) -> dict:
     return {"metrics": {k: {"mean": m, "ci": c} for k, (m, c) in metrics.items()}}
@@ -37,8 +39,26 @@ def test_grid_runs_on_tiny_models(tiny_world, tmp_path):
     assert Q.main(["-c", str(recipe), "--samplers", "ddim", "dpm++2m", "--steps", "2", "--out", str(tmp_path / "q")]) == 0
     table = (tmp_path / "q" / "quality.md").read_text()
     lines = [ln for ln in table.splitlines() if ln.startswith("| ") and "sampler" not in ln]
+    assert table.splitlines()[0].startswith(f"Sampler quality on {recipe} ({cpu_model_name()}, ")  # the CPU by name
     names = {ln.split(" | ")[0][2:] for ln in lines}
     assert names == {"MDM (Stage 0)", "SceneAdapt (w_s = 0.5)", "CaKey (ours)"}
     assert len(lines) == 6 and sum("| reference |" in ln for ln in lines) == 3
     assert all(ln.rstrip(" |").endswith(("yes", "no")) for ln in lines if "dpm++2m" in ln)
     assert (tmp_path / "q" / "dpmpp2m_2" / "results.json").is_file()
+
+
+def test_grid_names_spacings_and_the_table_shows_them(monkeypatch, tmp_path):
+    seen = []
+
+    def fake_run(recipe, out, overrides, log):
+        seen.append((Path(out).name, overrides["sampling.spacing"]))
+        row = {"name": "SceneAdapt (w_s = 0)", "role": "sceneadapt", "generate_s": 1.0, **_row(fid=(0.4, 0.01))}
+        return {"tables": {"scene_t2m": [row], "inbetween": []}, "protocol": {"replications": 1, "num_samples": 32}}, {}
+
+    monkeypatch.setattr(Q.evaluate, "run", fake_run)
+    runs = Q.run_grid("r.yaml", ["ddim", "dpm++2m"], [10, 50], tmp_path, spacings=["uniform", "quadratic"], log=lambda s: None)
+    assert [n for n, _ in seen] == ["ddim_10", "ddim_50", "ddim_quadratic_10", "dpmpp2m_10", "dpmpp2m_50",
+                                    "dpmpp2m_quadratic_10"]  # no spacing variant at the full step count
+    table = Q.quality_table(runs)
+    assert "| SceneAdapt (w_s = 0) | ddim | uniform | 50 |" in table and "| reference |" in table
+    assert "| SceneAdapt (w_s = 0) | dpm++2m | quadratic | 10 |" in table

@@ -106,3 +106,12 @@ def test_training_precision_default_follows_the_machine(cpu_flags, monkeypatch):
     assert _trainer_defaults()["precision"] == "32-true"
     cpu_flags({"amx_bf16"})
     assert _trainer_defaults()["precision"] == "bf16-mixed"
+
+
+def test_cpu_model_name_from_cpuinfo(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel\t\t: 1\nmodel name\t: AMD EPYC\nflags\t: avx2\n")
+    assert P.cpu_model_name(info) == "AMD EPYC"  # the name, not the numeric "model" line
+    info.write_text("processor\t: 0\nFeatures\t: fp asimd\nModel\t\t: Raspberry Pi 4 Model B Rev 1.4\n")
+    assert P.cpu_model_name(info) == "Raspberry Pi 4 Model B Rev 1.4"
+    assert P.cpu_model_name(tmp_path / "absent")  # lscpu or the platform: never empty

@@ -42,6 +42,28 @@ class Bf16Support:
     reason: str
 
 
+def cpu_model_name(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU's model name (``/proc/cpuinfo``'s ``model name``, e.g. "AMD EPYC"; Arm's ``Model`` /
+    ``Hardware``), else ``lscpu``'s ``Model name``, else ``platform.processor()`` or the architecture."""
+    import platform
+    import subprocess
+
+    try:
+        for line in Path(cpuinfo).read_text(errors="replace").splitlines():
+            key, _, value = line.partition(":")
+            if key.strip().lower() in ("model name", "model", "hardware") and value.strip() and not value.strip().isdigit():
+                return value.strip()
+    except OSError:
+        pass
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True, check=False, timeout=5).stdout.splitlines():
+            if line.startswith("Model name:") and line.split(":", 1)[1].strip():
+                return line.split(":", 1)[1].strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return platform.processor() or platform.machine()
+
+
 def cpu_bf16_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> set[str]:
     """The native-bf16 feature names this CPU reports (a subset of :data:`NATIVE_BF16_FLAGS`)."""
     found: set[str] = set()

@@ -64,7 +64,9 @@ def _versions() -> dict[str, str]:
 def _machine(device: str) -> dict[str, object]:
     import torch
 
-    info: dict[str, object] = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+    from sceneadapt.precision import cpu_model_name
+
+    info: dict[str, object] = {"platform": platform.platform(), "processor": cpu_model_name(),
                                "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(), "device": device}
     if device.startswith("cuda") and torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
