@@ -143,9 +143,9 @@ def test_guided_denoiser_in_row_chunks_equals_one_call_and_never_straddles_terms
     out = den(x, t, cond)
     torch.testing.assert_close(out, ref, rtol=1e-6, atol=1e-6)
     assert one == [3 * B] and chunked == [2, 2, 1] * 3  # 2 rows per call, chunks inside each term
-    pieces = den._pieces[2]
+    pieces = den._pieces[3][2]
     den(x, t, cond)
-    assert den._pieces[2] is pieces  # the same condition slices at every step (static cache keys)
+    assert den._pieces[3][2] is pieces  # the same condition slices at every step (static cache keys)
     plain = GuidedDenoiser(_tiny_fn([]), Guidance.conditional(), tokens_per_call=T)
     c1 = {k: v[:B] if isinstance(v, torch.Tensor) else v for k, v in cond.items()}
     torch.testing.assert_close(plain(x, t, c1), GuidedDenoiser(_tiny_fn([]), Guidance.conditional())(x, t, c1))

@@ -2,7 +2,14 @@
 samplers, guidance and imputation."""
 
 from sceneadapt.diffusion.config import DiffusionConfig, LossConfig, SamplingConfig
-from sceneadapt.diffusion.guidance import Guidance, GuidedDenoiser, combine_guidance, stack_conditions
+from sceneadapt.diffusion.guidance import (
+    Guidance,
+    GuidedDenoiser,
+    check_interval,
+    combine_guidance,
+    interval_timesteps,
+    stack_conditions,
+)
 from sceneadapt.diffusion.losses import masked_l2, x0_losses
 from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS, Parameterisation
 from sceneadapt.diffusion.samplers import (
@@ -40,6 +47,8 @@ __all__ = [
     "cosine_betas",
     "check_sampler",
     "check_spacing",
+    "check_interval",
+    "interval_timesteps",
     "ddim_sample_loop",
     "dpmpp_2m_sample_loop",
     "masked_l2",

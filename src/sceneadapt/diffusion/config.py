@@ -9,9 +9,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 from sceneadapt.config import Config, at_least
 from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS
+from sceneadapt.diffusion.guidance import check_interval
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 
@@ -57,15 +59,19 @@ class SamplingConfig(Config):
     """What a stage's ``predict_step`` (and Stage 0's validation samples) use: ``steps`` respaced steps of
     ``sampler`` (ddim | ddpm | dpm++2m) at the timesteps ``spacing`` places (uniform | quadratic |
     logsnr | karras; ``uniform`` is MDM's, docs/sampling.md "Timestep spacing"), text guidance ``w_t`` (MDM's 2.5; Stages 0 and 2) and scene
-    guidance ``w_s`` (Stage 2). Stage 1 samples conditionally (no guidance weights)."""
+    guidance ``w_s`` (Stage 2), and ``guidance_interval`` ``[σ_lo, σ_hi]``: guidance only at the steps whose
+    σ = √((1−ᾱ)/ᾱ) lies in ``(σ_lo, σ_hi]``, the text term alone elsewhere (None: every step;
+    Kynkäänniemi et al. 2024). Stage 1 samples conditionally (no guidance weights)."""
 
     steps: int = 50
     sampler: str = "ddim"
     spacing: str = "uniform"
     w_t: float = 2.5
     w_s: float = 0.5
+    guidance_interval: Optional[tuple[float, float]] = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "guidance_interval", check_interval(self.guidance_interval, "SamplingConfig.guidance_interval"))
         if self.sampler not in SAMPLERS:
             raise ValueError(f"SamplingConfig.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
         if self.spacing not in SPACINGS:

@@ -25,12 +25,19 @@ single batched backbone call. Typical text CFG with MDM::
         return mdm(x, t, c["text_emb"], c["pad_mask"], uncond=c["uncond"])
     denoise_fn = GuidedDenoiser(model_fn, Guidance.text(2.5))
     x0 = ddim_sample_loop(denoise_fn, (B, T, 263), schedule, cond=cond)
+
+Guidance on an interval of noise levels (Kynkäänniemi et al. 2024, "Applying guidance in a limited
+interval improves sample and distribution quality in diffusion models"): given ``guided_timesteps``,
+a step at any other timestep evaluates only the conditional term (:attr:`Guidance.solo_term`, the
+text term ``D(T)`` / ``D(T,∅)``; the paper's model is never trained on text and scene together, so
+there is no ``D(T,S)`` to call) and returns it unguided: one term's rows instead of K.
+:attr:`GuidedDenoiser.term_evals` counts the term evaluations per sample row of a run.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -93,6 +100,11 @@ class Guidance:
     def num_terms(self) -> int:
         return len(self.terms)
 
+    @property
+    def solo_term(self) -> int:
+        """The term evaluated alone outside a guidance interval: ``text`` when there is one, else the last."""
+        return self.terms.index("text") if "text" in self.terms else len(self.terms) - 1
+
 
 def combine_guidance(pred: Tensor, guidance: Guidance) -> Tensor:
     """``pred (K·B, ...)`` stacked term-major -> ``x̂0 (B, ...) = D_0 + Σ_k w_k (D_k − D_0)``."""
@@ -154,13 +166,20 @@ class GuidedDenoiser:
     never straddle two terms (every tensor of a ``Mapping`` cond with a leading ``K·B`` dimension is
     sliced alike, once per run, so the adapters' static cache sees the same slices at every step).
     Rows are independent, so the result is the one-call result to float tolerance.
+
+    ``guided_timesteps`` (original timesteps; None: every step) limits guidance to an interval: at
+    other timesteps only :attr:`Guidance.solo_term` is evaluated (the module docstring).
     """
 
-    def __init__(self, model_fn: ModelFn, guidance: Guidance, tokens_per_call: int | None = None):
+    def __init__(self, model_fn: ModelFn, guidance: Guidance, tokens_per_call: int | None = None,
+                 guided_timesteps: Collection[int] | None = None):
         self.model_fn = model_fn
         self.guidance = guidance
         self.tokens_per_call = tokens_per_call  # None: CPU_TOKENS_PER_CALL on CPU, one call elsewhere
-        self._pieces: tuple[Any, int, list[tuple[int, int, Any]]] | None = None  # (cond, chunk, pieces)
+        self.guided_timesteps = None if guided_timesteps is None else frozenset(int(t) for t in guided_timesteps)
+        self.term_evals = 0  # term evaluations per sample row so far (K per guided step, 1 per solo step)
+        self._pieces: dict[int, tuple[Any, int, list[tuple[int, int, Any]]]] = {}  # per term count: (cond, chunk, pieces)
+        self._solo: tuple[Any, Any] | None = None  # (stacked cond, its solo term's rows)
 
     def _chunk_rows(self, x_t: Tensor, K: int) -> int:
         """Rows per backbone call: all ``K·B``, or a divisor-friendly share of one term's ``B``."""
@@ -174,15 +193,33 @@ class GuidedDenoiser:
         per_term = -(-B // most)  # pieces per term
         return -(-B // per_term)
 
-    def _split(self, cond: Any, rows: int, chunk: int) -> list[tuple[int, int, Any]]:
-        if self._pieces is not None and self._pieces[0] is cond and self._pieces[1] == chunk:
-            return self._pieces[2]
-        B = rows // self.guidance.num_terms
-        bounds = [(k * B + a, k * B + min(a + chunk, B)) for k in range(self.guidance.num_terms) for a in range(0, B, chunk)]
-        pieces = [(a, b, {key: v[a:b] if isinstance(v, Tensor) and v.ndim and v.shape[0] == rows else v
-                          for key, v in cond.items()}) for a, b in bounds]
-        self._pieces = (cond, chunk, pieces)  # holding cond keeps its id from being reused
+    def _split(self, cond: Any, rows: int, chunk: int, K: int) -> list[tuple[int, int, Any]]:
+        cached = self._pieces.get(K)
+        if cached is not None and cached[0] is cond and cached[1] == chunk:
+            return cached[2]
+        B = rows // K
+        bounds = [(k * B + a, k * B + min(a + chunk, B)) for k in range(K) for a in range(0, B, chunk)]
+        pieces = [(a, b, _rows_of(cond, rows, a, b)) for a, b in bounds]
+        self._pieces[K] = (cond, chunk, pieces)  # holding cond keeps its id from being reused
         return pieces
+
+    def _solo_cond(self, cond: Any, B: int) -> Any:
+        """The solo term's rows of the stacked ``cond``, sliced once per run (the same objects at every step)."""
+        if self._solo is None or self._solo[0] is not cond:
+            k = self.guidance.solo_term
+            self._solo = (cond, None if cond is None else _rows_of(cond, self.guidance.num_terms * B, k * B, (k + 1) * B))
+        return self._solo[1]
+
+    def _evaluate(self, x_t: Tensor, t: Tensor, cond: Any, K: int) -> Tensor:
+        """``model_fn`` on ``x_t``, ``t`` repeated for ``K`` stacked terms: one call or row chunks -> ``(K·B, ...)``."""
+        x_k = x_t.repeat(K, *([1] * (x_t.ndim - 1))) if K > 1 else x_t
+        t_k = t.repeat(K) if K > 1 else t
+        chunk = self._chunk_rows(x_t, K)
+        self.term_evals += K
+        if chunk < x_k.shape[0] and (cond is None or isinstance(cond, Mapping)):
+            pieces = self._split({} if cond is None else cond, x_k.shape[0], chunk, K)
+            return torch.cat([self.model_fn(x_k[a:b], t_k[a:b], None if cond is None else c) for a, b, c in pieces])
+        return self.model_fn(x_k, t_k, cond)
 
     def __call__(self, x_t: Tensor, t: Tensor, cond: Any = None) -> Tensor:
         K = self.guidance.num_terms
@@ -191,12 +228,32 @@ class GuidedDenoiser:
                 if isinstance(v, Tensor) and v.ndim and v.shape[0] != K * x_t.shape[0]:
                     raise InputError("guidance", f"stacked condition {key!r} has batch {v.shape[0]}, expected "
                                                  f"{K} terms x {x_t.shape[0]} = {K * x_t.shape[0]}")
-        x_k = x_t.repeat(K, *([1] * (x_t.ndim - 1))) if K > 1 else x_t
-        t_k = t.repeat(K) if K > 1 else t
-        chunk = self._chunk_rows(x_t, K)
-        if chunk < x_k.shape[0] and (cond is None or isinstance(cond, Mapping)):
-            pieces = self._split({} if cond is None else cond, x_k.shape[0], chunk)
-            pred = torch.cat([self.model_fn(x_k[a:b], t_k[a:b], None if cond is None else c) for a, b, c in pieces])
-        else:
-            pred = self.model_fn(x_k, t_k, cond)
+        if K > 1 and self.guided_timesteps is not None and int(t[0]) not in self.guided_timesteps:
+            if not isinstance(cond, Mapping) and cond is not None:
+                raise InputError("guidance", "a guidance interval needs the stacked conditions as a mapping (or None)")
+            return self._evaluate(x_t, t, self._solo_cond(cond, x_t.shape[0]), 1)  # outside: the conditional term alone
+        pred = self._evaluate(x_t, t, cond, K)
         return pred if K == 1 else combine_guidance(pred, self.guidance)
+
+
+def check_interval(interval: Sequence[float] | None, where: str = "guidance_interval") -> tuple[float, float] | None:
+    """``(σ_lo, σ_hi)`` as floats with ``0 <= σ_lo < σ_hi`` (σ_hi may be ``inf``), or None; else ``ValueError``."""
+    if interval is None:
+        return None
+    lo, hi = (float(v) for v in interval) if len(interval) == 2 else (math.nan, math.nan)
+    if not (math.isfinite(lo) and lo >= 0 and hi > lo):
+        raise ValueError(f"{where} must be [σ_lo, σ_hi] with 0 <= σ_lo < σ_hi, got {list(interval)}")
+    return lo, hi
+
+
+def interval_timesteps(alphas_cumprod: Tensor, timesteps: Sequence[int], interval: Sequence[float]) -> list[int]:
+    """The ``timesteps`` whose noise level ``σ = √((1−ᾱ_t)/ᾱ_t)`` (EDM's σ of the VP schedule) lies in
+    ``(σ_lo, σ_hi]``: where an interval-limited guidance evaluates every term."""
+    lo, hi = check_interval(interval)
+    ab = alphas_cumprod.double()
+    return [int(t) for t in timesteps if lo < float(((1 - ab[int(t)]) / ab[int(t)]).sqrt()) <= hi]
+
+
+def _rows_of(cond: Mapping[str, Any], rows: int, a: int, b: int) -> dict[str, Any]:
+    """Rows ``a:b`` of every tensor of ``cond`` with a leading ``rows`` dimension; other values as they are."""
+    return {key: v[a:b] if isinstance(v, Tensor) and v.ndim and v.shape[0] == rows else v for key, v in cond.items()}

@@ -44,6 +44,8 @@ def evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="override sampling.steps")
     p.add_argument("--sampler", choices=SAMPLERS, help="override sampling.sampler (ddim | ddpm | dpm++2m)")
     p.add_argument("--spacing", choices=SPACINGS, help="override sampling.spacing (uniform | quadratic | logsnr | karras)")
+    p.add_argument("--guidance-interval", type=float, nargs=2, metavar=("SIGMA_LO", "SIGMA_HI"),
+                   help="override sampling.guidance_interval: guide only where sigma is in (lo, hi]")
     add_precision_argument(p)
     p.add_argument("--device", default="cpu", help="torch device for generation (cpu, cuda)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -130,7 +132,7 @@ def evaluate_main(args: argparse.Namespace) -> int:
     overrides = {}
     for key, value in (("protocol.replications", args.replications), ("protocol.num_samples", args.num_samples),
                        ("sampling.steps", args.steps), ("sampling.sampler", args.sampler),
-                       ("sampling.spacing", args.spacing),
+                       ("sampling.spacing", args.spacing), ("sampling.guidance_interval", args.guidance_interval),
                        ("sampling.precision", args.precision)):
         if value is not None:
             overrides[key] = value

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Literal, Optional, Union
 
 from sceneadapt.config import at_least
+from sceneadapt.diffusion.guidance import check_interval
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.errors import InputError
@@ -95,6 +96,7 @@ class SamplingSpec:
     sampler: str = "ddim"  # the paper's protocol; dpm++2m reaches it in fewer steps (benchmarks/bench_sampler_quality.py)
     steps: int = 50
     spacing: str = "uniform"  # uniform (MDM's) | quadratic | logsnr | karras: where the respaced steps lie
+    guidance_interval: Optional[tuple[float, float]] = None  # [σ_lo, σ_hi]: guide only there (None: every step)
     w_t: float = 2.5
     batch_size: int = 64
     precision: Optional[str] = None
@@ -105,6 +107,7 @@ class SamplingSpec:
             raise ValueError(f"sampling.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
         if self.spacing not in SPACINGS:
             raise ValueError(f"sampling.spacing must be one of {' | '.join(SPACINGS)}, got {self.spacing!r}")
+        object.__setattr__(self, "guidance_interval", check_interval(self.guidance_interval, "sampling.guidance_interval"))
         if self.bf16 is not None and self.precision is not None:
             raise ValueError("give sampling.precision or the old sampling.bf16, not both")
         if self.mode not in PRECISIONS:

@@ -22,11 +22,13 @@ from sceneadapt.config import plain
 from sceneadapt.diffusion import (
     DiffusionConfig,
     DiffusionSchedule,
+    GuidedDenoiser,
     LossConfig,
     Parameterisation,
     SamplingConfig,
     check_sampler,
     check_spacing,
+    interval_timesteps,
     sample_loop,
     x0_losses,
 )
@@ -130,7 +132,7 @@ class MotionDiffusionModule(L.LightningModule):
         self.max_frames, self.fps = max_frames, fps
         sm = self.sampling
         self.guidance, self.scene_guidance, self.sample_steps, self.sampler = sm.w_t, sm.w_s, sm.steps, sm.sampler
-        self.spacing = sm.spacing
+        self.spacing, self.guidance_interval = sm.spacing, sm.guidance_interval
         # Normalisation statistics travel with the checkpoint (copied from the DataModule in setup).
         self.register_buffer("mean", torch.zeros(NFEATS))
         self.register_buffer("std", torch.ones(NFEATS))
@@ -226,11 +228,14 @@ class MotionDiffusionModule(L.LightningModule):
         return configure_optimizers((p for p in self.parameters() if p.requires_grad), self.optim, total)
 
     def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", spacing="uniform", eta=0.0,
-                    impute=None, seed=None, progress=True, autocast_dtype=None) -> Tensor:
+                    impute=None, seed=None, progress=True, autocast_dtype=None,
+                    guidance_interval: tuple[float, float] | None = None) -> Tensor:
         """Run ``sampler`` (ddim | ddpm | dpm++2m) over ``steps`` timesteps placed by ``spacing``
         (uniform | quadratic | logsnr | karras) with ``denoise_fn`` in eval mode, inside the adapters'
         static cache when the stage has adapters (what depends on neither x_t nor t is computed once
-        per run); returns ``(B, T, 263)`` zeroed past ``pad``."""
+        per run); returns ``(B, T, 263)`` zeroed past ``pad``. ``guidance_interval`` ``(σ_lo, σ_hi)``: a
+        :class:`~sceneadapt.diffusion.GuidedDenoiser` evaluates all its terms only at the steps whose σ lies
+        in ``(σ_lo, σ_hi]`` and the conditional term alone elsewhere (Kynkäänniemi et al. 2024)."""
         check_sampler(sampler, "sample")
         check_spacing(spacing, "sample")
         gen = torch.Generator(device=self.device).manual_seed(seed) if seed is not None else None
@@ -241,6 +246,9 @@ class MotionDiffusionModule(L.LightningModule):
         handle = getattr(self, "handle", None)
         try:
             run_t = self.schedule.respace(steps, spacing).timestep_map  # what the loop calls the denoiser with
+            if guidance_interval is not None and isinstance(denoise_fn, GuidedDenoiser):
+                denoise_fn.guided_timesteps = frozenset(
+                    interval_timesteps(self.schedule.alphas_cumprod, run_t.tolist(), guidance_interval))
             with handle.static_cache(timesteps=run_t) if handle is not None else contextlib.nullcontext():
                 x = sample_loop(sampler, denoise_fn, shape, self.schedule, eta=eta, **kw)
         finally:

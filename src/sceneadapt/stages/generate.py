@@ -60,6 +60,8 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
                    help="dpm++2m (second-order ODE solver, 20 steps), ddim (the paper's, 50 steps) or ddpm (ancestral)")
     p.add_argument("--spacing", choices=SPACINGS, default="uniform",
                    help="where the respaced steps lie: uniform in t (MDM's), quadratic, logsnr or karras (docs/sampling.md)")
+    p.add_argument("--guidance-interval", type=float, nargs=2, metavar=("SIGMA_LO", "SIGMA_HI"),
+                   help="guide only at steps whose sigma is in (lo, hi]; the text term alone elsewhere (fewer calls)")
     p.add_argument("--seed", type=int, default=0, help="random seed; with --prompts, caption i uses seed + i")
     p.add_argument("--device", default="cpu", help="torch device to sample on (cpu, cuda, cuda:1, ...)")
     add_precision_argument(p)
@@ -172,7 +174,8 @@ def generate_main(args: argparse.Namespace) -> int:
         keys = _keyframes(args, model, frames) if args.keyframes else None
         feats, joints = sample_motion(
             model, caption, frames, args.num, sdf=sdf, start=start, keys=keys, w_t=args.wt, w_s=args.ws,
-            steps=args.steps, sampler=args.sampler, spacing=args.spacing, seed=args.seed + j, autocast_dtype=autocast_dtype,
+            steps=args.steps, sampler=args.sampler, spacing=args.spacing, seed=args.seed + j,
+            guidance_interval=args.guidance_interval, autocast_dtype=autocast_dtype,
         )
         samples += [(caption, args.seed + j, f, jt) for f, jt in zip(feats.numpy(), joints.numpy())]
     with staged_output(out) as stage:  # the sample set appears whole or not at all
@@ -193,6 +196,7 @@ def check_frames(model, seconds: float) -> int:
 def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0.0, 0.0, 0.0),
                   keys: dict[str, torch.Tensor] | None = None, w_t: float = 2.5, w_s: float = 0.5, steps: int = 50,
                   sampler: str = "ddim", spacing: str = "uniform", seed: int | None = 0, progress: bool = True,
+                  guidance_interval: tuple[float, float] | None = None,
                   autocast_dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``num`` samples of one caption from any stage's model.
 
@@ -205,7 +209,8 @@ def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0
 
     emb = model.encode_text([text] * num)
     lengths = [frames] * num
-    common = dict(steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress, autocast_dtype=autocast_dtype)
+    common = dict(steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress, autocast_dtype=autocast_dtype,
+                  guidance_interval=None if guidance_interval is None else tuple(guidance_interval))
     if isinstance(model, SceneAware):
         local = None
         if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)

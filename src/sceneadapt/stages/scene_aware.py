@@ -287,7 +287,8 @@ class SceneAware(AdaptedStage):
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps,
-                              sampler=self.sampler, spacing=self.spacing, progress=False)
+                              sampler=self.sampler, spacing=self.spacing,
+                              guidance_interval=self.guidance_interval, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}
 
 

@@ -111,5 +111,5 @@ class TextToMotion(MotionDiffusionModule):
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, sampler=self.sampler,
-                                        spacing=self.spacing, progress=False)
+                                        spacing=self.spacing, guidance_interval=self.guidance_interval, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"], "text": batch.get("text")}
