@@ -1,6 +1,7 @@
 """Sampling speed against a same-run MDM-reference-style loop, per sample and per denoiser call.
 
-    .venv/bin/python benchmarks/bench_sampling.py [--threads 2] [--batches 8 32] [--reps 3] [--tiny]
+    .venv/bin/python benchmarks/bench_sampling.py [--threads 2] [--batches 8 32] [--reps 3] [--tiny] \
+        [--interval STEPS GUIDED ...] [--ratio-only]
 
 Baseline, written here from MDM's published architecture and sampling procedure (Tevet et al. 2023:
 512-d, 8 post-norm layers, 4 heads, FF 1024, GELU, one text+time token in front of the frames,
@@ -20,6 +21,11 @@ row chunks (``diffusion/guidance.py``); the "one call" rows time the same step a
 backbone call, for comparison. Every sampler makes one call per
 step (its update is a few elementwise ops), so s/sample = (setup + steps × step) / B for each sampler
 and step count; the reference's step is timed as a whole (two calls and its DDPM update).
+With guidance on an interval of noise levels (``--interval STEPS GUIDED``: GUIDED of STEPS steps run
+all three terms, the others the text term alone), s/sample = (setup + GUIDED × step + (STEPS −
+GUIDED) × solo step) / B, the solo step timed the same way (a GuidedDenoiser whose interval holds no
+step). The "calls / sample" column counts term evaluations per sample (the reference: 2 × 50);
+``--ratio-only`` times only what the per-sample table needs.
 
 Columns: wall clock, and this process's CPU time / threads ("CPU": what it costs with the cores to
 itself; on a shared machine the wall clock also counts other jobs). GFLOP/s count matmuls and
@@ -125,9 +131,10 @@ def recording_sampler(record: dict):
 RUN_T = DiffusionSchedule(1000).respace(50).timestep_map  # the timesteps of the 50-step run timed
 
 
-def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = False) -> dict:
+def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = False, solo: bool = False) -> dict:
     """Setup time of one ``sample()`` with a recording sampler, then the best per-step call
-    (``one_call``: the stacked batch as one backbone call, no row chunks)."""
+    (``one_call``: the stacked batch as one backbone call, no row chunks; ``solo``: a step outside a
+    guidance interval, the conditional term alone)."""
     rec: dict = {}
     with recording_sampler(rec):
         (setup_wall, setup_cpu), = timed(sample, reps=1, warmup=1)
@@ -139,6 +146,8 @@ def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = F
     fn, cond = rec["denoise_fn"], rec["cond"]
     if one_call:
         fn.tokens_per_call = 1 << 62
+    if solo:
+        fn.guided_timesteps = frozenset()  # no step inside the interval: every call is the solo term
     with _step_scope(handle, contexts):
         fn(x, t, cond)  # the first call of a run fills the static cache ...
         times = timed(lambda: fn(x, t, cond), reps=reps, warmup=0)  # ... the timed ones reuse it
@@ -147,7 +156,7 @@ def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = F
         with FlopCounterMode(display=False) as counter:
             fn(x, t, cond)
     return {"setup": (setup_wall, setup_cpu), "step": (min(w for w, _ in times), min(c for _, c in times)),
-            "flops": counter.get_total_flops(), "rows": B * _terms(cond, B)}
+            "flops": counter.get_total_flops(), "rows": B if solo else B * _terms(cond, B)}
 
 
 @contextlib.contextmanager
@@ -196,6 +205,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--frames", type=int, default=196)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--tiny", action="store_true", help="a small model and clip (a smoke test of the script)")
+    ap.add_argument("--interval", type=int, nargs=2, action="append", default=[], metavar=("STEPS", "GUIDED"),
+                    help="also a Stage 2 DPM++(2M) row of STEPS steps, GUIDED of them with all terms (guidance interval)")
+    ap.add_argument("--ratio-only", action="store_true", help="time only the per-sample table's steps")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     size = dict(text_dim=512, d=512, layers=8, heads=4, ff=1024, vit=512, vit_depth=4)
@@ -216,6 +228,37 @@ def main(argv: list[str] | None = None) -> None:
             text = torch.randn(B, size["text_dim"])
             x = torch.randn(B, frames, 263)
             ref_step = timed(lambda: reference_step(ref, spaced, x, 25, text), reps=args.reps)
+            grid = (torch.rand(B, 1, 24, 24, 24, generator=torch.Generator().manual_seed(B)) > 0.8).float()
+            lengths = [frames] * B
+            stage0 = lambda: s0.sample_from_embeddings(text, lengths, guidance=2.5, progress=False)  # noqa: E731
+            st0 = measure_stage_step(s0, stage0, args.reps)
+            scene = lambda **kw: s2.sample_scene(text, lengths, grid, w_t=2.5, w_s=0.5, progress=False, **kw)  # noqa: E731
+            no_cakey = lambda h: h.disabled("cakey")  # noqa: E731  (as sample_scene does under m = 0)
+            no_sceneco = lambda h: h.disabled("sceneco")  # noqa: E731
+            st2 = measure_stage_step(s2, scene, args.reps, (no_cakey,))
+            st2_solo = measure_stage_step(s2, scene, args.reps, (no_cakey,), solo=True) if args.interval else None
+            ref_s = [min(t[k] for t in ref_step) for k in (0, 1)]
+            for k, label in ((0, "wall"), (1, "CPU")):
+                base = 50 * ref_s[k] / B
+                per_sample.append((B, label, "MDM reference loop: text CFG, 2 calls/step, DDPM", 50, 100, base, 1.0))
+                for name, st, K in (("sceneadapt Stage 0: text CFG, 2 terms batched per step", st0, 2),
+                                    ("sceneadapt Stage 2: text+scene dual CFG, 3 terms batched per step", st2, 3)):
+                    for sampler, steps in (("DDIM", 50), ("DPM++(2M)", 20), ("DPM++(2M)", 10)):
+                        s = (st["setup"][k] + steps * st["step"][k]) / B
+                        per_sample.append((B, label, f"{name}, {sampler}", steps, K * steps, s, base / s))
+                for steps, guided in args.interval:
+                    s = (st2["setup"][k] + guided * st2["step"][k] + (steps - guided) * st2_solo["step"][k]) / B
+                    per_sample.append((B, label, f"sceneadapt Stage 2: dual CFG on {guided} of the steps, the text term "
+                                                 f"alone on the others, DPM++(2M)", steps, 3 * guided + steps - guided, s,
+                                       base / s))
+            if args.ratio_only:
+                call_rows = [("Stage 0 step (text CFG)", st0["rows"], [st0["step"]], st0["flops"]),
+                             ("Stage 2 step, SceneCo cached", st2["rows"], [st2["step"]], st2["flops"])]
+                if st2_solo is not None:
+                    call_rows.append(("Stage 2 solo step (text term alone)", st2_solo["rows"], [st2_solo["step"]],
+                                      st2_solo["flops"]))
+                per_call.append((B, call_rows, None, None, None, None))
+                continue
             with FlopCounterMode(display=False) as fc, torch.no_grad():
                 ref(x, torch.full((B,), 500), text)
             ref_flops = fc.get_total_flops()
@@ -225,15 +268,7 @@ def main(argv: list[str] | None = None) -> None:
             with FlopCounterMode(display=False) as fc:
                 _own_call(s0, x, text)
             own_flops = fc.get_total_flops()
-            grid = (torch.rand(B, 1, 24, 24, 24, generator=torch.Generator().manual_seed(B)) > 0.8).float()
-            lengths = [frames] * B
-            stage0 = lambda: s0.sample_from_embeddings(text, lengths, guidance=2.5, progress=False)  # noqa: E731
-            st0 = measure_stage_step(s0, stage0, args.reps)
             st0_one = measure_stage_step(s0, stage0, args.reps, one_call=True)
-            scene = lambda **kw: s2.sample_scene(text, lengths, grid, w_t=2.5, w_s=0.5, progress=False, **kw)  # noqa: E731
-            no_cakey = lambda h: h.disabled("cakey")  # noqa: E731  (as sample_scene does under m = 0)
-            no_sceneco = lambda h: h.disabled("sceneco")  # noqa: E731
-            st2 = measure_stage_step(s2, scene, args.reps, (no_cakey,))
             st2_uncached = measure_stage_step(s2, scene, args.reps, (no_cakey, no_cache))
             st2_plain = measure_stage_step(s2, scene, args.reps, (no_cakey, no_sceneco))
             st2_one = measure_stage_step(s2, scene, args.reps, (no_cakey,), one_call=True)
@@ -245,15 +280,6 @@ def main(argv: list[str] | None = None) -> None:
             st2_keys = measure_stage_step(s2, keyed, args.reps)
             st2_cakey = measure_stage_step(s2, keyed, args.reps, (no_sceneco,))
 
-            ref_s = [min(t[k] for t in ref_step) for k in (0, 1)]
-            for k, label in ((0, "wall"), (1, "CPU")):
-                base = 50 * ref_s[k] / B
-                per_sample.append((B, label, "MDM reference loop: text CFG, 2 calls/step, DDPM", 50, base, 1.0))
-                for name, st in (("sceneadapt Stage 0: text CFG, 2 terms batched per step", st0),
-                                 ("sceneadapt Stage 2: text+scene dual CFG, 3 terms batched per step", st2)):
-                    for sampler, steps in (("DDIM", 50), ("DPM++(2M)", 20), ("DPM++(2M)", 10)):
-                        s = (st["setup"][k] + steps * st["step"][k]) / B
-                        per_sample.append((B, label, f"{name}, {sampler}", steps, s, base / s))
             call_rows = [("reference MDM call", B, ref_call, ref_flops), ("sceneadapt MDM backbone call", B, own_call, own_flops)]
             for name, st in (("Stage 0 step (text CFG)", st0), ("Stage 0 step, one 2B call", st0_one),
                              ("Stage 2 step, SceneCo cached", st2), ("Stage 2 step, SceneCo cached, one 3B call", st2_one),
@@ -264,10 +290,10 @@ def main(argv: list[str] | None = None) -> None:
                 call_rows.append((name, st["rows"], [st["step"]], st["flops"]))
             per_call.append((B, call_rows, st2, st2_plain, st2_keys, st2_cakey))
     print("Per sample, extrapolated to the full run (see the module docstring); x = speed-up over the reference")
-    print("| B | clock | configuration | steps | s / sample | x vs reference |")
-    print("|---|---|---|---|---|---|")
-    for B, label, name, steps, s, ratio in per_sample:
-        print(f"| {B} | {label} | {name} | {steps} | {s:.3f} | {ratio:.2f}x |")
+    print("| B | clock | configuration | steps | calls / sample | s / sample | x vs reference |")
+    print("|---|---|---|---|---|---|---|")
+    for B, label, name, steps, calls, s, ratio in sorted(per_sample, key=lambda r: (r[0], r[1] != "wall")):
+        print(f"| {B} | {label} | {name} | {steps} | {calls} | {s:.3f} | {ratio:.2f}x |")
     end_peak = gemm_peak(torch.float32, n=256 if args.tiny else 2048)  # a shared machine's load moves it
     print(f"fp32 GEMM peak at the end (wall | CPU) {end_peak[0]:.0f} | {end_peak[1]:.0f} GFLOP/s; % peak below uses the "
           f"higher of the two")
@@ -284,6 +310,8 @@ def main(argv: list[str] | None = None) -> None:
     print("| B | condition | overhead |")
     print("|---|---|---|")
     for B, _, st2, st2_plain, st2_keys, st2_cakey in per_call:
+        if st2 is None:  # --ratio-only
+            continue
         print(f"| {B} | text + scene, no keyframes (CaKey skipped) | {100 * (st2['step'][1] / st2_plain['step'][1] - 1):+.0f}% |")
         print(f"| {B} | keyframes every 20 frames (CaKey active) | {100 * (st2_keys['step'][1] / st2_cakey['step'][1] - 1):+.0f}% |")
     print(f"\nload average (1 min) at end {os.getloadavg()[0]:.2f}")
