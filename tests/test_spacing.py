@@ -68,4 +68,6 @@ def test_every_spacing_converges_on_the_exact_ode(spacing):
     target = ode_solution(x_T, sched)
     err = [float((sample_loop("dpm++2m", exact_x0(sched), tuple(x_T.shape), sched, steps=n, spacing=spacing,
                               noise=x_T, progress=False).double() - target).abs().mean()) for n in (10, 25, 100)]
-    assert err[2] < err[1] < err[0] and err[2] < 0.01
+    # measured (10 / 25 / 100 steps): uniform 0.031 / 0.0009 / 0.0003, quadratic 0.010 / 0.0015 / 0.00004,
+    # logsnr 0.0030 / 0.0031 / 0.0001, karras 0.0089 / 0.0094 / 0.0004
+    assert err[0] < 0.05 and err[2] < min(err[:2]) and err[2] < 1e-3

@@ -18,9 +18,9 @@ the ``spacing`` (:data:`SPACINGS`, docs/sampling.md "Timestep spacing"): ``unifo
 improved-diffusion: evenly spaced in t, both ends kept), ``quadratic`` (DDIM's "quad", Song et al.
 2021: ``t_i ∝ i²``, denser at low noise), ``logsnr`` (evenly spaced in λ = log(α/σ), as DPM-Solver's
 "logSNR" steps) and ``karras`` (EDM's ρ = 7 spacing in σ = √((1−ᾱ)/ᾱ), Karras et al. 2022). The last
-two are defined between the two ends of the trained grid's *second* noisiest step and its least
-noisy one (the noisiest is always kept): with the cosine schedule's β clip at 0.999, t = T−1 sits at
-σ ≈ 1000 and would otherwise take most of the steps. Every spacing snaps its targets to distinct
+two ramp from the trained grid's *second* noisiest step, or σ = 80 (EDM's σ_max) where that is
+noisier, to its least noisy one, and the noisiest step is always kept: with the cosine schedule's
+β clip at 0.999, t = T−1 sits at σ ≈ 1000 and would otherwise take most of the steps. Every spacing snaps its targets to distinct
 trained timesteps, starts at T−1 and ends at 0.
 
 Coefficients are computed in float64 and handed out in float32 on the device of ``t`` (cached per
@@ -60,6 +60,7 @@ SPACINGS = ("uniform", "quadratic", "logsnr", "karras")
 """The timestep spacings of a respaced run (the module docstring); ``uniform`` is MDM's and the default."""
 
 KARRAS_RHO = 7.0  # EDM's ρ (Karras et al. 2022, eq. 5)
+SIGMA_MAX = 80.0  # EDM's σ_max: where the logsnr / karras ramps start at the most (λ = −log σ_max)
 
 
 def check_spacing(name: str, where: str = "spacing") -> str:
@@ -114,11 +115,11 @@ def space_timesteps(num_timesteps: int, steps: int | Sequence[int], spacing: str
         ab = alphas_cumprod.double()
         if spacing == "logsnr":
             curve = 0.5 * torch.log(ab / (1 - ab))  # λ, increasing as t decreases
-            hi, lo = float(curve[T - 2]), float(curve[0])
+            hi, lo = max(float(curve[T - 2]), -math.log(SIGMA_MAX)), float(curve[0])
             values = [hi + (lo - hi) * i / (n - 2) for i in range(n - 1)]
         else:  # karras: σ_i = (σ_max^{1/ρ} + i/(n−2) (σ_min^{1/ρ} − σ_max^{1/ρ}))^ρ
             curve = ((1 - ab) / ab).sqrt()
-            a, b = float(curve[T - 2]) ** (1 / KARRAS_RHO), float(curve[0]) ** (1 / KARRAS_RHO)
+            a, b = min(float(curve[T - 2]), SIGMA_MAX) ** (1 / KARRAS_RHO), float(curve[0]) ** (1 / KARRAS_RHO)
             values = [(a + (b - a) * i / (n - 2)) ** KARRAS_RHO for i in range(n - 1)]
         return _snap([T - 1.0] + [_fractional_t(curve, v) for v in values], T)
     kept = sorted(set(int(k) for k in steps))
