@@ -1,9 +1,11 @@
 # `sceneadapt evaluate -c recipes/eval/demo.yaml`: the paper's Tables 1 and 3 in miniature on the
 # embedded world, from the models `make demo` trains (runs/demo/...). Report: runs/demo/report/.
-# Sized for a 2-core CPU: 11 rows x 32 entries x 2 replications, 10 DDIM steps (the demo models'
-# schedule has 50). Measured (benchmarks/bench_evaluate.py, this shared 2-core machine under load):
-# ~0.67 s per generated sample in fp32, ~0.46 s with bf16 autocast, i.e. ~8 min (fp32) / ~5.5 min
-# (bf16) for these 704 samples; an idle 2-core CPU is ~2-3x faster. bf16 pays only on CPUs with
+# Sized for a 2-core CPU: 11 rows x 32 entries x 2 replications, 10 DPM-Solver++(2M) steps at the
+# karras spacing (the demo models' schedule has 50): the same calls as 10 DDIM steps, and on the demo
+# models equal to the paper's 50 DDIM steps on every measured row (benchmarks/RESULTS.md, "Issue 15,
+# last must-show"; 10 evenly spaced DDIM or DPM++ steps missed there on the text + scene rows).
+# Measured (benchmarks/bench_evaluate.py, this shared 2-core machine under load): ~0.67 s per
+# generated sample in fp32, ~0.46 s with bf16 autocast, i.e. ~8 min (fp32) / ~5.5 min (bf16) for these 704 samples; an idle 2-core CPU is ~2-3x faster. bf16 pays only on CPUs with
 # AMX/AVX512-BF16, which `precision: auto` detects. Tighter intervals: `--replications N --num-samples N`.
 data:
   world: data/world                 # holds humanml3d/ and trumans/ (sceneadapt synth data/world --size full)
@@ -15,8 +17,9 @@ evalset:
 evaluator: runs/demo/evaluator/checkpoints/last.ckpt   # sceneadapt fit -c recipes/demo/evaluator.yaml
 stage0: runs/demo/stage0/checkpoints/last.ckpt
 sampling:
-  sampler: ddim                     # ddim | ddpm | dpm++2m
+  sampler: dpm++2m                  # ddim | ddpm | dpm++2m
   steps: 10
+  spacing: karras                   # uniform (MDM's) | quadratic | logsnr | karras
   w_t: 2.5
   batch_size: 64
   precision: auto                   # auto | fp32 | bf16
