@@ -86,3 +86,27 @@ def test_interval_in_sigma_and_its_config():
     for bad in ([3.0, 0.5], [-1.0, 2.0], [1.0]):
         with pytest.raises(ValueError, match="guidance_interval"):
             SamplingConfig(guidance_interval=bad)
+
+
+def test_a_stage_run_guides_only_inside_the_interval(monkeypatch):
+    """Through a stage's sampler: the interval in σ picks the guided steps of the run, the others run
+    the text term alone (B rows instead of 2B), and no interval is guidance at every step."""
+    from tiny_stage_files import TINY
+
+    from sceneadapt.diffusion import interval_timesteps
+    from sceneadapt.stages import TextToMotion
+
+    model = TextToMotion(**TINY).eval()
+    seen: list[tuple[int, int]] = []
+    real = model.backbone.forward
+    monkeypatch.setattr(model.backbone, "forward", lambda x, t, *a, **k: seen.append((int(t[0]), x.shape[0])) or real(x, t, *a, **k))
+    emb = torch.randn(2, 16)
+    run_t = model.schedule.respace(6).timestep_map.tolist()
+    guided = interval_timesteps(model.schedule.alphas_cumprod, run_t, (0.5, 5.0))
+    assert 0 < len(guided) < len(run_t)
+    model.sample_from_embeddings(emb, [8, 8], guidance=2.5, steps=6, guidance_interval=(0.5, 5.0), progress=False, seed=0)
+    assert sorted(t for t, rows in seen if rows == 4) == sorted(guided)
+    assert sorted(t for t, rows in seen if rows == 2) == sorted(set(run_t) - set(guided))
+    seen.clear()
+    model.sample_from_embeddings(emb, [8, 8], guidance=2.5, steps=6, progress=False, seed=0)
+    assert all(rows == 4 for _, rows in seen) and len(seen) == 6
