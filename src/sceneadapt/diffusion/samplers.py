@@ -25,16 +25,8 @@ Per step, from ``x_t`` at respaced index i (docs/facts.md §2.1, §2.3):
    data (tests/test_dpm_solver.py) instead of reducing it.
 
 The loops only ever ask the denoiser for x̂0, so any parameterisation converted to x0 before
-guidance works with all of them.
-   DPM-Solver++(2M) (Lu et al. 2022, "DPM-Solver++", Algorithm 2; docs/sampling.md): with
-   ``α_i = √ᾱ_i``, ``σ_i = √(1−ᾱ_i)``, ``λ_i = log(α_i/σ_i)`` and ``h = λ_{i-1} − λ_i``,
-   ``x_{i-1} = (σ_{i-1}/σ_i) x_i − α_{i-1} (e^{−h} − 1) D``, where ``D = x̂0`` at the first and last
-   step (there it is exactly DDIM's deterministic update) and otherwise the second-order multistep
-   estimate ``D = (1 + 1/(2r)) x̂0_i − 1/(2r) x̂0_{i+1}``, ``r = h_prev / h``: one denoiser call per
-   step, like DDIM, but second order in the step size along the probability-flow ODE.
-
-The denoiser is only ever asked for x̂0 (a preconditioned parameterisation converts to x0 before
-guidance, so every loop works with any of them).
+guidance works with all of them. Which steps they visit is the schedule's respacing
+(:func:`~sceneadapt.diffusion.schedule.space_timesteps`, ``spacing=``; docs/sampling.md).
 
 The loops run without autograd: under ``torch.inference_mode`` (results are inference tensors:
 ``.clone()`` them before using them in autograd), or, with ``autocast_dtype`` (e.g. bf16 on CPU or
