@@ -67,7 +67,8 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert gt["mjpe_key_local"]["mean"] == 0.0 and imputation["mjpe_key_local"]["mean"] < 1e-5
     assert {c["status"] for c in res["claims"]} <= {"reproduced", "within noise", "not reproduced", "not evaluated"}
     # + the world's two checks and Table 4's claim
-    assert len(res["claims"]) == 13  # with the single-stage ablation (found from its adapter kinds)
+    # + the halving and w_s = 0 claims of the sweep (issue 14)
+    assert len(res["claims"]) == 15  # with the single-stage ablation (found from its adapter kinds)
     # Table 4: the scene clips themselves never collide (the world plans them clear of the furniture), sit in
     # their grid and match themselves; SceneCo starts as the identity, so Stage 2 inbetweens as Stage 1 does
     t4 = {r["role"]: r["metrics"] for r in res["tables"]["scene_inbetween"]}
