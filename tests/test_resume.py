@@ -45,9 +45,11 @@ def _losses(root: Path) -> list[tuple[int, str]]:
 
 
 @pytest.mark.slow
-def test_kill_9_then_resume_equals_the_uninterrupted_run(tiny_world: Path, tmp_path: Path):
+@pytest.mark.parametrize("bucket_pool", [0, 4], ids=["padded", "length-bucketed"])
+def test_kill_9_then_resume_equals_the_uninterrupted_run(tiny_world: Path, tmp_path: Path, bucket_pool: int):
     recipe = yaml.safe_load(yaml.safe_dump(RECIPE))
     recipe["data"]["init_args"]["root"] = str(tiny_world / "humanml3d")
+    recipe["data"]["init_args"]["bucket_pool"] = bucket_pool
     plain = tmp_path / "tiny.yaml"
     plain.write_text(yaml.safe_dump(recipe))
     recipe["trainer"]["callbacks"] = [{"class_path": "test_resume.KillAt", "init_args": {"step": KILL_AT}}]

@@ -240,13 +240,16 @@ def test_same_seed_byte_identical(world, tmp_path):
     assert _hash_tree(again) != _hash_tree(world)  # another seed, another world
     (again / "humanml3d" / "texts" / "999999.txt").write_text("stale#stale/NOUN#0.0#0.0\n")
     (again / "trumans" / "Scene" / "room_042.npy").write_bytes(b"stale")
-    assert main(["synth", str(again), "--seed", "3", "--size", "tiny", "--no-progress", "--overwrite"]) == 0
+    # two writer processes (the fixture's world was written in one): the same bytes
+    assert main(["synth", str(again), "--seed", "3", "--size", "tiny", "--no-progress", "--overwrite",
+                 "--workers", "2"]) == 0
     a, b = _hash_tree(world), _hash_tree(again)
     assert a == b and len(a) > 100  # byte-identical, stale files of the old world removed
 
 
 @pytest.mark.parametrize("argv, fault", [
-    (["--size", "huge"], "--size"), (["--seed", "-1"], "--seed"), (["--seed", "x"], "--seed")])
+    (["--size", "huge"], "--size"), (["--seed", "-1"], "--seed"), (["--seed", "x"], "--seed"),
+    (["--workers", "0"], "--workers"), (["--workers", "two"], "--workers")])
 def test_bad_arguments_exit_2_and_write_nothing(tmp_path, capsys, argv, fault):
     out = tmp_path / "w"
     assert main(["synth", str(out), *argv]) == 2

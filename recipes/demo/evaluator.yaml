@@ -1,5 +1,7 @@
-# The contrastive evaluator on the embedded world, sized for a 2-core CPU (a few minutes; ~1 s/step
-# at batch 64 on this machine). Relative features (abs_root: false): see recipes/evaluator.yaml.
+# The contrastive evaluator on the embedded world, sized for a 2-core CPU (~2 minutes: ~0.3 s/step at
+# batch 64 with length-bucketed batches on the AMD EPYC). Relative features (abs_root: false): see
+# recipes/evaluator.yaml. 300 steps: its validation R-P@3 was 0.961 at both 200 and 400 steps
+# (runs of 2026-12-17, benchmarks/RESULTS.md).
 #   sceneadapt fit -c recipes/demo/evaluator.yaml
 seed_everything: 20
 model:
@@ -23,9 +25,10 @@ data:
     num_workers: 0
     abs_root: false
     text_encoder: minilm
+    bucket_pool: 20   # length-bucketed batches padded to their longest clip: same clips, ~55% fewer frames a step at 196 (datamodules/bucketing.py)
 trainer:
-  max_steps: 400
-  val_check_interval: 200
+  max_steps: 300
+  val_check_interval: 150
   check_val_every_n_epoch: null
   limit_val_batches: 4
   log_every_n_steps: 25

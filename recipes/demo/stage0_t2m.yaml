@@ -1,4 +1,4 @@
-# Stage 0 on the embedded world, sized for a 2-core CPU (≤ 8 minutes): MDM's design at a smaller
+# Stage 0 on the embedded world, sized for a 2-core CPU (~8 minutes on the AMD EPYC): MDM's design at a smaller
 # width/depth and 6-second windows, the 50-step cosine schedule (MDM's 50-step variant), the same losses.
 #   make demo   (or: sceneadapt synth data/world --size full && sceneadapt fit -c recipes/demo/stage0_t2m.yaml)
 seed_everything: 10
@@ -46,9 +46,10 @@ data:
     abs_root: true
     text_encoder: minilm
     max_motion_length: 120   # 6 s windows keep a CPU step short; the paper's 196 in recipes/stage0_t2m.yaml
+    bucket_pool: 20   # length-bucketed batches padded to their longest clip: same clips, ~30% fewer frames a step (datamodules/bucketing.py)
 trainer:
-  max_steps: 1500
-  val_check_interval: 500
+  max_steps: 1400   # 1,500 until 2026-12-17: `make demo` within 30 min on a 2-core AMD EPYC (issue 14)
+  val_check_interval: 700
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

@@ -3,7 +3,8 @@
 A DataModule's dataset yields one :class:`MotionSample` dict per clip; :func:`collate_motion`
 pads and stacks them into the batch every stage consumes::
 
-    motion    (B, T, 263) float32  normalised, exactly zero past each length (T = max_frames)
+    motion    (B, T, 263) float32  normalised, exactly zero past each length (T = max_frames, or
+                                   the longest length rounded up to ``pad_multiple``)
     pad_mask  (B, T) bool          True = padded frame
     lengths   (B,) int64
     text      list[str]            caption ("" = none / the null text)
@@ -51,8 +52,12 @@ def collate_motion(
     samples: Sequence[MotionSample],
     max_frames: int,
     transform: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    pad_multiple: int | None = None,
 ) -> dict[str, Any]:
     """Pad ``(L_i, F)`` motions to ``(B, max_frames, F)`` and stack the rest (see module docstring).
+
+    ``pad_multiple``: pad only to the longest length rounded up to a multiple of it (at most
+    ``max_frames``), for length-bucketed batches (:mod:`~sceneadapt.datamodules.bucketing`).
 
     ``transform`` maps the zero-padded ``(B, T', F)`` batch (T' = the longest length) to model
     input (e.g. abs-root conversion + normalisation), in place or not; padded frames are zeroed
@@ -68,6 +73,8 @@ def collate_motion(
             name = samples[i].get("name", i)
             raise ValueError(f"sample {name}: motion {tuple(m.shape)} does not fit ({max_frames}, {feat})")
     lengths = torch.tensor([m.shape[0] for m in motions], dtype=torch.int64)
+    if pad_multiple:
+        max_frames = min(max_frames, -(-int(lengths.max()) // pad_multiple) * pad_multiple)
     motion = torch.zeros(bsz, max_frames, feat, dtype=torch.float32)
     for i, m in enumerate(motions):
         motion[i, : m.shape[0]] = m
@@ -102,12 +109,18 @@ def collate_motion(
 class MotionCollate:
     """Picklable ``collate_fn`` (DataLoader workers need one): ``MotionCollate(196)(samples)``."""
 
-    def __init__(self, max_frames: int, transform: Callable[[torch.Tensor], torch.Tensor] | None = None):
+    def __init__(
+        self,
+        max_frames: int,
+        transform: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        pad_multiple: int | None = None,
+    ):
         self.max_frames = int(max_frames)
         self.transform = transform
+        self.pad_multiple = pad_multiple
 
     def __call__(self, samples: Sequence[MotionSample]) -> dict[str, Any]:
-        return collate_motion(samples, self.max_frames, self.transform)
+        return collate_motion(samples, self.max_frames, self.transform, self.pad_multiple)
 
 
 def check_batch(batch: Mapping[str, Any], feature_dim: int = FEATURE_DIM) -> None:

@@ -28,6 +28,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, get_worker_info
 
 from sceneadapt.datamodules.batch import MotionCollate, MotionSample
+from sceneadapt.datamodules.bucketing import LengthBucketBatchSampler
 from sceneadapt.datamodules.hml_index import HmlIndex, IndexConfig, open_index
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, cache_dir_for, inside_root
@@ -105,6 +106,10 @@ class HumanML3DDataset(Dataset):
     def __len__(self) -> int:
         return len(self.index)
 
+    def crop_lengths(self) -> np.ndarray:
+        """``(N,)`` the longest window each sample can yield (its crops are at most this long)."""
+        return np.minimum(self._len, self.max_frames) // self.unit * self.unit
+
     def _generator(self, i: int) -> np.random.Generator:
         if not self.random_crop:
             return np.random.default_rng((self.seed, i))
@@ -170,6 +175,9 @@ class HumanML3DDataModule(L.LightningDataModule):
             :func:`~sceneadapt.text.build_text_encoder`.
         max_motion_length: padded length T (196); min_motion_length / max_source_length: the
             ``40 <= len < 200`` filter; unit_length: crop granularity (4).
+        bucket_pool: train on length-bucketed batches padded to their longest clip (sorted in
+            pools of this many batches, :mod:`~sceneadapt.datamodules.bucketing`); 0 pads every
+            batch to ``max_motion_length`` as MDM does.
         cache_dir: where the index, abs statistics and text embeddings are cached (default
             :func:`default_cache_dir`); cache_text: keep caption embeddings there.
 
@@ -202,6 +210,7 @@ class HumanML3DDataModule(L.LightningDataModule):
         drop_last: bool = True,
         pin_memory: bool = False,
         persistent_workers: bool = False,
+        bucket_pool: int = 0,
     ):
         # Explicit arguments: under LightningCLI a bare save_hyperparameters() records the arguments of
         # the DataModule the CLI instantiated, which is the outer one when this is built inside
@@ -213,6 +222,8 @@ class HumanML3DDataModule(L.LightningDataModule):
             raise InputError("max_motion_length", f"must be a positive multiple of unit_length={unit_length}")
         if not 0 < min_motion_length < max_source_length:
             raise InputError("min_motion_length", "need 0 < min_motion_length < max_source_length")
+        if bucket_pool < 0:
+            raise InputError("bucket_pool", f"must be >= 0 (0 = no bucketing), got {bucket_pool}")
         self.root = Path(root).resolve()
         if not self.root.is_dir():
             raise InputError(root, "HumanML3D folder not found")
@@ -316,16 +327,25 @@ class HumanML3DDataModule(L.LightningDataModule):
             self.dataset(split)
 
     def _loader(self, split: str, train: bool) -> DataLoader:
-        workers = self.num_workers
+        workers, dataset = self.num_workers, self.dataset(split)
+        common = dict(
+            num_workers=workers,
+            pin_memory=self.hparams.pin_memory,
+            persistent_workers=self.hparams.persistent_workers and workers > 0,
+        )
+        if train and self.hparams.bucket_pool > 0:
+            sampler = LengthBucketBatchSampler(
+                dataset.crop_lengths(), self.batch_size, self.hparams.drop_last, self.hparams.bucket_pool
+            )
+            collate = MotionCollate(self.max_motion_length, dataset.transform, pad_multiple=self.unit_length)
+            return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, **common)
         return DataLoader(
-            self.dataset(split),
+            dataset,
             batch_size=self.batch_size,
             shuffle=train,
             drop_last=train and self.hparams.drop_last,
-            num_workers=workers,
-            collate_fn=MotionCollate(self.max_motion_length, self.dataset(split).transform),
-            pin_memory=self.hparams.pin_memory,
-            persistent_workers=self.hparams.persistent_workers and workers > 0,
+            collate_fn=MotionCollate(self.max_motion_length, dataset.transform),
+            **common,
         )
 
     def train_dataloader(self) -> DataLoader:

@@ -39,6 +39,8 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         clip_frames, clip_stride, source_fps, target_fps, grid_extent, scene_outside, val_fraction, test_fraction,
             joints_file: passed to :class:`TrumansDataModule`.
         max_frames: padded length T of both streams (196).
+        prior_bucket_pool: length-bucketed prior batches (``HumanML3DDataModule(bucket_pool=...)``;
+            the prior loss is its own forward pass, so its T need not be the scene clips').
         cache_dir: cache folder for both (default: each dataset's own).
     """
 
@@ -63,6 +65,7 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         test_fraction: float = 0.05,
         cache_dir: str | None = None,
         seed: int = 0,
+        prior_bucket_pool: int = 0,
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -76,6 +79,7 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         self.prior = HumanML3DDataModule(
             str(self.root / humanml3d_dir), batch_size=prior_batch_size, num_workers=num_workers, abs_root=True,
             text_encoder=text_encoder, max_motion_length=max_frames, cache_dir=sub_cache("humanml3d"), seed=seed,
+            bucket_pool=prior_bucket_pool,
         )
         self._scene_kwargs: dict[str, Any] = dict(
             batch_size=scene_batch_size, num_workers=num_workers, joints_file=joints_file, source_fps=source_fps,

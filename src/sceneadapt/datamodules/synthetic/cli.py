@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 from sceneadapt.datamodules.synthetic.world import SIZES, check_world_args, write_world
 from sceneadapt.errors import InputError
+
+
+def default_workers() -> int:
+    return max(1, min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
 
 
 def synth_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,6 +20,9 @@ def synth_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", default="small", help=f"one of {', '.join(SIZES)} (default small)")
     parser.add_argument("--overwrite", action="store_true", help="replace files of an existing world")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--workers", type=str, default=str(default_workers()),
+                        help=f"processes that write it (default {default_workers()}: the CPU's cores, at most 8; "
+                             "the files are the same for any number)")
 
 
 def synth_main(args: argparse.Namespace) -> int:
@@ -22,8 +30,12 @@ def synth_main(args: argparse.Namespace) -> int:
         seed = int(args.seed)
     except ValueError:
         raise InputError("--seed", f"must be a non-negative integer, got {args.seed!r}") from None
+    try:
+        workers = int(args.workers)
+    except ValueError:
+        raise InputError("--workers", f"must be a positive integer, got {args.workers!r}") from None
     check_world_args(args.out_dir, seed, args.size, args.overwrite)
     summary = write_world(args.out_dir, seed=seed, size=args.size, progress=not args.no_progress,
-                          overwrite=args.overwrite)
+                          overwrite=args.overwrite, workers=workers)
     print(json.dumps(summary, indent=1, default=float))
     return 0

@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from sceneadapt.errors import InputError
@@ -37,16 +39,32 @@ def check_world_args(out_dir: str | Path, seed: int, size: str, overwrite: bool 
     return out
 
 
+def _one_thread() -> None:
+    """Worker initialiser: processes, not threads, share the cores (the writers are numpy-bound)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def write_world(out_dir: str | Path, seed: int = 0, size: str = "small", progress: bool = False,
-                overwrite: bool = False) -> dict:
-    """Write the text-motion and scene-motion corpora. Returns their counts and folders:
-    ``{"humanml3d": {...}, "trumans": {...}}``."""
+                overwrite: bool = False, workers: int = 1) -> dict:
+    """Write the text-motion and scene-motion corpora, in ``workers`` processes (the same bytes
+    for any number). Returns their counts and folders: ``{"humanml3d": {...}, "trumans": {...}}``."""
     from sceneadapt.datamodules.synthetic.writer_hml import write_humanml3d
     from sceneadapt.datamodules.synthetic.writer_trumans import write_trumans
 
     out = check_world_args(out_dir, seed, size, overwrite)
+    if not isinstance(workers, int) or workers < 1:
+        raise InputError("--workers", f"must be a positive integer, got {workers!r}")
     n_clips, n_rooms, n_seq = SIZES[size]
-    return {
-        "humanml3d": write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress),
-        "trumans": write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress),
-    }
+    if workers == 1:
+        return {
+            "humanml3d": write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress),
+            "trumans": write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress),
+        }
+    # spawn, not fork: the parent may hold torch's OpenMP pool, which a forked child can deadlock on
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
+        scenes = pool.submit(write_trumans, out / "trumans", n_rooms, n_seq, seed, False)  # first: the longest task
+        text = write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress, pool=pool)
+        return {"humanml3d": text, "trumans": scenes.result()}

@@ -7,12 +7,14 @@
     humanml3d/clips.csv                 id,family,locomotion,frames (for tests, benchmarks, evalsets)
 
 Every clip draws from its own generator seeded by (seed, clip index), so the corpus is
-byte-identical for a seed and does not depend on the order it is written in.
+byte-identical for a seed and does not depend on the order it is written in, nor on how many
+processes write it.
 """
 
 from __future__ import annotations
 
 import re
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
@@ -64,15 +66,15 @@ def generate_clip(family: str, seed: int, index: int, lengths: np.ndarray) -> tu
     raise RuntimeError(f"family {family!r} produced no clip within {MIN_FRAMES + 1}..{MAX_FRAMES + 1} frames")
 
 
-def write_humanml3d(root: str | Path, n_clips: int, seed: int, progress: bool = True) -> dict:
-    """Write ``n_clips`` clips under ``root`` (the ``humanml3d/`` folder). Returns counts and paths."""
-    from sceneadapt.motion import Normalizer, features_from_joints, joints_from_features
 
-    root = Path(root)
-    lengths = target_bone_lengths()
-    schedule = family_schedule(n_clips, seed)
-    ids, rows, vec_paths = [], [], []
-    for i, family in enumerate(tqdm(schedule, desc="text-motion clips", unit="clip", disable=not progress)):
+
+def write_clips(root: str | Path, items: list[tuple[int, str]], seed: int) -> list[str]:
+    """Write clips ``(index, family)`` under ``root``; returns their ``clips.csv`` rows. Each clip
+    depends only on (seed, index), so any split of the clips across processes writes the same bytes."""
+    from sceneadapt.motion import features_from_joints, joints_from_features
+
+    root, lengths, rows = Path(root), target_bone_lengths(), []
+    for i, family in items:
         clip, captions = generate_clip(family, seed, i, lengths)
         clip_id = f"{i:06d}"
         feats = features_from_joints(clip.joints.astype(np.float32), where=f"synthetic clip {clip_id} ({family})")
@@ -83,9 +85,34 @@ def write_humanml3d(root: str | Path, n_clips: int, seed: int, progress: bool = 
         save_npy(root / "new_joints" / f"{clip_id}.npy", joints)
         with atomic_write(root / "texts" / f"{clip_id}.txt", "w") as f:
             f.write("".join(text_line(c) + "\n" for c in captions))
-        ids.append(clip_id)
-        vec_paths.append(root / "new_joint_vecs" / f"{clip_id}.npy")
         rows.append(f"{clip_id},{family},{int(clip.locomotion)},{len(feats)}")
+    return rows
+
+
+def write_humanml3d(root: str | Path, n_clips: int, seed: int, progress: bool = True,
+                    pool: Executor | None = None) -> dict:
+    """Write ``n_clips`` clips under ``root`` (the ``humanml3d/`` folder), in ``pool``'s processes
+    when given. Returns counts and paths."""
+    from sceneadapt.motion import Normalizer
+
+    root = Path(root)
+    schedule = family_schedule(n_clips, seed)
+    items = list(enumerate(schedule))
+    size = max(8, min(100, -(-n_clips // 16)))  # clips a task: a few seconds of work, >= 16 tasks when small
+    chunks = [items[k : k + size] for k in range(0, len(items), size)]
+    bar = tqdm(total=len(items), desc="text-motion clips", unit="clip", disable=not progress)
+    rows: list[str] = []
+    if pool is None:
+        for chunk in chunks:
+            rows += write_clips(root, chunk, seed)
+            bar.update(len(chunk))
+    else:
+        for chunk, job in [(c, pool.submit(write_clips, root, c, seed)) for c in chunks]:
+            rows += job.result()  # in submission order: clips.csv lists the clips by index
+            bar.update(len(chunk))
+    bar.close()
+    ids = [f"{i:06d}" for i, _ in items]
+    vec_paths = [root / "new_joint_vecs" / f"{clip_id}.npy" for clip_id in ids]
 
     order = list(np.random.default_rng([seed, 3]).permutation(ids))
     cuts = np.cumsum([int(round(frac * len(order))) for _, frac in SPLITS[:-1]])
