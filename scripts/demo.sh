@@ -4,8 +4,8 @@
 #   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
-# DEMO_PROFILE=full (`make demo-full`) trains Stage 0-2 2-4x longer, adds the CaKey-dense and single-stage
-# SceneCo ablations and evaluates with more replications (sized for ~75 min on this 2-core CPU).
+# DEMO_PROFILE=full (`make demo-full`) trains Stage 0-2 2-4x longer, adds the CaKey-dense, single-stage
+# SceneCo and keyframe-stride-80 ablations and evaluates with more replications (sized for < 2 h on a 2-core CPU).
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
@@ -63,6 +63,8 @@ fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.ba
 if [ "$PROFILE" = full ]; then
   fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_single_stage" -c recipes/ablations/sceneco_single_stage.yaml \
     --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
+  fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_stride80" -c recipes/ablations/sceneco_stride80.yaml \
+    --model.init_args.base_ckpt="$S0" --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
 fi
 A2="$RUNS/stage2_sceneco/checkpoints/adapters-last.safetensors"
 

@@ -28,7 +28,7 @@ def _fit(module, dm, root: Path, steps: int) -> L.Trainer:
 
 
 def build_models(world: Path, out: Path) -> dict[str, Path]:
-    """Stage 0, evaluator, Stage 1 (CaKey, LoRA, CaKey sparse=False), Stage 2 and single-stage files."""
+    """Stage 0, evaluator, Stage 1 (CaKey, LoRA, CaKey sparse=False), Stage 2, single-stage and stride-80 files."""
     from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
     from sceneadapt.metrics.evaluator import ContrastiveEvaluator
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
@@ -36,7 +36,8 @@ def build_models(world: Path, out: Path) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     files = {k: out / v for k, v in dict(
         stage0="stage0.ckpt", evaluator="evaluator.ckpt", cakey="cakey.safetensors", lora="lora.safetensors",
-        dense="dense.safetensors", stage2="stage2.safetensors", single="single.safetensors").items()}
+        dense="dense.safetensors", stage2="stage2.safetensors", single="single.safetensors",
+        stride80="stride80.safetensors").items()}
     torch.manual_seed(0)
     dm = HumanML3DDataModule(str(world / "humanml3d"), batch_size=8, abs_root=True, text_encoder="hash:16")
     _fit(TextToMotion(**TINY), dm, out, 1).save_checkpoint(files["stage0"])
@@ -49,6 +50,8 @@ def build_models(world: Path, out: Path) -> dict[str, Path]:
     Inbetweening(base_ckpt=base, adapter="cakey", cakey=CaKeyConfig(sparse=False)).save_adapter_file(files["dense"])
     SceneAware(base_ckpt=base, adapters=str(files["cakey"]), **TINY_VIT).save_adapter_file(files["stage2"])
     SceneAware(base_ckpt=base, adapters=None, **TINY_VIT).save_adapter_file(files["single"])
+    # the stride ablation: sparser keyframes than stage2's (the stage's default, 20), told by the file's training record
+    SceneAware(base_ckpt=base, adapters=str(files["cakey"]), keyframe_stride=80, **TINY_VIT).save_adapter_file(files["stride80"])
     return files
 
 
@@ -64,6 +67,7 @@ def write_recipe(path: Path, world: Path, files: dict[str, Path], out: Path, eva
         "protocol": {"replications": 2, "num_samples": 32, "seed": 0},
         "scene": {"sceneadapt": str(files["stage2"]),
                   "extra": [{"name": "SceneCo single-stage", "adapters": str(files["single"]), "w_s": [0.5]},
+                            {"name": "SceneCo keyframe stride 80", "adapters": str(files["stride80"]), "w_s": [0.5]},
                             {"name": "absent ablation", "adapters": str(out.parent / "nope.safetensors"),
                              "optional": True}]},
         "inbetween": {"keyframe_stride": 20, "lora": str(files["lora"]), "cakey": str(files["cakey"]),

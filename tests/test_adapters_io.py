@@ -165,3 +165,10 @@ def test_save_is_atomic_and_checks_suffix(tmp_path):
         save_adapters(handle, tmp_path / "a.pt")
     save_adapters(handle, tmp_path / "a.safetensors")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.adapter_config.json", "a.safetensors"]
+
+
+def test_training_record_is_kept_and_optional(tmp_path):
+    _, _, handle, _ = trained_handle()
+    with_record = save_adapters(handle, tmp_path / "a.safetensors", training={"stage": "SceneAware", "keyframe_stride": 80})
+    assert read_adapter_config(with_record)["training"] == {"stage": "SceneAware", "keyframe_stride": 80}
+    assert "training" not in read_adapter_config(save_adapters(handle, tmp_path / "b.safetensors"))

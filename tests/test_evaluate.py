@@ -44,7 +44,7 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert res["timings"]["total_s"] > 0 and res["recipe"]["w_s"] == [0.0, 0.5, 1.0]
     scene = {r["name"]: r for r in res["tables"]["scene_t2m"]}
     assert [r["role"] for r in res["tables"]["scene_t2m"]] == ["real", "shuffled", "shuffled_time", "stage0", "sceneadapt",
-                                                               "sceneadapt", "sceneadapt", "single_stage"]
+                                                               "sceneadapt", "sceneadapt", "single_stage", "sparse_stride"]
     assert "absent ablation: not evaluated" in " ".join(res["notes"])
     roles = [r["role"] for r in res["tables"]["inbetween"]]
     assert roles == ["gt", "imputation", "lora", "cakey", "cakey_dense"]  # sparse=False found from the file's config
@@ -68,7 +68,8 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert {c["status"] for c in res["claims"]} <= {"reproduced", "within noise", "not reproduced", "not evaluated"}
     # + the world's two checks and Table 4's claim
     # + the halving and w_s = 0 claims of the sweep (issue 14)
-    assert len(res["claims"]) == 15  # with the single-stage ablation (found from its adapter kinds)
+    # with the single-stage ablation (found from its adapter kinds) and the stride ablation (its training record)
+    assert len(res["claims"]) == 16
     # Table 4: the scene clips themselves never collide (the world plans them clear of the furniture), sit in
     # their grid and match themselves; SceneCo starts as the identity, so Stage 2 inbetweens as Stage 1 does
     t4 = {r["role"]: r["metrics"] for r in res["tables"]["scene_inbetween"]}

@@ -146,6 +146,14 @@ def test_table1_shape_ablation_and_any_of_claims():
     assert _status(check_claims(rows, []), "SceneCo's patch tokens beat the ViT's class token") == "reproduced"
     rows[-1]["metrics"]["cfr"]["mean"] = 0.15
     assert _status(check_claims(rows, []), "SceneCo's patch tokens beat") == "not reproduced"
+    # sparser keyframes "do not hurt": CFR not above SceneAdapt's interval at the same w_s (lower is better)
+    base = _scene_rows({0.0: 0.30, 0.5: 0.2})  # SceneAdapt@0.5: CFR 0.2 ± its ci
+    top = base[-1]["metrics"]["cfr"]["mean"] + base[-1]["metrics"]["cfr"]["ci"]
+    for cfr, status in ((0.1, "reproduced"), (top - 1e-6, "reproduced"), (top + 1e-3, "not reproduced")):
+        sparse = _row("stride 80", "sparse_stride", w_s=0.5, cfr=(cfr, 0.01))
+        assert _status(check_claims(base + [sparse], []), "Sparser Stage 2 keyframes do not hurt") == status, cfr
+    alone = _row("stride 80", "sparse_stride", w_s=1.0, cfr=(0.1, 0.01))  # no SceneAdapt row at its w_s: no claim
+    assert not any(c["claim"].startswith("Sparser") for c in check_claims(base + [alone], []))
     cakey = _row("cakey", "cakey", fid=(0.4, 0.01), rp3=(0.7, 0.01), mjpe_all=(0.6, 0.01), mjpe_key=(0.5, 0.0))
     for dense_fid, dense_rp, status in ((0.5, 0.7, "reproduced"), (0.4, 0.6, "reproduced"), (0.3, 0.8, "not reproduced"),
                                         (0.405, 0.7, "within noise")):

@@ -36,6 +36,10 @@ scene:
       adapters: runs/ablations/sceneco_single_stage/checkpoints/adapters-last.safetensors
       w_s: [0.5]
       optional: true
+    - name: SceneCo keyframe stride 80    # Fig. "keyframe strides": the adapter file's training record says 80 > 40
+      adapters: runs/ablations/sceneco_stride80/checkpoints/adapters-last.safetensors
+      w_s: [1.0]
+      optional: true
 inbetween:
   keyframe_stride: 20
   imputation: true

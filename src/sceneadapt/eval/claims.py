@@ -4,7 +4,8 @@ checked against a run's rows by one function, :func:`evaluate_claim`.
 A :class:`ClaimSpec` names the claim, the metric and threshold the report shows, and its tests: each
 :class:`Test` compares one metric of named rows (``row.metric OP factor · other.metric``, or against a
 constant, or "falls along these rows"). Row names are the rows' roles (:class:`~sceneadapt.eval.rows.Role`),
-``sceneadapt@W`` for the SceneAdapt row at ``w_s = W``, ``single_stage@W`` and ``class_token@W``. Verdicts:
+``sceneadapt@W`` for the SceneAdapt row at ``w_s = W``, ``single_stage@W``, ``class_token@W`` and
+``sparse_stride@W``. Verdicts:
 
 - "reproduced": every test holds and the intervals of the spec's ``apart`` pairs do not overlap;
 - "within noise": every test holds but one of those pairs overlaps (more replications would settle it);
@@ -34,7 +35,8 @@ LABELS = {"rp3": "R-P@3", "fid": "FID", "cfr": "CFR", "mmp": "MMP", "jcr": "JCR"
 class Test:
     """``rows[0].metric OP factor · rows[1].metric`` (two rows), ``rows[0].metric OP value`` (one row;
     ``"in"`` takes a ``(lo, hi)`` value), ``"falls"``: non-increasing along ``rows``, last < first, or
-    ``"keeps"``: ``rows[0]`` is not below ``rows[1]``'s 95% interval (mean - ci)."""
+    ``"keeps"``: ``rows[0]`` is not below ``rows[1]``'s 95% interval (mean - ci); ``"keeps_below"``: not
+    above it (mean + ci), for a metric where lower is better."""
 
     metric: str
     rows: tuple[str, ...]
@@ -80,10 +82,12 @@ def _check(test: Test, rows: dict[str, dict]) -> tuple[bool, str] | None:
     if test.op == "falls":
         ok = all(b <= a for a, b in zip(vals, vals[1:])) and vals[-1] < vals[0]
         return ok, f"{label} " + " → ".join(f"{v:.3f}" for v in vals)
-    if test.op == "keeps":
-        floor = vals[1] - got[1]["metrics"][test.metric]["ci"]
-        return vals[0] >= floor, (f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} vs {got[1]['name']} "
-                                  f"{_fmt(got[1], test.metric)} (its interval's floor {floor:.3f})")
+    if test.op in ("keeps", "keeps_below"):
+        below = test.op == "keeps_below"
+        edge = vals[1] + (1 if below else -1) * got[1]["metrics"][test.metric]["ci"]
+        return (vals[0] <= edge if below else vals[0] >= edge), (
+            f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} vs {got[1]['name']} {_fmt(got[1], test.metric)} "
+            f"(its interval's {'top' if below else 'floor'} {edge:.3f})")
     if test.op == "in":
         lo, hi = test.value
         return lo <= vals[0] <= hi, f"{label} {got[0]['name']} {_fmt(got[0], test.metric)}"
@@ -169,9 +173,11 @@ def _fid_extra(single: str, twin: str) -> Callable[[dict[str, dict]], str]:
     return note
 
 
-def claim_table(sweep: list[float], single_stage: list[float], class_token: list[float] = ()) -> list[ClaimSpec]:
+def claim_table(sweep: list[float], single_stage: list[float], class_token: list[float] = (),
+                sparse_stride: list[float] = ()) -> list[ClaimSpec]:
     """Every claim, in report order, for a run whose SceneAdapt rows sit at ``sweep`` (the w_s values,
-    ascending) and whose single-stage and class-token ablation rows at ``single_stage`` / ``class_token``."""
+    ascending) and whose single-stage, class-token and sparse-stride ablation rows at ``single_stage`` /
+    ``class_token`` / ``sparse_stride``."""
     lo, hi = REAL_CFR_RANGE
     sa = [f"{Role.SCENEADAPT}@{w:g}" for w in sweep]
     high = [name for w, name in zip(sweep, sa) if w >= 0.5]
@@ -232,6 +238,12 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
         specs.append(ClaimSpec(
             f"SceneCo's patch tokens beat the ViT's class token on collisions at w_s = {w:g} (Table 5).", "CFR",
             "patch < class token", (Test("cfr", (twin, cls), "<"),), apart=(("cfr", twin, cls),), skip_if_absent=True))
+    for w in sparse_stride:
+        sparse, twin = f"{Role.SPARSE_STRIDE}@{w:g}", f"{Role.SCENEADAPT}@{w:g}"
+        specs.append(ClaimSpec(
+            f"Sparser Stage 2 keyframes do not hurt collisions: SceneCo trained with a sparser keyframe stride collides "
+            f"no more than SceneAdapt at w_s = {w:g} (Fig. \"keyframe strides\").", "CFR",
+            "≤ SceneAdapt's mean + its interval", (Test("cfr", (sparse, twin), "keeps_below"),), skip_if_absent=True))
     specs += [
         ClaimSpec(f"CaKey beats imputation on MJPE(all) and keeps keyframe MJPE near zero (≤ {KEY_MJPE_NEAR_ZERO} m).",
                   "MJPE all; MJPE key", "all: < imputation's; key ≤ 0.05 m",
@@ -278,5 +290,6 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
     def twinned(role: str) -> list[float]:  # the ablation's w_s values that have a SceneAdapt row to compare with
         return [r["w_s"] for r in scene_rows if r["role"] == role and f"{Role.SCENEADAPT}@{r['w_s']:g}" in rows]
 
-    specs = claim_table(sweep, twinned(Role.SINGLE_STAGE), twinned(Role.CLASS_TOKEN)) + ([TABLE4] if scene_inbetween_rows else [])
+    specs = claim_table(sweep, twinned(Role.SINGLE_STAGE), twinned(Role.CLASS_TOKEN), twinned(Role.SPARSE_STRIDE))
+    specs += [TABLE4] if scene_inbetween_rows else []
     return [c for c in (evaluate_claim(s, rows) for s in specs) if c is not None]

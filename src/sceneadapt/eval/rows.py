@@ -12,6 +12,7 @@ class Role:
     REAL, SHUFFLED, SHUFFLED_TIME = "real", "shuffled", "shuffled_time"  # real-motion rows (Table 1)
     STAGE0, SCENEADAPT, SCENE_EXTRA, SINGLE_STAGE = "stage0", "sceneadapt", "scene_extra", "single_stage"
     CLASS_TOKEN = "class_token"  # SceneCo attending to the ViT's class token only (Table 5)
+    SPARSE_STRIDE = "sparse_stride"  # SceneCo trained with sparser keyframes than SceneAdapt's (Fig. "keyframe strides")
     GT, IMPUTATION, LORA, CAKEY, CAKEY_DENSE, INBETWEEN_EXTRA = "gt", "imputation", "lora", "cakey", "cakey_dense", "inbetween_extra"
     SCENE_GT, STAGE1, STAGE2 = "scene_gt", "stage1", "stage2"  # Table 4
 

@@ -95,16 +95,22 @@ class Evaluation:
         self.scene_rows = [Row(
             "MDM (Stage 0)", Role.STAGE0, "scene", s0, source=r.stage0,
             sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.sampling.w_t, seed=b["seed"], **common))]
+        main_stride = None
         for m in r.scene_methods():
             if self._absent(m):
                 continue
             role = m.role
-            if role == Role.SCENE_EXTRA:
-                config = _adapter_kinds(m.source)
+            config = _adapter_kinds(m.source)
+            stride = config.get("training", {}).get("keyframe_stride")
+            if role == Role.SCENEADAPT:
+                main_stride = stride
+            elif role == Role.SCENE_EXTRA:
                 if "cakey" not in config["kinds"]:
                     role = Role.SINGLE_STAGE  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
                 elif config["configs"].get("sceneco", {}).get("scene_tokens") == "class":
                     role = Role.CLASS_TOKEN  # Table 5: the class token instead of the patch tokens
+                elif stride is not None and main_stride is not None and stride > main_stride:
+                    role = Role.SPARSE_STRIDE  # the stride ablation: sparser Stage 2 keyframes
             model = SceneAware.from_adapter_file(r.stage0, m.source).to(self.device)
             if role == Role.SCENEADAPT:
                 self.grid_spec = model.grid_spec

@@ -92,7 +92,11 @@ class AdaptedStage(MotionDiffusionModule):
         from sceneadapt.adapters import save_adapters
 
         base = self.base_checkpoint if Path(self.base_checkpoint).is_file() else None
-        return save_adapters(self.handle, path, base_checkpoint=base, denoiser=self.parameterisation.signature())
+        training = {"stage": type(self).__name__}
+        if getattr(self, "keyframe_stride", None) is not None:
+            training["keyframe_stride"] = int(self.keyframe_stride)
+        return save_adapters(self.handle, path, base_checkpoint=base, denoiser=self.parameterisation.signature(),
+                             training=training)
 
     def load_adapters(self, path: str | Path):
         """The adapters of an adapter file on this stage's backbone, refusing a file trained on a base
