@@ -1,5 +1,5 @@
 """sceneadapt.diffusion: the schedule, the denoiser parameterisation, x0 losses, DDPM/DDIM/DPM-Solver++(2M)
-samplers, guidance and imputation."""
+samplers, guidance, imputation and keyframe warping."""
 
 from sceneadapt.diffusion.config import DiffusionConfig, LossConfig, SamplingConfig
 from sceneadapt.diffusion.guidance import (
@@ -15,6 +15,7 @@ from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS, Parameteris
 from sceneadapt.diffusion.samplers import (
     SAMPLERS,
     Imputation,
+    KeyframeWarp,
     check_sampler,
     ddim_sample_loop,
     dpmpp_2m_sample_loop,
@@ -39,6 +40,7 @@ __all__ = [
     "Guidance",
     "GuidedDenoiser",
     "Imputation",
+    "KeyframeWarp",
     "LossConfig",
     "Parameterisation",
     "SamplingConfig",

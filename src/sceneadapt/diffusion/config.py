@@ -16,6 +16,7 @@ from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS
 from sceneadapt.diffusion.guidance import check_interval
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
+from sceneadapt.motion.warp import KEYFRAME_WARPS
 
 NOISE_SCHEDULES = ("cosine", "linear")
 
@@ -61,7 +62,9 @@ class SamplingConfig(Config):
     logsnr | karras; ``uniform`` is MDM's, docs/sampling.md "Timestep spacing"), text guidance ``w_t`` (MDM's 2.5; Stages 0 and 2) and scene
     guidance ``w_s`` (Stage 2), and ``guidance_interval`` ``[σ_lo, σ_hi]``: guidance only at the steps whose
     σ = √((1−ᾱ)/ᾱ) lies in ``(σ_lo, σ_hi]``, the text term alone elsewhere (None: every step;
-    Kynkäänniemi et al. 2024). Stage 1 samples conditionally (no guidance weights)."""
+    Kynkäänniemi et al. 2024). Stage 1 samples conditionally (no guidance weights). ``keyframe_warp``
+    (none | root | all; ``none``: the paper's sampling): every x̂0 of a run with keyframes is warped
+    through them on the root channels or on all (docs/sampling.md "Keyframe motion warping")."""
 
     steps: int = 50
     sampler: str = "ddim"
@@ -69,6 +72,7 @@ class SamplingConfig(Config):
     w_t: float = 2.5
     w_s: float = 0.5
     guidance_interval: Optional[tuple[float, float]] = None
+    keyframe_warp: str = "none"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "guidance_interval", check_interval(self.guidance_interval, "SamplingConfig.guidance_interval"))
@@ -76,5 +80,8 @@ class SamplingConfig(Config):
             raise ValueError(f"SamplingConfig.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
         if self.spacing not in SPACINGS:
             raise ValueError(f"SamplingConfig.spacing must be one of {' | '.join(SPACINGS)}, got {self.spacing!r}")
+        if self.keyframe_warp not in KEYFRAME_WARPS:
+            raise ValueError(f"SamplingConfig.keyframe_warp must be one of {' | '.join(KEYFRAME_WARPS)}, "
+                             f"got {self.keyframe_warp!r}")
         for name, low in (("steps", 1), ("w_t", 0.0), ("w_s", 0.0)):
             at_least(f"SamplingConfig.{name}", getattr(self, name), low)

@@ -8,8 +8,11 @@ all guidance terms in one batched call); ``t`` is the *original* timestep of a r
 Per step, from ``x_t`` at respaced index i (docs/facts.md §2.1, §2.3):
 
 1. ``x̂0 = denoise_fn(x_t, timestep_map[i], cond)`` (MDM samples with ``clip_denoised=False``: no clamp);
-2. imputation (MDM's inbetweening baseline, optional): ``x̂0 = where(mask, keyframes, x̂0)``;
-3. DDPM: ``x_{i-1} = μ̃(x̂0, x_t) + σ̃ z`` (posterior mean, FIXED_SMALL variance);
+2. keyframe warp (optional, docs/sampling.md "Keyframe motion warping"): x̂0 displaced through the
+   keyframes on some channels, the keyframe offset interpolated linearly in time between them
+   (:func:`~sceneadapt.motion.warp.warp_to_keyframes`; Witkin & Popović 1995);
+3. imputation (MDM's inbetweening baseline, optional): ``x̂0 = where(mask, keyframes, x̂0)``;
+4. DDPM: ``x_{i-1} = μ̃(x̂0, x_t) + σ̃ z`` (posterior mean, FIXED_SMALL variance);
    DDIM (Song et al. 2021): ``ε = (x_t/√ᾱ_i − x̂0)/√(1/ᾱ_i − 1)``,
    ``σ = η √((1−ᾱ_{i-1})/(1−ᾱ_i)) √(1 − ᾱ_i/ᾱ_{i-1})``,
    ``x_{i-1} = √ᾱ_{i-1} x̂0 + √(1−ᾱ_{i-1}−σ²) ε + σ z``; no noise at the last step.
@@ -50,6 +53,7 @@ from tqdm.auto import tqdm
 
 from sceneadapt.diffusion.schedule import DiffusionSchedule
 from sceneadapt.errors import InputError
+from sceneadapt.motion.warp import keyframe_warp_channels, warp_to_keyframes
 
 DenoiseFn = Callable[[Tensor, Tensor, Any], Tensor]
 
@@ -85,7 +89,33 @@ class Imputation:
         return torch.where(self._full_mask().to(x0.device), self.values.to(x0), x0)
 
 
-def _prepare(shape, schedule, steps, noise, impute, device, generator, spacing="uniform"):
+@dataclass
+class KeyframeWarp:
+    """Keyframes every x0 prediction is warped through (displacement map; docs/sampling.md).
+
+    Args:
+        values: ``(B, T, F)`` target motion in the denoiser's (normalised) feature space.
+        mask: ``(B, T)`` bool, True = keyframe (a sample with none is left as it is).
+        kind: ``root`` (channels 0..3) or ``all`` (:data:`~sceneadapt.motion.warp.KEYFRAME_WARPS`).
+    """
+
+    values: Tensor
+    mask: Tensor
+    kind: str = "all"
+
+    def check(self, shape: tuple[int, ...]) -> None:
+        if keyframe_warp_channels(self.kind) is None:
+            raise InputError("keyframe warp", f"kind must be root or all, got {self.kind!r}")
+        Imputation(self.values, self.mask).check(shape)
+        if self.mask.ndim != 2:
+            raise InputError("keyframe warp", f"key mask must be per frame {tuple(shape[:2])}, got {tuple(self.mask.shape)}")
+
+    def apply(self, x0: Tensor) -> Tensor:
+        """x̂0 ``(B, T, F)`` warped through the keyframes on the kind's channels."""
+        return warp_to_keyframes(x0, self.values, self.mask, keyframe_warp_channels(self.kind))
+
+
+def _prepare(shape, schedule, steps, noise, impute, device, generator, spacing="uniform", warp=None):
     spaced = schedule.respace(steps, spacing)
     if noise is not None:
         if tuple(noise.shape) != tuple(shape):
@@ -93,8 +123,9 @@ def _prepare(shape, schedule, steps, noise, impute, device, generator, spacing="
         x = noise.to(device=device, dtype=torch.float32)
     else:
         x = torch.randn(shape, device=device, generator=generator)
-    if impute is not None:
-        impute.check(tuple(shape))
+    for constraint in (impute, warp):
+        if constraint is not None:
+            constraint.check(tuple(shape))
     return spaced, x
 
 
@@ -104,11 +135,15 @@ def _reverse_steps(spaced: DiffusionSchedule, desc: str, progress: bool):
 
 
 def _x0_at(denoise_fn: DenoiseFn, x: Tensor, spaced: DiffusionSchedule, i: int, cond: Any,
-           impute: Imputation | None) -> Tensor:
+           impute: Imputation | None, warp: KeyframeWarp | None = None) -> Tensor:
     """x̂0 ``(B, T, F)`` float32 at respaced step ``i``, the denoiser called with that step's original
-    timestep, with the keyframes imposed when ``impute`` is given (every sampler's first move per step)."""
+    timestep, warped through the keyframes when ``warp`` is given, then with the keyframes imposed when
+    ``impute`` is given (every sampler's first move per step; warping first, so that imputation's
+    pasted keyframes do not hide the offset from the frames between them)."""
     t = torch.full((x.shape[0],), int(spaced.timestep_map[i]), device=x.device, dtype=torch.long)
     x0 = denoise_fn(x, t, cond).float()
+    if warp is not None:
+        x0 = warp.apply(x0)
     return x0 if impute is None else impute.apply(x0)
 
 
@@ -132,6 +167,7 @@ def p_sample_loop(
     steps: int | None = None,
     spacing: str = "uniform",
     impute: Imputation | None = None,
+    warp: KeyframeWarp | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,
@@ -147,6 +183,7 @@ def p_sample_loop(
             timesteps ``spacing`` places (:data:`~sceneadapt.diffusion.schedule.SPACINGS`; ``uniform``: MDM's).
         cond: passed to ``denoise_fn`` unchanged (stacked per-term conditions for guidance).
         impute: keyframes imposed on every x̂0 (MDM's inbetweening baseline).
+        warp: keyframes every x̂0 is warped through before imputation (:class:`KeyframeWarp`).
         noise: ``x_T`` to start from (default: drawn with ``generator``).
         autocast_dtype: e.g. ``torch.bfloat16`` to run the denoiser under autocast on CPU or GPU.
         progress: show a tqdm bar.
@@ -154,10 +191,10 @@ def p_sample_loop(
     Returns:
         ``(B, T, F)`` float32 sample ``x_0``.
     """
-    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing)
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
     with _no_grad_region(x.device, autocast_dtype):
         for i in _reverse_steps(spaced, "DDPM", progress):
-            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
+            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             mean, _, log_var = spaced.q_posterior_mean_variance(x0, x, i)  # i: one step for the batch
             if i > 0:
                 x = mean + math.exp(0.5 * log_var) * torch.randn(x.shape, device=x.device, generator=generator)
@@ -176,6 +213,7 @@ def ddim_sample_loop(
     spacing: str = "uniform",
     eta: float = 0.0,
     impute: Imputation | None = None,
+    warp: KeyframeWarp | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,
@@ -186,10 +224,10 @@ def ddim_sample_loop(
     :func:`p_sample_loop`; returns the ``(B, T, F)`` float32 sample."""
     if not eta >= 0:
         raise InputError("sampler", f"eta must be >= 0, got {eta}")
-    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing)
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
     with _no_grad_region(x.device, autocast_dtype):
         for i in _reverse_steps(spaced, "DDIM", progress):
-            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
+            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             eps = spaced.eps_from_x0(x, i, x0)
             ab, ab_prev = float(spaced.alphas_cumprod[i]), float(spaced.alphas_cumprod_prev[i])
             sigma = eta * math.sqrt((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev))
@@ -208,6 +246,7 @@ def dpmpp_2m_sample_loop(
     steps: int | None = None,
     spacing: str = "uniform",
     impute: Imputation | None = None,
+    warp: KeyframeWarp | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,
@@ -216,12 +255,12 @@ def dpmpp_2m_sample_loop(
 ) -> Tensor:
     """DPM-Solver++(2M) in the x0 (data-prediction) form: deterministic, one denoiser call per step,
     second order (module docstring). Arguments as :func:`p_sample_loop`; returns ``(B, T, F)`` float32."""
-    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing)
+    spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
     ab, ab_prev = spaced.alphas_cumprod, spaced.alphas_cumprod_prev
     x0_prev, h_prev = None, 0.0
     with _no_grad_region(x.device, autocast_dtype):
         for i in _reverse_steps(spaced, "DPM++2M", progress):
-            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute)
+            x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             if i == 0:  # σ = 0 next: the ODE ends at the (imputed) x0 prediction, as DDIM's last step does
                 x = x0
                 break

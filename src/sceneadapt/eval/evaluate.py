@@ -30,6 +30,7 @@ from pathlib import Path
 from sceneadapt.checks import check_device
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
+from sceneadapt.motion.warp import KEYFRAME_WARPS
 from sceneadapt.io import atomic_write, check_output_dir, staged_output
 from sceneadapt.precision import add_precision_argument
 
@@ -46,6 +47,8 @@ def evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spacing", choices=SPACINGS, help="override sampling.spacing (uniform | quadratic | logsnr | karras)")
     p.add_argument("--guidance-interval", type=float, nargs=2, metavar=("SIGMA_LO", "SIGMA_HI"),
                    help="override sampling.guidance_interval: guide only where sigma is in (lo, hi]")
+    p.add_argument("--keyframe-warp", choices=KEYFRAME_WARPS,
+                   help="override sampling.keyframe_warp (none | root | all): warp x0 through the keyframes of every row that has them")
     add_precision_argument(p)
     p.add_argument("--device", default="cpu", help="torch device for generation (cpu, cuda)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -133,6 +136,7 @@ def evaluate_main(args: argparse.Namespace) -> int:
     for key, value in (("protocol.replications", args.replications), ("protocol.num_samples", args.num_samples),
                        ("sampling.steps", args.steps), ("sampling.sampler", args.sampler),
                        ("sampling.spacing", args.spacing), ("sampling.guidance_interval", args.guidance_interval),
+                       ("sampling.keyframe_warp", args.keyframe_warp),
                        ("sampling.precision", args.precision)):
         if value is not None:
             overrides[key] = value

@@ -9,7 +9,7 @@ example; the sections::
     evalset:   {path: FILE, num: N, seed: S, split: test}  # built with the Scenes builder if missing
     evaluator: CKPT | {kind: contrastive, path: CKPT} | {kind: t2m, path: DIR}
     stage0:    CKPT                                      # MDM baseline, base of every adapter file
-    sampling:  {sampler: ddim, steps: 50, spacing: uniform, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
+    sampling:  {sampler: ddim, steps: 50, spacing: uniform, keyframe_warp: none, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
     protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
     scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}]}
@@ -42,6 +42,7 @@ from sceneadapt.diffusion.guidance import check_interval
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.errors import InputError
+from sceneadapt.motion.warp import KEYFRAME_WARPS
 from sceneadapt.eval.rows import MethodRow, Role
 from sceneadapt.precision import PRECISIONS
 
@@ -97,6 +98,7 @@ class SamplingSpec:
     steps: int = 50
     spacing: str = "uniform"  # uniform (MDM's) | quadratic | logsnr | karras: where the respaced steps lie
     guidance_interval: Optional[tuple[float, float]] = None  # [σ_lo, σ_hi]: guide only there (None: every step)
+    keyframe_warp: str = "none"  # none (the paper's) | root | all: x̂0 warped through the keyframes of every row with keyframes
     w_t: float = 2.5
     batch_size: int = 64
     precision: Optional[str] = None
@@ -107,6 +109,8 @@ class SamplingSpec:
             raise ValueError(f"sampling.sampler must be one of {' | '.join(SAMPLERS)}, got {self.sampler!r}")
         if self.spacing not in SPACINGS:
             raise ValueError(f"sampling.spacing must be one of {' | '.join(SPACINGS)}, got {self.spacing!r}")
+        if self.keyframe_warp not in KEYFRAME_WARPS:
+            raise ValueError(f"sampling.keyframe_warp must be one of {' | '.join(KEYFRAME_WARPS)}, got {self.keyframe_warp!r}")
         object.__setattr__(self, "guidance_interval", check_interval(self.guidance_interval, "sampling.guidance_interval"))
         if self.bf16 is not None and self.precision is not None:
             raise ValueError("give sampling.precision or the old sampling.bf16, not both")

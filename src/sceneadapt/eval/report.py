@@ -160,6 +160,8 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
     blocks: list[tuple[str, Any]] = [("h1", "SceneAdapt evaluation report")]
     sm, ev = r["sampling"], r["evaluator"] or {}
     spacing = "" if sm.get("spacing", "uniform") == "uniform" else f" ({sm['spacing']} spacing)"
+    if sm.get("keyframe_warp", "none") != "none":
+        spacing += f", x̂0 warped through the keyframes ({sm['keyframe_warp']} channels)"
     models = (f"{sm['steps']} {sm['sampler'].upper()} steps{spacing}, w_t = {sm['w_t']:g}; evaluator {ev.get('kind')} ({ev.get('path')})"
               if r.get("stage0") is not None else "no model rows (a world check: real motion at the start poses)")
     cap = f", clips of at most {proto['max_frames']} frames" if "max_frames" in proto else ""

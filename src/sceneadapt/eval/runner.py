@@ -90,7 +90,8 @@ class Evaluation:
 
         amp = resolve_precision(r.sampling.mode, self.device, "sampling.precision")
         common = dict(steps=r.sampling.steps, sampler=r.sampling.sampler, spacing=r.sampling.spacing,
-                      guidance_interval=r.sampling.guidance_interval, progress=False, autocast_dtype=amp)
+                      guidance_interval=r.sampling.guidance_interval, keyframe_warp=r.sampling.keyframe_warp,
+                      progress=False, autocast_dtype=amp)
         self.common = common  # every generated row samples alike (Table 4 too)
         self.scene_rows = [Row(
             "MDM (Stage 0)", Role.STAGE0, "scene", s0, source=r.stage0,

@@ -1,5 +1,5 @@
 """sceneadapt.motion: the T2M skeleton, 263-d HumanML3D features and their inverse, root forms,
-normalisation, mirroring, IK/FK and BVH import (docs/facts.md §1, §3.1)."""
+normalisation, mirroring, IK/FK, keyframe warping and BVH import (docs/facts.md §1, §3.1)."""
 
 from sceneadapt.motion.bvh import bvh_to_t2m, load_bvh
 from sceneadapt.motion.features import (
@@ -16,6 +16,14 @@ from sceneadapt.motion.features import (
 )
 from sceneadapt.motion.kinematics import forward_kinematics, inverse_kinematics, uniform_skeleton
 from sceneadapt.motion.normalizer import Normalizer
+from sceneadapt.motion.warp import (
+    KEYFRAME_WARPS,
+    ROOT_CHANNELS,
+    check_keyframe_warp,
+   
+    keyframe_warp_channels,
+    warp_to_keyframes,
+)
 from sceneadapt.motion.skeleton import (
     FEATURE_DIM,
     FEATURE_GROUPS,
@@ -31,6 +39,8 @@ __all__ = [
     "FEATURE_GROUPS",
     "FEET_THRESHOLD",
     "FPS",
+    "KEYFRAME_WARPS",
+    "ROOT_CHANNELS",
     "NUM_JOINTS",
     "Normalizer",
     "Skeleton",
@@ -41,13 +51,16 @@ __all__ = [
     "canonical_joints",
     "check_features",
     "check_joints",
+    "check_keyframe_warp",
     "features_from_joints",
     "forward_kinematics",
     "inverse_kinematics",
     "load_bvh",
     "joints_from_features",
+    "keyframe_warp_channels",
     "mirror",
     "to_abs_root",
     "to_rel_root",
     "uniform_skeleton",
+    "warp_to_keyframes",
 ]

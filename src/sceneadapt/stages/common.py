@@ -23,6 +23,7 @@ from sceneadapt.diffusion import (
     DiffusionConfig,
     DiffusionSchedule,
     GuidedDenoiser,
+    KeyframeWarp,
     LossConfig,
     Parameterisation,
     SamplingConfig,
@@ -33,6 +34,7 @@ from sceneadapt.diffusion import (
     x0_losses,
 )
 from sceneadapt.errors import InputError
+from sceneadapt.motion.warp import check_keyframe_warp
 from sceneadapt.stages.optim import OptimConfig, configure_optimizers
 from sceneadapt.text.factory import text_encoder_dim
 
@@ -132,7 +134,7 @@ class MotionDiffusionModule(L.LightningModule):
         self.max_frames, self.fps = max_frames, fps
         sm = self.sampling
         self.guidance, self.scene_guidance, self.sample_steps, self.sampler = sm.w_t, sm.w_s, sm.steps, sm.sampler
-        self.spacing, self.guidance_interval = sm.spacing, sm.guidance_interval
+        self.spacing, self.guidance_interval, self.keyframe_warp = sm.spacing, sm.guidance_interval, sm.keyframe_warp
         # Normalisation statistics travel with the checkpoint (copied from the DataModule in setup).
         self.register_buffer("mean", torch.zeros(NFEATS))
         self.register_buffer("std", torch.ones(NFEATS))
@@ -229,18 +231,24 @@ class MotionDiffusionModule(L.LightningModule):
 
     def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", spacing="uniform", eta=0.0,
                     impute=None, seed=None, progress=True, autocast_dtype=None,
-                    guidance_interval: tuple[float, float] | None = None) -> Tensor:
+                    guidance_interval: tuple[float, float] | None = None, keyframe_warp: str = "none",
+                    keys: tuple[Tensor, Tensor] | None = None) -> Tensor:
         """Run ``sampler`` (ddim | ddpm | dpm++2m) over ``steps`` timesteps placed by ``spacing``
         (uniform | quadratic | logsnr | karras) with ``denoise_fn`` in eval mode, inside the adapters'
         static cache when the stage has adapters (what depends on neither x_t nor t is computed once
         per run); returns ``(B, T, 263)`` zeroed past ``pad``. ``guidance_interval`` ``(σ_lo, σ_hi)``: a
         :class:`~sceneadapt.diffusion.GuidedDenoiser` evaluates all its terms only at the steps whose σ lies
-        in ``(σ_lo, σ_hi]`` and the conditional term alone elsewhere (Kynkäänniemi et al. 2024)."""
+        in ``(σ_lo, σ_hi]`` and the conditional term alone elsewhere (Kynkäänniemi et al. 2024).
+        ``keys`` ``(values (B, T, 263), key_mask (B, T))``: the run's keyframes, if it has any; with
+        ``keyframe_warp`` root | all every x̂0 is warped through them (:class:`~sceneadapt.diffusion.KeyframeWarp`,
+        docs/sampling.md "Keyframe motion warping"; ``none``: the paper's sampling)."""
         check_sampler(sampler, "sample")
         check_spacing(spacing, "sample")
+        check_keyframe_warp(keyframe_warp, "sample")
+        warp = None if keyframe_warp == "none" or keys is None else KeyframeWarp(keys[0], keys[1], keyframe_warp)
         gen = torch.Generator(device=self.device).manual_seed(seed) if seed is not None else None
-        kw = dict(cond=cond, steps=steps, spacing=spacing, impute=impute, generator=gen, device=self.device, progress=progress,
-                  autocast_dtype=autocast_dtype)
+        kw = dict(cond=cond, steps=steps, spacing=spacing, impute=impute, warp=warp, generator=gen, device=self.device,
+                  progress=progress, autocast_dtype=autocast_dtype)
         was_training = self.training
         self.eval()
         handle = getattr(self, "handle", None)

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from sceneadapt.diffusion import SAMPLERS, SPACINGS
+from sceneadapt.motion.warp import KEYFRAME_WARPS
 from sceneadapt.errors import InputError
 from sceneadapt.checks import check_device, check_finite
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
@@ -62,6 +63,9 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
                    help="where the respaced steps lie: uniform in t (MDM's), quadratic, logsnr or karras (docs/sampling.md)")
     p.add_argument("--guidance-interval", type=float, nargs=2, metavar=("SIGMA_LO", "SIGMA_HI"),
                    help="guide only at steps whose sigma is in (lo, hi]; the text term alone elsewhere (fewer calls)")
+    p.add_argument("--keyframe-warp", choices=KEYFRAME_WARPS, default="none",
+                   help="with --keyframes: warp every x0 prediction through the keyframes on the root channels "
+                        "(root) or on all (all); none = the paper's sampling (docs/sampling.md)")
     p.add_argument("--seed", type=int, default=0, help="random seed; with --prompts, caption i uses seed + i")
     p.add_argument("--device", default="cpu", help="torch device to sample on (cpu, cuda, cuda:1, ...)")
     add_precision_argument(p)
@@ -175,7 +179,7 @@ def generate_main(args: argparse.Namespace) -> int:
         feats, joints = sample_motion(
             model, caption, frames, args.num, sdf=sdf, start=start, keys=keys, w_t=args.wt, w_s=args.ws,
             steps=args.steps, sampler=args.sampler, spacing=args.spacing, seed=args.seed + j,
-            guidance_interval=args.guidance_interval, autocast_dtype=autocast_dtype,
+            guidance_interval=args.guidance_interval, keyframe_warp=args.keyframe_warp, autocast_dtype=autocast_dtype,
         )
         samples += [(caption, args.seed + j, f, jt) for f, jt in zip(feats.numpy(), joints.numpy())]
     with staged_output(out) as stage:  # the sample set appears whole or not at all
@@ -196,21 +200,22 @@ def check_frames(model, seconds: float) -> int:
 def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0.0, 0.0, 0.0),
                   keys: dict[str, torch.Tensor] | None = None, w_t: float = 2.5, w_s: float = 0.5, steps: int = 50,
                   sampler: str = "ddim", spacing: str = "uniform", seed: int | None = 0, progress: bool = True,
-                  guidance_interval: tuple[float, float] | None = None,
+                  guidance_interval: tuple[float, float] | None = None, keyframe_warp: str = "none",
                   autocast_dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``num`` samples of one caption from any stage's model.
 
     Returns de-normalised features ``(num, frames, 263)`` (canonical frame) and joints
     ``(num, frames, 22, 3)`` (the scene's world frame, placed at ``start`` = (x, z, heading), when
     ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``) make it inbetweening (Stage 1),
-    imputation (Stage 0) or a goal pose (Stage 2).
+    imputation (Stage 0) or a goal pose (Stage 2); ``keyframe_warp`` (none | root | all) warps x̂0 through them.
     """
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
 
     emb = model.encode_text([text] * num)
     lengths = [frames] * num
     common = dict(steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress, autocast_dtype=autocast_dtype,
-                  guidance_interval=None if guidance_interval is None else tuple(guidance_interval))
+                  guidance_interval=None if guidance_interval is None else tuple(guidance_interval),
+                  keyframe_warp=keyframe_warp)
     if isinstance(model, SceneAware):
         local = None
         if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)

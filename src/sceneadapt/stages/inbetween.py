@@ -210,7 +210,7 @@ class Inbetweening(AdaptedStage):
             key_mask: ``(B, T)`` bool, True = keyframe.
             lengths: ``(B,)`` clip lengths.
             run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
-                sampler, spacing, eta, seed, progress, autocast_dtype).
+                sampler, spacing, eta, seed, progress, autocast_dtype, keyframe_warp).
         Returns:
             ``(B, T, 263)`` normalised motion, zero past each length.
         """
@@ -231,7 +231,8 @@ class Inbetweening(AdaptedStage):
             return self.denoise(x, t, c["keyframes"], c["key_mask"], c["pad_mask"])
 
         impute = Imputation(keyframes, key_mask) if self.keyframes_in_input else None
-        return self.run_sampler(GuidedDenoiser(model_fn, Guidance.conditional()), (B, T, 263), cond, pad, impute=impute, **run)
+        return self.run_sampler(GuidedDenoiser(model_fn, Guidance.conditional()), (B, T, 263), cond, pad, impute=impute,
+                                keys=(keyframes, key_mask), **run)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x0 = batch["motion"]
@@ -240,7 +241,7 @@ class Inbetweening(AdaptedStage):
             g = torch.Generator().manual_seed(batch_idx)
             key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
         x = self.sample_inbetween(x0, key_mask, batch["lengths"], steps=self.sample_steps, sampler=self.sampler,
-                                  spacing=self.spacing, progress=False)
+                                  spacing=self.spacing, keyframe_warp=self.keyframe_warp, progress=False)
         return {"motion": x, "joints": self.to_joints(x), "key_mask": key_mask, "lengths": batch["lengths"]}
 
     @classmethod

@@ -212,7 +212,7 @@ class SceneAware(AdaptedStage):
             w_t, w_s: guidance weights (None: the module's defaults).
             keyframes, key_mask: optional ``(B, T, 263)`` / ``(B, T)`` (a goal pose: one late keyframe).
             run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
-                sampler, spacing, eta, seed, progress, autocast_dtype).
+                sampler, spacing, eta, seed, progress, autocast_dtype, keyframe_warp).
         Returns:
             ``(B, T, 263)`` normalised motion, zero past each length.
         """
@@ -260,8 +260,9 @@ class SceneAware(AdaptedStage):
             return self.adapted_call(x, t, c["text_emb"], c["uncond"], c["pad_mask"], scene=scene_in,
                                      has_scene=c["has_scene"], **extra)
 
+        warp_keys = (keys["keyframes"], keys["key_mask"]) if keys else None  # what keyframe_warp warps x̂0 through
         with skip:
-            return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, **run)
+            return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, keys=warp_keys, **run)
 
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":

@@ -78,7 +78,7 @@ class TextToMotion(MotionDiffusionModule):
         ``guidance`` is w_t (None: the module's; 1 = plain conditional; an all-zero ``text_emb`` row
         samples unconditionally). ``keyframes``/``key_mask`` impose frames by imputation (MDM's
         inbetweening baseline, docs/facts.md §2.3). ``run``: :meth:`run_sampler`'s keywords (steps, sampler,
-        spacing, eta, seed, progress, autocast_dtype).
+        spacing, eta, seed, progress, autocast_dtype, keyframe_warp).
         """
         B = text_emb.shape[0]
         lengths = check_lengths(lengths, B, self.max_frames, self.device)
@@ -103,7 +103,8 @@ class TextToMotion(MotionDiffusionModule):
             if keyframes is None or key_mask is None:
                 raise InputError("sample", "imputation needs both keyframes and key_mask")
             impute = Imputation(keyframes[:, :T].to(self.device), key_mask[:, :T].to(self.device))
-        return self.run_sampler(GuidedDenoiser(self._model_fn, g), (B, T, 263), cond, pad, impute=impute, **run)
+        keys = None if impute is None else (impute.values, impute.mask)  # what keyframe_warp warps x̂0 through
+        return self.run_sampler(GuidedDenoiser(self._model_fn, g), (B, T, 263), cond, pad, impute=impute, keys=keys, **run)
 
     def sample(self, texts: Sequence[str], lengths: Tensor | Sequence[int], **kwargs: Any) -> Tensor:
         """:meth:`sample_from_embeddings` for caption strings (encoded by the module's text encoder)."""
