@@ -20,7 +20,6 @@ from sceneadapt.motion.warp import (
     KEYFRAME_WARPS,
     ROOT_CHANNELS,
     check_keyframe_warp,
-   
     keyframe_warp_channels,
     warp_to_keyframes,
 )
