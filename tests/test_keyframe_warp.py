@@ -154,3 +154,24 @@ def test_all_zero_key_mask_and_text_only_sampling_are_bit_identical(stages):
                        s2.sample_scene(emb, [16, 12], None, **run))
     assert torch.equal(s0.sample_from_embeddings(emb, [16, 12], keyframe_warp="all", **run),
                        s0.sample_from_embeddings(emb, [16, 12], **run))
+
+
+def test_recipe_and_cli_options_reach_the_sampling_settings(tmp_path):
+    import argparse
+
+    from sceneadapt.eval.evaluate import evaluate_arguments
+    from sceneadapt.eval.recipe import load_recipe
+    from sceneadapt.stages.generate import generate_arguments
+
+    path = tmp_path / "r.yaml"
+    path.write_text("stage0: s.ckpt\nevaluator: e.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n")
+    assert load_recipe(path).sampling.keyframe_warp == "none"
+    assert load_recipe(path, {"sampling.keyframe_warp": "root"}).sampling.keyframe_warp == "root"
+    with pytest.raises(InputError, match=r"sampling.keyframe_warp must be one of none \| root \| all") as e:
+        load_recipe(path, {"sampling.keyframe_warp": "pose"})
+    assert str(path) in str(e.value)
+    for add, extra in ((evaluate_arguments, ["-c", "r.yaml"]), (generate_arguments, ["--out", "o", "--ckpt", "m.ckpt"])):
+        p = argparse.ArgumentParser()
+        add(p)
+        assert p.parse_args(extra).keyframe_warp in (None, "none")
+        assert p.parse_args(extra + ["--keyframe-warp", "all"]).keyframe_warp == "all"
