@@ -133,12 +133,12 @@ def test_every_row_lands_its_keyframes_with_all_and_none_is_unchanged(stages, ro
     none = _sample(stages, row, "none", kf, key)
     assert torch.equal(none, _sample(stages, row, None, kf, key))  # none = the default = the paper's sampling
     warped = _sample(stages, row, "all", kf, key)
-    torch.testing.assert_close(warped[key], kf[key], atol=1e-5, rtol=0)
+    assert torch.equal(warped[key], kf[key])  # the solver's last update is the warped x̂0 itself
     assert not torch.allclose(warped[~key], none[~key])  # the frames between move too
     if row in ("cakey", "stage2"):  # nothing pastes keyframes there: without the warp they miss
         assert float((none[key] - kf[key]).abs().mean()) > 0.1
     root = _sample(stages, row, "root", kf, key)
-    torch.testing.assert_close(root[key][:, :4], kf[key][:, :4], atol=1e-5, rtol=0)
+    assert torch.equal(root[key][:, :4], kf[key][:, :4])
 
 
 def test_all_zero_key_mask_and_text_only_sampling_are_bit_identical(stages):
