@@ -55,7 +55,7 @@ fi
 say "    an inbetweening sample: keyframes every second of a held-out clip"
 KEYCLIP=$(head -n 1 "$WORLD/humanml3d/test.txt")
 sceneadapt generate --ckpt "$S0" --adapters "$A1" --keyframes "$WORLD/humanml3d/new_joints/$KEYCLIP.npy" \
-  --key-stride 20 --seconds 5 --num 1 --steps 20 --out "$RUNS/samples/stage1"
+  --key-stride 20 --seconds 5 --num 1 --steps 20 --keyframe-warp root --out "$RUNS/samples/stage1"
 
 say "5/8 stage 2: SceneCo + voxel ViT with prior preservation"
 fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.base_ckpt="$S0" \

@@ -21,6 +21,11 @@ sampling:
   steps: 10
   spacing: karras                   # uniform (MDM's) | quadratic | logsnr | karras
   w_t: 2.5
+  # Every keyframed row (imputation, LoRA, CaKey, Table 4) is warped through its keyframes' root at each
+  # step (docs/sampling.md "Keyframe motion warping"; the paper: none). Root only, because the val-split
+  # diagnosis (benchmarks/RESULTS.md, "where CaKey's global keyframe error comes from") puts the keyframe
+  # error in the sampler's drift of the global root (0.27 m) while the pose lands (0.05 m root-relative).
+  keyframe_warp: root               # none | root | all
   batch_size: 64
   precision: auto                   # auto | fp32 | bf16
 w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
