@@ -166,6 +166,15 @@ def test_split_files_and_hash_split(fixture, tmp_path, dm):
     assert len(m.splits["test"]) == 0
     with pytest.warns(UserWarning, match="the test split has no clips"):
         assert len(m.test_dataloader()) == 0
+    # preprocessing one split gives that split's clips of the full preprocessing, and only them
+    only = TrumansDataModule(str(root), cache_dir=CACHE(fixture), normalizer=dm.normalizer.to_dict(), preprocess_split="val")
+    only.setup()
+    assert len(only.splits["train"]) == 0 and list(only.arrays["seg_name"]) == ["seq_walk_a1", "seq_walk_a1"]
+    np.testing.assert_array_equal(only.arrays["features"], m.arrays["features"][m.splits["val"]])
+    np.testing.assert_array_equal(only.arrays["grid"], m.arrays["grid"][m.splits["val"]])
+    assert only.cache_path() != m.cache_path() and only.stats["sequences"] == 1
+    with pytest.raises(InputError, match="preprocess_split"):
+        TrumansDataModule(str(root), preprocess_split="tests")
     empty = TrumansDataModule(str(fixture.root), normalizer=dm.normalizer.to_dict(), val_fraction=1.0)
     with pytest.raises(InputError, match="the train split has no clips"):
         empty.train_dataloader()

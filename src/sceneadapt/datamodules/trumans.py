@@ -50,7 +50,7 @@ import logging
 import os
 import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import lightning.pytorch as pl
 import numpy as np
@@ -86,8 +86,10 @@ def preprocess_release(
     grid: LocalGridSpec | None = None,
     feet_threshold: float = FEET_THRESHOLD,
     progress: bool = False,
+    keep: Callable[[str], bool] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
-    """Steps 1–5 of the module docstring over every sequence of ``release``.
+    """Steps 1–5 of the module docstring over every sequence of ``release`` (those whose ``seg_name``
+    ``keep`` accepts, when given).
 
     Returns arrays for M clips — ``features`` (M, L, 263) float32 raw abs-root features, ``grid``
     (M, *grid.shape) bool, ``start_xz`` (M, 2), ``start_heading`` (M,), ``start_scale`` (M,),
@@ -104,6 +106,8 @@ def preprocess_release(
 
         seqs = tqdm(seqs, desc="TRUMANS clips", unit="seq")
     for seq in seqs:
+        if keep is not None and not keep(str(seq.seg_name)):
+            continue
         stats["sequences"] += 1
         check_inside_scene(release, seq)
         frames = np.arange(seq.start, seq.stop, step)  # 30 -> 15 fps (step 1)
@@ -253,6 +257,9 @@ class TrumansDataModule(pl.LightningDataModule):
     Batches follow :mod:`sceneadapt.datamodules.batch` with ``scene`` (B, 1, *grid_shape) and
     ``has_scene`` True, ``text`` "" with zero ``text_emb`` (B, text_dim), plus ``start_xz`` (B, 2),
     ``start_heading`` (B,) and ``scene_name``. :meth:`sdf` gives each scene's SDF grid for metrics.
+
+    ``preprocess_split``: preprocess (and cache) only the sequences of this split, e.g. for an evaluation
+    of the test split (the clips are those of a full preprocessing; the other splits are then empty).
     """
 
     def __init__(
@@ -276,6 +283,7 @@ class TrumansDataModule(pl.LightningDataModule):
         shuffle: bool = True,
         drop_last: bool = False,
         progress: bool = False,
+        preprocess_split: str | None = None,
     ):
         _init_args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         super().__init__()
@@ -297,6 +305,9 @@ class TrumansDataModule(pl.LightningDataModule):
         self.text_dim, self.val_fraction, self.test_fraction = int(text_dim), float(val_fraction), float(test_fraction)
         self.cache_dir = Path(cache_dir) if cache_dir else cache_dir_for("trumans", self.root)  # never in the dataset
         self.shuffle, self.drop_last, self.progress = shuffle, drop_last, progress
+        if preprocess_split is not None and preprocess_split not in SPLITS:
+            raise InputError("preprocess_split", f"must be one of {', '.join(SPLITS)} or None, got {preprocess_split!r}")
+        self.preprocess_split = preprocess_split
         self.release: TrumansRelease | None = None
         self.arrays: dict[str, np.ndarray] | None = None
         self.stats: dict[str, int] = {}
@@ -306,9 +317,12 @@ class TrumansDataModule(pl.LightningDataModule):
 
     # -- preprocessing and cache ----------------------------------------------------------------
     def _settings(self) -> dict[str, Any]:
-        return {"version": CACHE_VERSION, "joints_file": self.joints_file, "step": self.step,
-                "clip_frames": self.clip_frames, "clip_stride": self.clip_stride,
-                "grid": self.grid_spec.to_dict(), "scene_outside": self.scene_outside}
+        out = {"version": CACHE_VERSION, "joints_file": self.joints_file, "step": self.step,
+               "clip_frames": self.clip_frames, "clip_stride": self.clip_stride,
+               "grid": self.grid_spec.to_dict(), "scene_outside": self.scene_outside}
+        if self.preprocess_split is not None:  # only then: the full preprocessing keeps its cache key
+            out["preprocess_split"] = self.preprocess_split
+        return out
 
     def cache_path(self) -> Path:
         """The cache file for these settings and the current source files."""
@@ -355,9 +369,13 @@ class TrumansDataModule(pl.LightningDataModule):
         if path.is_file() and self._load_cache(path):
             self.loaded_from_cache = True
             return
+        keep = None
+        if self.preprocess_split is not None:
+            split_of, wanted = self._split_rule(), self.preprocess_split
+            keep = lambda name: split_of(name) == wanted  # noqa: E731
         self.arrays, self.stats = preprocess_release(
             self.release, step=self.step, clip_frames=self.clip_frames, clip_stride=self.clip_stride,
-            grid=self.grid_spec, progress=self.progress,
+            grid=self.grid_spec, progress=self.progress, keep=keep,
         )
         log.info("TRUMANS %s: %d clips from %d sequences; skipped %d sequences shorter than a clip and %d clips "
                  "touching bad frames", self.root, self.stats["clips"], self.stats["sequences"],
@@ -368,15 +386,19 @@ class TrumansDataModule(pl.LightningDataModule):
         self._write_cache(path)
 
     # -- splits, normalisation, loaders -----------------------------------------------------------
-    def _assign_splits(self) -> None:
-        seg = self.arrays["seg_name"]
+    def _split_rule(self) -> Callable[[str], str]:
+        """The split of a sequence by its ``seg_name``: the split files when the folder has any ("" for a
+        sequence none lists), else :func:`hash_split`."""
         files = {s: self.root / f"{s}.txt" for s in SPLITS}
         if any(p.is_file() for p in files.values()):
             listed = {s: set(p.read_text(encoding="utf-8").split()) if p.is_file() else set() for s, p in files.items()}
-            self.splits = {s: np.flatnonzero([n in listed[s] for n in seg]) for s in SPLITS}
-        else:
-            assign = np.array([hash_split(str(n), self.val_fraction, self.test_fraction) for n in seg], dtype=str)
-            self.splits = {s: np.flatnonzero(assign == s) for s in SPLITS}
+            return lambda name: next((s for s in SPLITS if name in listed[s]), "")
+        return lambda name: hash_split(name, self.val_fraction, self.test_fraction)
+
+    def _assign_splits(self) -> None:
+        split_of = self._split_rule()
+        assign = np.array([split_of(str(n)) for n in self.arrays["seg_name"]], dtype=object)
+        self.splits = {s: np.flatnonzero(assign == s) for s in SPLITS}
 
     def setup(self, stage: str | None = None) -> None:
         self._load_or_build()

@@ -45,7 +45,7 @@ class SceneInbetween:
         dm = TrumansDataModule(recipe.data.trumans, normalizer={"mean": stage0.mean.cpu(), "std": stage0.std.cpu()},
                                batch_size=recipe.sampling.batch_size, clip_frames=frames, max_frames=frames,
                                clip_stride=recipe.scene_inbetween.clip_stride or frames, grid_extent=spec.flat_extent(),
-                               shuffle=False)
+                               shuffle=False, preprocess_split=recipe.scene_inbetween.split)  # that split's clips only
         self.data = dm.dataset(recipe.scene_inbetween.split)
         self.spec = spec
         self.rows = [Row("Ground truth (scene clips)", Role.SCENE_GT, "scene_inbetween"),
