@@ -25,7 +25,10 @@ data:
     num_workers: 0
     abs_root: false
     text_encoder: minilm
-    bucket_pool: 20   # length-bucketed batches padded to their longest clip: same clips, ~55% fewer frames a step at 196 (datamodules/bucketing.py)
+    # length-bucketed batches padded to their longest clip (datamodules/bucketing.py): ~55% fewer frames a
+    # step at 196. The contrastive loss is one term per clip, so bucketing changes only which clips are each
+    # other's negatives; the diffusion stages keep fixed padding (bucketing cost them quality, RESULTS.md)
+    bucket_pool: 20
 trainer:
   max_steps: 300
   val_check_interval: 150

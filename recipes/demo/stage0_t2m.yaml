@@ -46,10 +46,9 @@ data:
     abs_root: true
     text_encoder: minilm
     max_motion_length: 120   # 6 s windows keep a CPU step short; the paper's 196 in recipes/stage0_t2m.yaml
-    bucket_pool: 20   # length-bucketed batches padded to their longest clip: same clips, ~30% fewer frames a step (datamodules/bucketing.py)
 trainer:
-  max_steps: 1400   # 1,500 until 2026-12-17: `make demo` within 30 min on a 2-core AMD EPYC (issue 14)
-  val_check_interval: 700
+  max_steps: 1500
+  val_check_interval: 500
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

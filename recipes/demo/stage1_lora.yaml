@@ -25,7 +25,6 @@ data:
     abs_root: true
     text_encoder: minilm
     max_motion_length: 120
-    bucket_pool: 20   # length-bucketed batches padded to their longest clip: same clips, ~30% fewer frames a step (datamodules/bucketing.py)
 trainer:
   max_steps: 400
   val_check_interval: 200

@@ -41,7 +41,6 @@ data:
     text_encoder: minilm
     max_frames: 120
     clip_frames: 120
-    prior_bucket_pool: 20   # the prior batches length-bucketed (datamodules/bucketing.py)
 trainer:
   max_steps: 500
   gradient_clip_val: 1.0
