@@ -1,4 +1,4 @@
-# The contrastive evaluator on the embedded world, sized for a 2-core CPU (~2 minutes: ~0.3 s/step at
+# The contrastive evaluator on the embedded world, sized for a 2-core CPU (80 s for 300 steps at
 # batch 64 with length-bucketed batches on the AMD EPYC). Relative features (abs_root: false): see
 # recipes/evaluator.yaml. 300 steps: its validation R-P@3 was 0.961 at both 200 and 400 steps
 # (runs of 2026-12-17, benchmarks/RESULTS.md).
