@@ -371,8 +371,8 @@ class TrumansDataModule(pl.LightningDataModule):
             return
         keep = None
         if self.preprocess_split is not None:
-            split_of, wanted = self._split_rule(), self.preprocess_split
-            keep = lambda name: split_of(name) == wanted  # noqa: E731
+            in_split, wanted = self._split_rule(), self.preprocess_split
+            keep = lambda name: in_split(name, wanted)  # noqa: E731
         self.arrays, self.stats = preprocess_release(
             self.release, step=self.step, clip_frames=self.clip_frames, clip_stride=self.clip_stride,
             grid=self.grid_spec, progress=self.progress, keep=keep,
@@ -386,19 +386,18 @@ class TrumansDataModule(pl.LightningDataModule):
         self._write_cache(path)
 
     # -- splits, normalisation, loaders -----------------------------------------------------------
-    def _split_rule(self) -> Callable[[str], str]:
-        """The split of a sequence by its ``seg_name``: the split files when the folder has any ("" for a
-        sequence none lists), else :func:`hash_split`."""
+    def _split_rule(self) -> Callable[[str, str], bool]:
+        """``in_split(seg_name, split)``: the split files when the folder has any (a sequence may be listed in
+        more than one), else :func:`hash_split`."""
         files = {s: self.root / f"{s}.txt" for s in SPLITS}
         if any(p.is_file() for p in files.values()):
             listed = {s: set(p.read_text(encoding="utf-8").split()) if p.is_file() else set() for s, p in files.items()}
-            return lambda name: next((s for s in SPLITS if name in listed[s]), "")
-        return lambda name: hash_split(name, self.val_fraction, self.test_fraction)
+            return lambda name, split: name in listed[split]
+        return lambda name, split: hash_split(name, self.val_fraction, self.test_fraction) == split
 
     def _assign_splits(self) -> None:
-        split_of = self._split_rule()
-        assign = np.array([split_of(str(n)) for n in self.arrays["seg_name"]], dtype=object)
-        self.splits = {s: np.flatnonzero(assign == s) for s in SPLITS}
+        in_split, seg = self._split_rule(), [str(n) for n in self.arrays["seg_name"]]
+        self.splits = {s: np.flatnonzero([in_split(n, s) for n in seg]) for s in SPLITS}
 
     def setup(self, stage: str | None = None) -> None:
         self._load_or_build()
