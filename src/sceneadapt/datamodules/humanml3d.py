@@ -102,13 +102,15 @@ class HumanML3DDataset(Dataset):
         # Sample i's first feature row (clip offset + segment start), precomputed for speed.
         self._row0 = index.clip_offsets[index.clip] + index.start
         self._len = index.end - index.start
+        # MDM crop: each sample's window is its length rounded down to a unit, at most max_frames
+        self._crop = np.minimum(self._len, self.max_frames) // self.unit * self.unit
 
     def __len__(self) -> int:
         return len(self.index)
 
     def crop_lengths(self) -> np.ndarray:
         """``(N,)`` the longest window each sample can yield (its crops are at most this long)."""
-        return np.minimum(self._len, self.max_frames) // self.unit * self.unit
+        return self._crop.copy()
 
     def _generator(self, i: int) -> np.random.Generator:
         if not self.random_crop:
@@ -133,8 +135,8 @@ class HumanML3DDataset(Dataset):
         lo, hi = int(idx.caption_offsets[i]), int(idx.caption_offsets[i + 1])
         k = lo + int(rng.integers(hi - lo)) if hi - lo > 1 else lo
         length = int(self._len[i])
-        # MDM crop: round down to a multiple of unit_length; "double" (1 in 3) drops one more unit.
-        m = min(length, self.max_frames) // self.unit * self.unit
+        # MDM crop (self._crop); "double" (1 in 3) drops one more unit.
+        m = int(self._crop[i])
         if rng.integers(3) == 2 and m > self.unit:
             m -= self.unit
         row = int(self._row0[i]) + int(rng.integers(length - m + 1))
