@@ -1,5 +1,6 @@
 """Length-bucketed training batches: every clip once a pass, less padding, the same replay under
-torch's seed, and batches that still follow the contract."""
+torch's seed, batches that still follow the contract, and a loss that weighs each frame alike
+however the clips were grouped."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from fixtures_hml import write_hml_dir
 from sceneadapt.datamodules.batch import check_batch, collate_motion
 from sceneadapt.datamodules.bucketing import LengthBucketBatchSampler
 from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
+from sceneadapt.diffusion import frame_weight, masked_l2
 from sceneadapt.errors import InputError
 
 LENGTHS = np.random.default_rng(0).integers(40, 197, size=203)  # 203: a short last batch
@@ -74,13 +76,62 @@ def test_datamodule_bucketed_batches_follow_the_contract(hml_dir, tmp_path):
     dm.setup("fit")
     loader = dm.train_dataloader()
     frames = []
+    loss_frames = 2 * float(dm.dataset("train").crop_lengths().mean())
     for batch in loader:
         check_batch(batch)
+        assert float(batch["loss_frames"]) == pytest.approx(loss_frames)  # batch_size clips of the mean length
         t = batch["motion"].shape[1]
         assert t % 4 == 0 and t == -(-int(batch["lengths"].max()) // 4) * 4
         frames.append(t)
     assert len(frames) == len(loader)
     val = next(iter(dm.val_dataloader()))
     assert val["motion"].shape[1] == 196  # validation keeps the fixed padding
+    assert "loss_frames" not in val  # and its frame means
     with pytest.raises(InputError, match="bucket_pool"):
         HumanML3DDataModule(str(hml_dir.root), text_encoder="hash:16", cache_dir=str(tmp_path), bucket_pool=-1)
+
+
+def _pass_loss(batches: list[list[int]], err: list[torch.Tensor], weigh: bool) -> float:
+    """Σ over a pass's batches of the batch loss (a frame mean, weighed by frames or not)."""
+    total = 0.0
+    for b in batches:
+        longest = max(len(err[i]) for i in b)
+        sq = torch.zeros(len(b), longest, 1)
+        valid = torch.zeros(len(b), longest, dtype=torch.bool)
+        for r, i in enumerate(b):
+            sq[r, : len(err[i]), 0], valid[r, : len(err[i])] = err[i], True
+        loss = masked_l2(sq, torch.zeros_like(sq), valid)
+        total += float(loss * frame_weight(valid, 16 * LENGTHS.mean())) if weigh else float(loss)
+    return total
+
+
+def test_frame_weight_makes_a_pass_independent_of_the_grouping():
+    # short clips carry the large errors, as the world's short in-place clips would
+    gen = torch.Generator().manual_seed(0)
+    err = [torch.rand(n, generator=gen) * (400.0 / n) for n in LENGTHS]
+    torch.manual_seed(0)
+    bucketed = list(LengthBucketBatchSampler(LENGTHS, 16, drop_last=False, pool=8))
+    unsorted = list(LengthBucketBatchSampler(LENGTHS, 16, drop_last=False, pool=1))
+    per_frame = float(torch.cat(err).square().sum()) / (16 * LENGTHS.mean())
+    # weighed: every grouping sums to the same per-frame total (the expectation a random batch has)
+    assert _pass_loss(bucketed, err, weigh=True) == pytest.approx(per_frame, rel=1e-5)
+    assert _pass_loss(unsorted, err, weigh=True) == pytest.approx(per_frame, rel=1e-5)
+    # frame means alone: sorted batches of short clips count their frames more (the bias removed)
+    assert _pass_loss(bucketed, err, weigh=False) > 1.2 * _pass_loss(unsorted, err, weigh=False)
+
+
+def test_stage_training_loss_is_weighed_only_in_bucketed_batches():
+    from tiny_stage_files import TINY
+
+    from sceneadapt.stages import TextToMotion
+
+    m = TextToMotion(**TINY)
+    lengths = torch.tensor([12, 20, 8])
+    batch = {"motion": torch.randn(3, 20, 263), "pad_mask": torch.arange(20)[None] >= lengths[:, None],
+             "lengths": lengths, "text_emb": torch.randn(3, 16)}
+    batch["motion"][batch["pad_mask"]] = 0.0
+    torch.manual_seed(0)
+    plain = m.training_step(batch, 0)
+    torch.manual_seed(0)
+    weighed = m.training_step({**batch, "loss_frames": torch.tensor(80.0)}, 0)
+    assert weighed.item() == pytest.approx(plain.item() * 40 / 80, rel=1e-6)  # 40 valid frames of 80

@@ -13,6 +13,9 @@ pads and stacks them into the batch every stage consumes::
     name      list[str]            clip ids
     has_scene (B,) bool            False for text-motion clips (Stage 2 uses the null scene)
     scene     (B, 1, 24, 24, 24)   float32 occupancy, only when some sample carries a scene
+    loss_frames () float32         the frames the batch stands for, only in length-bucketed batches:
+                                   their loss is weighed by (valid frames / loss_frames), so a batch
+                                   of short clips counts by its frames (datamodules/bucketing.py)
 
 Padding is zero *in normalised space* (MDM, docs/facts.md §1.5). A dataset may yield raw
 windows and let the collate's ``transform`` convert and normalise the padded batch in one
@@ -53,11 +56,13 @@ def collate_motion(
     max_frames: int,
     transform: Callable[[torch.Tensor], torch.Tensor] | None = None,
     pad_multiple: int | None = None,
+    loss_frames: float | None = None,
 ) -> dict[str, Any]:
     """Pad ``(L_i, F)`` motions to ``(B, max_frames, F)`` and stack the rest (see module docstring).
 
     ``pad_multiple``: pad only to the longest length rounded up to a multiple of it (at most
     ``max_frames``), for length-bucketed batches (:mod:`~sceneadapt.datamodules.bucketing`).
+    ``loss_frames``: stored as ``batch["loss_frames"]`` (the frames a bucketed batch stands for).
 
     ``transform`` maps the zero-padded ``(B, T', F)`` batch (T' = the longest length) to model
     input (e.g. abs-root conversion + normalisation), in place or not; padded frames are zeroed
@@ -103,6 +108,8 @@ def collate_motion(
             if "scene" in s:
                 scene[i] = torch.as_tensor(s["scene"], dtype=torch.float32).reshape(SCENE_SHAPE)
         batch["scene"] = scene
+    if loss_frames is not None:
+        batch["loss_frames"] = torch.tensor(float(loss_frames), dtype=torch.float32)
     return batch
 
 
@@ -114,13 +121,15 @@ class MotionCollate:
         max_frames: int,
         transform: Callable[[torch.Tensor], torch.Tensor] | None = None,
         pad_multiple: int | None = None,
+        loss_frames: float | None = None,
     ):
         self.max_frames = int(max_frames)
         self.transform = transform
         self.pad_multiple = pad_multiple
+        self.loss_frames = loss_frames
 
     def __call__(self, samples: Sequence[MotionSample]) -> dict[str, Any]:
-        return collate_motion(samples, self.max_frames, self.transform, self.pad_multiple)
+        return collate_motion(samples, self.max_frames, self.transform, self.pad_multiple, self.loss_frames)
 
 
 def check_batch(batch: Mapping[str, Any], feature_dim: int = FEATURE_DIM) -> None:

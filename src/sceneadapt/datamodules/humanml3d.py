@@ -339,7 +339,11 @@ class HumanML3DDataModule(L.LightningDataModule):
             sampler = LengthBucketBatchSampler(
                 dataset.crop_lengths(), self.batch_size, self.hparams.drop_last, self.hparams.bucket_pool
             )
-            collate = MotionCollate(self.max_motion_length, dataset.transform, pad_multiple=self.unit_length)
+            # a sorted batch is all short or all long clips: weigh its loss by its frames, as a random
+            # batch's frames are weighed (each batch stands for batch_size clips of the mean length)
+            loss_frames = self.batch_size * float(dataset.crop_lengths().mean())
+            collate = MotionCollate(self.max_motion_length, dataset.transform, pad_multiple=self.unit_length,
+                                    loss_frames=loss_frames)
             return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, **common)
         return DataLoader(
             dataset,

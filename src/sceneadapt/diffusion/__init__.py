@@ -10,7 +10,7 @@ from sceneadapt.diffusion.guidance import (
     interval_timesteps,
     stack_conditions,
 )
-from sceneadapt.diffusion.losses import masked_l2, x0_losses
+from sceneadapt.diffusion.losses import frame_weight, masked_l2, x0_losses
 from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS, Parameterisation
 from sceneadapt.diffusion.samplers import (
     SAMPLERS,
@@ -53,6 +53,7 @@ __all__ = [
     "interval_timesteps",
     "ddim_sample_loop",
     "dpmpp_2m_sample_loop",
+    "frame_weight",
     "masked_l2",
     "p_sample_loop",
     "sample_loop",

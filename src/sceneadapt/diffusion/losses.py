@@ -12,6 +12,11 @@ normalisation of MDM's ``masked_l2`` (width 263 for features, 22·3 for joints).
 ``sceneadapt.motion.joints_from_features`` on DE-normalised features (``x·std + mean``); it is
 differentiable, so the geometric terms train the denoiser through it. A velocity is valid where both
 of its frames are.
+
+A batch whose clips were grouped by length (``datamodules/bucketing.py``) carries ``loss_frames``, the
+frames it stands for; a stage scales its training loss by :func:`frame_weight` so each frame weighs the
+same whatever batch it lands in, as in randomly drawn batches (a frame mean per batch would weigh the
+frames of a batch of short clips 2–3× those of a batch of long clips). Logged terms stay frame means.
 """
 
 from __future__ import annotations
@@ -89,3 +94,12 @@ def x0_losses(
         out["joints"] = out["vel"] = zero
     out["loss"] = out["l2"] + lambda_joints * out["joints"] + lambda_vel * out["vel"]
     return out
+
+
+def frame_weight(valid: Tensor, loss_frames: Tensor | float) -> Tensor:
+    """``Σ valid / loss_frames``: the weight of a length-bucketed batch's frame-mean loss.
+
+    >>> frame_weight(torch.tensor([[True, True, False], [True, False, False]]), 6.0)
+    tensor(0.5000)
+    """
+    return valid.sum().to(torch.float32) / torch.as_tensor(loss_frames, dtype=torch.float32, device=valid.device)

@@ -29,6 +29,7 @@ from sceneadapt.diffusion import (
     SamplingConfig,
     check_sampler,
     check_spacing,
+    frame_weight,
     interval_timesteps,
     sample_loop,
     x0_losses,
@@ -207,6 +208,14 @@ class MotionDiffusionModule(L.LightningModule):
             x0, x0_hat, pad_mask, mean=self.mean, std=self.std, abs_root=self.abs_root,
             lambda_joints=self.lambda_joints, lambda_vel=self.lambda_vel,
         )
+
+    @staticmethod
+    def frame_weighted(loss: Tensor, batch: dict) -> Tensor:
+        """A training batch's loss weighed by its frames when its clips were grouped by length
+        (``batch["loss_frames"]``, :func:`~sceneadapt.diffusion.frame_weight`); else as it is."""
+        if "loss_frames" not in batch:
+            return loss
+        return loss * frame_weight(~batch["pad_mask"], batch["loss_frames"])
 
     def backbone_pad_mask(self, pad_mask: Tensor) -> Tensor | None:
         return pad_mask if self.mask_frames else None

@@ -120,7 +120,7 @@ class Inbetweening(AdaptedStage):
             x_t = self.rollout_inputs(x0, x_t, t, key_mask, pad)
         losses = self.keyframe_loss(x0, self.denoise(x_t, t, x0, key_mask, pad), pad, key_mask, t)
         self.log_losses("train", losses, x0.shape[0])
-        return losses["loss"]
+        return self.frame_weighted(losses["loss"], batch)
 
     def rollout_inputs(self, x0: Tensor, x_t: Tensor, t: Tensor, key_mask: Tensor, pad: Tensor,
                        generator: torch.Generator | None = None) -> Tensor:

@@ -167,11 +167,11 @@ class SceneAware(AdaptedStage):
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
         scene = self._scene_loss(batch["scene"])
         self.log_losses("train/scene", scene, batch["scene"]["motion"].shape[0])
-        loss = scene["loss"]
+        loss = self.frame_weighted(scene["loss"], batch["scene"])
         if self.prior_loss and batch.get("prior") is not None:
             prior = self._prior_loss(batch["prior"])
             self.log_losses("train/prior", prior, batch["prior"]["motion"].shape[0])
-            loss = loss + self.prior_weight * prior["loss"]
+            loss = loss + self.prior_weight * self.frame_weighted(prior["loss"], batch["prior"])
         self.log("train/loss", loss, prog_bar=True)
         return loss
 

@@ -34,7 +34,7 @@ class TextToMotion(MotionDiffusionModule):
         x0_hat = self.predict_x0(x_t, t, batch["text_emb"], pad_mask=self.backbone_pad_mask(pad))
         losses = self.loss(x0, x0_hat, pad)
         self.log_losses("train", losses, x0.shape[0])
-        return losses["loss"]
+        return self.frame_weighted(losses["loss"], batch)
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         x0, pad = batch["motion"], batch["pad_mask"]
