@@ -41,6 +41,7 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     for key in ("torch", "lightning", "sceneadapt", "numpy", "python"):
         assert res["versions"][key]
     assert res["machine"]["cpu_count"] >= 1 and res["machine"]["platform"]
+    assert res["machine"]["fp32_gemm_gflops"] > 0 and "GFLOP/s" in res["machine"]["summary"]
     assert res["timings"]["total_s"] > 0 and res["recipe"]["w_s"] == [0.0, 0.5, 1.0]
     scene = {r["name"]: r for r in res["tables"]["scene_t2m"]}
     assert [r["role"] for r in res["tables"]["scene_t2m"]] == ["real", "shuffled", "shuffled_time", "stage0", "sceneadapt",

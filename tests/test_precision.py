@@ -55,6 +55,15 @@ def test_measured_slowdown_is_a_positive_ratio():
     assert P.measured_bf16_slowdown(n=32, reps=1) > 0
 
 
+def test_machine_line_names_the_cpu_threads_and_a_measured_gemm_rate(monkeypatch):
+    monkeypatch.setattr(P, "cpu_model_name", lambda: "Test CPU")
+    rate = P.fp32_gemm_gflops(n=256, reps=2)
+    assert 0.1 < rate < 1e5  # any x86-64 CPU: a positive, finite rate
+    line = P.machine_line()
+    assert line.startswith(f"Test CPU, {torch.get_num_threads()} threads, fp32 GEMM ") and line.endswith(" GFLOP/s")
+    assert float(line.split("GEMM ")[1].split()[0]) > 0
+
+
 def test_cpuinfo_flags_x86_and_arm(tmp_path, monkeypatch):
     monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: {})  # the file alone decides
     info = tmp_path / "cpuinfo"

@@ -98,20 +98,32 @@ def bf16_support(device: torch.device | str = "cpu") -> Bf16Support:
     return Bf16Support(False, "this CPU reports no AMX-BF16 / AVX512-BF16 / BF16 unit, so bf16 is emulated")
 
 
+def _best_matmul_seconds(x: torch.Tensor, reps: int) -> float:
+    """Best wall time of ``x @ x`` over ``reps`` runs after one warm-up."""
+    times = []
+    for _ in range(reps + 1):
+        t0 = time.perf_counter()
+        x @ x
+        times.append(time.perf_counter() - t0)
+    return min(times[1:])
+
+
 def measured_bf16_slowdown(n: int = 128, reps: int = 3) -> float:
     """bf16 / fp32 time of an ``n × n`` CPU matmul (best of ``reps``): the reason bf16 is refused."""
     a = torch.randn(n, n)
-    b = a.bfloat16()
+    return _best_matmul_seconds(a.bfloat16(), reps) / max(_best_matmul_seconds(a, reps), 1e-9)
 
-    def best(x: torch.Tensor) -> float:
-        times = []
-        for _ in range(reps + 1):
-            t0 = time.perf_counter()
-            x @ x
-            times.append(time.perf_counter() - t0)
-        return min(times[1:])
 
-    return best(b) / max(best(a), 1e-9)
+def fp32_gemm_gflops(n: int = 1024, reps: int = 5) -> float:
+    """This moment's fp32 GEMM rate on the CPU at torch's thread count, GFLOP/s (best of ``reps``
+    ``n × n`` products, ~0.1 s). Times recorded beside it can be compared across runs by ratio: the
+    same 2-core machine has measured 80–125 GFLOP/s within an hour (benchmarks/RESULTS.md)."""
+    return 2 * n**3 / max(_best_matmul_seconds(torch.randn(n, n), reps), 1e-9) / 1e9
+
+
+def machine_line() -> str:
+    """``"AMD EPYC, 2 threads, fp32 GEMM 118 GFLOP/s"``: the CPU and its speed now, for a log line."""
+    return f"{cpu_model_name()}, {torch.get_num_threads()} threads, fp32 GEMM {fp32_gemm_gflops():.0f} GFLOP/s"
 
 
 def check_precision(precision: str, where: str = "--precision") -> str:

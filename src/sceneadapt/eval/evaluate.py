@@ -69,13 +69,16 @@ def _versions() -> dict[str, str]:
 def _machine(device: str) -> dict[str, object]:
     import torch
 
-    from sceneadapt.precision import cpu_model_name
+    from sceneadapt.precision import cpu_model_name, fp32_gemm_gflops
 
     info: dict[str, object] = {"platform": platform.platform(), "processor": cpu_model_name(),
                                "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(), "device": device}
     if device.startswith("cuda") and torch.cuda.is_available():
         info["gpu"] = torch.cuda.get_device_name(0)
-    info["summary"] = f"{info.get('gpu', info['processor'])}, {info['cpu_count']} CPUs ({info['platform']})"
+    # the CPU's speed at this moment, so the report's s/sample columns can be compared across runs by ratio
+    info["fp32_gemm_gflops"] = round(fp32_gemm_gflops(), 1)
+    info["summary"] = (f"{info.get('gpu', info['processor'])}, {info['cpu_count']} CPUs ({info['platform']}), "
+                       f"fp32 GEMM {info['fp32_gemm_gflops']:.0f} GFLOP/s")
     return info
 
 
