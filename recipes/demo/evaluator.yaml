@@ -1,7 +1,7 @@
-# The contrastive evaluator on the embedded world, sized for a 2-core CPU (80 s for 300 steps at
-# batch 64 with length-bucketed batches on the AMD EPYC). Relative features (abs_root: false): see
-# recipes/evaluator.yaml. 300 steps: its validation R-P@3 was 0.961 at both 200 and 400 steps
-# (runs of 2026-12-17, benchmarks/RESULTS.md).
+# The contrastive evaluator on the embedded world, sized for a 2-core CPU (52 s in `make demo` for 160
+# steps at batch 64 with length-bucketed batches on the AMD EPYC). Relative features (abs_root: false): see
+# recipes/evaluator.yaml. 160 steps: validation R-P@3 0.969 (0.875 at 80; 0.961 at 200 and at 400 in
+# earlier runs), real test motion's R-P@3 0.984 in the demo report (runs of 2026-12-17, benchmarks/RESULTS.md).
 #   sceneadapt fit -c recipes/demo/evaluator.yaml
 seed_everything: 20
 model:
@@ -27,11 +27,11 @@ data:
     text_encoder: minilm
     # length-bucketed batches padded to their longest clip (datamodules/bucketing.py): ~55% fewer frames a
     # step at 196. The contrastive loss is one term per clip, so bucketing changes only which clips are each
-    # other's negatives; the diffusion stages keep fixed padding (bucketing cost them quality, RESULTS.md)
+    # other's negatives (the diffusion stages' recipes also weigh each bucketed batch's loss by its frames)
     bucket_pool: 20
 trainer:
-  max_steps: 300
-  val_check_interval: 150
+  max_steps: 160
+  val_check_interval: 80
   check_val_every_n_epoch: null
   limit_val_batches: 4
   log_every_n_steps: 25

@@ -25,9 +25,13 @@ data:
     abs_root: true
     text_encoder: minilm
     max_motion_length: 120
+    # length-bucketed batches, each batch's loss weighed by its frames (datamodules/bucketing.py): ~30% fewer
+    # frames a step; measured through the whole demo in benchmarks/RESULTS.md ("make demo in 30 minutes")
+    bucket_pool: 20
 trainer:
-  max_steps: 400
-  val_check_interval: 200
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (RESULTS.md, "make demo in 30 minutes")
+  max_steps: 250
+  val_check_interval: 125
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

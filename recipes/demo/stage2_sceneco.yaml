@@ -41,10 +41,14 @@ data:
     text_encoder: minilm
     max_frames: 120
     clip_frames: 120
+    # length-bucketed batches for the text-motion prior stream, each batch's loss weighed by its frames
+    # (datamodules/bucketing.py); measured through the whole demo in RESULTS.md ("make demo in 30 minutes")
+    prior_bucket_pool: 20
 trainer:
-  max_steps: 500
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (RESULTS.md, "make demo in 30 minutes")
+  max_steps: 360
   gradient_clip_val: 1.0
-  val_check_interval: 250
+  val_check_interval: 180
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25
