@@ -4,8 +4,9 @@
 #   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
-# DEMO_PROFILE=full (`make demo-full`) trains Stage 0-2 2-4x longer, adds the CaKey-dense, single-stage
-# SceneCo and keyframe-stride-80 ablations and evaluates with more replications (sized for < 2 h on a 2-core CPU).
+# DEMO_PROFILE=full (`make demo-full`) trains Stage 0-2 about twice as long, adds the CaKey-dense, single-stage
+# SceneCo, class-token SceneCo and keyframe-stride-80 ablations and evaluates with more replications (sized
+# for < 2 h on a 2-core CPU: benchmarks/RESULTS.md, "make demo-full").
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
@@ -13,7 +14,7 @@ SIZE=${DEMO_SIZE:-full}
 PROFILE=${DEMO_PROFILE:-quick}
 if [ "$PROFILE" = full ]; then
   # ablations get the steps of the row they are compared with (CaKey dense vs CaKey, single-stage vs SceneCo)
-  S0_STEPS=3000; S1_STEPS=1600; LORA_STEPS=1600; S2_STEPS=1500; EV_STEPS=800
+  S0_STEPS=2400; S1_STEPS=1200; LORA_STEPS=600; S2_STEPS=800; EV_STEPS=600
   EVAL_ARGS="--replications 3 --num-samples 64"
 else
   S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; EVAL_ARGS=
@@ -29,9 +30,14 @@ fit() {  # fit RECIPE ROOT [overrides...]: train unless ROOT/checkpoints/last.ck
   sceneadapt fit -c "$recipe" "$@" --trainer.default_root_dir="$root" --trainer.enable_progress_bar=false
 }
 
+# the machine and its fp32 GEMM rate now: the same 2-core CPU has run 80-125 GFLOP/s within an hour, so a
+# demo's time is read against it (benchmarks/RESULTS.md, "make demo in 30 minutes")
+read -r WORLD_VERSION MACHINE < <(python -c 'from sceneadapt.datamodules.synthetic.world import WORLD_VERSION
+from sceneadapt.precision import machine_line; print(WORLD_VERSION, machine_line())')
+say "machine: $MACHINE"
 say "1/8 embedded world ($SIZE) -> $WORLD"
 # the marker names the generator's version: a world an older generator wrote is written again
-MARK="$WORLD/.complete-$SIZE-v$(python -c 'from sceneadapt.datamodules.synthetic.world import WORLD_VERSION; print(WORLD_VERSION)')"
+MARK="$WORLD/.complete-$SIZE-v$WORLD_VERSION"
 if [ ! -f "$MARK" ]; then
   sceneadapt synth "$WORLD" --seed 0 --size "$SIZE" --overwrite
   touch "$MARK"
@@ -65,6 +71,8 @@ if [ "$PROFILE" = full ]; then
     --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
   fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_stride80" -c recipes/ablations/sceneco_stride80.yaml \
     --model.init_args.base_ckpt="$S0" --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
+  fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_class_token" -c recipes/ablations/sceneco_class_token.yaml \
+    --model.init_args.base_ckpt="$S0" --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
 fi
 A2="$RUNS/stage2_sceneco/checkpoints/adapters-last.safetensors"
 
@@ -86,3 +94,4 @@ sed -e "s#data/world#$WORLD#g" -e "s#runs/demo#$RUNS#g" -e "s#runs/ablations#$RU
 sceneadapt evaluate -c "$RUNS/eval_recipe.yaml" --out "$RUNS/report" $EVAL_ARGS
 
 say "done in $(( $(date +%s) - t0 )) s; report: $RUNS/report/report.md"
+say "machine now: $(python -c 'from sceneadapt.precision import machine_line; print(machine_line())')"

@@ -45,6 +45,10 @@ scene:
       adapters: runs/ablations/sceneco_stride80/checkpoints/adapters-last.safetensors
       w_s: [1.0]
       optional: true
+    - name: SceneCo class token (Table 5)  # the adapter file's sceneco config says scene_tokens: class
+      adapters: runs/ablations/sceneco_class_token/checkpoints/adapters-last.safetensors
+      w_s: [1.0]
+      optional: true
 inbetween:
   keyframe_stride: 20
   imputation: true
