@@ -117,7 +117,7 @@ def measured_bf16_slowdown(n: int = 128, reps: int = 3) -> float:
 def fp32_gemm_gflops(n: int = 1024, reps: int = 5) -> float:
     """This moment's fp32 GEMM rate on the CPU at torch's thread count, GFLOP/s (best of ``reps``
     ``n × n`` products, ~0.1 s). Times recorded beside it can be compared across runs by ratio: the
-    same 2-core machine has measured 80–125 GFLOP/s within an hour (benchmarks/RESULTS.md)."""
+    same 2-core machine has measured 80–141 GFLOP/s within an hour (benchmarks/RESULTS.md)."""
     return 2 * n**3 / max(_best_matmul_seconds(torch.randn(n, n), reps), 1e-9) / 1e9
 
 

@@ -336,12 +336,11 @@ class HumanML3DDataModule(L.LightningDataModule):
             persistent_workers=self.hparams.persistent_workers and workers > 0,
         )
         if train and self.hparams.bucket_pool > 0:
-            sampler = LengthBucketBatchSampler(
-                dataset.crop_lengths(), self.batch_size, self.hparams.drop_last, self.hparams.bucket_pool
-            )
+            lengths = dataset.crop_lengths()
+            sampler = LengthBucketBatchSampler(lengths, self.batch_size, self.hparams.drop_last, self.hparams.bucket_pool)
             # a sorted batch is all short or all long clips: weigh its loss by its frames, as a random
             # batch's frames are weighed (each batch stands for batch_size clips of the mean length)
-            loss_frames = self.batch_size * float(dataset.crop_lengths().mean())
+            loss_frames = self.batch_size * float(lengths.mean())
             collate = MotionCollate(self.max_motion_length, dataset.transform, pad_multiple=self.unit_length,
                                     loss_frames=loss_frames)
             return DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, **common)
