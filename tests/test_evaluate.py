@@ -107,26 +107,38 @@ def test_cfr_split_by_text_kind_recomputes_from_records_and_clip_flags(run):
     with open(world / "humanml3d" / "clips.csv", newline="") as f:
         moving = {r["id"]: r["locomotion"] == "1" for r in csv.DictReader(f)}
     split = {r["name"]: r for r in cfr_by_text_kind(res, out)}
-    rows = [r for r in res["tables"]["scene_t2m"] if r["role"] in ("real", "stage0", "sceneadapt")]
+    rows = [r for r in res["tables"]["scene_t2m"] if r["role"] not in ("shuffled", "shuffled_time")]
     assert set(split) == {r["name"] for r in rows}
-    seen_kinds = set()
+    seen_kinds, saw_joints = set(), False
     for row in rows:
         counts = {True: np.zeros(3), False: np.zeros(3)}
+        moved: dict[bool, list[float]] = {True: [], False: []}
         for f in row["files"]:
             with np.load(out / f["record"]) as z:
-                for t, c, v in zip(z["text_id"], z["colliding_frames"], z["valid_frames"]):
+                for i, (t, c, v) in enumerate(zip(z["text_id"], z["colliding_frames"], z["valid_frames"])):
                     counts[moving[str(t)]] += (c, v, 1)
+                    if "world_joints" in z.files:  # pelvis (joint 0), horizontal (x, z), first to last valid frame
+                        path = z["world_joints"][i, : z["lengths"][i], 0][:, [0, 2]]
+                        moved[moving[str(t)]].append(float(np.linalg.norm(path[-1] - path[0])))
         for flag, key in ((True, "locomotion"), (False, "in_place")):
             cfr, n = split[row["name"]][key]
             assert n == counts[flag][2]
             if n:
                 seen_kinds.add(key)
                 assert cfr == pytest.approx(counts[flag][0] / counts[flag][1], abs=1e-9)
+            got = split[row["name"]]["displacement"][key]
+            if moved[flag]:
+                saw_joints = True
+                assert got == pytest.approx(np.mean(moved[flag]), abs=1e-6)
+            else:
+                assert got is None
         pooled = (counts[True][0] + counts[False][0]) / (counts[True][1] + counts[False][1])
         parts = [(split[row["name"]][k][0] or 0.0) * counts[flag][1] for k, flag in (("locomotion", True), ("in_place", False))]
         assert sum(parts) / (counts[True][1] + counts[False][1]) == pytest.approx(pooled, abs=1e-9)
     assert seen_kinds == {"locomotion", "in_place"}, "the evaluation set should hold both kinds of text"
+    assert saw_joints, "the fixture run saves world joints, so displacement should be measured"
     assert "CFR, locomotion texts" in (out / "report.md").read_text()
+    assert "displacement, locomotion (m)" in (out / "report.md").read_text()
 
 
 def test_numbers_recompute_from_the_saved_arrays(run):

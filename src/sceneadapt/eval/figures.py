@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -92,8 +93,10 @@ def _clip_table(results: dict) -> list[dict[str, str]] | None:
 
 
 def _pooled_cfr(results: dict, out: Path, rows: list[dict], group_of: dict[str, str]) -> dict[str, dict[str, np.ndarray]]:
-    """``{row name: {group: [colliding frames, valid frames, samples]}}``, frames pooled over replications,
-    each sample's group looked up by its text id (``"other"`` when absent); rows without records are left out."""
+    """``{row name: {group: [colliding frames, valid frames, samples, displacement sum (m), samples with
+    joints]}}``, frames pooled over replications, each sample's group looked up by its text id (``"other"``
+    when absent); rows without records are left out. A sample's displacement is its pelvis's horizontal
+    start-to-end distance, read from the saved world joints (``save_joints``; else it counts 0 of 0)."""
     per_row: dict[str, dict[str, np.ndarray]] = {}
     for r in rows:
         acc: dict[str, np.ndarray] = {}
@@ -101,31 +104,47 @@ def _pooled_cfr(results: dict, out: Path, rows: list[dict], group_of: dict[str, 
             with np.load(out / f["record"], allow_pickle=False) as z:
                 if "text_id" not in z.files or "colliding_frames" not in z.files:
                     break
-                for t, c, v in zip(z["text_id"], z["colliding_frames"], z["valid_frames"]):
+                disp = _displacements(z) if "world_joints" in z.files else None
+                for i, (t, c, v) in enumerate(zip(z["text_id"], z["colliding_frames"], z["valid_frames"])):
                     key = group_of.get(str(t), "other")
-                    acc[key] = acc.get(key, np.zeros(3)) + (c, v, 1)
+                    d = (0.0, 0) if disp is None else (float(disp[i]), 1)
+                    acc[key] = acc.get(key, np.zeros(5)) + (c, v, 1, *d)
         if acc:
             per_row[r["name"]] = acc
     return per_row
 
 
+def _displacements(z: Any) -> np.ndarray:
+    """``(N,)`` each sample's pelvis horizontal start-to-end distance (m) from ``world_joints`` (N, T, J, 3)."""
+    joints, lengths = z["world_joints"], z["lengths"]
+    last = joints[np.arange(len(lengths)), np.maximum(lengths - 1, 0), 0]
+    return np.linalg.norm((last - joints[:, 0, 0])[:, [0, 2]], axis=-1)
+
+
+# Table 1's generated and real rows, ablations included (not the shuffled-real references)
+_TEXT_KIND_ROLES = (Role.REAL, Role.STAGE0, Role.SCENEADAPT, Role.SCENE_EXTRA, Role.SINGLE_STAGE, Role.CLASS_TOKEN,
+                    Role.SPARSE_STRIDE)
+
+
 def cfr_by_text_kind(results: dict, out: Path) -> list[dict] | None:
     """CFR of each Table 1 row split by whether the entry's text moves the body (the world's ``locomotion``
-    flag in ``clips.csv``) or keeps it in place: ``[{name, locomotion: (cfr, samples), in_place: (cfr, samples)}]``.
+    flag in ``clips.csv``) or keeps it in place: ``[{name, locomotion: (cfr, samples), in_place: (cfr, samples),
+    displacement: {locomotion: m, in_place: m}}]`` (mean pelvis start-to-end distance; None without saved joints).
 
-    Pooled CFR mixes two effects of scene guidance that can cancel (benchmarks/RESULTS.md, "make demo with the
-    EDM Stage 0"): fewer collisions on the way somewhere, and in-place texts that start to walk. None when the
-    world does not flag its clips."""
+    Pooled CFR mixes effects of scene guidance that can cancel (benchmarks/RESULTS.md, "make demo-full end to
+    end"): fewer collisions on the way somewhere, less travel, and in-place texts that start to move. None when
+    the world does not flag its clips."""
     table = _clip_table(results)
     if not table or "locomotion" not in table[0]:
         return None
     kind = {row["id"]: ("locomotion" if row["locomotion"] == "1" else "in_place") for row in table}
-    rows = [r for r in results["tables"]["scene_t2m"] if r["role"] in (Role.REAL, Role.STAGE0, Role.SCENEADAPT)]
+    rows = [r for r in results["tables"]["scene_t2m"] if r["role"] in _TEXT_KIND_ROLES]
     out_rows = []
     for name, acc in _pooled_cfr(results, out, rows, kind).items():
         split = {k: (float(acc[k][0] / acc[k][1]) if acc[k][1] else None, int(acc[k][2])) if k in acc else (None, 0)
                  for k in ("locomotion", "in_place")}
-        out_rows.append({"name": name, **split})
+        disp = {k: float(acc[k][3] / acc[k][4]) if k in acc and acc[k][4] else None for k in ("locomotion", "in_place")}
+        out_rows.append({"name": name, **split, "displacement": disp})
     return out_rows or None
 
 

@@ -149,8 +149,13 @@ def _text_kind_table(split: list[dict]) -> tuple[list[str], list[list[str]]]:
     def cell(v: tuple[float | None, int]) -> str:
         return "–" if v[0] is None else f"{v[0]:.3f} ({v[1]})"
 
-    return ["Method", "CFR, locomotion texts (samples)", "CFR, in-place texts (samples)"], \
-        [[r["name"], cell(r["locomotion"]), cell(r["in_place"])] for r in split]
+    def metres(v: float | None) -> str:
+        return "–" if v is None else f"{v:.2f}"
+
+    return ["Method", "CFR, locomotion texts (samples)", "CFR, in-place texts (samples)",
+            "displacement, locomotion (m)", "displacement, in-place (m)"], \
+        [[r["name"], cell(r["locomotion"]), cell(r["in_place"]), metres(r["displacement"]["locomotion"]),
+          metres(r["displacement"]["in_place"])] for r in split]
 
 
 def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | None = None) -> list[tuple[str, Any]]:
@@ -190,7 +195,9 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
     if text_kinds:
         blocks.append(("p", "CFR split by the entry's text: texts that move the body (locomotion) and texts that keep "
                             "it in place, frames pooled over replications. Scene guidance can lower the first and raise "
-                            "the second (in-place texts that start to walk), which cancel in the pooled CFR."))
+                            "the second (in-place texts that start to walk), which cancel in the pooled CFR. Displacement: the mean "
+                            "horizontal distance from the pelvis's first to its last position (real motion: how far the "
+                            "texts ask to go), so a lower CFR that comes with less travel shows as such."))
         blocks.append(("table", _text_kind_table(text_kinds)))
     if t["inbetween"]:
         blocks.append(("h2", "Table 3: motion inbetweening"))
