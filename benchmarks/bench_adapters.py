@@ -10,7 +10,8 @@ a busy machine slows every row alike:
   (keyframe projection and time path reused, ``adapters/cakey.py``); ``uncached`` is the same layer
   in its direct (training) form, each call from scratch;
 - ``CaKey, no keyframes``: text+scene generation (all-zero mask): CaKey gathers nothing;
-- ``CaKey hidden=d/2``: a modulator half as wide (fewer weights to stream at small batch);
+- ``CaKey hidden=d/2``, ``hidden=d/4``: a modulator half / a quarter as wide (fewer weights to stream
+  at small batch);
 - ``CaKey dense (ablation)``: ``sparse=False``, every frame modulated;
 - ``CaKey + SceneCo (cached scene)``: scene tokens encoded once (VoxelViT) and SceneCo's keys/values
   folded once per run (static cache), as the sampler does; its ratio against ``CaKey`` alone is the
@@ -118,6 +119,7 @@ def main() -> None:
             "CaKey (sparse, s_k=20), uncached": ({"cakey": CaKeyConfig()}, dict(key_mask=key)),
             "CaKey, no keyframes": ({"cakey": CaKeyConfig()}, dict(key_mask=torch.zeros_like(key))),
             "CaKey hidden=d/2 (sparse)": ({"cakey": CaKeyConfig(hidden=d // 2)}, dict(key_mask=key)),
+            "CaKey hidden=d/4 (sparse)": ({"cakey": CaKeyConfig(hidden=d // 4)}, dict(key_mask=key)),
             "CaKey dense (ablation)": ({"cakey": CaKeyConfig(sparse=False)}, dict(key_mask=key)),
             "CaKey + SceneCo (cached scene)": ({"cakey": CaKeyConfig(), "sceneco": SceneCoConfig(scene_dim=d, num_patches=64)}, dict(key_mask=key, scene=scene)),
             "CaKey + SceneCo attn_dim=d/2": (
