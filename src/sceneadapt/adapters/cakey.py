@@ -45,7 +45,8 @@ class CaKeyConfig(AdapterConfig):
     - ``time_embedding``: an embedding of ``t`` is an input of the modulator
     - ``modulator``: ``"mlp"`` (Linear -> SiLU -> Linear, Supp. §8.B) or ``"linear"``
     - ``motion_dim``: keyframe feature size (263 for HumanML3D)
-    - ``hidden``: modulator hidden width (None: the backbone width)
+    - ``hidden``: modulator hidden width (None: the backbone width). A quarter of it streams a quarter
+      of the weights per sampler call, which is what CaKey costs at small batch (docs/sampling.md)
     """
 
     sparse: bool = True
