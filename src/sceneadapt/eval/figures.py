@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from sceneadapt.eval.rows import Role
+from sceneadapt.metrics.functional import root_displacement
 from sceneadapt.io import atomic_path
 
 BONES = [(0, 1), (1, 4), (4, 7), (7, 10), (0, 2), (2, 5), (5, 8), (8, 11), (0, 3), (3, 6), (6, 9), (9, 12), (12, 15),
@@ -104,7 +104,7 @@ def _pooled_cfr(results: dict, out: Path, rows: list[dict], group_of: dict[str, 
             with np.load(out / f["record"], allow_pickle=False) as z:
                 if "text_id" not in z.files or "colliding_frames" not in z.files:
                     break
-                disp = _displacements(z) if "world_joints" in z.files else None
+                disp = root_displacement(z["world_joints"], z["lengths"]) if "world_joints" in z.files else None
                 for i, (t, c, v) in enumerate(zip(z["text_id"], z["colliding_frames"], z["valid_frames"])):
                     key = group_of.get(str(t), "other")
                     d = (0.0, 0) if disp is None else (float(disp[i]), 1)
@@ -112,13 +112,6 @@ def _pooled_cfr(results: dict, out: Path, rows: list[dict], group_of: dict[str, 
         if acc:
             per_row[r["name"]] = acc
     return per_row
-
-
-def _displacements(z: Any) -> np.ndarray:
-    """``(N,)`` each sample's pelvis horizontal start-to-end distance (m) from ``world_joints`` (N, T, J, 3)."""
-    joints, lengths = z["world_joints"], z["lengths"]
-    last = joints[np.arange(len(lengths)), np.maximum(lengths - 1, 0), 0]
-    return np.linalg.norm((last - joints[:, 0, 0])[:, [0, 2]], axis=-1)
 
 
 # Table 1's generated and real rows, ablations included (not the shuffled-real references)

@@ -343,3 +343,17 @@ def skating_ratio(
         skating = ((disp > per_frame) & low).all(axis=1)
         out[i] = skating.sum() / (length - 1)
     return out
+
+
+def root_displacement(joints: torch.Tensor | np.ndarray, lengths: torch.Tensor | np.ndarray) -> np.ndarray:
+    """``(N, T, J, 3)`` joints, ``(N,)`` valid lengths -> ``(N,)`` each clip's pelvis (joint 0) horizontal
+    start-to-end distance in metres: how far a motion goes, so a lower collision rate that comes from
+    travelling less can be told apart from better steering.
+
+    >>> j = np.zeros((1, 3, 1, 3)); j[0, 1, 0] = [3.0, 1.0, 4.0]; j[0, 2, 0] = [9.0, 0.0, 9.0]
+    >>> root_displacement(j, np.array([2])).round(3).tolist()
+    [5.0]
+    """
+    j, n = _as_np64(joints), np.asarray(_as_np64(lengths), dtype=np.int64)
+    last = j[np.arange(len(n)), np.maximum(n - 1, 0), 0]
+    return np.linalg.norm((last - j[:, 0, 0])[:, [0, 2]], axis=-1)
