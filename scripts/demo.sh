@@ -30,8 +30,8 @@ fit() {  # fit RECIPE ROOT [overrides...]: train unless ROOT/checkpoints/last.ck
   sceneadapt fit -c "$recipe" "$@" --trainer.default_root_dir="$root" --trainer.enable_progress_bar=false
 }
 
-# the machine and its fp32 GEMM rate now: the same 2-core CPU has run 80-125 GFLOP/s within an hour, so a
-# demo's time is read against it (benchmarks/RESULTS.md, "make demo in 30 minutes")
+# the machine and its fp32 GEMM rate now: the same 2-core CPU has run 80-165 GFLOP/s in one day (80-141 within
+# an hour), so a demo's time is read against it (benchmarks/RESULTS.md, "make demo in 30 minutes")
 read -r WORLD_VERSION MACHINE < <(python -c 'from sceneadapt.datamodules.synthetic.world import WORLD_VERSION
 from sceneadapt.precision import machine_line; print(WORLD_VERSION, machine_line())')
 say "machine: $MACHINE"
