@@ -45,7 +45,8 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert res["timings"]["total_s"] > 0 and res["recipe"]["w_s"] == [0.0, 0.5, 1.0]
     scene = {r["name"]: r for r in res["tables"]["scene_t2m"]}
     assert [r["role"] for r in res["tables"]["scene_t2m"]] == ["real", "shuffled", "shuffled_time", "stage0", "sceneadapt",
-                                                               "sceneadapt", "sceneadapt", "single_stage", "sparse_stride"]
+                                                               "sceneadapt", "sceneadapt", "scene_term_null", "scene_term",
+                                                               "single_stage", "sparse_stride"]
     assert "absent ablation: not evaluated" in " ".join(res["notes"])
     roles = [r["role"] for r in res["tables"]["inbetween"]]
     assert roles == ["gt", "imputation", "lora", "cakey", "cakey_dense"]  # sparse=False found from the file's config
@@ -61,6 +62,16 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     s0, sa = scene["MDM (Stage 0)"]["metrics"], scene["SceneAdapt (w_s = 1)"]["metrics"]
     for key in ("cfr", "rp3", "fid"):
         assert sa[key]["mean"] == pytest.approx(s0[key]["mean"], abs=1e-4)
+    # the scene term's ends sample with no text (w_t = 0): equal while SceneCo is the identity, and unlike the
+    # text-guided rows (the same seeds and entries, so only the guidance differs)
+    null, term = scene["SceneAdapt, no text: D(∅,∅)"], scene["SceneAdapt, no text: D(∅,S)"]
+    assert null["w_s"] is None and term["w_s"] is None
+    for key in ("cfr", "rp3", "fid"):
+        assert term["metrics"][key]["mean"] == pytest.approx(null["metrics"][key]["mean"], abs=1e-4)
+    with np.load(run["out"] / null["files"][0]["record"]) as a, np.load(run["out"] / scene["SceneAdapt (w_s = 1)"]["files"][0]["record"]) as b:
+        assert np.array_equal(a["entry"], b["entry"]) and not np.allclose(a["motion_emb"], b["motion_emb"], atol=1e-4)
+    premise = next(c for c in res["claims"] if c["claim"].startswith("The scene-conditional model avoids the scene"))
+    assert premise["status"] == "not reproduced"
     gt = res["tables"]["inbetween"][0]["metrics"]
     assert gt["mjpe_all"]["mean"] == 0.0 and gt["mjpe_key"]["mean"] == 0.0
     imputation = res["tables"]["inbetween"][1]["metrics"]
@@ -70,7 +81,8 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     # + the world's two checks and Table 4's claim
     # + the halving and w_s = 0 claims of the sweep (issue 14)
     # with the single-stage ablation (found from its adapter kinds) and the stride ablation (its training record)
-    assert len(res["claims"]) == 16
+    # + the scene term's premise (the no-text rows)
+    assert len(res["claims"]) == 17
     # Table 4: the scene clips themselves never collide (the world plans them clear of the furniture), sit in
     # their grid and match themselves; SceneCo starts as the identity, so Stage 2 inbetweens as Stage 1 does
     t4 = {r["role"]: r["metrics"] for r in res["tables"]["scene_inbetween"]}
@@ -236,11 +248,17 @@ def test_missing_recipe_is_one_line(tmp_path, capsys):
 
 
 def test_rerun_gives_the_same_numbers(run, tmp_path):
-    """Same recipe and seed -> the same per-replication metrics (timings aside); --out redirects."""
+    """Same recipe and seed -> the same per-replication metrics (timings aside); --out redirects. The rerun
+    leaves out the no-text scene-term rows (``scene.scene_term: false``): every other row is unchanged (each
+    row's entries and seeds do not depend on which rows run)."""
+    from sceneadapt.eval.evaluate import run as evaluate
+
     out = tmp_path / "again"
-    assert main(["evaluate", "-c", str(run["recipe"]), "--out", str(out), "--quiet"]) == 0
+    evaluate(run["recipe"], out=str(out), overrides={"scene.scene_term": False}, log=lambda *_: None)
     again = json.loads((out / "results.json").read_text())
-    for a, b in zip(run["results"]["tables"]["scene_t2m"] + run["results"]["tables"]["inbetween"],
+    kept = [r for r in run["results"]["tables"]["scene_t2m"] if not r["role"].startswith("scene_term")]
+    assert len(kept) == len(run["results"]["tables"]["scene_t2m"]) - 2 == len(again["tables"]["scene_t2m"])
+    for a, b in zip(kept + run["results"]["tables"]["inbetween"],
                     again["tables"]["scene_t2m"] + again["tables"]["inbetween"]):
         assert a["name"] == b["name"]
         for ma, mb in zip(a["per_replication"], b["per_replication"]):

@@ -163,6 +163,18 @@ def test_table1_shape_ablation_and_any_of_claims():
     assert _status(check_claims([], [cakey, only_fid]), "Without sparse modulation") == "reproduced"
 
 
+def test_scene_term_claim_compares_the_no_text_rows():
+    """The scene term's premise: with no text, D(∅,S) collides less than D(∅,∅); left out without those rows."""
+    base = _scene_rows({0.0: 0.30, 1.0: 0.2})
+    claim = "The scene-conditional model avoids the scene"
+    assert not any(c["claim"].startswith(claim) for c in check_claims(base, []))
+    for scene_cfr, ci, status in ((0.10, 0.01, "reproduced"), (0.22, 0.02, "within noise"), (0.25, 0.01, "not reproduced")):
+        rows = base + [_row("null", "scene_term_null", cfr=(0.25, ci)), _row("scene", "scene_term", cfr=(scene_cfr, ci))]
+        got = next(c for c in check_claims(rows, []) if c["claim"].startswith(claim))
+        assert got["status"] == status, scene_cfr
+        assert (got["metric"], got["threshold"]) == ("CFR (no text)", "D(∅,S) < D(∅,∅)")
+
+
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path

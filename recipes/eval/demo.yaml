@@ -1,11 +1,11 @@
 # `sceneadapt evaluate -c recipes/eval/demo.yaml`: the paper's Tables 1 and 3 in miniature on the
 # embedded world, from the models `make demo` trains (runs/demo/...). Report: runs/demo/report/.
-# Sized for a 2-core CPU: 11 rows x 32 entries x 2 replications, 10 DPM-Solver++(2M) steps at the
+# Sized for a 2-core CPU: 13 rows x 32 entries x 2 replications, 10 DPM-Solver++(2M) steps at the
 # karras spacing (the demo models' schedule has 50): the same calls as 10 DDIM steps, and on the demo
 # models equal to the paper's 50 DDIM steps on every measured row (benchmarks/RESULTS.md, "Issue 15,
 # last must-show"; 10 evenly spaced DDIM or DPM++ steps missed there on the text + scene rows).
 # Measured (benchmarks/bench_evaluate.py, this shared 2-core machine under load): ~0.67 s per
-# generated sample in fp32, ~0.46 s with bf16 autocast, i.e. ~8 min (fp32) / ~5.5 min (bf16) for these 704 samples; an idle 2-core CPU is ~2-3x faster. bf16 pays only on CPUs with
+# generated sample in fp32, ~0.46 s with bf16 autocast, i.e. ~9 min (fp32) / ~6.5 min (bf16) for these 832 samples; an idle 2-core CPU is ~2-3x faster. bf16 pays only on CPUs with
 # AMX/AVX512-BF16, which `precision: auto` detects. Tighter intervals: `--replications N --num-samples N`.
 data:
   world: data/world                 # holds humanml3d/ and trumans/ (sceneadapt synth data/world --size full)
@@ -36,6 +36,7 @@ protocol:
   diversity_pairs: 300              # capped at num_samples - 1
 scene:
   sceneadapt: runs/demo/stage2_sceneco/checkpoints/adapters-last.safetensors
+  scene_term: true                  # also D(∅,∅) and D(∅,S), no text: does the scene model avoid the scene? (docs/sampling.md)
   extra:
     - name: SceneCo single-stage (w/o Stage 1)
       adapters: runs/ablations/sceneco_single_stage/checkpoints/adapters-last.safetensors

@@ -222,6 +222,11 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
                   "half of w_s = 0's, 95% intervals apart (Table 1's shape).", "CFR ratio", "≤ 50% of w_s = 0's",
                   (Test("cfr", (sa[-1], sa[0]), "<=", factor=0.5),) if from_zero else (),
                   apart=(("cfr", sa[-1], sa[0]),) if from_zero else (), needs="Needs SceneAdapt rows at w_s = 0 and above."),
+        ClaimSpec("The scene-conditional model avoids the scene: with no text, SceneAdapt's D(∅,S) collides less than its "
+                  "D(∅,∅), 95% intervals apart. (Not a claim of the paper: scene guidance adds w_s (D(∅,S) − D(∅,∅)), "
+                  "so without this no w_s lowers CFR by steering around the scene.)", "CFR (no text)", "D(∅,S) < D(∅,∅)",
+                  (Test("cfr", (Role.SCENE_TERM, Role.SCENE_TERM_NULL), "<"),),
+                  apart=(("cfr", Role.SCENE_TERM, Role.SCENE_TERM_NULL),), skip_if_absent=True),
         ClaimSpec("SceneAdapt at w_s = 0 keeps Stage 0's R-P top-3 (not below its 95% interval).", "R-P@3",
                   "≥ Stage 0's mean − its interval", (Test("rp3", (sa[0], Role.STAGE0), "keeps"),) if sweep and sweep[0] == 0 else (),
                   needs="Needs Stage 0 and a w_s = 0 row."),

@@ -12,7 +12,7 @@ example; the sections::
     sampling:  {sampler: ddim, steps: 50, spacing: uniform, keyframe_warp: none, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
     protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
-    scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}]}
+    scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}], scene_term: true}
     inbetween: {keyframe_stride: 20, imputation: true, lora: FILE, cakey: FILE, extra: [...]}
     scene_inbetween: {keyframe_stride: 40, split: test, clip_stride: null, w_s: 1.0, enabled: true}   # Table 4
     real_motion: true                                    # the real-motion rows (no model needed)
@@ -156,8 +156,13 @@ class ExtraRow:
 
 @dataclass(frozen=True)
 class SceneRows:
+    """``scene_term``: also run SceneAdapt with no text (w_t = 0) at w_s = 0 and 1, i.e. ``D(∅,∅)`` and
+    ``D(∅,S)``: the scene term of dual CFG is their difference, so unless ``D(∅,S)`` collides less than
+    ``D(∅,∅)`` no w_s can lower CFR (two rows, no paper claim; docs/sampling.md, "The scene term alone")."""
+
     sceneadapt: Optional[str] = None
     extra: list[ExtraRow] = field(default_factory=list)
+    scene_term: bool = True
 
 
 @dataclass(frozen=True)

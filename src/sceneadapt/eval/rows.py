@@ -13,6 +13,9 @@ class Role:
     STAGE0, SCENEADAPT, SCENE_EXTRA, SINGLE_STAGE = "stage0", "sceneadapt", "scene_extra", "single_stage"
     CLASS_TOKEN = "class_token"  # SceneCo attending to the ViT's class token only (Table 5)
     SPARSE_STRIDE = "sparse_stride"  # SceneCo trained with sparser keyframes than SceneAdapt's (Fig. "keyframe strides")
+    # SceneAdapt with no text (w_t = 0): D(∅,∅) and D(∅,S), the two ends of the scene guidance term. Not the
+    # paper's rows: whether the scene-conditional model avoids the scene at all, which guidance presumes.
+    SCENE_TERM_NULL, SCENE_TERM = "scene_term_null", "scene_term"
     GT, IMPUTATION, LORA, CAKEY, CAKEY_DENSE, INBETWEEN_EXTRA = "gt", "imputation", "lora", "cakey", "cakey_dense", "inbetween_extra"
     SCENE_GT, STAGE1, STAGE2 = "scene_gt", "stage1", "stage2"  # Table 4
 

@@ -118,6 +118,11 @@ class Evaluation:
             for w in m.w_s:
                 self.scene_rows.append(Row(f"{m.name} (w_s = {w:g})", role, "scene", model, w_s=w, source=m.source,
                                            sample=self._scene_sampler(model, w, common)))
+            if role == Role.SCENEADAPT and r.scene.scene_term:  # the scene term's two ends, no text (recipe.SceneRows)
+                no_interval = {**common, "guidance_interval": None}  # outside an interval the text term would run alone
+                for name, term, w in (("D(∅,∅)", Role.SCENE_TERM_NULL, 0.0), ("D(∅,S)", Role.SCENE_TERM, 1.0)):
+                    self.scene_rows.append(Row(f"{m.name}, no text: {name}", term, "scene", model, source=m.source,
+                                               sample=self._scene_sampler(model, w, no_interval, w_t=0.0)))
         if r.inbetween.imputation:
             self.inbetween_rows.append(Row("MDM (imputation)", Role.IMPUTATION, "inbetween", s0, source=r.stage0,
                                            sample=lambda b: s0.sample_from_embeddings(
@@ -146,9 +151,9 @@ class Evaluation:
             return True
         return False
 
-    def _scene_sampler(self, model, w: float, common: dict):
-        r = self.recipe
-        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"][model.grid_spec], w_t=r.sampling.w_t, w_s=w,
+    def _scene_sampler(self, model, w: float, common: dict, w_t: float | None = None):
+        w_t = self.recipe.sampling.w_t if w_t is None else w_t
+        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"][model.grid_spec], w_t=w_t, w_s=w,
                                             seed=b["seed"], **common)
 
     @staticmethod
