@@ -22,6 +22,7 @@ from sceneadapt.diffusion import guidance as G
 from sceneadapt.eval.recipe import load_recipe
 from sceneadapt.eval.rows import Role
 from sceneadapt.eval.runner import Evaluation
+from sceneadapt.motion.warp import ROOT_CHANNELS
 
 
 def term_rms(recipe: str, w_s: float, num: int) -> dict[int, np.ndarray]:
@@ -45,18 +46,16 @@ def term_rms(recipe: str, w_s: float, num: int) -> dict[int, np.ndarray]:
                 return float(((d**2 * valid).sum() / (valid.sum() * d.shape[-1])).sqrt())
 
             dt, ds = text - null, scene - null
-            seen.setdefault(int(t[0]), []).append([rms(dt), rms(ds), rms(dt[..., :4]), rms(ds[..., :4]),
-                                                   rms(dt[..., 4:]), rms(ds[..., 4:])])
+            pose = slice(ROOT_CHANNELS.stop, None)
+            seen.setdefault(int(t[0]), []).append([rms(dt), rms(ds), rms(dt[..., ROOT_CHANNELS]), rms(ds[..., ROOT_CHANNELS]),
+                                                   rms(dt[..., pose]), rms(ds[..., pose])])
         return out
 
     G.GuidedDenoiser._evaluate = recording
     try:
-        entries, spec = ev.real.entries, row.model.grid_spec
-        for _, chunk, seed in ev._batches(np.arange(min(num, len(entries))), 0):
-            batch = {"text": ev.gen_text[chunk], "lengths": torch.from_numpy(ev.real.lengths[chunk]), "seed": seed,
-                     "grids": {spec: ev.scenes.local_grids([entries[i] for i in chunk], list(chunk), spec)}}
+        for _, chunk, seed in ev._batches(np.arange(min(num, len(ev.real.entries))), 0):
             with torch.inference_mode():
-                row.sample(batch)
+                row.sample(ev.scene_batch(chunk, seed, row.model))
     finally:
         G.GuidedDenoiser._evaluate = evaluate
     return {t: np.mean(v, axis=0) for t, v in seen.items()}

@@ -315,14 +315,20 @@ class Evaluation:
         return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents]),
                 "text_id": np.array([e.text_id for e in ents])}
 
+    def scene_batch(self, chunk: np.ndarray, seed: int, model=None) -> dict[str, Any]:
+        """What a Table 1 row's ``sample`` takes for the entries ``chunk``: generation text embeddings, lengths,
+        the batch's seed and, for a scene ``model`` (None: Stage 0), the local grids in its grid spec."""
+        batch = {"text": self.gen_text[chunk], "lengths": torch.from_numpy(self.real.lengths[chunk]), "seed": seed}
+        if model is not None:
+            spec = model.grid_spec
+            batch["grids"] = {spec: self.scenes.local_grids([self.real.entries[i] for i in chunk], list(chunk), spec)}
+        return batch
+
     def _run_scene_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
         ents, parts, seconds = self.real.entries, [], 0.0
         for _, chunk, seed in self._batches(ids, rep):
-            lengths = torch.from_numpy(self.real.lengths[chunk])
-            batch = {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed}
-            if row.role != Role.STAGE0:
-                spec = row.model.grid_spec
-                batch["grids"] = {spec: self.scenes.local_grids([ents[i] for i in chunk], list(chunk), spec)}
+            batch = self.scene_batch(chunk, seed, None if row.role == Role.STAGE0 else row.model)
+            lengths = batch["lengths"]
             t0 = time.perf_counter()
             with torch.inference_mode():
                 x = row.sample(batch)
