@@ -68,10 +68,14 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert null["w_s"] is None and term["w_s"] is None
     for key in ("cfr", "rp3", "fid"):
         assert term["metrics"][key]["mean"] == pytest.approx(null["metrics"][key]["mean"], abs=1e-4)
+    # the other-room control needs a second room, which the tiny world lacks: left out with a note, and its claim
+    # too (test_evaluate_units checks the partners' grids and the claim)
+    assert "D(∅,S′) (another room's grid): not evaluated, every entry is in the same room." in res["notes"]
     with np.load(run["out"] / null["files"][0]["record"]) as a, np.load(run["out"] / scene["SceneAdapt (w_s = 1)"]["files"][0]["record"]) as b:
         assert np.array_equal(a["entry"], b["entry"]) and not np.allclose(a["motion_emb"], b["motion_emb"], atol=1e-4)
     premise = next(c for c in res["claims"] if c["claim"].startswith("The scene-conditional model avoids the scene"))
     assert premise["status"] == "not reproduced"
+    assert not any(c["claim"].startswith("The scene-conditional model reads this scene") for c in res["claims"])
     gt = res["tables"]["inbetween"][0]["metrics"]
     assert gt["mjpe_all"]["mean"] == 0.0 and gt["mjpe_key"]["mean"] == 0.0
     imputation = res["tables"]["inbetween"][1]["metrics"]

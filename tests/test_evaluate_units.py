@@ -175,6 +175,18 @@ def test_scene_term_claim_compares_the_no_text_rows():
         assert (got["metric"], got["threshold"]) == ("CFR (no text)", "D(∅,S) < D(∅,∅)")
 
 
+def test_scene_reading_claim_compares_own_and_other_room():
+    """The control: D(∅,S) given the entry's own grid collides less than D(∅,S′) given another room's."""
+    base = _scene_rows({0.0: 0.30, 1.0: 0.2}) + [_row("scene", "scene_term", cfr=(0.10, 0.01))]
+    claim = "The scene-conditional model reads this scene"
+    assert not any(c["claim"].startswith(claim) for c in check_claims(base, []))
+    for other_cfr, ci, status in ((0.20, 0.01, "reproduced"), (0.11, 0.02, "within noise"), (0.09, 0.01, "not reproduced")):
+        got = next(c for c in check_claims(base + [_row("other", "scene_term_other", cfr=(other_cfr, ci))], [])
+                   if c["claim"].startswith(claim))
+        assert got["status"] == status, other_cfr
+        assert (got["metric"], got["threshold"]) == ("CFR (no text)", "D(∅,S) < D(∅,S′)")
+
+
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
@@ -273,3 +285,33 @@ def test_inbetween_scores_split_a_misplaced_root_from_a_wrong_pose():
     posed = inbetween_scores(bent, gt, key, lengths, fps=20.0)
     np.testing.assert_allclose(posed["mjpe_key_local"], 0.01, rtol=1e-5)
     np.testing.assert_allclose(posed["mjpe_key"], posed["mjpe_key_local"], rtol=1e-6)
+
+
+def test_other_room_partners_and_the_control_rows_grids():
+    """Each entry's partner is the next entry (cyclic) in another room, −1 with one room only; the D(∅,S′) row's
+    batch carries the partners' local grids, every other row's the entries' own (the same text, lengths, seed)."""
+    from types import SimpleNamespace as NS
+
+    from sceneadapt.eval.protocol import other_room_partners
+    from sceneadapt.eval.runner import Evaluation
+
+    rooms = ["a", "a", "b", "c", "a"]
+    partners = other_room_partners([NS(scene=r) for r in rooms])
+    assert partners.tolist() == [2, 2, 3, 4, 2]
+    assert all(rooms[j] != rooms[i] for i, j in enumerate(partners))
+    assert other_room_partners([NS(scene="a")] * 3).tolist() == [-1, -1, -1]
+
+    class Grids:
+        def local_grids(self, entries, ids, spec):
+            assert [e.scene for e in entries] == [rooms[i] for i in ids]
+            return torch.tensor(ids, dtype=torch.float32)[:, None]
+
+    ev = Evaluation.__new__(Evaluation)
+    ev.gen_text = torch.arange(5.0)[:, None]
+    ev.real = NS(lengths=np.arange(40, 45), entries=[NS(scene=r) for r in rooms])
+    ev.scenes, ev.partners, model = Grids(), partners, NS(grid_spec="spec")
+    chunk = np.array([4, 0, 3])
+    own, other = ev.scene_batch(chunk, 7, model), ev.scene_batch(chunk, 7, model, other_room=True)
+    assert own["grids"]["spec"][:, 0].tolist() == [4, 0, 3] and other["grids"]["spec"][:, 0].tolist() == [2, 2, 4]
+    assert torch.equal(own["text"], other["text"]) and torch.equal(own["lengths"], other["lengths"]) and own["seed"] == other["seed"] == 7
+    assert "grids" not in ev.scene_batch(chunk, 7)  # Stage 0: no scene

@@ -36,7 +36,7 @@ protocol:
   diversity_pairs: 300              # capped at num_samples - 1
 scene:
   sceneadapt: runs/demo/stage2_sceneco/checkpoints/adapters-last.safetensors
-  scene_term: true                  # also D(∅,∅) and D(∅,S), no text: does the scene model avoid the scene? (docs/sampling.md)
+  scene_term: true                  # also D(∅,∅), D(∅,S), D(∅,S′) (another room's grid), no text (docs/sampling.md)
   extra:
     - name: SceneCo single-stage (w/o Stage 1)
       adapters: runs/ablations/sceneco_single_stage/checkpoints/adapters-last.safetensors

@@ -227,6 +227,12 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
                   "so without this no w_s lowers CFR by steering around the scene.)", "CFR (no text)", "D(∅,S) < D(∅,∅)",
                   (Test("cfr", (Role.SCENE_TERM, Role.SCENE_TERM_NULL), "<"),),
                   apart=(("cfr", Role.SCENE_TERM, Role.SCENE_TERM_NULL),), skip_if_absent=True),
+        ClaimSpec("The scene-conditional model reads this scene: with no text, SceneAdapt's D(∅,S) collides less than "
+                  "D(∅,S′), the same sampling given another room's grid, 95% intervals apart. (Not a claim of the paper: "
+                  "what D(∅,S′) avoids as well comes from what every scene grid says, e.g. how scene clips move, not from "
+                  "this room's furniture.)", "CFR (no text)", "D(∅,S) < D(∅,S′)",
+                  (Test("cfr", (Role.SCENE_TERM, Role.SCENE_TERM_OTHER), "<"),),
+                  apart=(("cfr", Role.SCENE_TERM, Role.SCENE_TERM_OTHER),), skip_if_absent=True),
         ClaimSpec("SceneAdapt at w_s = 0 keeps Stage 0's R-P top-3 (not below its 95% interval).", "R-P@3",
                   "≥ Stage 0's mean − its interval", (Test("rp3", (sa[0], Role.STAGE0), "keeps"),) if sweep and sweep[0] == 0 else (),
                   needs="Needs Stage 0 and a w_s = 0 row."),

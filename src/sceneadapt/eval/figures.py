@@ -115,8 +115,8 @@ def _pooled_cfr(results: dict, out: Path, rows: list[dict], group_of: dict[str, 
 
 
 # Table 1's generated and real rows, ablations included (not the shuffled-real references)
-_TEXT_KIND_ROLES = (Role.REAL, Role.STAGE0, Role.SCENEADAPT, Role.SCENE_TERM_NULL, Role.SCENE_TERM, Role.SCENE_EXTRA,
-                    Role.SINGLE_STAGE, Role.CLASS_TOKEN, Role.SPARSE_STRIDE)
+_TEXT_KIND_ROLES = (Role.REAL, Role.STAGE0, Role.SCENEADAPT, Role.SCENE_TERM_NULL, Role.SCENE_TERM, Role.SCENE_TERM_OTHER,
+                    Role.SCENE_EXTRA, Role.SINGLE_STAGE, Role.CLASS_TOKEN, Role.SPARSE_STRIDE)
 
 
 def cfr_by_text_kind(results: dict, out: Path) -> list[dict] | None:

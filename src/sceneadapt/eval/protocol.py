@@ -231,6 +231,20 @@ class Scenes:
         return torch.stack([self._local[(spec, k)] for k in ids])[:, None]
 
 
+def other_room_partners(entries: Sequence[EvalEntry]) -> np.ndarray:
+    """For each entry, the index of the next entry (in evaluation-set order, cyclic) in another room, or −1
+    when every entry is in the same room: whose local grid the ``D(∅,S′)`` control row is given.
+
+    >>> from types import SimpleNamespace as E
+    >>> other_room_partners([E(scene="a"), E(scene="a"), E(scene="b"), E(scene="a")]).tolist()
+    [2, 2, 3, 2]
+    """
+    rooms = [e.scene for e in entries]
+    n = len(rooms)
+    return np.array([next(((k + d) % n for d in range(1, n) if rooms[(k + d) % n] != rooms[k]), -1)
+                     for k in range(n)], dtype=np.int64)
+
+
 def place_in_scene(joints: torch.Tensor, entries: Sequence[EvalEntry]) -> torch.Tensor:
     """Canonical joints ``(B, T, 22, 3)`` -> world frame at each entry's start pose."""
     from sceneadapt.scene import to_world

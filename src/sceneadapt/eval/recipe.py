@@ -158,7 +158,9 @@ class ExtraRow:
 class SceneRows:
     """``scene_term``: also run SceneAdapt with no text (w_t = 0) at w_s = 0 and 1, i.e. ``D(∅,∅)`` and
     ``D(∅,S)``: the scene term of dual CFG is their difference, so unless ``D(∅,S)`` collides less than
-    ``D(∅,∅)`` no w_s can lower CFR (two rows, no paper claim; docs/sampling.md, "The scene term alone")."""
+    ``D(∅,∅)`` no w_s can lower CFR; and ``D(∅,S′)``, the second given another room's grid, the control that
+    says how much of that is this room's geometry (three rows, no paper claim; docs/sampling.md, "The scene
+    term alone")."""
 
     sceneadapt: Optional[str] = None
     extra: list[ExtraRow] = field(default_factory=list)

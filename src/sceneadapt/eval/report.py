@@ -198,8 +198,8 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
                             "the second (in-place texts that start to walk), which cancel in the pooled CFR. Displacement: the mean "
                             "horizontal distance from the pelvis's first to its last position (real motion: how far the "
                             "texts ask to go), so a lower CFR that comes with less travel shows as such. The no-text "
-                            "rows (D(∅,∅), D(∅,S): the two ends of the scene term) are split by the entry's text as well, "
-                            "which they do not see."))
+                            "rows (D(∅,∅), D(∅,S): the two ends of the scene term; D(∅,S′): D(∅,S) given another room's grid, "
+                            "scored in the entry's own room) are split by the entry's text as well, which they do not see."))
         blocks.append(("table", _text_kind_table(text_kinds)))
     if t["inbetween"]:
         blocks.append(("h2", "Table 3: motion inbetweening"))

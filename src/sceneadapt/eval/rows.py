@@ -16,6 +16,9 @@ class Role:
     # SceneAdapt with no text (w_t = 0): D(∅,∅) and D(∅,S), the two ends of the scene guidance term. Not the
     # paper's rows: whether the scene-conditional model avoids the scene at all, which guidance presumes.
     SCENE_TERM_NULL, SCENE_TERM = "scene_term_null", "scene_term"
+    # D(∅,S′): the same no-text sampling given another room's local grid (the entry's partner): how much of
+    # D(∅,S)'s avoidance is *this* scene's geometry rather than what every scene grid says
+    SCENE_TERM_OTHER = "scene_term_other"
     GT, IMPUTATION, LORA, CAKEY, CAKEY_DENSE, INBETWEEN_EXTRA = "gt", "imputation", "lora", "cakey", "cakey_dense", "inbetween_extra"
     SCENE_GT, STAGE1, STAGE2 = "scene_gt", "stage1", "stage2"  # Table 4
 

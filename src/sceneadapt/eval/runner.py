@@ -120,7 +120,8 @@ class Evaluation:
                                            sample=self._scene_sampler(model, w, common)))
             if role == Role.SCENEADAPT and r.scene.scene_term:  # the scene term's two ends, no text (recipe.SceneRows)
                 no_interval = {**common, "guidance_interval": None}  # outside an interval the text term would run alone
-                for name, term, w in (("D(∅,∅)", Role.SCENE_TERM_NULL, 0.0), ("D(∅,S)", Role.SCENE_TERM, 1.0)):
+                for name, term, w in (("D(∅,∅)", Role.SCENE_TERM_NULL, 0.0), ("D(∅,S)", Role.SCENE_TERM, 1.0),
+                                      ("D(∅,S′), another room's grid", Role.SCENE_TERM_OTHER, 1.0)):
                     self.scene_rows.append(Row(f"{m.name}, no text: {name}", term, "scene", model, source=m.source,
                                                sample=self._scene_sampler(model, w, no_interval, w_t=0.0)))
         if r.inbetween.imputation:
@@ -178,6 +179,10 @@ class Evaluation:
                               f"{r.evalset.split} index (length filter) and were left out.")
         self.scenes = P.Scenes(r.data.trumans)
         ents = self.real.entries
+        self.partners = P.other_room_partners(ents)  # whose grid the D(∅,S′) row gets
+        if len(ents) and (self.partners < 0).any() and any(row.role == Role.SCENE_TERM_OTHER for row in self.scene_rows):
+            self.scene_rows = [row for row in self.scene_rows if row.role != Role.SCENE_TERM_OTHER]
+            self.notes.append("D(∅,S′) (another room's grid): not evaluated, every entry is in the same room.")
         self.real_joints = [P.rel_joints(torch.from_numpy(f)) for f in self.real.features]  # canonical (L, 22, 3)
         if self.stage0 is not None:
             with torch.inference_mode():
@@ -315,19 +320,21 @@ class Evaluation:
         return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents]),
                 "text_id": np.array([e.text_id for e in ents])}
 
-    def scene_batch(self, chunk: np.ndarray, seed: int, model=None) -> dict[str, Any]:
+    def scene_batch(self, chunk: np.ndarray, seed: int, model=None, other_room: bool = False) -> dict[str, Any]:
         """What a Table 1 row's ``sample`` takes for the entries ``chunk``: generation text embeddings, lengths,
-        the batch's seed and, for a scene ``model`` (None: Stage 0), the local grids in its grid spec."""
+        the batch's seed and, for a scene ``model`` (None: Stage 0), the local grids in its grid spec: the
+        entries' own, or (``other_room``) their partners' in another room (:func:`protocol.other_room_partners`)."""
         batch = {"text": self.gen_text[chunk], "lengths": torch.from_numpy(self.real.lengths[chunk]), "seed": seed}
         if model is not None:
-            spec = model.grid_spec
-            batch["grids"] = {spec: self.scenes.local_grids([self.real.entries[i] for i in chunk], list(chunk), spec)}
+            spec, grid_ids = model.grid_spec, self.partners[chunk] if other_room else chunk
+            batch["grids"] = {spec: self.scenes.local_grids([self.real.entries[i] for i in grid_ids], list(grid_ids), spec)}
         return batch
 
     def _run_scene_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
         ents, parts, seconds = self.real.entries, [], 0.0
         for _, chunk, seed in self._batches(ids, rep):
-            batch = self.scene_batch(chunk, seed, None if row.role == Role.STAGE0 else row.model)
+            batch = self.scene_batch(chunk, seed, None if row.role == Role.STAGE0 else row.model,
+                                     other_room=row.role == Role.SCENE_TERM_OTHER)
             lengths = batch["lengths"]
             t0 = time.perf_counter()
             with torch.inference_mode():
