@@ -180,7 +180,7 @@ class Evaluation:
         self.scenes = P.Scenes(r.data.trumans)
         ents = self.real.entries
         self.partners = P.other_room_partners(ents)  # whose grid the D(∅,S′) row gets
-        if len(ents) and (self.partners < 0).any() and any(row.role == Role.SCENE_TERM_OTHER for row in self.scene_rows):
+        if (self.partners < 0).any() and any(row.role == Role.SCENE_TERM_OTHER for row in self.scene_rows):
             self.scene_rows = [row for row in self.scene_rows if row.role != Role.SCENE_TERM_OTHER]
             self.notes.append("D(∅,S′) (another room's grid): not evaluated, every entry is in the same room.")
         self.real_joints = [P.rel_joints(torch.from_numpy(f)) for f in self.real.features]  # canonical (L, 22, 3)
