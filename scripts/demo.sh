@@ -6,8 +6,8 @@
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
 # DEMO_PROFILE=full (`make demo-full`) trains Stages 0-1 about twice and Stage 2 five times as long (half its
 # scene samples keyframe-free), adds the CaKey-dense, single-stage SceneCo, class-token SceneCo and
-# keyframe-stride-80 ablations and evaluates with more replications (sized for < 2 h on a 2-core CPU:
-# benchmarks/RESULTS.md, "make demo-full" and "Session 10").
+# keyframe-stride-80 ablations and evaluates with more replications (88 min from a clean clone on a quiet
+# 2-core AMD EPYC, goal < 2 h: benchmarks/RESULTS.md, "Session 11").
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
