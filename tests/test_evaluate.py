@@ -108,6 +108,9 @@ def test_report_files_render_the_tables_and_plots(run):
                 "entry_in_room.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert png in md and png in page
+    # page-wide at any number of families (the width is PNG's IHDR field): one bar group a family in width
+    # made demo-full's 33 families 4,646 px wide
+    assert int.from_bytes((out / "family_cfr.png").read_bytes()[16:20], "big") <= 1000
     s0 = next(r for r in res["tables"]["scene_t2m"] if r["role"] == "stage0")["metrics"]["cfr"]
     assert f"{s0['mean']:.3f} ± {s0['ci']:.3f}" in md
 

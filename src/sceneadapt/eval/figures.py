@@ -156,16 +156,18 @@ def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
                    key=lambda k: -next(iter(per_row.values())).get(k, np.array([0, 1]))[0] /
                    max(next(iter(per_row.values())).get(k, np.array([0, 1]))[1], 1))
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(max(8.0, 0.32 * len(names) * len(per_row)), 4.0))
+    # one row per family, bars side by side within it: a page-wide figure at any number of families
+    fig, ax = plt.subplots(figsize=(8.0, 1.5 + 0.3 * len(names)))
     width = 0.8 / len(per_row)
     for j, (row, acc) in enumerate(per_row.items()):
         vals = [acc[k][0] / acc[k][1] if k in acc and acc[k][1] else 0.0 for k in names]
-        ax.bar(np.arange(len(names)) + j * width, vals, width, label=row)
-    ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, rotation=60, ha="right", fontsize=7)
-    ax.set_ylabel("CFR")
+        ax.barh(np.arange(len(names)) + j * width, vals, width, label=row)
+    ax.set_yticks(np.arange(len(names)) + 0.4 - width / 2, names, fontsize=8)
+    ax.invert_yaxis()  # the family real motion collides most in on top
+    ax.set_xlabel("CFR")
     ax.set_title("Collision-frame ratio per action family")
-    ax.legend(fontsize=7)
-    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
     _save(fig, path)
     return True
@@ -216,7 +218,7 @@ def plot_entry_in_room(results: dict, out: Path, path: Path) -> bool:
         ax.set_aspect("equal")
         ax.legend(fontsize=7, loc="lower right")
     axes[0].set_ylabel("z (m)")
-    fig.suptitle(f"Evaluation entry {int(a['entry'][ka])} in {scene}, seen from above (grey: furniture and walls); "
+    fig.suptitle(f"Evaluation entry {int(a['entry'][ka])} in {scene}, seen from above (grey: furniture and walls);\n"
                  "chosen as the entry whose colliding frames differ most between the two, so not a typical one",
                  fontsize=9)
     fig.tight_layout()
