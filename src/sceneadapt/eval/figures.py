@@ -114,6 +114,12 @@ def _pooled_cfr(results: dict, out: Path, rows: list[dict], group_of: dict[str, 
     return per_row
 
 
+def _group_cfr(acc: dict[str, np.ndarray], group: str) -> float | None:
+    """One group's CFR in a :func:`_pooled_cfr` row (colliding / valid frames); None without frames."""
+    colliding, valid = acc.get(group, np.zeros(5))[:2]
+    return float(colliding / valid) if valid else None
+
+
 # Table 1's generated and real rows, ablations included (not the shuffled-real references)
 _TEXT_KIND_ROLES = (Role.REAL, Role.STAGE0, Role.SCENEADAPT, Role.SCENE_TERM_NULL, Role.SCENE_TERM, Role.SCENE_TERM_OTHER,
                     Role.SCENE_EXTRA, Role.SINGLE_STAGE, Role.CLASS_TOKEN, Role.SPARSE_STRIDE)
@@ -134,8 +140,7 @@ def cfr_by_text_kind(results: dict, out: Path) -> list[dict] | None:
     rows = [r for r in results["tables"]["scene_t2m"] if r["role"] in _TEXT_KIND_ROLES]
     out_rows = []
     for name, acc in _pooled_cfr(results, out, rows, kind).items():
-        split = {k: (float(acc[k][0] / acc[k][1]) if acc[k][1] else None, int(acc[k][2])) if k in acc else (None, 0)
-                 for k in ("locomotion", "in_place")}
+        split = {k: (_group_cfr(acc, k), int(acc[k][2]) if k in acc else 0) for k in ("locomotion", "in_place")}
         disp = {k: float(acc[k][3] / acc[k][4]) if k in acc and acc[k][4] else None for k in ("locomotion", "in_place")}
         out_rows.append({"name": name, **split, "displacement": disp})
     return out_rows or None
@@ -152,15 +157,14 @@ def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
     per_row = _pooled_cfr(results, out, rows, families)
     if not per_row:
         return False
-    names = sorted({k for acc in per_row.values() for k in acc},
-                   key=lambda k: -next(iter(per_row.values())).get(k, np.array([0, 1]))[0] /
-                   max(next(iter(per_row.values())).get(k, np.array([0, 1]))[1], 1))
+    first = next(iter(per_row.values()))  # families in the order of the first row's CFR (real motion's)
+    names = sorted({k for acc in per_row.values() for k in acc}, key=lambda k: -(_group_cfr(first, k) or 0.0))
     plt = _plt()
     # one row per family, bars side by side within it: a page-wide figure at any number of families
     fig, ax = plt.subplots(figsize=(8.0, 1.5 + 0.3 * len(names)))
     width = 0.8 / len(per_row)
     for j, (row, acc) in enumerate(per_row.items()):
-        vals = [acc[k][0] / acc[k][1] if k in acc and acc[k][1] else 0.0 for k in names]
+        vals = [_group_cfr(acc, k) or 0.0 for k in names]
         ax.barh(np.arange(len(names)) + j * width, vals, width, label=row)
     ax.set_yticks(np.arange(len(names)) + 0.4 - width / 2, names, fontsize=8)
     ax.invert_yaxis()  # the family real motion collides most in on top
