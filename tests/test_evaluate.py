@@ -272,3 +272,18 @@ def test_rerun_gives_the_same_numbers(run, tmp_path):
             ma.pop("seconds_per_sample", None)
             mb.pop("seconds_per_sample", None)
             assert ma == pytest.approx(mb, rel=1e-5, abs=1e-7), a["name"]
+
+
+def test_family_order_ranks_by_the_first_rows_cfr_and_breaks_ties_by_name():
+    """The family chart's rows: real motion's (the first row's) highest CFR on top, ties (in-place families at
+    0) by name, whatever order the groups arrive in (they came from a set, so the figure changed with the
+    string-hash seed). acc rows are (colliding, valid, samples, displacement sum, displaced)."""
+    from sceneadapt.eval.figures import family_order
+
+    def acc(pairs):
+        return {k: np.array([c, 10.0, 1.0, 0.0, 0.0]) for k, c in pairs}
+
+    real = [("squat", 0.0), ("walk", 4.0), ("bow", 0.0), ("run", 6.0), ("wave", 0.0)]
+    for order in (real, real[::-1], real[2:] + real[:2]):
+        per_row = {"Real": acc(order), "Stage 0": acc([("kick", 9.0), *order])}
+        assert family_order(per_row) == ["run", "walk", "bow", "kick", "squat", "wave"]

@@ -146,6 +146,13 @@ def cfr_by_text_kind(results: dict, out: Path) -> list[dict] | None:
     return out_rows or None
 
 
+def family_order(per_row: dict[str, dict[str, np.ndarray]]) -> list[str]:
+    """Every group of the :func:`_pooled_cfr` rows, the first row's (real motion's) highest CFR first; ties
+    (the many in-place families at 0) by name, so a figure does not change with Python's string-hash seed."""
+    first = next(iter(per_row.values()))
+    return sorted({k for acc in per_row.values() for k in acc}, key=lambda k: (-(_group_cfr(first, k) or 0.0), k))
+
+
 def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
     """CFR per action family (frames pooled over replications) for real motion, Stage 0 and the sweep's ends."""
     table = _clip_table(results)
@@ -157,8 +164,7 @@ def plot_family_cfr(results: dict, out: Path, path: Path) -> bool:
     per_row = _pooled_cfr(results, out, rows, families)
     if not per_row:
         return False
-    first = next(iter(per_row.values()))  # families in the order of the first row's CFR (real motion's)
-    names = sorted({k for acc in per_row.values() for k in acc}, key=lambda k: -(_group_cfr(first, k) or 0.0))
+    names = family_order(per_row)
     plt = _plt()
     # one row per family, bars side by side within it: a page-wide figure at any number of families
     fig, ax = plt.subplots(figsize=(8.0, 1.5 + 0.3 * len(names)))
