@@ -19,10 +19,14 @@ if [ "$PROFILE" = full ]; then
   # scene sampling runs under; chosen on the val split, where it is the first Stage 2 whose scene guidance
   # lowers CFR at every w_s (benchmarks/RESULTS.md, "Session 10"; the paper: always keyframes).
   S0_STEPS=2400; S1_STEPS=1200; LORA_STEPS=600; S2_STEPS=1800; EV_STEPS=600
+  # the Stage 0 that demo-full's measured numbers come from (192-d, batch 32; its CaKey a quarter of that width):
+  # the quick demo's 128-d, batch-16 Stage 0 (RESULTS.md, "Session 12") is not yet measured at this budget
+  S0_ARGS="--model.init_args.backbone.latent_dim=192 --model.init_args.backbone.ff_size=384 --data.init_args.batch_size=32"
+  S1_ARGS="--model.init_args.cakey.hidden=48"
   S2_ARGS="--model.init_args.keyframe_free_prob=0.5"
   EVAL_ARGS="--replications 3 --num-samples 64"
 else
-  S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; S2_ARGS=; EVAL_ARGS=
+  S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; S0_ARGS=; S1_ARGS=; S2_ARGS=; EVAL_ARGS=
 fi
 steps() { [ -n "$1" ] && echo "--trainer.max_steps=$1 --trainer.val_check_interval=$(( $1 / 4 ))"; true; }
 export PYTHONUNBUFFERED=1
@@ -49,19 +53,19 @@ if [ ! -f "$MARK" ]; then
 else echo "(kept $WORLD)"; fi
 
 say "2/8 stage 0: MDM on text-motion"
-fit recipes/demo/stage0_t2m.yaml "$RUNS/stage0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S0_STEPS")
+fit recipes/demo/stage0_t2m.yaml "$RUNS/stage0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S0_STEPS") $S0_ARGS
 S0="$RUNS/stage0/checkpoints/last.ckpt"
 
 say "3/8 text-to-motion samples"
 sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage0"
 
 say "4/8 stage 1: CaKey inbetweening (and the MDM + LoRA baseline)"
-fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS")
+fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS") $S1_ARGS
 fit recipes/demo/stage1_lora.yaml "$RUNS/stage1_lora" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$LORA_STEPS")
 A1="$RUNS/stage1_cakey/checkpoints/adapters-last.safetensors"
 if [ "$PROFILE" = full ]; then
   fit recipes/demo/stage1_cakey.yaml "$RUNS/ablations/cakey_dense" -c recipes/ablations/cakey_dense.yaml \
-    --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS")
+    --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS") $S1_ARGS
 fi
 say "    an inbetweening sample: keyframes every second of a held-out clip"
 KEYCLIP=$(head -n 1 "$WORLD/humanml3d/test.txt")

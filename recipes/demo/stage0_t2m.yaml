@@ -1,5 +1,8 @@
-# Stage 0 on the embedded world, sized for a 2-core CPU (~8 minutes on the AMD EPYC): MDM's design at a smaller
+# Stage 0 on the embedded world, sized for a 2-core CPU (~9 minutes on the AMD EPYC): MDM's design at a smaller
 # width/depth and 6-second windows, the 50-step cosine schedule (MDM's 50-step variant), the same losses.
+# Width, depth and batch are the best point of a measured size/steps trade-off at this budget: on a 2-core CPU
+# more, cheaper steps beat a wider or deeper model (val split R-P@3 0.75 against 0.58 for 192-d x 4 at batch 32,
+# 1,400 steps; 256-d: 0.27; 6 layers: 0.51). benchmarks/RESULTS.md, "Session 12: Stage 0's size against steps".
 #   make demo   (or: sceneadapt synth data/world --size full && sceneadapt fit -c recipes/demo/stage0_t2m.yaml)
 seed_everything: 10
 model:
@@ -7,16 +10,16 @@ model:
   init_args:
     text_encoder: ${data.init_args.text_encoder}
     backbone:
-      latent_dim: 192
+      latent_dim: 128
       num_layers: 4
       num_heads: 4
-      ff_size: 384
+      ff_size: 256
       dropout: 0.0   # a few thousand clips and < 1k steps: no need for MDM's 0.1, and it costs ~10% of a CPU step
       cond_mask_prob: 0.1
     diffusion:
       steps: 50
       # EDM preconditioning with a small σ_d: the identity is free below σ ≈ σ_d (the last ~5 of 50 steps)
-      # and the network predicts x0 above it, so the noise that a 192-d latent cannot cancel in 263-d
+      # and the network predicts x0 above it, so the noise that a 128-d latent cannot cancel in 263-d
       # features stays below σ_d / 2. Against MDM's x0 output at this budget (the paper's, still the
       # default elsewhere): clean clip at t = 0 within 0.006 (x0: 0.125), lower FID, waves learnt;
       # CaKey's keyframes land less well. benchmarks/RESULTS.md ("Stage 0 at demo size: x0 against EDM")
@@ -41,7 +44,7 @@ data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:
     root: data/world/humanml3d
-    batch_size: 32
+    batch_size: 16
     num_workers: 0
     abs_root: true
     text_encoder: minilm
@@ -50,9 +53,9 @@ data:
     # frames a step; measured through the whole demo in benchmarks/RESULTS.md ("make demo in 30 minutes")
     bucket_pool: 20
 trainer:
-  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (RESULTS.md, "make demo in 30 minutes")
-  max_steps: 1400
-  val_check_interval: 700
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (~0.105 s a step there; RESULTS.md, "Session 12")
+  max_steps: 4900
+  val_check_interval: 2450
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25

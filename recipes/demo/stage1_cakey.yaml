@@ -15,7 +15,7 @@ model:
       # on the val split it is the full width's equal within the intervals (MJPE(all) 0.202 vs 0.223 m, FID
       # 0.230 vs 0.208, keyframes 0.045 vs 0.043 m) and it streams a quarter of the weights per sampler
       # call (MDM size, B = 1: 4.4% over the bare call against 8.7%). RESULTS.md, "CaKey hidden = d/4"
-      hidden: 48
+      hidden: 32
     keyframe_stride: 20
     # 800 steps instead of 200k: weight the keyframe rows up (they are ~5% of the frames; see
     # Inbetweening's docstring) and use a warmup + cosine decay. The paper recipe keeps both off.
