@@ -1,4 +1,4 @@
-# Stage 0 on the embedded world, sized for a 2-core CPU (~9 minutes on the AMD EPYC): MDM's design at a smaller
+# Stage 0 on the embedded world, sized for a 2-core CPU (~8 minutes on the AMD EPYC: 494 s in a clean `make demo`): MDM's design at a smaller
 # width/depth and 6-second windows, the 50-step cosine schedule (MDM's 50-step variant), the same losses.
 # Width, depth and batch are the best point of a measured size/steps trade-off at this budget: on a 2-core CPU
 # more, cheaper steps beat a wider or deeper model (val split R-P@3 0.75 against 0.58 for 192-d x 4 at batch 32,
