@@ -1,11 +1,11 @@
 # `sceneadapt evaluate -c recipes/eval/demo.yaml`: the paper's Tables 1 and 3 in miniature on the
 # embedded world, from the models `make demo` trains (runs/demo/...). Report: runs/demo/report/.
-# Sized for a 2-core CPU: 13 rows x 32 entries x 2 replications, 10 DPM-Solver++(2M) steps at the
+# Sized for a 2-core CPU: 13 rows x 32 entries x 4 replications, 10 DPM-Solver++(2M) steps at the
 # karras spacing (the demo models' schedule has 50): the same calls as 10 DDIM steps, and on the demo
 # models equal to the paper's 50 DDIM steps on every measured row (benchmarks/RESULTS.md, "Issue 15,
 # last must-show"; 10 evenly spaced DDIM or DPM++ steps missed there on the text + scene rows).
-# Measured (benchmarks/bench_evaluate.py, this shared 2-core machine under load): ~0.67 s per
-# generated sample in fp32, ~0.46 s with bf16 autocast, i.e. ~9 min (fp32) / ~6.5 min (bf16) for these 832 samples; an idle 2-core CPU is ~2-3x faster. bf16 pays only on CPUs with
+# Measured: the whole evaluation took 116 s at 2 replications in a clean `make demo` on a quiet 2-core AMD
+# EPYC (session 12; the sampling is ~80% of it, so 4 replications take about 3.5 min). bf16 pays only on CPUs with
 # AMX/AVX512-BF16, which `precision: auto` detects. Tighter intervals: `--replications N --num-samples N`.
 data:
   world: data/world                 # holds humanml3d/ and trumans/ (sceneadapt synth data/world --size full)
@@ -30,7 +30,9 @@ sampling:
   precision: auto                   # auto | fp32 | bf16
 w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
 protocol:
-  replications: 2
+  # 4, not 2: one Stage 0 read R-P@3 0.672 at 2 x 32 and 0.766 at 4 x 64 on this test split, and an interval
+  # from two values is itself a guess (benchmarks/RESULTS.md, "Session 13")
+  replications: 4
   num_samples: 32                   # >= 32: R-precision batches of exactly 32
   seed: 0
   diversity_pairs: 300              # capped at num_samples - 1
