@@ -1,11 +1,8 @@
-# Stage 0 on the embedded world, sized for a 2-core CPU (~11 minutes on the AMD EPYC): MDM's design at a smaller
+# Stage 0 on the embedded world, sized for a 2-core CPU (~8 minutes on the AMD EPYC: 494 s in a clean `make demo`): MDM's design at a smaller
 # width/depth and 6-second windows, the 50-step cosine schedule (MDM's 50-step variant), the same losses.
 # Width, depth and batch are the best point of a measured size/steps trade-off at this budget: on a 2-core CPU
 # more, cheaper steps beat a wider or deeper model (val split R-P@3 0.75 against 0.58 for 192-d x 4 at batch 32,
 # 1,400 steps; 256-d: 0.27; 6 layers: 0.51). benchmarks/RESULTS.md, "Session 12: Stage 0's size against steps".
-# More steps than session 12's 4,900: at 7,000, over two training seeds, R-P@3 0.79 / 0.84 against 0.75 / 0.73
-# and FID 0.108 / 0.100 against 0.136 / 0.183 (val split); lr 2e-3 and an EMA of the weights were worse. 6,000,
-# not 7,000, for the time: with 7,000 a clean `make demo` took 29.0 of its 30 minutes. RESULTS.md, "Session 13".
 #   make demo   (or: sceneadapt synth data/world --size full && sceneadapt fit -c recipes/demo/stage0_t2m.yaml)
 seed_everything: 10
 model:
@@ -56,9 +53,9 @@ data:
     # frames a step; measured through the whole demo in benchmarks/RESULTS.md ("make demo in 30 minutes")
     bucket_pool: 20
 trainer:
-  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (~0.105 s a step there; RESULTS.md, "Session 13")
-  max_steps: 6000
-  val_check_interval: 3000
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (~0.105 s a step there; RESULTS.md, "Session 12")
+  max_steps: 4900
+  val_check_interval: 2450
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25
