@@ -3,11 +3,12 @@
     python benchmarks/bench_train_step.py [--threads 2] [--reps 5] [--parameterisation x0]
 
 A step is what the Trainer runs: the stage's ``training_step`` (forward with its adapters + the x0
-losses with forward kinematics), ``backward``, gradient clipping at 1.0 and AdamW. Sizes are the
-demo recipes' (recipes/demo/): Stage 0 MDM 192-d × 4 layers, FF 384, batch 32 × 120 frames; Stage 1
-CaKey on it (keyframes every 20 frames, keyframe term × 20); Stage 2 SceneCo + a 128-d × 2 voxel ViT
-on it with the CaKey file frozen, 16 scene + 16 prior clips. Batches are random normalised motion
-(the cost does not depend on the values) with lengths drawn in [60, 120].
+losses with forward kinematics), ``backward``, gradient clipping at 1.0 and AdamW. Each stage is built
+from its demo recipe (``recipes/demo/stage0_t2m.yaml``, ``stage1_cakey.yaml``, ``stage2_sceneco.yaml``:
+the model's ``init_args`` and the data's batch sizes), so the table follows the recipes when they change;
+Stages 1 and 2 sit on a fresh Stage 0 of the recipe's size (the CaKey file of a fresh Stage 1 frozen under
+Stage 2). Batches are random normalised motion (the cost does not depend on the values) padded to
+``--frames`` (default: the recipe's window) with lengths drawn in [frames / 2, frames].
 
 FLOPs are counted by ``torch.utils.flop_counter`` over forward and backward (matmuls, attention);
 forward kinematics and the other elementwise work are not counted, so GFLOP/s is a lower bound of
@@ -31,17 +32,21 @@ import torch
 from bench_denoiser import gemm_peak, timed
 from torch.utils.flop_counter import FlopCounterMode
 
-from sceneadapt.adapters import SceneCoConfig
-from sceneadapt.backbones import MDMConfig
-from sceneadapt.diffusion import DiffusionConfig
-from sceneadapt.scene import VoxelViTConfig
-from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-from sceneadapt.stages.optim import OptimConfig
+from omegaconf import OmegaConf
 
-FRAMES, TEXT_DIM = 120, 384  # demo windows; MiniLM width (the hash encoder of the same width stands in)
-STAGE0 = dict(text_encoder="hash:384", max_frames=FRAMES, optim=OptimConfig(lr=1e-3),
-              backbone=MDMConfig(latent_dim=192, num_layers=4, num_heads=4, ff_size=384, dropout=0.0))
-VIT = dict(vit=VoxelViTConfig(width=128, depth=2, heads=4), sceneco=SceneCoConfig(heads=4), keyframe_stride=40)
+from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes" / "demo"
+TEXT_DIM = 384  # MiniLM's width, the demo recipes' encoder (the hash encoder of the same width stands in)
+
+
+def recipe(name: str) -> tuple[dict, dict]:
+    """A demo recipe's resolved ``(model.init_args, data.init_args)``, file paths left out."""
+    cfg = OmegaConf.to_container(OmegaConf.load(RECIPES / name), resolve=True)
+    model, data = dict(cfg["model"]["init_args"]), dict(cfg["data"]["init_args"])
+    for key in ("base_ckpt", "adapters"):
+        model.pop(key, None)
+    return model, data
 
 
 def native_bf16() -> tuple[bool, str]:
@@ -56,30 +61,45 @@ def native_bf16() -> tuple[bool, str]:
     return False, f"no amx_bf16 / avx512_bf16 (torch CPU capability {torch.backends.cpu.get_cpu_capability()})"
 
 
-def motion_batch(B: int, g: torch.Generator, scene: bool = False) -> dict:
-    lengths = torch.randint(FRAMES // 2, FRAMES + 1, (B,), generator=g)
-    pad = torch.arange(FRAMES)[None] >= lengths[:, None]
-    batch = {"motion": torch.randn(B, FRAMES, 263, generator=g).masked_fill(pad[..., None], 0.0), "pad_mask": pad,
+def motion_batch(B: int, frames: int, g: torch.Generator, grid: int | None = None) -> dict:
+    """``B`` clips padded to ``frames`` (lengths in [frames / 2, frames]); with ``grid``, scene clips
+    with a random ``(B, 1, grid, grid, grid)`` occupancy and no text (Stage 2's scene stream)."""
+    lengths = torch.randint(frames // 2, frames + 1, (B,), generator=g)
+    pad = torch.arange(frames)[None] >= lengths[:, None]
+    batch = {"motion": torch.randn(B, frames, 263, generator=g).masked_fill(pad[..., None], 0.0), "pad_mask": pad,
              "lengths": lengths, "text_emb": torch.randn(B, TEXT_DIM, generator=g)}
-    if scene:
-        batch.update(scene=(torch.rand(B, 1, 24, 24, 24, generator=g) > 0.9).float(), has_scene=torch.ones(B, dtype=torch.bool),
-                     text_emb=torch.zeros(B, TEXT_DIM))
+    if grid is not None:
+        batch.update(scene=(torch.rand(B, 1, grid, grid, grid, generator=g) > 0.9).float(),
+                     has_scene=torch.ones(B, dtype=torch.bool), text_emb=torch.zeros(B, TEXT_DIM))
     return batch
 
 
-def build(tmp: Path, parameterisation: str) -> dict[str, tuple[torch.nn.Module, dict]]:
-    """The three stage modules at demo size and one batch each (Stage 1/2 on a fresh Stage 0)."""
+def build(tmp: Path, parameterisation: str | None, frames: int | None) -> dict[str, tuple[torch.nn.Module, dict, str]]:
+    """The three stage modules of the demo recipes and one batch each: ``name -> (module, batch, size)``."""
     g = torch.Generator().manual_seed(0)
-    s0 = TextToMotion(**STAGE0, diffusion=DiffusionConfig(steps=50, parameterisation=parameterisation))
+    m0, d0 = recipe("stage0_t2m.yaml")
+    m0["text_encoder"] = f"hash:{TEXT_DIM}"
+    if parameterisation is not None:
+        m0["diffusion"] = {**m0["diffusion"], "parameterisation": parameterisation}
+    s0 = TextToMotion(**m0)
     ckpt = tmp / "stage0.ckpt"
     torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"}, ckpt)
-    s1 = Inbetweening(base_ckpt=str(ckpt), keyframe_loss_weight=20.0, optim=OptimConfig(lr=2e-3))
+    m1, d1 = recipe("stage1_cakey.yaml")
+    s1 = Inbetweening(base_ckpt=str(ckpt), **m1)
     adapters = s1.save_adapter_file(tmp / "cakey.safetensors")
-    s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters), optim=OptimConfig(lr=4e-4), **VIT)
+    m2, d2 = recipe("stage2_sceneco.yaml")
+    s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters), **m2)
+    b = s0.backbone_config
+    T0, T1, T2 = (frames or d["max_motion_length" if "max_motion_length" in d else "max_frames"] for d in (d0, d1, d2))
+    B0, B1, B2s, B2p = d0["batch_size"], d1["batch_size"], d2["scene_batch_size"], d2["prior_batch_size"]
+    width = f"{b.latent_dim}-d x {b.num_layers}, FF {b.ff_size}"
+    vit = m2["vit"]
     return {
-        "Stage 0 (MDM)": (s0, motion_batch(32, g)),
-        "Stage 1 (CaKey)": (s1, motion_batch(32, g)),
-        "Stage 2 (SceneCo + ViT, CaKey frozen)": (s2, {"scene": motion_batch(16, g, scene=True), "prior": motion_batch(16, g)}),
+        "Stage 0 (MDM)": (s0, motion_batch(B0, T0, g), f"{width}, batch {B0} x {T0}"),
+        "Stage 1 (CaKey)": (s1, motion_batch(B1, T1, g), f"hidden {m1['cakey']['hidden']}, batch {B1} x {T1}"),
+        "Stage 2 (SceneCo + ViT, CaKey frozen)": (
+            s2, {"scene": motion_batch(B2s, T2, g, grid=vit["grid_size"]), "prior": motion_batch(B2p, T2, g)},
+            f"ViT {vit['width']}-d x {vit['depth']}, {B2s} + {B2p} x {T2}"),
     }
 
 
@@ -110,7 +130,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--parameterisation", default="x0", choices=("x0", "edm"))
+    ap.add_argument("--parameterisation", default=None, choices=("x0", "edm"), help="default: the Stage 0 recipe's")
+    ap.add_argument("--frames", type=int, default=None, help="padded frames a batch (default: each recipe's window)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -118,15 +139,15 @@ def main() -> None:
     precisions: list[tuple[str, torch.dtype | None]] = [("fp32", None)] + ([("bf16", torch.bfloat16)] if bf16 else [])
     peak = gemm_peak(torch.float32)
     print(f"threads={args.threads}  load average (1 min) at start: {os.getloadavg()[0]:.2f}  torch {torch.__version__}  "
-          f"parameterisation={args.parameterisation}")
+          f"parameterisation={args.parameterisation or 'as the recipe'}")
     print(f"fp32 GEMM peak (2048^3), wall | CPU-time: {peak[0]:.0f} | {peak[1]:.0f} GFLOP/s")
     print(f"bf16: {'measured (' + why + ')' if bf16 else 'skipped: ' + why + ' (bf16 matmul would be emulated)'}\n")
     print(f"best of {args.reps} steps; 'CPU' columns use this process's CPU time / threads")
-    print("| stage | precision | GFLOP / step | forward + losses ms | backward ms | optimiser ms | step ms (wall) "
+    print("| stage | size (recipes/demo) | precision | GFLOP / step | forward + losses ms | backward ms | optimiser ms | step ms (wall) "
           "| step ms (CPU) | GFLOP/s (wall) | % fp32 peak (wall) | GFLOP/s (CPU) | % fp32 peak (CPU) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for name, (module, batch) in build(Path(tmp), args.parameterisation).items():
+        for name, (module, batch, size) in build(Path(tmp), args.parameterisation, args.frames).items():
             for prec, dtype in precisions:
                 forward, backward, optimise = step_fns(module, batch, dtype)
                 with FlopCounterMode(display=False) as counter:
@@ -141,7 +162,7 @@ def main() -> None:
                 best = min(range(args.reps), key=lambda i: wall[i])
                 ms = [1e3 * rows[best][k][0] for k in range(3)]
                 w, c = min(wall), min(cpu)
-                print(f"| {name} | {prec} | {flops / 1e9:.2f} | {ms[0]:.0f} | {ms[1]:.0f} | {ms[2]:.0f} | {1e3 * w:.0f} | "
+                print(f"| {name} | {size} | {prec} | {flops / 1e9:.2f} | {ms[0]:.0f} | {ms[1]:.0f} | {ms[2]:.0f} | {1e3 * w:.0f} | "
                       f"{1e3 * c:.0f} | {flops / w / 1e9:.0f} | {100 * flops / w / 1e9 / peak[0]:.0f}% | "
                       f"{flops / c / 1e9:.0f} | {100 * flops / c / 1e9 / peak[1]:.0f}% |")
     end = gemm_peak(torch.float32)
