@@ -325,9 +325,21 @@ def inject(model: nn.Module, spec: BackboneSpec | Mapping[str, Any] | None = Non
     (:func:`~sceneadapt.backbones.spec.infer_spec`): the model's own ``backbone_spec()``, or its one
     ``nn.TransformerEncoder`` with one prefix token, in whichever layout that encoder runs.
 
+    CaKey on a small MDM, its keyframes every 5th frame of a 10-frame clip:
+
+    >>> import torch
+    >>> from sceneadapt.adapters import CaKeyConfig
+    >>> from sceneadapt.backbones import MDM
+    >>> mdm = MDM(latent_dim=32, num_layers=2, num_heads=4, ff_size=64, text_dim=16)
     >>> handle = inject(mdm, mdm.backbone_spec(), {"cakey": CaKeyConfig()})
-    >>> with handle.conditions(t=t, keyframes=x0, key_mask=m, pad_mask=pad):
+    >>> x_t, x0, text_emb = torch.randn(2, 10, 263), torch.randn(2, 10, 263), torch.randn(2, 16)
+    >>> t, pad = torch.tensor([3, 7]), torch.zeros(2, 10, dtype=torch.bool)
+    >>> key_mask = torch.zeros(2, 10, dtype=torch.bool)
+    >>> key_mask[:, ::5] = True
+    >>> with handle.conditions(t=t, keyframes=x0, key_mask=key_mask, pad_mask=pad):
     ...     x0_hat = mdm(x_t, t, text_emb, pad_mask=pad)
+    >>> x0_hat.shape
+    torch.Size([2, 10, 263])
     """
     from sceneadapt.backbones.spec import infer_spec
 
