@@ -4,8 +4,8 @@
 #   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
-# DEMO_PROFILE=full (`make demo-full`) trains Stages 0-1 about twice and Stage 2 five times as long (half its
-# scene samples keyframe-free), adds the CaKey-dense, single-stage SceneCo, class-token SceneCo and
+# DEMO_PROFILE=full (`make demo-full`) trains Stages 0-1 about twice and Stage 2 1.8 times as long (half its
+# scene samples keyframe-free in both, the Stage 2 recipe's keyframe_free_prob), adds the CaKey-dense, single-stage SceneCo, class-token SceneCo and
 # keyframe-stride-80 ablations and evaluates with more replications (88 min from a clean clone on a quiet
 # 2-core AMD EPYC, goal < 2 h: benchmarks/RESULTS.md, "Session 11").
 set -euo pipefail
@@ -15,18 +15,17 @@ SIZE=${DEMO_SIZE:-full}
 PROFILE=${DEMO_PROFILE:-quick}
 if [ "$PROFILE" = full ]; then
   # ablations get the steps of the row they are compared with (CaKey dense vs CaKey, single-stage vs SceneCo).
-  # Stage 2 (all four models): 1,800 steps with half the scene samples keyframe-free, the condition text +
-  # scene sampling runs under; chosen on the val split, where it is the first Stage 2 whose scene guidance
-  # lowers CFR at every w_s (benchmarks/RESULTS.md, "Session 10"; the paper: always keyframes).
+  # Stage 2 (all four models): 1,800 steps with half the scene samples keyframe-free (the recipe's), the
+  # condition text + scene sampling runs under; chosen on the val split, where it is the first Stage 2 whose
+  # scene guidance lowers CFR at every w_s (benchmarks/RESULTS.md, "Session 10"; the paper: always keyframes).
   S0_STEPS=2400; S1_STEPS=1200; LORA_STEPS=600; S2_STEPS=1800; EV_STEPS=600
   # the Stage 0 that demo-full's measured numbers come from (192-d, batch 32; its CaKey a quarter of that width):
   # the quick demo's 128-d, batch-16 Stage 0 (RESULTS.md, "Session 12") is not yet measured at this budget
   S0_ARGS="--model.init_args.backbone.latent_dim=192 --model.init_args.backbone.ff_size=384 --data.init_args.batch_size=32"
   S1_ARGS="--model.init_args.cakey.hidden=48"
-  S2_ARGS="--model.init_args.keyframe_free_prob=0.5"
   EVAL_ARGS="--replications 3 --num-samples 64"
 else
-  S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; S0_ARGS=; S1_ARGS=; S2_ARGS=; EVAL_ARGS=
+  S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; S0_ARGS=; S1_ARGS=; EVAL_ARGS=
 fi
 steps() { [ -n "$1" ] && echo "--trainer.max_steps=$1 --trainer.val_check_interval=$(( $1 / 4 ))"; true; }
 export PYTHONUNBUFFERED=1
@@ -74,14 +73,14 @@ sceneadapt generate --ckpt "$S0" --adapters "$A1" --keyframes "$WORLD/humanml3d/
 
 say "5/8 stage 2: SceneCo + voxel ViT with prior preservation"
 fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.base_ckpt="$S0" \
-  --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS") $S2_ARGS
+  --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
 if [ "$PROFILE" = full ]; then
   fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_single_stage" -c recipes/ablations/sceneco_single_stage.yaml \
-    --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD" $(steps "$S2_STEPS") $S2_ARGS
+    --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
   fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_stride80" -c recipes/ablations/sceneco_stride80.yaml \
-    --model.init_args.base_ckpt="$S0" --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS") $S2_ARGS
+    --model.init_args.base_ckpt="$S0" --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
   fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_class_token" -c recipes/ablations/sceneco_class_token.yaml \
-    --model.init_args.base_ckpt="$S0" --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS") $S2_ARGS
+    --model.init_args.base_ckpt="$S0" --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
 fi
 A2="$RUNS/stage2_sceneco/checkpoints/adapters-last.safetensors"
 

@@ -69,20 +69,18 @@ def test_demo_script_overrides_still_apply(capsys, tmp_path):
     """scripts/demo.sh passes these on the command line (base checkpoint, adapter file, step budget)."""
     text = (REPO / "scripts" / "demo.sh").read_text()
     for flag in ("--model.init_args.base_ckpt=", "--model.init_args.adapters=", "--trainer.max_steps=",
-                 "--data.init_args.root=", "--model.init_args.keyframe_free_prob="):
+                 "--data.init_args.root="):
         assert flag in text
-    # every Stage 2 fit of the full profile (SceneCo and its three ablations) gets the profile's Stage 2 keywords
+    # every Stage 2 fit of the full profile (SceneCo and its three ablations) gets the profile's Stage 2 steps
     stage2_fits = [line for line in text.splitlines() if '$(steps "$S2_STEPS")' in line]
-    assert len(stage2_fits) == 4 and all("$S2_ARGS" in line for line in stage2_fits)
+    assert len(stage2_fits) == 4
     cfg, _ = print_config(capsys, "-c", str(REPO / "recipes/demo/stage2_sceneco.yaml"), "--model.init_args.base_ckpt=a.ckpt",
                           "--model.init_args.adapters=b.safetensors", "--data.init_args.root=w", "--trainer.max_steps=8",
-                          "--trainer.val_check_interval=2", f"--trainer.default_root_dir={tmp_path}",
-                          "--model.init_args.keyframe_free_prob=0.5")
+                          "--trainer.val_check_interval=2", f"--trainer.default_root_dir={tmp_path}")
     init = cfg["model"]["init_args"]
     assert (init["base_ckpt"], init["adapters"], cfg["trainer"]["max_steps"], cfg["data"]["init_args"]["root"]) == (
         "a.ckpt", "b.safetensors", 8, "w")
-    assert init["keyframe_free_prob"] == 0.5 and yaml.safe_load((REPO / "recipes/demo/stage2_sceneco.yaml").read_text())[
-        "model"]["init_args"].get("keyframe_free_prob", 0.0) == 0.0  # the quick demo (and the paper) keep keyframes
+    assert init["keyframe_free_prob"] == 0.5  # both demos' Stage 2: half the scene samples keyframe-free (the recipe's)
     assert init["vit"]["width"] == 128 and init["grid_extent"] == cfg["data"]["init_args"]["grid_extent"]
 
 

@@ -18,6 +18,11 @@ model:
       grid_size: 24
     grid_extent: ${data.init_args.grid_extent}   # the local grid's canonical box: the data's (docs/scene.md)
     keyframe_stride: 40
+    # half the scene samples with no keyframes (the paper: always keyframes): text + scene sampling has none,
+    # and at 360 paper-style steps the scene model learnt no avoidance with no text (val split, 4 x 32:
+    # D(∅,S) 0.287 vs D(∅,∅) 0.320; with this and 1,000 steps 0.069 vs 0.267, and Table 4's Stage 2 below
+    # Stage 1, intervals apart; benchmarks/RESULTS.md, "Session 14"). demo-full's Stage 2 trains the same way.
+    keyframe_free_prob: 0.5
     prior_loss: true
     prior_weight: 1.0
     text_drop: 0.1
@@ -45,10 +50,11 @@ data:
     # (datamodules/bucketing.py); measured through the whole demo in RESULTS.md ("make demo in 30 minutes")
     prior_bucket_pool: 20
 trainer:
-  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (RESULTS.md, "make demo in 30 minutes")
-  max_steps: 360
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (~0.3 s a step on a fast hour of the AMD EPYC;
+  # RESULTS.md, "Session 14")
+  max_steps: 1000
   gradient_clip_val: 1.0
-  val_check_interval: 180
+  val_check_interval: 500
   check_val_every_n_epoch: null
   limit_val_batches: 2
   log_every_n_steps: 25
