@@ -11,8 +11,8 @@ Training mixes, every step (``SceneAdaptDataModule`` yields ``{"scene": ..., "pr
 
 ``keyframe_free_prob`` (default 0: the paper) gives that share of the scene samples an all-zero keyframe
 mask. Text + scene sampling has no keyframes, a case the paper's Stage 2 never trains; its stride
-ablation (sparser keyframes, more scene-awareness) points the same way. Measured in RESULTS.md
-("A Stage 2 probe"): at demo scale it makes scene guidance less harmful, not yet helpful.
+ablation (sparser keyframes, more scene-awareness) points the same way. Both demo recipes use 0.5: with it
+the no-text scene model learns to avoid the scene (benchmarks/RESULTS.md, "Session 10", "Session 14").
 
 Frozen: MDM and CaKey. Trained: SceneCo and the voxel ViT. ``adapters=None`` is the paper's
 "w/o inbetweening" ablation (SceneCo on the bare Stage 0 model; no keyframes then reach the model,
