@@ -4,10 +4,11 @@
 #   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
-# DEMO_PROFILE=full (`make demo-full`) trains Stages 0-1 about twice and Stage 2 1.8 times as long (half its
-# scene samples keyframe-free in both, the Stage 2 recipe's keyframe_free_prob), adds the CaKey-dense, single-stage SceneCo, class-token SceneCo and
-# keyframe-stride-80 ablations and evaluates with more replications (88 min from a clean clone on a quiet
-# 2-core AMD EPYC, goal < 2 h: benchmarks/RESULTS.md, "Session 11").
+# DEMO_PROFILE=full (`make demo-full`) trains Stages 0-1 about twice and Stage 2 1.8 times as long (half the
+# scene samples keyframe-free in both, the Stage 2 recipe's keyframe_free_prob), adds the CaKey-dense,
+# single-stage SceneCo, class-token SceneCo and keyframe-stride-80 ablations and evaluates with more
+# replications (88 min from a clean clone on a quiet 2-core AMD EPYC, goal < 2 h: benchmarks/RESULTS.md,
+# "Session 11").
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
