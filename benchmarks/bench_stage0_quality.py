@@ -2,6 +2,9 @@
 show the family's signature (:mod:`sceneadapt.eval.families`), for a trained checkpoint.
 
     .venv/bin/python benchmarks/bench_stage0_quality.py runs/demo/stage0/checkpoints/last.ckpt [--num 8]
+
+The clips are sampled at the checkpoint's recipe settings (its ``sampling.w_t`` and
+``sampling.guidance_interval``); ``--guide-every-step`` guides every step instead.
 """
 
 from __future__ import annotations
@@ -19,12 +22,16 @@ def main() -> None:
     ap.add_argument("--num", type=int, default=8)
     ap.add_argument("--steps", type=int, default=25)
     ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--guide-every-step", action="store_true",
+                    help="text guidance at every step instead of the recipe's sampling.guidance_interval")
     args = ap.parse_args()
     model = load_stage(args.ckpt, TextToMotion)
     t = time.perf_counter()
-    rates = judge_model(model, n=args.num, seconds=args.seconds, steps=args.steps)
+    interval = None if args.guide_every_step else model.guidance_interval
+    rates = judge_model(model, n=args.num, seconds=args.seconds, steps=args.steps, guidance_interval=interval)
     dt = time.perf_counter() - t
-    print(f"{args.ckpt}: {args.num} samples per family, {args.steps} DDIM steps, w_t={model.guidance}, {dt:.1f} s")
+    print(f"{args.ckpt}: {args.num} samples per family, {args.steps} DDIM steps, w_t={model.guidance}, "
+          f"guidance interval {interval}, {dt:.1f} s")
     print("| family | prompt | judged right |")
     print("|---|---|---|")
     for fam, r in rates.items():

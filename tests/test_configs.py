@@ -95,6 +95,25 @@ def test_every_evaluation_recipe_parses_into_its_typed_sections(recipe):
     assert all(m.source for m in rows) and (r.stage0 is not None or not rows)
 
 
+def test_the_demo_evaluation_guides_as_the_demo_stage0_recipe_samples(capsys):
+    """The observer checks sample at the Stage 0 recipe's settings and the report at the evaluation
+    recipe's: both skip guidance at the pure-noise step only (docs/sampling.md, "No guidance at the
+    pure-noise step"), so what the checks judge is what the report measures."""
+    from sceneadapt.diffusion import DiffusionSchedule
+    from sceneadapt.eval.recipe import load_recipe
+
+    cfg, _ = print_config(capsys, "-c", str(REPO / "recipes/demo/stage0_t2m.yaml"))
+    sampling = cfg["model"]["init_args"]["sampling"]
+    evaluation = load_recipe(REPO / "recipes/eval/demo.yaml").sampling
+    assert tuple(sampling["guidance_interval"]) == tuple(evaluation.guidance_interval)
+    assert sampling["w_t"] == evaluation.w_t
+    lo, hi = evaluation.guidance_interval
+    a = DiffusionSchedule(cfg["model"]["init_args"]["diffusion"]["steps"]).alphas_cumprod
+    sigma = ((1 - a) / a).sqrt()
+    outside = [t for t, s in enumerate(sigma.tolist()) if not lo < s <= hi]
+    assert outside == [len(sigma) - 1]  # t = T-1 alone is unguided, whichever steps a sampler takes
+
+
 # --------------------------------------------------------------------------- old recipes
 @pytest.mark.parametrize("old", sorted(LEGACY_RECIPES.glob("*.yaml")), ids=lambda p: p.stem)
 def test_old_recipes_read_as_the_new_keys_and_migrate_recipe_writes_the_same(old, capsys, tmp_path):

@@ -26,3 +26,35 @@ def test_family_checks_on_ground_truth(tiny_world):
             assert np.mean(own) >= 0.75, (fam, own)
         if other:
             assert np.mean(other) <= 0.25, (fam, other)
+
+
+class _RecordingModel:
+    """A stage-module stand-in for judge_model: records how it is asked to sample, returns still joints."""
+
+    fps, max_frames, guidance, guidance_interval = 20.0, 120, 1.7, (0.0, 100.0)
+
+    def __init__(self):
+        self.calls = []
+
+    def sample(self, texts, lengths, **kwargs):
+        import torch
+
+        self.calls.append(kwargs)
+        return torch.zeros(len(texts), lengths[0], 263)
+
+    def to_joints(self, x):
+        import torch
+
+        return torch.zeros(*x.shape[:2], 22, 3)
+
+
+def test_judge_model_samples_at_the_models_recipe_settings_unless_told():
+    from sceneadapt.eval.families import judge_model
+
+    model = _RecordingModel()
+    rates = judge_model(model, n=2)
+    assert set(rates) == set(CHECKS) and all(r == 0.0 for r in rates.values())  # still joints: no family's signature
+    assert {(c["guidance"], c["guidance_interval"]) for c in model.calls} == {(1.7, (0.0, 100.0))}
+    model.calls.clear()
+    judge_model(model, n=2, guidance=2.5, guidance_interval=None)
+    assert {(c["guidance"], c["guidance_interval"]) for c in model.calls} == {(2.5, None)}

@@ -40,6 +40,12 @@ model:
     sampling:
       w_t: 2.5
       steps: 20
+      # no guidance at the first, pure-noise step (t = 49, σ ≈ 1015; the next is 32): there D(T) and D(∅) are
+      # the corpus's conditional and unconditional means, and the samplers carry the extrapolated mean through
+      # the run, which averages a jump's flights into a bob (observer check, val-split models of seeds 10 / 11:
+      # jump 0.19 -> 0.56 / 0.47 -> 0.78, other families and FID unchanged within noise; docs/sampling.md,
+      # benchmarks/RESULTS.md "Session 15"). The same interval is in recipes/eval/demo.yaml.
+      guidance_interval: [0.0, 100.0]
 data:
   class_path: sceneadapt.datamodules.HumanML3DDataModule
   init_args:

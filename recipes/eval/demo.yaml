@@ -21,6 +21,9 @@ sampling:
   steps: 10
   spacing: karras                   # uniform (MDM's) | quadratic | logsnr | karras
   w_t: 2.5
+  # no guidance at the first, pure-noise step (t = 49, σ ≈ 1015), as the demo's Stage 0 recipe samples; every
+  # other step is guided. Chosen on the val split (benchmarks/RESULTS.md, "Session 15"; docs/sampling.md)
+  guidance_interval: [0.0, 100.0]
   # Every keyframed row (imputation, LoRA, CaKey, Table 4) is warped through its keyframes' root at each
   # step (docs/sampling.md "Keyframe motion warping"; the paper: none). Root only, because the val-split
   # diagnosis (benchmarks/RESULTS.md, "where CaKey's global keyframe error comes from") puts the keyframe
