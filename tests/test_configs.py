@@ -99,7 +99,7 @@ def test_the_demo_evaluation_guides_as_the_demo_stage0_recipe_samples(capsys):
     """The observer checks sample at the Stage 0 recipe's settings and the report at the evaluation
     recipe's: both skip guidance at the pure-noise step only (docs/sampling.md, "No guidance at the
     pure-noise step"), so what the checks judge is what the report measures."""
-    from sceneadapt.diffusion import DiffusionSchedule
+    from sceneadapt.diffusion import DiffusionSchedule, interval_timesteps
     from sceneadapt.eval.recipe import load_recipe
 
     cfg, _ = print_config(capsys, "-c", str(REPO / "recipes/demo/stage0_t2m.yaml"))
@@ -107,11 +107,9 @@ def test_the_demo_evaluation_guides_as_the_demo_stage0_recipe_samples(capsys):
     evaluation = load_recipe(REPO / "recipes/eval/demo.yaml").sampling
     assert tuple(sampling["guidance_interval"]) == tuple(evaluation.guidance_interval)
     assert sampling["w_t"] == evaluation.w_t
-    lo, hi = evaluation.guidance_interval
-    a = DiffusionSchedule(cfg["model"]["init_args"]["diffusion"]["steps"]).alphas_cumprod
-    sigma = ((1 - a) / a).sqrt()
-    outside = [t for t, s in enumerate(sigma.tolist()) if not lo < s <= hi]
-    assert outside == [len(sigma) - 1]  # t = T-1 alone is unguided, whichever steps a sampler takes
+    T = cfg["model"]["init_args"]["diffusion"]["steps"]
+    guided = interval_timesteps(DiffusionSchedule(T).alphas_cumprod, range(T), evaluation.guidance_interval)
+    assert guided == list(range(T - 1))  # t = T-1 alone is unguided, whichever steps a sampler takes
 
 
 # --------------------------------------------------------------------------- old recipes

@@ -104,7 +104,7 @@ def judge_model(model, n: int = 4, seconds: float = 6.0, guidance: float | None 
     with ``steps`` DDIM steps."""
     frames = min(int(round(seconds * model.fps)), model.max_frames)
     w = model.guidance if guidance is None else guidance
-    interval = getattr(model, "guidance_interval", None) if guidance_interval == "model" else guidance_interval
+    interval = model.guidance_interval if guidance_interval == "model" else guidance_interval
     rates = {}
     for family, prompt in PROMPTS.items():
         x = model.sample([prompt] * n, [frames] * n, guidance=w, steps=steps, seed=seed, progress=False,
