@@ -24,12 +24,38 @@ import os
 import time
 
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+from torch.utils.flop_counter import FlopCounterMode, flop_registry, sdpa_backward_flop_count, sdpa_flop_count
 
 from sceneadapt.backbones import MDM
 from sceneadapt.diffusion import DiffusionSchedule, Guidance, GuidedDenoiser, ddim_sample_loop, stack_conditions
 
 FRAMES = 196
+
+
+def _cpu_sdpa_flop(query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs) -> int:
+    return sdpa_flop_count(query_shape, key_shape, value_shape)
+
+
+def _cpu_sdpa_backward_flop(grad_out_shape, query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs) -> int:
+    return sdpa_backward_flop_count(grad_out_shape, query_shape, key_shape, value_shape)
+
+
+# torch's FLOP counter has formulas for the CUDA attention kernels but, up to at least 2.13, none for the CPU
+# flash-attention kernel that scaled_dot_product_attention (and nn.MultiheadAttention) dispatch to on CPU, so
+# attention counted as 0 FLOPs here (pytorch/pytorch#195460). The same formulas torch registers for the other
+# fused kernels, only where torch has none of its own: dense (a padding mask does not lower the count) and,
+# for the backward, with the recomputed scores (2.5x the forward), as torch counts the other kernels.
+_aten = torch.ops.aten
+CPU_ATTENTION_FLOPS = {
+    op: formula for op, formula in ((_aten._scaled_dot_product_flash_attention_for_cpu, _cpu_sdpa_flop),
+                                    (_aten._scaled_dot_product_flash_attention_for_cpu_backward, _cpu_sdpa_backward_flop))
+    if op not in flop_registry}
+
+
+def flop_counter() -> FlopCounterMode:
+    """A silent ``FlopCounterMode`` that also counts the CPU attention kernels (matmuls, convolutions,
+    attention; elementwise work is not counted)."""
+    return FlopCounterMode(display=False, custom_mapping=CPU_ATTENTION_FLOPS)
 
 
 def timed(fn, reps: int, warmup: int = 1) -> list[tuple[float, float]]:
@@ -57,7 +83,7 @@ def gemm_peak(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> tuple[float, 
 
 def forward_flops(model: MDM, B: int) -> int:
     x, t, c = inputs(model, B)
-    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+    with flop_counter() as counter, torch.inference_mode():
         model(x, t, c)
     return counter.get_total_flops()
 

@@ -43,9 +43,8 @@ import tempfile
 from pathlib import Path
 
 import torch
-from bench_denoiser import gemm_peak, timed
+from bench_denoiser import flop_counter, gemm_peak, timed
 from torch import Tensor, nn
-from torch.utils.flop_counter import FlopCounterMode
 
 import sceneadapt.stages.common as stage_common
 from sceneadapt.diffusion import DiffusionSchedule
@@ -153,7 +152,7 @@ def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = F
         times = timed(lambda: fn(x, t, cond), reps=reps, warmup=0)  # ... the timed ones reuse it
     with _step_scope(handle, contexts):
         fn(x, t, cond)
-        with FlopCounterMode(display=False) as counter:
+        with flop_counter() as counter:
             fn(x, t, cond)
     return {"setup": (setup_wall, setup_cpu), "step": (min(w for w, _ in times), min(c for _, c in times)),
             "flops": counter.get_total_flops(), "rows": B if solo else B * _terms(cond, B)}
@@ -259,13 +258,13 @@ def main(argv: list[str] | None = None) -> None:
                                       st2_solo["flops"]))
                 per_call.append((B, call_rows, None, None, None, None))
                 continue
-            with FlopCounterMode(display=False) as fc, torch.no_grad():
+            with flop_counter() as fc, torch.no_grad():
                 ref(x, torch.full((B,), 500), text)
             ref_flops = fc.get_total_flops()
             with torch.no_grad():
                 ref_call = timed(lambda: ref(x, torch.full((B,), 500), text), reps=args.reps)
             own_call = timed(lambda: _own_call(s0, x, text), reps=args.reps)
-            with FlopCounterMode(display=False) as fc:
+            with flop_counter() as fc:
                 _own_call(s0, x, text)
             own_flops = fc.get_total_flops()
             st0_one = measure_stage_step(s0, stage0, args.reps, one_call=True)

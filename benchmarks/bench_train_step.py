@@ -10,11 +10,17 @@ Stages 1 and 2 sit on a fresh Stage 0 of the recipe's size (the CaKey file of a 
 Stage 2). Batches are random normalised motion (the cost does not depend on the values) padded to
 ``--frames`` (default: the recipe's window) with lengths drawn in [frames / 2, frames].
 
-FLOPs are counted by ``torch.utils.flop_counter`` over forward and backward (matmuls, attention);
-forward kinematics and the other elementwise work are not counted, so GFLOP/s is a lower bound of
-the arithmetic done. Each figure is given by the wall clock and by this process's CPU time / threads
+FLOPs are counted by ``torch.utils.flop_counter`` over forward and backward (matmuls, convolutions and
+attention, the CPU attention kernels included: ``bench_denoiser.flop_counter``); forward kinematics and the
+other elementwise work are not counted, so GFLOP/s is a lower bound of the arithmetic done. Each figure is given by the wall clock and by this process's CPU time / threads
 (what the step costs with the cores to itself; the shared machine's other jobs inflate the wall
 clock), against the fp32 GEMM peak measured the same two ways in the same run.
+
+A second table splits a profiled step (``torch.profiler``, self time of each op) into the matrix products,
+the attention kernels and everything else, each kernel class with its own GFLOP/s, and gives the ceiling:
+the share of the peak the step would reach if everything but those kernels took no time. The ceiling is
+what the kernels allow at these shapes; the gap between it and the step's share is ours (elementwise work,
+copies, the optimiser).
 
 Precision: fp32, and bf16 autocast only where the CPU does bf16 natively (AMX or AVX512-BF16 in
 /proc/cpuinfo); elsewhere bf16 matmul is emulated (measured 0.28 against fp32's 125 GFLOP/s on an
@@ -29,8 +35,8 @@ import tempfile
 from pathlib import Path
 
 import torch
-from bench_denoiser import gemm_peak, timed
-from torch.utils.flop_counter import FlopCounterMode
+from torch.profiler import ProfilerActivity, profile
+from bench_denoiser import flop_counter, gemm_peak, timed
 
 from omegaconf import OmegaConf
 
@@ -126,6 +132,32 @@ def step_fns(module: torch.nn.Module, batch: dict, dtype: torch.dtype | None):
     return forward, backward, optimise
 
 
+def is_attention(op: str) -> bool:
+    return "scaled_dot_product" in op or "flash_attention" in op
+
+
+def is_product(op: str) -> bool:
+    return op.split("::")[-1].split(".")[-1] in ("mm", "addmm", "bmm", "baddbmm") or "convolution" in op
+
+
+def kernel_split(step, flop_counts: dict, reps: int) -> dict[str, tuple[float, float]]:
+    """Per-step ``(GFLOP, ms)`` of the matrix products, the attention kernels and the rest ("other", 0 GFLOP),
+    from the self time of each op over ``reps`` profiled ``step()`` calls; ``flop_counts`` is the counter's
+    ``get_flop_counts()["Global"]`` of one step."""
+    flops = {"products": 0.0, "attention": 0.0, "other": 0.0}
+    for op, n in flop_counts.items():
+        flops["attention" if is_attention(str(op)) else "products" if is_product(str(op)) else "other"] += n
+    step()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(reps):
+            step()
+    ms = {"products": 0.0, "attention": 0.0, "other": 0.0}
+    for event in prof.key_averages():
+        kind = "attention" if is_attention(event.key) else "products" if is_product(event.key) else "other"
+        ms[kind] += event.self_cpu_time_total / 1e3 / reps
+    return {k: (flops[k] / 1e9, ms[k]) for k in ms}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2)
@@ -146,11 +178,12 @@ def main() -> None:
     print("| stage | size (recipes/demo) | precision | GFLOP / step | forward + losses ms | backward ms | optimiser ms | step ms (wall) "
           "| step ms (CPU) | GFLOP/s (wall) | % fp32 peak (wall) | GFLOP/s (CPU) | % fp32 peak (CPU) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    splits = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, (module, batch, size) in build(Path(tmp), args.parameterisation, args.frames).items():
             for prec, dtype in precisions:
                 forward, backward, optimise = step_fns(module, batch, dtype)
-                with FlopCounterMode(display=False) as counter:
+                with flop_counter() as counter:
                     forward()
                     backward()
                 optimise()
@@ -165,6 +198,18 @@ def main() -> None:
                 print(f"| {name} | {size} | {prec} | {flops / 1e9:.2f} | {ms[0]:.0f} | {ms[1]:.0f} | {ms[2]:.0f} | {1e3 * w:.0f} | "
                       f"{1e3 * c:.0f} | {flops / w / 1e9:.0f} | {100 * flops / w / 1e9 / peak[0]:.0f}% | "
                       f"{flops / c / 1e9:.0f} | {100 * flops / c / 1e9 / peak[1]:.0f}% |")
+                split = kernel_split(lambda: (forward(), backward(), optimise()), counter.get_flop_counts()["Global"], args.reps)
+                splits.append((name, prec, split))
+    print(f"\nwhere a profiled step's time goes (self time of each op, mean of {args.reps} steps; the profiler adds a little "
+          "to 'other'); ceiling = the step's GFLOP over the products' and attention's time alone, against the wall peak")
+    print("| stage | precision | products: GFLOP, ms, GFLOP/s | attention: GFLOP, ms, GFLOP/s | other ms | profiled step ms "
+          "| ceiling (% fp32 peak) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, prec, split in splits:
+        (pf, pm), (af, am), (_, om) = split["products"], split["attention"], split["other"]
+        cells = [f"{f:.2f}, {m:.0f}, {f / m * 1e3:.0f}" if m > 0 else f"{f:.2f}, 0, -" for f, m in ((pf, pm), (af, am))]
+        ceiling = 100 * (pf + af) / ((pm + am) / 1e3) / peak[0]
+        print(f"| {name} | {prec} | {cells[0]} | {cells[1]} | {om:.0f} | {pm + am + om:.0f} | {ceiling:.0f}% |")
     end = gemm_peak(torch.float32)
     print(f"\nload average (1 min) at end: {os.getloadavg()[0]:.2f}; fp32 GEMM peak re-measured at end, wall | CPU: "
           f"{end[0]:.0f} | {end[1]:.0f} GFLOP/s")

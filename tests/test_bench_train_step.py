@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from omegaconf import OmegaConf
 
@@ -32,3 +33,36 @@ def test_stages_take_the_demo_recipes_sizes(tmp_path):
         forward()
         backward()
         optimise()
+
+
+def test_the_flop_counter_counts_cpu_attention():
+    """torch's counter has no formula for the CPU flash-attention kernel (pytorch/pytorch#195460): without
+    ours, attention counted 0 FLOPs and every GFLOP/s of the benchmarks left out a fifth of a step's work."""
+    from bench_denoiser import flop_counter
+    from torch.utils.flop_counter import sdpa_flop_count
+
+    q, k, v = (torch.randn(2, 4, 9, 8, requires_grad=True) for _ in range(3))
+    forward = sdpa_flop_count(q.shape, k.shape, v.shape)
+    assert forward == 2 * (2 * 2 * 4 * 9 * 9 * 8)  # QK^T and PV, 2 FLOPs a multiply-add
+    with flop_counter() as counter:
+        out = torch.nn.functional.scaled_dot_product_attention(q, k, v)
+    assert counter.get_total_flops() == forward
+    with flop_counter() as counter:
+        out.sum().backward()
+    assert counter.get_total_flops() == 5 * forward // 2  # the scores recomputed, then four products
+
+
+def test_the_kernel_split_accounts_for_a_whole_step(tmp_path):
+    torch.manual_seed(0)
+    module, batch, _ = B.build(tmp_path, None, frames=8)["Stage 0 (MDM)"]
+    forward, backward, optimise = B.step_fns(module, batch, None)
+    with B.flop_counter() as counter:
+        forward()
+        backward()
+    optimise()
+    counts = counter.get_flop_counts()["Global"]
+    split = B.kernel_split(lambda: (forward(), backward(), optimise()), counts, reps=1)
+    assert set(split) == {"products", "attention", "other"}
+    assert 1e9 * (split["products"][0] + split["attention"][0]) == pytest.approx(sum(counts.values()))
+    assert split["attention"][0] > 0 and split["other"][0] == 0
+    assert all(ms > 0 for _, ms in split.values())
