@@ -95,3 +95,41 @@ def test_bad_prompt_line_is_one_error_naming_the_line(files, tmp_path, capsys, l
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "p.txt:2: " in err and fault in err and len(err.splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_generate_and_the_pipeline_guide_as_the_models_recipe_unless_told(tmp_path, capsys):
+    """A Stage 0 recipe's ``sampling.guidance_interval`` (the demo's: no guidance at the pure-noise step) is what
+    ``generate`` and the pipeline sample with by default; ``--guide-every-step`` / ``guidance_interval=None``
+    guide every step, and the run's record names what was used."""
+    import json
+
+    import torch
+
+    from sceneadapt.diffusion import SamplingConfig
+    from sceneadapt.stages import TextToMotion
+    from sceneadapt.stages.common import write_checkpoint
+    from tiny_stage_files import TINY
+
+    torch.manual_seed(0)
+    ckpt = write_checkpoint(TextToMotion(**TINY, sampling=SamplingConfig(w_t=4.0, guidance_interval=(0.0, 100.0))),
+                            tmp_path / "stage0.ckpt")
+    base = ["generate", "--ckpt", str(ckpt), "--text", "a person jumps", "--seconds", "1", "--steps", "4",
+            "--video", "none"]
+    runs = {"recipe": [], "told": ["--guidance-interval", "0", "100", "--wt", "4"], "every": ["--guide-every-step"]}
+    joints, args = {}, {}
+    for name, extra in runs.items():
+        assert main(base + extra + ["--out", str(tmp_path / name)]) == 0
+        joints[name] = np.load(tmp_path / name / "sample00_joints.npy")
+        args[name] = json.loads((tmp_path / name / "samples.json").read_text())["args"]
+    np.testing.assert_array_equal(joints["recipe"], joints["told"])
+    assert np.abs(joints["recipe"] - joints["every"]).max() > 1e-3
+    assert (args["recipe"]["wt"], args["recipe"]["guidance_interval"]) == (4.0, [0.0, 100.0])
+    assert (args["every"]["wt"], args["every"]["guidance_interval"]) == (4.0, None)
+    pipe = SceneAdaptPipeline.from_checkpoints(ckpt)
+    np.testing.assert_allclose(pipe("a person jumps", seconds=1, steps=4).joints, joints["recipe"], atol=1e-6)
+    np.testing.assert_allclose(pipe("a person jumps", seconds=1, steps=4, guidance_interval=None).joints, joints["every"],
+                               atol=1e-6)
+    capsys.readouterr()
+    assert main(base + ["--guide-every-step", "--guidance-interval", "0", "1", "--out", str(tmp_path / "both")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--guide-every-step" in err and len(err.splitlines()) == 1 and not (tmp_path / "both").exists()

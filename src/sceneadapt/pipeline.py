@@ -106,11 +106,12 @@ class SceneAdaptPipeline:
         scene: str | os.PathLike | None = None,
         start: Sequence[float] | None = None,
         seconds: float = 6.0,
-        w_t: float = 2.5,
-        w_s: float = 0.5,
+        w_t: float | None = None,
+        w_s: float | None = None,
         seed: int | None = 0,
         *,
         steps: int | None = None,
+        guidance_interval: tuple[float, float] | None | str = "model",
         sampler: str = "dpm++2m",
         spacing: str = "uniform",
         precision: str = "auto",
@@ -124,7 +125,10 @@ class SceneAdaptPipeline:
                 (``.npy``); needs a Stage 2 adapter file. start: ``(x, z, heading)`` in the scene
                 (metres, metres, radians; 0 faces +Z); default the origin.
             seconds: length (at most the model's trained maximum). w_t, w_s: text and scene guidance
-                weights (paper's dual CFG). seed: the same seed gives the same motion.
+                weights (paper's dual CFG; default the model's ``sampling.w_t`` / ``w_s``, 2.5 / 0.5 unless its
+                recipe says otherwise). seed: the same seed gives the same motion.
+            guidance_interval: ``(σ_lo, σ_hi)``: guidance only at the steps whose σ lies there; ``"model"``
+                (default) the model's ``sampling.guidance_interval``, as ``sceneadapt generate``; ``None`` every step.
             steps: respaced sampling steps (default the model's ``sample_steps``, at most its diffusion
                 steps). sampler: ``dpm++2m`` (as ``sceneadapt generate``), ``ddim`` or ``ddpm``. spacing: where
                 the steps lie (``uniform``, MDM's; ``quadratic`` | ``logsnr`` | ``karras``, docs/sampling.md).
@@ -152,6 +156,7 @@ class SceneAdaptPipeline:
         with torch.no_grad():
             feats, joints = sample_motion(self.model, text.strip(), frames, 1, sdf=sdf, start=start, w_t=w_t, w_s=w_s,
                                           steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress,
+                                          guidance_interval=guidance_interval,
                                           autocast_dtype=resolve_precision(precision, self.model.device))
         return Motion(joints=joints[0].numpy().astype(np.float32), features=feats[0].numpy().astype(np.float32),
                       text=text.strip(), seed=seed, fps=float(self.model.fps), abs_root=bool(self.model.abs_root),

@@ -50,8 +50,9 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--key-stride", type=int, default=20, help="keyframe stride s_k when --key-frames is not given")
     p.add_argument("--seconds", type=float, default=6.0, help="clip length (at most the trained maximum)")
     p.add_argument("--num", "--repetitions", dest="num", type=int, default=1, help="samples to draw per caption")
-    p.add_argument("--guidance", "--wt", dest="wt", type=float, default=2.5, help="text guidance w_t")
-    p.add_argument("--ws", type=float, default=0.5, help="scene guidance w_s (with --scene)")
+    p.add_argument("--guidance", "--wt", dest="wt", type=float, default=None,
+                   help="text guidance w_t (default: the model's sampling.w_t, MDM's 2.5 unless its recipe says otherwise)")
+    p.add_argument("--ws", type=float, default=None, help="scene guidance w_s with --scene (default: the model's sampling.w_s, 0.5)")
     p.add_argument("--scene", help="scene mesh (.obj/.ply/.glb/.off) or TRUMANS occupancy grid (.npy)")
     p.add_argument("--z-up", action="store_true", help="the scene mesh is Z-up")
     p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z); "
@@ -62,7 +63,11 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spacing", choices=SPACINGS, default="uniform",
                    help="where the respaced steps lie: uniform in t (MDM's), quadratic, logsnr or karras (docs/sampling.md)")
     p.add_argument("--guidance-interval", type=float, nargs=2, metavar=("SIGMA_LO", "SIGMA_HI"),
-                   help="guide only at steps whose sigma is in (lo, hi]; the text term alone elsewhere (fewer calls)")
+                   help="guide only at steps whose sigma is in (lo, hi]; the text term alone elsewhere (fewer calls). "
+                        "Default: the model's sampling.guidance_interval (the demo Stage 0 recipe's: all but the "
+                        "pure-noise step, docs/sampling.md)")
+    p.add_argument("--guide-every-step", action="store_true",
+                   help="guidance at every step, whatever the model's sampling.guidance_interval (the paper's sampling)")
     p.add_argument("--keyframe-warp", choices=KEYFRAME_WARPS, default="none",
                    help="with --keyframes: warp every x0 prediction through the keyframes on the root channels "
                         "(root) or on all (all); none = the paper's sampling (docs/sampling.md)")
@@ -151,8 +156,10 @@ def generate_main(args: argparse.Namespace) -> int:
         raise InputError("--num/--steps", "must be >= 1")
     for name in ("wt", "ws"):
         v = getattr(args, name)
-        if not (math.isfinite(v) and v >= 0):
+        if v is not None and not (math.isfinite(v) and v >= 0):
             raise InputError(f"--{name}", f"must be a finite number >= 0, got {v}")
+    if args.guide_every_step and args.guidance_interval is not None:
+        raise InputError("--guide-every-step", "give either --guidance-interval or --guide-every-step, not both")
     start = _parse_start(args.start)
     out = Path(args.out)
     if args.prompts and text:
@@ -162,6 +169,10 @@ def generate_main(args: argparse.Namespace) -> int:
     if not text and not args.keyframes and not args.prompts:
         raise InputError("--text", "empty caption (describe the motion, or give --keyframes to a Stage 1 model)")
     model = _build_model(args).to(args.device)
+    # unset guidance settings are the model's recipe's (sampling.w_t / w_s / guidance_interval), as `predict` and the
+    # observer checks sample it; the run's record (its "args") names the values used
+    args.wt, args.ws, args.guidance_interval = model_guidance(
+        model, args.wt, args.ws, None if args.guide_every_step else (args.guidance_interval or "model"))
     if not text and not args.prompts and not isinstance(model, Inbetweening):
         raise InputError("--text", "empty caption (pass a description of the motion)")
     scene = sdf = None
@@ -188,6 +199,16 @@ def generate_main(args: argparse.Namespace) -> int:
     return 0
 
 
+def model_guidance(model, w_t: float | None, w_s: float | None, guidance_interval: tuple[float, float] | None | str
+                   ) -> tuple[float, float, list[float] | None]:
+    """``(w_t, w_s, guidance_interval)`` with the unset ones taken from ``model``'s sampling config: ``None``
+    weights are its ``sampling.w_t`` / ``w_s``, the interval ``"model"`` its ``sampling.guidance_interval``
+    (``None``: guidance at every step)."""
+    interval = model.guidance_interval if isinstance(guidance_interval, str) and guidance_interval == "model" else guidance_interval
+    return (float(model.guidance if w_t is None else w_t), float(model.scene_guidance if w_s is None else w_s),
+            None if interval is None else [float(v) for v in interval])
+
+
 def check_frames(model, seconds: float) -> int:
     """``seconds`` -> frames at the model's rate; beyond its trained maximum is an error, never a clamp."""
     frames = int(round(seconds * model.fps))
@@ -198,9 +219,9 @@ def check_frames(model, seconds: float) -> int:
 
 
 def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0.0, 0.0, 0.0),
-                  keys: dict[str, torch.Tensor] | None = None, w_t: float = 2.5, w_s: float = 0.5, steps: int = 50,
-                  sampler: str = "ddim", spacing: str = "uniform", seed: int | None = 0, progress: bool = True,
-                  guidance_interval: tuple[float, float] | None = None, keyframe_warp: str = "none",
+                  keys: dict[str, torch.Tensor] | None = None, w_t: float | None = None, w_s: float | None = None,
+                  steps: int = 50, sampler: str = "ddim", spacing: str = "uniform", seed: int | None = 0, progress: bool = True,
+                  guidance_interval: tuple[float, float] | None | str = "model", keyframe_warp: str = "none",
                   autocast_dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``num`` samples of one caption from any stage's model.
 
@@ -208,14 +229,16 @@ def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0
     ``(num, frames, 22, 3)`` (the scene's world frame, placed at ``start`` = (x, z, heading), when
     ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``) make it inbetweening (Stage 1),
     imputation (Stage 0) or a goal pose (Stage 2); ``keyframe_warp`` (none | root | all) warps x̂0 through them.
+    ``w_t`` / ``w_s`` ``None`` and ``guidance_interval`` ``"model"`` are the model's sampling config's
+    (:func:`model_guidance`); an interval ``None`` guides every step.
     """
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
 
+    w_t, w_s, interval = model_guidance(model, w_t, w_s, guidance_interval)
     emb = model.encode_text([text] * num)
     lengths = [frames] * num
     common = dict(steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress, autocast_dtype=autocast_dtype,
-                  guidance_interval=None if guidance_interval is None else tuple(guidance_interval),
-                  keyframe_warp=keyframe_warp)
+                  guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp)
     if isinstance(model, SceneAware):
         local = None
         if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)
