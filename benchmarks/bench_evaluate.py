@@ -32,14 +32,14 @@ def _models(root: Path) -> dict[str, Path]:
     from sceneadapt.diffusion import DiffusionConfig
     from sceneadapt.scene import VoxelViTConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+    import sceneadapt.stages.common as stage_common
 
     root.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
     s0 = TextToMotion(text_encoder="hash:384", backbone=MDMConfig(latent_dim=256, num_layers=4, num_heads=4, ff_size=512),
                       diffusion=DiffusionConfig(steps=50))
     files = {"stage0": root / "stage0.ckpt", "evaluator": root / "evaluator.ckpt"}
-    torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"},
-               files["stage0"])
+    stage_common.write_checkpoint(s0, files["stage0"])
     ev = ContrastiveEvaluator(text_encoder="hash:384", width=256, layers=2, heads=4, embed_dim=256)
     stats = Normalizer(np.zeros(263, np.float32), np.ones(263, np.float32)).to_dict()
     torch.save({"state_dict": ev.state_dict(), "hyper_parameters": dict(ev.hparams),

@@ -100,7 +100,7 @@ def build_stages(size: dict, folder: Path):
                       backbone=MDMConfig(latent_dim=size["d"], num_layers=size["layers"], num_heads=size["heads"],
                                          ff_size=size["ff"])).eval()
     ckpt = folder / "stage0.ckpt"
-    torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"}, ckpt)
+    stage_common.write_checkpoint(s0, ckpt)
     s1 = Inbetweening(base_ckpt=str(ckpt))
     adapters = s1.save_adapter_file(folder / "stage1.safetensors")
     s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters),

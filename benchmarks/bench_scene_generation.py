@@ -32,10 +32,10 @@ def build(tmp: Path):
     """Stage 0 at MDM size (untrained: speed only), Stage 1 (CaKey) and Stage 2 (CaKey + SceneCo + ViT)."""
     from sceneadapt.diffusion import DiffusionConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+    import sceneadapt.stages.common as stage_common
 
     s0 = TextToMotion(text_encoder="hash:512", diffusion=DiffusionConfig(steps=1000))
-    torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"},
-               tmp / "s0.ckpt")
+    stage_common.write_checkpoint(s0, tmp / "s0.ckpt")
     s1 = Inbetweening(base_ckpt=str(tmp / "s0.ckpt"))
     ad = s1.save_adapter_file(tmp / "s1.safetensors")
     s2 = SceneAware(base_ckpt=str(tmp / "s0.ckpt"), adapters=str(ad))

@@ -41,6 +41,7 @@ from bench_denoiser import flop_counter, gemm_peak, timed
 from omegaconf import OmegaConf
 
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+from sceneadapt.stages.common import write_checkpoint
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes" / "demo"
 TEXT_DIM = 384  # MiniLM's width, the demo recipes' encoder (the hash encoder of the same width stands in)
@@ -88,8 +89,7 @@ def build(tmp: Path, parameterisation: str | None, frames: int | None) -> dict[s
     if parameterisation is not None:
         m0["diffusion"] = {**m0["diffusion"], "parameterisation": parameterisation}
     s0 = TextToMotion(**m0)
-    ckpt = tmp / "stage0.ckpt"
-    torch.save({"state_dict": s0.state_dict(), "hyper_parameters": dict(s0.hparams), "sceneadapt_class": "TextToMotion"}, ckpt)
+    ckpt = write_checkpoint(s0, tmp / "stage0.ckpt")
     m1, d1 = recipe("stage1_cakey.yaml")
     s1 = Inbetweening(base_ckpt=str(ckpt), **m1)
     adapters = s1.save_adapter_file(tmp / "cakey.safetensors")
