@@ -7,7 +7,10 @@ keyframes every ``--stride`` frames (seeded random phase, first and last frames 
   t, split into the root's ground-plane (x, z) error, the global MJPE and the root-relative MJPE (m),
   next to the root (x, z) error of copying the input (``x_t / √ᾱ_t``) and the EDM ``c_out(t)``;
 - **along a sampling run** (DDIM, ``--steps``): the same errors of each step's x̂0, and of the step's
-  input ``x_t / √ᾱ_t``: how far the sampler's keyframe rows are from where training put them.
+  input ``x_t / √ᾱ_t``: how far the sampler's keyframe rows are from where training put them;
+- **where the layers act**: how much the CaKey layers change the activation they modulate,
+  ``‖CaKey(a) − a‖ / ‖a‖`` per row, averaged over the layers, at keyframe rows and at the other motion rows
+  (0 there for sparse CaKey by construction; what a dense one, ``sparse=False``, learnt to do off the keyframes).
 
     PYTHONPATH=src .venv/bin/python benchmarks/bench_cakey_keyframes.py \
         --base runs/demo/stage0/checkpoints/last.ckpt --adapters runs/demo/stage1_cakey/checkpoints/adapters-last.safetensors
@@ -80,6 +83,40 @@ def along_run(model: Inbetweening, batch: dict, key: Tensor, steps: int) -> list
     return rows
 
 
+@torch.inference_mode()
+def layer_change(model: Inbetweening, batch: dict, key: Tensor, ts: list[int]) -> list[dict]:
+    """Per timestep: the mean over CaKey layers of ``‖out − in‖ / ‖in‖`` at the keyframe rows and at the other
+    valid motion rows of q_sample'd clips (forward hooks on the layers, which the injected backbone calls as modules)."""
+    from sceneadapt.adapters import CaKeyAdapter
+
+    x0, pad = batch["motion"], batch["pad_mask"]
+    noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(0))
+    other = ~key & ~pad
+    sums: dict[str, list[float]] = {}
+
+    def record(layer, inputs, out):
+        h, _, layout = inputs
+        P = layout.prefix_tokens
+        rel = (out[:, P:] - h[:, P:]).norm(dim=-1) / h[:, P:].norm(dim=-1).clamp(min=1e-12)  # (B, T)
+        sums["key"].append(float(rel[key].mean()))
+        sums["other"].append(float(rel[other].mean()))
+
+    layers = [m for m in model.modules() if isinstance(m, CaKeyAdapter)]
+    hooks = [m.register_forward_hook(record) for m in layers]
+    rows = []
+    try:
+        for ti in ts:
+            sums.update(key=[], other=[])
+            t = torch.full((x0.shape[0],), ti, dtype=torch.long)
+            model.denoise(model.schedule.q_sample(x0, t, noise), t, x0, key, pad)
+            rows.append({"t": ti, "layers": len(layers), "key": sum(sums["key"]) / len(sums["key"]),
+                         "other": sum(sums["other"]) / len(sums["other"])})
+    finally:
+        for h in hooks:
+            h.remove()
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", required=True, help="Stage 0 checkpoint")
@@ -105,6 +142,11 @@ def main() -> None:
         print("|---|---|---|---|---|")
         for r in along_run(model, batch, key, args.steps):
             print(f"| {r['t']} | {r['root_xz']:.3f} | {r['global']:.3f} | {r['local']:.3f} | {r['input_root_xz']:.3f} |")
+        print("\nwhere the CaKey layers act: ‖CaKey(a) − a‖ / ‖a‖ per row, mean over the layers (q_sample'd clips)")
+        print("| t | keyframe rows | other motion rows |")
+        print("|---|---|---|")
+        for r in layer_change(model, batch, key, args.ts):
+            print(f"| {r['t']} | {r['key']:.4f} | {r['other']:.4f} |")
 
 
 if __name__ == "__main__":
