@@ -132,12 +132,14 @@ def step_fns(module: torch.nn.Module, batch: dict, dtype: torch.dtype | None):
     return forward, backward, optimise
 
 
-def is_attention(op: str) -> bool:
-    return "scaled_dot_product" in op or "flash_attention" in op
-
-
-def is_product(op: str) -> bool:
-    return op.split("::")[-1].split(".")[-1] in ("mm", "addmm", "bmm", "baddbmm") or "convolution" in op
+def op_kind(op: str) -> str:
+    """``"attention"``, ``"products"`` (matmuls, convolutions) or ``"other"`` for an op's name, as the FLOP counter
+    (``aten.mm``) or the profiler (``aten::mm``) writes it."""
+    if "scaled_dot_product" in op or "flash_attention" in op:
+        return "attention"
+    if op.split("::")[-1].split(".")[-1] in ("mm", "addmm", "bmm", "baddbmm") or "convolution" in op:
+        return "products"
+    return "other"
 
 
 def kernel_split(step, flop_counts: dict, reps: int) -> dict[str, tuple[float, float]]:
@@ -146,15 +148,14 @@ def kernel_split(step, flop_counts: dict, reps: int) -> dict[str, tuple[float, f
     ``get_flop_counts()["Global"]`` of one step."""
     flops = {"products": 0.0, "attention": 0.0, "other": 0.0}
     for op, n in flop_counts.items():
-        flops["attention" if is_attention(str(op)) else "products" if is_product(str(op)) else "other"] += n
+        flops[op_kind(str(op))] += n
     step()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(reps):
             step()
     ms = {"products": 0.0, "attention": 0.0, "other": 0.0}
     for event in prof.key_averages():
-        kind = "attention" if is_attention(event.key) else "products" if is_product(event.key) else "other"
-        ms[kind] += event.self_cpu_time_total / 1e3 / reps
+        ms[op_kind(event.key)] += event.self_cpu_time_total / 1e3 / reps
     return {k: (flops[k] / 1e9, ms[k]) for k in ms}
 
 
