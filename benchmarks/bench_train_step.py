@@ -118,6 +118,9 @@ def step_fns(module: torch.nn.Module, batch: dict, dtype: torch.dtype | None):
     state: dict = {}
 
     def forward():
+        # the same random draws every step (timesteps, noise, Stage 1's rollout share of the batch, whose size sets
+        # the extra no-grad pass), so the counted, timed and profiled steps are the same work
+        torch.manual_seed(0)
         with torch.autocast("cpu", dtype=dtype, enabled=dtype is not None):
             state["loss"] = module.training_step(batch, 0)
 
