@@ -57,9 +57,9 @@ fit recipes/demo/stage0_t2m.yaml "$RUNS/stage0" --data.init_args.root="$WORLD/hu
 S0="$RUNS/stage0/checkpoints/last.ckpt"
 
 say "3/8 text-to-motion samples"
-# sampled as the report samples: no guidance at the pure-noise step (recipes/eval/demo.yaml, docs/sampling.md)
-GI="--guidance-interval 0 100"
-sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --steps 20 $GI --out "$RUNS/samples/stage0"
+# sampled as the report samples (no guidance at the pure-noise step): the checkpoint carries its recipe's
+# sampling, as the Stage 2 adapter file below does (recipes/eval/demo.yaml, docs/sampling.md)
+sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage0"
 
 say "4/8 stage 1: CaKey inbetweening (and the MDM + LoRA baseline)"
 fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS") $S1_ARGS
@@ -93,7 +93,7 @@ EVALSET="$RUNS/report/evalset.json"
 [ -f "$EVALSET" ] || sceneadapt evalset --world "$WORLD" --out "$EVALSET" --num 256 --seed 0 --split test
 read -r ROOM START < <(python -c "import json,sys; e=json.load(open(sys.argv[1]))['entries'][0]; print(e['scene'], f\"{e['x']},{e['z']},{e['heading']}\")" "$EVALSET")
 sceneadapt generate --ckpt "$S0" --adapters "$A2" --text "a person runs forward" --scene "$WORLD/trumans/Scene/$ROOM.npy" \
-  --start="$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 $GI --out "$RUNS/samples/stage2"
+  --start="$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
 
 say "7/8 text-motion evaluator (contrastive, for FID / R-precision)"
 fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d" $(steps "$EV_STEPS")

@@ -20,7 +20,7 @@ from safetensors.torch import load_file
 from sceneadapt.adapters import CaKeyConfig, LoRAConfig, SceneCoConfig
 from sceneadapt.backbones import MDMConfig
 from sceneadapt.cli import main
-from sceneadapt.diffusion import DiffusionConfig, LossConfig
+from sceneadapt.diffusion import DiffusionConfig, LossConfig, SamplingConfig
 from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
@@ -95,21 +95,24 @@ def test_every_evaluation_recipe_parses_into_its_typed_sections(recipe):
     assert all(m.source for m in rows) and (r.stage0 is not None or not rows)
 
 
-def test_the_demo_evaluation_guides_as_the_demo_stage0_recipe_samples(capsys):
-    """The observer checks sample at the Stage 0 recipe's settings and the report at the evaluation
-    recipe's: both skip guidance at the pure-noise step only (docs/sampling.md, "No guidance at the
-    pure-noise step"), so what the checks judge is what the report measures."""
+@pytest.mark.parametrize("stage", ["stage0_t2m", "stage2_sceneco"])
+def test_the_demo_evaluation_guides_as_the_demo_recipes_sample(stage, capsys):
+    """The observer checks sample at the Stage 0 recipe's settings, `generate` with a Stage 2 adapter file at
+    the Stage 2 recipe's (the file carries them) and the report at the evaluation recipe's: all skip guidance
+    at the pure-noise step only (docs/sampling.md, "No guidance at the pure-noise step"), so what the checks
+    judge and the demo's samples show is what the report measures."""
     from sceneadapt.diffusion import DiffusionSchedule, interval_timesteps
     from sceneadapt.eval.recipe import load_recipe
 
-    cfg, _ = print_config(capsys, "-c", str(REPO / "recipes/demo/stage0_t2m.yaml"))
+    cfg, _ = print_config(capsys, "-c", str(REPO / f"recipes/demo/{stage}.yaml"))
     sampling = cfg["model"]["init_args"]["sampling"]
     evaluation = load_recipe(REPO / "recipes/eval/demo.yaml").sampling
     assert tuple(sampling["guidance_interval"]) == tuple(evaluation.guidance_interval)
     assert sampling["w_t"] == evaluation.w_t
-    T = cfg["model"]["init_args"]["diffusion"]["steps"]
-    guided = interval_timesteps(DiffusionSchedule(T).alphas_cumprod, range(T), evaluation.guidance_interval)
-    assert guided == list(range(T - 1))  # t = T-1 alone is unguided, whichever steps a sampler takes
+    if stage == "stage0_t2m":  # Stage 0's diffusion is the one every stage samples
+        T = cfg["model"]["init_args"]["diffusion"]["steps"]
+        guided = interval_timesteps(DiffusionSchedule(T).alphas_cumprod, range(T), evaluation.guidance_interval)
+        assert guided == list(range(T - 1))  # t = T-1 alone is unguided, whichever steps a sampler takes
 
 
 # --------------------------------------------------------------------------- old recipes
@@ -172,6 +175,8 @@ def test_adapter_files_written_before_the_configs_still_load():
     assert (vit.grid_size, vit.patch_size, vit.width, vit.depth, vit.heads) == (12, 6, 32, 1, 2)
     assert s2.grid_spec == LocalGridSpec.from_flat_extent([-2.0, 2.0, 0.0, 2.0, -1.5, 2.5], shape=(12, 12, 12))
     _same_tensors(s2.handle, LEGACY / "sceneco_vit.safetensors")
+    # these files record no sampling defaults: the stages' own
+    assert cakey.sampling == lora.sampling == s2.sampling == SamplingConfig()
 
 
 def test_checkpoints_written_before_the_configs_still_load():

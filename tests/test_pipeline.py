@@ -133,3 +133,49 @@ def test_generate_and_the_pipeline_guide_as_the_models_recipe_unless_told(tmp_pa
     assert main(base + ["--guide-every-step", "--guidance-interval", "0", "1", "--out", str(tmp_path / "both")]) == 2
     err = capsys.readouterr().err.strip()
     assert "--guide-every-step" in err and len(err.splitlines()) == 1 and not (tmp_path / "both").exists()
+
+
+def test_a_stage2_adapter_file_carries_its_recipes_sampling(tmp_path, capsys):
+    """``generate`` with a Stage 2 adapter file (no Lightning checkpoint) samples at the stage's recipe's
+    ``sampling`` (the file records it): the same motion as those values given by hand, another motion than
+    guidance at every step; a corrupt record is one error line naming the file."""
+    import json
+
+    import torch
+
+    from sceneadapt.adapters import read_adapter_config
+    from sceneadapt.diffusion import SamplingConfig
+    from sceneadapt.stages import SceneAware
+    from tiny_stage_files import TINY_VIT
+
+    s0 = write_stage0(tmp_path / "stage0.ckpt")
+    torch.manual_seed(1)
+    recipe = SamplingConfig(w_t=3.0, w_s=1.5, guidance_interval=(0.0, 100.0))
+    adapters = SceneAware(base_ckpt=str(s0), **TINY_VIT, sampling=recipe).save_adapter_file(tmp_path / "s2.safetensors")
+    assert SceneAware.from_adapter_file(s0, adapters).sampling == recipe
+    room = write_room(tmp_path / "room.glb")
+    base = ["generate", "--ckpt", str(s0), "--adapters", str(adapters), "--text", "a person walks", "--scene",
+            str(room), "--start=0.5,-1.0,1.57", "--seconds", "1", "--steps", "4", "--video", "none"]
+    runs = {"file": [], "told": ["--wt", "3", "--ws", "1.5", "--guidance-interval", "0", "100"],
+            "every": ["--guide-every-step"]}
+    joints, args = {}, {}
+    for name, extra in runs.items():
+        assert main(base + extra + ["--out", str(tmp_path / name)]) == 0
+        joints[name] = np.load(tmp_path / name / "sample00_joints.npy")
+        args[name] = json.loads((tmp_path / name / "samples.json").read_text())["args"]
+    np.testing.assert_array_equal(joints["file"], joints["told"])
+    assert np.abs(joints["file"] - joints["every"]).max() > 1e-4
+    assert (args["file"]["wt"], args["file"]["ws"], args["file"]["guidance_interval"]) == (3.0, 1.5, [0.0, 100.0])
+
+    config = read_adapter_config(adapters)
+    config["sampling"]["w_s"] = -1.0
+    bad = tmp_path / "bad.safetensors"
+    from safetensors.torch import load_file, save_file
+
+    from sceneadapt.adapters.io import META_KEY
+
+    save_file(load_file(str(adapters)), str(bad), metadata={META_KEY: json.dumps(config)})
+    capsys.readouterr()
+    assert main(base[:3] + ["--adapters", str(bad)] + base[5:] + ["--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(bad) in err and "w_s" in err and len(err.splitlines()) == 1 and not (tmp_path / "bad").exists()

@@ -31,8 +31,13 @@ model:
       lr: 4.0e-4
       warmup_steps: 50
       decay: cosine
+    # what `generate` / the pipeline sample this model with unless told (the adapter file carries it): the
+    # evaluation's weights and its interval, no guidance at the pure-noise step (recipes/eval/demo.yaml)
     sampling:
       steps: 20
+      w_t: 2.5
+      w_s: 0.5
+      guidance_interval: [0.0, 100.0]
 data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule
   init_args:

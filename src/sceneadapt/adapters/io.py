@@ -82,12 +82,14 @@ def adapter_tensors(handle: AdapterHandle, extra_modules: Mapping[str, nn.Module
 def save_adapters(
     handle: AdapterHandle, path: str | os.PathLike, extra_modules: Mapping[str, nn.Module] | None = None,
     *, base_checkpoint: str | os.PathLike | None = None, denoiser: Mapping[str, Any] | None = None,
-    training: Mapping[str, Any] | None = None,
+    training: Mapping[str, Any] | None = None, sampling: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``handle``'s adapters (and ``handle.extras`` + ``extra_modules``) to ``path``; returns it.
     ``denoiser`` is the base's parameterisation signature, checked by :func:`load_adapters`.
     ``training``: how the adapters were trained, as JSON (e.g. the stage's ``keyframe_stride``), for
     readers that compare files (an evaluation tells a stride ablation by it); not checked on load.
+    ``sampling``: the stage's sampling defaults (a ``SamplingConfig`` as a dict: guidance weights, interval,
+    sampler), so a model rebuilt from the file samples as its recipe says; not checked on load.
 
     ``base_checkpoint``: the file the backbone's weights came from, recorded by its SHA-256.
 
@@ -121,6 +123,8 @@ def save_adapters(
         config["denoiser"] = dict(denoiser)
     if training is not None:
         config["training"] = dict(training)
+    if sampling is not None:
+        config["sampling"] = dict(sampling)
     text = json.dumps(config, indent=2, sort_keys=True)
     tensors = {k: v.detach().contiguous().cpu() for k, v in adapter_tensors(handle, extra_modules).items()}
     with atomic_path(path) as tmp:

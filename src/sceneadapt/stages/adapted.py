@@ -96,7 +96,13 @@ class AdaptedStage(MotionDiffusionModule):
         if getattr(self, "keyframe_stride", None) is not None:
             training["keyframe_stride"] = int(self.keyframe_stride)
         return save_adapters(self.handle, path, base_checkpoint=base, denoiser=self.parameterisation.signature(),
-                             training=training)
+                             training=training, sampling=self.sampling.to_dict())
+
+    @staticmethod
+    def saved_sampling(path: str | Path, config: dict[str, Any]) -> SamplingConfig:
+        """The sampling defaults an adapter file's ``config`` records (its stage's recipe: guidance weights,
+        interval, sampler); a file written before they were recorded gives :class:`SamplingConfig`'s."""
+        return SamplingConfig.coerce(config.get("sampling"), f"{path}: sampling")
 
     def load_adapters(self, path: str | Path):
         """The adapters of an adapter file on this stage's backbone, refusing a file trained on a base

@@ -52,7 +52,8 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num", "--repetitions", dest="num", type=int, default=1, help="samples to draw per caption")
     p.add_argument("--guidance", "--wt", dest="wt", type=float, default=None,
                    help="text guidance w_t (default: the model's sampling.w_t, MDM's 2.5 unless its recipe says otherwise)")
-    p.add_argument("--ws", type=float, default=None, help="scene guidance w_s with --scene (default: the model's sampling.w_s, 0.5)")
+    p.add_argument("--ws", type=float, default=None, help="scene guidance w_s with --scene (default: the model's sampling.w_s, "
+                                                                 "which a Stage 2 adapter file records; 0.5)")
     p.add_argument("--scene", help="scene mesh (.obj/.ply/.glb/.off) or TRUMANS occupancy grid (.npy)")
     p.add_argument("--z-up", action="store_true", help="the scene mesh is Z-up")
     p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z); "

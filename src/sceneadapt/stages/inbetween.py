@@ -247,14 +247,15 @@ class Inbetweening(AdaptedStage):
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "Inbetweening":
         """Rebuild from the portable pair (Stage 0 checkpoint, adapter file) instead of a Lightning checkpoint:
-        the file's config is the stage's (``CaKeyConfig.from_dict(saved)``)."""
+        the file's configs are the stage's (``CaKeyConfig.from_dict(saved)``, its sampling defaults)."""
         from sceneadapt.adapters import read_adapter_config
 
         config = read_adapter_config(adapters)
         kinds = config["kinds"]
         if kinds not in (["cakey"], ["lora"]):
             raise InputError(adapters, f"holds adapters {kinds}; Stage 1 needs exactly one of cakey / lora")
-        module = cls(str(base_ckpt), adapter=kinds[0], **{kinds[0]: config["configs"][kinds[0]]})
+        module = cls(str(base_ckpt), adapter=kinds[0], **{kinds[0]: config["configs"][kinds[0]]},
+                     sampling=cls.saved_sampling(adapters, config))
         module.load_adapter_weights(adapters)
         return module.eval()
 

@@ -267,7 +267,8 @@ class SceneAware(AdaptedStage):
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":
         """Rebuild from the portable pair (Stage 0 checkpoint, Stage 2 adapter file): the file's configs are
-        the stage's (``SceneCoConfig.from_dict(saved)``, the scene encoder's ``VoxelViTConfig``)."""
+        the stage's (``SceneCoConfig.from_dict(saved)``, the scene encoder's ``VoxelViTConfig``, the sampling
+        defaults: guidance weights and interval)."""
         from sceneadapt.adapters import read_adapter_config
 
         config = read_adapter_config(adapters)
@@ -280,7 +281,8 @@ class SceneAware(AdaptedStage):
             vit = VoxelViT.saved_config(enc["config"])
         except (TypeError, ValueError) as e:
             raise InputError(adapters, f"bad scene encoder config ({e})") from None
-        module = cls(str(base_ckpt), adapters=None, sceneco=config["configs"]["sceneco"], vit=vit)
+        module = cls(str(base_ckpt), adapters=None, sceneco=config["configs"]["sceneco"], vit=vit,
+                     sampling=cls.saved_sampling(adapters, config))
         module.handle.remove()
         module.handle = module.load_adapters(adapters)
         module.has_cakey = "cakey" in module.handle.kinds
