@@ -53,7 +53,7 @@ def term_rms(recipe: str, w_s: float, num: int) -> dict[int, np.ndarray]:
 
     G.GuidedDenoiser._evaluate = recording
     try:
-        for _, chunk, seed in ev._batches(np.arange(min(num, len(ev.real.entries))), 0):
+        for _, chunk, seed in ev.batches(np.arange(min(num, len(ev.real.entries))), 0):
             with torch.inference_mode():
                 row.sample(ev.scene_batch(chunk, seed, row.model))
     finally:

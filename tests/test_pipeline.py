@@ -97,11 +97,22 @@ def test_bad_prompt_line_is_one_error_naming_the_line(files, tmp_path, capsys, l
     assert not (tmp_path / "o").exists()
 
 
+def generate_runs(base: list[str], runs: dict[str, list[str]], out: Path) -> tuple[dict, dict]:
+    """``generate`` once per named set of extra flags: the first sample's joints and the run's recorded args."""
+    import json
+
+    joints, args = {}, {}
+    for name, extra in runs.items():
+        assert main(base + extra + ["--out", str(out / name)]) == 0
+        joints[name] = np.load(out / name / "sample00_joints.npy")
+        args[name] = json.loads((out / name / "samples.json").read_text())["args"]
+    return joints, args
+
+
 def test_generate_and_the_pipeline_guide_as_the_models_recipe_unless_told(tmp_path, capsys):
     """A Stage 0 recipe's ``sampling.guidance_interval`` (the demo's: no guidance at the pure-noise step) is what
     ``generate`` and the pipeline sample with by default; ``--guide-every-step`` / ``guidance_interval=None``
     guide every step, and the run's record names what was used."""
-    import json
 
     import torch
 
@@ -116,11 +127,7 @@ def test_generate_and_the_pipeline_guide_as_the_models_recipe_unless_told(tmp_pa
     base = ["generate", "--ckpt", str(ckpt), "--text", "a person jumps", "--seconds", "1", "--steps", "4",
             "--video", "none"]
     runs = {"recipe": [], "told": ["--guidance-interval", "0", "100", "--wt", "4"], "every": ["--guide-every-step"]}
-    joints, args = {}, {}
-    for name, extra in runs.items():
-        assert main(base + extra + ["--out", str(tmp_path / name)]) == 0
-        joints[name] = np.load(tmp_path / name / "sample00_joints.npy")
-        args[name] = json.loads((tmp_path / name / "samples.json").read_text())["args"]
+    joints, args = generate_runs(base, runs, tmp_path)
     np.testing.assert_array_equal(joints["recipe"], joints["told"])
     assert np.abs(joints["recipe"] - joints["every"]).max() > 1e-3
     assert (args["recipe"]["wt"], args["recipe"]["guidance_interval"]) == (4.0, [0.0, 100.0])
@@ -158,11 +165,7 @@ def test_a_stage2_adapter_file_carries_its_recipes_sampling(tmp_path, capsys):
             str(room), "--start=0.5,-1.0,1.57", "--seconds", "1", "--steps", "4", "--video", "none"]
     runs = {"file": [], "told": ["--wt", "3", "--ws", "1.5", "--guidance-interval", "0", "100"],
             "every": ["--guide-every-step"]}
-    joints, args = {}, {}
-    for name, extra in runs.items():
-        assert main(base + extra + ["--out", str(tmp_path / name)]) == 0
-        joints[name] = np.load(tmp_path / name / "sample00_joints.npy")
-        args[name] = json.loads((tmp_path / name / "samples.json").read_text())["args"]
+    joints, args = generate_runs(base, runs, tmp_path)
     np.testing.assert_array_equal(joints["file"], joints["told"])
     assert np.abs(joints["file"] - joints["every"]).max() > 1e-4
     assert (args["file"]["wt"], args["file"]["ws"], args["file"]["guidance_interval"]) == (3.0, 1.5, [0.0, 100.0])

@@ -203,7 +203,7 @@ class Evaluation:
             np.savez(f, **rec)
         return rel
 
-    def _batches(self, ids: np.ndarray, rep: int):
+    def batches(self, ids: np.ndarray, rep: int):
         """Entries sorted by length (short batches pad less), chunks of ``batch_size`` with their seeds."""
         r = self.recipe
         order = ids[np.argsort(-self.real.lengths[ids], kind="stable")]
@@ -332,7 +332,7 @@ class Evaluation:
 
     def _run_scene_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
         ents, parts, seconds = self.real.entries, [], 0.0
-        for _, chunk, seed in self._batches(ids, rep):
+        for _, chunk, seed in self.batches(ids, rep):
             batch = self.scene_batch(chunk, seed, None if row.role == Role.STAGE0 else row.model,
                                      other_room=row.role == Role.SCENE_TERM_OTHER)
             lengths = batch["lengths"]
@@ -364,15 +364,23 @@ class Evaluation:
             rec["world_joints"] = np.stack([np.pad(j, ((0, T - len(j)), (0, 0), (0, 0))) for j in joints])
         return rec
 
-    def _run_inbetween_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
+    def inbetween_batch(self, chunk: np.ndarray, seed: int) -> dict[str, Any]:
+        """What a Table 3 row's ``sample`` takes for the entries ``chunk``: their clips as the keyframes' source
+        (``keyframes``, normalised global-root features ``(B, T, 263)``), ``lengths``, ``key_mask`` ``(B, T)``
+        (every ``inbetween.keyframe_stride`` frames from a phase drawn from ``seed``, first and last set), the
+        seed and the generation text embeddings (the rows sample with null text)."""
         from sceneadapt.stages import sample_keyframe_mask
 
+        gt, lengths = self._gt_batch(chunk)
+        g = torch.Generator().manual_seed(seed)
+        key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.inbetween.keyframe_stride, generator=g)
+        return {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed, "keyframes": gt, "key_mask": key_mask}
+
+    def _run_inbetween_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
         parts, seconds = [], 0.0
-        for _, chunk, seed in self._batches(ids, rep):
-            gt, lengths = self._gt_batch(chunk)
-            g = torch.Generator().manual_seed(seed)
-            key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.inbetween.keyframe_stride, generator=g)
-            batch = {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed, "keyframes": gt, "key_mask": key_mask}
+        for _, chunk, seed in self.batches(ids, rep):
+            batch = self.inbetween_batch(chunk, seed)
+            gt, lengths, key_mask = batch["keyframes"], batch["lengths"], batch["key_mask"]
             t0 = time.perf_counter()
             with torch.inference_mode():
                 x = row.sample(batch)
