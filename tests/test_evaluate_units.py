@@ -101,6 +101,11 @@ def test_claims_reproduced_within_noise_and_not_reproduced():
     assert _status(low_rp, "SceneAdapt at w_s = 0.5 keeps") == "not reproduced"
     assert _status(low_rp, "CaKey beats imputation") == "not evaluated"
     assert _status(low_rp, "Without sparse modulation") == "not evaluated"
+    # the ordering's evidence names the root-relative part of MJPE(all) where the rows have it
+    ib[1]["metrics"].update(_row("", "", mjpe_all_local=(0.04, 0.0))["metrics"])
+    ib[2]["metrics"].update(_row("", "", mjpe_all_local=(0.03, 0.0))["metrics"])
+    ordering = next(c for c in check_claims(falling, ib) if c["claim"].startswith("MDM + LoRA sits"))
+    assert "root-relative MJPE(all) cakey 0.030 ± 0.000 vs lora 0.040 ± 0.000 m" in ordering["evidence"]
 
 
 def test_world_table4_and_single_stage_claims_come_from_the_same_table():
@@ -269,7 +274,7 @@ def test_batched_relative_conversion_equals_per_clip_conversion():
 
 
 def test_inbetween_scores_split_a_misplaced_root_from_a_wrong_pose():
-    """A clip moved 0.3 m as a whole has MJPE key 0.3 m and root-relative MJPE key 0; a bent arm is the reverse case."""
+    """A clip moved 0.3 m as a whole has MJPE key and all 0.3 m and root-relative MJPEs 0; a bent arm is the reverse case."""
     from sceneadapt.eval.protocol import inbetween_scores
 
     torch.manual_seed(0)
@@ -280,11 +285,14 @@ def test_inbetween_scores_split_a_misplaced_root_from_a_wrong_pose():
     shifted = inbetween_scores(gt + torch.tensor([0.3, 0.0, 0.0]), gt, key, lengths, fps=20.0)
     np.testing.assert_allclose(shifted["mjpe_key"], 0.3, rtol=1e-5)
     np.testing.assert_allclose(shifted["mjpe_key_local"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(shifted["mjpe_all"], 0.3, rtol=1e-5)
+    np.testing.assert_allclose(shifted["mjpe_all_local"], 0.0, atol=1e-6)
     bent = gt.clone()
     bent[:, :, 20] += torch.tensor([0.0, 0.22, 0.0])  # one wrist, 22 cm: 1 cm per joint on average
     posed = inbetween_scores(bent, gt, key, lengths, fps=20.0)
     np.testing.assert_allclose(posed["mjpe_key_local"], 0.01, rtol=1e-5)
     np.testing.assert_allclose(posed["mjpe_key"], posed["mjpe_key_local"], rtol=1e-6)
+    np.testing.assert_allclose(posed["mjpe_all_local"], 0.01, rtol=1e-5)
 
 
 def test_other_room_partners_and_the_control_rows_grids():

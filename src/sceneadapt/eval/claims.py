@@ -160,6 +160,15 @@ def _dense_extra(rows: dict[str, dict]) -> str:
                    if _mean(dense, k) is not None and _mean(cakey, k) is not None)
 
 
+def _lora_extra(rows: dict[str, dict]) -> str:
+    # which part of MJPE(all) orders them: the root-relative pose, or the root's path (the rest of the gap)
+    cakey, lora = rows[Role.CAKEY], rows[Role.LORA]
+    if _mean(cakey, "mjpe_all_local") is None or _mean(lora, "mjpe_all_local") is None:
+        return ""
+    return (f"; root-relative MJPE(all) {cakey['name']} {_fmt(cakey, 'mjpe_all_local')} vs {lora['name']} "
+            f"{_fmt(lora, 'mjpe_all_local')} m")
+
+
 def _table4_extra(rows: dict[str, dict]) -> str:
     s1, s2 = rows[Role.STAGE1], rows[Role.STAGE2]
     return (f"; MJPE(all) {_fmt(s2, 'mjpe_all')} vs {_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs "
@@ -265,7 +274,7 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
                   "CaKey < LoRA < imputation",
                   (Test("mjpe_all", (Role.CAKEY, Role.LORA), "<"), Test("mjpe_all", (Role.LORA, Role.IMPUTATION), "<")),
                   apart=(("mjpe_all", Role.LORA, Role.IMPUTATION), ("mjpe_all", Role.LORA, Role.CAKEY)),
-                  needs="Needs the three rows."),
+                  needs="Needs the three rows.", note=_lora_extra),
         ClaimSpec("Without sparse modulation (sparse=False) the motion degrades: higher FID or lower R-P top-3 than "
                   "CaKey.", "FID; R-P@3", "dense FID > CaKey's or dense R-P@3 < CaKey's",
                   (Test("fid", (Role.CAKEY_DENSE, Role.CAKEY), ">"), Test("rp3", (Role.CAKEY_DENSE, Role.CAKEY), "<")),

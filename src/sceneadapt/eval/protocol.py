@@ -301,17 +301,18 @@ def inbetween_scores(pred_joints: torch.Tensor, gt_joints: torch.Tensor, key_mas
                      lengths: torch.Tensor, fps: float) -> dict[str, np.ndarray]:
     """Per-clip MJPE at keyframes / over valid frames (m) and the two skating ratios (docs/facts.md §3.3, §6).
 
-    ``mjpe_key_local`` is the keyframe MJPE of root-relative joints (every frame's pelvis moved to the
-    origin): next to ``mjpe_key`` it tells a misplaced global root from a wrong pose."""
+    ``mjpe_key_local`` / ``mjpe_all_local`` are the same MJPEs of root-relative joints (every frame's pelvis
+    moved to the origin): next to ``mjpe_key`` / ``mjpe_all`` they tell the root's path from the pose."""
     from sceneadapt.metrics.functional import foot_skating, keyframe_mjpe, skating_ratio
 
     valid = valid_mask(lengths, pred_joints.shape[1])
     key_err, has_key, all_err, _ = keyframe_mjpe(pred_joints, gt_joints, key_mask & valid, valid)
-    local_err = keyframe_mjpe(pred_joints - pred_joints[:, :, :1], gt_joints - gt_joints[:, :, :1], key_mask & valid, valid)[0]
+    local_key, _, local_all, _ = keyframe_mjpe(pred_joints - pred_joints[:, :, :1], gt_joints - gt_joints[:, :, :1],
+                                               key_mask & valid, valid)
     return {
         "mjpe_key": np.asarray(key_err, np.float64), "has_key": np.asarray(has_key, bool),
-        "mjpe_key_local": np.asarray(local_err, np.float64),
-        "mjpe_all": np.asarray(all_err, np.float64),
+        "mjpe_key_local": np.asarray(local_key, np.float64),
+        "mjpe_all": np.asarray(all_err, np.float64), "mjpe_all_local": np.asarray(local_all, np.float64),
         "foot_skating": np.asarray(foot_skating(pred_joints, valid, fps=fps), np.float64),
         "skating_ratio": np.asarray(skating_ratio(pred_joints, valid, fps=fps), np.float64),
     }

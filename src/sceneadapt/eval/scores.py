@@ -19,7 +19,7 @@ RP_BATCH = 32  # docs/facts.md §5.2: R-precision in batches of exactly 32
 
 TEXT_KEYS = ("rp1", "rp2", "rp3", "fid", "mmdist", "diversity")
 SCENE_KEYS = ("cfr", "mmp", "jcr", "zr", "p50", "p90", "grid_coverage")
-INBETWEEN_KEYS = ("mjpe_key", "mjpe_key_local", "mjpe_all", "foot_skating", "skating_ratio")
+INBETWEEN_KEYS = ("mjpe_key", "mjpe_key_local", "mjpe_all", "mjpe_all_local", "foot_skating", "skating_ratio")
 
 
 def load_record(path: str | Path) -> dict[str, np.ndarray]:
@@ -55,7 +55,7 @@ def scene_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
 
 
 def inbetween_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
-    """MJPE key/all (m, mean over clips; key also root-relative, where the record has it), foot
+    """MJPE key/all (m, mean over clips; both also root-relative, where the record has them), foot
     skating and skating ratio (mean over clips)."""
     has = rec["has_key"].astype(bool)
     out = {"mjpe_key": float(rec["mjpe_key"][has].mean()) if has.any() else float("nan"),
@@ -63,6 +63,8 @@ def inbetween_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
            "skating_ratio": float(rec["skating_ratio"].mean())}
     if "mjpe_key_local" in rec:  # records written before it existed lack it
         out["mjpe_key_local"] = float(rec["mjpe_key_local"][has].mean()) if has.any() else float("nan")
+    if "mjpe_all_local" in rec:
+        out["mjpe_all_local"] = float(rec["mjpe_all_local"].mean())
     return out
 
 
