@@ -23,10 +23,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from sceneadapt.eval.protocol import valid_mask
 from sceneadapt.eval.recipe import load_recipe
 from sceneadapt.eval.runner import Evaluation
 
 BUCKETS = ((0, 0), (1, 2), (3, 5), (6, 10), (11, 10_000))  # frames to the nearest keyframe, inclusive
+
+
+def bucket_label(bucket: tuple[int, int]) -> str:
+    """A distance bucket as a table heading: ``0``, ``1–2``, ``≥ 11``."""
+    lo, hi = bucket
+    return f"{lo}" if lo == hi else (f"{lo}–{hi}" if hi < BUCKETS[-1][1] else f"≥ {lo}")
 
 
 def keyframe_distance(key_mask: Tensor) -> Tensor:
@@ -55,13 +62,12 @@ def gap_table(recipe: str, num: int, reps: int) -> dict[str, dict[tuple[int, int
     entries drawn as the evaluation draws them."""
     ev = Evaluation(load_recipe(recipe), log=lambda *_: None).load()
     ev.load_data()
-    n_all = len(ev.real.entries)
     sums = {row.name: {b: np.zeros(4) for b in BUCKETS} for row in ev.inbetween_rows}
     for rep in range(reps):
-        ids = np.sort(np.random.default_rng([ev.recipe.protocol.seed, rep]).choice(n_all, min(num, n_all), replace=False))
+        ids, _ = ev.replication_entries(rep, min(num, len(ev.real.entries)))
         for _, chunk, seed in ev.batches(ids, rep):
             batch = ev.inbetween_batch(chunk, seed)
-            valid = torch.arange(batch["key_mask"].shape[1])[None] < batch["lengths"][:, None]
+            valid = valid_mask(batch["lengths"], batch["key_mask"].shape[1])
             dist = keyframe_distance(batch["key_mask"] & valid)
             with torch.inference_mode():
                 gt = ev.stage0.to_joints(batch["keyframes"]).cpu()
@@ -84,7 +90,7 @@ def main() -> None:
     table = gap_table(args.config, args.num, args.reps)
     print(f"{args.config}: {args.reps} x {args.num} entries; MJPE pooled over the frames of each bucket (m)")
     buckets = sorted({b for rows in table.values() for b in rows})
-    head = " | ".join(f"{lo}" if lo == hi else (f"{lo}–{hi}" if hi < 10_000 else f"≥ {lo}") for lo, hi in buckets)
+    head = " | ".join(bucket_label(b) for b in buckets)
     for kind in ("global", "pose", "root"):
         print(f"\n{kind}: frames to the nearest keyframe")
         print(f"| row | {head} | all |")
@@ -96,7 +102,7 @@ def main() -> None:
             print(f"| {name} | {cells} | {pooled:.3f} |")
     first = next(iter(table.values()))
     total = sum(v["frames"] for v in first.values())
-    print("\nshare of the frames: " + ", ".join(f"{lo}–{hi}: {v['frames'] / total:.0%}" for (lo, hi), v in first.items()))
+    print("\nshare of the frames: " + ", ".join(f"{bucket_label(b)}: {v['frames'] / total:.0%}" for b, v in first.items()))
 
 
 if __name__ == "__main__":

@@ -29,8 +29,8 @@ SCENE_INBETWEEN_COLUMNS = (("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "
                            ("seconds_per_sample", "s/sample ↓"))
 INBETWEEN_COLUMNS = (("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mjpe_key", "MJPE key (m) ↓"),
                      ("mjpe_key_local", "MJPE key, root-rel. (m) ↓"), ("mjpe_all", "MJPE all (m) ↓"),
-                     ("mjpe_all_local", "MJPE all, root-rel. (m) ↓"), ("foot_skating", "Foot skating ↓"), ("skating_ratio", "Skating ratio ↓"),
-                     ("seconds_per_sample", "s/sample ↓"))
+                     ("mjpe_all_local", "MJPE all, root-rel. (m) ↓"), ("foot_skating", "Foot skating ↓"),
+                     ("skating_ratio", "Skating ratio ↓"), ("seconds_per_sample", "s/sample ↓"))
 MAIN_COLUMNS = ("rp3", "fid", "cfr", "mmp", "jcr", "grid_coverage", "seconds_per_sample")
 
 

@@ -203,6 +203,12 @@ class Evaluation:
             np.savez(f, **rec)
         return rel
 
+    def replication_entries(self, rep: int, n: int) -> tuple[np.ndarray, np.random.Generator]:
+        """Replication ``rep``'s ``n`` entries (sorted indices into the evaluation set, drawn without replacement
+        from ``protocol.seed`` and ``rep``) and the generator that drew them (the real rows draw on from it)."""
+        rng = np.random.default_rng([self.recipe.protocol.seed, rep])
+        return np.sort(rng.choice(len(self.real.entries), n, replace=False)), rng
+
     def batches(self, ids: np.ndarray, rep: int):
         """Entries sorted by length (short batches pad less), chunks of ``batch_size`` with their seeds."""
         r = self.recipe
@@ -238,8 +244,7 @@ class Evaluation:
         scene_ib = self._scene_inbetween()
         t0 = time.perf_counter()
         for rep in range(r.protocol.replications):
-            rng = np.random.default_rng([r.protocol.seed, rep])
-            ids = np.sort(rng.choice(n_all, n, replace=False))
+            ids, rng = self.replication_entries(rep, n)
             if r.real_motion:
                 self._real_rows(out, rep, ids, rng)
             for row in self.scene_rows:
