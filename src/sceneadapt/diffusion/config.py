@@ -64,7 +64,10 @@ class SamplingConfig(Config):
     σ = √((1−ᾱ)/ᾱ) lies in ``(σ_lo, σ_hi]``, the text term alone elsewhere (None: every step;
     Kynkäänniemi et al. 2024). Stage 1 samples conditionally (no guidance weights). ``keyframe_warp``
     (none | root | all; ``none``: the paper's sampling): every x̂0 of a run with keyframes is warped
-    through them on the root channels or on all (docs/sampling.md "Keyframe motion warping")."""
+    through them on the root channels or on all (docs/sampling.md "Keyframe motion warping").
+    ``anchor_start``: every x̂0 of a sample whose frame 0 is not a keyframe is moved rigidly so that its
+    first frame lies at the canonical start pose, the evaluation's start position and heading
+    (docs/sampling.md "Start-pose anchoring"; False: the root's start is left to the model)."""
 
     steps: int = 50
     sampler: str = "ddim"
@@ -73,6 +76,7 @@ class SamplingConfig(Config):
     w_s: float = 0.5
     guidance_interval: Optional[tuple[float, float]] = None
     keyframe_warp: str = "none"
+    anchor_start: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "guidance_interval", check_interval(self.guidance_interval, "SamplingConfig.guidance_interval"))

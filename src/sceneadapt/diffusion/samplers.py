@@ -8,9 +8,11 @@ all guidance terms in one batched call); ``t`` is the *original* timestep of a r
 Per step, from ``x_t`` at respaced index i (docs/facts.md §2.1, §2.3):
 
 1. ``x̂0 = denoise_fn(x_t, timestep_map[i], cond)`` (MDM samples with ``clip_denoised=False``: no clamp);
-2. keyframe warp (optional, docs/sampling.md "Keyframe motion warping"): x̂0 displaced through the
-   keyframes on some channels, the keyframe offset interpolated linearly in time between them
-   (:func:`~sceneadapt.motion.warp.warp_to_keyframes`; Witkin & Popović 1995);
+2. start anchor and keyframe warp (optional, docs/sampling.md "Start-pose anchoring", "Keyframe motion
+   warping"): x̂0 turned and shifted so that its first frame is at the canonical start pose
+   (:class:`StartAnchor`), and/or displaced through the keyframes on some channels, the keyframe offset
+   interpolated linearly in time between them (:func:`~sceneadapt.motion.warp.warp_to_keyframes`;
+   Witkin & Popović 1995);
 3. imputation (MDM's inbetweening baseline, optional): ``x̂0 = where(mask, keyframes, x̂0)``;
 4. DDPM: ``x_{i-1} = μ̃(x̂0, x_t) + σ̃ z`` (posterior mean, FIXED_SMALL variance);
    DDIM (Song et al. 2021): ``ε = (x_t/√ᾱ_i − x̂0)/√(1/ᾱ_i − 1)``,
@@ -53,7 +55,7 @@ from tqdm.auto import tqdm
 
 from sceneadapt.diffusion.schedule import DiffusionSchedule
 from sceneadapt.errors import InputError
-from sceneadapt.motion.warp import keyframe_warp_channels, warp_to_keyframes
+from sceneadapt.motion.warp import anchor_start, keyframe_warp_channels, warp_to_keyframes
 
 DenoiseFn = Callable[[Tensor, Tensor, Any], Tensor]
 
@@ -115,6 +117,45 @@ class KeyframeWarp:
         return warp_to_keyframes(x0, self.values, self.mask, keyframe_warp_channels(self.kind))
 
 
+@dataclass
+class StartAnchor:
+    """Every x̂0 moved rigidly so that its first frame's root is at the canonical start pose
+    (:func:`~sceneadapt.motion.warp.anchor_start`; docs/sampling.md "Start-pose anchoring"), then, if
+    ``warp`` is given, warped through its keyframes with frame 0 held where the anchor put it (frame 0
+    joins the keyframes at its own value, so a goal keyframe's offset fades in from zero at the start).
+
+    Args:
+        mean, std: ``(F,)`` the denoiser's feature normalisation (abs-root features).
+        which: ``(B,)`` bool, the samples to anchor (None: all); a sample whose frame 0 is a keyframe
+            is left to its keyframe.
+        warp: the run's keyframe warp, or None.
+    """
+
+    mean: Tensor
+    std: Tensor
+    which: Tensor | None = None
+    warp: KeyframeWarp | None = None
+
+    def check(self, shape: tuple[int, ...]) -> None:
+        if tuple(self.mean.shape) != (shape[-1],) or tuple(self.std.shape) != (shape[-1],):
+            raise InputError("start anchor", f"mean and std must be ({shape[-1]},), got {tuple(self.mean.shape)}, "
+                                             f"{tuple(self.std.shape)}")
+        if self.which is not None and (self.which.dtype != torch.bool or tuple(self.which.shape) != (shape[0],)):
+            raise InputError("start anchor", f"which must be bool ({shape[0]},), got {self.which.dtype} {tuple(self.which.shape)}")
+        if self.warp is not None:
+            self.warp.check(shape)
+
+    def apply(self, x0: Tensor) -> Tensor:
+        """x̂0 ``(B, T, F)`` anchored at its start (and warped through the keyframes, frame 0 held)."""
+        x0 = anchor_start(x0, self.mean, self.std, self.which)
+        if self.warp is None:
+            return x0
+        first = torch.zeros(self.warp.mask.shape, dtype=torch.bool, device=x0.device)
+        first[:, 0] = True if self.which is None else self.which.to(x0.device)
+        values = torch.where(first[..., None], x0, self.warp.values.to(x0))
+        return warp_to_keyframes(x0, values, self.warp.mask.to(x0.device) | first, keyframe_warp_channels(self.warp.kind))
+
+
 def _prepare(shape, schedule, steps, noise, impute, device, generator, spacing="uniform", warp=None):
     spaced = schedule.respace(steps, spacing)
     if noise is not None:
@@ -135,7 +176,7 @@ def _reverse_steps(spaced: DiffusionSchedule, desc: str, progress: bool):
 
 
 def _x0_at(denoise_fn: DenoiseFn, x: Tensor, spaced: DiffusionSchedule, i: int, cond: Any,
-           impute: Imputation | None, warp: KeyframeWarp | None = None) -> Tensor:
+           impute: Imputation | None, warp: KeyframeWarp | StartAnchor | None = None) -> Tensor:
     """x̂0 ``(B, T, F)`` float32 at respaced step ``i``, the denoiser called with that step's original
     timestep, warped through the keyframes when ``warp`` is given, then with the keyframes imposed when
     ``impute`` is given (every sampler's first move per step; warping first, so that imputation's
@@ -167,7 +208,7 @@ def p_sample_loop(
     steps: int | None = None,
     spacing: str = "uniform",
     impute: Imputation | None = None,
-    warp: KeyframeWarp | None = None,
+    warp: KeyframeWarp | StartAnchor | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,
@@ -183,7 +224,8 @@ def p_sample_loop(
             timesteps ``spacing`` places (:data:`~sceneadapt.diffusion.schedule.SPACINGS`; ``uniform``: MDM's).
         cond: passed to ``denoise_fn`` unchanged (stacked per-term conditions for guidance).
         impute: keyframes imposed on every x̂0 (MDM's inbetweening baseline).
-        warp: keyframes every x̂0 is warped through before imputation (:class:`KeyframeWarp`).
+        warp: keyframes every x̂0 is warped through before imputation (:class:`KeyframeWarp`), or the
+            start anchor (:class:`StartAnchor`, which holds the run's keyframe warp if it has one).
         noise: ``x_T`` to start from (default: drawn with ``generator``).
         autocast_dtype: e.g. ``torch.bfloat16`` to run the denoiser under autocast on CPU or GPU.
         progress: show a tqdm bar.
@@ -213,7 +255,7 @@ def ddim_sample_loop(
     spacing: str = "uniform",
     eta: float = 0.0,
     impute: Imputation | None = None,
-    warp: KeyframeWarp | None = None,
+    warp: KeyframeWarp | StartAnchor | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,
@@ -246,7 +288,7 @@ def dpmpp_2m_sample_loop(
     steps: int | None = None,
     spacing: str = "uniform",
     impute: Imputation | None = None,
-    warp: KeyframeWarp | None = None,
+    warp: KeyframeWarp | StartAnchor | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,

@@ -25,10 +25,12 @@ CHANCE_RP3 = 3 / RP_BATCH
 REAL_CFR_RANGE = (0.25, 0.40)  # real motion at the start poses: MDM's regime in TRUMANS (~0.30, Table 1)
 MIN_GRID_COVERAGE = 0.95  # share of frames whose pelvis the local grid holds
 KEY_MJPE_NEAR_ZERO = 0.05  # m: "keyframe MJPE near zero" (the paper's CaKey: 0.0018 m)
+START_OFFSET_MAX = 0.05  # m: a generated clip's first pelvis this near its start pose (mean and p90)
 ROOT_DRIFT = 0.2  # m: keyframe error this much above its root-relative part is a misplaced global root
 OPS: dict[str, Callable[[float, float], bool]] = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
 LABELS = {"rp3": "R-P@3", "fid": "FID", "cfr": "CFR", "mmp": "MMP", "jcr": "JCR", "mjpe_all": "MJPE(all)",
-          "mjpe_key": "MJPE(key)", "grid_coverage": "grid coverage", "foot_skating": "foot skating"}
+          "mjpe_key": "MJPE(key)", "grid_coverage": "grid coverage", "foot_skating": "foot skating",
+          "start_offset": "start offset (m)", "start_offset_p90": "start offset p90 (m)"}
 
 
 @dataclass(frozen=True)
@@ -198,6 +200,13 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
         ClaimSpec(f"The local scene grid holds the motion: ≥ {MIN_GRID_COVERAGE:.0%} of real-motion frames have the pelvis "
                   "inside it.", "grid coverage (real motion)", "≥ 0.95",
                   (Test("grid_coverage", (Role.REAL,), ">=", MIN_GRID_COVERAGE),), skip_if_absent=True),
+        ClaimSpec(f"Generated motion starts at its start pose: the first frame's pelvis within {START_OFFSET_MAX * 100:.0f} cm "
+                  "of the entry's start (mean and 90th percentile) in every generated row (the paper: the start pose is "
+                  "the first frame's global position and rotation).", "start offset (m)",
+                  f"mean and p90 ≤ {START_OFFSET_MAX:g} m",
+                  tuple(Test(k, (name,), "<=", START_OFFSET_MAX) for name in (Role.STAGE0, *sa)
+                        for k in ("start_offset", "start_offset_p90")),
+                  skip_if_absent=True),
         ClaimSpec("The evaluator separates real motion: real R-P top-3 well above chance (≥ 3× the 3/32 chance) and "
                   "FID(real test vs real train) small next to FID(feature-shuffled real vs real train) (< 1/2 of it; with "
                   "few samples FID has a large small-sample floor, which the real row measures).", "R-P@3; FID ratio",

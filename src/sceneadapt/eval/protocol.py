@@ -292,9 +292,12 @@ def concat_records(parts: list[dict]) -> dict[str, np.ndarray]:
 
 def coverage_scores(canonical_joints: torch.Tensor, lengths: torch.Tensor, spec) -> dict[str, np.ndarray]:
     """``inside_frames (B,)``: valid frames whose pelvis lies inside the local grid ``spec`` (canonical
-    frame); ``grid_coverage`` is their share of the valid frames (:func:`~sceneadapt.eval.scores.scene_metrics`)."""
+    frame); ``grid_coverage`` is their share of the valid frames (:func:`~sceneadapt.eval.scores.scene_metrics`).
+    ``start_offset (B,)``: the first frame's pelvis distance in x, z (m) from the canonical start, which
+    the clip is placed at (the entry's start pose: the paper's first-frame position)."""
     inside = spec.covers(canonical_joints[:, :, 0].double()) & valid_mask(lengths, canonical_joints.shape[1])
-    return {"inside_frames": inside.sum(1).numpy().astype(np.int64)}
+    start = canonical_joints[:, 0, 0][:, [0, 2]].double().norm(dim=-1)
+    return {"inside_frames": inside.sum(1).numpy().astype(np.int64), "start_offset": start.numpy()}
 
 
 def inbetween_scores(pred_joints: torch.Tensor, gt_joints: torch.Tensor, key_mask: torch.Tensor,

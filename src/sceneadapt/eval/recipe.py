@@ -99,6 +99,7 @@ class SamplingSpec:
     spacing: str = "uniform"  # uniform (MDM's) | quadratic | logsnr | karras: where the respaced steps lie
     guidance_interval: Optional[tuple[float, float]] = None  # [σ_lo, σ_hi]: guide only there (None: every step)
     keyframe_warp: str = "none"  # none (the paper's) | root | all: x̂0 warped through the keyframes of every row with keyframes
+    anchor_start: bool = True  # every generated row's first frame at its entry's start pose (docs/sampling.md)
     w_t: float = 2.5
     batch_size: int = 64
     precision: Optional[str] = None

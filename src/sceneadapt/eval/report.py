@@ -23,6 +23,7 @@ from sceneadapt.io import atomic_path, atomic_write
 SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
                  ("diversity", "Diversity →"), ("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"),
                  ("zr", "ZR (%) ↑"), ("p50", "P50 (m) ↓"), ("p90", "P90 (m) ↓"), ("grid_coverage", "in grid ↑"),
+                 ("start_offset", "start offset (m) ↓"), ("start_offset_p90", "p90 (m) ↓"),
                  ("seconds_per_sample", "s/sample ↓"))
 SCENE_INBETWEEN_COLUMNS = (("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"), ("mjpe_key", "MJPE key (m) ↓"),
                            ("mjpe_all", "MJPE all (m) ↓"), ("foot_skating", "Foot skating ↓"), ("grid_coverage", "in grid ↑"),
@@ -167,6 +168,8 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
     spacing = "" if sm.get("spacing", "uniform") == "uniform" else f" ({sm['spacing']} spacing)"
     if sm.get("keyframe_warp", "none") != "none":
         spacing += f", x̂0 warped through the keyframes ({sm['keyframe_warp']} channels)"
+    if sm.get("anchor_start", False):
+        spacing += ", every sample's first frame anchored at its start pose"
     models = (f"{sm['steps']} {sm['sampler'].upper()} steps{spacing}, w_t = {sm['w_t']:g}; evaluator {ev.get('kind')} ({ev.get('path')})"
               if r.get("stage0") is not None else "no model rows (a world check: real motion at the start poses)")
     cap = f", clips of at most {proto['max_frames']} frames" if "max_frames" in proto else ""

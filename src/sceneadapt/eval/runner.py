@@ -91,6 +91,7 @@ class Evaluation:
         amp = resolve_precision(r.sampling.mode, self.device, "sampling.precision")
         common = dict(steps=r.sampling.steps, sampler=r.sampling.sampler, spacing=r.sampling.spacing,
                       guidance_interval=r.sampling.guidance_interval, keyframe_warp=r.sampling.keyframe_warp,
+                      anchor_start=r.sampling.anchor_start,
                       progress=False, autocast_dtype=amp)
         self.common = common  # every generated row samples alike (Table 4 too)
         self.scene_rows = [Row(

@@ -8,6 +8,10 @@ the warped motion is exact at the keyframes and keeps the frame-to-frame shape o
 
 The features are per-channel affine maps of the raw 263-d ones (normalisation), so a linear
 displacement of normalised features is a linear displacement of raw ones: the warp can run on either.
+
+:func:`anchor_start` is the other x̂0 constraint of the samplers: a rigid turn and shift of the whole
+motion about Y that puts its first frame's root at the clip's canonical start (docs/sampling.md
+"Start-pose anchoring").
 """
 
 from __future__ import annotations
@@ -36,6 +40,45 @@ def keyframe_warp_channels(name: str) -> slice | None:
     """The feature channels a warp named ``name`` moves (:data:`KEYFRAME_WARPS`): a slice, or None for ``none``."""
     check_keyframe_warp(name)
     return {"none": None, "root": ROOT_CHANNELS, "all": slice(None)}[name]
+
+
+ANCHOR_CHANNELS = slice(FEATURE_GROUPS["root_rot"].start, FEATURE_GROUPS["root_vel"].stop)  # 0..2
+
+
+def anchor_start(x: Tensor, mean: Tensor, std: Tensor, which: Tensor | None = None) -> Tensor:
+    """``x`` turned and shifted about Y so that frame 0's root lies at the canonical start pose.
+
+    In the absolute-root form (:func:`~sceneadapt.motion.features.to_abs_root`) channel 0 is the root
+    half-angle ``a`` (the body faces its canonical direction turned by ``2a``) and channels 1-2 the root
+    x, z; every other channel is in the root's own frame. A turn of the whole motion by ``-2 a_0`` about
+    the frame-0 root, then a shift of that root to the origin, is therefore ``a -> a - a_0`` and
+    ``p -> R(-2 a_0) (p - p_0)`` on those three channels alone: the same motion, rigidly moved, whose
+    first frame is at (x, z) = (0, 0) facing +Z as a real clip's canonical frame 0 is (the paper's
+    evaluation: the start pose "serves as the first frame's global position and rotation").
+
+    Args:
+        x: ``(B, T, 263)`` normalised abs-root features.
+        mean, std: ``(263,)`` the normalisation (``raw = x * std + mean``).
+        which: ``(B,)`` bool, the samples to anchor (None: all); the others are returned as they are.
+    Returns:
+        ``(B, T, 263)`` in ``x``'s dtype; only channels 0-2 change.
+    """
+    c = ANCHOR_CHANNELS
+    m, s = mean[c].to(x), std[c].to(x)
+    raw = x[..., c] * s + m  # (B, T, 3): half-angle, x, z
+    a0, p0 = raw[:, :1, 0], raw[:, :1, 1:]
+    turn = 2.0 * a0  # (B, 1)
+    cos, sin = torch.cos(turn)[..., None], torch.sin(turn)[..., None]
+    d = raw[..., 1:] - p0
+    # inverse of the features' turn (x' = c x - s z, z' = s x + c z, features.joints_from_features)
+    px = cos[..., 0] * d[..., 0] + sin[..., 0] * d[..., 1]
+    pz = -sin[..., 0] * d[..., 0] + cos[..., 0] * d[..., 1]
+    anchored = (torch.stack([raw[..., 0] - a0, px, pz], dim=-1) - m) / s
+    if which is not None:
+        anchored = torch.where(which.to(x.device)[:, None, None], anchored, x[..., c])
+    out = x.clone()
+    out[..., c] = anchored
+    return out
 
 
 def warp_to_keyframes(x: Tensor, targets: Tensor, key_mask: Tensor, channels: slice = slice(None)) -> Tensor:

@@ -27,6 +27,7 @@ from sceneadapt.diffusion import (
     LossConfig,
     Parameterisation,
     SamplingConfig,
+    StartAnchor,
     check_sampler,
     check_spacing,
     frame_weight,
@@ -136,6 +137,7 @@ class MotionDiffusionModule(L.LightningModule):
         sm = self.sampling
         self.guidance, self.scene_guidance, self.sample_steps, self.sampler = sm.w_t, sm.w_s, sm.steps, sm.sampler
         self.spacing, self.guidance_interval, self.keyframe_warp = sm.spacing, sm.guidance_interval, sm.keyframe_warp
+        self.anchor_start = sm.anchor_start
         # Normalisation statistics travel with the checkpoint (copied from the DataModule in setup).
         self.register_buffer("mean", torch.zeros(NFEATS))
         self.register_buffer("std", torch.ones(NFEATS))
@@ -241,7 +243,7 @@ class MotionDiffusionModule(L.LightningModule):
     def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", spacing="uniform", eta=0.0,
                     impute=None, seed=None, progress=True, autocast_dtype=None,
                     guidance_interval: tuple[float, float] | None = None, keyframe_warp: str = "none",
-                    keys: tuple[Tensor, Tensor] | None = None) -> Tensor:
+                    keys: tuple[Tensor, Tensor] | None = None, anchor_start: bool | None = None) -> Tensor:
         """Run ``sampler`` (ddim | ddpm | dpm++2m) over ``steps`` timesteps placed by ``spacing``
         (uniform | quadratic | logsnr | karras) with ``denoise_fn`` in eval mode, inside the adapters'
         static cache when the stage has adapters (what depends on neither x_t nor t is computed once
@@ -250,11 +252,17 @@ class MotionDiffusionModule(L.LightningModule):
         in ``(σ_lo, σ_hi]`` and the conditional term alone elsewhere (Kynkäänniemi et al. 2024).
         ``keys`` ``(values (B, T, 263), key_mask (B, T))``: the run's keyframes, if it has any; with
         ``keyframe_warp`` root | all every x̂0 is warped through them (:class:`~sceneadapt.diffusion.KeyframeWarp`,
-        docs/sampling.md "Keyframe motion warping"; ``none``: the paper's sampling)."""
+        docs/sampling.md "Keyframe motion warping"; ``none``: the paper's sampling). ``anchor_start`` (None:
+        ``sampling.anchor_start``): every x̂0 of a sample whose frame 0 is not a keyframe is moved rigidly to
+        start at the canonical start pose (:class:`~sceneadapt.diffusion.StartAnchor`; a relative-root model
+        starts there by its representation)."""
         check_sampler(sampler, "sample")
         check_spacing(spacing, "sample")
         check_keyframe_warp(keyframe_warp, "sample")
         warp = None if keyframe_warp == "none" or keys is None else KeyframeWarp(keys[0], keys[1], keyframe_warp)
+        if (self.anchor_start if anchor_start is None else anchor_start) and self.abs_root:
+            keyed = None if keys is None else keys[1][:, 0] if keys[1].ndim == 2 else keys[1][:, 0].any(-1)
+            warp = StartAnchor(self.mean, self.std, None if keyed is None else ~keyed.to(self.device), warp)
         gen = torch.Generator(device=self.device).manual_seed(seed) if seed is not None else None
         kw = dict(cond=cond, steps=steps, spacing=spacing, impute=impute, warp=warp, generator=gen, device=self.device,
                   progress=progress, autocast_dtype=autocast_dtype)

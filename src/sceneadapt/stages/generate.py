@@ -72,6 +72,9 @@ def generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keyframe-warp", choices=KEYFRAME_WARPS, default="none",
                    help="with --keyframes: warp every x0 prediction through the keyframes on the root channels "
                         "(root) or on all (all); none = the paper's sampling (docs/sampling.md)")
+    p.add_argument("--free-start", action="store_true",
+                   help="leave the first frame's root to the model instead of anchoring it at the start pose "
+                        "(--start; the model's sampling.anchor_start otherwise, docs/sampling.md)")
     p.add_argument("--seed", type=int, default=0, help="random seed; with --prompts, caption i uses seed + i")
     p.add_argument("--device", default="cpu", help="torch device to sample on (cpu, cuda, cuda:1, ...)")
     add_precision_argument(p)
@@ -192,6 +195,7 @@ def generate_main(args: argparse.Namespace) -> int:
             model, caption, frames, args.num, sdf=sdf, start=start, keys=keys, w_t=args.wt, w_s=args.ws,
             steps=args.steps, sampler=args.sampler, spacing=args.spacing, seed=args.seed + j,
             guidance_interval=args.guidance_interval, keyframe_warp=args.keyframe_warp, autocast_dtype=autocast_dtype,
+            anchor_start=False if args.free_start else None,
         )
         samples += [(caption, args.seed + j, f, jt) for f, jt in zip(feats.numpy(), joints.numpy())]
     with staged_output(out) as stage:  # the sample set appears whole or not at all
@@ -223,13 +227,15 @@ def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0
                   keys: dict[str, torch.Tensor] | None = None, w_t: float | None = None, w_s: float | None = None,
                   steps: int = 50, sampler: str = "ddim", spacing: str = "uniform", seed: int | None = 0, progress: bool = True,
                   guidance_interval: tuple[float, float] | None | str = "model", keyframe_warp: str = "none",
-                  autocast_dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                  autocast_dtype: torch.dtype | None = None, anchor_start: bool | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
     """``num`` samples of one caption from any stage's model.
 
     Returns de-normalised features ``(num, frames, 263)`` (canonical frame) and joints
     ``(num, frames, 22, 3)`` (the scene's world frame, placed at ``start`` = (x, z, heading), when
     ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``) make it inbetweening (Stage 1),
     imputation (Stage 0) or a goal pose (Stage 2); ``keyframe_warp`` (none | root | all) warps x̂0 through them.
+    ``anchor_start`` (None: the model's ``sampling.anchor_start``) starts every sample at ``start``.
     ``w_t`` / ``w_s`` ``None`` and ``guidance_interval`` ``"model"`` are the model's sampling config's
     (:func:`model_guidance`); an interval ``None`` guides every step.
     """
@@ -239,7 +245,8 @@ def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0
     emb = model.encode_text([text] * num)
     lengths = [frames] * num
     common = dict(steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress, autocast_dtype=autocast_dtype,
-                  guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp)
+                  guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp,
+                  anchor_start=anchor_start)
     if isinstance(model, SceneAware):
         local = None
         if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)
