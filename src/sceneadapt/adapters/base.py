@@ -51,6 +51,9 @@ class AdapterContext:
     - ``scene``      (B, P, d_s) scene tokens, or the ``(patch_tokens, class_token)`` pair a
       :class:`~sceneadapt.scene.VoxelViT` returns, or None for the learnable null scene
     - ``has_scene``  (B,) bool; False rows use the null scene (text-motion prior batches, scene drop)
+    - ``root_xz``    (B, T, 2) each motion frame's root (x, z) in metres in the canonical frame, read
+      from the noisy sample x_t (SceneCo's ``query_position="root"``); set on the yielded context by the
+      stage (:meth:`~sceneadapt.stages.adapted.AdaptedStage.adapted_call`), None when unused
     """
 
     t: Tensor | None = None
@@ -59,6 +62,7 @@ class AdapterContext:
     pad_mask: Tensor | None = None
     scene: Tensor | tuple[Tensor, Tensor] | None = None
     has_scene: Tensor | None = None
+    root_xz: Tensor | None = None
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
     _static: dict[Any, Any] | None = field(default=None, init=False, repr=False, compare=False)
     _static_timesteps: Tensor | None = field(default=None, init=False, repr=False, compare=False)

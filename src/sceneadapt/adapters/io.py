@@ -251,7 +251,10 @@ def _extras_for(path: Path, config: dict[str, Any], given: Mapping[str, nn.Modul
         if name in given:
             out[name] = given[name]
         elif info.get("class") in classes and info.get("config") is not None:
-            out[name] = classes[info["class"]].from_config(info["config"])
+            try:
+                out[name] = classes[info["class"]].from_config(info["config"])
+            except (KeyError, TypeError, ValueError) as e:  # e.g. an option this version does not know
+                raise InputError(path, f"bad {name!r} config ({e})") from None
         else:
             raise InputError(path, f"holds {name!r} ({info.get('class')}); pass extra_modules={{{name!r}: module}} to load it")
     return out

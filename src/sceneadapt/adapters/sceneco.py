@@ -25,6 +25,18 @@ plus attention into two ``d × H·P`` products (H·P = 256 for 4 heads over 64 p
 the residual is the product's accumulator. When no row of the call has a scene (the null-scene
 terms of dual CFG), every row shares the null scene's factors: they are computed and stored once,
 and the products are two plain GEMMs over all rows. Training keeps the direct form above.
+
+Query positions (``query_position="root"``; default ``"none"``, the paper's queries, which carry no
+position): each motion frame ``i`` at root ``r_i = (x, z)`` (metres, canonical frame, read from x_t by
+the stage: :attr:`AdapterContext.root_xz`) and each patch ``p`` at centre ``c_p`` get the same Fourier
+code (:mod:`sceneadapt.scene.position`) through learned maps, one on the query input and one on the keys::
+
+    q_i = (LN(h_i) + code(r_i) W_r + b_r) W_Q,     k_p = LN(s_p) W_K + code(c_p,xz) W_c + b_c
+
+so ``q_i · k_p`` holds a learned function of ``code(r_i)`` and ``code(c_p)``, able to pick the patches
+near the frame's own position. The key term depends on the patch alone, so the folded form above stays
+exact: it rides in ``M``, and the query code enters ``LN(h) + code(r) W_r + b_r`` before the product.
+``W_O`` is zero-initialised as before: identity at the start of Stage 2 with the option on.
 """
 
 from __future__ import annotations
@@ -39,6 +51,9 @@ from torch import Tensor, nn
 from sceneadapt.adapters.base import Adapter, AdapterConfig, AdapterContext, TokenLayout
 from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
+from sceneadapt.scene.position import code_dim, fourier_code, patch_centres
+
+QUERY_POSITIONS = ("none", "root")
 
 
 @dataclass(frozen=True)
@@ -48,7 +63,12 @@ class SceneCoConfig(AdapterConfig):
     until the stage that owns the scene encoder sets them from it (Stage 2 does);
     ``heads``: attention heads; ``null_init_std``: scale of the null-scene initialisation;
     ``mask_text_token``: the prefix (text) token receives nothing from the scene (the paper's text
-    mask; False is the "w/o text mask" ablation of Fig. "Effect of Prior Preserving Designs")."""
+    mask; False is the "w/o text mask" ablation of Fig. "Effect of Prior Preserving Designs");
+    ``query_position``: ``"none"`` (the paper's queries, default) or ``"root"`` (a code of each frame's
+    root (x, z) on the queries and of each patch centre on the keys; module docstring);
+    ``patch_layout``: where the patches are, ``{"patches": [nx, ny, nz], "extent": [[xlo, xhi], [ylo,
+    yhi], [zlo, zhi]]}`` (patches per axis over the canonical box in metres, token order x slowest), None
+    until the stage that owns the scene encoder sets it (Stage 2 does; ``"root"`` needs it)."""
 
     scene_tokens: Literal["patch", "class"] = "patch"
     scene_dim: int | None = None
@@ -57,8 +77,14 @@ class SceneCoConfig(AdapterConfig):
     attn_dim: int | None = None
     null_init_std: float = 0.02
     mask_text_token: bool = True
+    query_position: Literal["none", "root"] = "none"
+    patch_layout: dict | None = None
 
     def __post_init__(self) -> None:
+        if self.query_position not in QUERY_POSITIONS:
+            raise ValueError(f"SceneCoConfig.query_position must be one of {QUERY_POSITIONS}, got {self.query_position!r}")
+        if self.query_position == "root" and self.scene_tokens != "patch":
+            raise ValueError("SceneCoConfig.query_position='root' needs scene_tokens='patch' (the class token has no place)")
         if self.scene_tokens not in ("patch", "class"):
             raise ValueError(f"SceneCoConfig.scene_tokens must be 'patch' or 'class', got {self.scene_tokens!r}")
         if any(v is not None and v <= 0 for v in (self.scene_dim, self.num_patches, self.attn_dim)) or self.heads <= 0:
@@ -71,6 +97,20 @@ class SceneCoConfig(AdapterConfig):
         if self.num_patches is None:
             raise ValueError("SceneCoConfig.num_patches is unset: give it, or the scene encoder's (Stage 2 sets it)")
         return self.num_patches
+
+    def patch_centres_xz(self) -> Tensor:
+        """``(P, 2)`` float64 canonical (x, z) of the patch centres in metres, from ``patch_layout``."""
+        lay = self.patch_layout
+        if lay is None:
+            raise ValueError("SceneCoConfig.patch_layout is unset: give it, or the scene encoder's (Stage 2 sets it)")
+        try:
+            n = [int(v) for v in lay["patches"]]
+            ext = [(float(lo), float(hi)) for lo, hi in lay["extent"]]
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"SceneCoConfig.patch_layout must be {{'patches': [nx, ny, nz], 'extent': 3 [lo, hi]}}, got {lay!r}") from None
+        if len(n) != 3 or len(ext) != 3 or n[0] * n[1] * n[2] != self.num_tokens:
+            raise ValueError(f"SceneCoConfig.patch_layout {lay!r} does not hold num_patches={self.num_patches} patches")
+        return patch_centres(n, ext, 1)[:, [0, 2]]
 
 
 class SceneCoAdapter(Adapter):
@@ -96,6 +136,12 @@ class SceneCoAdapter(Adapter):
         nn.init.zeros_(self.w_o.weight)  # zero-initialised output: h_out = h at the start of Stage 2
         nn.init.zeros_(self.w_o.bias)
         self.null_scene = nn.Parameter(torch.randn(config.num_tokens, ds) * config.null_init_std)
+        self.q_pos: nn.Linear | None = None
+        self.k_pos: nn.Linear | None = None
+        if config.query_position == "root":  # code(r) W_r + b_r on the query input, code(c) W_c + b_c on the keys
+            self.q_pos = nn.Linear(code_dim(2), d)
+            self.k_pos = nn.Linear(code_dim(2), da)
+            self.register_buffer("patch_code", fourier_code(config.patch_centres_xz()).float(), persistent=False)
 
     def scene_tokens(self, ctx: AdapterContext, batch: int, dtype: torch.dtype) -> Tensor:
         """The (B, P, d_s) keys/values source: the context's tokens, the null scene where absent."""
@@ -120,7 +166,27 @@ class SceneCoAdapter(Adapter):
         """``(B, P, H, d_h)`` keys and values of the scene tokens (or the null scene)."""
         s = self.norm_kv(self.scene_tokens(ctx, B, dtype))
         nh, hd = self.heads, self.attn_dim // self.heads
-        return self.w_k(s).view(B, -1, nh, hd), self.w_v(s).view(B, -1, nh, hd)
+        k = self.w_k(s)
+        if self.k_pos is not None:  # + code(c_p) W_c + b_c: (P, d_a), the same for every row
+            k = k + self.k_pos(self.patch_code.to(k.dtype))
+        return k.view(B, -1, nh, hd), self.w_v(s).view(B, -1, nh, hd)
+
+    def _query_input(self, motion: Tensor, ctx: AdapterContext, prefix: int) -> Tensor:
+        """``LN(h)`` of the query rows ``(B, S_q, d)``, plus ``code(r) W_r + b_r`` with ``query_position="root"``
+        (``ctx.root_xz (B, T, 2)``; prefix rows, queries only in the text-mask ablation, have no place: code 0)."""
+        q_in = self.norm_q(motion)
+        if self.q_pos is None:
+            return q_in
+        r = ctx.root_xz
+        B, T = motion.shape[0], motion.shape[1] - prefix
+        if r is None or r.ndim != 3 or tuple(r.shape) != (B, T, 2) or not r.is_floating_point():
+            got = "none" if r is None else f"{r.dtype} {tuple(r.shape)}"
+            raise InputError("root_xz", f"SceneCo with query_position='root' needs the frames' root (x, z) in metres, "
+                                        f"a float ({B}, {T}, 2) tensor in the context; got {got}")
+        code = fourier_code(r.to(q_in.dtype))  # (B, T, C)
+        if prefix:
+            code = torch.cat([code.new_zeros(B, prefix, code.shape[-1]), code], dim=1)
+        return q_in + self.q_pos(code)
 
     def _folded(self, ctx: AdapterContext, B: int, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
         """The scene-only factors of the module docstring: ``M (B', d, H·P)``, ``c (B', 1, H·P)``,
@@ -149,7 +215,7 @@ class SceneCoAdapter(Adapter):
         P = layout.prefix_tokens if self.config.mask_text_token else 0
         motion = h[:, P:]  # queries: motion frames only (the text token gets exactly nothing) unless ablated
         nh, hd = self.heads, self.attn_dim // self.heads
-        q_in = self.norm_q(motion)
+        q_in = self._query_input(motion, ctx, layout.prefix_tokens - P)
         key = f"sceneco{self.block_index}_{B}_{h.dtype}"
         if ctx.static_active and nh * self.config.num_tokens <= self.attn_dim:  # folded form: fewer FLOPs
             m, c, n = ctx.static(key, self._static_sources(ctx), lambda: self._folded(ctx, B, h.dtype))

@@ -67,9 +67,30 @@ class AdaptedStage(MotionDiffusionModule):
     # ------------------------------------------------------------------ denoiser with adapters
     def adapted_call(self, x_t: Tensor, t: Tensor, text_emb: Tensor, uncond: Tensor | bool, pad_mask: Tensor,
                      **conditions: Any) -> Tensor:
-        """One backbone call with the adapters' per-call conditions (keyframes, key_mask, scene, ...)."""
-        with self.handle.conditions(t=t, pad_mask=pad_mask, **conditions):
+        """One backbone call with the adapters' per-call conditions (keyframes, key_mask, scene, ...).
+        When an adapter reads the frames' positions (SceneCo's ``query_position="root"``), the context's
+        ``root_xz (B, T, 2)`` is :meth:`root_xz` of this call's ``x_t`` unless given."""
+        root_xz = conditions.pop("root_xz", None)
+        if root_xz is None and self.reads_root:
+            root_xz = self.root_xz(x_t)
+        with self.handle.conditions(t=t, pad_mask=pad_mask, **conditions) as ctx:
+            ctx.root_xz = root_xz
             return self.predict_x0(x_t, t, text_emb, pad_mask=self.backbone_pad_mask(pad_mask), uncond=uncond)
+
+    @property
+    def reads_root(self) -> bool:
+        """Whether the adapters take each frame's root position (SceneCo with ``query_position="root"``)."""
+        cfg = self.handle.configs.get("sceneco") if self.handle is not None else None
+        return getattr(cfg, "query_position", "none") == "root"
+
+    def root_xz(self, x_t: Tensor) -> Tensor:
+        """``(B, T, 263)`` normalised global-root ("abs-root") features -> ``(B, T, 2)`` root (x, z) in metres
+        in the canonical frame: channels 1, 2 denormalised by the stage's ``mean``/``std`` (of a noisy
+        sample: its noisy root, which is all the denoiser knows of where a frame is)."""
+        if not self.abs_root:
+            raise InputError("sceneco.query_position", "'root' reads the root position from global-root features; "
+                                                       "this base has abs_root=False (root velocities)")
+        return x_t[..., 1:3] * self.std[1:3].to(x_t) + self.mean[1:3].to(x_t)
 
     # ------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:

@@ -89,6 +89,9 @@ class SceneAware(AdaptedStage):
         spec = self.backbone.backbone_spec()
         vit_config = scene_encoder_config(VoxelViTConfig.coerce(vit, "vit"), grid_extent)
         sceneco_config = sceneco_for(SceneCoConfig.coerce(sceneco, "sceneco"), vit_config)
+        if sceneco_config.query_position == "root" and not self.abs_root:
+            raise InputError("sceneco.query_position", "'root' reads each frame's root from global-root features; "
+                                                       "the base has abs_root=False")
         encoder = VoxelViT(vit_config)
         self.has_cakey = adapters is not None
         if adapters is not None:
@@ -281,7 +284,11 @@ class SceneAware(AdaptedStage):
             vit = VoxelViT.saved_config(enc["config"])
         except (TypeError, ValueError) as e:
             raise InputError(adapters, f"bad scene encoder config ({e})") from None
-        module = cls(str(base_ckpt), adapters=None, sceneco=config["configs"]["sceneco"], vit=vit,
+        try:
+            sceneco = SceneCoConfig.from_dict(config["configs"]["sceneco"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(adapters, f"bad 'sceneco' config ({e})") from None
+        module = cls(str(base_ckpt), adapters=None, sceneco=sceneco, vit=vit,
                      sampling=cls.saved_sampling(adapters, config))
         module.handle.remove()
         module.handle = module.load_adapters(adapters)
@@ -307,8 +314,12 @@ def scene_encoder_config(vit: VoxelViTConfig, grid_extent: list[float] | None) -
 
 
 def sceneco_for(sceneco: SceneCoConfig, vit: VoxelViTConfig) -> SceneCoConfig:
-    """``sceneco`` with ``scene_dim``/``num_patches`` taken from the scene encoder (set ones must agree)."""
-    want = {"scene_dim": vit.width, "num_patches": vit.num_patches}
+    """``sceneco`` with ``scene_dim``/``num_patches`` (and, for ``query_position="root"``, ``patch_layout``)
+    taken from the scene encoder (set ones must agree)."""
+    want: dict[str, Any] = {"scene_dim": vit.width, "num_patches": vit.num_patches}
+    if sceneco.query_position == "root":
+        n = vit.grid_size // vit.patch_size
+        want["patch_layout"] = {"patches": [n, n, n], "extent": [list(e) for e in vit.grid_spec.extent]}
     for name, value in want.items():
         given = getattr(sceneco, name)
         if given is not None and given != value:
