@@ -85,8 +85,10 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     # + the world's two checks and Table 4's claim
     # + the halving and w_s = 0 claims of the sweep (issue 14)
     # with the single-stage ablation (found from its adapter kinds) and the stride ablation (its training record)
-    # + the scene term's premise (the no-text rows)
-    assert len(res["claims"]) == 17
+    # + the scene term's premise (the no-text rows), + the start-pose check of every generated row
+    assert len(res["claims"]) == 18
+    start = next(c for c in res["claims"] if c["claim"].startswith("Generated motion starts at its start pose"))
+    assert start["status"] == "reproduced", start["evidence"]  # anchored: every first frame exactly at its start
     # Table 4: the scene clips themselves never collide (the world plans them clear of the furniture), sit in
     # their grid and match themselves; SceneCo starts as the identity, so Stage 2 inbetweens as Stage 1 does
     t4 = {r["role"]: r["metrics"] for r in res["tables"]["scene_inbetween"]}
