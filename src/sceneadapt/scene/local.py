@@ -30,6 +30,7 @@ Conventions (shared by the TRUMANS DataModule, the generator and the evaluation 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence, TypeVar, Union
 
@@ -254,3 +255,39 @@ def local_grid(
         return (d < 0.5 * float(side.max())).to(torch.float32)
     trunc = float(side.max()) if truncation is None else float(truncation)
     return torch.clamp(d / trunc, -1.0, 1.0).to(torch.float32)
+
+
+def fit_extent(points: torch.Tensor | np.ndarray, coverage: float,
+               lo: Sequence[float | None] = (None, None, None)) -> Extent:
+    """Per axis, the shortest ``[lo, hi]`` holding at least ``coverage`` of ``points (N, 3)`` (canonical
+    metres) on that axis; an axis whose ``lo`` is given (e.g. the floor, y = 0) keeps it and gets the
+    smallest ``hi`` that holds the share (points below ``lo`` count as outside). Each axis is fitted on
+    its own, so the box holds at least ``coverage`` of the points on every axis and usually less on all
+    three at once (:meth:`LocalGridSpec.covers` measures that). What benchmarks/bench_grid_extent.py
+    fits a grid extent with (docs/scene.md, "Where tokens and queries are").
+
+    >>> x = torch.tensor([0.0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 50, 100], dtype=torch.float64)  # two far outliers
+    >>> fit_extent(torch.stack([x - 2, x / 10, 1 - x], dim=1), 0.8, lo=(None, 0.0, None))
+    ((-2.0, 7.0), (0.0, 0.9), (-8.0, 1.0))
+    """
+    if not 0.0 < coverage <= 1.0:
+        raise ValueError(f"coverage must be in (0, 1], got {coverage}")
+    p = torch.as_tensor(points, dtype=torch.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0:
+        raise ValueError(f"points must be a non-empty (N, 3) array, got {tuple(p.shape)}")
+    n = p.shape[0]
+    k = max(1, math.ceil(coverage * n - 1e-9))  # points the interval must hold
+    out = []
+    for a in range(3):
+        v = torch.sort(p[:, a]).values
+        if lo[a] is not None:
+            start = float(lo[a])
+            above = v[v >= start]
+            if above.numel() < k:
+                raise ValueError(f"fewer than {coverage:.0%} of the points lie above lo={start} on axis {'xyz'[a]}")
+            out.append((start, float(above[k - 1])))
+            continue
+        widths = v[k - 1:] - v[: n - k + 1]
+        i = int(torch.argmin(widths))
+        out.append((float(v[i]), float(v[i + k - 1])))
+    return tuple(out)  # type: ignore[return-value]
