@@ -300,6 +300,26 @@ TABLE4 = ClaimSpec("Scene-aware inbetweening (Table 4): Stage 2 collides less th
                    note=_table4_extra)
 
 
+PROBE_CLAIMS = (
+    ClaimSpec("The model detours around an obstacle it is shown: with a box on the straight line to a goal, at least half "
+              "of the samples leave the line by more than 0.35 m and their box collisions fall to at most half of "
+              "w_s = 0's; without the box at most 15% deviate.", "detour shares; box frames",
+              "≥ 0.5 with the box; ≤ 0.15 without; box frames ≤ 50% of w_s = 0's",
+              (Test("detour_with_box", ("probe_obstacle",), ">=", 0.5),
+               Test("detour_without_box", ("probe_obstacle",), "<=", 0.15),
+               Test("box_frames_ratio", ("probe_obstacle",), "<=", 0.5)), skip_if_absent=True),
+    ClaimSpec("The detour side follows the obstacle: with the box shifted to either side of the line, the motion passes "
+              "on the open side in both.", "share of paired samples", "≥ 0.75",
+              (Test("open_side", ("probe_obstacle",), ">=", 0.75),), skip_if_absent=True),
+    ClaimSpec("The motion turns with the room: with the grid turned 180° about the start (same seeds), the direction of "
+              "travel turns by more than 90°.", "share of moving pairs", "≥ 0.7",
+              (Test("turned_over_90", ("probe_turned_room",), ">=", 0.7),), skip_if_absent=True),
+    ClaimSpec("This room, not any room: D(∅,S) collides less than D(∅,S′) entry by entry (the paired difference of "
+              "per-clip CFR, its 95% interval below 0).", "paired CFR difference", "mean + 95% interval < 0",
+              (Test("cfr_diff_upper", ("probe_other_room",), "<", 0.0),), skip_if_absent=True),
+)
+
+
 def named_rows(rows: list[dict]) -> dict[str, dict]:
     """Rows by role (the first of each), and the w_s-indexed ones as ``role@w``."""
     out: dict[str, dict] = {}
@@ -311,14 +331,15 @@ def named_rows(rows: list[dict]) -> dict[str, dict]:
 
 
 def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
-                 scene_inbetween_rows: list[dict] = ()) -> list[dict[str, str]]:
+                 scene_inbetween_rows: list[dict] = (), probe_rows: list[dict] = ()) -> list[dict[str, str]]:
     """The claims table of a run: :func:`evaluate_claim` over :func:`claim_table` (and Table 4's claim when
-    the run has Table 4)."""
-    rows = named_rows([*scene_rows, *inbetween_rows, *scene_inbetween_rows])
+    the run has Table 4, the probes' when it ran them)."""
+    rows = named_rows([*scene_rows, *inbetween_rows, *scene_inbetween_rows, *probe_rows])
     sweep = sorted(r["w_s"] for r in scene_rows if r["role"] == Role.SCENEADAPT)
     def twinned(role: str) -> list[float]:  # the ablation's w_s values that have a SceneAdapt row to compare with
         return [r["w_s"] for r in scene_rows if r["role"] == role and f"{Role.SCENEADAPT}@{r['w_s']:g}" in rows]
 
     specs = claim_table(sweep, twinned(Role.SINGLE_STAGE), twinned(Role.CLASS_TOKEN), twinned(Role.SPARSE_STRIDE))
     specs += [TABLE4] if scene_inbetween_rows else []
+    specs += PROBE_CLAIMS
     return [c for c in (evaluate_claim(s, rows) for s in specs) if c is not None]

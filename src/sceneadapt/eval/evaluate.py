@@ -121,7 +121,7 @@ def _run_into(ev, recipe, recipe_path, device: str, stage: Path, out_dir: Path, 
         "evalset": {"path": recipe.evalset.path, "entries": len(ev.real.entries), "dropped": ev.real.dropped},
         "tables": tables, "notes": ev.notes,
     }
-    results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"], tables["scene_inbetween"])
+    results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"], tables["scene_inbetween"], tables["probes"])
     if recipe.save_joints:  # the viewer plays the saved world joints of the Table 1 rows side by side
         results["viewer"] = f"sceneadapt view {out_dir}"
     results["timings"] = {**{k: round(v, 3) for k, v in ev.timings.items()}, "total_s": round(time.perf_counter() - t0, 3)}

@@ -15,6 +15,7 @@ example; the sections::
     scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}], scene_term: true}
     inbetween: {keyframe_stride: 20, imputation: true, lora: FILE, cakey: FILE, extra: [...]}
     scene_inbetween: {keyframe_stride: 40, split: test, clip_stride: null, w_s: 1.0, enabled: true}   # Table 4
+    probes:    {enabled: false, num: 32, w_s: 1.0, caption: ..., box_distance: 1.5, ...}   # eval/probes.py
     real_motion: true                                    # the real-motion rows (no model needed)
     out:       DIR
     save_joints: false                                   # also keep world joints per sample
@@ -43,6 +44,7 @@ from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.errors import InputError
 from sceneadapt.motion.warp import KEYFRAME_WARPS
+from sceneadapt.eval.probes import ProbeConfig
 from sceneadapt.eval.rows import MethodRow, Role
 from sceneadapt.precision import PRECISIONS
 
@@ -209,6 +211,7 @@ class EvalRecipe:
     scene: SceneRows = field(default_factory=SceneRows)
     inbetween: InbetweenRows = field(default_factory=InbetweenRows)
     scene_inbetween: SceneInbetweenSpec = field(default_factory=SceneInbetweenSpec)
+    probes: ProbeConfig = field(default_factory=ProbeConfig)
     real_motion: bool = True
     save_joints: bool = False
 

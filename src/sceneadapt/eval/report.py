@@ -218,6 +218,19 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
                             "always), no text; Stage 2 samples with its scene (w_t = 0) and Stage 1 without. Each clip is "
                             "placed back with its own start pose and scored against its own scene."))
         blocks.append(("table", table_rows(t["scene_inbetween"], SCENE_INBETWEEN_COLUMNS)))
+    if t.get("probes"):
+        from sceneadapt.eval.probes import probe_table
+
+        pr = r.get("probes") or {}
+        blocks.append(("h2", "Does the model read the room? Probes"))
+        blocks.append(("p", "Each probe changes one thing of the grid SceneAdapt samples with and keeps the seeds "
+                            f"(w_s = {pr.get('w_s', '–')}, caption {pr.get('caption', '')!r}; eval/probes.py). Obstacle: "
+                            f"starts with a free corridor ahead, a goal pose {pr.get('goal_distance', '–')} m ahead, the same "
+                            f"grid with and without a box {pr.get('box_distance', '–')} m ahead on the line; the box "
+                            "collisions against the same sampling at w_s = 0 (no scene). Turned room: each start's grid "
+                            "turned 180° about it. This room vs another: the no-text rows D(∅,S) and D(∅,S′) paired by "
+                            "entry and replication."))
+        blocks.append(("table", probe_table(t["probes"])))
     blocks.append(("h2", "Claims"))
     blocks.append(("claims", results["claims"]))
     if results.get("notes"):

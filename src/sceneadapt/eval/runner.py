@@ -259,8 +259,11 @@ class Evaluation:
         real = [self.real_row] + ([self.shuffled_row, self.time_shuffled_row] if self.embedder is not None else [])
         scene = (real if r.real_motion else []) + self.scene_rows
         inbetween = ([self.gt_row] + self.inbetween_rows) if self.inbetween_rows else []
+        from sceneadapt.eval.probes import evaluation_probes
+
         return {"scene_t2m": [x.result() for x in scene], "inbetween": [x.result() for x in inbetween],
-                "scene_inbetween": scene_ib.results() if scene_ib is not None else []}
+                "scene_inbetween": scene_ib.results() if scene_ib is not None else [],
+                "probes": evaluation_probes(self, out)}
 
     def _scene_inbetween(self):
         """Table 4's runner when the recipe has both a Stage 1 CaKey file and a SceneAdapt file, else None."""
