@@ -48,6 +48,7 @@ DEFAULT_SHAPE = (24, 24, 24)
 OCCUPANCY_RULES = ("collision", "near_surface")
 MAX_GRID_CELLS = 256**3  # one local grid; larger asks for gigabytes of SDF queries per clip
 
+FIT_CANDIDATES = 256  # lower bounds :func:`fit_extent` tries for rows of points
 ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
 Scalarish = Union[float, np.ndarray, torch.Tensor]
 
@@ -259,35 +260,53 @@ def local_grid(
 
 def fit_extent(points: torch.Tensor | np.ndarray, coverage: float,
                lo: Sequence[float | None] = (None, None, None)) -> Extent:
-    """Per axis, the shortest ``[lo, hi]`` holding at least ``coverage`` of ``points (N, 3)`` (canonical
-    metres) on that axis; an axis whose ``lo`` is given (e.g. the floor, y = 0) keeps it and gets the
-    smallest ``hi`` that holds the share (points below ``lo`` count as outside). Each axis is fitted on
-    its own, so the box holds at least ``coverage`` of the points on every axis and usually less on all
-    three at once (:meth:`LocalGridSpec.covers` measures that). What benchmarks/bench_grid_extent.py
-    fits a grid extent with (docs/scene.md, "Where tokens and queries are").
+    """Per axis, the shortest ``[lo, hi]`` holding at least ``coverage`` of ``points`` (canonical metres):
+    ``(N, 3)`` points, or ``(N, K, 3)`` rows of K points (a frame's joints) where a row is held when all
+    its points are. An axis whose ``lo`` is given (e.g. the floor, y = 0) keeps it and gets the smallest
+    ``hi`` that holds the share (rows reaching below ``lo`` count as outside). Each axis is fitted on its
+    own, so the box holds at least ``coverage`` on every axis and usually less on all three at once
+    (:meth:`LocalGridSpec.covers` measures that). For rows the free ``lo`` is searched over at most
+    :data:`FIT_CANDIDATES` of the rows' minima (exact up to that many; else the interval may be a little
+    wider than the shortest). What benchmarks/bench_grid_extent.py fits a grid extent with.
 
     >>> x = torch.tensor([0.0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 50, 100], dtype=torch.float64)  # two far outliers
     >>> fit_extent(torch.stack([x - 2, x / 10, 1 - x], dim=1), 0.8, lo=(None, 0.0, None))
     ((-2.0, 7.0), (0.0, 0.9), (-8.0, 1.0))
+    >>> rows = torch.stack([torch.stack([x, x, x], 1), torch.stack([x + 1, x + 1, x + 1], 1)], dim=1)  # (12, 2, 3)
+    >>> fit_extent(rows, 0.8)[0]
+    (0.0, 10.0)
     """
     if not 0.0 < coverage <= 1.0:
         raise ValueError(f"coverage must be in (0, 1], got {coverage}")
     p = torch.as_tensor(points, dtype=torch.float64)
-    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0:
-        raise ValueError(f"points must be a non-empty (N, 3) array, got {tuple(p.shape)}")
+    if p.ndim == 2:
+        p = p[:, None]
+    if p.ndim != 3 or p.shape[2] != 3 or p.shape[0] == 0 or p.shape[1] == 0:
+        raise ValueError(f"points must be a non-empty (N, 3) or (N, K, 3) array, got {tuple(points.shape)}")
     n = p.shape[0]
-    k = max(1, math.ceil(coverage * n - 1e-9))  # points the interval must hold
+    k = max(1, math.ceil(coverage * n - 1e-9))  # rows the interval must hold
     out = []
     for a in range(3):
-        v = torch.sort(p[:, a]).values
+        mins, maxs = p[..., a].amin(1), p[..., a].amax(1)
         if lo[a] is not None:
             start = float(lo[a])
-            above = v[v >= start]
-            if above.numel() < k:
+            held = torch.sort(maxs[mins >= start]).values
+            if held.numel() < k:
                 raise ValueError(f"fewer than {coverage:.0%} of the points lie above lo={start} on axis {'xyz'[a]}")
-            out.append((start, float(above[k - 1])))
-            continue
-        widths = v[k - 1:] - v[: n - k + 1]
-        i = int(torch.argmin(widths))
-        out.append((float(v[i]), float(v[i + k - 1])))
+            out.append((start, float(held[k - 1])))
+        elif p.shape[1] == 1:  # points: the shortest window of k sorted values
+            v = torch.sort(mins).values
+            i = int(torch.argmin(v[k - 1:] - v[: n - k + 1]))
+            out.append((float(v[i]), float(v[i + k - 1])))
+        else:  # rows: lo is one of the n - k + 1 smallest minima; hi the k-th smallest max of the rows above it
+            order = torch.argsort(mins)
+            cands = torch.unique(torch.linspace(0, n - k, min(FIT_CANDIDATES, n - k + 1)).round().long())
+            best = None
+            for c in cands.tolist():
+                start = float(mins[order[c]])
+                held = maxs[mins >= start]
+                hi = float(torch.kthvalue(held, k).values)
+                if best is None or hi - start < best[1] - best[0]:
+                    best = (start, hi)
+            out.append(best)
     return tuple(out)  # type: ignore[return-value]
