@@ -38,6 +38,12 @@ data:
     prior_batch_size: 64
     num_workers: 8
     text_encoder: minilm
+    # scene clips split by room (held-out val/test rooms, the evaluation set's start poses in the test
+    # rooms) from 10 rooms on, else by sequence (docs/scene.md, "Splits and augmentation")
+    split_by: auto
+    # probability of a training scene clip served mirrored, motion and grid together (0 = off); the clips'
+    # window stride is clip_stride (default clip_frames; smaller = overlapping windows)
+    mirror_prob: 0.0
 trainer:
   max_steps: 200000
   gradient_clip_val: 1.0

@@ -54,6 +54,12 @@ data:
     # length-bucketed batches for the text-motion prior stream, each batch's loss weighed by its frames
     # (datamodules/bucketing.py); measured through the whole demo in RESULTS.md ("make demo in 30 minutes")
     prior_bucket_pool: 20
+    # scene clips split by room (held-out val/test rooms, the evaluation set's start poses in the test
+    # rooms) from 10 rooms on, else by sequence (docs/scene.md, "Splits and augmentation")
+    split_by: auto
+    # probability of a training scene clip served mirrored, motion and grid together (0 = off); the clips'
+    # window stride is clip_stride (default clip_frames; smaller = overlapping windows)
+    mirror_prob: 0.0
 trainer:
   # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (~0.3 s a step on a fast hour of the AMD EPYC;
   # RESULTS.md, "Session 14")

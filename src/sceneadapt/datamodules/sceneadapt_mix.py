@@ -27,6 +27,7 @@ from lightning.pytorch.utilities import CombinedLoader
 
 from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
 from sceneadapt.datamodules.trumans import TrumansDataModule
+from sceneadapt.datamodules.trumans_split import SplitBy
 from sceneadapt.errors import InputError
 from sceneadapt.motion import Normalizer
 
@@ -37,7 +38,13 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         scene_batch_size, prior_batch_size: batch sizes of the two streams.
         text_encoder: caption encoder of the prior batches (must be the Stage 0 model's).
         clip_frames, clip_stride, source_fps, target_fps, grid_extent, scene_outside, val_fraction, test_fraction,
-            joints_file: passed to :class:`TrumansDataModule`.
+            joints_file: passed to :class:`TrumansDataModule`. ``clip_stride`` (default ``clip_frames``) is the
+            scene clips' window stride; below ``clip_frames`` the windows overlap (more training clips).
+        split_by: ``"auto" | "sequence" | "room"``, which rule splits the scene clips
+            (:mod:`~sceneadapt.datamodules.trumans_split`; ``auto``: by room from 10 rooms on), the
+            evaluation set's too.
+        mirror_prob: probability of serving a training scene clip mirrored, motion and local grid together
+            (:mod:`~sceneadapt.datamodules.augment`; 0 = off; val and test never).
         max_frames: padded length T of both streams (196).
         prior_bucket_pool: length-bucketed prior batches (``HumanML3DDataModule(bucket_pool=...)``;
             the prior loss is its own forward pass, so its T need not be the scene clips').
@@ -66,6 +73,8 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         cache_dir: str | None = None,
         seed: int = 0,
         prior_bucket_pool: int = 0,
+        split_by: SplitBy = "auto",
+        mirror_prob: float = 0.0,
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -85,7 +94,7 @@ class SceneAdaptDataModule(pl.LightningDataModule):
             batch_size=scene_batch_size, num_workers=num_workers, joints_file=joints_file, source_fps=source_fps,
             target_fps=target_fps, clip_frames=clip_frames, clip_stride=clip_stride, max_frames=max_frames,
             grid_extent=grid_extent, scene_outside=scene_outside, val_fraction=val_fraction, test_fraction=test_fraction,
-            cache_dir=sub_cache("trumans"),
+            cache_dir=sub_cache("trumans"), split_by=split_by, mirror_prob=mirror_prob,
         )
         self._trumans_root = str(self.root / trumans_dir)
         self._scene: TrumansDataModule | None = None

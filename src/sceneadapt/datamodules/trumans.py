@@ -37,9 +37,10 @@ batches share it: ``normalizer`` is a :meth:`Normalizer.to_dict` dict, a folder 
 folder (then the abs-root statistics of its training split, from ``HumanML3DDataModule``). ``None``
 computes statistics from this dataset's training clips (standalone use only).
 
-Splits: ``<root>/{train,val,test}.txt`` listing ``seg_name``s when present; otherwise each sequence is
-assigned by a hash of its name (``val_fraction``, ``test_fraction``), stable across runs and machines;
-an ``_augment`` copy goes with its original (:func:`hash_split`).
+Splits: ``split_by`` ``"sequence" | "room" | "auto"`` with ``val_fraction`` / ``test_fraction``, the rule
+the evaluation set shares (:mod:`~sceneadapt.datamodules.trumans_split`). ``mirror_prob``: training clips
+served mirrored, motion and grid (:mod:`~sceneadapt.datamodules.augment`). ``clip_stride`` < ``clip_frames``:
+overlapping windows (all splits).
 """
 
 from __future__ import annotations
@@ -57,8 +58,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from sceneadapt.datamodules.augment import MirroredClips, check_mirror_prob, load_or_build_mirrors, room_sdf
 from sceneadapt.datamodules.batch import SCENE_SHAPE, MotionCollate, collate_motion
-from sceneadapt.datamodules.trumans_release import TrumansRelease
+from sceneadapt.datamodules.trumans_release import TrumansRelease, check_inside_scene
+from sceneadapt.datamodules.trumans_split import AUGMENT_SUFFIX as AUGMENT_SUFFIX  # re-exported: its old home
+from sceneadapt.datamodules.trumans_split import SPLITS, SplitBy, SplitRule, check_split_by, split_rule
+from sceneadapt.datamodules.trumans_split import hash_split as hash_split
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, cache_dir_for
 from sceneadapt.motion import Normalizer, canonical_frame, features_from_joints, to_abs_root
@@ -68,7 +73,6 @@ from sceneadapt.scene import LocalGridSpec
 log = logging.getLogger(__name__)
 
 CACHE_VERSION = 2  # 2: canonical frame (scale, floor) per clip, grid spec with its occupancy rule
-SPLITS = ("train", "val", "test")
 
 
 def clip_offsets(num_frames: int, clip_frames: int, clip_stride: int) -> list[int]:
@@ -86,10 +90,10 @@ def preprocess_release(
     grid: LocalGridSpec | None = None,
     feet_threshold: float = FEET_THRESHOLD,
     progress: bool = False,
-    keep: Callable[[str], bool] | None = None,
+    keep: Callable[[str, str], bool] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
-    """Steps 1–5 of the module docstring over every sequence of ``release`` (those whose ``seg_name``
-    ``keep`` accepts, when given).
+    """Steps 1–5 of the module docstring over every sequence of ``release`` (those that
+    ``keep(seg_name, room)`` accepts, when given).
 
     Returns arrays for M clips — ``features`` (M, L, 263) float32 raw abs-root features, ``grid``
     (M, *grid.shape) bool, ``start_xz`` (M, 2), ``start_heading`` (M,), ``start_scale`` (M,),
@@ -106,7 +110,7 @@ def preprocess_release(
 
         seqs = tqdm(seqs, desc="TRUMANS clips", unit="seq")
     for seq in seqs:
-        if keep is not None and not keep(str(seq.seg_name)):
+        if keep is not None and not keep(str(seq.seg_name), release.scene_list[seq.scene_index]):
             continue
         stats["sequences"] += 1
         check_inside_scene(release, seq)
@@ -158,33 +162,6 @@ def preprocess_release(
         "frame_id": np.asarray(out["frame_id"], np.int64),
     }
     return arrays, stats
-
-
-def check_inside_scene(release: TrumansRelease, seq) -> None:
-    """A sequence's pelvis must stay inside its ``Scene/`` grid (x and z): outside it the scene is solid,
-    so a trajectory that leaves it was not recorded in that scene (wrong scene, or misaligned frames)."""
-    grid = release.occupancy(release.scene_list[seq.scene_index])
-    lo, hi = grid.layout.sample_bounds
-    pelvis = np.asarray(release.joints[seq.start:seq.stop, 0], dtype=np.float64)
-    out = (pelvis[:, [0, 2]] < lo[[0, 2]]) | (pelvis[:, [0, 2]] > hi[[0, 2]])
-    bad = np.flatnonzero(out.any(-1))
-    if bad.size:
-        a, b = int(bad[0]), int(bad[-1])
-        raise InputError(release.scene_path(release.scene_list[seq.scene_index]),
-                         f"does not contain sequence {seq.seg_name!r}: its pelvis leaves the grid on {bad.size} frames "
-                         f"(frames {a}-{b} of the sequence, e.g. x, z = {pelvis[a, 0]:.2f}, {pelvis[a, 2]:.2f} m; "
-                         f"grid x {lo[0]:.2f}..{hi[0]:.2f}, z {lo[2]:.2f}..{hi[2]:.2f})")
-
-
-AUGMENT_SUFFIX = "_augment"  # the release probably carries augmented copies under this suffix (docs/facts.md §4.1)
-
-
-def hash_split(seg_name: str, val_fraction: float, test_fraction: float) -> str:
-    """``"train" | "val" | "test"`` from a stable hash of the sequence name, with a trailing ``_augment``
-    removed so that a sequence and its augmented copy land in the same split."""
-    key = seg_name[: -len(AUGMENT_SUFFIX)] if seg_name.endswith(AUGMENT_SUFFIX) else seg_name
-    u = int.from_bytes(hashlib.blake2b(key.encode("utf-8"), digest_size=8).digest(), "little") / 2.0**64
-    return "val" if u < val_fraction else "test" if u < val_fraction + test_fraction else "train"
 
 
 class TrumansClips(Dataset):
@@ -260,6 +237,8 @@ class TrumansDataModule(pl.LightningDataModule):
 
     ``preprocess_split``: preprocess (and cache) only the sequences of this split, e.g. for an evaluation
     of the test split (the clips are those of a full preprocessing; the other splits are then empty).
+    ``split_by``: ``"auto" | "sequence" | "room"`` (:mod:`~sceneadapt.datamodules.trumans_split`).
+    ``mirror_prob``: probability in [0, 1] of serving a training clip mirrored (module docstring).
     """
 
     def __init__(
@@ -284,6 +263,8 @@ class TrumansDataModule(pl.LightningDataModule):
         drop_last: bool = False,
         progress: bool = False,
         preprocess_split: str | None = None,
+        split_by: SplitBy = "auto",
+        mirror_prob: float = 0.0,
     ):
         _init_args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         super().__init__()
@@ -307,7 +288,9 @@ class TrumansDataModule(pl.LightningDataModule):
         self.shuffle, self.drop_last, self.progress = shuffle, drop_last, progress
         if preprocess_split is not None and preprocess_split not in SPLITS:
             raise InputError("preprocess_split", f"must be one of {', '.join(SPLITS)} or None, got {preprocess_split!r}")
-        self.preprocess_split = preprocess_split
+        self.preprocess_split, self.split_by = preprocess_split, check_split_by(split_by)
+        self.mirror_prob, self.mirrors, self._mirror_sdfs = check_mirror_prob(mirror_prob), None, {}
+        self._rule: SplitRule | None = None
         self.release: TrumansRelease | None = None
         self.arrays: dict[str, np.ndarray] | None = None
         self.stats: dict[str, int] = {}
@@ -322,6 +305,8 @@ class TrumansDataModule(pl.LightningDataModule):
                "grid": self.grid_spec.to_dict(), "scene_outside": self.scene_outside}
         if self.preprocess_split is not None:  # only then: the full preprocessing keeps its cache key
             out["preprocess_split"] = self.preprocess_split
+            if self.split_rule().by == "room":  # a sequence rule keeps the key it had before rooms
+                out["split"] = self.split_rule().describe()
         return out
 
     def cache_path(self) -> Path:
@@ -361,18 +346,22 @@ class TrumansDataModule(pl.LightningDataModule):
         """Preprocess once (rank 0) and write the cache; :meth:`setup` then only loads it."""
         self._load_or_build()
 
+    def _open_release(self) -> None:
+        if self.release is None:
+            self.release = TrumansRelease.open(self.root, self.joints_file, cache_dir=self.cache_dir, outside=self.scene_outside)
+
     def _load_or_build(self) -> None:
         if self.arrays is not None:
             return
-        self.release = TrumansRelease.open(self.root, self.joints_file, cache_dir=self.cache_dir, outside=self.scene_outside)
+        self._open_release()
         path = self.cache_path()
         if path.is_file() and self._load_cache(path):
             self.loaded_from_cache = True
             return
         keep = None
         if self.preprocess_split is not None:
-            in_split, wanted = self._split_rule(), self.preprocess_split
-            keep = lambda name: in_split(name, wanted)  # noqa: E731
+            rule, wanted = self.split_rule(), self.preprocess_split
+            keep = lambda name, room: rule.in_split(name, room, wanted)  # noqa: E731
         self.arrays, self.stats = preprocess_release(
             self.release, step=self.step, clip_frames=self.clip_frames, clip_stride=self.clip_stride,
             grid=self.grid_spec, progress=self.progress, keep=keep,
@@ -386,18 +375,17 @@ class TrumansDataModule(pl.LightningDataModule):
         self._write_cache(path)
 
     # -- splits, normalisation, loaders -----------------------------------------------------------
-    def _split_rule(self) -> Callable[[str, str], bool]:
-        """``in_split(seg_name, split)``: the split files when the folder has any (a sequence may be listed in
-        more than one), else :func:`hash_split`."""
-        files = {s: self.root / f"{s}.txt" for s in SPLITS}
-        if any(p.is_file() for p in files.values()):
-            listed = {s: set(p.read_text(encoding="utf-8").split()) if p.is_file() else set() for s, p in files.items()}
-            return lambda name, split: name in listed[split]
-        return lambda name, split: hash_split(name, self.val_fraction, self.test_fraction) == split
+    def split_rule(self) -> SplitRule:
+        """The resolved ``split_by`` rule for this release (read once)."""
+        if self._rule is None:
+            self._open_release()
+            self._rule = split_rule(self.root, self.release.scene_list, self.split_by, self.val_fraction, self.test_fraction)
+        return self._rule
 
     def _assign_splits(self) -> None:
-        in_split, seg = self._split_rule(), [str(n) for n in self.arrays["seg_name"]]
-        self.splits = {s: np.flatnonzero([in_split(n, s) for n in seg]) for s in SPLITS}
+        rule, rooms = self.split_rule(), self.release.scene_list
+        clips = list(zip((str(n) for n in self.arrays["seg_name"]), (rooms[int(i)] for i in self.arrays["scene_index"])))
+        self.splits = {s: np.flatnonzero([rule.in_split(n, r, s) for n, r in clips]) for s in SPLITS}
 
     def setup(self, stage: str | None = None) -> None:
         self._load_or_build()
@@ -410,12 +398,18 @@ class TrumansDataModule(pl.LightningDataModule):
             if train.size == 0:
                 raise InputError(self.root, "no training clips to compute normalisation statistics from")
             self.normalizer = Normalizer.from_features(self.arrays["features"][k] for k in train)
+        if self.mirror_prob > 0 and self.mirrors is None:
+            self.mirrors = load_or_build_mirrors(self.release, self.arrays, self.splits["train"], self.cache_path(), step=self.step,
+                                                 clip_frames=self.clip_frames, grid=self.grid_spec)
 
     def dataset(self, split: str) -> TrumansClips:
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         self.setup()
-        return TrumansClips(self.arrays, self.splits[split], self.release.scene_list, self.normalizer, self.text_dim)
+        clips = TrumansClips(self.arrays, self.splits[split], self.release.scene_list, self.normalizer, self.text_dim)
+        if split == "train" and self.mirror_prob > 0:  # val and test are never mirrored
+            return MirroredClips(clips, self.mirrors, self.mirror_prob)
+        return clips
 
     def _loader(self, split: str, shuffle: bool, drop_last: bool = False) -> DataLoader:
         ds = self.dataset(split)
@@ -454,9 +448,10 @@ class TrumansDataModule(pl.LightningDataModule):
         return self.release.occupancy(scene_name)
 
     def sdf(self, scene_name: str):
-        """The scene's :class:`~sceneadapt.scene.SDFGrid` (world frame), built once and kept."""
+        """The scene's :class:`~sceneadapt.scene.SDFGrid` (world frame), built once and kept; a mirrored
+        training sample's ``scene_name`` gives the x-mirrored room (:func:`~sceneadapt.datamodules.augment.room_sdf`)."""
         self._load_or_build()
-        return self.release.sdf(scene_name)
+        return room_sdf(self.release, scene_name, self._mirror_sdfs)
 
     def sdfs(self, scene_names: Sequence[str]) -> list:
         """One SDF grid per batch entry (``batch["scene_name"]``), for ``metric.update(joints, sdfs)``."""

@@ -212,3 +212,19 @@ class TrumansRelease:
                 pass
         self._sdfs[name] = sdf
         return sdf
+
+
+def check_inside_scene(release: "TrumansRelease", seq: TrumansSequence) -> None:
+    """A sequence's pelvis must stay inside its ``Scene/`` grid (x and z): outside it the scene is solid,
+    so a trajectory that leaves it was not recorded in that scene (wrong scene, or misaligned frames)."""
+    grid = release.occupancy(release.scene_list[seq.scene_index])
+    lo, hi = grid.layout.sample_bounds
+    pelvis = np.asarray(release.joints[seq.start:seq.stop, 0], dtype=np.float64)
+    out = (pelvis[:, [0, 2]] < lo[[0, 2]]) | (pelvis[:, [0, 2]] > hi[[0, 2]])
+    bad = np.flatnonzero(out.any(-1))
+    if bad.size:
+        a, b = int(bad[0]), int(bad[-1])
+        raise InputError(release.scene_path(release.scene_list[seq.scene_index]),
+                         f"does not contain sequence {seq.seg_name!r}: its pelvis leaves the grid on {bad.size} frames "
+                         f"(frames {a}-{b} of the sequence, e.g. x, z = {pelvis[a, 0]:.2f}, {pelvis[a, 2]:.2f} m; "
+                         f"grid x {lo[0]:.2f}..{hi[0]:.2f}, z {lo[2]:.2f}..{hi[2]:.2f})")

@@ -17,6 +17,13 @@ scene, where the generated clip's first frame is placed:
    order of the text ids, one random eligible caption per id per round, so distinct motions come first.
 5. **Pairing.** Each drawn caption gets a start frame drawn uniformly from the kept frames.
 
+**Held-out rooms.** ``split_by`` is the TRUMANS DataModule's split rule
+(:mod:`sceneadapt.datamodules.trumans_split`, default ``"auto"``). Under a room rule the start frames
+(steps 1–3) are taken from the test split's rooms only, so every entry is in a room Stage 2 never trained
+in; under a sequence rule (a world of 1–2 rooms) from every room, as before. The file's ``config``
+records ``split_by`` and the fractions, its ``summary`` the resolved rule and the rooms used; a file
+written before these keys drew from every room, and loading it does not change that.
+
 Everything random comes from one ``numpy.random.default_rng(seed)``: the same inputs and seed give a
 byte-identical JSON file (written atomically).
 """
@@ -28,12 +35,14 @@ import json
 import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Collection
 
 import numpy as np
 import torch
 
 from sceneadapt.datamodules.hml_index import parse_text_file, read_split
 from sceneadapt.datamodules.trumans_release import BODY_JOINTS, TrumansRelease, body_heading
+from sceneadapt.datamodules.trumans_split import SPLIT_BY, split_rule
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, inside_root
 
@@ -112,13 +121,19 @@ def start_pool(
     frame_stride: int = 1,
     min_root_height: float = MIN_ROOT_HEIGHT,
     top_fraction: float = TOP_FRACTION,
+    rooms: Collection[str] | None = None,
 ) -> tuple[StartPool, dict]:
-    """Steps 1–3 of the module docstring: the kept start frames and a summary of the filtering."""
+    """Steps 1–3 of the module docstring: the kept start frames and a summary of the filtering; with
+    ``rooms``, only frames recorded in those rooms (the top fraction is then of theirs)."""
     if not 0.0 < top_fraction <= 1.0:
         raise InputError("--top-fraction", f"must be in (0, 1], got {top_fraction}")
     idx = standing_frames(release, frame_stride, min_root_height)
+    if rooms is not None:
+        wanted = np.isin(np.asarray(release.scene_list, dtype=object), list(rooms))
+        idx = idx[wanted[release.scene_flag[idx]]]
     if idx.size == 0:
-        raise InputError(release.root, f"no standing frames (pelvis >= {min_root_height} m) to take start poses from")
+        where = "" if rooms is None else f" in the rooms {', '.join(sorted(rooms))}"
+        raise InputError(release.root, f"no standing frames (pelvis >= {min_root_height} m){where} to take start poses from")
     pelvis = np.asarray(release.joints[idx, 0], dtype=np.float64)  # (M, 3); fancy indexing reads the mmap
     clearance = np.empty(idx.size)
     for s in np.unique(release.scene_flag[idx]):
@@ -199,13 +214,23 @@ def build_evalset(
     min_root_height: float = MIN_ROOT_HEIGHT,
     top_fraction: float = TOP_FRACTION,
     joints_file: str = "human_joints.npy",
+    split_by: str = "auto",
+    val_fraction: float = 0.05,
+    test_fraction: float = 0.05,
 ) -> dict:
     """The evaluation set as a JSON-ready dict: ``config``, ``summary`` and ``entries`` (list of
-    :class:`EvalEntry` dicts). See the module docstring for the steps."""
+    :class:`EvalEntry` dicts). See the module docstring for the steps; ``split_by``, ``val_fraction`` and
+    ``test_fraction`` must be the Stage 2 data's (:class:`~sceneadapt.datamodules.TrumansDataModule`)."""
     if num is not None and num < 1:
         raise InputError("--num", f"must be a positive integer, got {num}")
     release = TrumansRelease.open(trumans_root, joints_file)
-    pool, summary = start_pool(release, frame_stride=frame_stride, min_root_height=min_root_height, top_fraction=top_fraction)
+    rule = split_rule(release.root, release.scene_list, split_by, val_fraction, test_fraction)
+    rooms = rule.rooms_of("test") if rule.by == "room" else None  # held-out rooms only
+    if rooms is not None and not rooms:
+        raise InputError(release.root, f"the room split ({rule.source}) has no test room to take start poses from")
+    pool, summary = start_pool(release, frame_stride=frame_stride, min_root_height=min_root_height, top_fraction=top_fraction,
+                               rooms=rooms)
+    summary["split"] = {"by": rule.by, "source": rule.source, "rooms": rooms if rooms is not None else list(release.scene_list)}
     captions = read_split_captions(humanml3d_root, split)
     eligible = [c for c in captions if c.caption and not needs_terrain(c.caption)]
     if not eligible:
@@ -225,7 +250,8 @@ def build_evalset(
         )))
     summary.update(captions=len(captions), excluded_terrain_captions=len(captions) - len(eligible), entries=len(entries))
     config = dict(seed=seed, num=num, split=split, frame_stride=frame_stride, min_root_height=min_root_height,
-                  top_fraction=top_fraction, joints_file=joints_file, excluded_patterns=list(EXCLUDED_TERRAIN_PATTERNS))
+                  top_fraction=top_fraction, joints_file=joints_file, excluded_patterns=list(EXCLUDED_TERRAIN_PATTERNS),
+                  split_by=split_by, val_fraction=val_fraction, test_fraction=test_fraction)
     return {"format": FORMAT, "version": VERSION, "config": config, "summary": summary, "entries": entries}
 
 
@@ -234,6 +260,16 @@ def write_evalset(path: str | Path, evalset: dict) -> None:
     with atomic_write(path, "w") as f:
         json.dump(evalset, f, indent=1, sort_keys=True)
         f.write("\n")
+
+
+def evalset_split(path: str | Path) -> dict:
+    """The split rule a file's entries were drawn under: ``split_by``, ``val_fraction``, ``test_fraction``
+    from its ``config``; ``{}`` for a file written before they were recorded (or no readable file)."""
+    try:
+        config = json.loads(Path(path).read_text(encoding="utf-8")).get("config", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return {k: config[k] for k in ("split_by", "val_fraction", "test_fraction") if k in config}
 
 
 def load_evalset(path: str | Path) -> list[EvalEntry]:
@@ -272,6 +308,11 @@ def evalset_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--top-fraction", type=float, default=TOP_FRACTION,
                         help=f"keep this fraction of frames with the most clearance (default {TOP_FRACTION})")
     parser.add_argument("--joints-file", default="human_joints.npy", help="TRUMANS joints array inside the world's trumans/ folder")
+    parser.add_argument("--split-by", choices=SPLIT_BY, default="auto",
+                        help="the Stage 2 data's split rule: start poses from its test rooms under a room split "
+                             "(auto: by room from 10 rooms on)")
+    parser.add_argument("--val-fraction", type=float, default=0.05, help="the Stage 2 data's val_fraction")
+    parser.add_argument("--test-fraction", type=float, default=0.05, help="the Stage 2 data's test_fraction")
 
 
 def evalset_main(args: argparse.Namespace) -> int:
@@ -282,6 +323,7 @@ def evalset_main(args: argparse.Namespace) -> int:
         args.humanml3d or world / "humanml3d", args.trumans or world / "trumans",
         num=args.num, seed=args.seed, split=args.split, frame_stride=args.frame_stride,
         min_root_height=args.min_root_height, top_fraction=args.top_fraction, joints_file=args.joints_file,
+        split_by=args.split_by, val_fraction=args.val_fraction, test_fraction=args.test_fraction,
     )
     write_evalset(args.out, evalset)
     s = evalset["summary"]
@@ -289,5 +331,7 @@ def evalset_main(args: argparse.Namespace) -> int:
         print(f"note: only {s['entries']} eligible captions in the {args.split} split (asked for {args.num})")
     print(f"wrote {s['entries']} entries to {args.out} ({s['kept_frames']} start frames of {s['standing_frames']} "
           f"standing, clearance {s['clearance_min_m']:.2f}-{s['clearance_max_m']:.2f} m; "
-          f"{s['excluded_terrain_captions']} terrain captions excluded)")
+          f"{s['excluded_terrain_captions']} terrain captions excluded; " + (
+              f"start poses in the {len(s['split']['rooms'])} test rooms {', '.join(s['split']['rooms'])})"
+              if s["split"]["by"] == "room" else "sequence split: start poses in every room)"))
     return 0

@@ -235,6 +235,11 @@ def other_room_partners(entries: Sequence[EvalEntry]) -> np.ndarray:
     """For each entry, the index of the next entry (in evaluation-set order, cyclic) in another room, or −1
     when every entry is in the same room: whose local grid the ``D(∅,S′)`` control row is given.
 
+    Under a room split the entries are all in test rooms (:mod:`sceneadapt.eval.evalset`), so the partner
+    is another held-out room; that needs at least 2 test rooms among the entries, which the room hash
+    guarantees from 10 rooms on (:func:`~sceneadapt.datamodules.trumans_split.room_hash_split`). With one
+    the row is left out with a note, as for a one-room world.
+
     >>> from types import SimpleNamespace as E
     >>> other_room_partners([E(scene="a"), E(scene="a"), E(scene="b"), E(scene="a")]).tolist()
     [2, 2, 3, 2]

@@ -13,6 +13,10 @@ training draws them), no text. Three rows share the clips, keyframes and samplin
 Each clip's generated canonical motion is placed back with the clip's own transform (start pose, scale,
 floor: :func:`sceneadapt.scene.to_world`) and scored against the clip's own scene: CFR / MMP / JCR,
 MJPE key / all against the ground truth, foot skating, and grid coverage.
+
+The split is taken by the rule the evaluation set was drawn under (its file's ``config``: ``split_by`` and
+the fractions, :func:`~sceneadapt.eval.evalset.evalset_split`; ``"auto"`` for a file that predates them),
+so under a room split Table 4's clips are in the held-out rooms, as the other tables' start poses are.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ class SceneInbetween:
     def __init__(self, recipe, stage0, stage1, stage2, scenes: P.Scenes, log: Callable[[str], None],
                  finish: Callable, device: torch.device, common: dict):
         from sceneadapt.datamodules import TrumansDataModule
+        from sceneadapt.eval.evalset import evalset_split
         from sceneadapt.eval.runner import Row
 
         self.recipe, self.stage0, self.stage1, self.stage2 = recipe, stage0, stage1, stage2
@@ -45,7 +50,8 @@ class SceneInbetween:
         dm = TrumansDataModule(recipe.data.trumans, normalizer={"mean": stage0.mean.cpu(), "std": stage0.std.cpu()},
                                batch_size=recipe.sampling.batch_size, clip_frames=frames, max_frames=frames,
                                clip_stride=recipe.scene_inbetween.clip_stride or frames, grid_extent=spec.flat_extent(),
-                               shuffle=False, preprocess_split=recipe.scene_inbetween.split)  # that split's clips only
+                               shuffle=False, preprocess_split=recipe.scene_inbetween.split,  # that split's clips only
+                               **evalset_split(recipe.evalset.path))  # the evaluation set's split rule
         self.data = dm.dataset(recipe.scene_inbetween.split)
         self.spec = spec
         self.rows = [Row("Ground truth (scene clips)", Role.SCENE_GT, "scene_inbetween"),
