@@ -131,11 +131,12 @@ def test_evaluate_runs_the_probes_and_judges_them(tiny_world: Path, tmp_path):
     assert main(["evaluate", "-c", str(recipe), "--quiet"]) == 0
     res = json.loads((out / "results.json").read_text())
     probes = {r["role"]: r["metrics"] for r in res["tables"]["probes"]}
-    assert "probe_turned_room" in probes and probes["probe_turned_room"]["turned_over_90"]["n"] == 8
+    # SceneCo starts as the identity: the grid changes nothing, so a probe that reads nothing must say so
+    turned = probes["probe_turned_room"]
+    assert turned["moving_pairs"]["n"] == 8 and turned["turned_over_90"]["mean"] == 0.0 == turned["turn_deg"]["mean"]
     assert "probe_other_room" not in probes  # one room: no D(∅,S′) row
-    if "probe_obstacle" in probes:  # starts with a free corridor in the tiny room
-        ob = probes["probe_obstacle"]
-        assert 0.0 <= ob["detour_with_box"]["mean"] <= 1.0 and ob["box_frames_ws0"]["n"] >= 1
+    ob = probes["probe_obstacle"]  # the tiny room has starts with a free corridor
+    assert ob["detour_with_box"] == ob["detour_without_box"] and ob["box_frames"] == ob["box_frames_ws0"]
     claims = [c["claim"] for c in res["claims"]]
     assert any(c.startswith("The motion turns with the room") for c in claims)
     assert "Does the model read the room? Probes" in (out / "report.md").read_text()
