@@ -1,4 +1,5 @@
-"""``sceneadapt synth OUT_DIR --seed N --size tiny|small|full``: write the embedded world."""
+"""``sceneadapt synth OUT_DIR --seed N --size tiny|small|full [--rooms N] [--seqs-per-room K]``: write the
+embedded world."""
 
 from __future__ import annotations
 
@@ -20,6 +21,12 @@ def synth_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", default="small", help=f"one of {', '.join(SIZES)} (default small)")
     parser.add_argument("--overwrite", action="store_true", help="replace files of an existing world")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--rooms", type=str, default=None,
+                        help="rooms of the scene-motion corpus (default: the size's; " +
+                             ", ".join(f"{k} {v[1]}" for k, v in SIZES.items()) + ")")
+    parser.add_argument("--seqs-per-room", type=str, default=None,
+                        help="sequences per room (default: the size's; " +
+                             ", ".join(f"{k} {v[2]}" for k, v in SIZES.items()) + ")")
     parser.add_argument("--workers", type=str, default=str(default_workers()),
                         help=f"processes that write it (default {default_workers()}: the CPU's cores, at most 8; "
                              "the files are the same for any number)")
@@ -34,8 +41,15 @@ def synth_main(args: argparse.Namespace) -> int:
         workers = int(args.workers)
     except ValueError:
         raise InputError("--workers", f"must be a positive integer, got {args.workers!r}") from None
-    check_world_args(args.out_dir, seed, args.size, args.overwrite)
+    counts = {}
+    for option, value in (("--rooms", args.rooms), ("--seqs-per-room", args.seqs_per_room)):
+        try:
+            counts[option] = None if value is None else int(value)
+        except ValueError:
+            raise InputError(option, f"must be a positive integer, got {value!r}") from None
+    rooms, seqs = counts["--rooms"], counts["--seqs-per-room"]
+    check_world_args(args.out_dir, seed, args.size, args.overwrite, rooms, seqs)
     summary = write_world(args.out_dir, seed=seed, size=args.size, progress=not args.no_progress,
-                          overwrite=args.overwrite, workers=workers)
+                          overwrite=args.overwrite, workers=workers, rooms=rooms, seqs_per_room=seqs)
     print(json.dumps(summary, indent=1, default=float))
     return 0

@@ -13,8 +13,13 @@ Geometry a body can really hit (the collision metrics count a joint more than δ
   aprons and square legs, so walking into one registers at δ = 2 cm.
 
 Pieces stand on the floor (y = 0); the floor itself is not geometry (feet stand on it, and an
-occupied floor layer would make every planted foot a "collision"). Furniture footprints are kept
-``GAP`` apart so a body fits between them.
+occupied floor layer would make every planted foot a "collision").
+
+Rooms vary (:func:`draw_interior`): centred rectangles of any size the volume holds, off-centre
+rectangles, and L-shapes (a solid block filling one corner). At least half of a room's pieces stand
+free in the walkable area, ``FREE_GAP`` from walls and other pieces, so that walks must go around
+them; the rest stand with their backs to a wall, ``GAP`` apart. Every requested piece is placed, or
+the room is drawn again (:func:`make_room`).
 """
 
 from __future__ import annotations
@@ -23,16 +28,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from scipy import ndimage
+
+from sceneadapt.datamodules.synthetic.layout import FurniturePiece, RoomLayout
+from sceneadapt.errors import InputError
 
 WALL_HEIGHT = 2.4
 VOLUME_HALF_X, VOLUME_HALF_Z = 3.0, 4.0  # the TRUMANS scene volume the walls fill up to
-GAP = 0.75  # free space kept between footprints (m): a 0.3 m body radius each side plus margin
-# Interior half extents (m) and furniture counts: sized so that real text-driven motion started at the
-# evaluation start poses collides on 25-40% of its frames, as MDM's does in TRUMANS rooms (~30%, the
-# paper's Table 1); measured in benchmarks/RESULTS.md ("Embedded world: collisions"). The upper
-# bounds keep walls at least 15 cm thick inside the scene grid.
-ROOM_HALF_X, ROOM_HALF_Z = (1.35, 1.9), (1.75, 2.5)
-FURNITURE_COUNT = (6, 9)
+MIN_WALL = 0.15  # walls stay at least this thick inside the scene grid
+GAP = 0.75  # m between wall pieces' footprints: a 0.3 m body radius each side plus margin
+FREE_GAP = 0.92  # m around a free-standing piece: wider than the planner's 2 x 0.45 m corridor
+NOOK = 0.3  # m: after a third of the tries a free piece may stand this close to one wall (walks pass on 3 sides)
+# Interior sizes (m) and furniture density: tuned so that real text-driven motion started at the evaluation
+# start poses collides on 25-40% of its frames, as MDM's does in TRUMANS rooms (~30%, the paper's Table 1),
+# with furniture in at least a third of those frames (benchmarks/bench_world.py, docs/scene.md).
+ROOM_WIDTH, ROOM_DEPTH = (3.0, 5.0), (3.6, 6.8)  # the volume holds up to 5.7 x 7.7
+SHAPES, SHAPE_P = ("rect", "offset", "L"), (0.2, 0.35, 0.45)
+M2_PER_PIECE = (3.2, 5.0)  # floor area per requested piece (m²): the count scales with the room
+ROOM_DRAWS, PLACE_TRIES = 80, 300
+FREE_KINDS = ("table", "table", "desk", "cabinet", "shelf", "chair", "pillar", "sofa")
+WALL_KINDS = ("bed", "sofa", "shelf", "cabinet", "desk", "shelf", "cabinet")
+CELL = 0.05  # the floor raster that placement and the layout check use (m)
 BOARD = 0.08  # table tops, desk tops and chair seats: deep enough (SDF -4 cm) to count at δ = 2 cm
 
 
@@ -129,62 +145,196 @@ BUILDERS = {"table": table, "bed": bed, "sofa": sofa, "shelf": shelf, "chair": c
             "cabinet": cabinet, "desk": desk}
 
 
+
+
+Rect = tuple[float, float, float, float]  # (x0, z0, x1, z1), world metres
+
+
 @dataclass
 class Room:
-    """A room: ``parts`` (walls + furniture, world frame, Y-up) and what was placed where."""
+    """A room: ``parts`` (walls + furniture, world frame, Y-up) and its layout (interior, pieces)."""
 
     name: str
-    half_extent: tuple[float, float]
+    shape: str
+    interior: tuple[Rect, ...]
     parts: list = field(default_factory=list)
-    furniture: list = field(default_factory=list)  # (kind, centre_x, centre_z, yaw)
+    pieces: list[FurniturePiece] = field(default_factory=list)
 
     def mesh(self) -> trimesh.Trimesh:
         """All parts in one mesh (``Scene_mesh/<name>.obj``)."""
         return trimesh.util.concatenate(self.parts)
 
+    def layout(self) -> RoomLayout:
+        """What ``trumans/room_layout.json`` records of it."""
+        return RoomLayout(self.name, self.shape, self.interior, tuple(self.pieces))
 
-def walls(hx: float, hz: float) -> list[trimesh.Trimesh]:
-    """Solid walls filling the scene volume around an interior of half extents (hx, hz), 10 cm past
-    its edge (the voxeliser then sees them reach the grid's faces)."""
+
+def draw_interior(rng: np.random.Generator) -> tuple[str, tuple[Rect, ...]]:
+    """A shape and the rectangles whose union is the interior: a centred rectangle, an off-centre one, or
+    an L (a rectangle, itself off-centre, with a solid block of 30-50% of each side in one corner)."""
+    shape = SHAPES[int(rng.choice(len(SHAPES), p=SHAPE_P))]
+    mx, mz = VOLUME_HALF_X - MIN_WALL, VOLUME_HALF_Z - MIN_WALL
+    w, d = rng.uniform(*ROOM_WIDTH), rng.uniform(*ROOM_DEPTH)
+    cx = cz = 0.0
+    if shape != "rect":
+        if shape == "offset":  # leave room to shift: at most 85% of the volume each way
+            w, d = min(w, 1.7 * mx), min(d, 1.7 * mz)
+        cx, cz = rng.uniform(-(mx - w / 2), mx - w / 2), rng.uniform(-(mz - d / 2), mz - d / 2)
+    x0, z0, x1, z1 = cx - w / 2, cz - d / 2, cx + w / 2, cz + d / 2
+    if shape != "L":
+        return shape, ((x0, z0, x1, z1),)
+    bx, bz = rng.uniform(0.3, 0.5) * w, rng.uniform(0.3, 0.5) * d
+    right, far = rng.random() < 0.5, rng.random() < 0.5  # the corner the block fills
+    zb = z1 - bz if far else z0 + bz
+    main = (x0, z0, x1, zb) if far else (x0, zb, x1, z1)
+    wing = ((x0, zb, x1 - bx, z1) if right else (x0 + bx, zb, x1, z1)) if far else \
+        ((x0, z0, x1 - bx, zb) if right else (x0 + bx, z0, x1, zb))
+    return "L", (main, wing)
+
+
+def walls(interior: tuple[Rect, ...]) -> list[trimesh.Trimesh]:
+    """Solid boxes filling the scene volume (10 cm past its faces, so the voxeliser sees them reach the
+    grid's faces) everywhere outside the interior rectangles: the cells of their edges' grid."""
     X, Z, H = VOLUME_HALF_X + 0.1, VOLUME_HALF_Z + 0.1, WALL_HEIGHT
-    out = [_box((2 * X, H, Z - hz), (0, H / 2, s * (hz + Z) / 2)) for s in (-1, 1)]
-    return out + [_box((X - hx, H, 2 * hz), (s * (hx + X) / 2, H / 2, 0)) for s in (-1, 1)]
+    xs = sorted({-X, X, *(r[0] for r in interior), *(r[2] for r in interior)})
+    zs = sorted({-Z, Z, *(r[1] for r in interior), *(r[3] for r in interior)})
+    out = []
+    for a, b in zip(xs[:-1], xs[1:]):
+        for c, e in zip(zs[:-1], zs[1:]):
+            mx, mz = (a + b) / 2, (c + e) / 2
+            if not any(r[0] < mx < r[2] and r[1] < mz < r[3] for r in interior):
+                out.append(_box((b - a, H, e - c), (mx, H / 2, mz)))
+    return out
 
 
-FURNITURE_KINDS = ("table", "sofa", "bed", "shelf", "pillar", "chair", "shelf", "table", "pillar", "cabinet", "desk",
-                   "cabinet")
+class _Floor:
+    """The interior on a ``CELL`` raster of the scene volume, for footprint checks."""
+
+    def __init__(self, interior: tuple[Rect, ...]):
+        self.x = -VOLUME_HALF_X + (np.arange(int(round(2 * VOLUME_HALF_X / CELL))) + 0.5) * CELL
+        self.z = -VOLUME_HALF_Z + (np.arange(int(round(2 * VOLUME_HALF_Z / CELL))) + 0.5) * CELL
+        X, Z = np.meshgrid(self.x, self.z, indexing="ij")
+        self.inside = np.zeros(X.shape, dtype=bool)
+        for x0, z0, x1, z1 in interior:
+            self.inside |= (X > x0) & (X < x1) & (Z > z0) & (Z < z1)
+
+    def cells(self, r: Rect) -> tuple[slice, slice]:
+        return (slice(*np.searchsorted(self.x, (r[0], r[2]))), slice(*np.searchsorted(self.z, (r[1], r[3]))))
+
+    def holds(self, r: Rect) -> bool:
+        """Is rectangle ``r`` inside the interior (all raster cells it covers)?"""
+        if r[0] < -VOLUME_HALF_X or r[1] < -VOLUME_HALF_Z or r[2] > VOLUME_HALF_X or r[3] > VOLUME_HALF_Z:
+            return False
+        return bool(self.inside[self.cells(r)].all())
+
+    def walkable(self, rects: list[Rect], radius: float, open_radius: float, min_open_m2: float) -> bool:
+        """Is the floor left by the footprints one connected walkable region (cells with ``radius``
+        clearance; 95% of them in the largest component) with ``min_open_m2`` of ``open_radius`` clearance?"""
+        free = self.inside.copy()
+        for r in rects:
+            free[self.cells(r)] = False
+        clear = ndimage.distance_transform_edt(np.pad(free, 1), sampling=CELL)[1:-1, 1:-1]
+        ok = clear >= radius
+        labels, n = ndimage.label(ok, structure=np.ones((3, 3)))
+        if n == 0:
+            return False
+        biggest = np.bincount(labels.ravel())[1:].max()
+        return biggest >= 0.95 * ok.sum() and (clear >= open_radius).sum() * CELL ** 2 >= min_open_m2
 
 
-def make_room(rng: np.random.Generator, name: str, n_furniture: tuple[int, int] = FURNITURE_COUNT) -> Room:
-    """A random room: walls plus ``n_furniture`` pieces placed without overlapping (``GAP`` apart)."""
-    hx, hz = rng.uniform(*ROOM_HALF_X), rng.uniform(*ROOM_HALF_Z)
-    room = Room(name, (hx, hz))
-    room.parts += walls(hx, hz)
-    kinds = FURNITURE_KINDS
-    want = int(rng.integers(n_furniture[0], n_furniture[1] + 1))
-    order = [kinds[i] for i in rng.permutation(len(kinds))][:want]
-    rects: list[tuple[float, float, float, float]] = []  # placed footprints (x0, z0, x1, z1)
-    for kind in order:
+def _apart(r: Rect, q: Rect, gap: float) -> bool:
+    return r[2] + gap <= q[0] or q[2] + gap <= r[0] or r[3] + gap <= q[1] or q[3] + gap <= r[1]
+
+
+def _against_wall(rng, floor: _Floor, half: tuple[float, float]) -> tuple[float, float, float, Rect] | None:
+    """A spot with the piece's back to a random wall side, facing into the room: (cx, cz, yaw, footprint)."""
+    side = int(rng.integers(4))  # the wall behind it: -z, +z, -x, +x
+    yaw = (0.0, np.pi, np.pi / 2, -np.pi / 2)[side]
+    ex, ez = half if side < 2 else half[::-1]
+    cols = np.flatnonzero(floor.inside.any(1)) if side < 2 else np.flatnonzero(floor.inside.any(0))
+    along = floor.x if side < 2 else floor.z
+    e_along = ex if side < 2 else ez
+    lo, hi = along[cols[0]] - CELL / 2 + e_along, along[cols[-1]] + CELL / 2 - e_along
+    if hi <= lo:
+        return None
+    c = rng.uniform(lo, hi)
+    band = slice(*np.searchsorted(along, (c - e_along, c + e_along)))
+    strip = floor.inside[band] if side < 2 else floor.inside[:, band].T  # (along, across)
+    if not strip.any(1).all():
+        return None
+    across = floor.z if side < 2 else floor.x
+    e_across = ez if side < 2 else ex
+    if side % 2 == 0:  # back to the low wall: the deepest first inside cell over the band
+        w = across[strip.argmax(1).max()] - CELL / 2 + 0.01 + e_across
+    else:
+        w = across[len(across) - 1 - strip[:, ::-1].argmax(1).max()] + CELL / 2 - 0.01 - e_across
+    cx, cz = (c, w) if side < 2 else (w, c)
+    return cx, cz, yaw, (cx - ex, cz - ez, cx + ex, cz + ez)
+
+
+def _free_spot(rng, floor: _Floor, half: tuple[float, float]) -> tuple[float, float, float, Rect]:
+    """A spot anywhere in the interior, any of four yaws; ``FREE_GAP`` to the walls is checked by the caller."""
+    yaw = float(rng.integers(4)) * np.pi / 2
+    ex, ez = half if yaw % np.pi == 0 else half[::-1]
+    i, k = np.nonzero(floor.inside)
+    j = int(rng.integers(len(i)))
+    cx, cz = floor.x[i[j]] + rng.uniform(-CELL, CELL) / 2, floor.z[k[j]] + rng.uniform(-CELL, CELL) / 2
+    return float(cx), float(cz), yaw, (cx - ex, cz - ez, cx + ex, cz + ez)
+
+
+def _furnish(rng, name: str, shape: str, interior: tuple[Rect, ...], kinds: list[tuple[str, bool]]) -> Room | None:
+    """The room with every (kind, free-standing) piece placed, or None if one did not fit."""
+    from sceneadapt.datamodules.synthetic.writer_trumans import MIN_OPEN_M2, OPEN_CLEARANCE, PLAN_RADIUS
+
+    floor = _Floor(interior)
+    room = Room(name, shape, interior, walls(interior))
+    placed: list[tuple[Rect, float]] = []  # footprint, the gap it keeps
+    for kind, free in kinds:
         piece = BUILDERS[kind](rng)
-        for _ in range(40):
-            yaw = float(rng.integers(4)) * np.pi / 2
-            ex, ez = (piece.half if yaw % np.pi == 0 else piece.half[::-1])
-            if piece.against_wall:  # back to a random wall, facing into the room
-                wall = int(rng.integers(4))
-                yaw = (0.0, np.pi, np.pi / 2, -np.pi / 2)[wall]
-                ex, ez = piece.half if wall < 2 else piece.half[::-1]
-                along = rng.uniform(-1, 1)
-                cx, cz = [(along * (hx - ex), -hz + ez), (along * (hx - ex), hz - ez),
-                          (-hx + ex, along * (hz - ez)), (hx - ex, along * (hz - ez))][wall]
-            else:
-                if hx - ex - GAP <= 0 or hz - ez - GAP <= 0:
-                    break
-                cx, cz = rng.uniform(-(hx - ex - GAP), hx - ex - GAP), rng.uniform(-(hz - ez - GAP), hz - ez - GAP)
-            r = (cx - ex, cz - ez, cx + ex, cz + ez)
-            if all(r[2] + GAP <= q[0] or q[2] + GAP <= r[0] or r[3] + GAP <= q[1] or q[3] + GAP <= r[1] for q in rects):
-                M = trimesh.transformations.translation_matrix((cx, 0, cz)) @ trimesh.transformations.rotation_matrix(yaw, [0, 1, 0])
-                room.parts += [p.copy().apply_transform(M) for p in piece.parts]
-                room.furniture.append((kind, float(cx), float(cz), float(yaw)))
-                rects.append(r)
+        gap = FREE_GAP if free else GAP
+        for t in range(PLACE_TRIES):
+            spot = _free_spot(rng, floor, piece.half) if free else _against_wall(rng, floor, piece.half)
+            if spot is None:
+                continue
+            cx, cz, yaw, r = spot
+            g = [gap] * 4 if free else [0.0] * 4
+            if free and t > PLACE_TRIES // 3:
+                g[int(rng.integers(4))] = NOOK
+            grown = (r[0] - g[0], r[1] - g[1], r[2] + g[2], r[3] + g[3])
+            if floor.holds(grown) and all(_apart(r, q, max(gap, g)) for q, g in placed):
                 break
+        else:
+            return None
+        M = trimesh.transformations.translation_matrix((cx, 0, cz)) @ trimesh.transformations.rotation_matrix(yaw, [0, 1, 0])
+        parts = [p.copy().apply_transform(M) for p in piece.parts]
+        lo, hi = trimesh.util.concatenate(parts).bounds
+        room.parts += parts
+        room.pieces.append(FurniturePiece(kind, round(float(cx), 6), round(float(cz), 6), round(float(yaw), 6),
+                                          tuple(round(float(v), 6) for v in (lo[0], lo[2], hi[0], hi[2])),
+                                          round(float(hi[1]), 6), free))
+        placed.append((r, gap))
+    if not floor.walkable([q for q, _ in placed], PLAN_RADIUS, OPEN_CLEARANCE, MIN_OPEN_M2):
+        return None
     return room
+
+
+def make_room(rng: np.random.Generator, name: str, n_furniture: tuple[int, int] | None = None) -> Room:
+    """A random room with every requested piece placed: ``n_furniture`` (min, max) pieces, by default
+    one per ``M2_PER_PIECE`` of floor; at least half stand free. A room whose pieces do not all fit, or
+    whose floor they cut apart, is drawn again (same stream: still seeded); after ``ROOM_DRAWS`` draws
+    an :class:`InputError` names the furniture count."""
+    for _ in range(ROOM_DRAWS):
+        shape, interior = draw_interior(rng)
+        area = sum((r[2] - r[0]) * (r[3] - r[1]) for r in interior)
+        lo, hi = n_furniture or (max(3, int(area / M2_PER_PIECE[1])), max(3, int(area / M2_PER_PIECE[0])))
+        want = int(rng.integers(lo, hi + 1))
+        n_free = (want + 1) // 2 + int(rng.random() < 0.3)
+        kinds = [(FREE_KINDS[int(rng.integers(len(FREE_KINDS)))], True) if i < n_free else
+                 (WALL_KINDS[int(rng.integers(len(WALL_KINDS)))], False) for i in range(want)]
+        # wall pieces first (they only fit along the walls), chairs and pillars last (they fit anywhere)
+        kinds.sort(key=lambda kf: (kf[0] in ("chair", "pillar"), kf[1]))
+        room = _furnish(rng, name, shape, interior, kinds)
+        if room is not None:
+            return room
+    raise InputError("furniture count", f"{name}: {n_furniture or 'the default'} pieces did not fit a walkable room "
+                     f"in {ROOM_DRAWS} draws")

@@ -10,24 +10,40 @@ from pathlib import Path
 
 from sceneadapt.errors import InputError
 
-WORLD_VERSION = 2
-"""Bumped whenever the generator's output changes for the same seed (2: in-place actions at the scene
-sequences' goals), so a world written by an older version is not silently reused (scripts/demo.sh)."""
+WORLD_VERSION = 3
+"""Bumped whenever the generator's output changes for the same seed, so a world written by an older
+version is not silently reused (scripts/demo.sh). 2: in-place actions at the scene sequences' goals.
+3: many varied rooms (off-centre and L-shaped, free-standing furniture, every piece placed), walks whose
+straight line is blocked and walks that end facing furniture, and ``trumans/room_layout.json``; the
+release files keep their format, so older worlds still load."""
 
-# size -> (text clips, rooms, sequences per room)
+# size -> (text clips, rooms, sequences per room); ``--rooms`` / ``--seqs-per-room`` override the last two
 SIZES: dict[str, tuple[int, int, int]] = {
     "tiny": (36, 1, 2),     # tests: a few dozen clips, one room, well under 30 s
-    "small": (300, 2, 6),   # <= 2 minutes on 2 CPU cores
-    "full": (3000, 8, 24),  # the demo corpus, <= 10 minutes
+    "small": (300, 4, 3),   # <= 2 minutes on 2 CPU cores
+    "full": (3000, 64, 5),  # the demo corpus, <= 5 minutes with 2 workers
 }
+MAX_ROOMS = 999  # room names are room_000 ... room_999
 
 
-def check_world_args(out_dir: str | Path, seed: int, size: str, overwrite: bool = False) -> Path:
+def _positive(option: str, value, most: int | None = None) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1 or (most is not None and value > most):
+        bound = f" no larger than {most}" if most is not None else ""
+        raise InputError(option, f"must be a positive integer{bound}, got {value!r}")
+    return value
+
+
+def check_world_args(out_dir: str | Path, seed: int, size: str, overwrite: bool = False,
+                     rooms: int | None = None, seqs_per_room: int | None = None) -> Path:
     """Validate before anything is written; every fault is an InputError naming the argument."""
     if size not in SIZES:
         raise InputError("--size", f"unknown size {size!r} (choose from {', '.join(SIZES)})")
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise InputError("--seed", f"must be a non-negative integer, got {seed!r}")
+    if rooms is not None:
+        _positive("--rooms", rooms, MAX_ROOMS)
+    if seqs_per_room is not None:
+        _positive("--seqs-per-room", seqs_per_room)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder")
@@ -46,17 +62,32 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
+def check_rooms(n_rooms: int, seed: int) -> None:
+    """Draw every room's layout (cheap: no voxels), so that a room that cannot hold its furniture is an
+    InputError before anything is written. The writer draws the same rooms again from the same streams."""
+    import numpy as np
+
+    from sceneadapt.datamodules.synthetic.rooms import make_room
+
+    for r in range(n_rooms):
+        make_room(np.random.default_rng([seed, 2, r]), f"room_{r:03d}")
+
+
 def write_world(out_dir: str | Path, seed: int = 0, size: str = "small", progress: bool = False,
-                overwrite: bool = False, workers: int = 1) -> dict:
+                overwrite: bool = False, workers: int = 1, rooms: int | None = None,
+                seqs_per_room: int | None = None) -> dict:
     """Write the text-motion and scene-motion corpora, in ``workers`` processes (the same bytes
-    for any number). Returns their counts and folders: ``{"humanml3d": {...}, "trumans": {...}}``."""
+    for any number); ``rooms`` and ``seqs_per_room`` override the size's. Returns their counts and
+    folders: ``{"humanml3d": {...}, "trumans": {...}}``."""
     from sceneadapt.datamodules.synthetic.writer_hml import write_humanml3d
     from sceneadapt.datamodules.synthetic.writer_trumans import write_trumans
 
-    out = check_world_args(out_dir, seed, size, overwrite)
+    out = check_world_args(out_dir, seed, size, overwrite, rooms, seqs_per_room)
     if not isinstance(workers, int) or workers < 1:
         raise InputError("--workers", f"must be a positive integer, got {workers!r}")
     n_clips, n_rooms, n_seq = SIZES[size]
+    n_rooms, n_seq = rooms or n_rooms, seqs_per_room or n_seq
+    check_rooms(n_rooms, seed)
     if workers == 1:
         return {
             "humanml3d": write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress),
@@ -65,6 +96,6 @@ def write_world(out_dir: str | Path, seed: int = 0, size: str = "small", progres
     # spawn, not fork: the parent may hold torch's OpenMP pool, which a forked child can deadlock on
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
-        scenes = pool.submit(write_trumans, out / "trumans", n_rooms, n_seq, seed, False)  # first: the longest task
         text = write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress, pool=pool)
-        return {"humanml3d": text, "trumans": scenes.result()}
+        scenes = write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress, pool=pool)
+        return {"humanml3d": text, "trumans": scenes}

@@ -9,10 +9,13 @@
                               0.25 m. Loaders must skip clips touching them.
     trumans/Scene/<room>.npy  bool (300, 100, 400) occupancy at 2 cm (sceneadapt.scene.voxelize)
     trumans/Scene_mesh/<room>.obj  walls + furniture (no floor)
+    trumans/room_layout.json  the rooms' interiors and furniture (:mod:`.layout`; not a release file)
 
 Each sequence chains walks between goals planned around the furniture (:mod:`.paths`), with
-turns in place towards the next goal and pauses; most goals lie just in front of a piece of
-furniture, so the motion slows and stops before obstacles. At a goal the person does an in-place
+turns in place towards the next goal and pauses. Goals are drawn so that most walks' straight
+start->goal line is blocked by furniture (``DETOUR_PROB``: the path must detour, which is what a
+scene-conditional model can learn from the room), and many end at a table, desk, shelf or cabinet,
+turning to face it (``FACE_KINDS``); the motion slows and stops before obstacles. At a goal the person does an in-place
 action ``ACTION_PROB`` of the time (:data:`SCENE_ACTIONS`: waves, stretches, bows, kicks, jumps in
 place...; :func:`splice_action`), as TRUMANS's captures walk to an object and act there: a corpus of
 walks alone teaches a scene-conditional model that a scene means walking, which scene guidance then
@@ -24,6 +27,7 @@ heights), so CFR is 0 by construction; the tests confirm it with ``SDFGrid``.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +35,7 @@ from tqdm.auto import tqdm
 
 from sceneadapt.datamodules.synthetic.actions import BODY_FAMILIES
 from sceneadapt.datamodules.synthetic.kit import locomote, smooth01
+from sceneadapt.datamodules.synthetic.layout import BODY_RADIUS, FurniturePiece, line_blocked, write_room_layout
 from sceneadapt.datamodules.synthetic.locomotion import _cycle_hz
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap, free_points, plan_path, time_path
 from sceneadapt.datamodules.synthetic.rooms import make_room
@@ -46,7 +51,11 @@ MIN_CLEARANCE = 0.04  # m: every joint keeps this floor-plan distance to any occ
                       # 3-D signed distance is >= 0.04 - one voxel > -0.02 (the CFR tolerance)
 GLITCH_LIFT = 0.25
 OPEN_CLEARANCE = 0.65  # m: where sequences start and goals in the open lie
-MIN_OPEN_POINTS = 40  # 10 cm lattice points that open (0.4 m²): fewer and planning fails; the room is redrawn
+MIN_OPEN_M2 = 0.4  # floor that open (40 lattice points at 10 cm): less and planning fails; the room is redrawn
+FACE_KINDS = ("table", "desk", "shelf", "cabinet")  # walks end at these, facing them
+AT_PIECE = 0.75  # m: a goal this close to a piece's footprint is "at" it
+DETOUR_PROB = 0.7  # of the walks, this share asks for a goal whose straight line is blocked (if one is drawn)
+GOAL_CANDIDATES = 12
 # In-place families a goal's pause can hold: feet planted at the locomotion stance's 10 cm half width
 # (squat's wider stance would slide the feet in the blend) and the heading kept (no turns or spins).
 SCENE_ACTIONS = ("wave", "clap", "raise_arms", "stretch", "bow", "look_around", "punch", "stand", "kick",
@@ -61,14 +70,42 @@ def _wrap(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def _box_point(xz: np.ndarray, box) -> np.ndarray:
+    """The nearest point (..., 2) of a footprint box (x0, z0, x1, z1) to points (..., 2)."""
+    return np.stack([np.clip(xz[..., 0], box[0], box[2]), np.clip(xz[..., 1], box[1], box[3])], -1)
+
+
+def _turn(heading: float, target: float) -> tuple[np.ndarray, float]:
+    """Headings (n,) of an eased turn in place from ``heading`` to ``target`` (wrapped), and the end."""
+    turn = _wrap(target - heading)
+    n = int((abs(turn) / 1.8 + 0.2) * FPS)
+    w = np.clip(np.arange(1, n + 1) / n, 0, 1)
+    return heading + turn * w * w * (3 - 2 * w), heading + turn
+
+
 def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndarray,
-                  duration: tuple[float, float] = (14.0, 40.0)) -> np.ndarray | None:
-    """Joints (T, 22, 3) at 30 fps of one sequence of walks, turns and stops, or None if planning failed."""
+                  duration: tuple[float, float] = (14.0, 40.0),
+                  pieces: tuple[FurniturePiece, ...] = ()) -> np.ndarray | None:
+    """Joints (T, 22, 3) at 30 fps of one sequence of walks, turns and stops, or None if planning failed.
+    ``pieces``: the room's furniture; walks end in front of those of ``FACE_KINDS``, facing them."""
     open_pts = free_points(cmap, OPEN_CLEARANCE)
     near_pts = free_points(cmap, PLAN_RADIUS + 0.02)
     near_pts = near_pts[cmap.at(near_pts) < 0.65]
     if len(open_pts) == 0:
         return None
+    faced = [f for f in pieces if f.kind in FACE_KINDS]
+    at = [np.linalg.norm(near_pts - _box_point(near_pts, f.box), axis=-1) < AT_PIECE for f in faced]
+    spots = np.concatenate([near_pts[m] for m in at]) if faced else np.zeros((0, 2))
+    spot_box = [f.box for f, m in zip(faced, at) for _ in range(int(m.sum()))]
+
+    def draw_goal():  # (x/z, the box to face or None)
+        u = rng.random()
+        if len(spots) and u < 0.5:
+            k = int(rng.integers(len(spots)))
+            return spots[k], spot_box[k]
+        pool = near_pts if (len(near_pts) and u < 0.75) else open_pts
+        return pool[int(rng.integers(len(pool)))], None
+
     target = rng.uniform(*duration)
     pos = open_pts[int(rng.integers(len(open_pts)))]
     heading = float(rng.uniform(-np.pi, np.pi))
@@ -78,25 +115,33 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
     total, v_max, tries = stand / FPS, rng.uniform(0.9, 1.4), 0
     while total < target and tries < 30:
         tries += 1
-        pool = near_pts if (len(near_pts) and rng.random() < 0.7) else open_pts
-        goal = pool[int(rng.integers(len(pool)))]
-        if np.linalg.norm(goal - pos) < 1.0:  # small rooms: a goal a metre away is still a walk
+        # a goal a metre away at least (small rooms: still a walk); blocked straight lines preferred
+        cands = [c for c in (draw_goal() for _ in range(GOAL_CANDIDATES)) if np.linalg.norm(c[0] - pos) >= 1.0]
+        if not cands:
             continue
+        if rng.random() < DETOUR_PROB:
+            cands = [c for c in cands if line_blocked(cmap, pos, c[0], BODY_RADIUS)] or cands
+        goal, box = cands[0]
         path = plan_path(cmap, pos, goal, PLAN_RADIUS)
         if path is None:
             continue
         walk, direction = time_path(path, FPS, v_max)
         # turn in place towards the walk's first direction, then walk, then pause
-        turn = _wrap(float(direction[min(5, len(direction) - 1)]) - heading)
-        n_turn = int((abs(turn) / 1.8 + 0.2) * FPS)
-        w = np.clip(np.arange(1, n_turn + 1) / n_turn, 0, 1)
-        roots.append(np.repeat(pos[None], n_turn, 0))
-        heads.append(heading + turn * w * w * (3 - 2 * w))
-        heading += turn
+        turned, heading = _turn(heading, float(direction[min(5, len(direction) - 1)]))
+        roots.append(np.repeat(pos[None], len(turned), 0))
+        heads.append(turned)
         direction = heading + np.array([_wrap(d - heading) for d in direction])
         direction = heading + np.unwrap(direction - heading)
         roots.append(walk)
         heads.append(direction)
+        pos, heading = walk[-1], float(direction[-1])
+        n = len(turned) + len(walk)
+        if box is not None:  # at a piece: turn to face its nearest point
+            aim = _box_point(pos, box) - pos
+            turned, heading = _turn(heading, float(np.arctan2(aim[0], aim[1])))
+            roots.append(np.repeat(pos[None], len(turned), 0))
+            heads.append(turned)
+            n += len(turned)
         pause = int(rng.uniform(0.5, 1.5) * FPS)
         if rng.random() < ACTION_PROB:
             family = SCENE_ACTIONS[int(rng.integers(len(SCENE_ACTIONS)))]
@@ -104,10 +149,9 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
             lead, tail = int(ACTION_LEAD_S * FPS), int(ACTION_TAIL_S * FPS)
             actions.append((sum(len(r) for r in roots) + lead, action))  # walk included
             pause = lead + len(action) + tail
-        pos, heading = walk[-1], float(direction[-1])
         roots.append(np.repeat(pos[None], pause, 0))
         heads.append(np.full(pause, heading))
-        total += (n_turn + len(walk) + pause) / FPS
+        total += (n + pause) / FPS
     if total < duration[0]:
         return None
     root, head = np.concatenate(roots), np.unwrap(np.concatenate(heads))
@@ -148,64 +192,93 @@ def splice_action(J: np.ndarray, start: int, action: np.ndarray, cmap: Clearance
     return out
 
 
-def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int, progress: bool = True) -> dict:
-    """Write ``n_rooms`` rooms with ``seqs_per_room`` sequences each under ``root`` (``trumans/``)."""
+def draw_room(seed: int, r: int):
+    """Room ``r`` of the world with ``seed`` (:func:`~.rooms.make_room` on its own stream), its occupancy
+    grid and clearance map. A room too crowded to walk in is drawn again (same stream: still seeded)."""
     from sceneadapt.scene import TRUMANS_LAYOUT, voxelize
 
-    root = Path(root)
+    room_rng = np.random.default_rng([seed, 2, r])
+    for _ in range(20):
+        room = make_room(room_rng, f"room_{r:03d}")
+        grid = voxelize(room.parts, layout=TRUMANS_LAYOUT)
+        cmap = ClearanceMap.from_occupancy(grid.occupancy, (grid.origin[0], grid.origin[2]), float(grid.spacing[0]))
+        if len(free_points(cmap, OPEN_CLEARANCE)) * 0.01 >= MIN_OPEN_M2:
+            break
+    return room, grid, cmap
+
+
+def write_room(root: Path, r: int, seqs_per_room: int, seed: int) -> dict:
+    """Write room ``r``'s ``Scene/`` and ``Scene_mesh/`` files; return its layout and sequences."""
+    room, grid, cmap = draw_room(seed, r)
     lengths = target_bone_lengths()
-    joints, seg, fid, flag, bad, names = [], [], [], [], [], []
-    min_clear, skipped = np.inf, 0
-    bar = tqdm(total=n_rooms * seqs_per_room, desc="scene-motion sequences", unit="seq", disable=not progress)
-    for r in range(n_rooms):
-        room_rng = np.random.default_rng([seed, 2, r])
-        for _ in range(20):  # a room too crowded to walk in is drawn again (same stream: still seeded)
-            room = make_room(room_rng, f"room_{r:03d}")
-            grid = voxelize(room.parts, layout=TRUMANS_LAYOUT)
-            cmap = ClearanceMap.from_occupancy(grid.occupancy, (grid.origin[0], grid.origin[2]), float(grid.spacing[0]))
-            if len(free_points(cmap, OPEN_CLEARANCE)) >= MIN_OPEN_POINTS:
-                break
-        names.append(room.name)
-        grid.save(root / "Scene" / f"{room.name}.npy")
-        with atomic_path(root / "Scene_mesh" / f"{room.name}.obj") as tmp:
-            room.mesh().export(tmp, file_type="obj", include_normals=False, include_texture=False)
-        for q in range(seqs_per_room):
-            rng = np.random.default_rng([seed, 2, r, q])
-            for _ in range(6):
-                J = make_sequence(rng, cmap, lengths)
-                if J is None:
-                    continue
-                d = float(cmap.at(J[..., [0, 2]]).min())
-                if d >= MIN_CLEARANCE:
-                    break
-                J = None
-            bar.update(1)
+    grid.save(root / "Scene" / f"{room.name}.npy")
+    with atomic_path(root / "Scene_mesh" / f"{room.name}.obj") as tmp:
+        room.mesh().export(tmp, file_type="obj", include_normals=False, include_texture=False)
+    out = {"name": room.name, "layout": room.layout(), "seqs": [], "skipped": 0, "min_clear": np.inf}
+    for q in range(seqs_per_room):
+        rng = np.random.default_rng([seed, 2, r, q])
+        for _ in range(6):
+            J = make_sequence(rng, cmap, lengths, pieces=tuple(room.pieces))
             if J is None:
-                skipped += 1
                 continue
-            min_clear = min(min_clear, d)
-            T = len(J)
-            b = np.zeros(T, dtype=bool)
-            if rng.random() < 0.35:
-                a = int(rng.integers(FPS, T - 2 * FPS))
-                b[a:a + int(rng.integers(6, 13))] = True
-                J = J.copy()
-                J[b, :, 1] += GLITCH_LIFT
-            joints.append(J.astype(np.float32))
-            seg += [f"{room.name}_seq{q:03d}"] * T
-            fid.append(np.arange(T))
-            flag.append(np.full(T, r))
-            bad.append(b)
+            d = float(cmap.at(J[..., [0, 2]]).min())
+            if d >= MIN_CLEARANCE:
+                break
+            J = None
+        if J is None:
+            out["skipped"] += 1
+            continue
+        out["min_clear"] = min(out["min_clear"], d)
+        b = np.zeros(len(J), dtype=bool)
+        if rng.random() < 0.35:
+            a = int(rng.integers(FPS, len(J) - 2 * FPS))
+            b[a:a + int(rng.integers(6, 13))] = True
+            J = J.copy()
+            J[b, :, 1] += GLITCH_LIFT
+        out["seqs"].append((q, J.astype(np.float32), b))
+    return out
+
+
+def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int, progress: bool = True,
+                  pool: Executor | None = None) -> dict:
+    """Write ``n_rooms`` rooms with ``seqs_per_room`` sequences each under ``root`` (``trumans/``), one
+    room per task of ``pool`` when given (the same bytes either way)."""
+    root = Path(root)
+    bar = tqdm(total=n_rooms, desc="scene-motion rooms", unit="room", disable=not progress)
+    if pool is None:
+        rooms = []
+        for r in range(n_rooms):
+            rooms.append(write_room(root, r, seqs_per_room, seed))
+            bar.update(1)
+    else:
+        jobs = [pool.submit(write_room, root, r, seqs_per_room, seed) for r in range(n_rooms)]
+        rooms = []
+        for job in jobs:  # in room order
+            rooms.append(job.result())
+            bar.update(1)
     bar.close()
+    joints, seg, fid, flag, bad = [], [], [], [], []
+    for r, room in enumerate(rooms):
+        for q, J, b in room["seqs"]:
+            joints.append(J)
+            seg += [f"{room['name']}_seq{q:03d}"] * len(J)
+            fid.append(np.arange(len(J)))
+            flag.append(np.full(len(J), r))
+            bad.append(b)
     if not joints:
         raise RuntimeError("no scene-motion sequence could be planned")
+    names = [room["name"] for room in rooms]
     save_npy(root / "human_joints.npy", np.concatenate(joints))
     save_npy(root / "seg_name.npy", np.array(seg))
     save_npy(root / "frame_id.npy", np.concatenate(fid).astype(np.int64))
     save_npy(root / "scene_list.npy", np.array(names))
     save_npy(root / "scene_flag.npy", np.concatenate(flag).astype(np.int64))
     save_npy(root / "bad_frames.npy", np.concatenate(bad))
+    write_room_layout(root, [room["layout"] for room in rooms])
     remove_stale(root, {"Scene": ".npy", "Scene_mesh": ".obj"}, set(names), r"room_\d{3}")
-    return {"dir": str(root), "rooms": n_rooms, "sequences": len(joints), "skipped_sequences": skipped,
+    pieces = [f for room in rooms for f in room["layout"].furniture]
+    return {"dir": str(root), "rooms": n_rooms, "sequences": len(joints),
+            "skipped_sequences": sum(room["skipped"] for room in rooms),
             "frames": int(sum(len(j) for j in joints)), "bad_frames": int(np.concatenate(bad).sum()),
-            "min_clearance": min_clear}
+            "furniture": len(pieces), "free_standing": sum(f.free_standing for f in pieces),
+            "min_clearance": min(room["min_clear"] for room in rooms)}
