@@ -16,6 +16,7 @@ from sceneadapt.cli import main
 from sceneadapt.datamodules.synthetic import write_world
 from sceneadapt.datamodules.synthetic.actions import FAMILIES
 from sceneadapt.datamodules.synthetic.captions import TEMPLATES, captions_for, tokens
+from sceneadapt.datamodules.synthetic.layout import load_room_layout
 from sceneadapt.datamodules.synthetic.lexicon import LEXICON
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap
 from sceneadapt.datamodules.synthetic.skeleton_motion import target_bone_lengths
@@ -145,19 +146,26 @@ def test_scene_sequences_clear_of_their_own_room(world):
     assert seg.dtype.kind == "U" and names.dtype.kind == "U"
     assert len(seg) == len(fid) == len(flag) == len(bad) == n and bad.dtype == bool and flag.max() < len(names)
     assert (tr / "Scene_mesh" / f"{names[0]}.obj").is_file()
+    layout = load_room_layout(tr)
     for s, name in enumerate(names):
         grid = OccupancyGrid.load(tr / "Scene" / f"{name}.npy")
         # a closed room: walls fill the scene volume around the interior, which is mostly free
         assert grid.occupancy.shape == (300, 100, 400) and 0.3 < grid.occupancy.mean() < 0.9
         assert grid.occupancy[[0, -1]].all() and grid.occupancy[:, :, [0, -1]].all()  # solid to the grid's faces
-        assert not grid.occupancy[150, :, 200].all()  # the room's centre column has free space
+        # the column under a sequence's first pelvis has free space (rooms may be off-centre or L-shaped)
+        x0, z0 = joints[flag == s][0, 0, [0, 2]]
+        i, k = int((x0 - grid.origin[0]) / grid.spacing[0]), int((z0 - grid.origin[2]) / grid.spacing[2])
+        assert not grid.occupancy[i, :, k].any()
         sdf = SDFGrid.from_occupancy(grid, "solid")
         d = sdf.query(torch.from_numpy(joints[flag == s]))
         collide = (d < -0.02).any(-1)  # CFR definition: any joint deeper than 2 cm
         assert not collide.any() and float(d.min()) > 0.0
-        # walking out of the room means walking into geometry: beyond each wall, and beyond the grid
-        hx = float(np.abs(joints[flag == s][:, 0, 0]).max()) + 1.0
-        out = torch.tensor([[hx, 1.0, 0.0], [0.0, 1.0, 4.5], [-3.5, 1.0, 0.0]])
+        # walking out of the room means walking into geometry: past the interior's far x and z, beyond the grid
+        box = max(layout[name].interior, key=lambda r: r[2])
+        far_x = [box[2] + 0.2, 1.0, (box[1] + box[3]) / 2]
+        box = max(layout[name].interior, key=lambda r: r[3])
+        far_z = [(box[0] + box[2]) / 2, 1.0, box[3] + 0.2]
+        out = torch.tensor([far_x, far_z, [0.0, 1.0, 4.5], [-3.5, 1.0, 0.0]])
         assert (sdf.query(out) < -0.02).all()
     # the walks stop (speed ~0) and move (> 0.5 m/s) within each sequence, at 30 fps, without skating
     grid = OccupancyGrid.load(tr / "Scene" / f"{names[0]}.npy")
