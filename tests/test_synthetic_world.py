@@ -199,7 +199,7 @@ def test_scene_sequences_hold_in_place_actions(world):
     tr = world / "trumans"
     joints, seg = np.load(tr / "human_joints.npy"), np.load(tr / "seg_name.npy")
     frames = [_in_place_action_frames(joints[seg == name]) for name in np.unique(seg)]
-    assert sum(frames) > 10  # the tiny world: 24 frames (walks and turns alone: 0)
+    assert sum(frames) > 10  # the tiny world: 74 frames (walks and turns alone: 0)
 
 
 def test_splice_action_is_placed_on_the_pause_and_continuous():

@@ -19,7 +19,7 @@ release files keep their format, so older worlds still load."""
 
 # size -> (text clips, rooms, sequences per room); ``--rooms`` / ``--seqs-per-room`` override the last two
 SIZES: dict[str, tuple[int, int, int]] = {
-    "tiny": (36, 1, 2),     # tests: a few dozen clips, one room, well under 30 s
+    "tiny": (36, 1, 3),     # tests: a few dozen clips, one room (3 sequences: enough goals to act at), < 30 s
     "small": (300, 4, 3),   # <= 2 minutes on 2 CPU cores
     "full": (3000, 64, 5),  # the demo corpus, <= 5 minutes with 2 workers
 }

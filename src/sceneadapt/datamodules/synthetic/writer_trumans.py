@@ -53,7 +53,7 @@ GLITCH_LIFT = 0.25
 OPEN_CLEARANCE = 0.65  # m: where sequences start and goals in the open lie
 MIN_OPEN_M2 = 0.4  # floor that open (40 lattice points at 10 cm): less and planning fails; the room is redrawn
 FACE_KINDS = ("table", "desk", "shelf", "cabinet")  # walks end at these, facing them
-AT_PIECE = 0.75  # m: a goal this close to a piece's footprint is "at" it
+AT_PIECE = (0.6, 0.9)  # m: a goal at a piece stands this far from its footprint (arm's length: room to act)
 DETOUR_PROB = 0.7  # of the walks, this share asks for a goal whose straight line is blocked (if one is drawn)
 GOAL_CANDIDATES = 12
 # In-place families a goal's pause can hold: feet planted at the locomotion stance's 10 cm half width
@@ -61,6 +61,9 @@ GOAL_CANDIDATES = 12
 SCENE_ACTIONS = ("wave", "clap", "raise_arms", "stretch", "bow", "look_around", "punch", "stand", "kick",
                  "jump_in_place", "jumping_jacks")
 ACTION_PROB = 0.5
+# facing a piece at arm's length, actions that reach forward (punch, kick, bow) would be dropped by the
+# clearance check (splice_action) nearly always; these keep the hands up, at the sides or close in
+FACING_ACTIONS = ("wave", "clap", "raise_arms", "stretch", "jump_in_place", "jumping_jacks")
 ACTION_LEAD_S, ACTION_TAIL_S = 0.3, 0.4  # standing around an action: the steps of the walk before it
                                          # settle, and the next walk's feet start 0.25 s early (gait_feet)
 BLEND_S = 0.4  # s: the action's first/last pose eased into the standing pose of the pause
@@ -94,8 +97,10 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
     if len(open_pts) == 0:
         return None
     faced = [f for f in pieces if f.kind in FACE_KINDS]
-    at = [np.linalg.norm(near_pts - _box_point(near_pts, f.box), axis=-1) < AT_PIECE for f in faced]
-    spots = np.concatenate([near_pts[m] for m in at]) if faced else np.zeros((0, 2))
+    arm = free_points(cmap, AT_PIECE[0])
+    dist = [np.linalg.norm(arm - _box_point(arm, f.box), axis=-1) for f in faced]
+    at = [(d < AT_PIECE[1]) & (cmap.at(arm) < d + 0.05) for d in dist]  # this piece is the nearest geometry
+    spots = np.concatenate([arm[m] for m in at]) if faced else np.zeros((0, 2))
     spot_box = [f.box for f, m in zip(faced, at) for _ in range(int(m.sum()))]
 
     def draw_goal():  # (x/z, the box to face or None)
@@ -144,7 +149,8 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
             n += len(turned)
         pause = int(rng.uniform(0.5, 1.5) * FPS)
         if rng.random() < ACTION_PROB:
-            family = SCENE_ACTIONS[int(rng.integers(len(SCENE_ACTIONS)))]
+            families = SCENE_ACTIONS if box is None else FACING_ACTIONS
+            family = families[int(rng.integers(len(families)))]
             action = BODY_FAMILIES[family](rng, FPS, lengths).joints
             lead, tail = int(ACTION_LEAD_S * FPS), int(ACTION_TAIL_S * FPS)
             actions.append((sum(len(r) for r in roots) + lead, action))  # walk included
