@@ -95,8 +95,14 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert set(t4) == {"scene_gt", "stage1", "stage2"}
     assert t4["scene_gt"]["cfr"]["mean"] == 0.0 and t4["scene_gt"]["mjpe_all"]["mean"] < 1e-6
     assert t4["scene_gt"]["grid_coverage"]["mean"] > 0.95
+    # within 1e-4 in fp32; under bf16 autocast (auto on a bf16-native CPU) the three-term batch of Stage 2 and the
+    # one-term batch of Stage 1 may run GEMM kernels of other blockings, which round differently (measured
+    # here: 4e-4 on MJPE key per replication on an AVX512-BF16 CPU)
+    from sceneadapt.precision import resolve_precision
+
+    tol = 1e-4 if resolve_precision("auto", "cpu", "precision") is None else 5e-3
     for key in ("cfr", "mjpe_all", "mjpe_key"):
-        assert t4["stage2"][key]["mean"] == pytest.approx(t4["stage1"][key]["mean"], abs=1e-4), key
+        assert t4["stage2"][key]["mean"] == pytest.approx(t4["stage1"][key]["mean"], abs=tol), key
     assert 0.0 <= scene["Real motion (test vs train)"]["metrics"]["grid_coverage"]["mean"] <= 1.0
 
 
