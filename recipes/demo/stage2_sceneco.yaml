@@ -10,12 +10,17 @@ model:
       scene_tokens: patch
       heads: 4
       mask_text_token: true
+      # each frame's query carries a code of where its root is (from x_t), each patch's key where the patch
+      # is, in metres, so a frame can attend to the patches around it (docs/scene.md, "Where tokens and
+      # queries are"; the paper's queries carry no position: query_position: none)
+      query_position: root
     vit:
       width: 128
       depth: 2
       heads: 4
       patch_size: 6
       grid_size: 24
+      pos_encoding: metric          # patch positions in metres (the paper's ViT: learned)
     grid_extent: ${data.init_args.grid_extent}   # the local grid's canonical box: the data's (docs/scene.md)
     keyframe_stride: 40
     # half the scene samples with no keyframes (the paper: always keyframes): text + scene sampling has none,
@@ -41,9 +46,10 @@ model:
 data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule
   init_args:
-    # x, y, z in metres around the frame-0 pelvis, facing +z: holds >= 95% of the scene clips' and the
-    # evaluation clips' pelvis positions (benchmarks/RESULTS.md, "Local grid coverage")
-    grid_extent: [-4.4, 4.4, 0.0, 2.4, -4.0, 4.8]
+    # x, y, z in metres around the frame-0 pelvis, facing +z, fitted to the clips (benchmarks/bench_grid_extent.py):
+    # holds >= 95% of the evaluation clips' pelvis frames at 196 frames and 97% of the Stage 2 clips' at 120;
+    # y stops at 2.0 m, where the scene volume does (no layer empty in every grid); cells 27 x 8 x 28 cm
+    grid_extent: [-3.2, 3.2, 0.0, 2.0, -3.0, 3.8]
     root: data/world
     scene_batch_size: 16
     prior_batch_size: 16
@@ -58,8 +64,9 @@ data:
     # rooms) from 10 rooms on, else by sequence (docs/scene.md, "Splits and augmentation")
     split_by: auto
     # probability of a training scene clip served mirrored, motion and grid together (0 = off); the clips'
-    # window stride is clip_stride (default clip_frames; smaller = overlapping windows)
-    mirror_prob: 0.0
+    # window stride is clip_stride (default clip_frames; 60 = windows overlapping by half, about twice the clips)
+    mirror_prob: 0.5
+    clip_stride: 60
 trainer:
   # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (~0.3 s a step on a fast hour of the AMD EPYC;
   # RESULTS.md, "Session 14")

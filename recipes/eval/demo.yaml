@@ -64,6 +64,10 @@ inbetween:
     - name: CaKey w/o sparse modulation
       adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors
       optional: true
+probes:                             # does the model read the room? (eval/probes.py; report section "Probes")
+  enabled: true
+  num: 32
+  w_s: 1.0
 scene_inbetween:                    # Table 4: Stage 1 vs Stage 2 on TRUMANS test clips, no text
   keyframe_stride: 40               # Stage 2's (recipes/demo/stage2_sceneco.yaml)
   clip_stride: 60                   # overlapping 120-frame clips: about twice as many test clips

@@ -80,6 +80,21 @@ def room_hash_split(rooms: Sequence[str], val_fraction: float, test_fraction: fl
     return out
 
 
+def write_room_files(root: str | Path, rooms: dict[str, str]) -> dict[str, int]:
+    """Write ``<root>/{train,val,test}_rooms.txt`` from ``rooms`` (room -> split), each atomically, sorted;
+    returns the rooms per split."""
+    from sceneadapt.io import atomic_write
+
+    root = Path(root)
+    counts = {}
+    for split in SPLITS:
+        names = sorted(r for r, s in rooms.items() if s == split)
+        with atomic_write(root / room_file(split), "w") as f:
+            f.write("".join(f"{n}\n" for n in names))
+        counts[split] = len(names)
+    return counts
+
+
 def read_room_files(root: str | Path, rooms: Sequence[str]) -> dict[str, str] | None:
     """Room -> split from ``<root>/{train,val,test}_rooms.txt``, or None when none of them exists. A missing
     one of the three lists no room; names the release does not have are ignored with a warning."""

@@ -10,12 +10,13 @@ from pathlib import Path
 
 from sceneadapt.errors import InputError
 
-WORLD_VERSION = 3
+WORLD_VERSION = 4
 """Bumped whenever the generator's output changes for the same seed, so a world written by an older
 version is not silently reused (scripts/demo.sh). 2: in-place actions at the scene sequences' goals.
 3: many varied rooms (off-centre and L-shaped, free-standing furniture, every piece placed), walks whose
 straight line is blocked and walks that end facing furniture, and ``trumans/room_layout.json``; the
-release files keep their format, so older worlds still load."""
+release files keep their format, so older worlds still load. 4: ``trumans/{train,val,test}_rooms.txt``,
+the held-out rooms."""
 
 # size -> (text clips, rooms, sequences per room); ``--rooms`` / ``--seqs-per-room`` override the last two
 SIZES: dict[str, tuple[int, int, int]] = {
@@ -24,6 +25,9 @@ SIZES: dict[str, tuple[int, int, int]] = {
     "full": (3000, 64, 5),  # the demo corpus, <= 5 minutes with 2 workers
 }
 MAX_ROOMS = 999  # room names are room_000 ... room_999
+# val and test shares of the rooms a world of AUTO_MIN_ROOMS or more rooms lists in trumans/{split}_rooms.txt:
+# the DataModule's and the evaluation set's split_by "auto" read them, so every consumer holds out the same rooms
+ROOM_FRACTIONS = (0.1, 0.1)
 
 
 def _positive(option: str, value, most: int | None = None) -> int:
@@ -89,13 +93,29 @@ def write_world(out_dir: str | Path, seed: int = 0, size: str = "small", progres
     n_rooms, n_seq = rooms or n_rooms, seqs_per_room or n_seq
     check_rooms(n_rooms, seed)
     if workers == 1:
-        return {
-            "humanml3d": write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress),
-            "trumans": write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress),
-        }
-    # spawn, not fork: the parent may hold torch's OpenMP pool, which a forked child can deadlock on
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
-        text = write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress, pool=pool)
-        scenes = write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress, pool=pool)
-        return {"humanml3d": text, "trumans": scenes}
+        text = write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress)
+        scenes = write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress)
+    else:
+        # spawn, not fork: the parent may hold torch's OpenMP pool, which a forked child can deadlock on
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_one_thread) as pool:
+            text = write_humanml3d(out / "humanml3d", n_clips, seed, progress=progress, pool=pool)
+            scenes = write_trumans(out / "trumans", n_rooms, n_seq, seed, progress=progress, pool=pool)
+    scenes["room_split"] = write_room_split(out / "trumans")
+    return {"humanml3d": text, "trumans": scenes}
+
+
+def write_room_split(trumans: Path) -> dict[str, int]:
+    """``trumans/{train,val,test}_rooms.txt`` (:data:`ROOM_FRACTIONS` of the rooms held out, by the rooms'
+    name hash: :func:`~sceneadapt.datamodules.trumans_split.room_hash_split`) for a world of
+    ``AUTO_MIN_ROOMS`` or more rooms; a smaller world lists none (split by sequence) and loses stale lists."""
+    import numpy as np
+
+    from sceneadapt.datamodules.trumans_split import AUTO_MIN_ROOMS, SPLITS, room_file, room_hash_split, write_room_files
+
+    rooms = [str(r) for r in np.load(trumans / "scene_list.npy", allow_pickle=False)]
+    if len(rooms) < AUTO_MIN_ROOMS:
+        for split in SPLITS:
+            (trumans / room_file(split)).unlink(missing_ok=True)
+        return {}
+    return write_room_files(trumans, room_hash_split(rooms, *ROOM_FRACTIONS))
