@@ -164,3 +164,20 @@ def test_evalset_cli_split_by_and_room_file_errors(many_rooms, tmp_path, capsys)
     assert err.endswith("trumans/train_rooms.txt: room 'room_0' of scene_list.npy is listed in none of train_rooms.txt, "
                         "val_rooms.txt, test_rooms.txt (and 9 more)") and "\n" not in err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_the_embedded_world_lists_its_held_out_rooms(tmp_path):
+    """A world of AUTO_MIN_ROOMS or more rooms writes {train,val,test}_rooms.txt (10% val, 10% test), which
+    the rule then reads (source "files"); a smaller world writes none and drops stale lists."""
+    from sceneadapt.datamodules.synthetic.world import ROOM_FRACTIONS, write_room_split
+
+    rooms = [f"room_{i:03d}" for i in range(40)]
+    np.save(tmp_path / "scene_list.npy", np.array(rooms))
+    counts = write_room_split(tmp_path)
+    assert sum(counts.values()) == 40 and counts["val"] >= 2 and counts["test"] >= 2
+    rule = split_rule(tmp_path, rooms)
+    assert rule.by == "room" and rule.source == "files"
+    assert rule.rooms == room_hash_split(rooms, *ROOM_FRACTIONS)
+    assert (tmp_path / "test_rooms.txt").read_text().split() == rule.rooms_of("test")
+    np.save(tmp_path / "scene_list.npy", np.array(rooms[:2]))
+    assert write_room_split(tmp_path) == {} and not any((tmp_path / f"{s}_rooms.txt").exists() for s in SPLITS)
