@@ -137,6 +137,26 @@ def test_evaluate_runs_the_probes_and_judges_them(tiny_world: Path, tmp_path):
     assert "probe_other_room" not in probes  # one room: no D(∅,S′) row
     ob = probes["probe_obstacle"]  # the tiny room has starts with a free corridor
     assert ob["detour_with_box"] == ob["detour_without_box"] and ob["box_frames"] == ob["box_frames_ws0"]
+    bare = probes["probe_furniture_only"]  # the tiny world has a layout: its walls-only grids differ from the room's
+    assert bare["furniture_diff"]["mean"] == 0.0 and bare["furniture_diff"]["n"] == 8  # identity SceneCo: no change
+    real = next(r for r in res["tables"]["scene_t2m"] if r["role"] == "real")["metrics"]
+    assert 0.0 <= real["furniture_share"]["mean"] <= 1.0
     claims = [c["claim"] for c in res["claims"]]
     assert any(c.startswith("The motion turns with the room") for c in claims)
     assert "Does the model read the room? Probes" in (out / "report.md").read_text()
+
+
+def test_furniture_frames_count_collisions_at_furniture_only(tiny_world: Path):
+    """A body standing inside the tiny room's first furniture piece collides there; one pushed into the solid
+    beyond the walls collides but not with furniture; the walls-only SDF is free where the piece was."""
+    from sceneadapt.eval.protocol import Scenes
+
+    scenes = Scenes(tiny_world / "trumans")
+    room = scenes.release.scene_list[0]
+    piece = scenes.layout(room).furniture[0]
+    x0, z0, x1, z1 = piece.box
+    at = torch.tensor([(x0 + x1) / 2, min(piece.height / 2, 0.3), (z0 + z1) / 2])
+    joints = torch.stack([at.expand(4, 22, 3), torch.tensor([50.0, 0.5, 0.0]).expand(4, 22, 3)])  # (2, 4, 22, 3)
+    frames = scenes.furniture_scores(joints, torch.tensor([4, 3]), [room, room])["furniture_frames"]
+    assert frames.tolist() == [4, 0]
+    assert float(scenes.sdf(room).query(at[None])[0]) < -0.02 < float(scenes.walls_only_sdf(room).query(at[None])[0])

@@ -30,7 +30,7 @@ ROOT_DRIFT = 0.2  # m: keyframe error this much above its root-relative part is 
 OPS: dict[str, Callable[[float, float], bool]] = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
 LABELS = {"rp3": "R-P@3", "fid": "FID", "cfr": "CFR", "mmp": "MMP", "jcr": "JCR", "mjpe_all": "MJPE(all)",
           "mjpe_key": "MJPE(key)", "grid_coverage": "grid coverage", "foot_skating": "foot skating",
-          "start_offset": "start offset (m)", "start_offset_p90": "start offset p90 (m)"}
+          "start_offset": "start offset (m)", "furniture_share": "furniture share", "start_offset_p90": "start offset p90 (m)"}
 
 
 @dataclass(frozen=True)
@@ -197,6 +197,9 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
         ClaimSpec(f"The world measures collisions: real motion at the start poses collides on {lo:.0%}–{hi:.0%} of its "
                   "frames (MDM in TRUMANS rooms: ~30%, the paper's Table 1).", "CFR (real motion)", "in [0.25, 0.40]",
                   (Test("cfr", (Role.REAL,), "in", REAL_CFR_RANGE),), skip_if_absent=True),
+        ClaimSpec("The world's furniture, not its walls alone, is what motion hits: at least a third of real motion's "
+                  "colliding frames at the start poses touch a furniture piece.", "furniture share (real motion)", "≥ 1/3",
+                  (Test("furniture_share", (Role.REAL,), ">=", 1 / 3),), skip_if_absent=True),
         ClaimSpec(f"The local scene grid holds the motion: ≥ {MIN_GRID_COVERAGE:.0%} of real-motion frames have the pelvis "
                   "inside it.", "grid coverage (real motion)", "≥ 0.95",
                   (Test("grid_coverage", (Role.REAL,), ">=", MIN_GRID_COVERAGE),), skip_if_absent=True),
@@ -314,6 +317,10 @@ PROBE_CLAIMS = (
     ClaimSpec("The motion turns with the room: with the grid turned 180° about the start (same seeds), the direction of "
               "travel turns by more than 90°.", "share of moving pairs", "≥ 0.7",
               (Test("turned_over_90", ("probe_turned_room",), ">=", 0.7),), skip_if_absent=True),
+    ClaimSpec("The model avoids the furniture it is shown: with the furniture in the grid, fewer frames collide with "
+              "furniture than with a walls-only grid of the same room (same seeds; paired per-clip share, its 95% "
+              "interval below 0).", "paired furniture-frame share", "mean + 95% interval < 0",
+              (Test("furniture_diff_upper", ("probe_furniture_only",), "<", 0.0),), skip_if_absent=True),
     ClaimSpec("This room, not any room: D(∅,S) collides less than D(∅,S′) entry by entry (the paired difference of "
               "per-clip CFR, its 95% interval below 0).", "paired CFR difference", "mean + 95% interval < 0",
               (Test("cfr_diff_upper", ("probe_other_room",), "<", 0.0),), skip_if_absent=True),

@@ -11,6 +11,9 @@ what the motion does (all in the clip's canonical frame: frame 0 at the origin f
   side in both.
 - **Turned room** (:func:`turned_room_probe`): the grid of each start turned 180° about it, same seeds;
   the share of pairs whose direction of travel turns by more than 90°.
+- **Furniture only** (:func:`furniture_only_probe`): each start's grid against a walls-only grid of the same
+  room (the embedded world's layout, furniture removed), same seeds, scored on the frames colliding with
+  furniture in the real room.
 - **This room vs another** (:func:`paired_difference`): D(∅,S) against D(∅,S′) (the evaluation's no-text
   rows) as a paired difference of per-clip CFR over the same entries and seeds.
 
@@ -231,6 +234,21 @@ def turned_room_probe(sample: Sampler, grids: torch.Tensor, turned: torch.Tensor
             "moving_pairs": {"mean": float(moving.sum()), "ci": 0.0, "n": int(moving.size)}}
 
 
+def furniture_only_probe(sample: Sampler, grids: torch.Tensor, walls_only: torch.Tensor, entries: Sequence[Any], scenes,
+                         T: int, w_s: float, seed: int) -> dict[str, Any]:
+    """Same seeds with each start's grid and its walls-only grid (furniture removed); both scored in the real
+    room on the frames colliding with furniture (``scenes.furniture_scores``), per clip as a share of frames."""
+    from sceneadapt.eval.protocol import place_in_scene
+
+    lengths = torch.full((grids.shape[0],), T)
+    names = [e.scene for e in entries]
+    share_of = lambda canon: scenes.furniture_scores(place_in_scene(canon, entries), lengths, names)["furniture_frames"] / T  # noqa: E731
+    full, bare = share_of(sample(grids, w_s, seed, {})), share_of(sample(walls_only, w_s, seed, {}))
+    diff = mean_ci(full - bare)
+    return {"furniture_frames_full": mean_ci(full), "furniture_frames_walls_only": mean_ci(bare), "furniture_diff": diff,
+            "furniture_diff_upper": {**diff, "mean": diff["mean"] + diff["ci"]}}
+
+
 def with_heading(entries: Sequence[Any], headings: Sequence[float]) -> list[Any]:
     """The entries (dataclasses) with their start headings replaced."""
     return [dataclasses.replace(e, heading=float(h)) for e, h in zip(entries, headings)]
@@ -278,6 +296,13 @@ def run_probes(model, text_emb: torch.Tensor, entries: Sequence[Any], scenes, cf
         out["obstacle"]["starts"] = len(starts)
         log(f"probe: obstacle on the path, {len(starts)} starts with a free corridor")
     turned_from = list(entries[: cfg.num])
+    walls = [scenes.walls_only_sdf(e.scene) for e in turned_from]
+    if all(w is not None for w in walls):  # the embedded world's layout: the same rooms without their furniture
+        bare = torch.stack([spec.grid(w, torch.tensor([e.x, e.z], dtype=torch.float64),
+                                      torch.tensor(e.heading, dtype=torch.float64)) for w, e in zip(walls, turned_from)])
+        out["furniture_only"] = furniture_only_probe(sample, grids_at(turned_from), bare[:, None], turned_from, scenes,
+                                                     T, cfg.w_s, seed + 2)
+        log(f"probe: walls-only grids, {len(turned_from)} starts")
     out["turned_room"] = turned_room_probe(sample, grids_at(turned_from), grids_at(turned_from, math.pi), T,
                                            cfg.w_s, seed + 1)
     log(f"probe: turned room, {len(turned_from)} starts")
@@ -285,8 +310,10 @@ def run_probes(model, text_emb: torch.Tensor, entries: Sequence[Any], scenes, cf
 
 
 # --------------------------------------------------------------------------- in an evaluation run
-PROBE_ROLES = {"obstacle": "probe_obstacle", "turned_room": "probe_turned_room", "this_vs_other_room": "probe_other_room"}
+PROBE_ROLES = {"obstacle": "probe_obstacle", "turned_room": "probe_turned_room", "furniture_only": "probe_furniture_only",
+               "this_vs_other_room": "probe_other_room"}
 PROBE_NAMES = {"obstacle": "Obstacle on the path", "turned_room": "Turned room (180° about the start)",
+               "furniture_only": "Furniture only: the grid against a walls-only grid of the same room",
                "this_vs_other_room": "This room vs another: D(∅,S) − D(∅,S′), per-clip CFR"}
 
 
@@ -327,7 +354,9 @@ PROBE_LABELS = {
     "box_frames_ratio": "box frames: w_s / w_s = 0", "open_side": "share passing on the open side (box shifted either way)",
     "turned_over_90": "share of pairs whose travel turns > 90°", "turn_deg": "mean turn of travel (°)",
     "moving_pairs": "pairs that travel ≥ 0.3 m", "cfr_diff": "paired difference (mean ± 95%)",
-    "cfr_diff_upper": "its interval's top",
+    "cfr_diff_upper": "its interval's top", "furniture_frames_full": "share of frames at furniture, full grid",
+    "furniture_frames_walls_only": "share of frames at furniture, walls-only grid",
+    "furniture_diff": "paired difference, full − walls-only", "furniture_diff_upper": "its interval's top",
 }
 
 

@@ -208,6 +208,50 @@ class Scenes:
 
         self.release = TrumansRelease.open(trumans)
         self._local: dict[tuple, torch.Tensor] = {}
+        self._walls: dict[str, Any] = {}
+        self._layouts: dict | None = None
+
+    def layout(self, scene: str):
+        """The room's furniture layout (:class:`~sceneadapt.datamodules.synthetic.layout.RoomLayout`) from the
+        embedded world's ``room_layout.json``, or None (a real TRUMANS release has no such file)."""
+        from sceneadapt.datamodules.synthetic.layout import load_room_layout
+
+        if self._layouts is None:
+            self._layouts = load_room_layout(self.release.root) or {}
+        return self._layouts.get(scene)
+
+    def walls_only_sdf(self, scene: str):
+        """The room's SDF with every furniture piece removed (its walls alone), or None without a layout."""
+        from sceneadapt.datamodules.synthetic.layout import walls_only
+        from sceneadapt.scene import OccupancyGrid, SDFGrid
+
+        room = self.layout(scene)
+        if room is None:
+            return None
+        if scene not in self._walls:
+            g = self.release.occupancy(scene)
+            bare = OccupancyGrid(walls_only(g.occupancy, g.origin, float(g.spacing[0]), room), g.origin, g.spacing)
+            self._walls[scene] = SDFGrid.from_occupancy(bare, self.release.outside)
+        return self._walls[scene]
+
+    def furniture_scores(self, world_joints: torch.Tensor, lengths: torch.Tensor, scenes: Sequence[str]) -> dict[str, np.ndarray]:
+        """``furniture_frames (B,)``: valid frames with a joint deeper than δ inside geometry that lies at a
+        furniture piece of the room's layout (the rest of the colliding frames touch only walls); empty
+        without a layout (a real release)."""
+        from sceneadapt.datamodules.synthetic.layout import near_furniture
+        from sceneadapt.scene.sdf import COLLISION_DELTA
+
+        rooms = [self.layout(s) for s in scenes]
+        if any(r is None for r in rooms):
+            return {}
+        valid = valid_mask(lengths, world_joints.shape[1]).numpy()
+        out = np.zeros(len(scenes), dtype=np.int64)
+        for i, (scene, room) in enumerate(zip(scenes, rooms)):
+            j = world_joints[i].double()
+            d = self.sdf(scene).query(j.to(self.sdf(scene).device)).cpu().numpy()  # (T, J)
+            hit = (d < -COLLISION_DELTA) & near_furniture(room, j.numpy().reshape(-1, 3)).reshape(d.shape)
+            out[i] = int((hit.any(-1) & valid[i]).sum())
+        return {"furniture_frames": out}
 
     def sdf(self, scene: str):
         if scene not in self.release.scene_list:

@@ -23,7 +23,8 @@ from sceneadapt.io import atomic_path, atomic_write
 SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
                  ("diversity", "Diversity →"), ("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"),
                  ("zr", "ZR (%) ↑"), ("p50", "P50 (m) ↓"), ("p90", "P90 (m) ↓"), ("grid_coverage", "in grid ↑"),
-                 ("start_offset", "start offset (m) ↓"), ("start_offset_p90", "p90 (m) ↓"),
+                 ("furniture_share", "at furniture"), ("start_offset", "start offset (m) ↓"),
+                 ("start_offset_p90", "p90 (m) ↓"),
                  ("seconds_per_sample", "s/sample ↓"))
 SCENE_INBETWEEN_COLUMNS = (("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"), ("mjpe_key", "MJPE key (m) ↓"),
                            ("mjpe_all", "MJPE all (m) ↓"), ("foot_skating", "Foot skating ↓"), ("grid_coverage", "in grid ↑"),

@@ -293,6 +293,7 @@ class Evaluation:
         world = P.place_in_scene(joints, [ents[i] for i in ids])
         rec = {"entry": ids, "lengths": lengths.numpy(), **self._placement(ids),
                **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids]),
+               **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in ids]),
                **P.coverage_scores(joints, lengths, self.grid_spec)}
         if r.save_joints:
             rec["world_joints"] = world.numpy()
@@ -355,6 +356,7 @@ class Evaluation:
             part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
                     "text_emb": self.eval_text[chunk], **self._placement(chunk),
                     **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk]),
+                    **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in chunk]),
                     **P.coverage_scores(canon, lengths, self.grid_spec)}
             if self.recipe.save_joints:
                 part["world_joints"] = [w for w in world.numpy()]

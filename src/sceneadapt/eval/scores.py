@@ -18,7 +18,8 @@ from sceneadapt.metrics.functional import diversity, fid, mm_dist, r_precision
 RP_BATCH = 32  # docs/facts.md §5.2: R-precision in batches of exactly 32
 
 TEXT_KEYS = ("rp1", "rp2", "rp3", "fid", "mmdist", "diversity")
-SCENE_KEYS = ("cfr", "mmp", "jcr", "zr", "p50", "p90", "grid_coverage", "start_offset", "start_offset_p90")
+SCENE_KEYS = ("cfr", "mmp", "jcr", "zr", "p50", "p90", "grid_coverage", "furniture_share", "start_offset",
+              "start_offset_p90")
 INBETWEEN_KEYS = ("mjpe_key", "mjpe_key_local", "mjpe_all", "mjpe_all_local", "foot_skating", "skating_ratio")
 
 
@@ -51,6 +52,8 @@ def scene_metrics(rec: dict[str, np.ndarray]) -> dict[str, float]:
            "p50": float(p50), "p90": float(p90)}
     if "inside_frames" in rec:  # share of frames whose pelvis is inside the local scene grid
         out["grid_coverage"] = ratio(float(rec["inside_frames"].sum()), valid)
+    if "furniture_frames" in rec:  # colliding frames that touch furniture (the embedded world's layout)
+        out["furniture_share"] = ratio(float(rec["furniture_frames"].sum()), coll)
     if "start_offset" in rec:  # the first frame's pelvis from the entry's start (x, z), mean and 90th percentile
         off = rec["start_offset"]
         out["start_offset"], out["start_offset_p90"] = float(off.mean()), float(np.quantile(off, 0.9))
