@@ -134,6 +134,11 @@ def test_evalset_draws_start_poses_in_test_rooms_only(many_rooms):
     assert test_room in split["rooms"] and "room_a" not in split["rooms"] and len(split["rooms"]) >= 2
     assert es["entries"] and {e["scene"] for e in es["entries"]} == {test_room}
     assert (other_room_partners(load_evalset_entries(es)) == -1).all()  # one test room: no other-room partner
+    # a val set's start poses come from the val rooms (here one filler room with no sequence: refused), never
+    # from the test rooms
+    val_rooms = split_rule(many_rooms / "trumans", [*FILLERS, "room_a", test_room]).rooms_of("val")
+    with pytest.raises(InputError, match=f"in the rooms {', '.join(val_rooms)} to take start poses from"):
+        build_evalset(many_rooms / "humanml3d", many_rooms / "trumans", seed=1, split="val")
     # by sequence, as before: start poses from every room (the 2-room fixture gives both)
     old = build_evalset(many_rooms / "humanml3d", many_rooms / "trumans", seed=1, split_by="sequence")
     assert {e["scene"] for e in old["entries"]} == {"room_a", test_room}

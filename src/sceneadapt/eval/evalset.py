@@ -220,14 +220,17 @@ def build_evalset(
 ) -> dict:
     """The evaluation set as a JSON-ready dict: ``config``, ``summary`` and ``entries`` (list of
     :class:`EvalEntry` dicts). See the module docstring for the steps; ``split_by``, ``val_fraction`` and
-    ``test_fraction`` must be the Stage 2 data's (:class:`~sceneadapt.datamodules.TrumansDataModule`)."""
+    ``test_fraction`` must be the Stage 2 data's (:class:`~sceneadapt.datamodules.TrumansDataModule`); under a
+    room rule the start poses are drawn in the rooms of ``split``."""
     if num is not None and num < 1:
         raise InputError("--num", f"must be a positive integer, got {num}")
     release = TrumansRelease.open(trumans_root, joints_file)
     rule = split_rule(release.root, release.scene_list, split_by, val_fraction, test_fraction)
-    rooms = rule.rooms_of("test") if rule.by == "room" else None  # held-out rooms only
+    # under a room rule the start poses come from the rooms of the captions' split: a test set from the held-out
+    # test rooms, a val set (for tuning) from the val rooms, never the ones the report is judged on
+    rooms = rule.rooms_of(split) if rule.by == "room" else None
     if rooms is not None and not rooms:
-        raise InputError(release.root, f"the room split ({rule.source}) has no test room to take start poses from")
+        raise InputError(release.root, f"the room split ({rule.source}) has no {split} room to take start poses from")
     pool, summary = start_pool(release, frame_stride=frame_stride, min_root_height=min_root_height, top_fraction=top_fraction,
                                rooms=rooms)
     summary["split"] = {"by": rule.by, "source": rule.source, "rooms": rooms if rooms is not None else list(release.scene_list)}
@@ -309,8 +312,8 @@ def evalset_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"keep this fraction of frames with the most clearance (default {TOP_FRACTION})")
     parser.add_argument("--joints-file", default="human_joints.npy", help="TRUMANS joints array inside the world's trumans/ folder")
     parser.add_argument("--split-by", choices=SPLIT_BY, default="auto",
-                        help="the Stage 2 data's split rule: start poses from its test rooms under a room split "
-                             "(auto: by room from 10 rooms on)")
+                        help="the Stage 2 data's split rule: start poses from the rooms of --split under a room split "
+                             "(auto: the world's room lists, else by room from 10 rooms on)")
     parser.add_argument("--val-fraction", type=float, default=0.05, help="the Stage 2 data's val_fraction")
     parser.add_argument("--test-fraction", type=float, default=0.05, help="the Stage 2 data's test_fraction")
 
@@ -332,6 +335,6 @@ def evalset_main(args: argparse.Namespace) -> int:
     print(f"wrote {s['entries']} entries to {args.out} ({s['kept_frames']} start frames of {s['standing_frames']} "
           f"standing, clearance {s['clearance_min_m']:.2f}-{s['clearance_max_m']:.2f} m; "
           f"{s['excluded_terrain_captions']} terrain captions excluded; " + (
-              f"start poses in the {len(s['split']['rooms'])} test rooms {', '.join(s['split']['rooms'])})"
+              f"start poses in the {len(s['split']['rooms'])} {args.split} rooms {', '.join(s['split']['rooms'])})"
               if s["split"]["by"] == "room" else "sequence split: start poses in every room)"))
     return 0
