@@ -85,8 +85,9 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     # + the world's two checks and Table 4's claim
     # + the halving and w_s = 0 claims of the sweep (issue 14)
     # with the single-stage ablation (found from its adapter kinds) and the stride ablation (its training record)
-    # + the scene term's premise (the no-text rows), + the start-pose check of every generated row
-    assert len(res["claims"]) == 18
+    # + the scene term's premise (the no-text rows), + the start-pose check of every generated row, + the
+    # world's furniture share (the embedded world has a layout)
+    assert len(res["claims"]) == 19
     start = next(c for c in res["claims"] if c["claim"].startswith("Generated motion starts at its start pose"))
     assert start["status"] == "reproduced", start["evidence"]  # anchored: every first frame exactly at its start
     # Table 4: the scene clips themselves never collide (the world plans them clear of the furniture), sit in
