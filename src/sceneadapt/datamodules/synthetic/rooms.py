@@ -1,6 +1,6 @@
 """Procedural rooms for the scene-motion corpus: a closed room inside the TRUMANS scene volume
 (x in [-3, 3], z in [-4, 4], docs/facts.md §4.1) and furniture (tables with chairs, desks, beds, sofas,
-shelves, cabinets, single chairs, pillars) built from watertight trimesh primitives.
+shelves, cabinets, kitchen islands, single chairs, pillars) built from watertight trimesh primitives.
 
 Geometry a body can really hit (the collision metrics count a joint more than δ = 2 cm inside):
 
@@ -8,7 +8,7 @@ Geometry a body can really hit (the collision metrics count a joint more than δ
   grid's x/z faces is wall (15-80 cm thick), and the SDF treats beyond the grid as solid too
   (:mod:`sceneadapt.datamodules.trumans_release`), so a body that walks out of the room is inside
   geometry for as long as it stays out.
-* **Furniture is solid volumes**: beds, sofas, shelves and cabinets are blocks to the floor; desks
+* **Furniture is solid volumes**: beds, sofas, shelves, cabinets and islands are blocks to the floor; desks
   stand on solid drawer pedestals; tables and chairs have 8 cm tops and seats (deepest SDF −4 cm),
   aprons and square legs, so walking into one registers at δ = 2 cm.
 
@@ -41,12 +41,15 @@ FREE_GAP = 0.92  # m around a free-standing piece: wider than the planner's 2 x 
 NOOK = 0.3  # m: after a third of the tries a free piece may stand this close to one wall (walks pass on 3 sides)
 # Interior sizes (m) and furniture density: tuned so that real text-driven motion started at the evaluation
 # start poses collides on 25-40% of its frames, as MDM's does in TRUMANS rooms (~30%, the paper's Table 1),
-# with furniture in at least a third of those frames (benchmarks/bench_world.py, docs/scene.md).
+# with furniture in at least a third of those frames (benchmarks/bench_world.py, docs/scene.md). Walks from those
+# poses often leave the room, and every frame out there is wall: deep shelves and cabinets (45-70 cm) line the
+# walls, so a walk out meets furniture first, and free pieces are mostly solid (islands, cabinets, shelves):
+# a table's legs and top let most joints through.
 ROOM_WIDTH, ROOM_DEPTH = (3.0, 5.0), (3.6, 6.8)  # the volume holds up to 5.7 x 7.7
 SHAPES, SHAPE_P = ("rect", "offset", "L"), (0.2, 0.35, 0.45)
 M2_PER_PIECE = (3.2, 5.0)  # floor area per requested piece (m²): the count scales with the room
 ROOM_DRAWS, PLACE_TRIES = 80, 300
-FREE_KINDS = ("table", "table", "desk", "cabinet", "shelf", "chair", "pillar", "sofa")
+FREE_KINDS = ("island", "island", "table", "desk", "cabinet", "shelf", "chair", "pillar", "sofa")
 WALL_KINDS = ("bed", "sofa", "shelf", "cabinet", "desk", "shelf", "cabinet")
 CELL = 0.05  # the floor raster that placement and the layout check use (m)
 BOARD = 0.08  # table tops, desk tops and chair seats: deep enough (SDF -4 cm) to count at δ = 2 cm
@@ -118,12 +121,12 @@ def sofa(rng) -> Piece:
 
 
 def shelf(rng) -> Piece:
-    w, h, d = rng.uniform(0.8, 1.6), rng.uniform(1.6, 2.0), rng.uniform(0.3, 0.42)
+    w, h, d = rng.uniform(1.2, 2.4), rng.uniform(1.8, 2.1), rng.uniform(0.45, 0.65)
     return Piece("shelf", [_box((w, h, d), (0, h / 2, 0))], (w / 2, d / 2), True)
 
 
 def cabinet(rng) -> Piece:
-    w, h, d = rng.uniform(0.6, 1.4), rng.uniform(0.8, 1.1), rng.uniform(0.45, 0.6)
+    w, h, d = rng.uniform(1.0, 2.0), rng.uniform(0.9, 1.1), rng.uniform(0.55, 0.7)
     return Piece("cabinet", [_box((w, h, d), (0, h / 2, 0))], (w / 2, d / 2), True)
 
 
@@ -136,13 +139,20 @@ def desk(rng) -> Piece:
     return Piece("desk", parts, (w / 2, d / 2), True)
 
 
+def island(rng) -> Piece:
+    """A kitchen island: a solid counter block to the floor at hip height (a walk into it meets it with
+    every leg joint; a table's legs and top let most joints through)."""
+    w, d, h = rng.uniform(1.0, 1.8), rng.uniform(0.6, 0.9), rng.uniform(0.88, 0.95)
+    return Piece("island", [_box((w, h, d), (0, h / 2, 0))], (w / 2, d / 2), False)
+
+
 def pillar(rng) -> Piece:
     r = rng.uniform(0.15, 0.25)
     return Piece("pillar", [_cylinder(r, WALL_HEIGHT, (0, WALL_HEIGHT / 2, 0))], (r, r), False)
 
 
 BUILDERS = {"table": table, "bed": bed, "sofa": sofa, "shelf": shelf, "chair": chair, "pillar": pillar,
-            "cabinet": cabinet, "desk": desk}
+            "cabinet": cabinet, "desk": desk, "island": island}
 
 
 
