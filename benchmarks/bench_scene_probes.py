@@ -2,8 +2,9 @@
 seeds, on an evaluation recipe's SceneAdapt model and evaluation set (diagnostic; no timing).
 
 For each seed: the obstacle probe (a box on the straight line to a goal pose, with and without it, shifted
-either way, against w_s = 0) and the turned-room probe (the grid turned 180° about the start), at the
-recipe's ``probes`` settings (``--ws``/``--num`` override them). Tune on a recipe whose evaluation set
+either way, against w_s = 0), the turned-room probe (the grid turned 180° about the start) and, in the
+embedded world, the furniture-only probe (the grid against a walls-only grid), at the recipe's ``probes``
+settings (``--ws``/``--num`` override them; ``--adapters`` probes another Stage 2 file). Tune on a recipe whose evaluation set
 is built from val; the test entries are the report's.
 
     PYTHONPATH=src .venv/bin/python benchmarks/bench_scene_probes.py -c my_val_recipe.yaml --seeds 0 1 2
@@ -41,15 +42,17 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--ws", type=float, default=None, help="scene guidance of the probed sampling (default: the recipe's)")
     ap.add_argument("--num", type=int, default=None, help="starts per probe (default: the recipe's probes.num)")
+    ap.add_argument("--adapters", default=None, help="Stage 2 adapter file to probe instead of the recipe's scene.sceneadapt")
     args = ap.parse_args()
     torch.set_num_threads(2)
-    overrides = {k: v for k, v in (("probes.w_s", args.ws), ("probes.num", args.num)) if v is not None}
+    overrides = {k: v for k, v in (("probes.w_s", args.ws), ("probes.num", args.num), ("scene.sceneadapt", args.adapters))
+                 if v is not None}
     runs = probe_runs(args.config, args.seeds, overrides)
     cfg = runs[0]["config"]
     print(f"{args.config}: w_s = {cfg['w_s']:g}, {cfg['num']} starts, caption {cfg['caption']!r}, seeds {args.seeds}")
     print("| probe | measure | " + " | ".join(f"seed {s}" for s in args.seeds) + " |")
     print("|---|---|" + ":-:|" * len(args.seeds))
-    for probe in ("obstacle", "turned_room"):
+    for probe in ("obstacle", "turned_room", "furniture_only"):
         keys = [k for k, v in runs[0].get(probe, {}).items() if isinstance(v, dict) and "mean" in v]
         for k in keys:
             cells = []
