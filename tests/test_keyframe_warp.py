@@ -11,8 +11,7 @@ import torch
 from sceneadapt.diffusion import DiffusionSchedule, Imputation, KeyframeWarp, SamplingConfig, sample_loop
 from sceneadapt.errors import InputError
 from sceneadapt.motion import ROOT_CHANNELS, keyframe_warp_channels, warp_to_keyframes
-from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
-from tiny_stage_files import TINY_VIT, write_stage0
+from tiny_stage_files import tiny_stages
 
 
 def _mask(B: int, T: int, frames: dict[int, list[int]]) -> torch.Tensor:
@@ -98,15 +97,7 @@ def test_the_loop_warps_x0_before_imputation():
 # ---------------------------------------------------------------- on tiny stages (untrained, seconds)
 @pytest.fixture(scope="module")
 def stages(tmp_path_factory):
-    root = tmp_path_factory.mktemp("warp")
-    s0 = write_stage0(root / "stage0.ckpt")
-    torch.manual_seed(3)
-    cakey = Inbetweening(base_ckpt=str(s0)).eval()
-    lora = Inbetweening(base_ckpt=str(s0), adapter="lora").eval()
-    adapters = cakey.save_adapter_file(root / "stage1.safetensors")
-    torch.manual_seed(4)
-    s2 = SceneAware(base_ckpt=str(s0), adapters=str(adapters), **TINY_VIT).eval()
-    return {"stage0": load_stage(s0, TextToMotion), "cakey": cakey, "lora": lora, "stage2": s2}
+    return tiny_stages(tmp_path_factory.mktemp("warp"))
 
 
 def _keys(B=2, T=16):

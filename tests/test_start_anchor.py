@@ -15,8 +15,7 @@ from sceneadapt.diffusion import DiffusionSchedule, KeyframeWarp, SamplingConfig
 from sceneadapt.errors import InputError
 from sceneadapt.motion import joints_from_features
 from sceneadapt.motion.warp import anchor_start
-from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
-from tiny_stage_files import TINY_VIT, write_stage0
+from tiny_stage_files import tiny_stages
 
 
 def _abs_features(B: int = 3, T: int = 30, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -98,14 +97,7 @@ def test_the_loop_ends_at_the_anchored_x0():
 # ---------------------------------------------------------------- on tiny stages (untrained, seconds)
 @pytest.fixture(scope="module")
 def stages(tmp_path_factory):
-    root = tmp_path_factory.mktemp("anchor")
-    s0 = write_stage0(root / "stage0.ckpt")
-    torch.manual_seed(3)
-    cakey = Inbetweening(base_ckpt=str(s0)).eval()
-    adapters = cakey.save_adapter_file(root / "stage1.safetensors")
-    torch.manual_seed(4)
-    s2 = SceneAware(base_ckpt=str(s0), adapters=str(adapters), **TINY_VIT).eval()
-    return {"stage0": load_stage(s0, TextToMotion), "cakey": cakey, "stage2": s2}
+    return tiny_stages(tmp_path_factory.mktemp("anchor"))
 
 
 def _first_root(model, x: torch.Tensor) -> torch.Tensor:

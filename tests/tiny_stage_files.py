@@ -12,7 +12,7 @@ from sceneadapt.adapters import SceneCoConfig
 from sceneadapt.backbones import MDMConfig
 from sceneadapt.diffusion import DiffusionConfig
 from sceneadapt.scene import VoxelViTConfig
-from sceneadapt.stages import SceneAware, TextToMotion
+from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
 from sceneadapt.stages.common import write_checkpoint
 
 # the tiny stage every plumbing test builds: one config per part, as a recipe gives them
@@ -29,6 +29,19 @@ def write_stage0(path: Path, seed: int = 0) -> Path:
 def write_stage2(stage0: Path, path: Path, seed: int = 0) -> Path:
     torch.manual_seed(seed)
     return SceneAware(base_ckpt=str(stage0), **TINY_VIT).save_adapter_file(path)
+
+
+def tiny_stages(root: Path) -> dict:
+    """Stage 0 (reloaded from its file), CaKey and LoRA Stage 1 and a Stage 2 on the CaKey file, untrained,
+    in eval mode: ``{"stage0", "cakey", "lora", "stage2"}``."""
+    s0 = write_stage0(root / "stage0.ckpt")
+    torch.manual_seed(3)
+    cakey = Inbetweening(base_ckpt=str(s0)).eval()
+    lora = Inbetweening(base_ckpt=str(s0), adapter="lora").eval()
+    adapters = cakey.save_adapter_file(root / "stage1.safetensors")
+    torch.manual_seed(4)
+    s2 = SceneAware(base_ckpt=str(s0), adapters=str(adapters), **TINY_VIT).eval()
+    return {"stage0": load_stage(s0, TextToMotion), "cakey": cakey, "lora": lora, "stage2": s2}
 
 
 def write_room(path: Path) -> Path:
