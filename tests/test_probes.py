@@ -116,7 +116,7 @@ def test_bad_probe_settings_are_refused():
 
 
 @pytest.mark.slow
-def test_evaluate_runs_the_probes_and_judges_them(tiny_world: Path, tmp_path):
+def test_evaluate_runs_the_probes_and_judges_them(tiny_world: Path, tmp_path, capsys):
     from evaluate_fixtures import build_models, write_recipe
 
     from sceneadapt.cli import main
@@ -144,6 +144,12 @@ def test_evaluate_runs_the_probes_and_judges_them(tiny_world: Path, tmp_path):
     claims = [c["claim"] for c in res["claims"]]
     assert any(c.startswith("The motion turns with the room") for c in claims)
     assert "Does the model read the room? Probes" in (out / "report.md").read_text()
+    # a box the model's grid cannot hold: one line naming the option, exit 2, nothing written
+    bad_out = tmp_path / "bad"
+    bad = write_recipe(tmp_path / "bad.yaml", tiny_world, files, bad_out, tmp_path / "evalset.json",
+                       probes={"enabled": True, "box_shift": 9.0}, scene={"sceneadapt": str(files["stage2"])})
+    assert main(["evaluate", "-c", str(bad), "--quiet"]) == 2
+    assert "probes: a box at 1.5 m ahead" in capsys.readouterr().err and not bad_out.exists()
 
 
 def test_furniture_frames_count_collisions_at_furniture_only(tiny_world: Path):

@@ -143,6 +143,8 @@ class Evaluation:
             model = Inbetweening.from_adapter_file(r.stage0, m.source).to(self.device)
             self.inbetween_rows.append(Row(m.name, role, "inbetween", model, source=m.source,
                                            sample=self._inbetween_sampler(model, common)))
+        if r.probes.enabled and any(row.role == Role.SCENEADAPT for row in self.scene_rows):
+            r.probes.check_inside(self.grid_spec)  # a box the grid cannot hold: refused before anything runs
         self.timings["load_models_s"] = time.perf_counter() - t0
         return self
 
