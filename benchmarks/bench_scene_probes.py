@@ -24,7 +24,9 @@ from sceneadapt.eval.runner import Evaluation
 
 def probe_runs(recipe: str, seeds: list[int], overrides: dict) -> list[dict]:
     """One :func:`~sceneadapt.eval.probes.run_probes` result per seed (the model and data loaded once)."""
-    r = load_recipe(recipe, {**overrides, "scene.scene_term": False, "probes.enabled": True})
+    # the probes need no other row
+    r = load_recipe(recipe, {**overrides, "scene.scene_term": False, "probes.enabled": True,
+                             "scene.extra": [], "w_s": [1.0]})
     ev = Evaluation(r, log=lambda *_: None).load()
     ev.load_data()
     row = next(x for x in ev.scene_rows if x.role == Role.SCENEADAPT)
