@@ -284,6 +284,25 @@ def test_stage2_keyframe_free_share_of_scene_samples(stage0_ckpt, stage1_adapter
         SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), keyframe_free_prob=1.0, **TINY_VIT)
 
 
+def test_stage2_endpoint_keys_share_keys_first_and_last_frames_only(stage0_ckpt, stage1_adapters):
+    """endpoint_keys_prob keys that share of the keyframed scene samples at their first and last frames only
+    (each at its own length); keyframe-free samples stay free."""
+    x0 = torch.randn(400, 48, 263)
+    lengths = torch.where(torch.arange(400) % 2 == 0, 48, 30)
+    ends = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), keyframe_free_prob=0.2,
+                      endpoint_keys_prob=0.5, keyframe_stride=10, **TINY_VIT)
+    mask = ends._keyframe_inputs(x0, lengths, torch.Generator().manual_seed(0))["key_mask"]
+    counts = mask.sum(1)
+    two = counts == 2
+    assert 0.3 < float(two.float().mean()) < 0.5  # ~0.8 x 0.5 of 400
+    assert 0.12 < float((counts == 0).float().mean()) < 0.28
+    rows = two.nonzero()[:, 0]
+    assert mask[rows, 0].all() and mask[rows, lengths[rows] - 1].all()
+    assert (counts[(counts > 0) & ~two] >= 4).all()  # the others keep every-10-frames keyframes
+    with pytest.raises(InputError, match="endpoint_keys_prob"):
+        SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), endpoint_keys_prob=1.0, **TINY_VIT)
+
+
 def test_rollout_inputs_are_one_ddim_step_of_the_model_from_a_noisier_step(stage0_ckpt):
     torch.manual_seed(0)
     m = Inbetweening(base_ckpt=str(stage0_ckpt), rollout_prob=1.0)

@@ -59,6 +59,8 @@ class SceneAware(AdaptedStage):
             saved with the encoder (``vit.local_grid``) so that sampling builds the same grid.
         keyframe_stride: ``s_k`` for the scene batches (Table 4 / stride ablation: 20, 40, 60, 80).
         keyframe_free_prob: share of scene samples trained with no keyframes at all (0: the paper).
+        endpoint_keys_prob: share of the (keyframed) scene samples keyed at their first and last frames only, so
+            the path from start to goal is left to the scene (0: the paper's every-``s_k`` keyframes).
         prior_loss: add the text–motion prior loss (ablation: off). prior_weight: its weight.
         text_drop: text dropout on the prior batch. scene_drop: null-scene rate on scene batches.
         optim, losses, sampling: :class:`~sceneadapt.stages.adapted.AdaptedStage`'s; ``sampling.w_t`` and
@@ -74,6 +76,7 @@ class SceneAware(AdaptedStage):
         grid_extent: list[float] | None = None,
         keyframe_stride: int = 20,
         keyframe_free_prob: float = 0.0,
+        endpoint_keys_prob: float = 0.0,
         prior_loss: bool = True,
         prior_weight: float = 1.0,
         text_drop: float = 0.1,
@@ -81,9 +84,11 @@ class SceneAware(AdaptedStage):
         **kwargs: Any,
     ):
         super().__init__(base_ckpt, **kwargs)
-        for name, p in (("text_drop", text_drop), ("scene_drop", scene_drop), ("keyframe_free_prob", keyframe_free_prob)):
+        for name, p in (("text_drop", text_drop), ("scene_drop", scene_drop), ("keyframe_free_prob", keyframe_free_prob),
+                        ("endpoint_keys_prob", endpoint_keys_prob)):
             if not 0.0 <= p < 1.0:
                 raise InputError(name, f"must be in [0, 1), got {p}")
+        self.endpoint_keys_prob = endpoint_keys_prob
         self.keyframe_stride, self.prior_loss, self.prior_weight = keyframe_stride, prior_loss, prior_weight
         self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
         spec = self.backbone.backbone_spec()
@@ -136,6 +141,12 @@ class SceneAware(AdaptedStage):
         mask = sample_keyframe_mask(lengths.cpu(), x0.shape[1], self.keyframe_stride, generator=generator)
         if self.keyframe_free_prob:  # the sampling condition: text + scene, no keyframes
             mask[torch.rand(mask.shape[0], generator=generator) < self.keyframe_free_prob] = False
+        if self.endpoint_keys_prob:  # start and goal only: the path between them is the scene's to find
+            ends = (torch.rand(mask.shape[0], generator=generator) < self.endpoint_keys_prob) & mask.any(1)
+            last = (lengths.cpu() - 1).clamp_min(0)
+            mask[ends] = False
+            mask[ends, 0] = True
+            mask[ends.nonzero()[:, 0], last[ends]] = True
         return {"keyframes": x0, "key_mask": mask.to(x0.device)}
 
     def _scene_loss(self, sb: dict, t: Tensor | None = None, x_t: Tensor | None = None, drop: Tensor | None = None,
