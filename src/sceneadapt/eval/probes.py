@@ -249,11 +249,6 @@ def furniture_only_probe(sample: Sampler, grids: torch.Tensor, walls_only: torch
             "furniture_diff_upper": {**diff, "mean": diff["mean"] + diff["ci"]}}
 
 
-def with_heading(entries: Sequence[Any], headings: Sequence[float]) -> list[Any]:
-    """The entries (dataclasses) with their start headings replaced."""
-    return [dataclasses.replace(e, heading=float(h)) for e, h in zip(entries, headings)]
-
-
 def probe_starts(entries: Sequence[Any], scenes, cfg: ProbeConfig) -> list[Any]:
     """Up to ``cfg.num`` of ``entries`` turned (about their own start) to a heading with a free corridor to
     the goal; entries with no such heading are left out."""
@@ -284,8 +279,9 @@ def run_probes(model, text_emb: torch.Tensor, entries: Sequence[Any], scenes, cf
                                    seed=run_seed, **keys, **common)
             return model.to_joints(x).cpu()
 
-    def grids_at(ents: Sequence[Any], turn: float = 0.0) -> torch.Tensor:
-        return torch.stack([spec.grid(scenes.sdf(e.scene), torch.tensor([e.x, e.z], dtype=torch.float64),
+    def grids_at(ents: Sequence[Any], turn: float = 0.0, sdf_of: Callable = scenes.sdf) -> torch.Tensor:
+        """``(B, 1, X, Y, Z)`` local grids at the entries' starts turned by ``turn``, of ``sdf_of(room)``."""
+        return torch.stack([spec.grid(sdf_of(e.scene), torch.tensor([e.x, e.z], dtype=torch.float64),
                                       torch.tensor(e.heading + turn, dtype=torch.float64)) for e in ents])[:, None]
 
     out: dict[str, Any] = {"config": dataclasses.asdict(cfg)}
@@ -296,15 +292,12 @@ def run_probes(model, text_emb: torch.Tensor, entries: Sequence[Any], scenes, cf
         out["obstacle"]["starts"] = len(starts)
         log(f"probe: obstacle on the path, {len(starts)} starts with a free corridor")
     turned_from = list(entries[: cfg.num])
-    walls = [scenes.walls_only_sdf(e.scene) for e in turned_from]
-    if all(w is not None for w in walls):  # the embedded world's layout: the same rooms without their furniture
-        bare = torch.stack([spec.grid(w, torch.tensor([e.x, e.z], dtype=torch.float64),
-                                      torch.tensor(e.heading, dtype=torch.float64)) for w, e in zip(walls, turned_from)])
-        out["furniture_only"] = furniture_only_probe(sample, grids_at(turned_from), bare[:, None], turned_from, scenes,
-                                                     T, cfg.w_s, seed + 2)
+    own = grids_at(turned_from)  # the starts' own grids, for the furniture-only and the turned-room probes
+    if all(scenes.walls_only_sdf(e.scene) is not None for e in turned_from):  # the embedded world's layout
+        bare = grids_at(turned_from, sdf_of=scenes.walls_only_sdf)  # the same rooms without their furniture
+        out["furniture_only"] = furniture_only_probe(sample, own, bare, turned_from, scenes, T, cfg.w_s, seed + 2)
         log(f"probe: walls-only grids, {len(turned_from)} starts")
-    out["turned_room"] = turned_room_probe(sample, grids_at(turned_from), grids_at(turned_from, math.pi), T,
-                                           cfg.w_s, seed + 1)
+    out["turned_room"] = turned_room_probe(sample, own, grids_at(turned_from, math.pi), T, cfg.w_s, seed + 1)
     log(f"probe: turned room, {len(turned_from)} starts")
     return out
 
