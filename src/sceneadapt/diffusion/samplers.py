@@ -45,10 +45,11 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 from tqdm.auto import tqdm
@@ -58,6 +59,47 @@ from sceneadapt.errors import InputError
 from sceneadapt.motion.warp import anchor_start, keyframe_warp_channels, warp_to_keyframes
 
 DenoiseFn = Callable[[Tensor, Tensor, Any], Tensor]
+
+
+class SampleNoise:
+    """One CPU generator per sample: sample ``i``'s draws (``x_T`` and DDPM / DDIM-η noise) come from its own
+    stream seeded with ``seeds[i]``, so its noise does not depend on which samples share its batch, on the
+    batch's order, or on the device (drawn on the CPU, then moved). A sharded evaluation relies on this: an
+    entry's sample is the same whichever process draws it (:mod:`sceneadapt.eval.shard`).
+
+    >>> a = SampleNoise([3, 4]).randn((2, 5, 2), "cpu")
+    >>> b = SampleNoise([4]).randn((1, 5, 2), "cpu")
+    >>> bool(torch.equal(a[1], b[0]))
+    True
+    """
+
+    def __init__(self, seeds: Sequence[int]):
+        self.generators = [torch.Generator().manual_seed(int(s)) for s in seeds]
+
+    def randn(self, shape: Sequence[int], device: torch.device | str | None) -> Tensor:
+        """``(B, ...)`` standard normal noise, row ``i`` from generator ``i``, on ``device``."""
+        if shape[0] != len(self.generators):
+            raise InputError("seed", f"{len(self.generators)} per-sample seeds for a batch of {shape[0]}")
+        return torch.stack([torch.randn(tuple(shape[1:]), generator=g) for g in self.generators]).to(device)
+
+
+Noise = torch.Generator | SampleNoise | None
+
+
+def noise_source(seed: int | Sequence[int] | None, device: torch.device | str) -> Noise:
+    """What a sampling run draws from: nothing given (the global RNG), one seed (one generator on ``device``
+    for the batch) or one seed per sample (:class:`SampleNoise`)."""
+    if seed is None:
+        return None
+    if isinstance(seed, (int, np.integer)):
+        return torch.Generator(device=device).manual_seed(int(seed))
+    return SampleNoise(seed)
+
+
+def _randn(shape: Sequence[int], device: torch.device | str | None, generator: Noise) -> Tensor:
+    if isinstance(generator, SampleNoise):
+        return generator.randn(shape, device)
+    return torch.randn(tuple(shape), device=device, generator=generator)
 
 
 @dataclass
@@ -163,7 +205,7 @@ def _prepare(shape, schedule, steps, noise, impute, device, generator, spacing="
             raise InputError("sampler", f"noise must be {tuple(shape)}, got {tuple(noise.shape)}")
         x = noise.to(device=device, dtype=torch.float32)
     else:
-        x = torch.randn(shape, device=device, generator=generator)
+        x = _randn(shape, device, generator)
     for constraint in (impute, warp):
         if constraint is not None:
             constraint.check(tuple(shape))
@@ -210,7 +252,7 @@ def p_sample_loop(
     impute: Imputation | None = None,
     warp: KeyframeWarp | StartAnchor | None = None,
     noise: Tensor | None = None,
-    generator: torch.Generator | None = None,
+    generator: Noise = None,
     device: torch.device | str | None = None,
     autocast_dtype: torch.dtype | None = None,
     progress: bool = True,
@@ -227,6 +269,7 @@ def p_sample_loop(
         warp: keyframes every x̂0 is warped through before imputation (:class:`KeyframeWarp`), or the
             start anchor (:class:`StartAnchor`, which holds the run's keyframe warp if it has one).
         noise: ``x_T`` to start from (default: drawn with ``generator``).
+        generator: a ``torch.Generator`` for the batch or a :class:`SampleNoise` (one stream per sample).
         autocast_dtype: e.g. ``torch.bfloat16`` to run the denoiser under autocast on CPU or GPU.
         progress: show a tqdm bar.
 
@@ -239,7 +282,7 @@ def p_sample_loop(
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             mean, _, log_var = spaced.q_posterior_mean_variance(x0, x, i)  # i: one step for the batch
             if i > 0:
-                x = mean + math.exp(0.5 * log_var) * torch.randn(x.shape, device=x.device, generator=generator)
+                x = mean + math.exp(0.5 * log_var) * _randn(x.shape, x.device, generator)
             else:
                 x = mean
     return x
@@ -257,7 +300,7 @@ def ddim_sample_loop(
     impute: Imputation | None = None,
     warp: KeyframeWarp | StartAnchor | None = None,
     noise: Tensor | None = None,
-    generator: torch.Generator | None = None,
+    generator: Noise = None,
     device: torch.device | str | None = None,
     autocast_dtype: torch.dtype | None = None,
     progress: bool = True,
@@ -275,7 +318,7 @@ def ddim_sample_loop(
             sigma = eta * math.sqrt((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev))
             x = math.sqrt(ab_prev) * x0 + math.sqrt(max(1 - ab_prev - sigma**2, 0.0)) * eps
             if i > 0 and eta > 0:
-                x = x + sigma * torch.randn(x.shape, device=x.device, generator=generator)
+                x = x + sigma * _randn(x.shape, x.device, generator)
     return x
 
 
@@ -290,7 +333,7 @@ def dpmpp_2m_sample_loop(
     impute: Imputation | None = None,
     warp: KeyframeWarp | StartAnchor | None = None,
     noise: Tensor | None = None,
-    generator: torch.Generator | None = None,
+    generator: Noise = None,
     device: torch.device | str | None = None,
     autocast_dtype: torch.dtype | None = None,
     progress: bool = True,

@@ -32,6 +32,7 @@ from sceneadapt.diffusion import (
     check_spacing,
     frame_weight,
     interval_timesteps,
+    noise_source,
     sample_loop,
     x0_losses,
 )
@@ -255,7 +256,8 @@ class MotionDiffusionModule(L.LightningModule):
         docs/sampling.md "Keyframe motion warping"; ``none``: the paper's sampling). ``anchor_start`` (None:
         ``sampling.anchor_start``): every x̂0 of a sample whose frame 0 is not a keyframe is moved rigidly to
         start at the canonical start pose (:class:`~sceneadapt.diffusion.StartAnchor`; a relative-root model
-        starts there by its representation)."""
+        starts there by its representation). ``seed``: one int for the batch, or one per sample (each sample's
+        noise from its own stream, whatever else shares the batch: :class:`~sceneadapt.diffusion.SampleNoise`)."""
         check_sampler(sampler, "sample")
         check_spacing(spacing, "sample")
         check_keyframe_warp(keyframe_warp, "sample")
@@ -263,7 +265,7 @@ class MotionDiffusionModule(L.LightningModule):
         if (self.anchor_start if anchor_start is None else anchor_start) and self.abs_root:
             keyed = None if keys is None else keys[1][:, 0] if keys[1].ndim == 2 else keys[1][:, 0].any(-1)
             warp = StartAnchor(self.mean, self.std, None if keyed is None else ~keyed.to(self.device), warp)
-        gen = torch.Generator(device=self.device).manual_seed(seed) if seed is not None else None
+        gen = noise_source(seed, self.device)  # one seed: the batch's generator; one per sample: SampleNoise
         kw = dict(cond=cond, steps=steps, spacing=spacing, impute=impute, warp=warp, generator=gen, device=self.device,
                   progress=progress, autocast_dtype=autocast_dtype)
         was_training = self.training
