@@ -256,17 +256,18 @@ def test_keyframe_loss_weight_adds_the_keyframe_rows_term(stage0_ckpt):
 
 
 def test_stage2_validation_logs_scene_gain(stage0_ckpt, stage1_adapters, tmp_path):
-    """val/scene_gain = loss with the null scene - loss with the scene: exactly 0 at the zero-initialised
-    start (SceneCo is the identity), non-zero once SceneCo has trained."""
+    """val/scene_gain = loss with the null scene - loss with the scene, val/room_gain = loss with another
+    clip's grid - loss with its own: both exactly 0 at the zero-initialised start (SceneCo is the identity),
+    non-zero once SceneCo has trained."""
     torch.manual_seed(0)
     s2 = SceneAware(base_ckpt=str(stage0_ckpt), adapters=str(stage1_adapters), **TINY_VIT)
     trainer = L.Trainer(default_root_dir=tmp_path, logger=False, enable_progress_bar=False, enable_model_summary=False,
                         limit_val_batches=1)
     first = trainer.validate(s2, FakeDataModule(mixed=True), verbose=False)[0]
-    assert first["val/scene_gain"] == 0.0 and first["val/loss"] > 0
+    assert first["val/scene_gain"] == 0.0 and first["val/room_gain"] == 0.0 and first["val/loss"] > 0
     _fit(s2, FakeDataModule(mixed=True), tmp_path, steps=3)
     again = trainer.validate(s2, FakeDataModule(mixed=True), verbose=False)[0]
-    assert again["val/scene_gain"] != 0.0
+    assert again["val/scene_gain"] != 0.0 and again["val/room_gain"] != 0.0
 
 
 def test_stage2_keyframe_free_share_of_scene_samples(stage0_ckpt, stage1_adapters):

@@ -190,8 +190,11 @@ class SceneAware(AdaptedStage):
         return loss
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
-        """Scene-motion loss with the scene, and ``scene_gain``: the same loss with the null scene minus it
-        (same t, noise and keyframes). A gain above zero says the SceneCo layers use the scene."""
+        """Scene-motion loss with the scene, ``scene_gain``: the same loss with the null scene minus it, and
+        ``room_gain``: the loss with another clip's grid of the batch (S′, the batch's grids rolled by one)
+        minus it (same t, noise and keyframes). A scene gain above zero says the SceneCo layers use the
+        scene; a room gain above zero that they use what this clip's room holds, not only what every room's
+        grid says (the D(∅,S) vs D(∅,S′) rows of the evaluation, on the val split)."""
         sb = batch["scene"] if "scene" in batch and isinstance(batch["scene"], dict) else batch
         x0 = sb["motion"]
         g = torch.Generator().manual_seed(3000 + batch_idx)
@@ -202,6 +205,10 @@ class SceneAware(AdaptedStage):
         losses = self._scene_loss(sb, t, x_t, drop=no_drop, generator=g)
         null = self._scene_loss(sb, t, x_t, drop=~no_drop, generator=torch.Generator().set_state(state))
         losses["scene_gain"] = null["loss"] - losses["loss"]
+        if x0.shape[0] > 1:
+            other = self._scene_loss({**sb, "scene": sb["scene"].roll(1, 0)}, t, x_t, drop=no_drop,
+                                     generator=torch.Generator().set_state(state))
+            losses["room_gain"] = other["loss"] - losses["loss"]
         self.log_losses(self.eval_prefix, losses, x0.shape[0])
 
     # ------------------------------------------------------------------ sampling
