@@ -1,6 +1,8 @@
 """``sceneadapt evaluate``: the paper's tables from saved models, an evaluation recipe in, a report out.
 
     sceneadapt evaluate -c recipes/eval/demo.yaml [--out DIR] [--replications N] [--num-samples N]
+    sceneadapt evaluate -c recipes/eval/demo.yaml --devices 2          # two processes (gloo on CPU)
+    sceneadapt evaluate -c recipes/eval/paper.yaml --plan              # samples per row, estimated time
 
 Runs MDM (Stage 0), SceneAdapt over the w_s grid, extra scene rows (e.g. the single-stage SceneCo
 ablation) and, for inbetweening, imputation / LoRA / CaKey (+ ablations) over the evaluation set
@@ -13,8 +15,17 @@ ablation) and, for inbetweening, imputation / LoRA / CaKey (+ ablations) over th
 - ``report.md``, ``report.html`` and PNG plots (:mod:`sceneadapt.eval.report`).
 
 It ends by printing the main table and the report's path. Bad input (a missing file, a checkpoint
-of the wrong class, an adapter file of the wrong kind, a malformed recipe) is one line, exit 2,
-before anything is written.
+of the wrong class, an adapter file of the wrong kind, a malformed recipe, more ``--devices`` than the
+machine has, ``--num-nodes`` without a launcher, records of another evaluation, a damaged record) is one
+line, exit 2, before anything is written.
+
+Scale (docs/scale.md): the work is cut into shards, one batch of one row in one replication
+(:mod:`sceneadapt.eval.shard`), that ``--devices`` processes (or GPUs) on ``--num-nodes`` nodes share
+through Lightning Fabric (:mod:`sceneadapt.eval.launch`); each shard's record is written under
+``<out>/shards/`` as it finishes (:mod:`sceneadapt.eval.records`), so a killed run started again resumes
+where it stopped, and rank 0 joins the records into the report (:mod:`sceneadapt.eval.assemble`): the same
+``results.json`` for any number of processes. ``--plan`` prints what a recipe costs before it runs
+(:mod:`sceneadapt.eval.plan`).
 """
 
 from __future__ import annotations
@@ -27,11 +38,13 @@ import sys
 import time
 from pathlib import Path
 
-from sceneadapt.checks import check_device
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
-from sceneadapt.motion.warp import KEYFRAME_WARPS
+from sceneadapt.errors import InputError
+from sceneadapt.eval.launch import STRATEGIES
+from sceneadapt.eval.shard import assign
 from sceneadapt.io import atomic_write, check_output_dir, staged_output
+from sceneadapt.motion.warp import KEYFRAME_WARPS
 from sceneadapt.precision import add_precision_argument
 
 FORMAT, VERSION = "sceneadapt-evaluation", 1
@@ -50,7 +63,15 @@ def evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keyframe-warp", choices=KEYFRAME_WARPS,
                    help="override sampling.keyframe_warp (none | root | all): warp x0 through the keyframes of every row that has them")
     add_precision_argument(p)
-    p.add_argument("--device", default="cpu", help="torch device for generation (cpu, cuda)")
+    p.add_argument("--device", default="cpu", help="torch device for generation (cpu, cuda, cuda:N with one device)")
+    p.add_argument("--devices", type=int, default=1,
+                   help="processes per node: CPU processes, or GPUs with --device cuda (docs/scale.md)")
+    p.add_argument("--num-nodes", type=int, default=1, help="nodes, under srun / torchrun --nnodes (docs/scale.md)")
+    p.add_argument("--strategy", choices=STRATEGIES, default="auto", help="Lightning strategy (auto: ddp when several processes)")
+    p.add_argument("--fresh", action="store_true",
+                   help="discard the shard records of an earlier, unfinished run in the output folder instead of resuming")
+    p.add_argument("--plan", action="store_true",
+                   help="print the samples per row and the estimated time here and on N devices (a short calibration), run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -83,9 +104,17 @@ def _machine(device: str) -> dict[str, object]:
 
 
 def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | None = None, device: str = "cpu",
-        log=print) -> tuple[dict, dict]:
-    """Evaluate a recipe; returns ``(results, report paths)``. Importable for tests and benchmarks."""
+        devices: int = 1, num_nodes: int = 1, strategy: str = "auto", fresh: bool = False, relaunchable: bool = False,
+        log=print) -> tuple[dict | None, dict]:
+    """Evaluate a recipe; returns ``(results, report paths)`` on rank 0 (``(None, {})`` on the others).
+
+    Importable for tests and benchmarks. Several processes (``devices`` × ``num_nodes`` > 1) need a launcher
+    (torchrun, srun) or ``relaunchable`` (the ``sceneadapt`` command, which Lightning runs again per process).
+    Shard records of an unfinished run of the same evaluation in ``<out>/shards`` are resumed (``fresh``:
+    discarded); they are removed once the report is written."""
+    from sceneadapt.eval.launch import LaunchConfig, Ranks, external_launcher
     from sceneadapt.eval.recipe import check_files, load_recipe
+    from sceneadapt.eval.records import ShardStore, evaluation_manifest
     from sceneadapt.eval.runner import Evaluation
 
     t0 = time.perf_counter()
@@ -93,37 +122,99 @@ def run(recipe_path: str | Path, *, out: str | None = None, overrides: dict | No
     if out:
         recipe = recipe.with_out(out)
     check_files(recipe, recipe_path)
-    check_device(device)
+    launch = LaunchConfig.from_options(device, devices, num_nodes, strategy)
+    if launch.world_size > 1 and external_launcher() is None and not relaunchable:
+        raise InputError("--devices", "several processes need the `sceneadapt evaluate` command (Lightning starts the "
+                                      "others with its command line) or a launcher such as torchrun")
+    ranks = Ranks(launch)
+    if ranks.world_size > 1:
+        plain = log
+        log = lambda s: plain(f"[rank {ranks.rank}/{ranks.world_size}] {s}")  # noqa: E731
     out_dir = Path(recipe.out)
     check_output_dir(out_dir, ["results.json", "report.md", "report.html"])
-    ev = Evaluation(recipe, device=device, log=log).load()
+    ev = Evaluation(recipe, device=str(ranks.device), log=log).load()
     ev.load_data()
+    items = ev.work_items()
+    store = ShardStore(out_dir / "shards")
+    resolved = {"sampling precision": str(getattr(ev, "common", {}).get("autocast_dtype") or "fp32"),
+                "device type": ranks.device.type}
+    manifest = evaluation_manifest(recipe, resolved)
+    if not fresh:
+        store.check(manifest)  # read-only, in every process: a changed recipe stops before any process starts
+    ranks.launch()
+    done = ranks.share(ranks.phase(lambda: _prepare(store, manifest, items, fresh, log) if ranks.rank == 0 else []),
+                       [it.key for it in items])
+    todo = [it for it in items if it.key not in done]
+    mine = assign(todo, ranks.world_size)[ranks.rank]
+    t_run = time.perf_counter()
+    ranks.phase(lambda: _run_shards(ev, mine, store, manifest.digest, log))
+    if ranks.rank != 0:
+        return None, {}
+    ev.timings["run_s"] = time.perf_counter() - t_run
+    run_info = {"world_size": ranks.world_size, "num_nodes": launch.num_nodes, "launcher": external_launcher() or "sceneadapt",
+                "shards": len(items), "resumed_shards": len(done)}
     with staged_output(out_dir) as stage:  # the report set appears whole or not at all
-        results, paths = _run_into(ev, recipe, recipe_path, device, stage, out_dir, t0)
+        results, paths = _run_into(ev, items, store, manifest.digest, recipe, recipe_path, str(ranks.device), stage,
+                                   out_dir, t0, run_info)
+    store.clear()  # the samples/ files hold every record now
     return results, {k: out_dir / Path(p).relative_to(stage) for k, p in paths.items()}
 
 
-def _run_into(ev, recipe, recipe_path, device: str, stage: Path, out_dir: Path, t0: float) -> tuple[dict, dict]:
-    """Run the evaluation writing every file into ``stage`` (``out_dir`` is where they will live)."""
-    from sceneadapt.eval.report import write_report
-    from sceneadapt.eval.claims import check_claims
+def _prepare(store, manifest, items, fresh: bool, log) -> list[str]:
+    """Rank 0, before any shard runs: start over (``fresh``) or check and keep the records found; write the
+    manifest. Returns the keys of the shards already done (each record read and its checksum verified)."""
+    if fresh:
+        store.clear()
+    store.check(manifest)
+    store.write_manifest(manifest)
+    keys = {it.key for it in items}
+    done = sorted(keys & store.existing())
+    for key in done:
+        store.read(key, manifest.digest)  # a damaged record stops the run here, by name
+    if done:
+        log(f"resuming: {len(done)} of {len(items)} shards are done already ({store.folder})")
+    return done
 
-    tables = ev.run(stage)
+
+def _run_shards(ev, mine, store, digest: str, log) -> None:
+    """This rank's shards, each record written the moment it is finished."""
+    from sceneadapt.eval.shard import Progress
+
+    progress = Progress(mine, log)
+    for item in mine:
+        t0 = time.perf_counter()
+        parts, info = ev.run_item(item)
+        store.write(item.key, parts, digest, info)
+        progress.finished(item, time.perf_counter() - t0)
+
+
+def _run_into(ev, items, store, digest, recipe, recipe_path, device: str, stage: Path, out_dir: Path, t0: float,
+              run_info: dict) -> tuple[dict, dict]:
+    """Join the shard records and write every file of the report into ``stage`` (``out_dir`` is where they will live)."""
+    from sceneadapt.eval.assemble import assemble
+    from sceneadapt.eval.claims import check_claims
+    from sceneadapt.eval.report import write_report
+
+    t_merge = time.perf_counter()
+    tables = assemble(ev, items, lambda it: store.read(it.key, digest), stage)
+    n = ev.num_per_replication()
     results = {
         "format": FORMAT, "version": VERSION, "recipe_path": str(recipe_path), "recipe": recipe.to_dict(),
         "seed": recipe.protocol.seed, "versions": _versions(), "machine": _machine(device),
-        "protocol": {"replications": recipe.protocol.replications, "num_samples": min(recipe.protocol.num_samples, len(ev.real.entries)),
+        "protocol": {"replications": recipe.protocol.replications, "num_samples": n,
                      "max_frames": ev.max_frames, "local_grid": ev.grid_spec.to_dict(),
                      "interval": "1.96 * std / sqrt(replications), std with ddof 0 (T2M protocol)",
-                     "r_precision_batch": 32, "diversity_pairs": min(recipe.protocol.diversity_pairs,
-                                                                     min(recipe.protocol.num_samples, len(ev.real.entries)) - 1),
-                     "fid_reference": "ground-truth test motions of the same entries (real row: training motions)"},
+                     "r_precision_batch": 32, "diversity_pairs": min(recipe.protocol.diversity_pairs, n - 1),
+                     "fid_reference": "ground-truth test motions of the same entries (real row: training motions)",
+                     "seeds": "one per (replication, entry), the same in every row (common random numbers), "
+                              "whatever the number of processes (eval/shard.py)"},
         "evalset": {"path": recipe.evalset.path, "entries": len(ev.real.entries), "dropped": ev.real.dropped},
-        "tables": tables, "notes": ev.notes,
+        "tables": tables, "notes": ev.notes, "run": run_info,
     }
     results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"], tables["scene_inbetween"], tables["probes"])
     if recipe.save_joints:  # the viewer plays the saved world joints of the Table 1 rows side by side
         results["viewer"] = f"sceneadapt view {out_dir}"
+    ev.timings["merge_s"] = time.perf_counter() - t_merge
     results["timings"] = {**{k: round(v, 3) for k, v in ev.timings.items()}, "total_s": round(time.perf_counter() - t0, 3)}
     paths = write_report(results, stage)
     with atomic_write(stage / "results.json", "w") as f:
@@ -132,9 +223,7 @@ def _run_into(ev, recipe, recipe_path, device: str, stage: Path, out_dir: Path, 
     return results, paths
 
 
-def evaluate_main(args: argparse.Namespace) -> int:
-    from sceneadapt.eval.report import main_table
-
+def _overrides(args: argparse.Namespace) -> dict:
     overrides = {}
     for key, value in (("protocol.replications", args.replications), ("protocol.num_samples", args.num_samples),
                        ("sampling.steps", args.steps), ("sampling.sampler", args.sampler),
@@ -143,8 +232,26 @@ def evaluate_main(args: argparse.Namespace) -> int:
                        ("sampling.precision", args.precision)):
         if value is not None:
             overrides[key] = value
+    return overrides
+
+
+def evaluate_main(args: argparse.Namespace) -> int:
+    from sceneadapt.eval.launch import PeerFailed, spawned_by_lightning
+    from sceneadapt.eval.report import main_table
+
     log = (lambda s: None) if args.quiet else (lambda s: print(f"sceneadapt evaluate: {s}", file=sys.stderr))
-    results, paths = run(args.config, out=args.out, overrides=overrides, device=args.device, log=log)
+    if args.plan:
+        from sceneadapt.eval.plan import plan_main
+
+        return plan_main(args.config, out=args.out, overrides=_overrides(args), device=args.device, devices=args.devices,
+                         num_nodes=args.num_nodes, log=log)
+    try:
+        results, paths = run(args.config, out=args.out, overrides=_overrides(args), device=args.device, devices=args.devices,
+                             num_nodes=args.num_nodes, strategy=args.strategy, fresh=args.fresh, relaunchable=True, log=log)
+    except PeerFailed as e:  # rank 0 reports it; a process Lightning started beside it leaves quietly
+        return 0 if spawned_by_lightning() else e.code
+    if results is None:  # not rank 0: rank 0 prints the tables
+        return 0
     print(main_table(results))
     for c in results["claims"]:
         print(f"[{c['status']}] {c['claim']}")

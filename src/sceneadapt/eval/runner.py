@@ -1,11 +1,13 @@
-"""One evaluation run: load everything a recipe names, generate every method row over the
-evaluation set for each replication, score per sample, save the arrays and aggregate.
+"""One evaluation: load everything a recipe names, then run its shards, each one batch of one method row
+in one replication (:mod:`sceneadapt.eval.shard`), scoring per sample; :mod:`sceneadapt.eval.assemble`
+joins the shards' records into the rows' per-sample files and metrics.
 
 Protocol (docs/facts.md §5.2, scaled by the recipe): each replication draws ``num_samples``
 evaluation-set entries without replacement (seeded by ``(seed, r)``); every method row sees the
 same entries, lengths (the ground-truth segment's, at most the model's 196 frames), batches and
 sampling seeds (common random numbers, so differences between rows are not sampling noise of the
-starting noise). Table 1 rows generate from the caption and, for SceneAdapt rows, the entry's local
+starting noise); each entry's seed is its own (:func:`~sceneadapt.eval.shard.entry_seeds`), so a sample
+does not depend on its batch mates, nor on how many processes share the run. Table 1 rows generate from the caption and, for SceneAdapt rows, the entry's local
 occupancy grid; the clip's frame 0 is placed at the entry's start pose. Table 3 rows inbetween the
 ground-truth clip of the same entry from keyframes every ``keyframe_stride`` frames (random phase,
 first and last frames always), with no text: the same input for imputation, LoRA and CaKey, as
@@ -14,21 +16,21 @@ Stage 1 is trained with the null text.
 
 from __future__ import annotations
 
-import math
+import copy
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
 from sceneadapt.errors import InputError
 from sceneadapt.eval import protocol as P
+from sceneadapt.eval import shard as S
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
 from sceneadapt.eval.rows import MethodRow, Role
-from sceneadapt.eval.scores import aggregate, record_metrics
-from sceneadapt.io import atomic_write
+from sceneadapt.eval.scores import aggregate
 from sceneadapt.scene import LocalGridSpec
 
 
@@ -53,10 +55,6 @@ class Row:
                 "generate_s": round(self.seconds, 3)}
 
 
-def _slug(name: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
-
-
 def _adapter_kinds(path: str) -> dict:
     from sceneadapt.adapters import read_adapter_config
 
@@ -70,6 +68,7 @@ class Evaluation:
         self.recipe, self.device, self.log = recipe, torch.device(device), log
         self.notes: list[str] = []
         self.timings: dict[str, float] = {}
+        self.scene_ib = None  # Table 4's runner, set by work_items when the recipe has it
 
     # ------------------------------------------------------------------ loading
     def load(self) -> "Evaluation":
@@ -199,25 +198,161 @@ class Evaluation:
         self.timings["load_data_s"] = time.perf_counter() - t0
         return self
 
-    # ------------------------------------------------------------------ running
-    def _save(self, out: Path, name: str, rec: dict[str, np.ndarray]) -> str:
-        rel = f"samples/{name}.npz"
-        with atomic_write(out / rel) as f:
-            np.savez(f, **rec)
-        return rel
-
+    # ------------------------------------------------------------------ shards
     def replication_entries(self, rep: int, n: int) -> tuple[np.ndarray, np.random.Generator]:
         """Replication ``rep``'s ``n`` entries (sorted indices into the evaluation set, drawn without replacement
         from ``protocol.seed`` and ``rep``) and the generator that drew them (the real rows draw on from it)."""
         rng = np.random.default_rng([self.recipe.protocol.seed, rep])
         return np.sort(rng.choice(len(self.real.entries), n, replace=False)), rng
 
+    def num_per_replication(self) -> int:
+        return min(self.recipe.protocol.num_samples, len(self.real.entries))
+
     def batches(self, ids: np.ndarray, rep: int):
-        """Entries sorted by length (short batches pad less), chunks of ``batch_size`` with their seeds."""
+        """``(b, chunk, seeds)``: the entries sorted by length cut into ``batch_size`` chunks
+        (:func:`~sceneadapt.eval.shard.length_batches`), each entry with its own sampling seed."""
         r = self.recipe
-        order = ids[np.argsort(-self.real.lengths[ids], kind="stable")]
-        for b, s in enumerate(range(0, len(order), r.sampling.batch_size)):
-            yield b, order[s:s + r.sampling.batch_size], r.protocol.seed * 100_003 + rep * 1009 + b
+        for b, chunk in enumerate(S.length_batches(ids, self.real.lengths, r.sampling.batch_size)):
+            yield b, chunk, S.entry_seeds(r.protocol.seed, rep, chunk)
+
+    def work_items(self) -> list[S.WorkItem]:
+        """Every shard of the run in the order one process runs them (replication by replication: the real rows,
+        Table 1's rows batch by batch, Table 3's, Table 4's; the probes last), with their estimated costs."""
+        r, n = self.recipe, self.num_per_replication()
+        if n < r.protocol.num_samples:
+            self.notes.append(f"num_samples {r.protocol.num_samples} > {len(self.real.entries)} usable entries: "
+                              f"each replication uses all {n}.")
+        self.scene_ib = self._scene_inbetween()
+        steps, items = r.sampling.steps, []
+        for rep in range(r.protocol.replications):
+            ids, _ = self.replication_entries(rep, n)
+            chunks = [chunk for _, chunk, _ in self.batches(ids, rep)]
+            frames = [S.batch_frames(self.real.lengths[c]) for c in chunks]
+            if r.real_motion:
+                items.append(S.WorkItem("real", -1, rep, -1, "real motion", 0.05 * sum(frames)))
+            for kind, rows in (("scene", self.scene_rows), ("inbetween", self.inbetween_rows)):
+                for i, row in enumerate(rows):
+                    terms = S.guidance_terms(row.role)
+                    items += [S.WorkItem(kind, i, rep, b, row.name, steps * terms * f) for b, f in enumerate(frames)]
+            if self.scene_ib is not None:
+                items += self.scene_ib.work_items(rep, steps)
+        if r.probes.enabled and any(row.role == Role.SCENEADAPT for row in self.scene_rows):
+            runs, T = 9, r.probes.seconds * 20  # ~9 sampling runs of probes.num starts (eval/probes.py)
+            items.append(S.WorkItem("probes", -1, -1, -1, "probes", runs * 3 * steps * r.probes.num * T))
+        return items
+
+    def run_item(self, item: S.WorkItem) -> tuple[dict[str, dict[str, np.ndarray]], dict]:
+        """One shard's parts (per-sample arrays by part name) and JSON info; the same in any process."""
+        if item.kind == "real":
+            return self._real_parts(item.rep), {}
+        if item.kind == "probes":
+            return {}, {"rows": self._sampled_probes()}
+        if item.kind == "table4":
+            return {"part": self.scene_ib.run_part(item.row, item.rep, item.batch)}, {}
+        ids, _ = self.replication_entries(item.rep, self.num_per_replication())
+        _, chunk, seeds = list(self.batches(ids, item.rep))[item.batch]
+        if item.kind == "scene":
+            return {"part": self._scene_part(self.scene_rows[item.row], chunk, seeds)}, {}
+        return {"part": self._inbetween_part(self.inbetween_rows[item.row], chunk, seeds)}, {}
+
+    def _scene_inbetween(self):
+        """Table 4's runner when the recipe has both a Stage 1 CaKey file and a SceneAdapt file, else None."""
+        from sceneadapt.eval.scene_inbetween import SceneInbetween
+
+        r = self.recipe
+        stage1 = next((x for x in self.inbetween_rows if x.role == Role.CAKEY), None)
+        stage2 = next((x for x in self.scene_rows if x.role == Role.SCENEADAPT), None)
+        if not (r.scene_inbetween.enabled and stage1 and stage2):
+            return None
+        return SceneInbetween(r, self.stage0, stage1.model, stage2.model, self.scenes, self.log, self.device, self.common)
+
+    def _sampled_probes(self) -> list[dict]:
+        """The probes that sample (obstacle, turned room, furniture only): :func:`~sceneadapt.eval.probes.evaluation_probes`
+        shown only the SceneAdapt row, so it runs no paired difference (that one reads the merged records)."""
+        from sceneadapt.eval.probes import evaluation_probes
+
+        view = copy.copy(self)
+        view.scene_rows = [row for row in self.scene_rows if row.role == Role.SCENEADAPT]
+        return evaluation_probes(view, None)
+
+    def _real_parts(self, rep: int) -> dict[str, dict[str, np.ndarray]]:
+        """Replication ``rep``'s real-motion rows: ``real`` (and, with an evaluator, its ``train_ref`` FID
+        reference, the two degradations ``shuffled`` / ``time_shuffled`` and, with inbetweening rows, ``gt``)."""
+        r, ents = self.recipe, self.real.entries
+        ids, rng = self.replication_entries(rep, self.num_per_replication())
+        lengths = torch.from_numpy(self.real.lengths[ids])
+        T = int(lengths.max())
+        joints = torch.zeros(len(ids), T, 22, 3)
+        for k, i in enumerate(ids):
+            joints[k, : len(self.real_joints[i])] = self.real_joints[i]
+        world = P.place_in_scene(joints, [ents[i] for i in ids])
+        rec = {"entry": ids, "lengths": lengths.numpy(), **self._placement(ids),
+               **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids]),
+               **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in ids]),
+               **P.coverage_scores(joints, lengths, self.grid_spec)}
+        if r.save_joints:
+            rec["world_joints"] = world.numpy()
+        if self.embedder is None:  # a world check: scene metrics only
+            return {"real": rec}
+        train_ids = rng.choice(len(self.train_emb), min(len(ids), len(self.train_emb)), replace=False)
+        rec.update(motion_emb=self.real_emb[ids], text_emb=self.eval_text[ids])
+        parts = {"real": rec, "train_ref": {"motion_emb": self.train_emb[train_ids]}}
+        # Two degradations of the same clips, both against the training reference as the real row:
+        # every feature channel permuted across all frames of all clips (per-channel marginals kept, the
+        # body's structure lost), and each clip's frames permuted in time (poses kept, motion lost).
+        clips = [self.real.features[i] for i in ids]
+        flat = np.concatenate(clips)
+        flat = np.take_along_axis(flat, np.argsort(rng.random(flat.shape), axis=0), axis=0)
+        mixed = np.split(flat, np.cumsum([len(c) for c in clips])[:-1])
+        for name, degraded in (("shuffled", mixed), ("time_shuffled", [c[rng.permutation(len(c))] for c in clips])):
+            feats, lens = P.pad_clips(degraded)
+            parts[name] = {"entry": ids, "lengths": lens.numpy(), "motion_emb": self.embedder.motion(feats, lens),
+                           "text_emb": self.eval_text[ids]}
+        if self.inbetween_rows:
+            gt = P.inbetween_scores(joints, joints, P.valid_mask(lengths, T), lengths, self.stage0.fps)
+            parts["gt"] = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids],
+                           "text_emb": self.eval_text[ids], **gt}
+        return parts
+
+    def _placement(self, ids: np.ndarray) -> dict[str, np.ndarray]:
+        """Where each clip was placed: ``scene`` (N,) names and ``start`` (N, 3) = x, z, heading; and the
+        caption's clip (``text_id``, for per-family tables)."""
+        ents = [self.real.entries[i] for i in ids]
+        return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents]),
+                "text_id": np.array([e.text_id for e in ents])}
+
+    def scene_batch(self, chunk: np.ndarray, seed: int | Sequence[int], model=None, other_room: bool = False) -> dict[str, Any]:
+        """What a Table 1 row's ``sample`` takes for the entries ``chunk``: generation text embeddings, lengths,
+        the seed(s) (one per entry in an evaluation) and, for a scene ``model`` (None: Stage 0), the local grids
+        in its grid spec: the entries' own, or (``other_room``) their partners' in another room
+        (:func:`protocol.other_room_partners`)."""
+        batch = {"text": self.gen_text[chunk], "lengths": torch.from_numpy(self.real.lengths[chunk]), "seed": seed}
+        if model is not None:
+            spec, grid_ids = model.grid_spec, self.partners[chunk] if other_room else chunk
+            batch["grids"] = {spec: self.scenes.local_grids([self.real.entries[i] for i in grid_ids], list(grid_ids), spec)}
+        return batch
+
+    def _scene_part(self, row: Row, chunk: np.ndarray, seeds: list[int]) -> dict[str, np.ndarray]:
+        """One batch of a Table 1 row: its per-sample scores (and world joints when saved) and ``seconds``."""
+        ents = self.real.entries
+        batch = self.scene_batch(chunk, seeds, None if row.role == Role.STAGE0 else row.model,
+                                 other_room=row.role == Role.SCENE_TERM_OTHER)
+        lengths = batch["lengths"]
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            x = row.sample(batch)
+        seconds = time.perf_counter() - t0
+        with torch.inference_mode():
+            canon = row.model.to_joints(x).cpu()
+            world = P.place_in_scene(canon, [ents[i] for i in chunk])
+        part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
+                "text_emb": self.eval_text[chunk], **self._placement(chunk),
+                **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk]),
+                **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in chunk]),
+                **P.coverage_scores(canon, lengths, self.grid_spec), "seconds": np.array(seconds)}
+        if self.recipe.save_joints:
+            part["world_joints"] = world.numpy()
+        return part
 
     def _gt_batch(self, chunk: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Ground truth of ``chunk`` in the stage's feature space: normalised global root ``(B, T, 263)``."""
@@ -233,177 +368,35 @@ class Evaluation:
     def _embed(self, model, x: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
         return self.embedder.motion(P.to_relative(model.denormalize(x).cpu(), lengths), lengths)
 
-    def run(self, out: Path) -> dict[str, Any]:
-        r = self.recipe
-        n_all = len(self.real.entries)
-        n = min(r.protocol.num_samples, n_all)
-        if n < r.protocol.num_samples:
-            self.notes.append(f"num_samples {r.protocol.num_samples} > {n_all} usable entries: each replication uses all {n}.")
-        self.real_row = Row("Real motion (test vs train)", Role.REAL, "scene")
-        self.shuffled_row = Row("Real motion, features shuffled across clips", Role.SHUFFLED, "scene")
-        self.time_shuffled_row = Row("Real motion, frames shuffled in time", Role.SHUFFLED_TIME, "scene")
-        self.gt_row = Row("Ground truth", Role.GT, "inbetween")
-        self.real_ref = None  # the real row's record, named as the FID reference of the generated rows
-        scene_ib = self._scene_inbetween()
-        t0 = time.perf_counter()
-        for rep in range(r.protocol.replications):
-            ids, rng = self.replication_entries(rep, n)
-            if r.real_motion:
-                self._real_rows(out, rep, ids, rng)
-            for row in self.scene_rows:
-                self._run_scene_row(out, rep, ids, row)
-            for row in self.inbetween_rows:
-                self._run_inbetween_row(out, rep, ids, row)
-            if scene_ib is not None:
-                scene_ib.run_replication(out, rep)
-            self.log(f"replication {rep + 1}/{r.protocol.replications} done ({time.perf_counter() - t0:.0f} s)")
-        self.timings["run_s"] = time.perf_counter() - t0
-        real = [self.real_row] + ([self.shuffled_row, self.time_shuffled_row] if self.embedder is not None else [])
-        scene = (real if r.real_motion else []) + self.scene_rows
-        inbetween = ([self.gt_row] + self.inbetween_rows) if self.inbetween_rows else []
-        from sceneadapt.eval.probes import evaluation_probes
-
-        return {"scene_t2m": [x.result() for x in scene], "inbetween": [x.result() for x in inbetween],
-                "scene_inbetween": scene_ib.results() if scene_ib is not None else [],
-                "probes": evaluation_probes(self, out)}
-
-    def _scene_inbetween(self):
-        """Table 4's runner when the recipe has both a Stage 1 CaKey file and a SceneAdapt file, else None."""
-        from sceneadapt.eval.scene_inbetween import SceneInbetween
-
-        r = self.recipe
-        stage1 = next((x for x in self.inbetween_rows if x.role == Role.CAKEY), None)
-        stage2 = next((x for x in self.scene_rows if x.role == Role.SCENEADAPT), None)
-        if not (r.scene_inbetween.enabled and stage1 and stage2):
-            return None
-        return SceneInbetween(r, self.stage0, stage1.model, stage2.model, self.scenes, self.log, self._finish,
-                              self.device, self.common)
-
-    def _finish(self, out: Path, row: Row, rep: int, rec: dict, reference: str | None, ref_emb) -> None:
-        name = self._save(out, f"{_slug(row.name)}_rep{rep}", rec)
-        row.files.append({"record": name, "fid_reference": reference})
-        metrics = record_metrics(rec, ref_emb, self.recipe.protocol.seed + rep, self.recipe.protocol.diversity_pairs)
-        row.per_rep.append({k: (v if math.isfinite(v) else None) for k, v in metrics.items()})
-
-    def _real_rows(self, out: Path, rep: int, ids: np.ndarray, rng: np.random.Generator) -> None:
-        r, ents = self.recipe, self.real.entries
-        lengths = torch.from_numpy(self.real.lengths[ids])
-        T = int(lengths.max())
-        joints = torch.zeros(len(ids), T, 22, 3)
-        for k, i in enumerate(ids):
-            joints[k, : len(self.real_joints[i])] = self.real_joints[i]
-        world = P.place_in_scene(joints, [ents[i] for i in ids])
-        rec = {"entry": ids, "lengths": lengths.numpy(), **self._placement(ids),
-               **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids]),
-               **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in ids]),
-               **P.coverage_scores(joints, lengths, self.grid_spec)}
-        if r.save_joints:
-            rec["world_joints"] = world.numpy()
-        if self.embedder is None:  # a world check: scene metrics only
-            self._finish(out, self.real_row, rep, rec, None, None)
-            return
-        train_ids = rng.choice(len(self.train_emb), min(len(ids), len(self.train_emb)), replace=False)
-        train_ref = self._save(out, f"real_train_rep{rep}", {"motion_emb": self.train_emb[train_ids]})
-        rec.update(motion_emb=self.real_emb[ids], text_emb=self.eval_text[ids])
-        self._finish(out, self.real_row, rep, rec, train_ref, self.train_emb[train_ids])
-        self.real_ref = self.real_row.files[-1]["record"]
-        # Two degradations of the same clips, both against the training reference as the real row:
-        # every feature channel permuted across all frames of all clips (per-channel marginals kept, the
-        # body's structure lost), and each clip's frames permuted in time (poses kept, motion lost).
-        clips = [self.real.features[i] for i in ids]
-        flat = np.concatenate(clips)
-        flat = np.take_along_axis(flat, np.argsort(rng.random(flat.shape), axis=0), axis=0)
-        mixed = np.split(flat, np.cumsum([len(c) for c in clips])[:-1])
-        for row, degraded in ((self.shuffled_row, mixed), (self.time_shuffled_row, [c[rng.permutation(len(c))] for c in clips])):
-            feats, lens = P.pad_clips(degraded)
-            srec = {"entry": ids, "lengths": lens.numpy(), "motion_emb": self.embedder.motion(feats, lens),
-                    "text_emb": self.eval_text[ids]}
-            self._finish(out, row, rep, srec, train_ref, self.train_emb[train_ids])
-        if self.inbetween_rows:
-            gt = P.inbetween_scores(joints, joints, P.valid_mask(lengths, T), lengths, self.stage0.fps)
-            grec = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids],
-                    "text_emb": self.eval_text[ids], **gt}
-            self._finish(out, self.gt_row, rep, grec, train_ref, self.train_emb[train_ids])
-
-    def _placement(self, ids: np.ndarray) -> dict[str, np.ndarray]:
-        """Where each clip was placed: ``scene`` (N,) names and ``start`` (N, 3) = x, z, heading; and the
-        caption's clip (``text_id``, for per-family tables)."""
-        ents = [self.real.entries[i] for i in ids]
-        return {"scene": np.array([e.scene for e in ents]), "start": np.array([[e.x, e.z, e.heading] for e in ents]),
-                "text_id": np.array([e.text_id for e in ents])}
-
-    def scene_batch(self, chunk: np.ndarray, seed: int, model=None, other_room: bool = False) -> dict[str, Any]:
-        """What a Table 1 row's ``sample`` takes for the entries ``chunk``: generation text embeddings, lengths,
-        the batch's seed and, for a scene ``model`` (None: Stage 0), the local grids in its grid spec: the
-        entries' own, or (``other_room``) their partners' in another room (:func:`protocol.other_room_partners`)."""
-        batch = {"text": self.gen_text[chunk], "lengths": torch.from_numpy(self.real.lengths[chunk]), "seed": seed}
-        if model is not None:
-            spec, grid_ids = model.grid_spec, self.partners[chunk] if other_room else chunk
-            batch["grids"] = {spec: self.scenes.local_grids([self.real.entries[i] for i in grid_ids], list(grid_ids), spec)}
-        return batch
-
-    def _run_scene_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
-        ents, parts, seconds = self.real.entries, [], 0.0
-        for _, chunk, seed in self.batches(ids, rep):
-            batch = self.scene_batch(chunk, seed, None if row.role == Role.STAGE0 else row.model,
-                                     other_room=row.role == Role.SCENE_TERM_OTHER)
-            lengths = batch["lengths"]
-            t0 = time.perf_counter()
-            with torch.inference_mode():
-                x = row.sample(batch)
-            seconds += time.perf_counter() - t0
-            with torch.inference_mode():
-                canon = row.model.to_joints(x).cpu()
-                world = P.place_in_scene(canon, [ents[i] for i in chunk])
-            part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
-                    "text_emb": self.eval_text[chunk], **self._placement(chunk),
-                    **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk]),
-                    **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in chunk]),
-                    **P.coverage_scores(canon, lengths, self.grid_spec)}
-            if self.recipe.save_joints:
-                part["world_joints"] = [w for w in world.numpy()]
-            parts.append(part)
-        rec = self._collect_joints(parts)
-        rec["seconds"] = np.array(seconds)
-        row.seconds += seconds
-        self._finish(out, row, rep, rec, self.real_ref, self.real_emb[rec["entry"]])
-
-    def _collect_joints(self, parts: list[dict]) -> dict[str, np.ndarray]:
-        """Like :meth:`_collect`, with per-clip joints padded to one length when saved."""
-        joints = [j for p in parts for j in p.pop("world_joints", [])]
-        rec = P.concat_records(parts)
-        if joints:
-            T = max(len(j) for j in joints)
-            rec["world_joints"] = np.stack([np.pad(j, ((0, T - len(j)), (0, 0), (0, 0))) for j in joints])
-        return rec
-
-    def inbetween_batch(self, chunk: np.ndarray, seed: int) -> dict[str, Any]:
+    def inbetween_batch(self, chunk: np.ndarray, seed: int | Sequence[int]) -> dict[str, Any]:
         """What a Table 3 row's ``sample`` takes for the entries ``chunk``: their clips as the keyframes' source
         (``keyframes``, normalised global-root features ``(B, T, 263)``), ``lengths``, ``key_mask`` ``(B, T)``
-        (every ``inbetween.keyframe_stride`` frames from a phase drawn from ``seed``, first and last set), the
-        seed and the generation text embeddings (the rows sample with null text)."""
+        (every ``inbetween.keyframe_stride`` frames from a random phase, first and last set), the seed(s) and the
+        generation text embeddings (the rows sample with null text). One seed draws the batch's phases; with one
+        sampling seed per entry, each entry's phase comes from a stream derived from its seed
+        (:data:`~sceneadapt.eval.shard.KEYFRAMES`), so it too is the entry's own."""
         from sceneadapt.stages import sample_keyframe_mask
 
         gt, lengths = self._gt_batch(chunk)
-        g = torch.Generator().manual_seed(seed)
-        key_mask = sample_keyframe_mask(lengths, gt.shape[1], self.recipe.inbetween.keyframe_stride, generator=g)
+        T, stride = gt.shape[1], self.recipe.inbetween.keyframe_stride
+        if isinstance(seed, (int, np.integer)):
+            key_mask = sample_keyframe_mask(lengths, T, stride, generator=torch.Generator().manual_seed(int(seed)))
+        else:
+            phase_seeds = S.entry_seeds(self.recipe.protocol.seed, 0, seed, S.KEYFRAMES)
+            key_mask = torch.cat([sample_keyframe_mask(lengths[i:i + 1], T, stride, generator=torch.Generator().manual_seed(s))
+                                  for i, s in enumerate(phase_seeds)])
         return {"text": self.gen_text[chunk], "lengths": lengths, "seed": seed, "keyframes": gt, "key_mask": key_mask}
 
-    def _run_inbetween_row(self, out: Path, rep: int, ids: np.ndarray, row: Row) -> None:
-        parts, seconds = [], 0.0
-        for _, chunk, seed in self.batches(ids, rep):
-            batch = self.inbetween_batch(chunk, seed)
-            gt, lengths, key_mask = batch["keyframes"], batch["lengths"], batch["key_mask"]
-            t0 = time.perf_counter()
-            with torch.inference_mode():
-                x = row.sample(batch)
-            seconds += time.perf_counter() - t0
-            with torch.inference_mode():
-                pred_j, gt_j = row.model.to_joints(x).cpu(), self.stage0.to_joints(gt.to(self.device)).cpu()
-            parts.append({"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
-                          "text_emb": self.eval_text[chunk], "key_frames": key_mask.sum(1).numpy(),
-                          **P.inbetween_scores(pred_j, gt_j, key_mask, lengths, self.stage0.fps)})
-        rec = P.concat_records(parts)
-        rec["seconds"] = np.array(seconds)
-        row.seconds += seconds
-        self._finish(out, row, rep, rec, self.real_ref, self.real_emb[rec["entry"]])
+    def _inbetween_part(self, row: Row, chunk: np.ndarray, seeds: list[int]) -> dict[str, np.ndarray]:
+        """One batch of a Table 3 row: per-sample MJPE / skating scores, embeddings and ``seconds``."""
+        batch = self.inbetween_batch(chunk, seeds)
+        gt, lengths, key_mask = batch["keyframes"], batch["lengths"], batch["key_mask"]
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            x = row.sample(batch)
+        seconds = time.perf_counter() - t0
+        with torch.inference_mode():
+            pred_j, gt_j = row.model.to_joints(x).cpu(), self.stage0.to_joints(gt.to(self.device)).cpu()
+        return {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
+                "text_emb": self.eval_text[chunk], "key_frames": key_mask.sum(1).numpy(),
+                **P.inbetween_scores(pred_j, gt_j, key_mask, lengths, self.stage0.fps), "seconds": np.array(seconds)}

@@ -17,33 +17,37 @@ MJPE key / all against the ground truth, foot skating, and grid coverage.
 The split is taken by the rule the evaluation set was drawn under (its file's ``config``: ``split_by`` and
 the fractions, :func:`~sceneadapt.eval.evalset.evalset_split`; ``"auto"`` for a file that predates them),
 so under a room split Table 4's clips are in the held-out rooms, as the other tables' start poses are.
+
+Each clip's sampling seed and keyframe phase are its own (:func:`~sceneadapt.eval.shard.entry_seeds` of the
+clip's index, stream :data:`~sceneadapt.eval.shard.TABLE4`), so a batch of one row is a shard any process
+can run (:mod:`sceneadapt.eval.shard`).
 """
 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import torch
 
 from sceneadapt.eval import protocol as P
+from sceneadapt.eval import shard as S
 from sceneadapt.eval.rows import Role
 
 
 class SceneInbetween:
-    """Runs Table 4 next to an :class:`~sceneadapt.eval.runner.Evaluation`, one replication at a time
-    (each replication: every clip of the split, new keyframe phases and sampling seeds)."""
+    """Table 4 next to an :class:`~sceneadapt.eval.runner.Evaluation`: per replication, every clip of the split
+    with new keyframe phases and sampling seeds; one shard per (row, replication, batch)."""
 
     def __init__(self, recipe, stage0, stage1, stage2, scenes: P.Scenes, log: Callable[[str], None],
-                 finish: Callable, device: torch.device, common: dict):
+                 device: torch.device, common: dict):
         from sceneadapt.datamodules import TrumansDataModule
         from sceneadapt.eval.evalset import evalset_split
         from sceneadapt.eval.runner import Row
 
         self.recipe, self.stage0, self.stage1, self.stage2 = recipe, stage0, stage1, stage2
-        self.scenes, self.log, self.finish, self.device = scenes, log, finish, device
+        self.scenes, self.log, self.device = scenes, log, device
         self.common = common  # steps, sampler, precision: as the evaluation's other rows
         spec = stage2.grid_spec
         frames = int(stage0.max_frames)
@@ -61,61 +65,64 @@ class SceneInbetween:
         if len(self.data) == 0:
             log(f"Table 4: the {recipe.scene_inbetween.split} split of {recipe.data.trumans} has no scene clips; left out")
 
-    def _batches(self):
+    @property
+    def has_clips(self) -> bool:
+        return len(self.data) > 0
+
+    def _batch(self, b: int) -> tuple[range, dict]:
         from sceneadapt.datamodules.trumans import TrumansCollate
 
-        collate = TrumansCollate(self.stage0.max_frames)
         bs = self.recipe.sampling.batch_size
-        for start in range(0, len(self.data), bs):
-            yield start // bs, collate([self.data[i] for i in range(start, min(start + bs, len(self.data)))])
+        clips = range(b * bs, min((b + 1) * bs, len(self.data)))
+        return clips, TrumansCollate(self.stage0.max_frames)([self.data[i] for i in clips])
 
-    def run_replication(self, out: Path, rep: int) -> None:
+    def work_items(self, rep: int, steps: int) -> list[S.WorkItem]:
+        """Replication ``rep``'s shards: every batch of each row (the ground truth's cost only its scoring)."""
+        if not self.has_clips:
+            return []
+        bs, frames = self.recipe.sampling.batch_size, float(self.stage0.max_frames)
+        sizes = [min(bs, len(self.data) - s) for s in range(0, len(self.data), bs)]
+        return [S.WorkItem("table4", i, rep, b, f"Table 4: {row.name}",
+                           (0.05 if row.role == Role.SCENE_GT else steps * S.guidance_terms(row.role)) * n * frames)
+                for i, row in enumerate(self.rows) for b, n in enumerate(sizes)]
+
+    def run_part(self, row_index: int, rep: int, b: int) -> dict[str, np.ndarray]:
+        """Batch ``b`` of row ``row_index`` in replication ``rep``: its per-clip scores (and ``seconds``)."""
         from sceneadapt.scene import to_world
         from sceneadapt.stages import sample_keyframe_mask
 
-        if len(self.data) == 0:
-            return
-        r = self.recipe
-        parts: dict[str, list[dict]] = {row.role: [] for row in self.rows}
-        seconds = {row.role: 0.0 for row in self.rows}
-        for b, batch in self._batches():
-            seed = r.protocol.seed * 100_003 + rep * 1009 + b + 77_777
-            gt, lengths = batch["motion"], batch["lengths"]
-            T = gt.shape[1]
-            key_mask = sample_keyframe_mask(lengths, T, r.scene_inbetween.keyframe_stride, generator=torch.Generator().manual_seed(seed))
-            grids = batch["scene"]
-            place = dict(origin_xz=batch["start_xz"].double(), heading=batch["start_heading"].double(),
-                         scale=batch["start_scale"].double(), floor=batch["start_floor"].double())
-            sdfs = [self.scenes.sdf(n) for n in batch["scene_name"]]
-            with torch.inference_mode():
-                gt_j = self.stage0.to_joints(gt.to(self.device)).cpu()
-            for row in self.rows:
-                t0 = time.perf_counter()
-                with torch.inference_mode():
-                    if row.role == Role.SCENE_GT:
-                        pred = gt_j
-                    else:
-                        common = dict(self.common, seed=seed)
-                        if row.role == Role.STAGE1:
-                            x = row.model.sample_inbetween(gt, key_mask, lengths, **common)
-                        else:
-                            x = row.model.sample_scene(torch.zeros(len(gt), row.model.text_dim), lengths, grids, w_t=0.0,
-                                                       w_s=row.w_s, keyframes=gt, key_mask=key_mask, **common)
-                        pred = row.model.to_joints(x).cpu()
-                seconds[row.role] += time.perf_counter() - t0
-                world = to_world(pred.double(), **place).float()
-                parts[row.role].append({
-                    "lengths": lengths.numpy(), "key_frames": key_mask.sum(1).numpy(),
-                    **P.scene_scores(world, lengths, sdfs), **P.coverage_scores(pred, lengths, self.spec),
-                    **P.inbetween_scores(pred, gt_j, key_mask, lengths, self.stage0.fps)})
-        for row in self.rows:
-            rec = P.concat_records(parts[row.role])
-            if row.role != Role.SCENE_GT:
-                rec["seconds"] = np.array(seconds[row.role])
-                row.seconds += seconds[row.role]
-            self.finish(out, row, rep, rec, None, None)
-        self.log(f"Table 4 replication {rep + 1}: {len(self.data)} scene clips")
+        r, row = self.recipe, self.rows[row_index]
+        clips, batch = self._batch(b)
+        seeds = S.entry_seeds(r.protocol.seed, rep, list(clips), S.TABLE4)
+        gt, lengths = batch["motion"], batch["lengths"]
+        T = gt.shape[1]
+        key_mask = torch.cat([sample_keyframe_mask(lengths[i:i + 1], T, r.scene_inbetween.keyframe_stride,
+                                                   generator=torch.Generator().manual_seed(s)) for i, s in enumerate(seeds)])
+        place = dict(origin_xz=batch["start_xz"].double(), heading=batch["start_heading"].double(),
+                     scale=batch["start_scale"].double(), floor=batch["start_floor"].double())
+        sdfs = [self.scenes.sdf(n) for n in batch["scene_name"]]
+        with torch.inference_mode():
+            gt_j = self.stage0.to_joints(gt.to(self.device)).cpu()
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            if row.role == Role.SCENE_GT:
+                pred = gt_j
+            else:
+                common = dict(self.common, seed=seeds)
+                if row.role == Role.STAGE1:
+                    x = row.model.sample_inbetween(gt, key_mask, lengths, **common)
+                else:
+                    x = row.model.sample_scene(torch.zeros(len(gt), row.model.text_dim), lengths, batch["scene"], w_t=0.0,
+                                               w_s=row.w_s, keyframes=gt, key_mask=key_mask, **common)
+                pred = row.model.to_joints(x).cpu()
+        seconds = time.perf_counter() - t0
+        world = to_world(pred.double(), **place).float()
+        part = {"lengths": lengths.numpy(), "key_frames": key_mask.sum(1).numpy(),
+                **P.scene_scores(world, lengths, sdfs), **P.coverage_scores(pred, lengths, self.spec),
+                **P.inbetween_scores(pred, gt_j, key_mask, lengths, self.stage0.fps)}
+        if row.role != Role.SCENE_GT:
+            part["seconds"] = np.array(seconds)
+        return part
 
     def results(self) -> list[dict[str, Any]]:
-        return [row.result() for row in self.rows] if len(self.data) else []
-
+        return [row.result() for row in self.rows] if self.has_clips else []
