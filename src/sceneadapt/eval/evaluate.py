@@ -192,12 +192,20 @@ def _run_into(ev, items, store, digest, recipe, recipe_path, device: str, stage:
               run_info: dict) -> tuple[dict, dict]:
     """Join the shard records and write every file of the report into ``stage`` (``out_dir`` is where they will live)."""
     from sceneadapt.eval.assemble import assemble
-    from sceneadapt.eval.claims import check_claims
-    from sceneadapt.eval.report import write_report
 
     t_merge = time.perf_counter()
     tables = assemble(ev, items, lambda it: store.read(it.key, digest), stage)
-    n = ev.num_per_replication()
+    results = results_of(ev, tables, recipe_path, device, out_dir, run_info)
+    ev.timings["merge_s"] = time.perf_counter() - t_merge
+    results["timings"] = {**{k: round(v, 3) for k, v in ev.timings.items()}, "total_s": round(time.perf_counter() - t0, 3)}
+    return results, write_results(results, stage)
+
+
+def results_of(ev, tables: dict, recipe_path, device: str, out_dir: Path, run_info: dict) -> dict:
+    """``results.json``'s content (timings aside) from an evaluation's joined ``tables``, its claims checked."""
+    from sceneadapt.eval.claims import check_claims
+
+    recipe, n = ev.recipe, ev.num_per_replication()
     results = {
         "format": FORMAT, "version": VERSION, "recipe_path": str(recipe_path), "recipe": recipe.to_dict(),
         "seed": recipe.protocol.seed, "versions": _versions(), "machine": _machine(device),
@@ -214,13 +222,18 @@ def _run_into(ev, items, store, digest, recipe, recipe_path, device: str, stage:
     results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"], tables["scene_inbetween"], tables["probes"])
     if recipe.save_joints:  # the viewer plays the saved world joints of the Table 1 rows side by side
         results["viewer"] = f"sceneadapt view {out_dir}"
-    ev.timings["merge_s"] = time.perf_counter() - t_merge
-    results["timings"] = {**{k: round(v, 3) for k, v in ev.timings.items()}, "total_s": round(time.perf_counter() - t0, 3)}
+    return results
+
+
+def write_results(results: dict, stage: Path) -> dict:
+    """The report (markdown, HTML, plots) and ``results.json`` into ``stage``; the report's paths."""
+    from sceneadapt.eval.report import write_report
+
     paths = write_report(results, stage)
     with atomic_write(stage / "results.json", "w") as f:
         json.dump(results, f, indent=1, allow_nan=False)
         f.write("\n")
-    return results, paths
+    return paths
 
 
 def _overrides(args: argparse.Namespace) -> dict:

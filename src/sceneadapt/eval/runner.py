@@ -71,7 +71,8 @@ class Evaluation:
         self.scene_ib = None  # Table 4's runner, set by work_items when the recipe has it
 
     # ------------------------------------------------------------------ loading
-    def load(self) -> "Evaluation":
+    def load(self, embedder: bool = True) -> "Evaluation":
+        """Load the evaluator (unless ``embedder`` is False: a cost plan that samples only) and every model row."""
         from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
 
         r, t0 = self.recipe, time.perf_counter()
@@ -79,7 +80,7 @@ class Evaluation:
         self.inbetween_rows: list[Row] = []
         self.grid_spec = LocalGridSpec()  # the grid coverage is measured against (the SceneAdapt model's, below)
         self.stage0 = None
-        self.embedder = None if r.evaluator is None else P.load_embedder(r.evaluator.kind, r.evaluator.path)
+        self.embedder = None if r.evaluator is None or not embedder else P.load_embedder(r.evaluator.kind, r.evaluator.path)
         if r.stage0 is None:  # a world check: real-motion rows only
             self.timings["load_models_s"] = time.perf_counter() - t0
             return self
@@ -229,11 +230,11 @@ class Evaluation:
             chunks = [chunk for _, chunk, _ in self.batches(ids, rep)]
             frames = [S.batch_frames(self.real.lengths[c]) for c in chunks]
             if r.real_motion:
-                items.append(S.WorkItem("real", -1, rep, -1, "real motion", 0.05 * sum(frames)))
+                items.append(S.WorkItem("real", -1, rep, -1, "real motion", 0.05 * sum(frames), sum(frames)))
             for kind, rows in (("scene", self.scene_rows), ("inbetween", self.inbetween_rows)):
                 for i, row in enumerate(rows):
                     terms = S.guidance_terms(row.role)
-                    items += [S.WorkItem(kind, i, rep, b, row.name, steps * terms * f) for b, f in enumerate(frames)]
+                    items += [S.WorkItem(kind, i, rep, b, row.name, steps * terms * f, f) for b, f in enumerate(frames)]
             if self.scene_ib is not None:
                 items += self.scene_ib.work_items(rep, steps)
         if r.probes.enabled and any(row.role == Role.SCENEADAPT for row in self.scene_rows):

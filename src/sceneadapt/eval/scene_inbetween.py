@@ -69,11 +69,11 @@ class SceneInbetween:
     def has_clips(self) -> bool:
         return len(self.data) > 0
 
-    def _batch(self, b: int) -> tuple[range, dict]:
+    def _batch(self, b: int, size: int | None = None) -> tuple[range, dict]:
         from sceneadapt.datamodules.trumans import TrumansCollate
 
         bs = self.recipe.sampling.batch_size
-        clips = range(b * bs, min((b + 1) * bs, len(self.data)))
+        clips = range(b * bs, min((b + 1) * bs, len(self.data), b * bs + (size or bs)))
         return clips, TrumansCollate(self.stage0.max_frames)([self.data[i] for i in clips])
 
     def work_items(self, rep: int, steps: int) -> list[S.WorkItem]:
@@ -83,16 +83,17 @@ class SceneInbetween:
         bs, frames = self.recipe.sampling.batch_size, float(self.stage0.max_frames)
         sizes = [min(bs, len(self.data) - s) for s in range(0, len(self.data), bs)]
         return [S.WorkItem("table4", i, rep, b, f"Table 4: {row.name}",
-                           (0.05 if row.role == Role.SCENE_GT else steps * S.guidance_terms(row.role)) * n * frames)
+                           (0.05 if row.role == Role.SCENE_GT else steps * S.guidance_terms(row.role)) * n * frames, n * frames)
                 for i, row in enumerate(self.rows) for b, n in enumerate(sizes)]
 
-    def run_part(self, row_index: int, rep: int, b: int) -> dict[str, np.ndarray]:
-        """Batch ``b`` of row ``row_index`` in replication ``rep``: its per-clip scores (and ``seconds``)."""
+    def run_part(self, row_index: int, rep: int, b: int, size: int | None = None) -> dict[str, np.ndarray]:
+        """Batch ``b`` of row ``row_index`` in replication ``rep``: its per-clip scores (and ``seconds``); ``size``:
+        only its first clips (a cost plan's calibration)."""
         from sceneadapt.scene import to_world
         from sceneadapt.stages import sample_keyframe_mask
 
         r, row = self.recipe, self.rows[row_index]
-        clips, batch = self._batch(b)
+        clips, batch = self._batch(b, size)
         seeds = S.entry_seeds(r.protocol.seed, rep, list(clips), S.TABLE4)
         gt, lengths = batch["motion"], batch["lengths"]
         T = gt.shape[1]

@@ -29,8 +29,9 @@ NOISE, TABLE4, KEYFRAMES = 0, 1, 2
 @dataclass(frozen=True)
 class WorkItem:
     """One shard: ``kind`` (:data:`KINDS`), the row it belongs to (index into the kind's rows; -1: none),
-    replication and batch; ``label`` names the row in progress lines; ``cost`` is its estimated relative cost
-    (denoiser frame-evaluations: steps × guidance terms × frames), used to balance the ranks."""
+    replication and batch; ``label`` names the row in progress lines; ``frames`` the frames it computes (batch
+    size × padded length); ``cost`` its estimated relative cost (denoiser frame-evaluations: steps × guidance
+    terms × frames), used to balance the ranks."""
 
     kind: str
     row: int
@@ -38,6 +39,7 @@ class WorkItem:
     batch: int
     label: str
     cost: float
+    frames: float = 0.0
 
     @property
     def key(self) -> str:
@@ -101,25 +103,37 @@ def makespan(items: Sequence[WorkItem], world_size: int, seconds_of=lambda it: i
 
 class Progress:
     """Progress lines of one rank with the time left, per row and for the rank, from the seconds per cost unit
-    measured so far on this rank (the estimate sharpens as shards finish)."""
+    measured so far on this rank for each kind of shard (a kind not run yet: the sampling kinds' rate), so the
+    estimate sharpens as shards finish."""
 
     def __init__(self, items: Sequence[WorkItem], log, prefix: str = ""):
         self.log, self.prefix = log, prefix
         self.left = {it.key: it for it in items}
-        self.done_cost, self.seconds = 0.0, 0.0
+        self.cost: dict[str, float] = {}
+        self.seconds: dict[str, float] = {}
+
+    def _rate(self, kind: str) -> float | None:
+        if self.cost.get(kind):
+            return self.seconds[kind] / self.cost[kind]
+        sampled = [k for k in ("scene", "inbetween", "table4", "probes") if self.cost.get(k)]
+        return sum(self.seconds[k] for k in sampled) / sum(self.cost[k] for k in sampled) if sampled else None
+
+    def _eta(self, items) -> str:
+        rates = [(self._rate(i.kind), i.cost) for i in items]
+        if any(r is None for r, _ in rates):
+            return "time left: after the first sampled shard"
+        return "~" + _duration(sum(r * c for r, c in rates))
 
     def finished(self, item: WorkItem, seconds: float) -> None:
         self.left.pop(item.key, None)
-        self.done_cost += item.cost
-        self.seconds += seconds
-        rate = self.seconds / self.done_cost if self.done_cost > 0 else 0.0
+        self.cost[item.kind] = self.cost.get(item.kind, 0.0) + item.cost
+        self.seconds[item.kind] = self.seconds.get(item.kind, 0.0) + seconds
         row_left = [i for i in self.left.values() if i.label == item.label]
-        eta_row = rate * sum(i.cost for i in row_left)
-        eta_all = rate * sum(i.cost for i in self.left.values())
-        what = f"{item.label}, replication {item.rep + 1}" + (f", batch {item.batch + 1}" if item.batch >= 0 else "")
-        row = f"{len(row_left)} shard(s) of the row left here (~{_duration(eta_row)})" if row_left else "row done here"
-        self.log(f"{self.prefix}{what} done in {seconds:.1f} s; {row}; ~{_duration(eta_all)} left on this rank "
-                 f"({len(self.left)} shard(s))")
+        what = item.label + (f", replication {item.rep + 1}" if item.rep >= 0 else "") + \
+            (f", batch {item.batch + 1}" if item.batch >= 0 else "")
+        row = f"{len(row_left)} shard(s) of the row left here ({self._eta(row_left)})" if row_left else "row done here"
+        rest = f"{self._eta(self.left.values())} left on this rank ({len(self.left)} shard(s))" if self.left else "this rank is done"
+        self.log(f"{self.prefix}{what} done in {seconds:.1f} s; {row}; {rest}")
 
 
 def _duration(seconds: float) -> str:
