@@ -12,8 +12,8 @@ and scales it to them:
   (batch size × padded length) times the frames of all its shards.
 - **files are absent** (the paper recipe's placeholder paths): each absent model is an untrained stand-in
   of the default architecture (the paper's: MDM 512 × 8, the default CaKey, SceneCo and voxel ViT) and
-  sampling alone is timed, on clips of ``max_frames`` frames (HumanML3D's cap, so an upper bound), at up to
-  5 of the recipe's steps, scaled per step; what needs the data (scoring, real rows, Table 4, probes,
+  sampling alone is timed, on 2 clips of ``max_frames`` frames (HumanML3D's cap, so an upper bound), at up
+  to 5 of the recipe's steps, scaled per step and per frame; what needs the data (scoring, real rows, Table 4, probes,
   loading, the report) is left out, and the plan says so.
 
 On N devices: the shards shared by :func:`~sceneadapt.eval.shard.assign` as the run shares them, each at its
@@ -41,7 +41,7 @@ from sceneadapt.errors import InputError
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.rows import Role
 
-CAL_BATCH, CAL_PROBES, STAND_IN_STEPS = 16, 4, 5
+CAL_BATCH, CAL_PROBES, STAND_IN_BATCH, STAND_IN_STEPS = 16, 4, 2, 5
 
 
 @dataclass
@@ -120,22 +120,24 @@ def _stand_ins(recipe, folder: Path, notes: list[str]):
     inbetween = dataclasses.replace(ib, lora=(ib.lora if have(ib.lora) else stand_in("lora")) if ib.lora else None,
                                     cakey=(ib.cakey if have(ib.cakey) else stand_in("cakey")) if ib.cakey else None,
                                     extra=extra(ib.extra, "cakey"))
-    absent = [k for k, f in recipe.required_files() if not have(f)] + [f"extra row {x.name!r}" for x in sc.extra + ib.extra
-                                                                      if not have(x.adapters)]
+    absent = [k for k, f in recipe.required_files() if not have(f) and k != "evaluator"]
+    absent += [f"extra row {x.name!r}" for x in sc.extra + ib.extra if not have(x.adapters)]
     if absent:
         notes.append(f"absent, planned with untrained stand-ins of the default architecture: {', '.join(absent)}")
     notes.append("sampling alone is timed (the data is not read): scoring, the real rows, Table 4, the probes, "
                  "loading and the report are not in the estimate; clips assumed max_frames long (an upper bound)")
+    steps = min(recipe.sampling.steps, STAND_IN_STEPS)  # sampled at a few steps, scaled per step
     return dataclasses.replace(recipe, stage0=stage0, scene=scene, inbetween=inbetween, real_motion=False,
+                               sampling=dataclasses.replace(recipe.sampling, steps=steps),
                                scene_inbetween=dataclasses.replace(recipe.scene_inbetween, enabled=False),
                                probes=dataclasses.replace(recipe.probes, enabled=False))
 
 
-def _calibration_chunk(ev) -> np.ndarray:
-    """Up to :data:`CAL_BATCH` entries of replication 0 around its median length."""
+def _calibration_chunk(ev, size: int) -> np.ndarray:
+    """Up to ``size`` entries of replication 0 around its median length."""
     ids, _ = ev.replication_entries(0, ev.num_per_replication())
     order = S.length_batches(ids, ev.real.lengths, len(ids))[0]
-    k = min(CAL_BATCH, ev.recipe.sampling.batch_size, len(order))
+    k = min(size, ev.recipe.sampling.batch_size, len(order))
     start = max(0, min(len(order) - k, len(order) // 2 - k // 2))
     return order[start:start + k]
 
@@ -179,16 +181,16 @@ def _warm_up(ev, chunk: np.ndarray, seeds: list[int], full: bool) -> float:
     return total
 
 
-def _calibrate(ev, items: list[S.WorkItem], full: bool, folder: Path) -> tuple[dict[str, float], dict[str, float]]:
-    """Estimated seconds per shard and the fixed costs from timed calibration runs (module docstring)."""
+def _calibrate(ev, items: list[S.WorkItem], full: bool, folder: Path, steps_scale: float = 1.0) -> tuple[dict[str, float], dict[str, float]]:
+    """Estimated seconds per shard and the fixed costs from timed calibration runs (module docstring); sampling
+    times are multiplied by ``steps_scale`` (the run's steps over the calibration's)."""
     r = ev.recipe
-    chunk = _calibration_chunk(ev)
+    chunk = _calibration_chunk(ev, CAL_BATCH if full else STAND_IN_BATCH)
     seeds = S.entry_seeds(r.protocol.seed, 0, chunk)
     frames = S.batch_frames(ev.real.lengths[chunk])
     fixed = {"scene grids": _grid_seconds(ev, chunk) if full else 0.0, "warm-up": _warm_up(ev, chunk, seeds, full)}
     per_frame: dict[tuple[str, int], float] = {}
     parts: dict[tuple[str, int], dict] = {}  # calibration records, for the merge and report timing
-    steps_scale = 1.0 if full else r.sampling.steps / min(r.sampling.steps, STAND_IN_STEPS)
     for kind, rows in (("scene", ev.scene_rows), ("inbetween", ev.inbetween_rows)):
         for i, row in enumerate(rows):
             if full:
@@ -301,6 +303,7 @@ def make_plan(recipe_path: str | Path, *, out: str | None = None, overrides: dic
         recipe = recipe.with_out(out)
     check_device(device)
     notes: list[str] = []
+    planned = recipe  # what the plan is for (a stand-in plan samples at fewer steps)
     try:
         check_files(recipe, recipe_path)
         full = True
@@ -328,12 +331,12 @@ def make_plan(recipe_path: str | Path, *, out: str | None = None, overrides: dic
         notes += ev.notes
         log("calibrating ...")
         t_cal = time.perf_counter()
-        seconds, fixed = _calibrate(ev, items, full, folder)
+        seconds, fixed = _calibrate(ev, items, full, folder, planned.sampling.steps / recipe.sampling.steps)
         calibration_s = time.perf_counter() - t_cal
     fixed = {"start-up": (age + import_s) if full else 0.0, "loading": loading, "metrics": 0.0, "report": 0.0, **fixed}
     rows = _row_table(ev, items, seconds)
-    r = recipe.sampling
-    setting = (f"{recipe.protocol.replications} replication(s) × {ev.num_per_replication()} samples, {r.steps} {r.sampler} "
+    r = planned.sampling
+    setting = (f"{planned.protocol.replications} replication(s) × {ev.num_per_replication()} samples, {r.steps} {r.sampler} "
                f"steps, batch {r.batch_size}, on {device} ({_cpu_name()}, {os.cpu_count()} cores, torch threads "
                f"{torch.get_num_threads()})")
     notes.append(f"plan made in {time.perf_counter() - t_start:.0f} s, its calibration {calibration_s:.0f} s")

@@ -137,12 +137,14 @@ class Progress:
 
 
 def _duration(seconds: float) -> str:
-    """``42 s``, ``3.5 min``, ``2.1 h``."""
+    """``42 s``, ``3.5 min``, ``2.1 h``, ``3.2 days``."""
     if seconds < 90:
         return f"{seconds:.0f} s"
     if seconds < 5400:
         return f"{seconds / 60:.1f} min"
-    return f"{seconds / 3600:.1f} h"
+    if seconds < 172800:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
 
 
 def guidance_terms(role: str) -> int:
