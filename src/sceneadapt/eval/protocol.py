@@ -15,6 +15,7 @@ method row and replication, so every number in the report can be recomputed from
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, Sequence
@@ -201,15 +202,24 @@ def to_relative(features_abs: torch.Tensor, lengths: torch.Tensor) -> torch.Tens
 
 # --------------------------------------------------------------------------- scenes
 class Scenes:
-    """SDF grids (one per scene, cached by the release) and local occupancy grids per entry."""
+    """SDF grids (one per scene, cached by the release) and local occupancy grids per entry, on ``device``: the
+    SDF queries of the scores and the local grids run where the evaluation samples (a CUDA GPU or the CPU)."""
 
-    def __init__(self, trumans: str | Path):
+    def __init__(self, trumans: str | Path, device: str | torch.device = "cpu"):
         from sceneadapt.datamodules.trumans_release import TrumansRelease
 
+        self.device = torch.device(device)
+        self._on_device: dict[str, Any] = {}
         self.release = TrumansRelease.open(trumans)
         self._local: dict[tuple, torch.Tensor] = {}
         self._walls: dict[str, Any] = {}
         self._layouts: dict | None = None
+
+    def on(self, device: str | torch.device) -> "Scenes":
+        """The same release and layouts with grids on ``device`` (caches of its own)."""
+        other = copy.copy(self)
+        other.device, other._on_device, other._local, other._walls = torch.device(device), {}, {}, {}
+        return other
 
     def layout(self, scene: str):
         """The room's furniture layout (:class:`~sceneadapt.datamodules.synthetic.layout.RoomLayout`) from the
@@ -231,7 +241,7 @@ class Scenes:
         if scene not in self._walls:
             g = self.release.occupancy(scene)
             bare = OccupancyGrid(walls_only(g.occupancy, g.origin, float(g.spacing[0]), room), g.origin, g.spacing)
-            self._walls[scene] = SDFGrid.from_occupancy(bare, self.release.outside)
+            self._walls[scene] = SDFGrid.from_occupancy(bare, self.release.outside).to(self.device)
         return self._walls[scene]
 
     def furniture_scores(self, world_joints: torch.Tensor, lengths: torch.Tensor, scenes: Sequence[str]) -> dict[str, np.ndarray]:
@@ -256,7 +266,11 @@ class Scenes:
     def sdf(self, scene: str):
         if scene not in self.release.scene_list:
             raise InputError(self.release.root, f"the evaluation set names scene {scene!r}, not in scene_list.npy")
-        return self.release.sdf(scene)
+        if self.device.type == "cpu":
+            return self.release.sdf(scene)
+        if scene not in self._on_device:
+            self._on_device[scene] = self.release.sdf(scene).to(self.device)
+        return self._on_device[scene]
 
     def local_grids(self, entries: Sequence[EvalEntry], ids: Sequence[int], spec=None) -> torch.Tensor:
         """``(B, 1, *spec.shape)`` canonical local occupancy at each entry's start pose, built with ``spec``

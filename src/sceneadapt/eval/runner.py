@@ -180,7 +180,7 @@ class Evaluation:
         if self.real.dropped:
             self.notes.append(f"{self.real.dropped} evaluation-set entries have no clip in the HumanML3D "
                               f"{r.evalset.split} index (length filter) and were left out.")
-        self.scenes = P.Scenes(r.data.trumans)
+        self.scenes = P.Scenes(r.data.trumans, self.device)
         ents = self.real.entries
         self.partners = P.other_room_partners(ents)  # whose grid the D(∅,S′) row gets
         if (self.partners < 0).any() and any(row.role == Role.SCENE_TERM_OTHER for row in self.scene_rows):
@@ -274,6 +274,7 @@ class Evaluation:
 
         view = copy.copy(self)
         view.scene_rows = [row for row in self.scene_rows if row.role == Role.SCENEADAPT]
+        view.scenes = self.scenes.on("cpu")  # the probes add their boxes to the grids on the CPU
         return evaluation_probes(view, None)
 
     def _real_parts(self, rep: int) -> dict[str, dict[str, np.ndarray]]:
