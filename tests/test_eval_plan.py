@@ -1,0 +1,62 @@
+"""``sceneadapt evaluate --plan``: the sample counts of every row, an estimate that adds up, and a plan for a
+recipe whose model files are absent (untrained stand-ins, sampling only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from sceneadapt.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_world: Path, tmp_path_factory) -> dict:
+    from evaluate_fixtures import build_models, write_recipe
+
+    root = tmp_path_factory.mktemp("plan")
+    files = build_models(tiny_world, root / "models")
+    recipe = write_recipe(root / "eval.yaml", tiny_world, files, root / "report", root / "evalset.json",
+                          sampling={"steps": 2, "w_t": 2.5, "batch_size": 16}, protocol={"replications": 3, "num_samples": 32})
+    return {"root": root, "recipe": recipe, "files": files, "world": tiny_world}
+
+
+def test_plan_counts_every_row_and_its_estimate_adds_up(tiny, capsys):
+    from sceneadapt.eval.plan import make_plan
+
+    plan = make_plan(tiny["recipe"], log=lambda s: None)
+    names = [r.name for r in plan.rows]
+    assert "MDM (Stage 0)" in names and "CaKey (ours)" in names and any(n.startswith("Table 4") for n in names)
+    for r in plan.rows:
+        if not r.name.startswith(("Table 4", "probes")):
+            assert (r.samples, r.total) == (32, 96), r
+        assert r.seconds >= 0
+    assert sum(r.seconds for r in plan.rows) == pytest.approx(sum(plan.seconds.values()))
+    f = plan.fixed
+    once = f["start-up"] + f["loading"] + f["scene grids"] + f["warm-up"] + f["metrics"] + f["report"]
+    assert plan.total(1) == pytest.approx(sum(plan.seconds.values()) + once)
+    assert all(plan.total(n) >= plan.total(2 * n) - 1e-9 for n in (2, 4))  # more devices never cost more
+    assert f["loading"] > 0 and f["report"] > 0 and f["start-up"] > 0
+    assert main(["evaluate", "-c", str(tiny["recipe"]), "--plan", "--quiet", "--out", str(tiny["root"] / "o")]) == 0
+    text = capsys.readouterr().out
+    assert "samples/rep" in text and "estimated time here, one process:" in text and "on N devices" in text
+    assert not (tiny["root"] / "o").exists()  # a plan runs nothing
+
+
+def test_plan_of_absent_models_uses_stand_ins(tiny, tmp_path, capsys):
+    """Absent files (the paper recipe's placeholders): the rows are still counted, sampling is timed on stand-ins."""
+    from evaluate_fixtures import write_recipe
+
+    files = dict(tiny["files"])
+    for k in ("stage2", "cakey", "lora"):
+        files[k] = tmp_path / f"absent_{k}.safetensors"
+    recipe = write_recipe(tmp_path / "r.yaml", tiny["world"], files, tmp_path / "out", tiny["root"] / "evalset.json",
+                          sampling={"steps": 2, "w_t": 2.5, "batch_size": 16}, protocol={"replications": 2, "num_samples": 40})
+    assert main(["evaluate", "-c", str(recipe), "--plan", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "stand-ins" in text and "scene.sceneadapt" in text and "sampling alone is timed" in text
+    assert "SceneAdapt (w_s = 1)" in text and "MDM + LoRA" in text
+    row = next(line for line in text.splitlines() if line.startswith("SceneAdapt (w_s = 1)"))
+    assert row.split()[4:6] == ["40", "80"], row
