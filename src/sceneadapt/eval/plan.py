@@ -158,8 +158,12 @@ def _synthetic_batch(ev, row, chunk: np.ndarray, seeds: list[int]) -> dict:
 
 
 def _timed(fn) -> tuple[float, object]:
+    """``(seconds, fn())``, a GPU's queued work included."""
+    sync = torch.cuda.synchronize if torch.cuda.is_available() and torch.cuda.is_initialized() else (lambda: None)
+    sync()
     t0 = time.perf_counter()
     out = fn()
+    sync()
     return time.perf_counter() - t0, out
 
 
