@@ -45,9 +45,11 @@ def main() -> None:
     ap.add_argument("--ws", type=float, default=None, help="scene guidance of the probed sampling (default: the recipe's)")
     ap.add_argument("--num", type=int, default=None, help="starts per probe (default: the recipe's probes.num)")
     ap.add_argument("--adapters", default=None, help="Stage 2 adapter file to probe instead of the recipe's scene.sceneadapt")
+    ap.add_argument("--caption", default=None, help="the text every probe samples with (\"\": no text; default: the recipe's)")
     args = ap.parse_args()
     torch.set_num_threads(2)
-    overrides = {k: v for k, v in (("probes.w_s", args.ws), ("probes.num", args.num), ("scene.sceneadapt", args.adapters))
+    overrides = {k: v for k, v in (("probes.w_s", args.ws), ("probes.num", args.num), ("scene.sceneadapt", args.adapters),
+                                           ("probes.caption", args.caption))
                  if v is not None}
     runs = probe_runs(args.config, args.seeds, overrides)
     cfg = runs[0]["config"]
