@@ -41,11 +41,11 @@ METRIC = VoxelViTConfig(width=32, depth=1, heads=2, pos_encoding="metric")
 BOTH = dict(vit=METRIC, sceneco=ROOT)
 
 
-def layer(query_position: str = "root", seed: int = 0) -> SceneCoAdapter:
+def layer(query_position: str = "root", seed: int = 0, distance_bias: float = 0.0) -> SceneCoAdapter:
     spec = BackboneSpec(blocks="b.*", hook="attn", layout="batch_first", prefix_tokens=1, width=32)
     torch.manual_seed(seed)
     cfg = SceneCoConfig(scene_dim=DS, num_patches=4, heads=2, query_position=query_position,
-                        patch_layout=LAYOUT4 if query_position == "root" else None)
+                        patch_layout=LAYOUT4 if query_position == "root" else None, distance_bias=distance_bias)
     return SceneCoAdapter(cfg, spec, 0)
 
 
@@ -119,9 +119,10 @@ def test_the_query_code_moves_the_output_once_w_o_is_trained():
         layer("root")(h, AdapterContext(scene=s), lay)
 
 
+@pytest.mark.parametrize("distance_bias", [0.0, 0.5])
 @pytest.mark.parametrize("has_scene", [None, [True, False, True], [False, False, False]])
-def test_folded_sampling_form_equals_the_direct_form(has_scene, monkeypatch):
-    sc = layer("root")
+def test_folded_sampling_form_equals_the_direct_form(has_scene, distance_bias, monkeypatch):
+    sc = layer("root", distance_bias=distance_bias)
     perturb(sc, scale=0.3)
     h, s, r = inputs()
     hs = None if has_scene is None else torch.tensor(has_scene)
@@ -141,6 +142,38 @@ def test_folded_sampling_form_equals_the_direct_form(has_scene, monkeypatch):
     torch.testing.assert_close(fast, direct, atol=1e-5, rtol=1e-5)
     assert torch.equal(again, fast)
     torch.testing.assert_close(other, sc(h, AdapterContext(scene=s, has_scene=hs, root_xz=r + 1.0), lay), atol=1e-5, rtol=1e-5)
+
+
+def test_distance_bias_starts_local_and_is_identity_at_init():
+    """With β₀ > 0 each frame's attention starts on the patches nearest its root (and farther patches get less
+    the larger β₀); W_O zero keeps the layer the identity; β is learnable; the option needs root queries."""
+    h, s, r = inputs()
+    lay = TokenLayout(1, 5, 0)
+    r = torch.tensor([[-2.2, -1.8], [2.2, 2.6], [-2.2, 2.6], [2.2, -1.8], [0.0, 0.4]]).expand(3, -1, -1)
+    centres = SceneCoConfig(num_patches=4, patch_layout=LAYOUT4).patch_centres_xz().float()
+    nearest = (r[0][:, None] - centres[None]).square().sum(-1).argmin(-1)  # (5,) the patch under each root
+
+    def near_mass(sc):  # the attention mass each frame puts on its nearest patch, over heads
+        ctx = AdapterContext(scene=s, root_xz=r)
+        q = sc.w_q(sc._query_input(h[:, 1:], ctx, 0)).view(3, 5, 2, -1).transpose(1, 2)
+        k, _ = sc._keys_values(ctx, 3, torch.float32)
+        scores = (q @ k.permute(0, 2, 3, 1)) * q.shape[-1] ** -0.5
+        bias = sc._distance_bias(ctx, 0)
+        if bias is not None:
+            scores = scores + bias.transpose(1, 2)
+        w = scores.softmax(-1)  # (B, H, T, P)
+        return float(w[:, :, torch.arange(5), nearest].mean())
+
+    with torch.no_grad():
+        masses = [near_mass(layer("root", distance_bias=b)) for b in (0.0, 0.2, 2.0)]
+    assert masses[0] < 0.5 < masses[1] < masses[2]  # ~1/4 without; local with, more so with a larger β₀
+    sc = layer("root", distance_bias=0.5)
+    assert torch.equal(sc(h, AdapterContext(scene=s, root_xz=r), lay), h)  # W_O = 0: the identity
+    assert sc.log_beta.requires_grad and sc.log_beta.shape == (2,)
+    with pytest.raises(ValueError, match="distance_bias > 0 needs query_position='root'"):
+        SceneCoConfig(distance_bias=0.5)
+    with pytest.raises(ValueError, match="distance_bias must be a finite number >= 0"):
+        SceneCoConfig(query_position="root", distance_bias=-1.0)
 
 
 # ---------------------------------------------------------------------- Stage 2 with the options

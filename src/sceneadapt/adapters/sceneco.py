@@ -37,10 +37,19 @@ so ``q_i · k_p`` holds a learned function of ``code(r_i)`` and ``code(c_p)``, a
 near the frame's own position. The key term depends on the patch alone, so the folded form above stays
 exact: it rides in ``M``, and the query code enters ``LN(h) + code(r) W_r + b_r`` before the product.
 ``W_O`` is zero-initialised as before: identity at the start of Stage 2 with the option on.
+
+Distance bias (``distance_bias`` β₀ > 0, with ``query_position="root"``; default 0, off): every score gets
+``−β_h ‖r_i − c_p,xz‖²`` (metres², one learnable β_h = exp(log β_h) per head, started at β₀), so each
+head starts by attending to the patches around the frame's own root, and learns how wide to look.
+Measured without it, the learned codes leave attention diffuse (about 25 effective patches of 64, and
+2.6× the uniform mass on the root's patch column in one layer only: benchmarks/RESULTS.md, "Does the
+scene model read the room?"). The bias depends on x_t, so it is added at every step in either form, in
+float32 (softmax over −β d² in bf16 would round away the differences between near patches).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -68,7 +77,9 @@ class SceneCoConfig(AdapterConfig):
     root (x, z) on the queries and of each patch centre on the keys; module docstring);
     ``patch_layout``: where the patches are, ``{"patches": [nx, ny, nz], "extent": [[xlo, xhi], [ylo,
     yhi], [zlo, zhi]]}`` (patches per axis over the canonical box in metres, token order x slowest), None
-    until the stage that owns the scene encoder sets it (Stage 2 does; ``"root"`` needs it)."""
+    until the stage that owns the scene encoder sets it (Stage 2 does; ``"root"`` needs it);
+    ``distance_bias``: β₀ (m⁻²) of the scores' ``−β ‖r − c‖²`` term (module docstring; 0: none, the paper's;
+    > 0 needs ``query_position="root"``)."""
 
     scene_tokens: Literal["patch", "class"] = "patch"
     scene_dim: int | None = None
@@ -79,8 +90,13 @@ class SceneCoConfig(AdapterConfig):
     mask_text_token: bool = True
     query_position: Literal["none", "root"] = "none"
     patch_layout: dict | None = None
+    distance_bias: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.distance_bias, (int, float)) and math.isfinite(self.distance_bias) and self.distance_bias >= 0):
+            raise ValueError(f"SceneCoConfig.distance_bias must be a finite number >= 0, got {self.distance_bias!r}")
+        if self.distance_bias and self.query_position != "root":
+            raise ValueError("SceneCoConfig.distance_bias > 0 needs query_position='root' (the frames' positions)")
         if self.query_position not in QUERY_POSITIONS:
             raise ValueError(f"SceneCoConfig.query_position must be one of {QUERY_POSITIONS}, got {self.query_position!r}")
         if self.query_position == "root" and self.scene_tokens != "patch":
@@ -142,6 +158,10 @@ class SceneCoAdapter(Adapter):
             self.q_pos = nn.Linear(code_dim(2), d)
             self.k_pos = nn.Linear(code_dim(2), da)
             self.register_buffer("patch_code", fourier_code(config.patch_centres_xz()).float(), persistent=False)
+        self.log_beta: nn.Parameter | None = None
+        if config.distance_bias:  # one width per head, started at β₀ (module docstring)
+            self.log_beta = nn.Parameter(torch.full((config.heads,), math.log(config.distance_bias)))
+            self.register_buffer("patch_xz", config.patch_centres_xz().float(), persistent=False)
 
     def scene_tokens(self, ctx: AdapterContext, batch: int, dtype: torch.dtype) -> Tensor:
         """The (B, P, d_s) keys/values source: the context's tokens, the null scene where absent."""
@@ -188,6 +208,18 @@ class SceneCoAdapter(Adapter):
             code = torch.cat([code.new_zeros(B, prefix, code.shape[-1]), code], dim=1)
         return q_in + self.q_pos(code)
 
+    def _distance_bias(self, ctx: AdapterContext, prefix: int) -> Tensor | None:
+        """``(B, S_q, H, P)`` float32 ``−β_h ‖r_i − c_p‖²`` (prefix query rows: 0), or None without the option.
+        ``ctx.root_xz`` was checked by :meth:`_query_input`."""
+        if self.log_beta is None:
+            return None
+        r = ctx.root_xz.float()  # (B, T, 2)
+        d2 = (r[:, :, None, :] - self.patch_xz[None, None]).square().sum(-1)  # (B, T, P)
+        bias = -self.log_beta.exp()[None, None, :, None] * d2[:, :, None, :]  # (B, T, H, P)
+        if prefix:
+            bias = torch.cat([bias.new_zeros(bias.shape[0], prefix, *bias.shape[2:]), bias], dim=1)
+        return bias
+
     def _folded(self, ctx: AdapterContext, B: int, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
         """The scene-only factors of the module docstring: ``M (B', d, H·P)``, ``c (B', 1, H·P)``,
         ``N (B', H·P, d)`` with ``b_O / H`` added to every row of ``N``; ``B' = 1`` when every row of
@@ -216,6 +248,7 @@ class SceneCoAdapter(Adapter):
         motion = h[:, P:]  # queries: motion frames only (the text token gets exactly nothing) unless ablated
         nh, hd = self.heads, self.attn_dim // self.heads
         q_in = self._query_input(motion, ctx, layout.prefix_tokens - P)
+        bias = self._distance_bias(ctx, layout.prefix_tokens - P)
         key = f"sceneco{self.block_index}_{B}_{h.dtype}"
         if ctx.static_active and nh * self.config.num_tokens <= self.attn_dim:  # folded form: fewer FLOPs
             m, c, n = ctx.static(key, self._static_sources(ctx), lambda: self._folded(ctx, B, h.dtype))
@@ -224,7 +257,10 @@ class SceneCoAdapter(Adapter):
                 scores = torch.addmm(c[0], q_in.reshape(-1, q_in.shape[-1]), m[0]).view(B, -1, m.shape[-1])
             else:
                 scores = torch.baddbmm(c, q_in, m)  # (B, T, H·P)
-            weights = scores.unflatten(-1, (nh, -1)).softmax(-1).flatten(-2)
+            scores = scores.unflatten(-1, (nh, -1))
+            if bias is not None:
+                scores = scores.float() + bias
+            weights = scores.softmax(-1).flatten(-2).to(n.dtype)
             if n.shape[0] == 1:
                 new = torch.addmm(motion.reshape(-1, motion.shape[-1]), weights.reshape(-1, weights.shape[-1]), n[0])
                 new = new.view(motion.shape)
@@ -233,7 +269,11 @@ class SceneCoAdapter(Adapter):
         else:
             k, v = ctx.static(key, self._static_sources(ctx), lambda: self._keys_values(ctx, B, h.dtype))
             q = self.w_q(q_in).view(B, -1, nh, hd).transpose(1, 2)
-            att = F.scaled_dot_product_attention(q, k.transpose(1, 2), v.transpose(1, 2))
+            if bias is None:
+                att = F.scaled_dot_product_attention(q, k.transpose(1, 2), v.transpose(1, 2))
+            else:  # the scores in float32 with the bias, as in the folded form
+                scores = (q @ k.permute(0, 2, 3, 1)).float() * hd**-0.5 + bias.transpose(1, 2)  # (B, H, S_q, P)
+                att = scores.softmax(-1).to(v.dtype) @ v.transpose(1, 2)
             new = motion + self.w_o(att.transpose(1, 2).reshape(B, -1, self.attn_dim))
         if ctx.pad_mask is not None:  # padded frames keep their value bit for bit
             pad = ctx.pad_mask
