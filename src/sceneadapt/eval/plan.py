@@ -6,7 +6,7 @@ and scales it to them:
 
 - **the recipe's files are all there** (a run that could start now): every row's shard code (sampling,
   scoring, embedding) on one calibration batch of up to 16 entries of the first replication, around the
-  median length; Table 4's rows on up to 16 clips; the probes with up to 4 starts; one replication's real
+  median length; Table 4's rows on up to 16 clips; the probes at 2 and 6 starts (a fixed part and a part per start); one replication's real
   rows in full; the metrics of one row's record at the run's size; the report by rendering two figures;
   loading as the plan loads, start-up as this process took. A row's estimate is its seconds per frame
   (batch size × padded length) times the frames of all its shards.
@@ -41,7 +41,8 @@ from sceneadapt.errors import InputError
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.rows import Role
 
-CAL_BATCH, CAL_PROBES, STAND_IN_BATCH, STAND_IN_STEPS = 16, 4, 2, 5
+CAL_BATCH, STAND_IN_BATCH, STAND_IN_STEPS = 16, 2, 5
+CAL_PROBES = (2, 6)  # starts the probes are timed at
 
 
 @dataclass
@@ -218,12 +219,16 @@ def _calibrate(ev, items: list[S.WorkItem], full: bool, folder: Path, steps_scal
            for it in items}
     probe_rows: list[dict] = []
     probes = [it for it in items if it.kind == "probes"]
-    if probes:  # the probes sample a few fixed runs of probes.num starts: timed at a few starts, scaled
-        view = copy.copy(ev)
-        num = min(r.probes.num, CAL_PROBES)
-        view.recipe = dataclasses.replace(r, probes=dataclasses.replace(r.probes, num=num))
-        seconds, probe_rows = _timed(view._sampled_probes)
-        out[probes[0].key] = seconds * r.probes.num / num
+    if probes:  # a few sampling runs of probes.num starts each: a fixed part and a part per start, fitted at two sizes
+        sizes = sorted({min(r.probes.num, k) for k in CAL_PROBES})
+        times = []
+        for num in sizes:
+            view = copy.copy(ev)
+            view.recipe = dataclasses.replace(r, probes=dataclasses.replace(r.probes, num=num))
+            seconds, probe_rows = _timed(view._sampled_probes)
+            times.append(seconds)
+        per_start = max(0.0, (times[-1] - times[0]) / (sizes[-1] - sizes[0])) if len(sizes) > 1 else times[0] / sizes[0]
+        out[probes[0].key] = max(times[-1], times[-1] + per_start * (r.probes.num - sizes[-1]))
     if full and parts:
         fixed.update(_merge_and_report_seconds(ev, items, parts, real_parts, probe_rows, folder))
     return out, fixed
