@@ -180,3 +180,20 @@ def test_several_processes_from_python_need_a_launcher(setup, tmp_path):
         pytest.skip("needs two cores")
     with pytest.raises(InputError, match="--devices: several processes need"):
         run(setup["recipe"], out=str(tmp_path / "o"), devices=2, log=lambda s: None)
+
+
+@pytest.mark.ddp
+def test_a_damaged_record_stops_every_rank_with_one_line(setup, tmp_path, monkeypatch):
+    """Two processes: rank 0 finds the damaged record, both stop, and the command prints that one line."""
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("needs two cores")
+    out = tmp_path / "out"
+    keys = _interrupted(setup["recipe"], out, 2, monkeypatch)
+    bad = out / "shards" / f"{keys[0]}.safetensors"
+    bad.write_bytes(b"\x08" + bad.read_bytes()[1:40])
+    res = subprocess.run([sys.executable, "-m", "sceneadapt", "evaluate", "-c", str(setup["recipe"]), "--out", str(out),
+                          "--devices", "2", "--quiet"], capture_output=True, text=True, timeout=600)
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert res.returncode == 2 and len(lines) == 1, res.stderr[-2000:]
+    assert str(bad) in lines[0] and "corrupt shard record" in lines[0]
+    assert not (out / "results.json").exists() and len(_records(out / "shards")) == 2

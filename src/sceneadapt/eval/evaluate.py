@@ -248,6 +248,14 @@ def _overrides(args: argparse.Namespace) -> dict:
     return overrides
 
 
+def _leave_process_group() -> None:
+    """Close the run's process group, if it has one, so that no process leaves it with a warning of its own."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+
+
 def evaluate_main(args: argparse.Namespace) -> int:
     from sceneadapt.eval.launch import PeerFailed, spawned_by_lightning
     from sceneadapt.eval.report import main_table
@@ -263,6 +271,8 @@ def evaluate_main(args: argparse.Namespace) -> int:
                              num_nodes=args.num_nodes, strategy=args.strategy, fresh=args.fresh, relaunchable=True, log=log)
     except PeerFailed as e:  # rank 0 reports it; a process Lightning started beside it leaves quietly
         return 0 if spawned_by_lightning() else e.code
+    finally:
+        _leave_process_group()
     if results is None:  # not rank 0: rank 0 prints the tables
         return 0
     print(main_table(results))

@@ -127,8 +127,6 @@ class Ranks:
         from lightning.fabric import Fabric
         from lightning.fabric.strategies import DDPStrategy
 
-        for name in ("lightning.fabric", "lightning_utilities.core.rank_zero"):  # no start-up banner: one line on a fault
-            logging.getLogger(name).setLevel(logging.WARNING)
         self.cfg = cfg
         devices: Any = [cfg.index] if cfg.index is not None else cfg.devices
         strategy: Any = "auto"
@@ -155,6 +153,9 @@ class Ranks:
     def launch(self) -> None:
         """Start (or join) the other processes; a no-op in one process."""
         if self.world_size > 1:
+            # no start-up banner (one line on a fault); set here, as importing lightning.pytorch resets its logger
+            for name in ("lightning.fabric", "lightning.pytorch", "lightning_utilities.core.rank_zero"):
+                logging.getLogger(name).setLevel(logging.WARNING)
             self.fabric.launch()
 
     def phase(self, step: Callable[[], T]) -> T:
