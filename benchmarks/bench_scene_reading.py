@@ -70,21 +70,6 @@ def detour_row(joints: torch.Tensor, clips: list[dict], cmaps) -> tuple[float, f
     return float((d > DETOUR_M).mean()), float(d.mean()), float(np.mean(near))
 
 
-def attention_weights(layer: sceneco_module.SceneCoAdapter, h: torch.Tensor, ctx, layout) -> torch.Tensor:
-    """``(B, H, T, P)`` the motion frames' attention over the scene tokens in ``layer`` for its input ``h``, from
-    the layer's own query, key and bias terms (the direct form)."""
-    P = layout.prefix_tokens if layer.config.mask_text_token else 0
-    q_in = layer._query_input(h[:, P:], ctx, layout.prefix_tokens - P)
-    B, nh = h.shape[0], layer.heads
-    q = layer.w_q(q_in).view(B, -1, nh, layer.attn_dim // nh).transpose(1, 2)
-    k, _ = layer._keys_values(ctx, B, q.dtype)
-    scores = (q @ k.permute(0, 2, 3, 1)).float() * q.shape[-1] ** -0.5
-    bias = layer._distance_bias(ctx, layout.prefix_tokens - P)
-    if bias is not None:
-        scores = scores + bias.transpose(1, 2)
-    return scores.softmax(-1)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--adapters", required=True, help="a Stage 2 adapter file")
@@ -138,7 +123,7 @@ def main() -> None:
     pk = ((root[..., 2] - zlo) / (zhi - zlo) * nz).long().clamp(0, nz - 1)
     layers = [m for m in model.modules() if isinstance(m, sceneco_module.SceneCoAdapter)]
     recorded: list[torch.Tensor] = []
-    hooks = [m.register_forward_pre_hook(lambda mod, a: recorded.append(attention_weights(mod, *a))) for m in layers]
+    hooks = [m.register_forward_pre_hook(lambda mod, a: recorded.append(mod.attention_weights(*a))) for m in layers]
     print(f"\n| t | layer | attention entropy (uniform {math.log(nx * ny * nz):.2f}) | mass on the root's patch column "
           f"(uniform {ny / (nx * ny * nz):.3f}) |")
     print("|---|---|:-:|:-:|")

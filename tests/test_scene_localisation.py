@@ -154,14 +154,7 @@ def test_distance_bias_starts_local_and_is_identity_at_init():
     nearest = (r[0][:, None] - centres[None]).square().sum(-1).argmin(-1)  # (5,) the patch under each root
 
     def near_mass(sc):  # the attention mass each frame puts on its nearest patch, over heads
-        ctx = AdapterContext(scene=s, root_xz=r)
-        q = sc.w_q(sc._query_input(h[:, 1:], ctx, 0)).view(3, 5, 2, -1).transpose(1, 2)
-        k, _ = sc._keys_values(ctx, 3, torch.float32)
-        scores = (q @ k.permute(0, 2, 3, 1)) * q.shape[-1] ** -0.5
-        bias = sc._distance_bias(ctx, 0)
-        if bias is not None:
-            scores = scores + bias.transpose(1, 2)
-        w = scores.softmax(-1)  # (B, H, T, P)
+        w = sc.attention_weights(h, AdapterContext(scene=s, root_xz=r), lay)  # (B, H, T, P)
         return float(w[:, :, torch.arange(5), nearest].mean())
 
     with torch.no_grad():

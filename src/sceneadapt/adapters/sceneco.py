@@ -220,6 +220,24 @@ class SceneCoAdapter(Adapter):
             bias = torch.cat([bias.new_zeros(bias.shape[0], prefix, *bias.shape[2:]), bias], dim=1)
         return bias
 
+    @staticmethod
+    def _scores(q: Tensor, k: Tensor, bias: Tensor | None) -> Tensor:
+        """``(B, H, S_q, P)`` float32 scores of queries ``q (B, H, S_q, d_h)`` against keys ``k (B, P, H, d_h)``,
+        plus the distance bias ``(B, S_q, H, P)`` when given."""
+        scores = (q @ k.permute(0, 2, 3, 1)).float() * q.shape[-1] ** -0.5
+        return scores if bias is None else scores + bias.transpose(1, 2)
+
+    def attention_weights(self, h: Tensor, ctx: AdapterContext, layout: TokenLayout) -> Tensor:
+        """``(B, H, S_q, P)`` float32: the query rows' attention over the scene tokens for this layer's input
+        ``h`` (the direct form; for diagnostics, e.g. ``benchmarks/bench_scene_reading.py``)."""
+        P = layout.prefix_tokens if self.config.mask_text_token else 0
+        prefix = layout.prefix_tokens - P
+        q_in = self._query_input(h[:, P:], ctx, prefix)
+        B, nh = h.shape[0], self.heads
+        q = self.w_q(q_in).view(B, -1, nh, self.attn_dim // nh).transpose(1, 2)
+        k, _ = self._keys_values(ctx, B, q.dtype)
+        return self._scores(q, k, self._distance_bias(ctx, prefix)).softmax(-1)
+
     def _folded(self, ctx: AdapterContext, B: int, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
         """The scene-only factors of the module docstring: ``M (B', d, H·P)``, ``c (B', 1, H·P)``,
         ``N (B', H·P, d)`` with ``b_O / H`` added to every row of ``N``; ``B' = 1`` when every row of
@@ -272,8 +290,7 @@ class SceneCoAdapter(Adapter):
             if bias is None:
                 att = F.scaled_dot_product_attention(q, k.transpose(1, 2), v.transpose(1, 2))
             else:  # the scores in float32 with the bias, as in the folded form
-                scores = (q @ k.permute(0, 2, 3, 1)).float() * hd**-0.5 + bias.transpose(1, 2)  # (B, H, S_q, P)
-                att = scores.softmax(-1).to(v.dtype) @ v.transpose(1, 2)
+                att = self._scores(q, k, bias).softmax(-1).to(v.dtype) @ v.transpose(1, 2)
             new = motion + self.w_o(att.transpose(1, 2).reshape(B, -1, self.attn_dim))
         if ctx.pad_mask is not None:  # padded frames keep their value bit for bit
             pad = ctx.pad_mask
