@@ -24,7 +24,8 @@ import torch
 from torch import Tensor
 
 from sceneadapt.datamodules import HumanML3DDataModule
-from sceneadapt.stages import Inbetweening, sample_keyframe_mask
+from sceneadapt.datamodules.batch import sample_keyframe_mask
+from sceneadapt.stages import Inbetweening
 
 
 def val_batch(model: Inbetweening, root: str, num: int) -> dict:

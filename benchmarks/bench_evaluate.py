@@ -26,13 +26,13 @@ import yaml
 
 
 def _models(root: Path) -> dict[str, Path]:
-    from sceneadapt.metrics.evaluator import ContrastiveEvaluator
-    from sceneadapt.motion import Normalizer
+    import sceneadapt.stages.common as stage_common
     from sceneadapt.backbones import MDMConfig
     from sceneadapt.diffusion import DiffusionConfig
+    from sceneadapt.metrics.evaluator import ContrastiveEvaluator
+    from sceneadapt.motion import Normalizer
     from sceneadapt.scene import VoxelViTConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-    import sceneadapt.stages.common as stage_common
 
     root.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)

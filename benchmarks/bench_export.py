@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sceneadapt.export import to_bvh, to_glb, to_video, ViewerSample, write_viewer
+from sceneadapt.export import ViewerSample, to_bvh, to_glb, to_video, write_viewer
 from sceneadapt.export.video import render_frames
 from sceneadapt.scene import TRUMANS_LAYOUT, OccupancyGrid
 

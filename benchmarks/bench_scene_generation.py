@@ -30,9 +30,9 @@ def gemm_peak(dtype: torch.dtype, n: int = 2048, reps: int = 3) -> float:
 
 def build(tmp: Path):
     """Stage 0 at MDM size (untrained: speed only), Stage 1 (CaKey) and Stage 2 (CaKey + SceneCo + ViT)."""
+    import sceneadapt.stages.common as stage_common
     from sceneadapt.diffusion import DiffusionConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-    import sceneadapt.stages.common as stage_common
 
     s0 = TextToMotion(text_encoder="hash:512", diffusion=DiffusionConfig(steps=1000))
     stage_common.write_checkpoint(s0, tmp / "s0.ckpt")

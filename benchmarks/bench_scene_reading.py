@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from bench_world import clearance_maps
 
 import sceneadapt.adapters.sceneco as sceneco_module
-from bench_world import clearance_maps
 from sceneadapt.datamodules import TrumansDataModule
 from sceneadapt.datamodules.synthetic.layout import line_blocked
 from sceneadapt.motion import joints_from_features

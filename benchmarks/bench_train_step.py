@@ -35,13 +35,12 @@ import tempfile
 from pathlib import Path
 
 import torch
-from torch.profiler import ProfilerActivity, profile
 from bench_denoiser import flop_counter, gemm_peak, timed
-
 from omegaconf import OmegaConf
+from torch.profiler import ProfilerActivity, profile
 
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-from sceneadapt.stages.common import write_checkpoint
+from sceneadapt.stages.checkpoint import write_checkpoint
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes" / "demo"
 TEXT_DIM = 384  # MiniLM's width, the demo recipes' encoder (the hash encoder of the same width stands in)

@@ -28,13 +28,13 @@ import numpy as np
 import torch
 
 from sceneadapt.datamodules import TrumansDataModule
+from sceneadapt.datamodules.batch import sample_keyframe_mask
 from sceneadapt.datamodules.synthetic.layout import BODY_RADIUS, line_blocked, load_room_layout, near_furniture, walk_segments
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap
 from sceneadapt.eval import protocol as P
 from sceneadapt.eval.evalset import build_evalset, load_evalset, write_evalset
 from sceneadapt.motion import joints_from_features
 from sceneadapt.scene import LocalGridSpec, OccupancyGrid, to_world
-from sceneadapt.stages.common import sample_keyframe_mask
 
 KEYFRAME_STRIDE = 40
 THROUGH = 0.02  # m: a root point this close to an occupied column is inside geometry (one voxel)

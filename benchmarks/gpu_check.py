@@ -81,7 +81,7 @@ def _tiny_stages(folder: Path) -> dict:
     from sceneadapt.diffusion import DiffusionConfig
     from sceneadapt.scene import VoxelViTConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-    from sceneadapt.stages.common import write_checkpoint
+    from sceneadapt.stages.checkpoint import write_checkpoint
 
     torch.manual_seed(0)
     s0 = TextToMotion(text_encoder="hash:16", backbone=MDMConfig(latent_dim=32, num_layers=2, num_heads=2, ff_size=64),
@@ -95,7 +95,7 @@ def _tiny_stages(folder: Path) -> dict:
 
 def check_samplers(device: str, folder: Path) -> tuple[float, float]:
     """The three samplers (Stage 0 text guidance), CaKey inbetweening and Stage 2 dual guidance, per-sample seeds."""
-    from sceneadapt.stages import sample_keyframe_mask
+    from sceneadapt.datamodules.batch import sample_keyframe_mask
 
     st = _tiny_stages(folder)
     text = torch.randn(3, 16, generator=torch.Generator().manual_seed(2))
@@ -146,7 +146,7 @@ def paper_stages(folder: Path, device: str) -> dict:
     """Untrained Stage 1 (CaKey) and Stage 2 on a 512 × 8 MDM, the paper recipes' sizes, on ``device``."""
     from sceneadapt.backbones import MDMConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-    from sceneadapt.stages.common import write_checkpoint
+    from sceneadapt.stages.checkpoint import write_checkpoint
 
     torch.manual_seed(0)
     ckpt = write_checkpoint(TextToMotion(text_encoder="hash:384", backbone=MDMConfig()), folder / "paper_stage0.ckpt")

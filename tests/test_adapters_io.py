@@ -11,16 +11,7 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from tiny_backbones import BACKBONES, call, cond, make_backbone, make_inputs
 
-from sceneadapt.adapters import (
-    CaKeyConfig,
-    LoRAConfig,
-    SceneCoConfig,
-    config_path,
-    inject,
-    load_adapters,
-    read_adapter_config,
-    save_adapters,
-)
+from sceneadapt.adapters import CaKeyConfig, LoRAConfig, SceneCoConfig, config_path, inject, load_adapters, read_adapter_config, save_adapters
 from sceneadapt.adapters.io import META_KEY
 from sceneadapt.errors import InputError
 from sceneadapt.scene.vit import VoxelViT

@@ -2,7 +2,7 @@
 
 Each case asserts the whole contract: exit code 2, exactly one line on stderr that names the file
 or flag at fault, no traceback, nothing on stdout, and no new file anywhere under the workspace
-(an output set is whole or absent). Cases run in-process through :func:`sceneadapt.cli.main`; a
+(an output set is whole or absent). Cases run in-process through :func:`sceneadapt.commands.main`; a
 few run as real processes, where Lightning's start-up lines would reach the terminal.
 """
 
@@ -25,7 +25,7 @@ import yaml
 from stage_fakes import FakeDataModule
 from test_bvh import TINY as BVH_TINY
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 
 # plain dicts: what a recipe's init_args hold, and what the stages take as well
 TINY = {"text_encoder": "hash:16", "backbone": {"latent_dim": 32, "num_layers": 2, "num_heads": 2, "ff_size": 64},
@@ -68,6 +68,7 @@ def ws(tmp_path_factory, tiny_world) -> dict[str, Path]:
     import shutil
 
     from fixtures_trumans import SequenceSpec, write_trumans_fixture
+
     from sceneadapt.stages import SceneAware, TextToMotion
 
     root = tmp_path_factory.mktemp("corpus")

@@ -9,7 +9,8 @@ from pathlib import Path
 import torch
 
 from sceneadapt.adapters import CaKeyAdapter, CaKeyConfig
-from sceneadapt.stages import Inbetweening, sample_keyframe_mask
+from sceneadapt.datamodules.batch import sample_keyframe_mask
+from sceneadapt.stages import Inbetweening
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_cakey_keyframes as B  # noqa: E402

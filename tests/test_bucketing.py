@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from fixtures_hml import write_hml_dir
+
 from sceneadapt.datamodules.batch import check_batch, collate_motion
 from sceneadapt.datamodules.bucketing import LengthBucketBatchSampler
 from sceneadapt.datamodules.humanml3d import HumanML3DDataModule

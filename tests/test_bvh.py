@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.errors import InputError
 from sceneadapt.motion import FEATURE_GROUPS, T2M_SKELETON, canonical_joints, features_from_joints, joints_from_features
 from sceneadapt.motion.bvh import bvh_to_t2m, load_bvh, read_bvh, resample

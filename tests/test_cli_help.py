@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from sceneadapt import __version__
-from sceneadapt.cli import COMMANDS, EXAMPLES, HelpFormatter, main
+from sceneadapt.commands import COMMANDS, HelpFormatter, main
 
 
 def test_version(capsys):
@@ -28,14 +28,13 @@ def test_top_level_help_is_plain_text(capsys):
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_each_command_shows_defaults_and_an_example(name, capsys):
-    module, prefix, help_ = COMMANDS[name]
     parser = argparse.ArgumentParser(prog=f"sceneadapt {name}", formatter_class=HelpFormatter)
-    getattr(importlib.import_module(module), f"{prefix}_arguments")(parser)
+    importlib.import_module(f"sceneadapt.commands.{COMMANDS[name].module}").arguments(parser)
     with pytest.raises(SystemExit) as e:
         main([name, "--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    assert "example" in out and (name in EXAMPLES or parser.epilog)
+    assert "example" in out and COMMANDS[name].example.split()[1] in out
     for action in parser._actions:
         if action.help in (None, argparse.SUPPRESS) or action.default in (None, False, argparse.SUPPRESS):
             continue
@@ -52,8 +51,9 @@ def test_loading_the_text_encoder_draws_no_bar(capfd):
 
 
 def test_fit_bar_describes_steps_not_negative_epochs(tiny_world: Path, tmp_path: Path):
-    from sceneadapt.stages.lightning_cli import StepProgressBar, build_cli
     from test_cli_stages import RECIPE
+
+    from sceneadapt.training.cli import StepProgressBar, build_cli
 
     r = yaml.safe_load(yaml.safe_dump(RECIPE))
     r["data"]["init_args"]["root"] = str(tiny_world / "humanml3d")

@@ -15,7 +15,7 @@ import pytest
 import torch
 import yaml
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 
 RECIPE = {
     "seed_everything": 1,

@@ -19,12 +19,12 @@ from safetensors.torch import load_file
 
 from sceneadapt.adapters import CaKeyConfig, LoRAConfig, SceneCoConfig
 from sceneadapt.backbones import MDMConfig
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.diffusion import DiffusionConfig, LossConfig, SamplingConfig
 from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
-from sceneadapt.stages.legacy import LEGACY_KEYS, migrate_init_args, migrate_recipe
+from sceneadapt.stages.migrate import LEGACY_KEYS, migrate_init_args, migrate_recipe
 from sceneadapt.stages.optim import OptimConfig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -209,9 +209,9 @@ import yaml
 from tiny_stage_files import write_stage0
 
 from sceneadapt.adapters import read_adapter_config
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.stages import SceneAware
-from sceneadapt.stages.lightning_cli import build_cli
+from sceneadapt.training.cli import build_cli
 
 repo, tmp = Path(sys.argv[1]), Path(sys.argv[2])
 overlay = tmp / "probe.yaml"

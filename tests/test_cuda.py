@@ -38,7 +38,7 @@ def test_the_checks_run_on_any_machine(tmp_path):
 def test_tiny_evaluation_on_cuda_matches_the_cpu(tiny_world: Path, tmp_path):
     from evaluate_fixtures import build_models, write_recipe
 
-    from sceneadapt.cli import main
+    from sceneadapt.commands import main
 
     files = build_models(tiny_world, tmp_path / "models")
     recipe = write_recipe(tmp_path / "r.yaml", tiny_world, files, tmp_path / "cpu", tmp_path / "evalset.json",

@@ -22,7 +22,6 @@ from sceneadapt.errors import InputError
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
 
 
-
 def tiny(parameterisation: str) -> dict:
     return {**TINY, "diffusion": DiffusionConfig(steps=20, parameterisation=parameterisation)}
 

@@ -19,7 +19,6 @@ from sceneadapt.diffusion import (
 from sceneadapt.errors import InputError
 
 
-
 @pytest.fixture(autouse=True)
 def one_thread():
     """Tiny tensors over hundreds of steps: a second (shared, busy) core only adds sync waits."""

@@ -10,13 +10,7 @@ import math
 import pytest
 import torch
 
-from sceneadapt.diffusion import (
-    SAMPLERS,
-    DiffusionSchedule,
-    ddim_sample_loop,
-    dpmpp_2m_sample_loop,
-    sample_loop,
-)
+from sceneadapt.diffusion import SAMPLERS, DiffusionSchedule, ddim_sample_loop, dpmpp_2m_sample_loop, sample_loop
 from sceneadapt.errors import InputError
 
 MU, S = 1.5, 0.4  # data x0 ~ N(MU, S²) per entry

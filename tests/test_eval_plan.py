@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 
 pytestmark = pytest.mark.slow
 

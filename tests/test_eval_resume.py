@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 
 pytestmark = pytest.mark.slow
 
@@ -55,8 +55,9 @@ def _one_line(capsys) -> str:
 
 
 def test_sigkill_mid_row_then_resume_gives_the_same_results(setup):
-    from sceneadapt.eval.records import ShardStore
     from test_eval_sharded import _compare
+
+    from sceneadapt.eval.records import ShardStore
 
     out = setup["root"] / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "sceneadapt", "evaluate", "-c", str(setup["recipe"]), "--out", str(out)],

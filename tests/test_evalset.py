@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from fixtures_trumans import shared_trumans_fixture
-from sceneadapt.cli import main
+
+from sceneadapt.commands import main
 from sceneadapt.datamodules.trumans_release import TrumansRelease
 from sceneadapt.errors import InputError
 from sceneadapt.eval.evalset import build_evalset, load_evalset, needs_terrain, standing_frames, start_pool

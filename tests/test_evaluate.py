@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from evaluate_fixtures import build_models, write_recipe
-from sceneadapt.cli import main
+
+from sceneadapt.commands import main
 
 pytestmark = pytest.mark.slow  # one tiny training + one evaluation run (~30-40 s on 2 shared cores)
 

@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from sceneadapt.errors import InputError
+from sceneadapt.eval.claims import check_claims
 from sceneadapt.eval.recipe import DataPaths, EvalRecipe, EvalSetSpec, EvaluatorSpec, SamplingSpec, load_recipe
 from sceneadapt.eval.report import cell, main_table, write_report
-from sceneadapt.eval.claims import check_claims
 from sceneadapt.eval.scores import aggregate, record_metrics, scene_metrics, summarize
 
 

@@ -95,10 +95,10 @@ def test_independent_parser_template_layout(clip, shared_data, tmp_path):
 
 
 def test_reimport_detects_smpl_metres(clip, tmp_path):
-    from sceneadapt.motion.bvh import _convert
+    from sceneadapt.motion.bvh import convert_bvh
 
     path = to_bvh(clip, tmp_path / "clip.bvh")
-    joints, info = _convert(path, 20.0, None, None)
+    joints, info = convert_bvh(path, 20.0, None, None)
     assert info.startswith("SMPL skeleton, +y up, unit m")
     lifted = clip - np.array([0.0, clip[..., 1].min(), 0.0])
     assert np.abs(joints - lifted).max() < MM

@@ -10,7 +10,7 @@ import pygltflib
 import pytest
 import trimesh
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.export.bvh import BVH_NAMES
 from sceneadapt.motion import joints_from_features, load_bvh, to_abs_root
 

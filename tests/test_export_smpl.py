@@ -11,7 +11,7 @@ import roma
 import torch
 import trimesh
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.errors import InputError
 from sceneadapt.export.smpl import BodyModel, fit_smpl
 from sceneadapt.motion.skeleton import T2M_SKELETON

@@ -9,7 +9,7 @@ import pytest
 
 from sceneadapt.errors import InputError
 from sceneadapt.export import colliding_joints, to_video
-from sceneadapt.export.video import CHAIN_RGB, COLLISION_RGB, PALETTE, _SHADE0, render_frames
+from sceneadapt.export.video import _SHADE0, CHAIN_RGB, COLLISION_RGB, PALETTE, render_frames
 from sceneadapt.scene import OccupancyGrid
 
 

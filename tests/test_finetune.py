@@ -4,7 +4,6 @@ caches under $SCENEADAPT_CACHE, never inside a dataset folder unless asked."""
 from __future__ import annotations
 
 import dataclasses
-
 from pathlib import Path
 
 import lightning as L
@@ -16,9 +15,10 @@ from tiny_stage_files import TINY
 from sceneadapt.datamodules import HumanML3DDataModule, TrumansDataModule
 from sceneadapt.errors import InputError
 from sceneadapt.io import cache_dir_for
-from sceneadapt.stages import FineTune, TextToMotion, load_stage
-from sceneadapt.stages.common import write_checkpoint
+from sceneadapt.stages import TextToMotion, load_stage
+from sceneadapt.stages.checkpoint import write_checkpoint
 from sceneadapt.stages.optim import OptimConfig
+from sceneadapt.training import FineTune
 
 
 @pytest.fixture(scope="module")

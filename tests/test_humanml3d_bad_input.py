@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from fixtures_hml import write_hml_dir
+
 from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
 from sceneadapt.errors import InputError
 

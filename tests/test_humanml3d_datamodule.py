@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from fixtures_hml import write_hml_dir
+
 from sceneadapt.datamodules import hml_index
 from sceneadapt.datamodules.batch import check_batch
 from sceneadapt.datamodules.humanml3d import HumanML3DDataModule

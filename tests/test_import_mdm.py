@@ -15,7 +15,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.errors import InputError
 from sceneadapt.stages import TextToMotion, load_stage
 from sceneadapt.stages.import_mdm import import_mdm

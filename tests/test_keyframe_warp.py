@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tiny_stage_files import tiny_stages
 
 from sceneadapt.diffusion import DiffusionSchedule, Imputation, KeyframeWarp, SamplingConfig, sample_loop
 from sceneadapt.errors import InputError
 from sceneadapt.motion import ROOT_CHANNELS, keyframe_warp_channels, warp_to_keyframes
-from tiny_stage_files import tiny_stages
 
 
 def _mask(B: int, T: int, frames: dict[int, list[int]]) -> torch.Tensor:
@@ -150,9 +150,9 @@ def test_all_zero_key_mask_and_text_only_sampling_are_bit_identical(stages):
 def test_recipe_and_cli_options_reach_the_sampling_settings(tmp_path):
     import argparse
 
-    from sceneadapt.eval.evaluate import evaluate_arguments
+    from sceneadapt.commands.evaluate import arguments as evaluate_arguments
+    from sceneadapt.commands.generate import arguments as generate_arguments
     from sceneadapt.eval.recipe import load_recipe
-    from sceneadapt.stages.generate import generate_arguments
 
     path = tmp_path / "r.yaml"
     path.write_text("stage0: s.ckpt\nevaluator: e.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n")

@@ -15,14 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchmetrics import MetricCollection
 
-from sceneadapt.metrics.scene import (
-    CollisionFrameRatio,
-    JointCollisionRatio,
-    MeanMaxPenetration,
-    PenetrationStats,
-    frame_collisions,
-    scene_metrics_per_clip,
-)
+from sceneadapt.metrics.scene import CollisionFrameRatio, JointCollisionRatio, MeanMaxPenetration, PenetrationStats, frame_collisions, scene_metrics_per_clip
 from sceneadapt.metrics.scene.functional import collision_frame_ratio, joint_collision_ratio, mean_max_penetration
 from sceneadapt.scene import SDFGrid, voxelize
 

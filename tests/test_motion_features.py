@@ -7,16 +7,7 @@ import pytest
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.motion import (
-    FEATURE_GROUPS,
-    T2M_SKELETON,
-    canonical_joints,
-    features_from_joints,
-    joints_from_features,
-    mirror,
-    to_abs_root,
-    to_rel_root,
-)
+from sceneadapt.motion import FEATURE_GROUPS, T2M_SKELETON, canonical_joints, features_from_joints, joints_from_features, mirror, to_abs_root, to_rel_root
 from sceneadapt.motion import features as features_mod
 from sceneadapt.motion.kinematics import inverse_kinematics
 from sceneadapt.motion.quaternion import qbetween, qrot

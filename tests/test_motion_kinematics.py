@@ -8,17 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from sceneadapt.motion import T2M_SKELETON, forward_kinematics, inverse_kinematics, uniform_skeleton
 from sceneadapt.motion.kinematics import bone_offsets
-from sceneadapt.motion.quaternion import (
-    from_xyzw,
-    qbetween,
-    qfix,
-    qinv,
-    qmul,
-    qrot,
-    quat_to_cont6d,
-    quat_to_matrix,
-    to_xyzw,
-)
+from sceneadapt.motion.quaternion import from_xyzw, qbetween, qfix, qinv, qmul, qrot, quat_to_cont6d, quat_to_matrix, to_xyzw
 
 RNG = np.random.default_rng(0)
 

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny_stage_files import write_room, write_stage0, write_stage2
 
 from sceneadapt import Motion, SceneAdaptPipeline
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.errors import InputError
-from sceneadapt.stages.prompts import read_bundle
-from tiny_stage_files import write_room, write_stage0, write_stage2
+from sceneadapt.export.bundle import read_bundle
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -115,11 +115,11 @@ def test_generate_and_the_pipeline_guide_as_the_models_recipe_unless_told(tmp_pa
     guide every step, and the run's record names what was used."""
 
     import torch
+    from tiny_stage_files import TINY
 
     from sceneadapt.diffusion import SamplingConfig
     from sceneadapt.stages import TextToMotion
-    from sceneadapt.stages.common import write_checkpoint
-    from tiny_stage_files import TINY
+    from sceneadapt.stages.checkpoint import write_checkpoint
 
     torch.manual_seed(0)
     ckpt = write_checkpoint(TextToMotion(**TINY, sampling=SamplingConfig(w_t=4.0, guidance_interval=(0.0, 100.0))),
@@ -149,11 +149,11 @@ def test_a_stage2_adapter_file_carries_its_recipes_sampling(tmp_path, capsys):
     import json
 
     import torch
+    from tiny_stage_files import TINY_VIT
 
     from sceneadapt.adapters import read_adapter_config
     from sceneadapt.diffusion import SamplingConfig
     from sceneadapt.stages import SceneAware
-    from tiny_stage_files import TINY_VIT
 
     s0 = write_stage0(tmp_path / "stage0.ckpt")
     torch.manual_seed(1)

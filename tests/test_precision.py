@@ -108,7 +108,7 @@ def test_eval_recipe_precision_and_sampler_keys(tmp_path):
 
 
 def test_training_precision_default_follows_the_machine(cpu_flags, monkeypatch):
-    from sceneadapt.stages.lightning_cli import _trainer_defaults
+    from sceneadapt.training.cli import _trainer_defaults
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     cpu_flags(set())

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-
-from sceneadapt.cli import main
-from sceneadapt.stages.prompts import read_bundle
 from test_cli_stages import RECIPE
+
+from sceneadapt.commands import main
+from sceneadapt.export.bundle import read_bundle
 
 
 def test_predict_writes_the_bundle(tiny_world: Path, tmp_path: Path, capsys):

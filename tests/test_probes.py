@@ -119,7 +119,7 @@ def test_bad_probe_settings_are_refused():
 def test_evaluate_runs_the_probes_and_judges_them(tiny_world: Path, tmp_path, capsys):
     from evaluate_fixtures import build_models, write_recipe
 
-    from sceneadapt.cli import main
+    from sceneadapt.commands import main
 
     files = build_models(tiny_world, tmp_path / "models")
     out = tmp_path / "report"

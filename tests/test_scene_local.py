@@ -8,17 +8,7 @@ import torch
 import trimesh
 
 from sceneadapt.errors import InputError
-from sceneadapt.scene import (
-    LEGACY_GRID,
-    LocalGridSpec,
-    SDFGrid,
-    heading_from_direction,
-    local_cell_centres,
-    local_grid,
-    to_canonical,
-    to_world,
-    voxelize,
-)
+from sceneadapt.scene import LEGACY_GRID, LocalGridSpec, SDFGrid, heading_from_direction, local_cell_centres, local_grid, to_canonical, to_world, voxelize
 
 
 def test_heading_convention():

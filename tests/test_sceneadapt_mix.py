@@ -7,9 +7,9 @@ import os
 import numpy as np
 import pytest
 import torch
-
 from fixtures_hml import write_hml_dir
 from fixtures_trumans import DEFAULT_SEQUENCES, shared_trumans_fixture, write_trumans_fixture
+
 from sceneadapt.datamodules.batch import check_batch
 from sceneadapt.datamodules.sceneadapt_mix import SceneAdaptDataModule
 from sceneadapt.errors import InputError

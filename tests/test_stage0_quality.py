@@ -71,10 +71,10 @@ def train_and_judge(root, cache, seed: int = SEED, threads: int = THREADS) -> di
     Deterministic algorithms and ``threads`` are set for the call and restored after it."""
     import lightning as L
 
-    from sceneadapt.datamodules import HumanML3DDataModule
-    from sceneadapt.eval.families import judge_model
     from sceneadapt.backbones import MDMConfig
+    from sceneadapt.datamodules import HumanML3DDataModule
     from sceneadapt.diffusion import DiffusionConfig
+    from sceneadapt.eval.families import judge_model
     from sceneadapt.stages import TextToMotion
     from sceneadapt.stages.optim import OptimConfig
 

@@ -8,15 +8,16 @@ from pathlib import Path
 import lightning as L
 import pytest
 import torch
-
-from sceneadapt.adapters import LoRAConfig, read_adapter_config
-from sceneadapt.diffusion import DiffusionConfig, LossConfig
-from sceneadapt.errors import InputError
-from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage, sample_keyframe_mask
-from sceneadapt.stages.common import write_checkpoint
-from sceneadapt.stages.optim import OptimConfig
 from stage_fakes import FakeDataModule
 from tiny_stage_files import TINY, TINY_VIT
+
+from sceneadapt.adapters import LoRAConfig, read_adapter_config
+from sceneadapt.datamodules.batch import sample_keyframe_mask
+from sceneadapt.diffusion import DiffusionConfig, LossConfig
+from sceneadapt.errors import InputError
+from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
+from sceneadapt.stages.checkpoint import write_checkpoint
+from sceneadapt.stages.optim import OptimConfig
 
 
 def _fit(module, dm, root: Path, steps: int = 3) -> L.Trainer:

@@ -10,12 +10,12 @@ import argparse
 import numpy as np
 import pytest
 import torch
+from tiny_stage_files import tiny_stages
 
 from sceneadapt.diffusion import DiffusionSchedule, KeyframeWarp, SamplingConfig, StartAnchor, sample_loop
 from sceneadapt.errors import InputError
 from sceneadapt.motion import joints_from_features
 from sceneadapt.motion.warp import anchor_start
-from tiny_stage_files import tiny_stages
 
 
 def _abs_features(B: int = 3, T: int = 30, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -130,11 +130,11 @@ def test_keyframed_samples_are_left_to_their_keyframes(stages):
 
 
 def test_the_evaluation_records_the_offset_and_the_options_reach_it(tmp_path):
+    from sceneadapt.commands.generate import arguments as generate_arguments
     from sceneadapt.eval import protocol as P
     from sceneadapt.eval.recipe import load_recipe
     from sceneadapt.eval.scores import scene_metrics
     from sceneadapt.scene import LocalGridSpec
-    from sceneadapt.stages.generate import generate_arguments
 
     joints = torch.zeros(3, 5, 22, 3)
     joints[:, 0, 0, 0] = torch.tensor([0.0, 0.03, 0.3])

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.datamodules.synthetic import write_world
 from sceneadapt.datamodules.synthetic.actions import FAMILIES
 from sceneadapt.datamodules.synthetic.captions import TEMPLATES, captions_for, tokens

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from fixtures_trumans import DEFAULT_SEQUENCES, SequenceSpec, shared_trumans_fixture, write_trumans_fixture
+
 from sceneadapt.datamodules.batch import check_batch
 from sceneadapt.datamodules.trumans import TrumansDataModule, clip_offsets, hash_split, resolve_normalizer
 from sceneadapt.datamodules.trumans_release import body_heading

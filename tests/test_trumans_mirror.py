@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from fixtures_trumans import shared_trumans_fixture
+
 from sceneadapt.datamodules.augment import MIRROR_SUFFIX, MirroredClips, mirror_sdf, mirrored_grid
 from sceneadapt.datamodules.trumans import TrumansClips, TrumansDataModule
 from sceneadapt.errors import InputError

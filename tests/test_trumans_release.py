@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from fixtures_trumans import DEFAULT_SEQUENCES, rest_pose, write_trumans_fixture
+
 from sceneadapt.datamodules.trumans_release import TrumansRelease, body_heading
 from sceneadapt.errors import InputError
 

@@ -8,16 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from fixtures_trumans import DEFAULT_SEQUENCES, shared_trumans_fixture, write_trumans_fixture
-from sceneadapt.cli import main
+from test_evalset import CAPTIONS, write_hml_captions
+
+from sceneadapt.commands import main
 from sceneadapt.datamodules.trumans import TrumansDataModule
 from sceneadapt.datamodules.trumans_split import AUTO_MIN_ROOMS, SPLITS, room_hash_split, split_rule
 from sceneadapt.errors import InputError
 from sceneadapt.eval.evalset import build_evalset, evalset_split, load_evalset
 from sceneadapt.eval.protocol import other_room_partners
 from sceneadapt.io import cache_dir_for
-from test_evalset import CAPTIONS, write_hml_captions
 
 FILLERS = [f"room_{i}" for i in range(10)]
 

@@ -17,7 +17,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.errors import InputError
 from sceneadapt.export.video import CHAIN_RGB, COLLISION_RGB
 from sceneadapt.export.viewer import THREE_SHA256, THREE_VERSION, ViewerSample, viewer_html, write_viewer

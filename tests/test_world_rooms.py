@@ -10,10 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 from sceneadapt.datamodules.synthetic import rooms as R
-from sceneadapt.datamodules.synthetic.layout import (LAYOUT_FILE, line_blocked, load_room_layout, near_furniture,
-                                                     walk_segments, walls_only)
+from sceneadapt.datamodules.synthetic.layout import LAYOUT_FILE, line_blocked, load_room_layout, near_furniture, walk_segments, walls_only
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap
 from sceneadapt.datamodules.synthetic.writer_trumans import write_trumans
 from sceneadapt.errors import InputError

@@ -13,7 +13,7 @@ from sceneadapt.backbones import MDMConfig
 from sceneadapt.diffusion import DiffusionConfig
 from sceneadapt.scene import VoxelViTConfig
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
-from sceneadapt.stages.common import write_checkpoint
+from sceneadapt.stages.checkpoint import write_checkpoint
 
 # the tiny stage every plumbing test builds: one config per part, as a recipe gives them
 TINY = dict(text_encoder="hash:16", backbone=MDMConfig(latent_dim=32, num_layers=2, num_heads=2, ff_size=64),

@@ -1,6 +1,8 @@
 """sceneadapt: make any text-to-motion diffusion transformer scene-aware (SceneAdapt)."""
 
-__version__ = "0.1.0"
+from sceneadapt._version import __version__
+
+__all__ = ["Motion", "SceneAdaptPipeline", "__version__"]
 
 
 def __getattr__(name: str):

@@ -1,3 +1,3 @@
-from sceneadapt.cli import main
+from sceneadapt.commands import main
 
 raise SystemExit(main())

@@ -30,7 +30,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import Tensor, nn
 
-from sceneadapt import __version__
+from sceneadapt._version import __version__
 from sceneadapt.adapters.base import get_adapter_kind
 from sceneadapt.adapters.inject import AdapterHandle, _model_dtype_device, inject, match_blocks
 from sceneadapt.backbones.spec import BackboneSpec

@@ -28,6 +28,9 @@ from typing import Any, Callable, Mapping, Sequence, TypedDict
 
 import numpy as np
 import torch
+from torch import Tensor
+
+from sceneadapt.errors import InputError
 
 FEATURE_DIM = 263
 SCENE_SHAPE = (1, 24, 24, 24)
@@ -167,3 +170,31 @@ def check_batch(batch: Mapping[str, Any], feature_dim: int = FEATURE_DIM) -> Non
         raise AssertionError(f"scene must be (B, {', '.join(map(str, SCENE_SHAPE))})")
     if hs.any() and "scene" not in batch:
         raise AssertionError("has_scene is True somewhere but the batch has no scene")
+
+
+def sample_keyframe_mask(lengths: Tensor, T: int, stride: int, generator: torch.Generator | None = None) -> Tensor:
+    """The paper's training mask (Stage 1): one keyframe every ``stride`` frames with a random phase,
+    and the first and last valid frames always keyframes (``m^0 = m^N = 1``).
+
+    Args:
+        lengths: ``(B,)`` valid lengths. T: padded length. stride: ``s_k`` (20 = one per second).
+    Returns:
+        ``(B, T)`` bool, never True past a sample's length.
+    """
+    if stride < 1:
+        raise InputError("keyframe_stride", f"must be >= 1, got {stride}")
+    B = lengths.shape[0]
+    dev = lengths.device
+    phase = torch.randint(0, stride, (B, 1), generator=generator, device="cpu").to(dev)
+    frames = torch.arange(T, device=dev)[None, :]
+    mask = ((frames - phase) % stride == 0) & (frames < lengths[:, None])
+    mask[torch.arange(B, device=dev), 0] = True
+    mask[torch.arange(B, device=dev), (lengths - 1).clamp(min=0)] = True
+    return mask
+
+
+def sampling_pad_mask(pad_mask: Tensor) -> Tensor | None:
+    """The ``(B, T)`` pad mask a sampling run hands the denoiser: ``None`` when no frame is padded
+    (equal lengths), decided once per sample, so no step builds or applies an all-pass attention
+    mask; the same outputs to float tolerance."""
+    return pad_mask if bool(pad_mask.any()) else None

@@ -125,7 +125,7 @@ class HumanML3DDataset(Dataset):
         return self._rng
 
     def reseed(self, seed: int) -> None:
-        """Start a new random-crop stream in the main process; :class:`~sceneadapt.stages.resume.
+        """Start a new random-crop stream in the main process; :class:`~sceneadapt.training.resume.
         ResumableLoader` calls it at each pass so that a resumed run replays the same crops."""
         self._rng, self._rng_key = np.random.default_rng(seed), "main"
 

@@ -2,14 +2,7 @@
 samplers, guidance, imputation and keyframe warping."""
 
 from sceneadapt.diffusion.config import DiffusionConfig, LossConfig, SamplingConfig
-from sceneadapt.diffusion.guidance import (
-    Guidance,
-    GuidedDenoiser,
-    check_interval,
-    combine_guidance,
-    interval_timesteps,
-    stack_conditions,
-)
+from sceneadapt.diffusion.guidance import Guidance, GuidedDenoiser, check_interval, combine_guidance, interval_timesteps, stack_conditions
 from sceneadapt.diffusion.losses import frame_weight, masked_l2, x0_losses
 from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS, Parameterisation
 from sceneadapt.diffusion.samplers import (
@@ -25,14 +18,7 @@ from sceneadapt.diffusion.samplers import (
     p_sample_loop,
     sample_loop,
 )
-from sceneadapt.diffusion.schedule import (
-    SPACINGS,
-    DiffusionSchedule,
-    check_spacing,
-    cosine_alpha_bar,
-    cosine_betas,
-    space_timesteps,
-)
+from sceneadapt.diffusion.schedule import SPACINGS, DiffusionSchedule, check_spacing, cosine_alpha_bar, cosine_betas, space_timesteps
 
 __all__ = [
     "PARAMETERISATIONS",

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from typing import Optional
 
 from sceneadapt.config import Config, at_least
-from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS
 from sceneadapt.diffusion.guidance import check_interval
+from sceneadapt.diffusion.parameterisation import PARAMETERISATIONS
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.motion.warp import KEYFRAME_WARPS

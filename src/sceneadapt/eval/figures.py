@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from sceneadapt.eval.rows import Role
-from sceneadapt.metrics.functional import root_displacement
 from sceneadapt.io import atomic_path
+from sceneadapt.metrics.functional import root_displacement
 
 BONES = [(0, 1), (1, 4), (4, 7), (7, 10), (0, 2), (2, 5), (5, 8), (8, 11), (0, 3), (3, 6), (6, 9), (9, 12), (12, 15),
          (9, 13), (13, 16), (16, 18), (18, 20), (9, 14), (14, 17), (17, 19), (19, 21)]  # the T2M kinematic tree

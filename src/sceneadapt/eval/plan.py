@@ -94,7 +94,7 @@ def _stand_ins(recipe, folder: Path, notes: list[str]):
     (optional rows too: the plan counts the whole protocol), and the rows that need data switched off."""
     from sceneadapt.backbones import MDMConfig
     from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-    from sceneadapt.stages.common import write_checkpoint
+    from sceneadapt.stages.checkpoint import write_checkpoint
 
     def have(path) -> bool:
         return bool(path) and Path(path).exists()
@@ -145,7 +145,7 @@ def _calibration_chunk(ev, size: int) -> np.ndarray:
 
 def _synthetic_batch(ev, row, chunk: np.ndarray, seeds: list[int]) -> dict:
     """A batch of ``len(chunk)`` clips of the assumed length for ``row`` (no data read): null text, empty grids."""
-    from sceneadapt.stages import sample_keyframe_mask
+    from sceneadapt.datamodules.batch import sample_keyframe_mask
 
     B, T = len(chunk), int(ev.real.lengths[chunk].max())
     lengths = torch.full((B,), T, dtype=torch.long)

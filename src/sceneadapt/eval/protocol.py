@@ -109,7 +109,7 @@ def load_embedder(kind: str, path: str | Path) -> Embedder:
 
         return T2MEmbedder(T2MEvaluator.from_checkpoint(path))
     from sceneadapt.metrics.evaluator import ContrastiveEvaluator
-    from sceneadapt.stages.common import read_checkpoint
+    from sceneadapt.stages.checkpoint import read_checkpoint
 
     ckpt = read_checkpoint(path)
     if ckpt.get("sceneadapt_class"):

@@ -43,9 +43,9 @@ from sceneadapt.diffusion.guidance import check_interval
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.errors import InputError
-from sceneadapt.motion.warp import KEYFRAME_WARPS
 from sceneadapt.eval.probes import ProbeConfig
 from sceneadapt.eval.rows import MethodRow, Role
+from sceneadapt.motion.warp import KEYFRAME_WARPS
 from sceneadapt.precision import PRECISIONS
 
 DEFAULT_W_S = (0.0, 0.3, 0.5, 1.0, 2.0)

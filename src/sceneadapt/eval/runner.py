@@ -377,7 +377,7 @@ class Evaluation:
         generation text embeddings (the rows sample with null text). One seed draws the batch's phases; with one
         sampling seed per entry, each entry's phase comes from a stream derived from its seed
         (:data:`~sceneadapt.eval.shard.KEYFRAMES`), so it too is the entry's own."""
-        from sceneadapt.stages import sample_keyframe_mask
+        from sceneadapt.datamodules.batch import sample_keyframe_mask
 
         gt, lengths = self._gt_batch(chunk)
         T, stride = gt.shape[1], self.recipe.inbetween.keyframe_stride

@@ -89,8 +89,8 @@ class SceneInbetween:
     def run_part(self, row_index: int, rep: int, b: int, size: int | None = None) -> dict[str, np.ndarray]:
         """Batch ``b`` of row ``row_index`` in replication ``rep``: its per-clip scores (and ``seconds``); ``size``:
         only its first clips (a cost plan's calibration)."""
+        from sceneadapt.datamodules.batch import sample_keyframe_mask
         from sceneadapt.scene import to_world
-        from sceneadapt.stages import sample_keyframe_mask
 
         r, row = self.recipe, self.rows[row_index]
         clips, batch = self._batch(b, size)

@@ -23,11 +23,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sceneadapt.io import atomic_write
 from sceneadapt.export.motion_input import as_joints, check_fps, check_suffix, output_errors
-from sceneadapt.export.rig import (
-    CHILDREN, LEAVES, REST_DIRECTIONS, TOLERANCE, Rig, joint_translations, solve_rig,
-)
+from sceneadapt.export.rig import CHILDREN, LEAVES, REST_DIRECTIONS, TOLERANCE, Rig, joint_translations, solve_rig
+from sceneadapt.io import atomic_write
 
 # T2M joint index -> BVH name (the SMPL-order template's names)
 BVH_NAMES = (

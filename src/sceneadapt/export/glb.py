@@ -22,12 +22,12 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from sceneadapt.errors import InputError
-from sceneadapt.io import atomic_write
-from sceneadapt.motion.quaternion import qfix
 from sceneadapt.export.bvh import BVH_NAMES
 from sceneadapt.export.motion_input import as_joints, check_fps, check_suffix, output_errors
 from sceneadapt.export.rig import CHILDREN, PARENTS, TOLERANCE, Rig, joint_translations, solve_rig
 from sceneadapt.export.scene_geometry import surface_mesh
+from sceneadapt.io import atomic_write
+from sceneadapt.motion.quaternion import qfix
 
 SKELETON_RGBA = (0.24, 0.24, 0.26, 1.0)
 JOINT_RADIUS = 0.025  # metres

@@ -19,7 +19,6 @@ unpickled): ``v_template (V, 3)``, ``shapedirs (V, 3, S)``, ``posedirs (V, 3, 9(
 
 from __future__ import annotations
 
-import argparse
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -255,23 +254,3 @@ def write_smpl_sequence(out: str | os.PathLike, body: BodyModel, fit: dict[str, 
     return paths
 
 
-def export_smpl_arguments(p: argparse.ArgumentParser) -> None:
-    p.epilog = "example: sceneadapt export-smpl out/sample00_joints.npy --body-model models/SMPL_NEUTRAL.npz --out out/body00/"
-    p.add_argument("joints", help="joints .npy (T, 22, 3), e.g. a generate sample's <stem>_joints.npy")
-    p.add_argument("--body-model", required=True, help="SMPL / SMPL-X body model in its .npz form (never a .pkl)")
-    p.add_argument("--out", required=True, help="output folder: frameNNNN.obj + smpl_params.npz")
-    p.add_argument("--steps", type=int, default=200, help="optimisation steps (all frames at once)")
-    p.add_argument("--fit-betas", action="store_true", help="also fit one body shape for the clip")
-
-
-def export_smpl_main(args: argparse.Namespace) -> int:
-    from sceneadapt.io import load_npy
-
-    joints = load_npy(args.joints, shape=(None, NUM_FITTED, 3), finite=True, dtype_kind="f")
-    body = BodyModel.from_npz(args.body_model)
-    fit = fit_smpl(joints, body, steps=args.steps, fit_betas=args.fit_betas, progress=True)
-    paths = write_smpl_sequence(args.out, body, fit)
-    err = fit["joint_error"]
-    print(f"wrote {len(paths)} meshes to {args.out} (joint fit error: mean {float(err.mean()) * 100:.2f} cm, "
-          f"max {float(err.max()) * 100:.2f} cm)")
-    return 0

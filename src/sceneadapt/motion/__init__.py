@@ -16,22 +16,8 @@ from sceneadapt.motion.features import (
 )
 from sceneadapt.motion.kinematics import forward_kinematics, inverse_kinematics, uniform_skeleton
 from sceneadapt.motion.normalizer import Normalizer
-from sceneadapt.motion.warp import (
-    KEYFRAME_WARPS,
-    ROOT_CHANNELS,
-    check_keyframe_warp,
-    keyframe_warp_channels,
-    warp_to_keyframes,
-)
-from sceneadapt.motion.skeleton import (
-    FEATURE_DIM,
-    FEATURE_GROUPS,
-    FEET_THRESHOLD,
-    FPS,
-    NUM_JOINTS,
-    T2M_SKELETON,
-    Skeleton,
-)
+from sceneadapt.motion.skeleton import FEATURE_DIM, FEATURE_GROUPS, FEET_THRESHOLD, FPS, NUM_JOINTS, T2M_SKELETON, Skeleton
+from sceneadapt.motion.warp import KEYFRAME_WARPS, ROOT_CHANNELS, check_keyframe_warp, keyframe_warp_channels, warp_to_keyframes
 
 __all__ = [
     "FEATURE_DIM",

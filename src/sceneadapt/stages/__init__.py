@@ -1,10 +1,9 @@
 """One LightningModule per stage: ``TextToMotion`` (0), ``Inbetweening`` (1), ``SceneAware`` (2)."""
 
-from sceneadapt.stages.common import MotionDiffusionModule, load_stage, read_checkpoint, sample_keyframe_mask
-from sceneadapt.stages.finetune import FineTune
+from sceneadapt.stages.checkpoint import load_stage, read_checkpoint
+from sceneadapt.stages.common import MotionDiffusionModule
 from sceneadapt.stages.inbetween import Inbetweening
 from sceneadapt.stages.scene_aware import SceneAware
 from sceneadapt.stages.t2m import TextToMotion
 
-__all__ = ["FineTune", "Inbetweening", "MotionDiffusionModule", "SceneAware", "TextToMotion", "load_stage", "read_checkpoint",
-           "sample_keyframe_mask"]
+__all__ = ["Inbetweening", "MotionDiffusionModule", "SceneAware", "TextToMotion", "load_stage", "read_checkpoint"]

@@ -20,7 +20,8 @@ from torch import Tensor
 
 from sceneadapt.diffusion import LossConfig, SamplingConfig
 from sceneadapt.errors import InputError
-from sceneadapt.stages.common import MotionDiffusionModule, read_checkpoint, stage_hparams
+from sceneadapt.stages.checkpoint import read_checkpoint, stage_hparams
+from sceneadapt.stages.common import MotionDiffusionModule
 from sceneadapt.stages.optim import OptimConfig
 
 # Stage 0 hyperparameters that define the backbone, the schedule and the feature space.

@@ -1,15 +1,11 @@
-"""What every stage shares: the MDM backbone, the diffusion schedule, the normalisation statistics
-carried in the checkpoint, the training loss, keyframe masks, and pickle-free checkpoint loading.
-
-A stage checkpoint is self-describing: ``hyper_parameters`` rebuild the module, the ``mean``/``std``
-buffers travel in the state dict, so generation needs no dataset on disk.
+"""What every stage shares: the backbone, the diffusion schedule, the normalisation statistics carried
+in the checkpoint, the training loss and the sampling loop (checkpoint I/O: :mod:`sceneadapt.stages.checkpoint`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import inspect
-import os
 from pathlib import Path
 from typing import Any
 
@@ -44,38 +40,6 @@ from sceneadapt.text.factory import text_encoder_dim
 NFEATS = 263
 
 
-def sample_keyframe_mask(lengths: Tensor, T: int, stride: int, generator: torch.Generator | None = None) -> Tensor:
-    """The paper's training mask (Stage 1): one keyframe every ``stride`` frames with a random phase,
-    and the first and last valid frames always keyframes (``m^0 = m^N = 1``).
-
-    Args:
-        lengths: ``(B,)`` valid lengths. T: padded length. stride: ``s_k`` (20 = one per second).
-    Returns:
-        ``(B, T)`` bool, never True past a sample's length.
-    """
-    if stride < 1:
-        raise InputError("keyframe_stride", f"must be >= 1, got {stride}")
-    B = lengths.shape[0]
-    dev = lengths.device
-    phase = torch.randint(0, stride, (B, 1), generator=generator, device="cpu").to(dev)
-    frames = torch.arange(T, device=dev)[None, :]
-    mask = ((frames - phase) % stride == 0) & (frames < lengths[:, None])
-    mask[torch.arange(B, device=dev), 0] = True
-    mask[torch.arange(B, device=dev), (lengths - 1).clamp(min=0)] = True
-    return mask
-
-
-def lengths_to_pad_mask(lengths: Tensor, T: int) -> Tensor:
-    """``(B,)`` lengths -> ``(B, T)`` bool, True = padded."""
-    return torch.arange(T, device=lengths.device)[None, :] >= lengths[:, None]
-
-
-def sampling_pad_mask(pad_mask: Tensor) -> Tensor | None:
-    """The ``(B, T)`` pad mask a sampling run hands the denoiser: ``None`` when no frame is padded
-    (equal lengths), decided once per sample, so no step builds or applies an all-pass attention
-    mask; the same outputs to float tolerance."""
-    return pad_mask if bool(pad_mask.any()) else None
-
 
 def check_lengths(lengths, batch: int, max_frames: int, device) -> Tensor:
     lengths = torch.as_tensor(lengths, dtype=torch.long, device=device).reshape(-1)
@@ -84,6 +48,10 @@ def check_lengths(lengths, batch: int, max_frames: int, device) -> Tensor:
     if int(lengths.min()) < 1 or int(lengths.max()) > max_frames:
         raise InputError("sample", f"lengths must be in [1, {max_frames}] frames, got {lengths.tolist()}")
     return lengths
+
+
+# every stage class by name, as a checkpoint's ``sceneadapt_class`` names it (filled as the classes are defined)
+STAGES: dict[str, type["MotionDiffusionModule"]] = {}
 
 
 class MotionDiffusionModule(L.LightningModule):
@@ -104,6 +72,10 @@ class MotionDiffusionModule(L.LightningModule):
     Subclasses implement ``training_step``; validation computes the same loss on the val split. The
     hyperparameters saved are the concrete class's arguments, configs as plain dicts (:meth:`save_config`).
     """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        STAGES[cls.__name__] = cls
 
     def __init__(
         self,
@@ -309,77 +281,3 @@ class MotionDiffusionModule(L.LightningModule):
         return x * self.std + self.mean
 
 
-def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Load a Lightning checkpoint without pickle; bad files raise :class:`InputError`."""
-    from sceneadapt.io import load_torch_file
-
-    path = Path(path)
-    ckpt = load_torch_file(path)
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
-        raise InputError(path, "not a sceneadapt/Lightning checkpoint (no state_dict / hyper_parameters)")
-    return ckpt
-
-
-def stage_hparams(ckpt: dict[str, Any], path: str | os.PathLike) -> dict[str, Any]:
-    """A stage checkpoint's constructor arguments: LightningCLI's bookkeeping keys (``_class_path``,
-    ``_instantiator``) left out, and the flat keys of checkpoints written before each part had its config
-    moved into their sections (:mod:`sceneadapt.stages.legacy`)."""
-    from sceneadapt.stages.legacy import migrate_init_args
-
-    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
-    return migrate_init_args(hp, where=f"{path}: hyper_parameters")[0]
-
-
-def write_checkpoint(module: MotionDiffusionModule, path: str | os.PathLike, **extra: Any) -> Path:
-    """Write ``module`` as a checkpoint :func:`load_stage` reads, without a Trainer (imported weights,
-    a fresh model); ``extra`` entries are stored beside the state. Atomic."""
-    from sceneadapt.io import atomic_path
-
-    ckpt = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-            "sceneadapt_class": type(module).__name__, **extra}
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        torch.save(ckpt, tmp)
-    return path
-
-
-def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None = None, **overrides: Any):
-    """Rebuild a stage module from its checkpoint (eval mode, CPU).
-
-    ``expected`` restricts the class (e.g. ``TextToMotion``); a checkpoint of another stage or model
-    class raises :class:`InputError` naming both.
-    """
-    from sceneadapt import stages
-
-    ckpt = read_checkpoint(path)
-    hp = stage_hparams(ckpt, path)
-    cls_name = ckpt.get("sceneadapt_class")
-    cls = getattr(stages, str(cls_name), None) if cls_name else None
-    if cls is None or not isinstance(cls, type) or not issubclass(cls, MotionDiffusionModule):
-        raise InputError(path, f"checkpoint is of model class {cls_name!r}, not a sceneadapt stage")
-    if expected is not None and not issubclass(cls, expected):
-        names = expected.__name__ if isinstance(expected, type) else " or ".join(e.__name__ for e in expected)
-        raise InputError(path, f"checkpoint holds a {cls.__name__}, expected {names}")
-    if "text_encoder" in overrides:
-        _check_text_width(path, ckpt, overrides["text_encoder"])
-    hp.update(overrides)
-    module = cls._from_checkpoint(hp, ckpt, Path(path))
-    module.eval()
-    return module
-
-
-def use_text_encoder(module: MotionDiffusionModule, text_encoder: str) -> None:
-    """Switch a loaded module's text encoder (built on first use) to one of the same width."""
-    if text_encoder_dim(text_encoder) != module.text_dim:
-        raise InputError(f"text_encoder={text_encoder}", f"gives {text_encoder_dim(text_encoder)}-d embeddings, "
-                                                         f"the backbone takes {module.text_dim}-d")
-    module.text_encoder_name, module._text_encoder = text_encoder, None
-
-
-def _check_text_width(path, ckpt: dict[str, Any], text_encoder: str) -> None:
-    """A text encoder given at load time must give the width the backbone's ``embed_text`` takes."""
-    w = ckpt["state_dict"].get("backbone.embed_text.weight")
-    if w is not None and text_encoder_dim(text_encoder) != w.shape[1]:
-        raise InputError(path, f"text_encoder={text_encoder!r} gives {text_encoder_dim(text_encoder)}-d embeddings, "
-                               f"this checkpoint's backbone takes {w.shape[1]}-d")

@@ -50,10 +50,11 @@ import torch
 from torch import Tensor
 
 from sceneadapt.adapters import CaKeyConfig, LoRAConfig, inject
+from sceneadapt.datamodules.batch import lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation
 from sceneadapt.errors import InputError
 from sceneadapt.stages.adapted import AdaptedStage
-from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
+from sceneadapt.stages.common import check_lengths
 
 
 class Inbetweening(AdaptedStage):

@@ -37,12 +37,13 @@ import torch
 from torch import Tensor
 
 from sceneadapt.adapters import SceneCoConfig, inject
+from sceneadapt.datamodules.batch import lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
 from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.scene.vit import VoxelViT, VoxelViTConfig
 from sceneadapt.stages.adapted import AdaptedStage
-from sceneadapt.stages.common import check_lengths, lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
+from sceneadapt.stages.common import check_lengths
 
 
 class SceneAware(AdaptedStage):

@@ -12,9 +12,10 @@ from typing import Any, Sequence
 import torch
 from torch import Tensor
 
+from sceneadapt.datamodules.batch import lengths_to_pad_mask, sampling_pad_mask
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, stack_conditions
 from sceneadapt.errors import InputError
-from sceneadapt.stages.common import MotionDiffusionModule, check_lengths, lengths_to_pad_mask, sampling_pad_mask
+from sceneadapt.stages.common import MotionDiffusionModule, check_lengths
 
 
 class TextToMotion(MotionDiffusionModule):

@@ -9,15 +9,7 @@ from typing import Sequence
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from sceneadapt.datamodules.synthetic.skeleton_motion import (
-    HANG,
-    Gait,
-    UpperBody,
-    assemble,
-    facing,
-    gait_feet,
-    standing_pelvis_height,
-)
+from sceneadapt.datamodules.synthetic.skeleton_motion import HANG, Gait, UpperBody, assemble, facing, gait_feet, standing_pelvis_height
 
 
 @dataclass

@@ -55,6 +55,12 @@ CELL = 0.05  # the floor raster that placement and the layout check use (m)
 BOARD = 0.08  # table tops, desk tops and chair seats: deep enough (SDF -4 cm) to count at δ = 2 cm
 
 
+# what the sequence writer needs of a room (datamodules/synthetic/writer_trumans.py)
+PLAN_RADIUS = 0.45  # m: body half-width plus the stride reach ahead of the pelvis
+OPEN_CLEARANCE = 0.65  # m: where sequences start and goals in the open lie
+MIN_OPEN_M2 = 0.4  # floor that open (40 lattice points at 10 cm): less and planning fails; the room is redrawn
+
+
 def _box(extents, centre) -> trimesh.Trimesh:
     return trimesh.creation.box(extents=extents, transform=trimesh.transformations.translation_matrix(centre))
 
@@ -294,8 +300,6 @@ def _free_spot(rng, floor: _Floor, half: tuple[float, float]) -> tuple[float, fl
 
 def _furnish(rng, name: str, shape: str, interior: tuple[Rect, ...], kinds: list[tuple[str, bool]]) -> Room | None:
     """The room with every (kind, free-standing) piece placed, or None if one did not fit."""
-    from sceneadapt.datamodules.synthetic.writer_trumans import MIN_OPEN_M2, OPEN_CLEARANCE, PLAN_RADIUS
-
     floor = _Floor(interior)
     room = Room(name, shape, interior, walls(interior))
     placed: list[tuple[Rect, float]] = []  # footprint, the gap it keeps

@@ -38,7 +38,7 @@ from sceneadapt.datamodules.synthetic.kit import locomote, smooth01
 from sceneadapt.datamodules.synthetic.layout import BODY_RADIUS, FurniturePiece, line_blocked, write_room_layout
 from sceneadapt.datamodules.synthetic.locomotion import _cycle_hz
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap, free_points, plan_path, time_path
-from sceneadapt.datamodules.synthetic.rooms import make_room
+from sceneadapt.datamodules.synthetic.rooms import MIN_OPEN_M2, OPEN_CLEARANCE, PLAN_RADIUS, make_room
 from sceneadapt.datamodules.synthetic.skeleton_motion import Gait, target_bone_lengths
 from sceneadapt.datamodules.synthetic.writer_hml import remove_stale
 from sceneadapt.io import atomic_path, save_npy
@@ -46,12 +46,9 @@ from sceneadapt.motion import T2M_SKELETON
 from sceneadapt.motion.kinematics import facing_direction
 
 FPS = 30
-PLAN_RADIUS = 0.45  # m: body half-width plus the stride reach ahead of the pelvis
 MIN_CLEARANCE = 0.04  # m: every joint keeps this floor-plan distance to any occupied column, so its
                       # 3-D signed distance is >= 0.04 - one voxel > -0.02 (the CFR tolerance)
 GLITCH_LIFT = 0.25
-OPEN_CLEARANCE = 0.65  # m: where sequences start and goals in the open lie
-MIN_OPEN_M2 = 0.4  # floor that open (40 lattice points at 10 cm): less and planning fails; the room is redrawn
 FACE_KINDS = ("table", "desk", "shelf", "cabinet", "island")  # walks end at these, facing them
 AT_PIECE = (0.6, 0.9)  # m: a goal at a piece stands this far from its footprint (arm's length: room to act)
 DETOUR_PROB = 0.7  # of the walks, this share asks for a goal whose straight line is blocked (if one is drawn)

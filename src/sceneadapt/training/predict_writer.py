@@ -3,7 +3,7 @@
 Every stage's ``predict_step`` returns ``{"motion": (B, T, 263) normalised, "joints": (B, T, 22, 3),
 "lengths": (B,), "text": [...] (when the batch has captions)}``. At the end of the predict epoch the
 writer gathers them into ``<output_dir>/results.npz``, the bundle ``generate`` writes
-(:mod:`sceneadapt.stages.prompts`): joints, de-normalised features, texts, lengths; ``seeds`` is -1
+(:mod:`sceneadapt.export.bundle`): joints, de-normalised features, texts, lengths; ``seeds`` is -1
 (predictions are drawn from the trainer's global seed, ``seed_everything``). Under DDP each rank
 writes ``results-rank<r>.npz``.
 """
@@ -24,7 +24,7 @@ class MotionPredictionWriter(BasePredictionWriter):
         self.output_dir = output_dir
 
     def write_on_epoch_end(self, trainer: Any, pl_module: Any, predictions: Sequence[Any], batch_indices: Any) -> None:
-        from sceneadapt.stages.prompts import write_bundle
+        from sceneadapt.export.bundle import write_bundle
 
         if not predictions:
             return

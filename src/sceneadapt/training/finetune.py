@@ -2,7 +2,7 @@
 
     trainer:
       callbacks:
-        - class_path: sceneadapt.stages.FineTune
+        - class_path: sceneadapt.training.FineTune
           init_args: {ckpt: runs/stage0/checkpoints/last.ckpt, stats: checkpoint}
 
 Before the model's ``setup`` it loads the checkpoint's backbone weights (strictly: the recipe's
@@ -39,7 +39,7 @@ class FineTune(L.Callback):
 
     def setup(self, trainer: L.Trainer, pl_module: Any, stage: str) -> None:
         from sceneadapt.motion import Normalizer
-        from sceneadapt.stages.common import read_checkpoint
+        from sceneadapt.stages.checkpoint import read_checkpoint
 
         if self._done or stage != "fit":
             return

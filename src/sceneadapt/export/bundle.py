@@ -13,47 +13,13 @@ The bundle gathers every sample of a run in one file (MDM's ``results.npy``, pic
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write
-
-
-def read_prompts(path: str | os.PathLike, default_seconds: float) -> list[tuple[str, float]]:
-    """``[(caption, seconds), ...]`` from a prompt file; a bad line raises :class:`InputError` naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "prompt file not found")
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, f"not a readable UTF-8 text file ({e})") from None
-    prompts = []
-    for n, line in enumerate(lines, 1):
-        stripped = line.strip()
-        if not stripped:
-            continue
-        caption, sep, tail = stripped.rpartition("#")
-        caption = caption.strip() if sep else stripped
-        seconds = default_seconds
-        if sep:
-            try:
-                seconds = float(tail)
-            except ValueError:
-                raise InputError(f"{path}:{n}", f"'#{tail}' is not a length in seconds") from None
-            if not (math.isfinite(seconds) and seconds > 0):
-                raise InputError(f"{path}:{n}", f"length must be a positive number of seconds, got {tail!r}")
-        if not caption:
-            raise InputError(f"{path}:{n}", "empty caption")
-        prompts.append((caption, seconds))
-    if not prompts:
-        raise InputError(path, "holds no captions")
-    return prompts
 
 
 def write_bundle(path: str | os.PathLike, joints: Sequence[np.ndarray], features: Sequence[np.ndarray],

@@ -15,7 +15,7 @@ def default_workers() -> int:
     return max(1, min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
 
 
-def synth_arguments(parser: argparse.ArgumentParser) -> None:
+def arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out_dir", help="output folder; receives humanml3d/ and trumans/")
     parser.add_argument("--seed", type=str, default="0", help="non-negative integer seed (default 0)")
     parser.add_argument("--size", default="small", help=f"one of {', '.join(SIZES)} (default small)")
@@ -32,7 +32,7 @@ def synth_arguments(parser: argparse.ArgumentParser) -> None:
                              "the files are the same for any number)")
 
 
-def synth_main(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     try:
         seed = int(args.seed)
     except ValueError:

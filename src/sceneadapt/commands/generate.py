@@ -16,26 +16,27 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from sceneadapt.diffusion import SAMPLERS, SPACINGS
-from sceneadapt.motion.warp import KEYFRAME_WARPS
-from sceneadapt.errors import InputError
 from sceneadapt.checks import check_device, check_finite
+from sceneadapt.diffusion import SAMPLERS, SPACINGS
+from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
 from sceneadapt.limits import check_limit
+from sceneadapt.motion.warp import KEYFRAME_WARPS
+from sceneadapt.pipeline import build_model, check_frames, model_guidance, sample_motion
 from sceneadapt.precision import add_precision_argument, resolve_precision
-
+from sceneadapt.scene.files import scene_grids
 
 MAX_KEYFRAME_REACH = 1000.0  # metres from the origin: any room, any walk; beyond it the file is not metres
 
 
-def generate_arguments(p: argparse.ArgumentParser) -> None:
+def arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ckpt", required=True, help="Stage 0 checkpoint (TextToMotion), or a Stage 1/2 Lightning checkpoint")
     p.add_argument("--text-encoder", default=None, help="text encoder replacing the checkpoint's (same width), "
                    "e.g. clip:/path/to/clip-vit-base-patch32 for an imported MDM")
@@ -93,67 +94,13 @@ def _parse_start(s: str) -> tuple[float, float, float]:
     return x, z, h
 
 
-def load_world_scene(path: str | Path, z_up: bool = False):
-    """A scene file -> (OccupancyGrid, SDFGrid): a mesh is voxelised at 2 cm (space beyond its bounds is
-    free), a .npy is a TRUMANS ``Scene/`` grid (beyond its x/z faces is solid, as TRUMANS' loader has it)."""
-    from sceneadapt.scene import OccupancyGrid, SDFGrid, voxelize
-
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, "scene file not found")
-    if path.suffix.lower() == ".npy":
-        grid = OccupancyGrid.load(path)
-        return grid, SDFGrid.from_occupancy(grid, "solid")
-    from sceneadapt.scene import load_scene
-
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            grid = voxelize(load_scene(path, z_up=z_up), voxel=0.02)
-        for w in caught:  # an open or one-sided mesh is usable (its surface layer): say so in one line
-            print(f"sceneadapt generate: warning: {path}: {w.message}", file=sys.stderr)
-    except InputError as e:  # voxelize sees parts, not the file: name the file
-        if e.where != "<scene>":
-            raise
-        raise InputError(path, e.fault) from None
-    return grid, SDFGrid.from_occupancy(grid)
-
-
 def _build_model(args: argparse.Namespace):
     return build_model(args.ckpt, args.adapters, text_encoder=getattr(args, "text_encoder", None), scene=bool(args.scene))
 
 
-def build_model(ckpt: str | Path, adapters: str | Path | None = None, *, text_encoder: str | None = None,
-                scene: bool = False):
-    """The model a Stage 0 checkpoint (plus a Stage 1/2 adapter file) describes, in eval mode.
-
-    ``text_encoder`` replaces the checkpoint's (same width), e.g. the CLIP folder of an imported MDM.
-    """
-    from sceneadapt.stages import Inbetweening, SceneAware, load_stage
-    from sceneadapt.stages.common import read_checkpoint, use_text_encoder
-
-    if adapters is None:
-        return load_stage(ckpt) if text_encoder is None else load_stage(ckpt, text_encoder=text_encoder)
-    from sceneadapt.adapters import read_adapter_config
-
-    kinds = read_adapter_config(adapters)["kinds"]
-    hp = read_checkpoint(ckpt)["hyper_parameters"]
-    if "base_ckpt" in hp:
-        raise InputError(ckpt, "with --adapters, --ckpt must be the Stage 0 checkpoint the adapters were trained on")
-    if "sceneco" in kinds:
-        model = SceneAware.from_adapter_file(ckpt, adapters)
-    elif scene:
-        raise InputError(adapters, f"holds only {kinds}: a scene needs a Stage 2 adapter file (with SceneCo)")
-    else:
-        model = Inbetweening.from_adapter_file(ckpt, adapters)
-    if text_encoder is not None:
-        use_text_encoder(model, text_encoder)
-    return model
-
-
-def generate_main(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
+    from sceneadapt.commands.generate import read_prompts
     from sceneadapt.stages import Inbetweening, SceneAware
-    from sceneadapt.stages.prompts import read_prompts
 
     text = args.text.strip()
     if args.num < 1 or args.steps < 1:
@@ -183,7 +130,7 @@ def generate_main(args: argparse.Namespace) -> int:
     if args.scene:
         if not isinstance(model, SceneAware):
             raise InputError(args.scene, "a scene needs a Stage 2 model (--adapters with SceneCo)")
-        scene, sdf = load_world_scene(args.scene, z_up=args.z_up)
+        scene, sdf = scene_grids(args.scene, z_up=args.z_up)
         _warn_if_blocked(sdf, start)
     precision = "bf16" if args.bf16 and args.precision is None else (args.precision or "auto")
     autocast_dtype = resolve_precision(precision, args.device)
@@ -202,70 +149,6 @@ def generate_main(args: argparse.Namespace) -> int:
         summary = _write(out, samples, scene, sdf, args, stage=stage)
     print(json.dumps(summary, indent=2))
     return 0
-
-
-def model_guidance(model, w_t: float | None, w_s: float | None, guidance_interval: tuple[float, float] | None | str
-                   ) -> tuple[float, float, list[float] | None]:
-    """``(w_t, w_s, guidance_interval)`` with the unset ones taken from ``model``'s sampling config: ``None``
-    weights are its ``sampling.w_t`` / ``w_s``, the interval ``"model"`` its ``sampling.guidance_interval``
-    (``None``: guidance at every step)."""
-    interval = model.guidance_interval if isinstance(guidance_interval, str) and guidance_interval == "model" else guidance_interval
-    return (float(model.guidance if w_t is None else w_t), float(model.scene_guidance if w_s is None else w_s),
-            None if interval is None else [float(v) for v in interval])
-
-
-def check_frames(model, seconds: float) -> int:
-    """``seconds`` -> frames at the model's rate; beyond its trained maximum is an error, never a clamp."""
-    frames = int(round(seconds * model.fps))
-    if frames < 1 or frames > model.max_frames:
-        raise InputError("--seconds", f"{seconds} s = {frames} frames; this model generates 1..{model.max_frames} "
-                                      f"frames ({model.max_frames / model.fps:.1f} s at {model.fps:g} fps)")
-    return frames
-
-
-def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0.0, 0.0, 0.0),
-                  keys: dict[str, torch.Tensor] | None = None, w_t: float | None = None, w_s: float | None = None,
-                  steps: int = 50, sampler: str = "ddim", spacing: str = "uniform", seed: int | None = 0, progress: bool = True,
-                  guidance_interval: tuple[float, float] | None | str = "model", keyframe_warp: str = "none",
-                  autocast_dtype: torch.dtype | None = None, anchor_start: bool | None = None
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``num`` samples of one caption from any stage's model.
-
-    Returns de-normalised features ``(num, frames, 263)`` (canonical frame) and joints
-    ``(num, frames, 22, 3)`` (the scene's world frame, placed at ``start`` = (x, z, heading), when
-    ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``) make it inbetweening (Stage 1),
-    imputation (Stage 0) or a goal pose (Stage 2); ``keyframe_warp`` (none | root | all) warps x̂0 through them.
-    ``anchor_start`` (None: the model's ``sampling.anchor_start``) starts every sample at ``start``.
-    ``w_t`` / ``w_s`` ``None`` and ``guidance_interval`` ``"model"`` are the model's sampling config's
-    (:func:`model_guidance`); an interval ``None`` guides every step.
-    """
-    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-
-    w_t, w_s, interval = model_guidance(model, w_t, w_s, guidance_interval)
-    emb = model.encode_text([text] * num)
-    lengths = [frames] * num
-    common = dict(steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress, autocast_dtype=autocast_dtype,
-                  guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp,
-                  anchor_start=anchor_start)
-    if isinstance(model, SceneAware):
-        local = None
-        if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)
-            local = model.grid_spec.grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None]
-            local = local.repeat(num, 1, 1, 1, 1)
-        x = model.sample_scene(emb, lengths, local, w_t=w_t, w_s=w_s, **(keys or {}), **common)
-    elif isinstance(model, TextToMotion):  # with keyframes: MDM's imputation baseline
-        x = model.sample_from_embeddings(emb, lengths, guidance=w_t, **(keys or {}), **common)
-    elif keys is not None and isinstance(model, Inbetweening):
-        x = model.sample_inbetween(keys["keyframes"], keys["key_mask"], lengths, **common)
-    else:
-        raise InputError("--keyframes", "a Stage 1 (inbetweening) model needs keyframes")
-    feats = model.denormalize(x).cpu()
-    joints = model.to_joints(x).cpu()
-    if sdf is not None:
-        from sceneadapt.scene import to_world
-
-        joints = to_world(joints.double(), torch.tensor([start[0], start[1]], dtype=torch.float64), torch.tensor(start[2], dtype=torch.float64)).float()
-    return feats, joints
 
 
 def _check_args(args: argparse.Namespace, out: Path, captions: int = 1) -> None:
@@ -326,9 +209,9 @@ def _warn_if_blocked(sdf, start) -> None:
 def _write(out: Path, samples: list, scene, sdf, args, stage: Path | None = None) -> dict:
     """Per sample ``sampleNN_{joints,features}.npy`` (+ video), ``samples.json`` and the ``results.npz`` bundle,
     written into ``stage`` (the staging folder of :func:`~sceneadapt.io.staged_output`); rows name their final place."""
+    from sceneadapt.export.bundle import write_bundle
     from sceneadapt.export.scene_geometry import colliding_joints
     from sceneadapt.export.video import to_video
-    from sceneadapt.stages.prompts import write_bundle
 
     dest = out if stage is None else stage  # files go to the staging folder; rows name their final place
     dest.mkdir(parents=True, exist_ok=True)
@@ -356,3 +239,35 @@ def _write(out: Path, samples: list, scene, sdf, args, stage: Path | None = None
     with atomic_write(dest / "samples.json", "w") as f:
         json.dump({"args": {k: v for k, v in vars(args).items()}, "samples": rows}, f, indent=2)
     return {"out": str(out), "bundle": str(out / "results.npz"), "samples": rows}
+
+
+def read_prompts(path: str | os.PathLike, default_seconds: float) -> list[tuple[str, float]]:
+    """``[(caption, seconds), ...]`` from a prompt file; a bad line raises :class:`InputError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "prompt file not found")
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(path, f"not a readable UTF-8 text file ({e})") from None
+    prompts = []
+    for n, line in enumerate(lines, 1):
+        stripped = line.strip()
+        if not stripped:
+            continue
+        caption, sep, tail = stripped.rpartition("#")
+        caption = caption.strip() if sep else stripped
+        seconds = default_seconds
+        if sep:
+            try:
+                seconds = float(tail)
+            except ValueError:
+                raise InputError(f"{path}:{n}", f"'#{tail}' is not a length in seconds") from None
+            if not (math.isfinite(seconds) and seconds > 0):
+                raise InputError(f"{path}:{n}", f"length must be a positive number of seconds, got {tail!r}")
+        if not caption:
+            raise InputError(f"{path}:{n}", "empty caption")
+        prompts.append((caption, seconds))
+    if not prompts:
+        raise InputError(path, "holds no captions")
+    return prompts

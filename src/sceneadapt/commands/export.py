@@ -23,11 +23,12 @@ import numpy as np
 from sceneadapt.errors import InputError
 from sceneadapt.export.motion_input import output_errors
 from sceneadapt.io import load_npy, save_npy
+from sceneadapt.scene.files import read_scene_file
 
 FORMATS = ("bvh", "glb", "mp4", "gif", "npy")
 
 
-def export_arguments(p: argparse.ArgumentParser) -> None:
+def arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", type=Path, help="joints (T, 22, 3) or features (T, 263) .npy, or a .bvh")
     p.add_argument("--to", required=True, help=f"output format: {' | '.join(FORMATS)}")
     p.add_argument("-o", "--out", type=Path, default=None,
@@ -82,15 +83,6 @@ def _load_motion(path: Path, root: str, fps: float) -> tuple[np.ndarray, bool, s
     raise InputError(path, f"expected joints (T, 22, 3) or features (T, 263), got shape {tuple(arr.shape)}")
 
 
-def load_scene_arg(path: Path, z_up: bool = False):
-    """``--scene``: a TRUMANS occupancy ``.npy`` -> OccupancyGrid; a mesh file -> its parts."""
-    from sceneadapt.scene import OccupancyGrid, load_scene
-
-    if path.suffix.lower() == ".npy":
-        return OccupancyGrid.load(path)
-    return load_scene(path, z_up=z_up)
-
-
 def _default_out(inp: Path, fmt: str) -> Path:
     stem = inp.stem
     for tail in ("_joints", "_features"):
@@ -100,7 +92,7 @@ def _default_out(inp: Path, fmt: str) -> Path:
     return out
 
 
-def export_main(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace) -> int:
     from sceneadapt.export import as_joints, to_bvh, to_glb, to_video
     from sceneadapt.export.scene_geometry import colliding_joints
 
@@ -117,7 +109,7 @@ def export_main(args: argparse.Namespace) -> int:
         raise InputError(out, "output would overwrite the input (pass -o)")
     motion, abs_root, what = _load_motion(inp, args.root, args.fps)
     joints = as_joints(motion, abs_root=abs_root, where=inp)
-    scene = load_scene_arg(args.scene, args.z_up) if args.scene is not None else None
+    scene = read_scene_file(args.scene, args.z_up) if args.scene is not None else None
     detail = ""
     if fmt in ("bvh", "glb"):
         from sceneadapt.export.rig import joint_translations, solve_rig

@@ -29,10 +29,11 @@ from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path, load_torch_file
-from sceneadapt.stages.legacy import is_stage_class, migrate_cli_args, migrate_init_args
-from sceneadapt.stages.predict_writer import MotionPredictionWriter
-from sceneadapt.stages.resume import LOG_VERSION_KEY, ExactResume
-from sceneadapt.stages.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
+from sceneadapt.stages.migrate import is_stage_class, migrate_init_args
+from sceneadapt.training.legacy_flags import migrate_cli_args
+from sceneadapt.training.predict_writer import MotionPredictionWriter
+from sceneadapt.training.resume import LOG_VERSION_KEY, ExactResume
+from sceneadapt.training.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -194,7 +195,7 @@ def _trainer_defaults() -> dict[str, Any]:
             ReleaseStartupLog(),
             MotionPredictionWriter(),  # `predict` writes <default_root_dir>/predictions/results.npz
         ],
-        "plugins": [{"class_path": "sceneadapt.stages.lightning_cli.AtomicCheckpointIO"}],
+        "plugins": [{"class_path": "sceneadapt.training.cli.AtomicCheckpointIO"}],
     }
 
 
@@ -225,7 +226,7 @@ def _one_line(msg: str) -> str:
 
 
 def run_lightning_cli(args: list[str]) -> int:
-    """Entry point used by :func:`sceneadapt.cli.main`; returns the process exit code."""
+    """Entry point used by :func:`sceneadapt.commands.main`; returns the process exit code."""
     from jsonargparse import ArgumentError
 
     warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python.*")

@@ -1,4 +1,4 @@
-"""Stage arguments as they were before each part had its own config (sceneadapt 0.1, issue 18), and
+"""Stage arguments as they were before each part had its own config (sceneadapt 0.1), and
 their migration: the flat keyword ``sceneco_heads`` is now ``sceneco.heads``, ``lr`` is ``optim.lr``,
 and so on (:data:`LEGACY_KEYS`, one table for every stage: no flat name meant two things).
 
@@ -13,9 +13,6 @@ Where it applies (docs/architecture.md, "Configs"):
 
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
 from typing import Any
 
 from sceneadapt.errors import InputError
@@ -37,6 +34,8 @@ LEGACY_KEYS: dict[str, str] = {
     "grid_size": "vit.grid_size", "grid_channels": "vit.in_channels",
 }
 STAGE_CLASSES = ("TextToMotion", "Inbetweening", "SceneAware")
+# classes a recipe may name by their former module
+MOVED_CLASSES: dict[str, str] = {"sceneadapt.stages.FineTune": "sceneadapt.training.FineTune"}
 
 
 def is_stage_class(class_path: Any) -> bool:
@@ -65,91 +64,33 @@ def migrate_init_args(init_args: dict[str, Any], where: str = "model.init_args")
 def migrate_recipe(recipe: dict[str, Any], stage: bool | None = None) -> tuple[dict[str, Any], list[str]]:
     """A training recipe (or an overlay: ``stage`` says whether the model it overlays is a stage, None:
     decide from its own ``model.class_path``) with its model keys migrated."""
+    recipe, moved = _move_classes(recipe)
     model = recipe.get("model")
     if not isinstance(model, dict) or not isinstance(model.get("init_args"), dict):
-        return recipe, []
+        return recipe, moved
     if stage is None:
         stage = is_stage_class(model.get("class_path"))
     if not stage:
-        return recipe, []
+        return recipe, moved
     init_args, renamed = migrate_init_args(model["init_args"])
-    return {**recipe, "model": {**model, "init_args": init_args}}, renamed
+    return {**recipe, "model": {**model, "init_args": init_args}}, moved + renamed
 
 
-CONFIG_FLAGS = ("-c", "--config")
+def _move_classes(node: Any) -> tuple[Any, list[str]]:
+    """``node`` with every ``class_path`` of :data:`MOVED_CLASSES` renamed, and the renames."""
+    if isinstance(node, list):
+        pairs = [_move_classes(v) for v in node]
+        return [v for v, _ in pairs], [r for _, rs in pairs for r in rs]
+    if not isinstance(node, dict):
+        return node, []
+    out, renamed = {}, []
+    for k, v in node.items():
+        if k == "class_path" and v in MOVED_CLASSES:
+            out[k] = MOVED_CLASSES[v]
+            renamed.append(f"{v} -> {MOVED_CLASSES[v]}")
+        else:
+            out[k], rs = _move_classes(v)
+            renamed += rs
+    return out, renamed
 
 
-def migrate_cli_args(args: list[str], warn=None) -> list[str]:
-    """LightningCLI arguments with old-key recipes replaced by their migrated text and old-key
-    ``--model.init_args.OLD`` overrides renamed (one warning line per file/flag through ``warn``)."""
-    import yaml
-
-    warn = warn or (lambda s: print(s, file=sys.stderr))
-    out, stage, i = [], None, 0
-    while i < len(args):
-        a = args[i]
-        flag, value, joined = a, None, False
-        if a in CONFIG_FLAGS and i + 1 < len(args):
-            value = args[i + 1]
-        elif a.startswith("--config="):
-            flag, value, joined = "--config", a.split("=", 1)[1], True
-        if value is not None and Path(value).is_file():
-            try:
-                recipe = yaml.safe_load(Path(value).read_text())
-            except (OSError, yaml.YAMLError):
-                recipe = None  # LightningCLI reports it
-            if isinstance(recipe, dict):
-                model = recipe.get("model") if isinstance(recipe.get("model"), dict) else {}
-                if "class_path" in model:
-                    stage = is_stage_class(model["class_path"])
-                new, renamed = migrate_recipe(recipe, stage)
-                if renamed:
-                    warn(f"{value}: old recipe keys read as the new ones ({'; '.join(renamed)}); "
-                         f"rewrite the file with `sceneadapt migrate-recipe {value}`")
-                    value = yaml.safe_dump(new, sort_keys=False)
-            out += [f"{flag}={value}"] if joined else [flag, value]
-            i += 1 if joined else 2
-            continue
-        if a.startswith("--model.init_args.") and stage is not False:
-            key, eq, rest = a[len("--model.init_args."):].partition("=")
-            if key in LEGACY_KEYS:
-                a = f"--model.init_args.{LEGACY_KEYS[key]}{eq}{rest}"
-                warn(f"--model.init_args.{key} is now --model.init_args.{LEGACY_KEYS[key]}")
-        out.append(a)
-        i += 1
-    return out
-
-
-# --------------------------------------------------------------------------- sceneadapt migrate-recipe
-def migrate_recipe_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("recipe", help="a training recipe (or overlay) with the old flat model keys")
-    p.add_argument("-o", "--out", help="where to write the converted recipe (default: print it)")
-    p.add_argument("--stage", action="store_true",
-                   help="treat an overlay without model.class_path as one for a sceneadapt stage")
-
-
-def migrate_recipe_main(args: argparse.Namespace) -> int:
-    import yaml
-
-    from sceneadapt.io import atomic_write
-
-    path = Path(args.recipe)
-    if not path.is_file():
-        raise InputError(path, "recipe not found")
-    try:
-        recipe = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise InputError(path, f"not valid YAML ({' '.join(str(e).split())[:200]})") from None
-    if not isinstance(recipe, dict):
-        raise InputError(path, "a recipe must be a mapping of keys")
-    new, renamed = migrate_recipe(recipe, True if args.stage else None)
-    text = f"# converted from {path.name} by `sceneadapt migrate-recipe` (comments are not carried over)\n"
-    text += yaml.safe_dump(new, sort_keys=False)
-    for line in renamed:
-        print(f"sceneadapt migrate-recipe: {line}", file=sys.stderr)
-    if args.out:
-        with atomic_write(Path(args.out), "w") as f:
-            f.write(text)
-    else:
-        sys.stdout.write(text)
-    return 0

@@ -1,0 +1,91 @@
+"""Stage checkpoints without pickle: read, write, and rebuild the module a checkpoint describes.
+
+A stage checkpoint is self-describing: ``hyper_parameters`` rebuild the module, the ``mean``/``std``
+buffers travel in the state dict, so generation needs no dataset on disk.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sceneadapt.errors import InputError
+from sceneadapt.stages.common import STAGES, MotionDiffusionModule
+from sceneadapt.text.factory import text_encoder_dim
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Load a Lightning checkpoint without pickle; bad files raise :class:`InputError`."""
+    from sceneadapt.io import load_torch_file
+
+    path = Path(path)
+    ckpt = load_torch_file(path)
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
+        raise InputError(path, "not a sceneadapt/Lightning checkpoint (no state_dict / hyper_parameters)")
+    return ckpt
+
+
+def stage_hparams(ckpt: dict[str, Any], path: str | os.PathLike) -> dict[str, Any]:
+    """A stage checkpoint's constructor arguments: LightningCLI's bookkeeping keys (``_class_path``,
+    ``_instantiator``) left out, and the flat keys of checkpoints written before each part had its config
+    moved into their sections (:mod:`sceneadapt.stages.migrate`)."""
+    from sceneadapt.stages.migrate import migrate_init_args
+
+    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if not k.startswith("_")}
+    return migrate_init_args(hp, where=f"{path}: hyper_parameters")[0]
+
+
+def write_checkpoint(module: MotionDiffusionModule, path: str | os.PathLike, **extra: Any) -> Path:
+    """Write ``module`` as a checkpoint :func:`load_stage` reads, without a Trainer (imported weights,
+    a fresh model); ``extra`` entries are stored beside the state. Atomic."""
+    from sceneadapt.io import atomic_path
+
+    ckpt = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+            "sceneadapt_class": type(module).__name__, **extra}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save(ckpt, tmp)
+    return path
+
+
+def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None = None, **overrides: Any):
+    """Rebuild a stage module from its checkpoint (eval mode, CPU).
+
+    ``expected`` restricts the class (e.g. ``TextToMotion``); a checkpoint of another stage or model
+    class raises :class:`InputError` naming both.
+    """
+    ckpt = read_checkpoint(path)
+    hp = stage_hparams(ckpt, path)
+    cls_name = ckpt.get("sceneadapt_class")
+    cls = STAGES.get(str(cls_name)) if cls_name else None
+    if cls is None:
+        raise InputError(path, f"checkpoint is of model class {cls_name!r}, not a sceneadapt stage")
+    if expected is not None and not issubclass(cls, expected):
+        names = expected.__name__ if isinstance(expected, type) else " or ".join(e.__name__ for e in expected)
+        raise InputError(path, f"checkpoint holds a {cls.__name__}, expected {names}")
+    if "text_encoder" in overrides:
+        _check_text_width(path, ckpt, overrides["text_encoder"])
+    hp.update(overrides)
+    module = cls._from_checkpoint(hp, ckpt, Path(path))
+    module.eval()
+    return module
+
+
+def use_text_encoder(module: MotionDiffusionModule, text_encoder: str) -> None:
+    """Switch a loaded module's text encoder (built on first use) to one of the same width."""
+    if text_encoder_dim(text_encoder) != module.text_dim:
+        raise InputError(f"text_encoder={text_encoder}", f"gives {text_encoder_dim(text_encoder)}-d embeddings, "
+                                                         f"the backbone takes {module.text_dim}-d")
+    module.text_encoder_name, module._text_encoder = text_encoder, None
+
+
+def _check_text_width(path, ckpt: dict[str, Any], text_encoder: str) -> None:
+    """A text encoder given at load time must give the width the backbone's ``embed_text`` takes."""
+    w = ckpt["state_dict"].get("backbone.embed_text.weight")
+    if w is not None and text_encoder_dim(text_encoder) != w.shape[1]:
+        raise InputError(path, f"text_encoder={text_encoder!r} gives {text_encoder_dim(text_encoder)}-d embeddings, "
+                               f"this checkpoint's backbone takes {w.shape[1]}-d")
