@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from sceneadapt.eval import protocol as P
-from sceneadapt.eval.rows import Role
+from sceneadapt.eval.rows import Role, Row
 from sceneadapt.eval.scores import record_metrics
 from sceneadapt.eval.shard import WorkItem
 from sceneadapt.io import atomic_write
@@ -64,7 +64,6 @@ def join_parts(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 def assemble(ev, items: list[WorkItem], read: Reader, out: Path) -> dict[str, Any]:
     """The tables of ``results.json`` from every shard's record (``read(item)``), sample files written under ``out``."""
     from sceneadapt.eval.probes import evaluation_probes
-    from sceneadapt.eval.runner import Row
 
     r = ev.recipe
     groups: dict[tuple, list[WorkItem]] = {}

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -29,30 +28,8 @@ from sceneadapt.errors import InputError
 from sceneadapt.eval import protocol as P
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
-from sceneadapt.eval.rows import MethodRow, Role
-from sceneadapt.eval.scores import aggregate
+from sceneadapt.eval.rows import MethodRow, Role, Row
 from sceneadapt.scene import LocalGridSpec
-
-
-@dataclass
-class Row:
-    """A method row: ``sample(batch) -> normalised global-root (B, T, 263)`` on ``model``."""
-
-    name: str
-    role: str
-    table: str  # "scene" | "inbetween"
-    model: Any = None
-    sample: Callable[[dict], torch.Tensor] | None = None
-    w_s: float | None = None
-    source: str | None = None
-    per_rep: list[dict] = field(default_factory=list)
-    files: list[dict] = field(default_factory=list)
-    seconds: float = 0.0
-
-    def result(self) -> dict[str, Any]:
-        return {"name": self.name, "role": self.role, "w_s": self.w_s, "source": self.source,
-                "metrics": aggregate(self.per_rep), "per_replication": self.per_rep, "files": self.files,
-                "generate_s": round(self.seconds, 3)}
 
 
 def _adapter_kinds(path: str) -> dict:

@@ -33,7 +33,7 @@ import torch
 
 from sceneadapt.eval import protocol as P
 from sceneadapt.eval import shard as S
-from sceneadapt.eval.rows import Role
+from sceneadapt.eval.rows import Role, Row
 
 
 class SceneInbetween:
@@ -44,7 +44,6 @@ class SceneInbetween:
                  device: torch.device, common: dict):
         from sceneadapt.datamodules import TrumansDataModule
         from sceneadapt.eval.evalset import evalset_split
-        from sceneadapt.eval.runner import Row
 
         self.recipe, self.stage0, self.stage1, self.stage2 = recipe, stage0, stage1, stage2
         self.scenes, self.log, self.device = scenes, log, device
