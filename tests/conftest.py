@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-# Dataset caches (indexes, statistics, TRUMANS clips, SDF grids) go to a folder of this session,
+# Dataset caches (indexes, statistics, TRUMANS clips, SDF grids) go to a folder of this test run,
 # never to the user's ~/.cache/sceneadapt (the policy: sceneadapt.io.cache_dir_for).
 os.environ["SCENEADAPT_CACHE"] = tempfile.mkdtemp(prefix="sceneadapt-test-cache-")
 
@@ -44,7 +44,7 @@ def bvh_dir(shared_data: Path) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_world(tmp_path_factory) -> Path:
-    """The embedded world at its test size (HumanML3D + TRUMANS layouts), written once per session."""
+    """The embedded world at its test size (HumanML3D + TRUMANS layouts), written once per test run."""
     from sceneadapt.datamodules.synthetic import write_world
 
     root = tmp_path_factory.mktemp("world")

@@ -185,7 +185,7 @@ _SHARED: TrumansFixture | None = None
 
 
 def shared_trumans_fixture(tmp_path_factory) -> TrumansFixture:
-    """One default fixture per test session (pass pytest's ``tmp_path_factory``), shared by the test
+    """One default fixture per test run (pass pytest's ``tmp_path_factory``), shared by the test
     modules so the scenes' SDF grids are built once (cached in ``cache_dir_for("trumans", root)``)."""
     global _SHARED
     if _SHARED is None or not _SHARED.root.is_dir():

@@ -1,4 +1,4 @@
-"""The bad-input corpus (issue 17): every subcommand fed what a new user might feed it.
+"""The bad-input corpus: every subcommand fed what a new user might feed it.
 
 Each case asserts the whole contract: exit code 2, exactly one line on stderr that names the file
 or flag at fault, no traceback, nothing on stdout, and no new file anywhere under the workspace
@@ -219,7 +219,7 @@ def _write_file(rel: str) -> Callable[[dict, Path], None]:
 
 PICKLE = "holds pickled code"
 CASES = [
-    # ---- generate: numbers, device, output folder (issue table rows 1-4)
+    # ---- generate: numbers, device, output folder
     Case("gen-seconds-nan", G("--seconds", "nan"), P("--seconds")),
     Case("gen-seconds-inf", G("--seconds", "inf"), P("--seconds")),
     Case("gen-seconds-negative", G("--seconds", "-2"), P("--seconds")),
@@ -343,7 +343,7 @@ CASES = [
                                  "--ckpt_path", "{junk}"), P("{junk}")),
     Case("test-ckpt-empty", A("test", "-c", "{fit}", "--trainer.default_root_dir={out}", "--ckpt_path", "{empty}"),
          P("{empty}")),
-    # ---- scenes (issue 12): a trajectory its scene does not contain, empty grid extents, a world without
+    # ---- scenes: a trajectory its scene does not contain, empty grid extents, a world without
     # scenes, an evaluation recipe with no rows at all
     Case("fit-scene-misses-trajectory", A("fit", "-c", "{fit_trumans_out}", "--trainer.default_root_dir={out}"),
          P("{tru_out}/Scene/room_a.npy"), also="does not contain sequence 'seq_out'"),

@@ -1,4 +1,4 @@
-"""benchmarks/bench_sampler_quality.py (issue 15): the sampler × steps quality grid runs end to end on
+"""benchmarks/bench_sampler_quality.py: the sampler × steps quality grid runs end to end on
 tiny models through the evaluation machinery, and its match criterion does what its docstring says."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""One config per part, end to end (issue 18): every recipe parses into the typed configs, old recipes
+"""One config per part, end to end: every recipe parses into the typed configs, old recipes
 and files written before the configs existed still load, and a field added to one config reaches
 recipes, the module, the adapter file and back without any other edit."""
 

@@ -1,4 +1,4 @@
-"""DPM-Solver++(2M) (issue 15): on Gaussian data, where the exact x0 predictor and the exact
+"""DPM-Solver++(2M): on Gaussian data, where the exact x0 predictor and the exact
 probability-flow ODE solution are known in closed form, it is closer to the ODE solution at 10 steps
 than DDIM; its first step is DDIM's; the name dispatch. (Dual CFG, imputation and the oracle and
 exact-Gaussian checks run for every loop in test_diffusion_samplers.py.)"""

@@ -1,4 +1,4 @@
-"""--precision auto|fp32|bf16 (issue 15): auto never picks bf16 without a native bf16 unit (faked both
+"""--precision auto|fp32|bf16: auto never picks bf16 without a native bf16 unit (faked both
 ways), forced bf16 where emulated warns once in one line with the measured ratio, cpuinfo parsing,
 the Lightning mapping, and the evaluation recipe's precision/sampler keys (old ``bf16`` still read)."""
 

@@ -1,5 +1,5 @@
 """kill -9 in the middle of `sceneadapt fit`, then `--ckpt_path last`: the same run as one never
-interrupted (issue 17). Compared bitwise on CPU: weights, optimiser state and the logged losses."""
+interrupted. Compared bitwise on CPU: weights, optimiser state and the logged losses."""
 
 from __future__ import annotations
 

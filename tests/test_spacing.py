@@ -1,4 +1,4 @@
-"""Timestep spacings of a respaced run (issue 15): every spacing gives distinct timesteps that start at
+"""Timestep spacings of a respaced run: every spacing gives distinct timesteps that start at
 T−1 and end at 0, each is what its name says, the option reaches the loops, and on Gaussian data
 (exact x0 predictor, exact ODE solution, as in test_dpm_solver.py) every spacing converges."""
 

@@ -1,12 +1,12 @@
-"""Stage 0 generates motions an observer would call right (issue: "walk forward, turn, jump, wave,
-circle ... in >= 4 of 5"): a small MDM is trained inside the test on a HumanML3D-format corpus of the
+"""Stage 0 generates motions an observer would call right (walk forward, turn, jump, wave,
+circle): a small MDM is trained inside the test on a HumanML3D-format corpus of the
 embedded world's action families, then sampled for one caption per family and judged by the
 kinematic checks of :mod:`sceneadapt.eval.families`.
 
 Machine independence. The run is seeded (``seed_everything``), uses deterministic algorithms and a
 fixed thread count (both set and restored here), so it repeats bit for bit on one machine. Across
 CPUs (AVX2, AVX-512, AMX kernels round differently) a trained model still differs the way another
-seed does, so the bar must hold with margin over seeds. Measured on the project's AMD EPYC (AVX2)
+seed does, so what it asserts must hold with margin over seeds. Measured on the project's AMD EPYC (AVX2)
 machine, 2026-12-17, this recipe (walk / turn / jump / wave / circle; 1 thread unless said):
 
     seed 0, 16 samples   1.00 / 1.00 / 0.00 / 0.00 / 0.88   (this test's run there: the same rates)
@@ -16,15 +16,15 @@ machine, 2026-12-17, this recipe (walk / turn / jump / wave / circle; 1 thread u
 
 One thread, because on a shared machine two threads spin-wait (the 2-thread run took 39 min at load
 ~8) and because the rates above were measured with it; 16 samples, because 8 leave a 0.75-rate
-family near the 0.5 bar by sampling alone (the 2-thread row). About 2.5 min on a quiet core
+family near the 0.5 threshold by sampling alone (the 2-thread row). About 2.5 min on a quiet core
 (800 steps at ~0.17 s of CPU each; measured here: 224 s wall, 148 s CPU at load ~5).
 
-The bar. The issue asks for >= 4 of 5 families; the first form of this test (500 steps, constant lr
+What it asserts. A first form of this test (500 steps, constant lr
 1e-3, 4 samples) got 3, 2 and 4 of 5 over seeds 0-2 there, because jump was never generated (0.0 in
 every run tried, x0 or EDM parameterisation, 500 or 800 steps) and wave came and went with the seed
 (0 to 0.75): at this budget they are not learnt, and a test of them is a coin toss. So the test
 asserts the families the recipe learns with margin, walk, turn and circle each right in at least
-half the samples (lowest measured rate 0.75); jump and wave stay a must-show of the demo's Stage 0
+half the samples (lowest measured rate 0.75); jump and wave are measured on the demo's Stage 0
 (benchmarks/bench_stage0_quality.py; benchmarks/RESULTS.md, "Stage 0 quality test").
 """
 

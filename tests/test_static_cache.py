@@ -1,4 +1,4 @@
-"""No repeated work across sampling steps (issue 15): SceneCo's scene keys/values are computed once
+"""No repeated work across sampling steps: SceneCo's scene keys/values are computed once
 per ``handle.static_cache()`` scope (folded into its query/output projections) and equal the direct
 computation to float tolerance; the cache recomputes when the scene changes and is off in training."""
 

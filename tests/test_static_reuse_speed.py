@@ -1,4 +1,4 @@
-"""Per-call work saved in sampling (issues 13 and 15), each against the direct computation:
+"""Per-call work saved in sampling, each against the direct computation:
 CaKey's keyframe projection and time path reused inside ``handle.static_cache`` (the first Linear split
 into its column blocks), SceneCo's shared null-scene factors, and a stacked guidance batch evaluated in
 row chunks. Training (autograd on) keeps the direct form, so its outputs and gradients do not change."""

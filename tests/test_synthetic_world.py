@@ -1,4 +1,4 @@
-"""The embedded world (issue 3 part 5): text clips survive the 263-d round trip, locomotion does
+"""The embedded world: text clips survive the 263-d round trip, locomotion does
 not skate, scene sequences never collide with their own room, files are byte-reproducible, the
 token field parses, the real-format DataModules read the output, and bad CLI input is refused."""
 

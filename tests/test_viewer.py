@@ -170,7 +170,7 @@ def _fake_evaluate_dir(tmp: Path, clip: np.ndarray, trumans: Path, save_joints: 
 def test_view_evaluate_folder(clip, tmp_path, tmp_path_factory, capsys):
     from fixtures_trumans import shared_trumans_fixture
 
-    trumans = shared_trumans_fixture(tmp_path_factory).root  # its SDFs are cached for the session
+    trumans = shared_trumans_fixture(tmp_path_factory).root  # its SDFs are cached for the test run
     out = _fake_evaluate_dir(tmp_path, clip, trumans)
     assert main(["view", str(out), "--entries", "2"]) == 0
     assert "6 sample(s) from 1 folder(s)" in capsys.readouterr().out

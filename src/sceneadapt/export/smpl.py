@@ -51,7 +51,7 @@ class BodyModel:
         path = Path(path)
         if path.suffix.lower() == ".pkl":
             raise InputError(path, "body models are read from .npz only (a .pkl would need unpickling); "
-                                   "convert it once with numpy in a trusted session")
+                                   "convert it once with numpy in a trusted Python process")
         if not path.is_file():
             raise InputError(path, "body model not found")
         try:

@@ -1,4 +1,4 @@
-"""BVH motion capture -> T2M joints and HumanML3D features (issue 2 part 3).
+"""BVH motion capture -> T2M joints and HumanML3D features.
 
 ``load_bvh`` parses a BVH file and runs its forward kinematics; ``bvh_to_t2m`` maps the skeleton
 to the 22 T2M joints (:mod:`~sceneadapt.motion.bvh_maps`), turns it Y-up, converts it to metres
