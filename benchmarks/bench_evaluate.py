@@ -54,7 +54,8 @@ def _models(root: Path) -> dict[str, Path]:
 
 def _embed_rate(num: int, frames: int) -> tuple[float, float]:
     """Embeddings/s of the evaluate path for (B=num, T=frames) global-root clips: conversion + embedding."""
-    from sceneadapt.eval.protocol import ContrastiveEmbedder, to_relative
+    from sceneadapt.eval.data import to_relative
+    from sceneadapt.eval.embedders import ContrastiveEmbedder
     from sceneadapt.metrics.evaluator import ContrastiveEvaluator
 
     ev = ContrastiveEmbedder(ContrastiveEvaluator(text_encoder="hash:384", width=256, layers=2, heads=4, embed_dim=256),

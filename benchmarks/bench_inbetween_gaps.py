@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from sceneadapt.eval.protocol import valid_mask
+from sceneadapt.datamodules.batch import lengths_to_pad_mask
 from sceneadapt.eval.recipe import load_recipe
 from sceneadapt.eval.runner import Evaluation
 
@@ -67,7 +67,7 @@ def gap_table(recipe: str, num: int, reps: int) -> dict[str, dict[tuple[int, int
         ids, _ = ev.replication_entries(rep, min(num, len(ev.real.entries)))
         for _, chunk, seed in ev.batches(ids, rep):
             batch = ev.inbetween_batch(chunk, seed)
-            valid = valid_mask(batch["lengths"], batch["key_mask"].shape[1])
+            valid = ~lengths_to_pad_mask(batch["lengths"], batch["key_mask"].shape[1])
             dist = keyframe_distance(batch["key_mask"] & valid)
             with torch.inference_mode():
                 gt = ev.stage0.to_joints(batch["keyframes"]).cpu()

@@ -31,7 +31,9 @@ from sceneadapt.datamodules import TrumansDataModule
 from sceneadapt.datamodules.batch import sample_keyframe_mask
 from sceneadapt.datamodules.synthetic.layout import BODY_RADIUS, line_blocked, load_room_layout, near_furniture, walk_segments
 from sceneadapt.datamodules.synthetic.paths import ClearanceMap
-from sceneadapt.eval import protocol as P
+from sceneadapt.eval.data import load_real_clips, rel_joints
+from sceneadapt.eval.per_sample import coverage_scores, scene_scores
+from sceneadapt.eval.scenes import Scenes, place_in_scene
 from sceneadapt.eval.evalset import build_evalset, load_evalset, write_evalset
 from sceneadapt.motion import joints_from_features
 from sceneadapt.scene import LocalGridSpec, OccupancyGrid, to_world
@@ -95,17 +97,17 @@ def furniture_frames(world_joints: torch.Tensor, sdf, room) -> int:
 
 def real_motion(world: Path, entries, window: int, spec: LocalGridSpec) -> tuple[dict, dict]:
     fam = {r["id"]: r["family"] for r in csv.DictReader(open(world / "humanml3d" / "clips.csv"))}
-    real = P.load_real_clips(world / "humanml3d", entries, "test", window, 32)
-    scenes = P.Scenes(world / "trumans")
+    real = load_real_clips(world / "humanml3d", entries, "test", window, 32)
+    scenes = Scenes(world / "trumans")
     layout = load_room_layout(world / "trumans")
     per = collections.defaultdict(lambda: np.zeros(3))  # colliding frames, valid frames, clips
     tot = collections.Counter()
     for e, f in zip(real.entries, real.features):
-        joints = P.rel_joints(torch.from_numpy(f))[None]
+        joints = rel_joints(torch.from_numpy(f))[None]
         lengths = torch.tensor([len(f)])
-        placed = P.place_in_scene(joints, [e])
-        sc = P.scene_scores(placed, lengths, [scenes.sdf(e.scene)])
-        cov = P.coverage_scores(joints, lengths, spec)
+        placed = place_in_scene(joints, [e])
+        sc = scene_scores(placed, lengths, [scenes.sdf(e.scene)])
+        cov = coverage_scores(joints, lengths, spec)
         if layout is not None:
             tot.update(furn=furniture_frames(placed[0], scenes.sdf(e.scene), layout[e.scene]))
         per[fam[e.text_id]] += [sc["colliding_frames"][0], sc["valid_frames"][0], 1]

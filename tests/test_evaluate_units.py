@@ -259,7 +259,7 @@ def test_report_renders_from_results_and_samples(tmp_path):
 
 
 def test_batched_relative_conversion_equals_per_clip_conversion():
-    from sceneadapt.eval.protocol import to_relative
+    from sceneadapt.eval.data import to_relative
     from sceneadapt.motion import to_rel_root
 
     g = torch.Generator().manual_seed(0)
@@ -275,7 +275,7 @@ def test_batched_relative_conversion_equals_per_clip_conversion():
 
 def test_inbetween_scores_split_a_misplaced_root_from_a_wrong_pose():
     """A clip moved 0.3 m as a whole has MJPE key and all 0.3 m and root-relative MJPEs 0; a bent arm is the reverse case."""
-    from sceneadapt.eval.protocol import inbetween_scores
+    from sceneadapt.eval.per_sample import inbetween_scores
 
     torch.manual_seed(0)
     gt = torch.randn(2, 30, 22, 3)
@@ -300,7 +300,7 @@ def test_other_room_partners_and_the_control_rows_grids():
     batch carries the partners' local grids, every other row's the entries' own (the same text, lengths, seed)."""
     from types import SimpleNamespace as NS
 
-    from sceneadapt.eval.protocol import other_room_partners
+    from sceneadapt.eval.scenes import other_room_partners
     from sceneadapt.eval.runner import Evaluation
 
     rooms = ["a", "a", "b", "c", "a"]

@@ -155,7 +155,7 @@ def test_evaluate_runs_the_probes_and_judges_them(tiny_world: Path, tmp_path, ca
 def test_furniture_frames_count_collisions_at_furniture_only(tiny_world: Path):
     """A body standing inside the tiny room's first furniture piece collides there; one pushed into the solid
     beyond the walls collides but not with furniture; the walls-only SDF is free where the piece was."""
-    from sceneadapt.eval.protocol import Scenes
+    from sceneadapt.eval.scenes import Scenes
 
     scenes = Scenes(tiny_world / "trumans")
     room = scenes.release.scene_list[0]

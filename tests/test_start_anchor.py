@@ -131,7 +131,7 @@ def test_keyframed_samples_are_left_to_their_keyframes(stages):
 
 def test_the_evaluation_records_the_offset_and_the_options_reach_it(tmp_path):
     from sceneadapt.commands.generate import arguments as generate_arguments
-    from sceneadapt.eval import protocol as P
+    from sceneadapt.eval.per_sample import coverage_scores
     from sceneadapt.eval.recipe import load_recipe
     from sceneadapt.eval.scores import scene_metrics
     from sceneadapt.scene import LocalGridSpec
@@ -139,7 +139,7 @@ def test_the_evaluation_records_the_offset_and_the_options_reach_it(tmp_path):
     joints = torch.zeros(3, 5, 22, 3)
     joints[:, 0, 0, 0] = torch.tensor([0.0, 0.03, 0.3])
     joints[:, 0, 0, 2] = torch.tensor([0.0, 0.04, 0.4])
-    rec = P.coverage_scores(joints, torch.tensor([5, 5, 5]), LocalGridSpec())
+    rec = coverage_scores(joints, torch.tensor([5, 5, 5]), LocalGridSpec())
     np.testing.assert_allclose(rec["start_offset"], [0.0, 0.05, 0.5])
     rec.update(valid_frames=np.array([5]), colliding_frames=np.array([0]), colliding_depth=np.zeros(0),
                depth_sum=np.array([0.0]), joint_fraction_sum=np.array([0.0]))

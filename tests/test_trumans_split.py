@@ -16,7 +16,7 @@ from sceneadapt.datamodules.trumans import TrumansDataModule
 from sceneadapt.datamodules.trumans_split import AUTO_MIN_ROOMS, SPLITS, room_hash_split, split_rule
 from sceneadapt.errors import InputError
 from sceneadapt.eval.evalset import build_evalset, evalset_split, load_evalset
-from sceneadapt.eval.protocol import other_room_partners
+from sceneadapt.eval.scenes import other_room_partners
 from sceneadapt.io import cache_dir_for
 
 FILLERS = [f"room_{i}" for i in range(10)]

@@ -13,7 +13,7 @@
   a stable hash of their name with the same fractions (:func:`room_hash_split`), then a deterministic
   fix-up guarantees that with at least 3 rooms val gets at least one room and test at least one (at least
   two with :data:`AUTO_MIN_ROOMS` or more rooms, so that the evaluation's other-room control,
-  :func:`sceneadapt.eval.protocol.other_room_partners`, has another held-out room to use).
+  :func:`sceneadapt.eval.scenes.other_room_partners`, has another held-out room to use).
 - ``"auto"`` (default): the room files when present; else the sequence files when present (as before);
   else ``"room"`` when the release has at least :data:`AUTO_MIN_ROOMS` rooms, ``"sequence"`` below (a
   world of 1–2 rooms has no room to spare; real TRUMANS has 100).

@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sceneadapt.eval import protocol as P
+from sceneadapt.eval.per_sample import concat_records
 from sceneadapt.eval.rows import Role, Row
 from sceneadapt.eval.scores import record_metrics
 from sceneadapt.eval.shard import WorkItem
@@ -52,7 +52,7 @@ def join_parts(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     parts = [dict(p) for p in parts]
     seconds = [float(p.pop("seconds")) for p in parts if "seconds" in p]
     joints = [j for p in parts for j in p.pop("world_joints", [])]
-    rec = P.concat_records(parts)
+    rec = concat_records(parts)
     if joints:
         T = max(len(j) for j in joints)
         rec["world_joints"] = np.stack([np.pad(j, ((0, T - len(j)), (0, 0), (0, 0))) for j in joints])

@@ -238,7 +238,7 @@ def furniture_only_probe(sample: Sampler, grids: torch.Tensor, walls_only: torch
                          T: int, w_s: float, seed: int) -> dict[str, Any]:
     """Same seeds with each start's grid and its walls-only grid (furniture removed); both scored in the real
     room on the frames colliding with furniture (``scenes.furniture_scores``), per clip as a share of frames."""
-    from sceneadapt.eval.protocol import place_in_scene
+    from sceneadapt.eval.scenes import place_in_scene
 
     lengths = torch.full((grids.shape[0],), T)
     names = [e.scene for e in entries]

@@ -25,7 +25,11 @@ import numpy as np
 import torch
 
 from sceneadapt.errors import InputError
-from sceneadapt.eval import protocol as P
+from sceneadapt.datamodules.batch import lengths_to_pad_mask
+from sceneadapt.eval.data import load_real_clips, pad_clips, rel_joints, to_relative
+from sceneadapt.eval.embedders import load_embedder
+from sceneadapt.eval.per_sample import coverage_scores, inbetween_scores, scene_scores
+from sceneadapt.eval.scenes import Scenes, other_room_partners, place_in_scene
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
 from sceneadapt.eval.rows import MethodRow, Role, Row
@@ -57,7 +61,7 @@ class Evaluation:
         self.inbetween_rows: list[Row] = []
         self.grid_spec = LocalGridSpec()  # the grid coverage is measured against (the SceneAdapt model's, below)
         self.stage0 = None
-        self.embedder = None if r.evaluator is None or not embedder else P.load_embedder(r.evaluator.kind, r.evaluator.path)
+        self.embedder = None if r.evaluator is None or not embedder else load_embedder(r.evaluator.kind, r.evaluator.path)
         if r.stage0 is None:  # a world check: real-motion rows only
             self.timings["load_models_s"] = time.perf_counter() - t0
             return self
@@ -153,25 +157,25 @@ class Evaluation:
                                                    split=r.evalset.split))
         entries = load_evalset(r.evalset.path)
         self.max_frames = r.protocol.max_frames or (self.stage0.max_frames if self.stage0 is not None else DEFAULT_MAX_FRAMES)
-        self.real = P.load_real_clips(r.data.humanml3d, entries, r.evalset.split, self.max_frames, r.protocol.num_samples)
+        self.real = load_real_clips(r.data.humanml3d, entries, r.evalset.split, self.max_frames, r.protocol.num_samples)
         if self.real.dropped:
             self.notes.append(f"{self.real.dropped} evaluation-set entries have no clip in the HumanML3D "
                               f"{r.evalset.split} index (length filter) and were left out.")
-        self.scenes = P.Scenes(r.data.trumans, self.device)
+        self.scenes = Scenes(r.data.trumans, self.device)
         ents = self.real.entries
-        self.partners = P.other_room_partners(ents)  # whose grid the D(∅,S′) row gets
+        self.partners = other_room_partners(ents)  # whose grid the D(∅,S′) row gets
         if (self.partners < 0).any() and any(row.role == Role.SCENE_TERM_OTHER for row in self.scene_rows):
             self.scene_rows = [row for row in self.scene_rows if row.role != Role.SCENE_TERM_OTHER]
             self.notes.append("D(∅,S′) (another room's grid): not evaluated, every entry is in the same room.")
-        self.real_joints = [P.rel_joints(torch.from_numpy(f)) for f in self.real.features]  # canonical (L, 22, 3)
+        self.real_joints = [rel_joints(torch.from_numpy(f)) for f in self.real.features]  # canonical (L, 22, 3)
         if self.stage0 is not None:
             with torch.inference_mode():
                 self.gen_text = self.stage0.encode_text([e.caption for e in ents]).cpu()
         if self.embedder is not None:
             self.eval_text = self.embedder.text([e.caption for e in ents], [e.tokens for e in ents])
-            feats, lengths = P.pad_clips(self.real.features)
+            feats, lengths = pad_clips(self.real.features)
             self.real_emb = self.embedder.motion(feats, lengths)
-            tf, tl = P.pad_clips(self.real.train_features)
+            tf, tl = pad_clips(self.real.train_features)
             self.train_emb = self.embedder.motion(tf, tl)
         self.timings["load_data_s"] = time.perf_counter() - t0
         return self
@@ -264,11 +268,11 @@ class Evaluation:
         joints = torch.zeros(len(ids), T, 22, 3)
         for k, i in enumerate(ids):
             joints[k, : len(self.real_joints[i])] = self.real_joints[i]
-        world = P.place_in_scene(joints, [ents[i] for i in ids])
+        world = place_in_scene(joints, [ents[i] for i in ids])
         rec = {"entry": ids, "lengths": lengths.numpy(), **self._placement(ids),
-               **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids]),
+               **scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids]),
                **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in ids]),
-               **P.coverage_scores(joints, lengths, self.grid_spec)}
+               **coverage_scores(joints, lengths, self.grid_spec)}
         if r.save_joints:
             rec["world_joints"] = world.numpy()
         if self.embedder is None:  # a world check: scene metrics only
@@ -284,11 +288,11 @@ class Evaluation:
         flat = np.take_along_axis(flat, np.argsort(rng.random(flat.shape), axis=0), axis=0)
         mixed = np.split(flat, np.cumsum([len(c) for c in clips])[:-1])
         for name, degraded in (("shuffled", mixed), ("time_shuffled", [c[rng.permutation(len(c))] for c in clips])):
-            feats, lens = P.pad_clips(degraded)
+            feats, lens = pad_clips(degraded)
             parts[name] = {"entry": ids, "lengths": lens.numpy(), "motion_emb": self.embedder.motion(feats, lens),
                            "text_emb": self.eval_text[ids]}
         if self.inbetween_rows:
-            gt = P.inbetween_scores(joints, joints, P.valid_mask(lengths, T), lengths, self.stage0.fps)
+            gt = inbetween_scores(joints, joints, ~lengths_to_pad_mask(lengths, T), lengths, self.stage0.fps)
             parts["gt"] = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids],
                            "text_emb": self.eval_text[ids], **gt}
         return parts
@@ -304,7 +308,7 @@ class Evaluation:
         """What a Table 1 row's ``sample`` takes for the entries ``chunk``: generation text embeddings, lengths,
         the seed(s) (one per entry in an evaluation) and, for a scene ``model`` (None: Stage 0), the local grids
         in its grid spec: the entries' own, or (``other_room``) their partners' in another room
-        (:func:`protocol.other_room_partners`)."""
+        (:func:`~sceneadapt.eval.scenes.other_room_partners`)."""
         batch = {"text": self.gen_text[chunk], "lengths": torch.from_numpy(self.real.lengths[chunk]), "seed": seed}
         if model is not None:
             spec, grid_ids = model.grid_spec, self.partners[chunk] if other_room else chunk
@@ -323,12 +327,12 @@ class Evaluation:
         seconds = time.perf_counter() - t0
         with torch.inference_mode():
             canon = row.model.to_joints(x).cpu()
-            world = P.place_in_scene(canon, [ents[i] for i in chunk])
+            world = place_in_scene(canon, [ents[i] for i in chunk])
         part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
                 "text_emb": self.eval_text[chunk], **self._placement(chunk),
-                **P.scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk]),
+                **scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk]),
                 **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in chunk]),
-                **P.coverage_scores(canon, lengths, self.grid_spec), "seconds": np.array(seconds)}
+                **coverage_scores(canon, lengths, self.grid_spec), "seconds": np.array(seconds)}
         if self.recipe.save_joints:
             part["world_joints"] = world.numpy()
         return part
@@ -337,15 +341,15 @@ class Evaluation:
         """Ground truth of ``chunk`` in the stage's feature space: normalised global root ``(B, T, 263)``."""
         from sceneadapt.motion import to_abs_root
 
-        feats, lengths = P.pad_clips([self.real.features[i] for i in chunk])
+        feats, lengths = pad_clips([self.real.features[i] for i in chunk])
         absf = torch.zeros_like(feats)
         for i, n in enumerate(lengths.tolist()):
             absf[i, :n] = to_abs_root(feats[i, :n])
         norm = (absf - self.stage0.mean.cpu()) / self.stage0.std.cpu()
-        return norm.masked_fill(~P.valid_mask(lengths, norm.shape[1])[..., None], 0.0), lengths
+        return norm.masked_fill(~~lengths_to_pad_mask(lengths, norm.shape[1])[..., None], 0.0), lengths
 
     def _embed(self, model, x: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
-        return self.embedder.motion(P.to_relative(model.denormalize(x).cpu(), lengths), lengths)
+        return self.embedder.motion(to_relative(model.denormalize(x).cpu(), lengths), lengths)
 
     def inbetween_batch(self, chunk: np.ndarray, seed: int | Sequence[int]) -> dict[str, Any]:
         """What a Table 3 row's ``sample`` takes for the entries ``chunk``: their clips as the keyframes' source
@@ -378,4 +382,4 @@ class Evaluation:
             pred_j, gt_j = row.model.to_joints(x).cpu(), self.stage0.to_joints(gt.to(self.device)).cpu()
         return {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
                 "text_emb": self.eval_text[chunk], "key_frames": key_mask.sum(1).numpy(),
-                **P.inbetween_scores(pred_j, gt_j, key_mask, lengths, self.stage0.fps), "seconds": np.array(seconds)}
+                **inbetween_scores(pred_j, gt_j, key_mask, lengths, self.stage0.fps), "seconds": np.array(seconds)}

@@ -31,7 +31,8 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from sceneadapt.eval import protocol as P
+from sceneadapt.eval.per_sample import coverage_scores, inbetween_scores, scene_scores
+from sceneadapt.eval.scenes import Scenes
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.rows import Role, Row
 
@@ -40,7 +41,7 @@ class SceneInbetween:
     """Table 4 next to an :class:`~sceneadapt.eval.runner.Evaluation`: per replication, every clip of the split
     with new keyframe phases and sampling seeds; one shard per (row, replication, batch)."""
 
-    def __init__(self, recipe, stage0, stage1, stage2, scenes: P.Scenes, log: Callable[[str], None],
+    def __init__(self, recipe, stage0, stage1, stage2, scenes: Scenes, log: Callable[[str], None],
                  device: torch.device, common: dict):
         from sceneadapt.datamodules import TrumansDataModule
         from sceneadapt.eval.evalset import evalset_split
@@ -118,8 +119,8 @@ class SceneInbetween:
         seconds = time.perf_counter() - t0
         world = to_world(pred.double(), **place).float()
         part = {"lengths": lengths.numpy(), "key_frames": key_mask.sum(1).numpy(),
-                **P.scene_scores(world, lengths, sdfs), **P.coverage_scores(pred, lengths, self.spec),
-                **P.inbetween_scores(pred, gt_j, key_mask, lengths, self.stage0.fps)}
+                **scene_scores(world, lengths, sdfs), **coverage_scores(pred, lengths, self.spec),
+                **inbetween_scores(pred, gt_j, key_mask, lengths, self.stage0.fps)}
         if row.role != Role.SCENE_GT:
             part["seconds"] = np.array(seconds)
         return part
