@@ -79,9 +79,13 @@ def test_signature_mismatch_names_both(tmp_path, other):
     with pytest.raises(InputError) as e:
         load_adapters(target, path, tspec)
     msg = str(e.value)
-    assert "backbone signature mismatch" in msg and str(path) in msg
-    assert "file has (num_blocks=2, width=32, layout=seq_first, prefix_tokens=1)" in msg
-    assert f"this backbone has (num_blocks={tspec.num_blocks}, width={tspec.width}, layout=seq_first" in msg
+    assert "backbone signature mismatch" in msg and str(path) in msg and "\n" not in msg
+    # only what differs, each with the file's value and this backbone's
+    (key, value), = other.items()
+    field, ours = ("width", tspec.width) if key == "latent_dim" else ("num_blocks", tspec.num_blocks)
+    theirs = {"width": 32, "num_blocks": 2}[field]
+    assert msg.endswith(f"{field} {theirs} in the file, {ours} here")
+    assert ("width" in msg) == (field == "width") and ("num_blocks" in msg) == (field == "num_blocks")
     assert not target._forward_hooks  # nothing attached
 
 

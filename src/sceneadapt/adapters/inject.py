@@ -75,14 +75,29 @@ def _hook_module(block_name: str, block: nn.Module, spec: BackboneSpec) -> nn.Mo
         raise InputError(
             "BackboneSpec.hook", f"block {block_name!r} has no submodule {spec.hook!r}; its submodules: {_list_names(subs)}"
         ) from None
-    embed_dim = getattr(mod, "embed_dim", None)
-    if isinstance(mod, nn.MultiheadAttention) and embed_dim != spec.width:
-        raise InputError("BackboneSpec.width", f"spec says width {spec.width}, but {block_name}.{spec.hook} has embed_dim {embed_dim}")
+    width, where = _output_width(mod)
+    if width is not None and width != spec.width:
+        raise InputError("BackboneSpec.width", f"spec says width {spec.width}, but {block_name}.{spec.hook} has {where} {width}")
     if isinstance(mod, nn.MultiheadAttention) and mod.batch_first != (spec.layout == "batch_first"):
         # the attention output is in the attention's own layout: the wrong one would mix batch and time
         raise InputError("BackboneSpec.layout", f"spec says {spec.layout!r}, but {block_name}.{spec.hook} runs "
                                                 f"batch_first={mod.batch_first}")
     return mod
+
+
+def _output_width(mod: nn.Module) -> tuple[int | None, str]:
+    """The width of what a hook point outputs, where its modules tell: an attention's ``embed_dim``, a
+    LayerNorm's or Linear's own width, else its last Linear's ``out_features`` (the output projection of a
+    hand-written attention); ``(None, "")`` when nothing in it says."""
+    if isinstance(mod, nn.MultiheadAttention) or isinstance(getattr(mod, "embed_dim", None), int):
+        return int(mod.embed_dim), "embed_dim"
+    if isinstance(mod, nn.LayerNorm) and mod.normalized_shape:
+        return int(mod.normalized_shape[-1]), "normalized_shape"
+    linears = [(n, m) for n, m in mod.named_modules() if isinstance(m, nn.Linear)]
+    if linears:
+        name, last = linears[-1]
+        return int(last.out_features), f"{name + '.' if name else ''}out_features"
+    return None, ""
 
 
 def _model_dtype_device(model: nn.Module) -> tuple[torch.dtype, torch.device]:

@@ -36,6 +36,7 @@ from sceneadapt.adapters.inject import AdapterHandle, _model_dtype_device, injec
 from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path, atomic_write, file_sha256
+from sceneadapt.scene.encoders import DEFAULT_SCENE_ENCODER, SCENE_ENCODERS, get_scene_encoder, scene_encoder_entry
 
 META_KEY = "sceneadapt.adapter_config"
 FORMAT = "sceneadapt-adapters/1"
@@ -57,16 +58,6 @@ def backbone_fingerprint(model: nn.Module, spec: BackboneSpec) -> str:
     shapes = sorted((k, list(v.shape)) for k, v in model.state_dict().items())
     text = json.dumps({"spec": spec.to_dict(), "tensors": shapes}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def _fmt(sig: Mapping[str, Any]) -> str:
-    return "(" + ", ".join(f"{k}={sig.get(k)}" for k in ("num_blocks", "width", "layout", "prefix_tokens")) + ")"
-
-
-def _extra_classes() -> dict[str, type[nn.Module]]:
-    from sceneadapt.scene.vit import VoxelViT  # scene/ sits above adapters/ in the data flow
-
-    return {"VoxelViT": VoxelViT}
 
 
 def adapter_tensors(handle: AdapterHandle, extra_modules: Mapping[str, nn.Module] | None = None) -> dict[str, Tensor]:
@@ -93,8 +84,9 @@ def save_adapters(
 
     ``base_checkpoint``: the file the backbone's weights came from, recorded by its SHA-256.
 
-    An extra module is rebuilt at load time when its class has ``to_config()``/``from_config()`` and
-    is one sceneadapt knows (``VoxelViT``); otherwise pass an instance to :func:`load_adapters`.
+    An extra module is rebuilt at load time when it is a registered scene encoder
+    (:mod:`sceneadapt.scene.encoders`: ``VoxelViT`` or one registered by the module the file names);
+    otherwise pass an instance to :func:`load_adapters`.
     """
     path = Path(path)
     if path.suffix != ".safetensors":
@@ -111,13 +103,11 @@ def save_adapters(
         "spec": handle.spec.to_dict(),
         "signature": backbone_signature(handle.spec, handle.num_blocks),
         "backbone": {
+            "class": type(handle.model).__name__,
             "shape_sha256": backbone_fingerprint(handle.model, handle.spec),
             "checkpoint_sha256": file_sha256(base_checkpoint) if base_checkpoint is not None else None,
         },
-        "extra_modules": {
-            name: {"class": type(m).__name__, "config": m.to_config() if hasattr(m, "to_config") else None}
-            for name, m in extras.items()
-        },
+        "extra_modules": {name: _extra_record(m) for name, m in extras.items()},
     }
     if denoiser is not None:
         config["denoiser"] = dict(denoiser)
@@ -198,9 +188,10 @@ def load_adapters(
             raise InputError(path, f"bad {kind!r} config ({e})") from None
     ours = backbone_signature(spec, len(match_blocks(model, spec)))
     theirs = config["signature"]
-    if any(theirs.get(k) != v for k, v in ours.items()):
-        raise InputError(path, f"backbone signature mismatch: file has {_fmt(theirs)}, this backbone has {_fmt(ours)}")
-    _check_backbone(path, config.get("backbone") or {}, model, spec, base_checkpoint)
+    differs = [f"{k} {theirs.get(k)} in the file, {v} here" for k, v in ours.items() if theirs.get(k) != v]
+    if differs:
+        raise InputError(path, f"backbone signature mismatch: {'; '.join(differs)}")
+    _check_backbone(path, config.get("backbone") or {}, model, spec, base_checkpoint, config.get("spec"))
     check_denoiser(path, config, denoiser)
     handle = inject(model, spec, kinds)
     try:
@@ -215,15 +206,19 @@ def load_adapters(
 
 
 def _check_backbone(path: Path, recorded: Mapping[str, Any], model: nn.Module, spec: BackboneSpec,
-                    base_checkpoint: str | os.PathLike | None) -> None:
+                    base_checkpoint: str | os.PathLike | None, stored_spec: Mapping[str, Any] | None = None) -> None:
     """The file's record of its backbone against this one (files without a record pass)."""
     theirs = recorded.get("shape_sha256")
     if theirs is not None:
         ours = backbone_fingerprint(model, spec)
         if ours != theirs:
-            raise InputError(path, f"trained on another backbone: its shape fingerprint is {theirs[:12]}, "
-                                   f"this {type(model).__name__}'s is {ours[:12]} (same blocks and width, other "
-                                   "parameters or spec)")
+            differs = [f"{k} {v!r} in the file, {getattr(spec, k)!r} here" for k, v in (stored_spec or {}).items()
+                       if k in ("blocks", "hook") and getattr(spec, k) != v]
+            if recorded.get("class") not in (None, type(model).__name__):
+                differs.insert(0, f"class {recorded['class']} in the file, {type(model).__name__} here")
+            differs = differs or [f"the same blocks, width and layout, but other parameter names or shapes in this "
+                                  f"{type(model).__name__} (shape fingerprint {ours[:12]}, the file's {theirs[:12]})"]
+            raise InputError(path, f"trained on another backbone: {'; '.join(differs)}")
     want = recorded.get("checkpoint_sha256")
     if want is not None and base_checkpoint is not None and file_sha256(base_checkpoint) != want:
         warnings.warn(f"{path}: trained on a checkpoint with SHA-256 {want[:12]}, loaded onto {base_checkpoint} "
@@ -246,18 +241,31 @@ def _extras_for(path: Path, config: dict[str, Any], given: Mapping[str, nn.Modul
     if unknown:
         raise InputError(path, f"holds no extra modules {unknown} (it holds {sorted(stored) or 'none'})")
     out: dict[str, nn.Module] = {}
-    classes = _extra_classes()
     for name, info in stored.items():
         if name in given:
             out[name] = given[name]
-        elif info.get("class") in classes and info.get("config") is not None:
-            try:
-                out[name] = classes[info["class"]].from_config(info["config"])
-            except (KeyError, TypeError, ValueError) as e:  # e.g. an option this version does not know
-                raise InputError(path, f"bad {name!r} config ({e})") from None
-        else:
+            continue
+        known = info.get("class") in SCENE_ENCODERS or info.get("module")
+        if not known or info.get("config") is None:
             raise InputError(path, f"holds {name!r} ({info.get('class')}); pass extra_modules={{{name!r}: module}} to load it")
+        entry = get_scene_encoder(str(info["class"]), str(path), info.get("module"))
+        try:
+            out[name] = entry.module_cls(entry.saved_config(info["config"]))
+        except (KeyError, TypeError, ValueError) as e:  # e.g. an option this version does not know
+            raise InputError(path, f"bad {name!r} config ({e})") from None
     return out
+
+
+def _extra_record(module: nn.Module) -> dict[str, Any]:
+    """An extra module as its file records it: a registered scene encoder by its name and the module that
+    registers it (old files, and the voxel ViT, have no ``module``), anything else by its class name."""
+    entry = scene_encoder_entry(module)
+    config = module.to_config() if hasattr(module, "to_config") else None
+    if entry is None:
+        return {"class": type(module).__name__, "config": config}
+    if entry.name == DEFAULT_SCENE_ENCODER:
+        return {"class": entry.name, "config": config}
+    return {"class": entry.name, "config": config, "module": entry.module}
 
 
 def _load_tensors(path: Path, handle: AdapterHandle) -> None:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from sceneadapt.backbones.conditioning import null_text
 from sceneadapt.backbones.spec import BackboneSpec
 from sceneadapt.config import Config
 from sceneadapt.errors import InputError
@@ -160,16 +161,7 @@ class MDM(nn.Module):
     def mask_cond(self, text_emb: Tensor, uncond: bool | Tensor = False) -> Tensor:
         """Zero the text embedding ``(B, D)`` where ``uncond`` is set, and, in training, per sample with
         probability ``cond_mask_prob`` (MDM's ``mask_cond``; the zero vector is the null text)."""
-        B = text_emb.shape[0]
-        if isinstance(uncond, Tensor):
-            drop = uncond.to(device=text_emb.device, dtype=torch.bool).reshape(B)
-        elif uncond:
-            return torch.zeros_like(text_emb)
-        else:
-            drop = torch.zeros(B, dtype=torch.bool, device=text_emb.device)
-        if self.training and self.cond_mask_prob > 0:
-            drop = drop | (torch.rand(B, device=text_emb.device) < self.cond_mask_prob)
-        return torch.where(drop[:, None], torch.zeros_like(text_emb), text_emb)
+        return null_text(text_emb, uncond, training=self.training, drop_prob=self.cond_mask_prob)
 
     def forward(
         self,

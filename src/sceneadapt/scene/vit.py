@@ -119,6 +119,13 @@ class VoxelViT(nn.Module):
     def to_config(self) -> dict[str, Any]:
         return self.config.to_dict()
 
+    @property
+    def patch_layout(self) -> dict[str, Any]:
+        """The tokens' places: a regular grid of patches over the local grid's extent, x slowest
+        (what SceneCo's ``query_position="root"`` measures distances to)."""
+        n = self.grid_size // self.config.patch_size
+        return {"patches": [n, n, n], "extent": [list(e) for e in self.grid_spec.extent]}
+
     @staticmethod
     def saved_config(config: dict[str, Any]) -> VoxelViTConfig:
         """The :class:`VoxelViTConfig` of a saved :meth:`to_config`; one from before grids were recorded

@@ -20,7 +20,7 @@ from torch import Tensor
 
 from sceneadapt.diffusion import LossConfig, SamplingConfig
 from sceneadapt.errors import InputError
-from sceneadapt.stages.checkpoint import read_checkpoint, stage_hparams
+from sceneadapt.stages.checkpoint import base_hparams
 from sceneadapt.stages.common import MotionDiffusionModule
 from sceneadapt.stages.optim import OptimConfig
 
@@ -39,11 +39,7 @@ class AdaptedStage(MotionDiffusionModule):
 
     def __init__(self, base_ckpt: str, optim: OptimConfig = OptimConfig(), losses: LossConfig = LossConfig(),
                  sampling: SamplingConfig = SamplingConfig()):
-        ckpt = read_checkpoint(base_ckpt)
-        hp = stage_hparams(ckpt, base_ckpt)
-        missing = [k for k in ("backbone", "text_encoder") if k not in hp]
-        if missing:
-            raise InputError(base_ckpt, f"not a Stage 0 checkpoint (hyperparameters lack {missing})")
+        ckpt, hp = base_hparams(base_ckpt)
         super().__init__(**{k: hp[k] for k in BASE_KEYS if k in hp}, optim=optim, losses=losses, sampling=sampling)
         self.save_config()  # this stage's arguments (base_ckpt, its adapters' configs, ...), not the base's
         base = {k[len("backbone."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("backbone.")}

@@ -12,6 +12,7 @@ from typing import Any
 
 import torch
 
+from sceneadapt.backbones.protocol import backbone_config, backbone_name
 from sceneadapt.errors import InputError
 from sceneadapt.stages.common import STAGES, MotionDiffusionModule
 from sceneadapt.text.factory import text_encoder_dim
@@ -23,9 +24,26 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
 
     path = Path(path)
     ckpt = load_torch_file(path)
+    if isinstance(ckpt, dict) and ckpt and all(isinstance(v, torch.Tensor) for v in ckpt.values()):
+        raise InputError(path, f"is a bare state dict ({len(ckpt)} tensors), not a stage checkpoint: make one with "
+                               "sceneadapt.stages.checkpoint.stage0_from_weights (docs/backbones.md)")
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
         raise InputError(path, "not a sceneadapt/Lightning checkpoint (no state_dict / hyper_parameters)")
     return ckpt
+
+
+def base_hparams(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(checkpoint, hyperparameters)`` of the Stage 0 checkpoint an adaptation stage builds on; a
+    checkpoint of another module (one's own LightningModule, a Stage 1/2 stage) is refused by name."""
+    ckpt = read_checkpoint(path)
+    hp = stage_hparams(ckpt, path)
+    missing = [k for k in ("backbone", "text_encoder") if k not in hp]
+    if missing:
+        held = ckpt.get("sceneadapt_class") or ckpt["hyper_parameters"].get("_class_path") or "an unknown module"
+        raise InputError(path, f"holds {held}, not a Stage 0 checkpoint (its hyperparameters lack {missing}); a model "
+                               "of your own becomes one by `sceneadapt fit` with a backbone class_path, or by "
+                               "stage0_from_weights (docs/backbones.md)")
+    return ckpt, hp
 
 
 def stage_hparams(ckpt: dict[str, Any], path: str | os.PathLike) -> dict[str, Any]:
@@ -44,7 +62,8 @@ def write_checkpoint(module: MotionDiffusionModule, path: str | os.PathLike, **e
     from sceneadapt.io import atomic_path
 
     ckpt = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-            "sceneadapt_class": type(module).__name__, **extra}
+            "sceneadapt_class": type(module).__name__,
+            "sceneadapt_backbone": backbone_name(module.backbone_config), **extra}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
@@ -67,6 +86,10 @@ def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None
     if expected is not None and not issubclass(cls, expected):
         names = expected.__name__ if isinstance(expected, type) else " or ".join(e.__name__ for e in expected)
         raise InputError(path, f"checkpoint holds a {cls.__name__}, expected {names}")
+    recorded = ckpt.get("sceneadapt_backbone")
+    if recorded is not None and "backbone" in hp and backbone_name(backbone_config(hp["backbone"], f"{path}: backbone")) != recorded:
+        raise InputError(path, f"records a {recorded} backbone but its hyperparameters build "
+                               f"{backbone_name(backbone_config(hp['backbone']))}")
     if "text_encoder" in overrides:
         _check_text_width(path, ckpt, overrides["text_encoder"])
     hp.update(overrides)
@@ -89,3 +112,43 @@ def _check_text_width(path, ckpt: dict[str, Any], text_encoder: str) -> None:
     if w is not None and text_encoder_dim(text_encoder) != w.shape[1]:
         raise InputError(path, f"text_encoder={text_encoder!r} gives {text_encoder_dim(text_encoder)}-d embeddings, "
                                f"this checkpoint's backbone takes {w.shape[1]}-d")
+
+
+def stage0_from_weights(path: str | os.PathLike, backbone: Any, weights: str | os.PathLike | dict[str, torch.Tensor], *,
+                        text_encoder: str, mean: Any, std: Any, **hparams: Any) -> Path:
+    """Write a Stage 0 checkpoint of one's own trained backbone, for Stage 1/2, ``generate`` and ``evaluate``.
+
+    ``backbone``: its ``{class_path, init_args}`` (or any ``backbone`` a stage takes); ``weights``: its
+    state dict, or a ``.safetensors`` / ``torch.save`` file of one (read without pickle); ``mean``, ``std``
+    ``(263,)``: the statistics its training data was normalised with; ``hparams``: the other
+    :class:`~sceneadapt.stages.TextToMotion` arguments (``diffusion``, ``abs_root``, ...), which must be
+    the ones it was trained under."""
+    from sceneadapt.stages.t2m import TextToMotion
+
+    state = weights if isinstance(weights, dict) else _weights_file(Path(weights))
+    module = TextToMotion(text_encoder=text_encoder, backbone=backbone, **hparams)
+    try:
+        module.backbone.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        where = "weights" if isinstance(weights, dict) else weights
+        raise InputError(where, f"do not fit {backbone_name(module.backbone_config)} ({str(e).splitlines()[0]})") from None
+    for name, value in (("mean", mean), ("std", std)):
+        value = torch.as_tensor(value, dtype=torch.float32)
+        if value.shape != getattr(module, name).shape:
+            raise InputError(name, f"must be {tuple(getattr(module, name).shape)}, got {tuple(value.shape)}")
+        getattr(module, name).copy_(value)
+    return write_checkpoint(module, path)
+
+
+def _weights_file(path: Path) -> dict[str, torch.Tensor]:
+    from sceneadapt.io import load_torch_file
+
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return load_file(str(path))
+    state = load_torch_file(path, "state dict")
+    state = state.get("state_dict", state) if isinstance(state, dict) else state
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise InputError(path, "is not a state dict (a mapping of parameter names to tensors)")
+    return state

@@ -13,7 +13,8 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from sceneadapt.backbones.mdm import MDM, MDMConfig
+from sceneadapt.backbones.mdm import MDMConfig
+from sceneadapt.backbones.protocol import backbone_config, backbone_name, build_backbone
 from sceneadapt.config import plain
 from sceneadapt.diffusion import (
     DiffusionConfig,
@@ -55,13 +56,14 @@ STAGES: dict[str, type["MotionDiffusionModule"]] = {}
 
 
 class MotionDiffusionModule(L.LightningModule):
-    """Base of the stage modules: owns ``backbone`` (MDM), ``schedule`` and the ``mean``/``std`` buffers.
+    """Base of the stage modules: owns ``backbone`` (MDM by default), ``schedule`` and the ``mean``/``std`` buffers.
 
     Each part has its config (a recipe sets ``model.init_args.backbone.latent_dim``, ``...optim.lr``):
 
     Args:
         text_encoder: the frozen text encoder's name (:func:`sceneadapt.text.build_text_encoder`).
-        backbone: the MDM network (:class:`~sceneadapt.backbones.MDMConfig`).
+        backbone: the network: MDM's fields (:class:`~sceneadapt.backbones.MDMConfig`), or any class meeting
+            :mod:`sceneadapt.backbones.protocol` as ``{class_path, init_args}`` (docs/backbones.md).
         diffusion: schedule and parameterisation (:class:`~sceneadapt.diffusion.DiffusionConfig`).
         abs_root: global-root features (CondMDI's abs_3d; the data's). mask_frames: padded frames are
             masked out of attention. max_frames, fps: the longest clip and the frame rate.
@@ -80,7 +82,7 @@ class MotionDiffusionModule(L.LightningModule):
     def __init__(
         self,
         text_encoder: str = "minilm",
-        backbone: MDMConfig = MDMConfig(),
+        backbone: MDMConfig | dict[str, Any] = MDMConfig(),
         diffusion: DiffusionConfig = DiffusionConfig(),
         abs_root: bool = True,
         mask_frames: bool = True,
@@ -92,14 +94,14 @@ class MotionDiffusionModule(L.LightningModule):
     ):
         super().__init__()
         self.save_config()
-        self.backbone_config = MDMConfig.coerce(backbone, "backbone")
+        self.backbone_config = backbone_config(backbone, "backbone")
         self.diffusion_config = DiffusionConfig.coerce(diffusion, "diffusion")
         self.optim = OptimConfig.coerce(optim, "optim")
         self.losses = LossConfig.coerce(losses, "losses")
         self.sampling = SamplingConfig.coerce(sampling, "sampling")
         self.text_encoder_name = text_encoder
         self.text_dim = text_encoder_dim(text_encoder)
-        self.backbone = MDM(self.backbone_config, nfeats=NFEATS, text_dim=self.text_dim)
+        self.backbone = build_backbone(self.backbone_config, nfeats=NFEATS, text_dim=self.text_dim)
         d = self.diffusion_config
         self.schedule = DiffusionSchedule(d.steps, d.noise_schedule)
         # what the backbone outputs (x0 = MDM's; "edm" preconditioning), converted to x̂0 in predict_x0
@@ -257,6 +259,7 @@ class MotionDiffusionModule(L.LightningModule):
     # ------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["sceneadapt_class"] = type(self).__name__  # what load_stage rebuilds
+        checkpoint["sceneadapt_backbone"] = backbone_name(self.backbone_config)  # the class hyper_parameters rebuild
 
     @classmethod
     def _from_checkpoint(cls, hp: dict[str, Any], ckpt: dict[str, Any], path: Path) -> "MotionDiffusionModule":
@@ -265,7 +268,10 @@ class MotionDiffusionModule(L.LightningModule):
         module = cls(**hp)
         sd = dict(ckpt["state_dict"])
         module.on_load_checkpoint({"state_dict": sd})
-        missing, unexpected = module.load_state_dict(sd, strict=False)
+        try:
+            missing, unexpected = module.load_state_dict(sd, strict=False)
+        except RuntimeError as e:  # a tensor of another shape (the same class at another size)
+            raise InputError(path, f"state dict does not fit {cls.__name__} ({str(e).splitlines()[-1].strip()})") from None
         if missing or unexpected:
             raise InputError(path, f"state dict does not match {cls.__name__}: missing {missing[:5]}, unexpected {unexpected[:5]}")
         return module

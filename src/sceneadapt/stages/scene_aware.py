@@ -41,7 +41,8 @@ from sceneadapt.datamodules.batch import lengths_to_pad_mask, sample_keyframe_ma
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
 from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
-from sceneadapt.scene.vit import VoxelViT, VoxelViTConfig
+from sceneadapt.scene.encoders import DEFAULT_SCENE_ENCODER, SceneEncoder, build_scene_encoder, get_scene_encoder
+from sceneadapt.scene.vit import VoxelViTConfig
 from sceneadapt.stages.adapted import AdaptedStage
 from sceneadapt.stages.common import check_lengths
 
@@ -58,6 +59,9 @@ class SceneAware(AdaptedStage):
         grid_extent: the local grid's canonical ``[xlo, xhi, ylo, yhi, zlo, zhi]`` (None: the default,
             :data:`sceneadapt.scene.DEFAULT_EXTENT`); must be the data's (recipes interpolate it), and is
             saved with the encoder (``vit.local_grid``) so that sampling builds the same grid.
+        scene_encoder: another registered scene encoder (:mod:`sceneadapt.scene.encoders`) in place of the
+            voxel ViT: ``{name, config}`` (``module``: the module that registers it, if sceneadapt does not
+            import it); None: the voxel ViT of ``vit``.
         keyframe_stride: ``s_k`` for the scene batches (Table 4 / stride ablation: 20, 40, 60, 80).
         keyframe_free_prob: share of scene samples trained with no keyframes at all (0: the paper).
         endpoint_keys_prob: share of the (keyframed) scene samples keyed at their first and last frames only, so
@@ -74,6 +78,7 @@ class SceneAware(AdaptedStage):
         adapters: str | None = None,
         sceneco: SceneCoConfig = SceneCoConfig(),
         vit: VoxelViTConfig = VoxelViTConfig(),
+        scene_encoder: dict[str, Any] | None = None,
         grid_extent: list[float] | None = None,
         keyframe_stride: int = 20,
         keyframe_free_prob: float = 0.0,
@@ -93,12 +98,11 @@ class SceneAware(AdaptedStage):
         self.keyframe_stride, self.prior_loss, self.prior_weight = keyframe_stride, prior_loss, prior_weight
         self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
         spec = self.backbone.backbone_spec()
-        vit_config = scene_encoder_config(VoxelViTConfig.coerce(vit, "vit"), grid_extent)
-        sceneco_config = sceneco_for(SceneCoConfig.coerce(sceneco, "sceneco"), vit_config)
+        encoder = build_scene_encoder(scene_encoder, vit, grid_extent)
+        sceneco_config = sceneco_for(SceneCoConfig.coerce(sceneco, "sceneco"), encoder)
         if sceneco_config.query_position == "root" and not self.abs_root:
             raise InputError("sceneco.query_position", "'root' reads each frame's root from global-root features; "
                                                        "the base has abs_root=False")
-        encoder = VoxelViT(vit_config)
         self.has_cakey = adapters is not None
         if adapters is not None:
             self.handle = self.load_adapters(adapters)
@@ -112,7 +116,7 @@ class SceneAware(AdaptedStage):
         self.handle.attach_extra("scene_encoder", encoder)
 
     @property
-    def scene_encoder(self) -> VoxelViT:
+    def scene_encoder(self) -> SceneEncoder:
         return self.handle.extras["scene_encoder"]
 
     @property
@@ -289,7 +293,7 @@ class SceneAware(AdaptedStage):
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":
         """Rebuild from the portable pair (Stage 0 checkpoint, Stage 2 adapter file): the file's configs are
-        the stage's (``SceneCoConfig.from_dict(saved)``, the scene encoder's ``VoxelViTConfig``, the sampling
+        the stage's (``SceneCoConfig.from_dict(saved)``, the scene encoder's registered config, the sampling
         defaults: guidance weights and interval)."""
         from sceneadapt.adapters import read_adapter_config
 
@@ -299,15 +303,18 @@ class SceneAware(AdaptedStage):
         enc = (config.get("extra_modules") or {}).get("scene_encoder") or {}
         if enc.get("config") is None:
             raise InputError(adapters, "holds no scene encoder config (extra_modules.scene_encoder)")
+        entry = get_scene_encoder(str(enc.get("class", DEFAULT_SCENE_ENCODER)), str(adapters), enc.get("module"))
         try:
-            vit = VoxelViT.saved_config(enc["config"])
+            saved = entry.saved_config(enc["config"])
         except (TypeError, ValueError) as e:
             raise InputError(adapters, f"bad scene encoder config ({e})") from None
+        encoder = {"vit": saved} if entry.name == DEFAULT_SCENE_ENCODER else \
+            {"scene_encoder": {"name": entry.name, "config": saved.to_dict(), "module": entry.module}}
         try:
             sceneco = SceneCoConfig.from_dict(config["configs"]["sceneco"])
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(adapters, f"bad 'sceneco' config ({e})") from None
-        module = cls(str(base_ckpt), adapters=None, sceneco=sceneco, vit=vit,
+        module = cls(str(base_ckpt), adapters=None, sceneco=sceneco, **encoder,
                      sampling=cls.saved_sampling(adapters, config))
         module.handle.remove()
         module.handle = module.load_adapters(adapters)
@@ -321,24 +328,16 @@ class SceneAware(AdaptedStage):
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}
 
 
-def scene_encoder_config(vit: VoxelViTConfig, grid_extent: list[float] | None) -> VoxelViTConfig:
-    """``vit`` with its ``local_grid`` set from the stage's ``grid_extent`` (a ``vit.local_grid`` given as
-    well must be the same grid)."""
-    if grid_extent is None:
-        return vit
-    grid = LocalGridSpec.from_flat_extent(grid_extent, shape=(vit.grid_size,) * 3)
-    if vit.local_grid is not None and LocalGridSpec.from_dict(vit.local_grid) != grid:
-        raise InputError("grid_extent", f"{list(grid_extent)} is not vit.local_grid {vit.local_grid}: give one of them")
-    return dataclasses.replace(vit, local_grid=grid.to_dict())
-
-
-def sceneco_for(sceneco: SceneCoConfig, vit: VoxelViTConfig) -> SceneCoConfig:
+def sceneco_for(sceneco: SceneCoConfig, encoder: SceneEncoder) -> SceneCoConfig:
     """``sceneco`` with ``scene_dim``/``num_patches`` (and, for ``query_position="root"``, ``patch_layout``)
     taken from the scene encoder (set ones must agree)."""
-    want: dict[str, Any] = {"scene_dim": vit.width, "num_patches": vit.num_patches}
+    want: dict[str, Any] = {"scene_dim": encoder.width, "num_patches": encoder.num_patches}
     if sceneco.query_position == "root":
-        n = vit.grid_size // vit.patch_size
-        want["patch_layout"] = {"patches": [n, n, n], "extent": [list(e) for e in vit.grid_spec.extent]}
+        layout = getattr(encoder, "patch_layout", None)
+        if layout is None:
+            raise InputError("sceneco.query_position", f"'root' needs the tokens' places; {type(encoder).__name__} "
+                                                       "has no patch_layout")
+        want["patch_layout"] = layout
     for name, value in want.items():
         given = getattr(sceneco, name)
         if given is not None and given != value:
