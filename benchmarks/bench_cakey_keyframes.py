@@ -26,6 +26,8 @@ from torch import Tensor
 from sceneadapt.datamodules import HumanML3DDataModule
 from sceneadapt.datamodules.batch import sample_keyframe_mask
 from sceneadapt.stages import Inbetweening
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 def val_batch(model: Inbetweening, root: str, num: int) -> dict:
@@ -75,9 +77,9 @@ def along_run(model: Inbetweening, batch: dict, key: Tensor, steps: int) -> list
         rows.append({"t": ti, **key_errors(model, x0, out, key), "input_root_xz": key_errors(model, x0, x_t / a, key)["root_xz"]})
         return out
 
-    model.denoise = recording  # instance attribute: sample_inbetween's model_fn calls self.denoise
+    model.denoise = recording  # instance attribute: Inbetweening.denoiser's model_fn calls self.denoise
     try:
-        x = model.sample_inbetween(x0, key, lengths, steps=steps, sampler="ddim", seed=0, progress=False)
+        x = model.sample(Conditions(keyframes=x0, key_mask=key), lengths, SamplingOptions(steps=steps, sampler="ddim", seed=0, progress=False))
     finally:
         del model.denoise
     rows.append({"t": "final", **key_errors(model, x0, x, key), "input_root_xz": float("nan")})

@@ -35,7 +35,7 @@ def term_rms(recipe: str, w_s: float, num: int) -> dict[int, np.ndarray]:
 
     def recording(self, x_t, t, cond, K):
         out = evaluate(self, x_t, t, cond, K)
-        if K == 3:  # (∅,∅), (T,∅), (∅,S), stacked in that order (SceneAware.sample_scene)
+        if K == 3:  # (∅,∅), (T,∅), (∅,S), stacked in that order (SceneAware.denoiser)
             B = x_t.shape[0]
             null, text, scene = out[:B], out[B:2 * B], out[2 * B:]
             pad = cond.get("pad_mask")

@@ -49,6 +49,8 @@ from torch import Tensor, nn
 import sceneadapt.stages.common as stage_common
 from sceneadapt.diffusion import DiffusionSchedule
 from sceneadapt.precision import bf16_support, cpu_bf16_flags, cpu_model_name
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 # --------------------------------------------------------------------------- the reference
@@ -229,10 +231,10 @@ def main(argv: list[str] | None = None) -> None:
             ref_step = timed(lambda: reference_step(ref, spaced, x, 25, text), reps=args.reps)
             grid = (torch.rand(B, 1, 24, 24, 24, generator=torch.Generator().manual_seed(B)) > 0.8).float()
             lengths = [frames] * B
-            stage0 = lambda: s0.sample_from_embeddings(text, lengths, guidance=2.5, progress=False)  # noqa: E731
+            stage0 = lambda: s0.sample(Conditions(text_emb=text), lengths, SamplingOptions(w_t=2.5, progress=False))  # noqa: E731
             st0 = measure_stage_step(s0, stage0, args.reps)
-            scene = lambda **kw: s2.sample_scene(text, lengths, grid, w_t=2.5, w_s=0.5, progress=False, **kw)  # noqa: E731
-            no_cakey = lambda h: h.disabled("cakey")  # noqa: E731  (as sample_scene does under m = 0)
+            scene = lambda **kw: s2.sample(Conditions(text_emb=text, scene=grid), lengths, SamplingOptions(w_t=2.5, w_s=0.5, progress=False, **kw))  # noqa: E731
+            no_cakey = lambda h: h.disabled("cakey")  # noqa: E731  (as SceneAware.denoiser does under m = 0)
             no_sceneco = lambda h: h.disabled("sceneco")  # noqa: E731
             st2 = measure_stage_step(s2, scene, args.reps, (no_cakey,))
             st2_solo = measure_stage_step(s2, scene, args.reps, (no_cakey,), solo=True) if args.interval else None

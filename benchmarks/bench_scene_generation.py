@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 
 import torch
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 def gemm_peak(dtype: torch.dtype, n: int = 2048, reps: int = 3) -> float:
@@ -70,9 +72,9 @@ def main() -> None:
         for name, dtype in (("fp32", None), ("bf16", torch.bfloat16)):
             peak = gemm_peak(dtype or torch.float32)
             runs = {
-                "Stage 0, text CFG (2 terms)": lambda k: s0.sample_from_embeddings(emb, [T] * B, guidance=2.5, steps=k, progress=False, autocast_dtype=dtype),
-                "Stage 2, dual CFG, null scene": lambda k: s2.sample_scene(emb, [T] * B, None, w_t=2.5, w_s=0.5, steps=k, progress=False, autocast_dtype=dtype),
-                "Stage 2, dual CFG, scene (3 terms)": lambda k: s2.sample_scene(emb, [T] * B, grid, w_t=2.5, w_s=0.5, steps=k, progress=False, autocast_dtype=dtype),
+                "Stage 0, text CFG (2 terms)": lambda k: s0.sample(Conditions(text_emb=emb), [T] * B, SamplingOptions(w_t=2.5, steps=k, progress=False, autocast_dtype=dtype)),
+                "Stage 2, dual CFG, null scene": lambda k: s2.sample(Conditions(text_emb=emb), [T] * B, SamplingOptions(w_t=2.5, w_s=0.5, steps=k, progress=False, autocast_dtype=dtype)),
+                "Stage 2, dual CFG, scene (3 terms)": lambda k: s2.sample(Conditions(text_emb=emb, scene=grid), [T] * B, SamplingOptions(w_t=2.5, w_s=0.5, steps=k, progress=False, autocast_dtype=dtype)),
             }
             base = None
             for label, fn in runs.items():

@@ -30,6 +30,8 @@ from sceneadapt.datamodules.synthetic.layout import line_blocked
 from sceneadapt.motion import joints_from_features
 from sceneadapt.scene import to_world
 from sceneadapt.stages.scene_aware import SceneAware
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 DETOUR_M = 0.35
 NEAR_M = 0.15
@@ -99,9 +101,7 @@ def main() -> None:
 
     def sample(g: torch.Tensor, w_s: float) -> torch.Tensor:
         with torch.inference_mode():
-            x = model.sample_scene(torch.zeros(B, model.text_dim), [T] * B, g, w_t=0.0, w_s=w_s, seed=args.seed,
-                                   keyframes=keys, key_mask=mask, steps=10, sampler="dpm++2m", spacing="karras",
-                                   keyframe_warp="root", guidance_interval=(0.0, 100.0), progress=False)
+            x = model.sample(Conditions(text_emb=torch.zeros(B, model.text_dim), scene=g, keyframes=keys, key_mask=mask), [T] * B, SamplingOptions(w_t=0.0, w_s=w_s, seed=args.seed, steps=10, sampler="dpm++2m", spacing="karras", keyframe_warp="root", guidance_interval=(0.0, 100.0), progress=False))
             return model.to_joints(x).cpu().double()
 
     real = torch.stack([joints_from_features(f, abs_root=True) for f in feats]).double()

@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import Callable
 
 import torch
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 CheckFn = Callable[[str, Path], tuple[float, float]]  # (device, scratch folder) -> (max |diff|, tolerance)
 
@@ -108,9 +110,9 @@ def check_samplers(device: str, folder: Path) -> tuple[float, float]:
         for m in st.values():
             m.to(dev)
         common = dict(steps=6, seed=[7, 8, 9], progress=False)
-        outs = [st["stage0"].sample_from_embeddings(text, lengths, guidance=2.5, sampler=s, **common) for s in ("ddim", "ddpm", "dpm++2m")]
-        outs.append(st["stage1"].sample_inbetween(keys, mask, lengths, sampler="ddim", keyframe_warp="root", **common))
-        outs.append(st["stage2"].sample_scene(text, lengths, grids.to(dev), w_t=2.5, w_s=1.0, sampler="ddim", **common))
+        outs = [st["stage0"].sample(Conditions(text_emb=text), lengths, SamplingOptions(w_t=2.5, sampler=s, **common)) for s in ("ddim", "ddpm", "dpm++2m")]
+        outs.append(st["stage1"].sample(Conditions(keyframes=keys, key_mask=mask), lengths, SamplingOptions(sampler="ddim", keyframe_warp="root", **common)))
+        outs.append(st["stage2"].sample(Conditions(text_emb=text, scene=grids.to(dev)), lengths, SamplingOptions(w_t=2.5, w_s=1.0, sampler="ddim", **common)))
         if dev == "cpu":
             ref = [o.cpu() for o in outs]
         else:
@@ -194,10 +196,10 @@ def sample_rate(module, device: str, batch: int, frames: int = 196, steps: int =
     grids = (torch.rand(batch, 1, *module.grid_spec.shape) > 0.9).float().to(device)
     lengths = torch.full((batch,), frames)
     kw = dict(w_t=2.5, w_s=0.5, steps=steps, sampler="ddim", seed=list(range(batch)), progress=False)
-    module.sample_scene(text[:2], lengths[:2], grids[:2], **{**kw, "steps": 2, "seed": [0, 1]})
+    module.sample(Conditions(text_emb=text[:2], scene=grids[:2]), lengths[:2], SamplingOptions(**{**kw, "steps": 2, "seed": [0, 1]}))
     torch.cuda.synchronize()
     t0 = time.perf_counter()
-    module.sample_scene(text, lengths, grids, **kw)
+    module.sample(Conditions(text_emb=text, scene=grids), lengths, SamplingOptions(**kw))
     torch.cuda.synchronize()
     return (time.perf_counter() - t0) / batch
 

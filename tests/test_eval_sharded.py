@@ -14,6 +14,8 @@ import pytest
 import torch
 
 from sceneadapt.eval import shard as S
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 def test_entry_seeds_are_the_entrys_own():
@@ -57,13 +59,13 @@ def test_a_samples_noise_is_its_own_whatever_shares_its_batch(tmp_path):
     model = load_stage(write_stage0(tmp_path / "s0.ckpt"), TextToMotion).eval()
     text = model.encode_text(["walk", "jump", "wave"])
     lengths = torch.tensor([30, 30, 30])
-    kw = dict(guidance=2.5, steps=4, sampler="ddpm", progress=False)  # ddpm: noise at every step, not only x_T
-    together = model.sample_from_embeddings(text, lengths, seed=[11, 12, 13], **kw)
-    alone = model.sample_from_embeddings(text[1:2], lengths[1:2], seed=[12], **kw)
-    flipped = model.sample_from_embeddings(text.flip(0), lengths, seed=[13, 12, 11], **kw)
+    kw = dict(w_t=2.5, steps=4, sampler="ddpm", progress=False)  # ddpm: noise at every step, not only x_T
+    together = model.sample(Conditions(text_emb=text), lengths, SamplingOptions(seed=[11, 12, 13], **kw))
+    alone = model.sample(Conditions(text_emb=text[1:2]), lengths[1:2], SamplingOptions(seed=[12], **kw))
+    flipped = model.sample(Conditions(text_emb=text.flip(0)), lengths, SamplingOptions(seed=[13, 12, 11], **kw))
     torch.testing.assert_close(alone[0], together[1], rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(flipped.flip(0), together, rtol=1e-4, atol=1e-4)
-    other = model.sample_from_embeddings(text[1:2], lengths[1:2], seed=[99], **kw)
+    other = model.sample(Conditions(text_emb=text[1:2]), lengths[1:2], SamplingOptions(seed=[99], **kw))
     assert (other[0] - together[1]).abs().max() > 1e-2  # the seed matters
 
 

@@ -9,6 +9,8 @@ import torch
 
 from sceneadapt.diffusion import DiffusionSchedule, Guidance, GuidedDenoiser, sample_loop, stack_conditions
 from sceneadapt.errors import InputError
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 B, T, F = 4, 6, 3
 
@@ -104,9 +106,9 @@ def test_a_stage_run_guides_only_inside_the_interval(monkeypatch):
     run_t = model.schedule.respace(6).timestep_map.tolist()
     guided = interval_timesteps(model.schedule.alphas_cumprod, run_t, (0.5, 5.0))
     assert 0 < len(guided) < len(run_t)
-    model.sample_from_embeddings(emb, [8, 8], guidance=2.5, steps=6, guidance_interval=(0.5, 5.0), progress=False, seed=0)
+    model.sample(Conditions(text_emb=emb), [8, 8], SamplingOptions(w_t=2.5, steps=6, guidance_interval=(0.5, 5.0), progress=False, seed=0))
     assert sorted(t for t, rows in seen if rows == 4) == sorted(guided)
     assert sorted(t for t, rows in seen if rows == 2) == sorted(set(run_t) - set(guided))
     seen.clear()
-    model.sample_from_embeddings(emb, [8, 8], guidance=2.5, steps=6, progress=False, seed=0)
+    model.sample(Conditions(text_emb=emb), [8, 8], SamplingOptions(w_t=2.5, steps=6, progress=False, seed=0))
     assert all(rows == 4 for _, rows in seen) and len(seen) == 6

@@ -16,8 +16,10 @@ import torch
 import torch.nn.functional as F
 
 from sceneadapt.commands import main
+from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.stages import TextToMotion, load_stage
+from sceneadapt.stages.common import Conditions
 from sceneadapt.stages.import_mdm import import_mdm
 
 D, LAYERS, FF, NFEATS, CLIP_DIM, HEADS, MAX_LEN = 512, 8, 1024, 263, 512, 4, 5000
@@ -182,7 +184,8 @@ def test_cli_writes_a_checkpoint_generate_can_use(mdm_files, tmp_path, capsys):
     out = tmp_path / "stage0.ckpt"
     assert main(["import-mdm", str(root / "model000475000.pt"), "--stats", str(root), "--out", str(out)]) == 0
     assert "wrote" in capsys.readouterr().out
-    x = load_stage(out, text_encoder="hash:512").sample(["a person waves"], [8], steps=2, progress=False, seed=0)
+    model = load_stage(out, text_encoder="hash:512")
+    x = model.sample(Conditions(text_emb=model.encode_text(["a person waves"])), [8], SamplingOptions(steps=2, progress=False, seed=0))
     assert x.shape == (1, 8, 263) and torch.isfinite(x).all()
 
 

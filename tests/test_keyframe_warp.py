@@ -12,6 +12,8 @@ from tiny_stage_files import tiny_stages
 from sceneadapt.diffusion import DiffusionSchedule, Imputation, KeyframeWarp, SamplingConfig, sample_loop
 from sceneadapt.errors import InputError
 from sceneadapt.motion import ROOT_CHANNELS, keyframe_warp_channels, warp_to_keyframes
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 def _mask(B: int, T: int, frames: dict[int, list[int]]) -> torch.Tensor:
@@ -112,10 +114,10 @@ def _sample(stages, row, warp, kf, key, lengths=(16, 12)):
         run["keyframe_warp"] = warp
     m = stages[row]
     if row in ("cakey", "lora"):
-        return m.sample_inbetween(kf, key, list(lengths), **run)
+        return m.sample(Conditions(keyframes=kf, key_mask=key), list(lengths), SamplingOptions(**run))
     if row == "stage0":  # MDM's imputation baseline
-        return m.sample_from_embeddings(torch.zeros(2, 16), list(lengths), keyframes=kf, key_mask=key, **run)
-    return m.sample_scene(torch.zeros(2, 16), list(lengths), None, w_t=1.0, w_s=0.0, keyframes=kf, key_mask=key, **run)
+        return m.sample(Conditions(text_emb=torch.zeros(2, 16), keyframes=kf, key_mask=key), list(lengths), SamplingOptions(**run))
+    return m.sample(Conditions(text_emb=torch.zeros(2, 16), keyframes=kf, key_mask=key), list(lengths), SamplingOptions(w_t=1.0, w_s=0.0, **run))
 
 
 @pytest.mark.parametrize("row", ["cakey", "lora", "stage0", "stage2"])
@@ -141,10 +143,10 @@ def test_all_zero_key_mask_and_text_only_sampling_are_bit_identical(stages):
     emb = torch.randn(2, 16, generator=torch.Generator().manual_seed(0))
     run = dict(steps=3, seed=5, progress=False)
     s0, s2 = stages["stage0"], stages["stage2"]
-    assert torch.equal(s2.sample_scene(emb, [16, 12], None, keyframe_warp="all", **run),
-                       s2.sample_scene(emb, [16, 12], None, **run))
-    assert torch.equal(s0.sample_from_embeddings(emb, [16, 12], keyframe_warp="all", **run),
-                       s0.sample_from_embeddings(emb, [16, 12], **run))
+    assert torch.equal(s2.sample(Conditions(text_emb=emb), [16, 12], SamplingOptions(keyframe_warp="all", **run)),
+                       s2.sample(Conditions(text_emb=emb), [16, 12], SamplingOptions(**run)))
+    assert torch.equal(s0.sample(Conditions(text_emb=emb), [16, 12], SamplingOptions(keyframe_warp="all", **run)),
+                       s0.sample(Conditions(text_emb=emb), [16, 12], SamplingOptions(**run)))
 
 
 def test_recipe_and_cli_options_reach_the_sampling_settings(tmp_path):

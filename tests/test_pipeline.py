@@ -80,7 +80,7 @@ def test_generate_prompts_writes_every_repetition_and_the_bundle(files, tmp_path
     assert b["joints"].shape == (6, 40, 22, 3) and b["features"].shape == (6, 40, 263)
     assert b["lengths"].tolist() == [40, 40, 30, 30, 20, 20]
     assert b["texts"].tolist() == ["a person walks forward"] * 2 + ["a person waves"] * 2 + ["a person sits down"] * 2
-    assert b["seeds"].tolist() == [0, 0, 1, 1, 2, 2]
+    assert b["seeds"].tolist() == [0, 1, 2, 3, 4, 5]  # sample i: seed + i
     for i, n in enumerate(b["lengths"]):
         np.testing.assert_array_equal(b["joints"][i, :n], np.load(out / f"sample{i:02d}_joints.npy"))
         assert not b["joints"][i, n:].any()

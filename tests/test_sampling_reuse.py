@@ -13,6 +13,8 @@ from test_stages import TINY, TINY_VIT, stage0_ckpt, stage1_adapters  # noqa: F4
 
 from sceneadapt.backbones import MDM
 from sceneadapt.stages import SceneAware
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 torch.set_num_threads(2)
 
@@ -32,16 +34,16 @@ def test_stage2_sampling_reuses_scene_work_and_skips_cakey(stage0_ckpt, stage1_a
     emb = torch.randn(2, 16, generator=torch.Generator().manual_seed(0))
     grid = (torch.rand(2, 1, 24, 24, 24, generator=torch.Generator().manual_seed(1)) > 0.8).float()
     kw = dict(w_t=2.0, w_s=1.5, steps=4, seed=5, sampler=sampler, progress=False)
-    fast = s2.sample_scene(emb, lengths, grid, **kw)
+    fast = s2.sample(Conditions(text_emb=emb, scene=grid), lengths, SamplingOptions(**kw))
     assert (vit[0], keys[0], cakey[0]) == (1, 1, 0)
 
     s2.handle.static_cache = lambda **_: contextlib.nullcontext()  # the uncached path, with CaKey evaluated on m = 0
     T = max(lengths)
     zeros_mask = torch.zeros(2, T, dtype=torch.bool)
-    ref = s2.sample_scene(emb, lengths, grid, keyframes=torch.zeros(2, T, 263), key_mask=zeros_mask, **kw)
+    ref = s2.sample(Conditions(text_emb=emb, scene=grid, keyframes=torch.zeros(2, T, 263), key_mask=zeros_mask), lengths, SamplingOptions(**kw))
     assert keys[0] == 1 + 4 and cakey[0] == 4  # one key projection and one CaKey call per step
     torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
-    assert not torch.allclose(fast, s2.sample_scene(emb, lengths, None, **kw), atol=1e-3)  # the scene matters
+    assert not torch.allclose(fast, s2.sample(Conditions(text_emb=emb), lengths, SamplingOptions(**kw)), atol=1e-3)  # the scene matters
 
 
 def test_an_all_false_pad_mask_is_the_same_as_none():
@@ -69,13 +71,13 @@ def test_stage2_in_row_chunks_with_the_static_cache_equals_one_uncached_call(sta
         mask = torch.zeros(2, 16, dtype=torch.bool)
         mask[:, ::5] = True
         keys = dict(keyframes=torch.randn(2, 16, 263, generator=torch.Generator().manual_seed(2)), key_mask=mask)
-    kw = dict(w_t=2.0, w_s=1.5, steps=4, seed=5, sampler="ddim", progress=False, **keys)
+    kw = dict(w_t=2.0, w_s=1.5, steps=4, seed=5, sampler="ddim", progress=False)
     calls = count(s2.backbone)
     monkeypatch.setattr(guidance, "CPU_TOKENS_PER_CALL", 16)  # one 16-frame row per call
-    fast = s2.sample_scene(emb, [16, 16], grid, **kw)
+    fast = s2.sample(Conditions(text_emb=emb, scene=grid, **keys), [16, 16], SamplingOptions(**kw))
     assert calls[0] == 4 * 6
     monkeypatch.setattr(guidance, "CPU_TOKENS_PER_CALL", 10**6)
     s2.handle.static_cache = lambda **_: contextlib.nullcontext()
-    ref = s2.sample_scene(emb, [16, 16], grid, **kw)
+    ref = s2.sample(Conditions(text_emb=emb, scene=grid, **keys), [16, 16], SamplingOptions(**kw))
     assert calls[0] == 4 * 6 + 4
     torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)

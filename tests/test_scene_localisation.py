@@ -30,6 +30,8 @@ from sceneadapt.scene import LocalGridSpec, VoxelViT, VoxelViTConfig
 from sceneadapt.scene.local import fit_extent
 from sceneadapt.scene.position import fourier_code, patch_centres
 from sceneadapt.stages import Inbetweening, SceneAware
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 torch.set_num_threads(2)
 REPO = Path(__file__).resolve().parents[1]
@@ -228,10 +230,10 @@ def test_stage2_with_both_options_starts_as_stage1_and_files_round_trip(stage0_c
     # float rounding grows with the code's frequency, as any x_t-dependent condition's would)
     emb = torch.randn(2, 16, generator=torch.Generator().manual_seed(5))
     kw = dict(w_t=2.0, w_s=1.5, steps=1, seed=5, sampler="ddim", progress=False)
-    sampled = small.sample_scene(emb, [16, 12], grid, **kw)
+    sampled = small.sample(Conditions(text_emb=emb, scene=grid), [16, 12], SamplingOptions(**kw))
     assert len(folded) == 2
     small.handle.static_cache = lambda **_: contextlib.nullcontext()
-    torch.testing.assert_close(sampled, small.sample_scene(emb, [16, 12], grid, **kw), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(sampled, small.sample(Conditions(text_emb=emb, scene=grid), [16, 12], SamplingOptions(**kw)), rtol=1e-4, atol=1e-4)
 
 
 def test_finer_patches_and_a_fitted_extent_end_to_end(stage0_ckpt, tmp_path):  # noqa: F811
@@ -247,7 +249,7 @@ def test_finer_patches_and_a_fitted_extent_end_to_end(stage0_ckpt, tmp_path):  #
     assert back.grid_spec == m.grid_spec and back.handle.configs["sceneco"] == m.handle.configs["sceneco"]
     emb = torch.randn(1, 16)
     grid = (torch.rand(1, 1, 24, 24, 24) > 0.8).float()
-    out = back.sample_scene(emb, [12], grid, steps=2, seed=1, progress=False)
+    out = back.sample(Conditions(text_emb=emb, scene=grid), [12], SamplingOptions(steps=2, seed=1, progress=False))
     assert out.shape == (1, 12, 263) and torch.isfinite(out).all()
     with pytest.raises(InputError, match=r"sceneco.patch_layout: is .* but the scene encoder gives"):
         SceneAware(base_ckpt=str(stage0_ckpt), adapters=None, grid_extent=extent, vit=METRIC,

@@ -18,6 +18,8 @@ from sceneadapt.errors import InputError
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
 from sceneadapt.stages.checkpoint import write_checkpoint
 from sceneadapt.stages.optim import OptimConfig
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 def _fit(module, dm, root: Path, steps: int = 3) -> L.Trainer:
@@ -60,8 +62,8 @@ def test_stage0_checkpoint_roundtrip_and_seeded_sampling(stage0_ckpt):
     m = load_stage(stage0_ckpt, TextToMotion)
     assert float(m.std.sum()) == 263.0  # statistics travelled with the checkpoint
     emb = torch.randn(2, 16)
-    a = m.sample_from_embeddings(emb, [12, 20], steps=4, seed=3, progress=False)
-    b = m.sample_from_embeddings(emb, [12, 20], steps=4, seed=3, progress=False)
+    a = m.sample(Conditions(text_emb=emb), [12, 20], SamplingOptions(steps=4, seed=3, progress=False))
+    b = m.sample(Conditions(text_emb=emb), [12, 20], SamplingOptions(steps=4, seed=3, progress=False))
     assert a.shape == (2, 20, 263) and torch.equal(a, b)
     assert a[0, 12:].abs().sum() == 0  # zero past the length
 
@@ -69,12 +71,12 @@ def test_stage0_checkpoint_roundtrip_and_seeded_sampling(stage0_ckpt):
 def test_cfg_scale_one_is_the_conditional_prediction(stage0_ckpt):
     m = load_stage(stage0_ckpt, TextToMotion)
     emb = torch.randn(2, 16)
-    cfg1 = m.sample_from_embeddings(emb, [10, 10], guidance=1.0, steps=3, seed=0, progress=False)
+    cfg1 = m.sample(Conditions(text_emb=emb), [10, 10], SamplingOptions(w_t=1.0, steps=3, seed=0, progress=False))
     # guidance 1 through the two-term path: D(∅) + 1·(D(T) − D(∅)) == D(T) up to float error
     from sceneadapt.diffusion import Guidance
 
     m.guidance = 1.0 + 1e-12
-    two_term = m.sample_from_embeddings(emb, [10, 10], steps=3, seed=0, progress=False)
+    two_term = m.sample(Conditions(text_emb=emb), [10, 10], SamplingOptions(steps=3, seed=0, progress=False))
     torch.testing.assert_close(cfg1, two_term, atol=1e-4, rtol=1e-4)
     assert Guidance.text(1.0).num_terms == 2
 
@@ -109,13 +111,13 @@ def test_stage1_adapter_file_rebuilds_the_same_model(stage0_ckpt, stage1_adapter
     key = torch.zeros(1, 20, dtype=torch.bool)
     key[0, [0, 19]] = True
     kf = torch.randn(1, 20, 263)
-    ya = a.sample_inbetween(kf, key, [20], steps=3, seed=1, progress=False)
-    yb = b.sample_inbetween(kf, key, [20], steps=3, seed=1, progress=False)
+    ya = a.sample(Conditions(keyframes=kf, key_mask=key), [20], SamplingOptions(steps=3, seed=1, progress=False))
+    yb = b.sample(Conditions(keyframes=kf, key_mask=key), [20], SamplingOptions(steps=3, seed=1, progress=False))
     assert torch.equal(ya, yb)
     with pytest.raises(InputError, match="keyframe"):
-        a.sample_inbetween(kf.masked_fill(key[..., None], float("nan")), key, [20], steps=2, progress=False)
+        a.sample(Conditions(keyframes=kf.masked_fill(key[..., None], float("nan")), key_mask=key), [20], SamplingOptions(steps=2, progress=False))
     with pytest.raises(InputError, match="keyframes"):
-        a.sample_inbetween(kf[:, :10], key, [20], steps=2, progress=False)
+        a.sample(Conditions(keyframes=kf[:, :10], key_mask=key), [20], SamplingOptions(steps=2, progress=False))
 
 
 def test_lora_baseline_trains(stage0_ckpt, tmp_path):
@@ -142,17 +144,17 @@ def test_stage2_identity_at_init_and_w_s_zero_equals_text_cfg(stage0_ckpt, stage
     _fit(s2, FakeDataModule(mixed=True), tmp_path, steps=2)  # SceneCo now differs from identity
     s2.eval()
     emb = torch.randn(2, 16)
-    dual = s2.sample_scene(emb, [16, 12], grid, w_t=2.0, w_s=0.0, steps=3, seed=5, progress=False)
-    no_scene = s2.sample_scene(emb, [16, 12], None, w_t=2.0, w_s=0.0, steps=3, seed=5, progress=False)
+    dual = s2.sample(Conditions(text_emb=emb, scene=grid), [16, 12], SamplingOptions(w_t=2.0, w_s=0.0, steps=3, seed=5, progress=False))
+    no_scene = s2.sample(Conditions(text_emb=emb), [16, 12], SamplingOptions(w_t=2.0, w_s=0.0, steps=3, seed=5, progress=False))
     torch.testing.assert_close(dual, no_scene, atol=1e-5, rtol=1e-5)
-    with_scene = s2.sample_scene(emb, [16, 12], grid, w_t=2.0, w_s=2.0, steps=3, seed=5, progress=False)
+    with_scene = s2.sample(Conditions(text_emb=emb, scene=grid), [16, 12], SamplingOptions(w_t=2.0, w_s=2.0, steps=3, seed=5, progress=False))
     assert not torch.allclose(with_scene, dual)
 
     path = s2.save_adapter_file(tmp_path / "stage2.safetensors")
     cfg = read_adapter_config(path)
     assert cfg["kinds"] == ["cakey", "sceneco"] and "scene_encoder" in cfg["extra_modules"]
     rebuilt = SceneAware.from_adapter_file(stage0_ckpt, path)
-    again = rebuilt.sample_scene(emb, [16, 12], grid, w_t=2.0, w_s=2.0, steps=3, seed=5, progress=False)
+    again = rebuilt.sample(Conditions(text_emb=emb, scene=grid), [16, 12], SamplingOptions(w_t=2.0, w_s=2.0, steps=3, seed=5, progress=False))
     torch.testing.assert_close(again, with_scene)
 
 
@@ -164,9 +166,9 @@ def test_stage2_bad_inputs(stage0_ckpt, stage1_adapters):
         s2.encode_scene(torch.zeros(1, 1, 16, 16, 16))
     for bad in (-1.0, float("nan")):
         with pytest.raises(InputError, match="w_s"):
-            s2.sample_scene(torch.randn(1, 16), [8], None, w_s=bad, steps=2, progress=False)
+            s2.sample(Conditions(text_emb=torch.randn(1, 16)), [8], SamplingOptions(w_s=bad, steps=2, progress=False))
         with pytest.raises(InputError, match="w_t"):
-            s2.sample_scene(torch.randn(1, 16), [8], None, w_t=bad, steps=2, progress=False)
+            s2.sample(Conditions(text_emb=torch.randn(1, 16)), [8], SamplingOptions(w_t=bad, steps=2, progress=False))
 
 
 def test_single_stage_ablation_has_no_cakey(stage0_ckpt, tmp_path):
@@ -174,8 +176,8 @@ def test_single_stage_ablation_has_no_cakey(stage0_ckpt, tmp_path):
     assert m.handle.kinds == ["sceneco"]
     _fit(m, FakeDataModule(mixed=True), tmp_path, steps=2)
     with pytest.raises(InputError, match="without Stage 1"):
-        m.sample_scene(torch.randn(1, 16), [8], None, key_mask=torch.ones(1, 8, dtype=torch.bool),
-                       keyframes=torch.zeros(1, 8, 263), steps=2, progress=False)
+        keys = Conditions(text_emb=torch.randn(1, 16), key_mask=torch.ones(1, 8, dtype=torch.bool), keyframes=torch.zeros(1, 8, 263))
+        m.sample(keys, [8], SamplingOptions(steps=2, progress=False))
 
 
 def test_load_stage_refuses_foreign_files(stage0_ckpt, tmp_path):

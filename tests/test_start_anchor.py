@@ -16,6 +16,8 @@ from sceneadapt.diffusion import DiffusionSchedule, KeyframeWarp, SamplingConfig
 from sceneadapt.errors import InputError
 from sceneadapt.motion import joints_from_features
 from sceneadapt.motion.warp import anchor_start
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 def _abs_features(B: int = 3, T: int = 30, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -112,8 +114,8 @@ def test_text_and_scene_samples_start_at_the_start_pose(stages, w_s):
     run = dict(steps=3, seed=5, progress=False)
     s0, s2 = stages["stage0"], stages["stage2"]
     assert s0.abs_root  # the representation the anchor is for
-    for sample in (lambda **k: s0.sample_from_embeddings(emb, [16, 12], **run, **k),
-                   lambda **k: s2.sample_scene(emb, [16, 12], grid, w_t=2.5, w_s=w_s, **run, **k)):
+    for sample in (lambda **k: s0.sample(Conditions(text_emb=emb), [16, 12], SamplingOptions(**run, **k)),
+                   lambda **k: s2.sample(Conditions(text_emb=emb, scene=grid), [16, 12], SamplingOptions(w_t=2.5, w_s=w_s, **run, **k))):
         assert float(_first_root(s0, sample()).max()) < 1e-4
         assert float(_first_root(s0, sample(anchor_start=False)).min()) > 1e-3  # untrained: it starts elsewhere
 
@@ -125,8 +127,8 @@ def test_keyframed_samples_are_left_to_their_keyframes(stages):
     key[:, [0, 8, 15]] = True
     run = dict(steps=3, seed=5, progress=False)
     m = stages["cakey"]
-    assert torch.equal(m.sample_inbetween(kf, key, [16, 12], **run),
-                       m.sample_inbetween(kf, key, [16, 12], anchor_start=False, **run))
+    assert torch.equal(m.sample(Conditions(keyframes=kf, key_mask=key), [16, 12], SamplingOptions(**run)),
+                       m.sample(Conditions(keyframes=kf, key_mask=key), [16, 12], SamplingOptions(anchor_start=False, **run)))
 
 
 def test_the_evaluation_records_the_offset_and_the_options_reach_it(tmp_path):

@@ -7,10 +7,16 @@
                   w_t=2.5, w_s=0.5, seed=0)
     motion.joints            # (T, 22, 3), metres, Y up; in the scene's frame when a scene is given
     motion.to_glb("walk.glb")
+    print(motion)            # Motion(text='a person walks to the sofa', frames=120, seconds=6.0, seed=0, scene='room.glb')
+
+    walks = pipe("a person walks", num=3, seed=10)          # three Motions, seeds 10, 11, 12
+    between = SceneAdaptPipeline.from_checkpoints("stage0.ckpt", adapters="stage1.safetensors")(
+        "", keyframes=poses, key_frames=[0, 60, -1], seconds=5)  # poses: joints (3, 22, 3) or features (3, 263)
 
 The diffusers habit (``Pipeline.from_pretrained(...)(prompt)``) over the same code ``sceneadapt generate``
-runs (:func:`sceneadapt.commands.generate.sample_motion`), so both give the same samples for the same
-seed. It sits on top of the stages and the exporters, beside ``cli.py``.
+runs (:func:`sample_motion`, the stage's one sampling entry ``sample``), so both give the same samples for
+the same seed: sample ``i`` of a call with ``seed=k`` has its own noise stream seeded ``k + i``, so
+``seed=k + i, num=1`` draws it again. It sits on top of the stages and the exporters.
 """
 
 from __future__ import annotations
@@ -23,12 +29,16 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
+from sceneadapt.stages.common import Conditions
+
+MAX_KEYFRAME_REACH = 1000.0  # metres from the origin: any room, any walk; beyond it the file is not metres
 
 
-@dataclass
+@dataclass(repr=False)
 class Motion:
-    """One generated motion.
+    """One generated motion (printed as its text, frames, seconds, seed and scene, never its arrays).
 
     Attributes:
         joints: ``(T, 22, 3)`` float32 joint positions (world frame of ``scene`` when there is one).
@@ -50,6 +60,10 @@ class Motion:
     @property
     def seconds(self) -> float:
         return len(self.joints) / self.fps
+
+    def __repr__(self) -> str:
+        return (f"Motion(text={self.text!r}, frames={len(self.joints)}, seconds={self.seconds:g}, seed={self.seed}, "
+                f"scene={self.scene!r})")
 
     def to_bvh(self, path: str | os.PathLike, **kwargs: Any) -> Path:
         """BVH of the joints (:func:`sceneadapt.export.to_bvh`)."""
@@ -88,8 +102,6 @@ class SceneAdaptPipeline:
                          text_encoder: str | None = None, device: str = "cpu") -> "SceneAdaptPipeline":
         """Load ``stage0`` (a TextToMotion checkpoint, e.g. from ``fit`` or ``import-mdm``) and, optionally,
         the adapter file of Stage 1 (CaKey) or Stage 2 (CaKey + SceneCo + scene encoder)."""
-        from sceneadapt.pipeline import build_model
-
         return cls(build_model(stage0, adapters, text_encoder=text_encoder), device=device)
 
     def _scene(self, scene: str | os.PathLike, z_up: bool):
@@ -110,6 +122,10 @@ class SceneAdaptPipeline:
         w_s: float | None = None,
         seed: int | None = 0,
         *,
+        num: int | None = None,
+        keyframes: np.ndarray | torch.Tensor | None = None,
+        key_frames: Sequence[int] | None = None,
+        keyframe_warp: str = "none",
         steps: int | None = None,
         guidance_interval: tuple[float, float] | None | str = "model",
         sampler: str = "dpm++2m",
@@ -117,16 +133,23 @@ class SceneAdaptPipeline:
         precision: str = "auto",
         z_up: bool = False,
         progress: bool = False,
-    ) -> Motion:
-        """One motion for ``text``.
+    ) -> Motion | list[Motion]:
+        """One motion for ``text`` (``num`` given: a list of ``num`` motions).
 
         Args:
-            text: the caption. scene: a mesh (``.obj/.ply/.glb/.off``) or a TRUMANS occupancy grid
-                (``.npy``); needs a Stage 2 adapter file. start: ``(x, z, heading)`` in the scene
-                (metres, metres, radians; 0 faces +Z); default the origin.
+            text: the caption ("" for a Stage 1 model, which reads keyframes only). scene: a mesh
+                (``.obj/.ply/.glb/.off``) or a TRUMANS occupancy grid (``.npy``); needs a Stage 2 adapter file.
+                start: ``(x, z, heading)`` in the scene (metres, metres, radians; 0 faces +Z); default the origin.
             seconds: length (at most the model's trained maximum). w_t, w_s: text and scene guidance
                 weights (paper's dual CFG; default the model's ``sampling.w_t`` / ``w_s``, 2.5 / 0.5 unless its
-                recipe says otherwise). seed: the same seed gives the same motion.
+                recipe says otherwise). seed: sample ``i`` draws its noise from its own stream seeded
+                ``seed + i`` (``seed=k + i, num=1`` gives it again; None: the global RNG).
+            num: how many motions (a list); None: one motion, returned as it is.
+            keyframes: ``K`` poses to pass through: joints ``(K, 22, 3)`` (metres, Y up, read as a clip in
+                this order) or de-normalised features ``(K, 263)`` in the model's representation (a
+                :attr:`Motion.features` row). key_frames: the ``K`` output frames they go to (negative: from
+                the end); default the first ``K``. Inbetweening (Stage 1), imputation (Stage 0) or a goal
+                pose (Stage 2). keyframe_warp: none | root | all: every x̂0 warped through them (docs/sampling.md).
             guidance_interval: ``(σ_lo, σ_hi)``: guidance only at the steps whose σ lies there; ``"model"``
                 (default) the model's ``sampling.guidance_interval``, as ``sceneadapt generate``; ``None`` every step.
             steps: respaced sampling steps (default the model's ``sample_steps``, at most its diffusion
@@ -135,32 +158,43 @@ class SceneAdaptPipeline:
             precision: ``auto`` (bf16 only where the machine has it natively), ``fp32`` or ``bf16``.
             z_up: the scene mesh is Z-up.
         """
-        from sceneadapt.pipeline import check_frames, sample_motion
         from sceneadapt.precision import resolve_precision
-        from sceneadapt.stages import SceneAware
 
-        if not isinstance(text, str) or not text.strip():
-            raise InputError("text", "empty caption (describe the motion)")
+        if not isinstance(text, str) or (not text.strip() and keyframes is None):
+            raise InputError("text", "empty caption (describe the motion, or give keyframes= to a Stage 1 model)")
+        count = 1 if num is None else int(num)
+        if count < 1:
+            raise InputError("num", f"must be >= 1, got {num}")
         grids = sdf = None
         if scene is not None:
-            if not isinstance(self.model, SceneAware):
+            from sceneadapt.stages import SceneAware
+
+            if not isinstance(self.model, SceneAware):  # before the seconds of voxelising the room
                 raise InputError(scene, "a scene needs a Stage 2 model (from_checkpoints(..., adapters=<stage 2 file>))")
             grids = self._scene(scene, z_up)
             sdf = grids[1]
         if start is not None and len(start) != 3:
             raise InputError("start", f"expected (x, z, heading), got {start!r}")
         start = tuple(float(v) for v in (start or (0.0, 0.0, 0.0)))
-        frames = check_frames(self.model, seconds)
+        frames = check_frames(self.model, seconds, "seconds")
+        keys = None
+        if keyframes is not None:
+            keys = keyframe_conditions(self.model, pose_features(self.model, keyframes, "keyframes"),
+                                       key_frames, frames, count)
         if steps is None:
             steps = min(int(getattr(self.model, "sample_steps", 50)), self.model.schedule.num_timesteps)
+        w_t, w_s, interval = model_guidance(self.model, w_t, w_s, guidance_interval)
+        seeds = sample_seeds(seed, count)
+        run = SamplingOptions(steps=steps, sampler=sampler, spacing=spacing, w_t=w_t, w_s=w_s,
+                              guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp,
+                              seed=seeds, progress=progress, autocast_dtype=resolve_precision(precision, self.model.device))
         with torch.no_grad():
-            feats, joints = sample_motion(self.model, text.strip(), frames, 1, sdf=sdf, start=start, w_t=w_t, w_s=w_s,
-                                          steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress,
-                                          guidance_interval=guidance_interval,
-                                          autocast_dtype=resolve_precision(precision, self.model.device))
-        return Motion(joints=joints[0].numpy().astype(np.float32), features=feats[0].numpy().astype(np.float32),
-                      text=text.strip(), seed=seed, fps=float(self.model.fps), abs_root=bool(self.model.abs_root),
-                      scene=None if scene is None else str(scene), z_up=z_up, grids=grids)
+            feats, joints = sample_motion(self.model, text.strip(), frames, count, run, sdf=sdf, start=start, keys=keys)
+        motions = [Motion(joints=j.numpy().astype(np.float32), features=f.numpy().astype(np.float32), text=text.strip(),
+                          seed=None if seeds is None else seeds[i], fps=float(self.model.fps),
+                          abs_root=bool(self.model.abs_root), scene=None if scene is None else str(scene), z_up=z_up,
+                          grids=grids) for i, (f, j) in enumerate(zip(feats, joints))]
+        return motions[0] if num is None else motions
 
 
 def build_model(ckpt: str | Path, adapters: str | Path | None = None, *, text_encoder: str | None = None,
@@ -201,51 +235,79 @@ def model_guidance(model, w_t: float | None, w_s: float | None, guidance_interva
             None if interval is None else [float(v) for v in interval])
 
 
-def check_frames(model, seconds: float) -> int:
-    """``seconds`` -> frames at the model's rate; beyond its trained maximum is an error, never a clamp."""
+def check_frames(model, seconds: float, option: str = "--seconds") -> int:
+    """``seconds`` -> frames at the model's rate; beyond its trained maximum is an error (naming ``option``),
+    never a clamp."""
     frames = int(round(seconds * model.fps))
     if frames < 1 or frames > model.max_frames:
-        raise InputError("--seconds", f"{seconds} s = {frames} frames; this model generates 1..{model.max_frames} "
-                                      f"frames ({model.max_frames / model.fps:.1f} s at {model.fps:g} fps)")
+        raise InputError(option, f"{seconds} s = {frames} frames; this model generates 1..{model.max_frames} "
+                                 f"frames ({model.max_frames / model.fps:.1f} s at {model.fps:g} fps)")
     return frames
 
 
-def sample_motion(model, text: str, frames: int, num: int, *, sdf=None, start=(0.0, 0.0, 0.0),
-                  keys: dict[str, torch.Tensor] | None = None, w_t: float | None = None, w_s: float | None = None,
-                  steps: int = 50, sampler: str = "ddim", spacing: str = "uniform", seed: int | None = 0, progress: bool = True,
-                  guidance_interval: tuple[float, float] | None | str = "model", keyframe_warp: str = "none",
-                  autocast_dtype: torch.dtype | None = None, anchor_start: bool | None = None
+def sample_seeds(seed: int | None, num: int) -> list[int] | None:
+    """Sample ``i``'s noise seed ``seed + i`` (each its own stream, :class:`~sceneadapt.diffusion.SampleNoise`,
+    so one sample is drawn again alone by its seed); None: the global RNG."""
+    return None if seed is None else [int(seed) + i for i in range(num)]
+
+
+def joint_features(model, joints: np.ndarray, where: str | os.PathLike) -> np.ndarray:
+    """Joints ``(T, 22, 3)`` (metres, Y up) -> de-normalised features ``(T-1, 263)`` in ``model``'s
+    representation (HumanML3D's pipeline, then the global root when the model has it)."""
+    from sceneadapt.motion import features_from_joints, to_abs_root
+
+    reach = float(np.abs(joints).max()) if joints.size else 0.0
+    if reach > MAX_KEYFRAME_REACH:  # finite but absurd (a unit or scale slip): features would overflow
+        raise InputError(where, f"a joint lies {reach:.3g} m from the origin; keyframes are joints in metres "
+                                f"(at most {MAX_KEYFRAME_REACH:g} m away)")
+    feats = features_from_joints(np.asarray(joints, np.float32), where=where)
+    return to_abs_root(feats) if model.abs_root else feats
+
+
+def pose_features(model, poses: np.ndarray | torch.Tensor, where: str = "keyframes") -> np.ndarray:
+    """``K`` keyframe poses -> de-normalised features ``(K, 263)``: joints ``(K, 22, 3)`` are read as a clip
+    (its last pose held one frame, so every pose has its features), features ``(K, 263)`` are taken as they are."""
+    poses = np.asarray(poses.detach().cpu() if isinstance(poses, torch.Tensor) else poses, dtype=np.float32)
+    joints = poses.ndim == 3 and poses.shape[1:] == (22, 3)
+    if not len(poses) or not (joints or (poses.ndim == 2 and poses.shape[1] == 263)):
+        raise InputError(where, f"expected joints (K, 22, 3) or features (K, 263), got shape {poses.shape}")
+    if not np.isfinite(poses).all():
+        raise InputError(where, "holds NaN or inf")
+    return joint_features(model, np.concatenate([poses, poses[-1:]]), where) if joints else poses
+
+
+def keyframe_conditions(model, poses: np.ndarray, indices: Sequence[int] | None, frames: int, num: int,
+                        where: str = "key_frames") -> dict[str, torch.Tensor]:
+    """The ``keyframes (num, frames, 263)`` (normalised, zero off the keys) and ``key_mask (num, frames)`` that
+    put the de-normalised ``poses (K, 263)`` at output frames ``indices`` (negative: from the end; None: 0..K-1)."""
+    idx = list(range(len(poses))) if indices is None else [int(i) for i in indices]
+    if len(idx) != len(poses):
+        raise InputError(where, f"{len(idx)} frame indices for {len(poses)} keyframe poses")
+    idx = [i + frames if i < 0 else i for i in idx]
+    if any(i < 0 or i >= frames for i in idx) or len(set(idx)) != len(idx):
+        raise InputError(where, f"frame indices must be distinct and within the {frames} frames sampled, got {list(indices or idx)}")
+    values = torch.zeros(1, frames, 263)
+    values[0, idx] = torch.from_numpy(np.asarray(poses, np.float32))
+    values = (values - model.mean.cpu()) / model.std.cpu()
+    mask = torch.zeros(1, frames, dtype=torch.bool)
+    mask[0, idx] = True
+    values = values.masked_fill(~mask[..., None], 0.0)
+    return {"keyframes": values.repeat(num, 1, 1).to(model.device), "key_mask": mask.repeat(num, 1).to(model.device)}
+
+
+def sample_motion(model, text: str, frames: int, num: int, sampling: SamplingOptions, *, sdf=None,
+                  start: Sequence[float] = (0.0, 0.0, 0.0), keys: dict[str, torch.Tensor] | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``num`` samples of one caption from any stage's model.
+    """``num`` samples of one caption from any stage's model (its :meth:`~sceneadapt.stages.common.MotionDiffusionModule.sample`).
 
     Returns de-normalised features ``(num, frames, 263)`` (canonical frame) and joints
     ``(num, frames, 22, 3)`` (the scene's world frame, placed at ``start`` = (x, z, heading), when
-    ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``) make it inbetweening (Stage 1),
-    imputation (Stage 0) or a goal pose (Stage 2); ``keyframe_warp`` (none | root | all) warps x̂0 through them.
-    ``anchor_start`` (None: the model's ``sampling.anchor_start``) starts every sample at ``start``.
-    ``w_t`` / ``w_s`` ``None`` and ``guidance_interval`` ``"model"`` are the model's sampling config's
-    (:func:`model_guidance`); an interval ``None`` guides every step.
+    ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``, :func:`keyframe_conditions`) make it
+    inbetweening (Stage 1), imputation (Stage 0) or a goal pose (Stage 2).
     """
-    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
-
-    w_t, w_s, interval = model_guidance(model, w_t, w_s, guidance_interval)
-    emb = model.encode_text([text] * num)
-    lengths = [frames] * num
-    common = dict(steps=steps, sampler=sampler, spacing=spacing, seed=seed, progress=progress, autocast_dtype=autocast_dtype,
-                  guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp,
-                  anchor_start=anchor_start)
-    if isinstance(model, SceneAware):
-        local = None
-        if sdf is not None:  # the grid the model's scene encoder was trained on (extent, occupancy rule)
-            local = model.grid_spec.grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None]
-            local = local.repeat(num, 1, 1, 1, 1)
-        x = model.sample_scene(emb, lengths, local, w_t=w_t, w_s=w_s, **(keys or {}), **common)
-    elif isinstance(model, TextToMotion):  # with keyframes: MDM's imputation baseline
-        x = model.sample_from_embeddings(emb, lengths, guidance=w_t, **(keys or {}), **common)
-    elif keys is not None and isinstance(model, Inbetweening):
-        x = model.sample_inbetween(keys["keyframes"], keys["key_mask"], lengths, **common)
-    else:
-        raise InputError("--keyframes", "a Stage 1 (inbetweening) model needs keyframes")
+    local = None if sdf is None else model.local_scene(sdf, start).repeat(num, 1, 1, 1, 1)
+    conditions = Conditions(text_emb=model.encode_text([text] * num), scene=local, **(keys or {}))
+    x = model.sample(conditions, [frames] * num, sampling)
     feats = model.denormalize(x).cpu()
     joints = model.to_joints(x).cpu()
     if sdf is not None:

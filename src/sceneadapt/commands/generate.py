@@ -25,15 +25,22 @@ import torch
 
 from sceneadapt.checks import check_device, check_finite
 from sceneadapt.diffusion import SAMPLERS, SPACINGS
+from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
 from sceneadapt.limits import check_limit
 from sceneadapt.motion.warp import KEYFRAME_WARPS
-from sceneadapt.pipeline import build_model, check_frames, model_guidance, sample_motion
+from sceneadapt.pipeline import (
+    build_model,
+    check_frames,
+    joint_features,
+    keyframe_conditions,
+    model_guidance,
+    sample_motion,
+    sample_seeds,
+)
 from sceneadapt.precision import add_precision_argument, resolve_precision
 from sceneadapt.scene.files import scene_grids
-
-MAX_KEYFRAME_REACH = 1000.0  # metres from the origin: any room, any walk; beyond it the file is not metres
 
 
 def arguments(p: argparse.ArgumentParser) -> None:
@@ -76,7 +83,8 @@ def arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--free-start", action="store_true",
                    help="leave the first frame's root to the model instead of anchoring it at the start pose "
                         "(--start; the model's sampling.anchor_start otherwise, docs/sampling.md)")
-    p.add_argument("--seed", type=int, default=0, help="random seed; with --prompts, caption i uses seed + i")
+    p.add_argument("--seed", type=int, default=0, help="sample i (sampleNN) draws its noise from its own stream seeded "
+                   "seed + i, recorded in samples.json: --seed k --num 1 draws the sample recorded with seed k again")
     p.add_argument("--device", default="cpu", help="torch device to sample on (cpu, cuda, cuda:1, ...)")
     add_precision_argument(p)
     p.add_argument("--bf16", action="store_true", help=argparse.SUPPRESS)  # old spelling of --precision bf16
@@ -126,6 +134,8 @@ def main(args: argparse.Namespace) -> int:
         model, args.wt, args.ws, None if args.guide_every_step else (args.guidance_interval or "model"))
     if not text and not args.prompts and not isinstance(model, Inbetweening):
         raise InputError("--text", "empty caption (pass a description of the motion)")
+    if isinstance(model, Inbetweening) and not args.keyframes:
+        raise InputError("--keyframes", "a Stage 1 (inbetweening) model needs keyframes (joints .npy)")
     scene = sdf = None
     if args.scene:
         if not isinstance(model, SceneAware):
@@ -138,13 +148,13 @@ def main(args: argparse.Namespace) -> int:
     for j, (caption, seconds) in enumerate(jobs):
         frames = check_frames(model, seconds)
         keys = _keyframes(args, model, frames) if args.keyframes else None
-        feats, joints = sample_motion(
-            model, caption, frames, args.num, sdf=sdf, start=start, keys=keys, w_t=args.wt, w_s=args.ws,
-            steps=args.steps, sampler=args.sampler, spacing=args.spacing, seed=args.seed + j,
-            guidance_interval=args.guidance_interval, keyframe_warp=args.keyframe_warp, autocast_dtype=autocast_dtype,
-            anchor_start=False if args.free_start else None,
-        )
-        samples += [(caption, args.seed + j, f, jt) for f, jt in zip(feats.numpy(), joints.numpy())]
+        seeds = sample_seeds(args.seed + j * args.num, args.num)  # sample i of the whole run: seed + i
+        run = SamplingOptions(steps=args.steps, sampler=args.sampler, spacing=args.spacing, w_t=args.wt, w_s=args.ws,
+                              guidance_interval=None if args.guidance_interval is None else tuple(args.guidance_interval),
+                              keyframe_warp=args.keyframe_warp, anchor_start=False if args.free_start else None,
+                              seed=seeds, autocast_dtype=autocast_dtype)
+        feats, joints = sample_motion(model, caption, frames, args.num, run, sdf=sdf, start=start, keys=keys)
+        samples += [(caption, seed, f, jt) for seed, f, jt in zip(seeds, feats.numpy(), joints.numpy())]
     with staged_output(out) as stage:  # the sample set appears whole or not at all
         summary = _write(out, samples, scene, sdf, args, stage=stage)
     print(json.dumps(summary, indent=2))
@@ -163,18 +173,11 @@ def _check_args(args: argparse.Namespace, out: Path, captions: int = 1) -> None:
 
 
 def _keyframes(args: argparse.Namespace, model, frames: int) -> dict[str, torch.Tensor]:
-    """``--keyframes`` joints -> normalised global-root features ``(num, frames, 263)`` and the key mask."""
+    """``--keyframes`` joints -> normalised features ``(num, frames, 263)`` at the chosen frames and the key mask."""
     from sceneadapt.io import load_npy
-    from sceneadapt.motion import features_from_joints, to_abs_root
 
     joints = load_npy(args.keyframes, shape=(None, 22, 3), finite=True, dtype_kind="f")
-    reach = float(np.abs(joints).max()) if joints.size else 0.0
-    if reach > MAX_KEYFRAME_REACH:  # finite but absurd (a unit or scale slip): features would overflow
-        raise InputError(args.keyframes, f"a joint lies {reach:.3g} m from the origin; keyframes are joints in metres "
-                                         f"(at most {MAX_KEYFRAME_REACH:g} m away)")
-    feats = features_from_joints(np.asarray(joints, np.float32), where=args.keyframes)
-    if model.abs_root:
-        feats = to_abs_root(feats)
+    feats = joint_features(model, joints, args.keyframes)
     n = min(len(feats), frames)
     if args.key_frames.strip():
         try:
@@ -188,14 +191,7 @@ def _keyframes(args: argparse.Namespace, model, frames: int) -> dict[str, torch.
     idx = sorted({i + n if i < 0 else i for i in idx})
     if not idx or idx[0] < 0 or idx[-1] >= n:
         raise InputError("--key-frames", f"indices must lie within the {n} frames the keyframe clip and --seconds share")
-    values = torch.zeros(1, frames, 263)
-    values[0, :n] = torch.from_numpy(feats[:n])
-    values = (values - model.mean.cpu()) / model.std.cpu()
-    mask = torch.zeros(1, frames, dtype=torch.bool)
-    mask[0, idx] = True
-    values = values.masked_fill(~mask[..., None], 0.0)
-    num = args.num
-    return {"keyframes": values.repeat(num, 1, 1).to(model.device), "key_mask": mask.repeat(num, 1).to(model.device)}
+    return keyframe_conditions(model, feats[idx], idx, frames, args.num, "--key-frames")
 
 
 def _warn_if_blocked(sdf, start) -> None:

@@ -44,6 +44,7 @@ per MDM call at B = 1, -10..20% at B = 8). The update arithmetic stays in float3
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -359,6 +360,45 @@ def dpmpp_2m_sample_loop(
             x = (s_next / s) * x - (a_next * math.expm1(-h)) * d
             x0_prev, h_prev = x0, h
     return x
+
+
+@dataclass(frozen=True, eq=False)
+class SamplingOptions:
+    """How one sampling run goes: what a stage's ``sample`` takes besides its conditions and lengths.
+
+    Args:
+        steps, sampler, spacing: ``steps`` respaced steps of ``sampler`` (:data:`SAMPLERS`) placed by
+            ``spacing`` (:data:`~sceneadapt.diffusion.schedule.SPACINGS`). eta: DDIM's η (0: deterministic).
+        w_t, w_s: text and scene guidance weights (None: the model's ``sampling.w_t`` / ``w_s``).
+        guidance_interval: ``(σ_lo, σ_hi)``: every guidance term only at the steps whose σ lies in
+            ``(σ_lo, σ_hi]``, the conditional term alone elsewhere (None: every step; Kynkäänniemi et al. 2024).
+        keyframe_warp: none | root | all: every x̂0 of a run with keyframes warped through them (:class:`KeyframeWarp`).
+        anchor_start: every x̂0 of a sample whose frame 0 is not a keyframe moved to the canonical start
+            pose (:class:`StartAnchor`; None: the model's ``sampling.anchor_start``).
+        seed: one int (one generator for the batch), one per sample (:class:`SampleNoise`: each sample's
+            noise its own, whatever shares its batch) or None (the global RNG). noise: ``x_T (B, T, F)``
+            to start from instead of drawing it.
+        autocast_dtype: e.g. ``torch.bfloat16``: the denoiser under one autocast region (module docstring).
+        progress: a tqdm bar over the steps.
+    """
+
+    steps: int = 50
+    sampler: str = "ddim"
+    spacing: str = "uniform"
+    eta: float = 0.0
+    w_t: float | None = None
+    w_s: float | None = None
+    guidance_interval: tuple[float, float] | None = None
+    keyframe_warp: str = "none"
+    anchor_start: bool | None = None
+    seed: int | Sequence[int] | None = None
+    noise: Tensor | None = None
+    autocast_dtype: torch.dtype | None = None
+    progress: bool = True
+
+    def but(self, **changes: Any) -> "SamplingOptions":
+        """A copy with ``changes`` (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
 
 
 SAMPLERS = ("ddim", "ddpm", "dpm++2m")

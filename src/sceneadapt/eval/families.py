@@ -97,18 +97,21 @@ def judge(family: str, joints: np.ndarray, fps: float = 20.0) -> bool:
 def judge_model(model, n: int = 4, seconds: float = 6.0, guidance: float | None = None, steps: int = 25, seed: int = 1,
                 guidance_interval: tuple[float, float] | None | str = "model") -> dict[str, float]:
     """Sample ``n`` clips per family prompt from a text-to-motion stage module and return the
-    fraction judged right per family (``model`` has ``sample(texts, lengths, ...)``, ``to_joints``).
+    fraction judged right per family (``model`` has ``sample(conditions, lengths, sampling)``, ``to_joints``).
 
     The clips are sampled as the model's recipe samples: text guidance ``guidance`` (None: the model's
     ``sampling.w_t``) on its ``sampling.guidance_interval`` (``"model"``; None: guidance at every step),
     with ``steps`` DDIM steps."""
+    from sceneadapt.diffusion.samplers import SamplingOptions
+    from sceneadapt.stages.common import Conditions
+
     frames = min(int(round(seconds * model.fps)), model.max_frames)
     w = model.guidance if guidance is None else guidance
     interval = model.guidance_interval if guidance_interval == "model" else guidance_interval
     rates = {}
     for family, prompt in PROMPTS.items():
-        x = model.sample([prompt] * n, [frames] * n, guidance=w, steps=steps, seed=seed, progress=False,
-                         guidance_interval=interval)
+        x = model.sample(Conditions(text_emb=model.encode_text([prompt] * n)), [frames] * n,
+                         SamplingOptions(w_t=w, steps=steps, seed=seed, progress=False, guidance_interval=interval))
         joints = model.to_joints(x).detach().cpu().numpy()
         rates[family] = sum(judge(family, j, model.fps) for j in joints) / n
     return rates

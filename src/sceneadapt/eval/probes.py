@@ -36,6 +36,8 @@ import torch
 from sceneadapt.errors import InputError
 from sceneadapt.scene.local import LocalGridSpec, local_cell_centres
 from sceneadapt.scene.sdf import COLLISION_DELTA
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 @dataclass(frozen=True)
@@ -275,8 +277,8 @@ def run_probes(model, text_emb: torch.Tensor, entries: Sequence[Any], scenes, cf
     def sample(grids: torch.Tensor, w_s: float, run_seed: int, keys: dict) -> torch.Tensor:
         B = grids.shape[0]
         with torch.inference_mode():
-            x = model.sample_scene(text_emb.expand(B, -1), [T] * B, grids.to(model.device), w_t=w_t, w_s=w_s,
-                                   seed=run_seed, **keys, **common)
+            x = model.sample(Conditions(text_emb=text_emb.expand(B, -1), scene=grids.to(model.device), **keys), [T] * B,
+                             SamplingOptions(w_t=w_t, w_s=w_s, seed=run_seed, **common))
             return model.to_joints(x).cpu()
 
     def grids_at(ents: Sequence[Any], turn: float = 0.0, sdf_of: Callable = scenes.sdf) -> torch.Tensor:

@@ -34,6 +34,8 @@ from sceneadapt.eval import shard as S
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
 from sceneadapt.eval.rows import MethodRow, Role, Row
 from sceneadapt.scene import LocalGridSpec
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 def _adapter_kinds(path: str) -> dict:
@@ -77,7 +79,8 @@ class Evaluation:
         self.common = common  # every generated row samples alike (Table 4 too)
         self.scene_rows = [Row(
             "MDM (Stage 0)", Role.STAGE0, "scene", s0, source=r.stage0,
-            sample=lambda b: s0.sample_from_embeddings(b["text"], b["lengths"], guidance=r.sampling.w_t, seed=b["seed"], **common))]
+            sample=lambda b: s0.sample(Conditions(text_emb=b["text"]), b["lengths"],
+                                       SamplingOptions(w_t=r.sampling.w_t, seed=b["seed"], **common)))]
         main_stride = None
         for m in r.scene_methods():
             if self._absent(m):
@@ -108,9 +111,10 @@ class Evaluation:
                                                sample=self._scene_sampler(model, w, no_interval, w_t=0.0)))
         if r.inbetween.imputation:
             self.inbetween_rows.append(Row("MDM (imputation)", Role.IMPUTATION, "inbetween", s0, source=r.stage0,
-                                           sample=lambda b: s0.sample_from_embeddings(
-                                               torch.zeros_like(b["text"]), b["lengths"], guidance=1.0, seed=b["seed"],
-                                               keyframes=b["keyframes"], key_mask=b["key_mask"], **common)))
+                                           sample=lambda b: s0.sample(
+                                               Conditions(text_emb=torch.zeros_like(b["text"]), keyframes=b["keyframes"],
+                                                          key_mask=b["key_mask"]),
+                                               b["lengths"], SamplingOptions(w_t=1.0, seed=b["seed"], **common))))
         for m in r.inbetween_methods():
             if self._absent(m):
                 continue
@@ -138,12 +142,13 @@ class Evaluation:
 
     def _scene_sampler(self, model, w: float, common: dict, w_t: float | None = None):
         w_t = self.recipe.sampling.w_t if w_t is None else w_t
-        return lambda b: model.sample_scene(b["text"], b["lengths"], b["grids"][model.grid_spec], w_t=w_t, w_s=w,
-                                            seed=b["seed"], **common)
+        return lambda b: model.sample(Conditions(text_emb=b["text"], scene=b["grids"][model.grid_spec]), b["lengths"],
+                                      SamplingOptions(w_t=w_t, w_s=w, seed=b["seed"], **common))
 
     @staticmethod
     def _inbetween_sampler(model, common: dict):
-        return lambda b: model.sample_inbetween(b["keyframes"], b["key_mask"], b["lengths"], seed=b["seed"], **common)
+        return lambda b: model.sample(Conditions(keyframes=b["keyframes"], key_mask=b["key_mask"]), b["lengths"],
+                                      SamplingOptions(seed=b["seed"], **common))
 
     def load_data(self) -> "Evaluation":
         """Evaluation set (built when missing), ground-truth clips, scenes, text and real embeddings."""

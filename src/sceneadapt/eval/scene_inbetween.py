@@ -35,6 +35,8 @@ from sceneadapt.eval.per_sample import coverage_scores, inbetween_scores, scene_
 from sceneadapt.eval.scenes import Scenes
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.rows import Role, Row
+from sceneadapt.stages.common import Conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 class SceneInbetween:
@@ -111,10 +113,10 @@ class SceneInbetween:
             else:
                 common = dict(self.common, seed=seeds)
                 if row.role == Role.STAGE1:
-                    x = row.model.sample_inbetween(gt, key_mask, lengths, **common)
+                    x = row.model.sample(Conditions(keyframes=gt, key_mask=key_mask), lengths, SamplingOptions(**common))
                 else:
-                    x = row.model.sample_scene(torch.zeros(len(gt), row.model.text_dim), lengths, batch["scene"], w_t=0.0,
-                                               w_s=row.w_s, keyframes=gt, key_mask=key_mask, **common)
+                    x = row.model.sample(Conditions(scene=batch["scene"], keyframes=gt, key_mask=key_mask), lengths,
+                                         SamplingOptions(w_t=0.0, w_s=row.w_s, **common))
                 pred = row.model.to_joints(x).cpu()
         seconds = time.perf_counter() - t0
         world = to_world(pred.double(), **place).float()

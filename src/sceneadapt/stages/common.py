@@ -1,13 +1,14 @@
 """What every stage shares: the backbone, the diffusion schedule, the normalisation statistics carried
-in the checkpoint, the training loss and the sampling loop (checkpoint I/O: :mod:`sceneadapt.stages.checkpoint`).
+in the checkpoint, the training loss and the one sampling entry (:meth:`MotionDiffusionModule.sample`) (checkpoint I/O: :mod:`sceneadapt.stages.checkpoint`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import inspect
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import lightning as L
 import torch
@@ -20,6 +21,7 @@ from sceneadapt.diffusion import (
     DiffusionConfig,
     DiffusionSchedule,
     GuidedDenoiser,
+    Imputation,
     KeyframeWarp,
     LossConfig,
     Parameterisation,
@@ -33,13 +35,13 @@ from sceneadapt.diffusion import (
     sample_loop,
     x0_losses,
 )
+from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.motion.warp import check_keyframe_warp
 from sceneadapt.stages.optim import OptimConfig, configure_optimizers
 from sceneadapt.text.factory import text_encoder_dim
 
 NFEATS = 263
-
 
 
 def check_lengths(lengths, batch: int, max_frames: int, device) -> Tensor:
@@ -49,6 +51,40 @@ def check_lengths(lengths, batch: int, max_frames: int, device) -> Tensor:
     if int(lengths.min()) < 1 or int(lengths.max()) > max_frames:
         raise InputError("sample", f"lengths must be in [1, {max_frames}] frames, got {lengths.tolist()}")
     return lengths
+
+
+@dataclass
+class Conditions:
+    """What a batch of samples is conditioned on; each stage reads the parts it was trained on.
+
+    Attributes:
+        text_emb: ``(B, D)`` text embeddings (:meth:`MotionDiffusionModule.encode_text`); an all-zero row
+            is the null text, None the null text for every sample (Stage 1 always samples with it).
+        keyframes: ``(B, T, 263)`` normalised features; only the rows at ``key_mask`` are read.
+        key_mask: ``(B, T)`` bool, True = keyframe (inbetweening, Stage 0's imputation, a goal pose).
+        scene: ``(B, 1, G, G, G)`` local occupancy grids in each clip's canonical frame
+            (:meth:`MotionDiffusionModule.local_scene`; Stage 2 only).
+    """
+
+    text_emb: Tensor | None = None
+    keyframes: Tensor | None = None
+    key_mask: Tensor | None = None
+    scene: Tensor | None = None
+
+
+@dataclass
+class Denoising:
+    """What a stage's conditions became (:meth:`MotionDiffusionModule.denoiser`): the guided denoiser and its
+    stacked conditions ``cond``, the padding ``pad (B, T)`` (True past each length), keyframes imposed on
+    every x̂0 (``impute``), the keyframes the warp and the start anchor read (``keys``: values
+    ``(B, T, 263)``, mask ``(B, T)``) and a context the whole run stays in."""
+
+    denoiser: GuidedDenoiser
+    cond: Any
+    pad: Tensor
+    impute: Imputation | None = None
+    keys: tuple[Tensor, Tensor] | None = None
+    context: contextlib.AbstractContextManager = field(default_factory=contextlib.nullcontext)
 
 
 # every stage class by name, as a checkpoint's ``sceneadapt_class`` names it (filled as the classes are defined)
@@ -215,46 +251,68 @@ class MotionDiffusionModule(L.LightningModule):
         total = int(self.trainer.max_steps) if self._trainer is not None else -1
         return configure_optimizers((p for p in self.parameters() if p.requires_grad), self.optim, total)
 
-    def run_sampler(self, denoise_fn, shape, cond, pad, *, steps=50, sampler="ddim", spacing="uniform", eta=0.0,
-                    impute=None, seed=None, progress=True, autocast_dtype=None,
-                    guidance_interval: tuple[float, float] | None = None, keyframe_warp: str = "none",
-                    keys: tuple[Tensor, Tensor] | None = None, anchor_start: bool | None = None) -> Tensor:
-        """Run ``sampler`` (ddim | ddpm | dpm++2m) over ``steps`` timesteps placed by ``spacing``
-        (uniform | quadratic | logsnr | karras) with ``denoise_fn`` in eval mode, inside the adapters'
-        static cache when the stage has adapters (what depends on neither x_t nor t is computed once
-        per run); returns ``(B, T, 263)`` zeroed past ``pad``. ``guidance_interval`` ``(σ_lo, σ_hi)``: a
-        :class:`~sceneadapt.diffusion.GuidedDenoiser` evaluates all its terms only at the steps whose σ lies
-        in ``(σ_lo, σ_hi]`` and the conditional term alone elsewhere (Kynkäänniemi et al. 2024).
-        ``keys`` ``(values (B, T, 263), key_mask (B, T))``: the run's keyframes, if it has any; with
-        ``keyframe_warp`` root | all every x̂0 is warped through them (:class:`~sceneadapt.diffusion.KeyframeWarp`,
-        docs/sampling.md "Keyframe motion warping"; ``none``: the paper's sampling). ``anchor_start`` (None:
-        ``sampling.anchor_start``): every x̂0 of a sample whose frame 0 is not a keyframe is moved rigidly to
-        start at the canonical start pose (:class:`~sceneadapt.diffusion.StartAnchor`; a relative-root model
-        starts there by its representation). ``seed``: one int for the batch, or one per sample (each sample's
-        noise from its own stream, whatever else shares the batch: :class:`~sceneadapt.diffusion.SampleNoise`)."""
-        check_sampler(sampler, "sample")
-        check_spacing(spacing, "sample")
-        check_keyframe_warp(keyframe_warp, "sample")
-        warp = None if keyframe_warp == "none" or keys is None else KeyframeWarp(keys[0], keys[1], keyframe_warp)
-        if (self.anchor_start if anchor_start is None else anchor_start) and self.abs_root:
+    # ------------------------------------------------------------------ sampling
+    def default_sampling(self, **changes: Any) -> SamplingOptions:
+        """The module's ``sampling`` config as run options (``predict_step``'s), with ``changes``."""
+        return SamplingOptions(steps=self.sample_steps, sampler=self.sampler, spacing=self.spacing,
+                               guidance_interval=self.guidance_interval, keyframe_warp=self.keyframe_warp,
+                               **changes)
+
+    def sample(self, conditions: Conditions, lengths: Tensor | Sequence[int],
+               sampling: SamplingOptions | None = None) -> Tensor:
+        """Normalised motion ``(B, T, 263)``, zero past each of ``lengths (B,)``, for ``conditions``.
+
+        How the conditions become the denoiser is the stage's (:meth:`denoiser`); the run is the same for
+        every stage: ``sampling.sampler`` over ``sampling.steps`` timesteps placed by ``sampling.spacing``
+        in eval mode, inside the adapters' static cache when the stage has adapters (what depends on
+        neither x_t nor t is computed once per run), with the guidance interval, the keyframe warp and the
+        start anchor of ``sampling`` (:class:`~sceneadapt.diffusion.SamplingOptions`; None: its defaults).
+        """
+        run = SamplingOptions() if sampling is None else sampling
+        plan = self.denoiser(conditions, lengths, run)
+        check_sampler(run.sampler, "sample")
+        check_spacing(run.spacing, "sample")
+        check_keyframe_warp(run.keyframe_warp, "sample")
+        keys = plan.keys
+        warp = None if run.keyframe_warp == "none" or keys is None else KeyframeWarp(keys[0], keys[1], run.keyframe_warp)
+        if (self.anchor_start if run.anchor_start is None else run.anchor_start) and self.abs_root:
             keyed = None if keys is None else keys[1][:, 0] if keys[1].ndim == 2 else keys[1][:, 0].any(-1)
             warp = StartAnchor(self.mean, self.std, None if keyed is None else ~keyed.to(self.device), warp)
-        gen = noise_source(seed, self.device)  # one seed: the batch's generator; one per sample: SampleNoise
-        kw = dict(cond=cond, steps=steps, spacing=spacing, impute=impute, warp=warp, generator=gen, device=self.device,
-                  progress=progress, autocast_dtype=autocast_dtype)
+        shape = (*plan.pad.shape, NFEATS)
+        kw = dict(cond=plan.cond, steps=run.steps, spacing=run.spacing, impute=plan.impute, warp=warp, noise=run.noise,
+                  generator=noise_source(run.seed, self.device), device=self.device, progress=run.progress,
+                  autocast_dtype=run.autocast_dtype)
         was_training = self.training
         self.eval()
         handle = getattr(self, "handle", None)
         try:
-            run_t = self.schedule.respace(steps, spacing).timestep_map  # what the loop calls the denoiser with
-            if guidance_interval is not None and isinstance(denoise_fn, GuidedDenoiser):
-                denoise_fn.guided_timesteps = frozenset(
-                    interval_timesteps(self.schedule.alphas_cumprod, run_t.tolist(), guidance_interval))
-            with handle.static_cache(timesteps=run_t) if handle is not None else contextlib.nullcontext():
-                x = sample_loop(sampler, denoise_fn, shape, self.schedule, eta=eta, **kw)
+            run_t = self.schedule.respace(run.steps, run.spacing).timestep_map  # what the loop calls the denoiser with
+            if run.guidance_interval is not None:
+                plan.denoiser.guided_timesteps = frozenset(
+                    interval_timesteps(self.schedule.alphas_cumprod, run_t.tolist(), run.guidance_interval))
+            with plan.context, handle.static_cache(timesteps=run_t) if handle is not None else contextlib.nullcontext():
+                x = sample_loop(run.sampler, plan.denoiser, shape, self.schedule, eta=run.eta, **kw)
         finally:
             self.train(was_training)
-        return x.clone().masked_fill(pad[..., None], 0.0)
+        return x.clone().masked_fill(plan.pad[..., None], 0.0)
+
+    def denoiser(self, conditions: Conditions, lengths: Tensor | Sequence[int], sampling: SamplingOptions) -> Denoising:
+        """How ``conditions`` become this stage's denoiser for :meth:`sample` (each stage's own)."""
+        raise NotImplementedError(f"{type(self).__name__} does not sample")
+
+    def conditions_batch(self, conditions: Conditions, lengths: Tensor | Sequence[int]) -> tuple[Tensor, Tensor]:
+        """``(text_emb (B, D) float32, lengths (B,))`` on the module's device: the batch is the conditions'
+        (lengths checked against it); no text embedding is the null text (zeros) for every sample."""
+        c = conditions
+        given = [v for v in (c.text_emb, c.key_mask, c.keyframes, c.scene) if v is not None]
+        B = given[0].shape[0] if given else torch.as_tensor(lengths).reshape(-1).shape[0]
+        lengths = check_lengths(lengths, B, self.max_frames, self.device)
+        text = torch.zeros(B, self.text_dim) if c.text_emb is None else c.text_emb
+        return text.to(self.device, torch.float32), lengths
+
+    def local_scene(self, sdf: Any, start: Sequence[float]) -> Tensor:
+        """The ``(1, 1, G, G, G)`` grid a scene-aware stage reads around ``start`` = (x, z, heading)."""
+        raise InputError("scene", f"{type(self).__name__} takes no scene: a scene needs a Stage 2 model (SceneCo adapters)")
 
     # ------------------------------------------------------------------ checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:

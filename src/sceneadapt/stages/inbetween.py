@@ -38,7 +38,7 @@ q_sample'd clips, but grows from 0.21 m to 0.51 m along a DDIM run (benchmarks/R
 where CaKey's global keyframe error comes from"). The remedy is the exposure-bias one (scheduled
 sampling; Ning et al. 2023 for diffusion): build x_t as the sampler would and keep the target x0.
 
-MDM's imputation baseline needs no training: ``TextToMotion.sample(..., keyframes=, key_mask=)``.
+MDM's imputation baseline needs no training: ``TextToMotion.sample(Conditions(text_emb=, keyframes=, key_mask=), lengths)``.
 """
 
 from __future__ import annotations
@@ -52,9 +52,10 @@ from torch import Tensor
 from sceneadapt.adapters import CaKeyConfig, LoRAConfig, inject
 from sceneadapt.datamodules.batch import lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation
+from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.stages.adapted import AdaptedStage
-from sceneadapt.stages.common import check_lengths
+from sceneadapt.stages.common import Conditions, Denoising, check_lengths
 
 
 class Inbetweening(AdaptedStage):
@@ -197,24 +198,15 @@ class Inbetweening(AdaptedStage):
         self.log_losses(self.eval_prefix, losses, x0.shape[0])
 
     # ------------------------------------------------------------------ sampling
-    def sample_inbetween(
-        self,
-        keyframes: Tensor,
-        key_mask: Tensor,
-        lengths: Tensor | Sequence[int],
-        **run: Any,
-    ) -> Tensor:
-        """Fill in the motion between keyframes (any frames; a goal pose is one late keyframe).
-
-        Args:
-            keyframes: ``(B, T, 263)`` normalised motion; only rows at ``key_mask`` are read.
-            key_mask: ``(B, T)`` bool, True = keyframe.
-            lengths: ``(B,)`` clip lengths.
-            run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
-                sampler, spacing, eta, seed, progress, autocast_dtype, keyframe_warp).
-        Returns:
-            ``(B, T, 263)`` normalised motion, zero past each length.
-        """
+    def denoiser(self, conditions: Conditions, lengths: Tensor | Sequence[int], sampling: SamplingOptions) -> Denoising:
+        """The motion between keyframes (any frames; a goal pose is one late keyframe), sampled conditionally
+        with the null text (a text embedding is not read). ``conditions.keyframes (B, T, 263)``: only the
+        rows at ``key_mask (B, T)`` are read; LoRA's also impose them on every x̂0 (CondMDI's input)."""
+        keyframes, key_mask = conditions.keyframes, conditions.key_mask
+        if keyframes is None or key_mask is None:
+            raise InputError("keyframes", "a Stage 1 (inbetweening) model needs keyframes and their key mask")
+        if conditions.scene is not None:
+            raise InputError("scene", "a Stage 1 model takes no scene: a scene needs a Stage 2 model (SceneCo adapters)")
         B, T = key_mask.shape
         lengths = check_lengths(lengths, B, self.max_frames, self.device)
         if keyframes.shape != (B, T, 263):
@@ -232,8 +224,8 @@ class Inbetweening(AdaptedStage):
             return self.denoise(x, t, c["keyframes"], c["key_mask"], c["pad_mask"])
 
         impute = Imputation(keyframes, key_mask) if self.keyframes_in_input else None
-        return self.run_sampler(GuidedDenoiser(model_fn, Guidance.conditional()), (B, T, 263), cond, pad, impute=impute,
-                                keys=(keyframes, key_mask), **run)
+        return Denoising(GuidedDenoiser(model_fn, Guidance.conditional()), cond, pad, impute=impute,
+                         keys=(keyframes, key_mask))
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
         x0 = batch["motion"]
@@ -241,8 +233,7 @@ class Inbetweening(AdaptedStage):
         if key_mask is None:
             g = torch.Generator().manual_seed(batch_idx)
             key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
-        x = self.sample_inbetween(x0, key_mask, batch["lengths"], steps=self.sample_steps, sampler=self.sampler,
-                                  spacing=self.spacing, keyframe_warp=self.keyframe_warp, progress=False)
+        x = self.sample(Conditions(keyframes=x0, key_mask=key_mask), batch["lengths"], self.default_sampling(progress=False))
         return {"motion": x, "joints": self.to_joints(x), "key_mask": key_mask, "lengths": batch["lengths"]}
 
     @classmethod

@@ -39,12 +39,13 @@ from torch import Tensor
 from sceneadapt.adapters import SceneCoConfig, inject
 from sceneadapt.datamodules.batch import lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.scene.encoders import DEFAULT_SCENE_ENCODER, SceneEncoder, build_scene_encoder, get_scene_encoder
 from sceneadapt.scene.vit import VoxelViTConfig
 from sceneadapt.stages.adapted import AdaptedStage
-from sceneadapt.stages.common import check_lengths
+from sceneadapt.stages.common import Conditions, Denoising
 
 
 class SceneAware(AdaptedStage):
@@ -217,39 +218,20 @@ class SceneAware(AdaptedStage):
         self.log_losses(self.eval_prefix, losses, x0.shape[0])
 
     # ------------------------------------------------------------------ sampling
-    def sample_scene(
-        self,
-        text_emb: Tensor,
-        lengths: Tensor | Sequence[int],
-        scene: Tensor | None,
-        *,
-        w_t: float | None = None,
-        w_s: float | None = None,
-        keyframes: Tensor | None = None,
-        key_mask: Tensor | None = None,
-        **run: Any,
-    ) -> Tensor:
-        """Text + scene generation with dual CFG (all-zero keyframe mask unless keyframes are given).
-
-        Args:
-            text_emb: ``(B, D)`` (zeros = null text). lengths: ``(B,)``.
-            scene: ``(B, 1, 24, 24, 24)`` local occupancy grids in each clip's canonical frame (built with
-                :attr:`grid_spec`), or None.
-            w_t, w_s: guidance weights (None: the module's defaults).
-            keyframes, key_mask: optional ``(B, T, 263)`` / ``(B, T)`` (a goal pose: one late keyframe).
-            run: :meth:`~sceneadapt.stages.common.MotionDiffusionModule.run_sampler`'s keywords (steps,
-                sampler, spacing, eta, seed, progress, autocast_dtype, keyframe_warp).
-        Returns:
-            ``(B, T, 263)`` normalised motion, zero past each length.
-        """
+    def denoiser(self, conditions: Conditions, lengths: Tensor | Sequence[int], sampling: SamplingOptions) -> Denoising:
+        """Text + scene generation with dual CFG at ``sampling.w_t`` / ``w_s`` (None: the module's): the terms
+        ``(∅,∅) (T,∅) (∅,S)`` in one batched call. ``conditions.scene`` ``(B, 1, 24, 24, 24)`` (grids of
+        :meth:`local_scene` / :attr:`grid_spec`; None: the null scene in every term) is encoded once per
+        sample; keyframes (a goal pose: one late keyframe) reach the model through CaKey, an all-zero
+        keyframe mask when none are given (sparse CaKey, then the identity, is switched off for the run)."""
+        text_emb, lengths = self.conditions_batch(conditions, lengths)
+        scene, keyframes, key_mask = conditions.scene, conditions.keyframes, conditions.key_mask
         B = text_emb.shape[0]
-        lengths = check_lengths(lengths, B, self.max_frames, self.device)
         T = int(lengths.max()) if key_mask is None else key_mask.shape[1]
         pad = lengths_to_pad_mask(lengths, T)
-        w_t = self.guidance if w_t is None else w_t
-        w_s = self.scene_guidance if w_s is None else w_s
+        w_t = self.guidance if sampling.w_t is None else sampling.w_t
+        w_s = self.scene_guidance if sampling.w_s is None else sampling.w_s
         guidance = Guidance.dual(w_t, w_s)  # validates both weights (finite, >= 0)
-        text_emb = text_emb.to(self.device, torch.float32)
         if scene is None:  # every term then uses the null scene
             tokens: tuple = (None, None)
             has = torch.zeros(B, dtype=torch.bool, device=self.device)
@@ -277,8 +259,6 @@ class SceneAware(AdaptedStage):
         for text_null, scene_on in ((yes, no), (text_emb.abs().sum(-1) == 0, no), (yes, has)):  # (∅,∅) (T,∅) (∅,S)
             per_term.append({"text_emb": text_emb, "uncond": text_null, "pad_mask": mp, "patch": tokens[0],
                              "cls": tokens[1], "has_scene": scene_on, **keys})
-        cond = stack_conditions(per_term)
-        skip = self.handle.disabled("cakey") if skip_cakey else contextlib.nullcontext()
 
         def model_fn(x, t, c):
             extra = {k: c[k] for k in ("keyframes", "key_mask") if k in c}
@@ -287,8 +267,13 @@ class SceneAware(AdaptedStage):
                                      has_scene=c["has_scene"], **extra)
 
         warp_keys = (keys["keyframes"], keys["key_mask"]) if keys else None  # what keyframe_warp warps x̂0 through
-        with skip:
-            return self.run_sampler(GuidedDenoiser(model_fn, guidance), (B, T, 263), cond, pad, keys=warp_keys, **run)
+        skip = self.handle.disabled("cakey") if skip_cakey else contextlib.nullcontext()
+        return Denoising(GuidedDenoiser(model_fn, guidance), stack_conditions(per_term), pad, keys=warp_keys, context=skip)
+
+    def local_scene(self, sdf: Any, start: Sequence[float]) -> Tensor:
+        """``(1, 1, G, G, G)``: the grid this model's scene encoder was trained on (its extent and occupancy
+        rule, :attr:`grid_spec`) of the scene ``sdf`` around ``start`` = (x, z, heading)."""
+        return self.grid_spec.grid(sdf, torch.tensor([start[0], start[1]]), torch.tensor(start[2]))[None, None]
 
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "SceneAware":
@@ -322,9 +307,8 @@ class SceneAware(AdaptedStage):
         return module.eval()
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
-        x = self.sample_scene(batch["text_emb"], batch["lengths"], batch.get("scene"), steps=self.sample_steps,
-                              sampler=self.sampler, spacing=self.spacing,
-                              guidance_interval=self.guidance_interval, progress=False)
+        x = self.sample(Conditions(text_emb=batch["text_emb"], scene=batch.get("scene")), batch["lengths"],
+                        self.default_sampling(progress=False))
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}
 
 

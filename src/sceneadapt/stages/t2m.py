@@ -2,7 +2,7 @@
 Supplementary 8.A losses), sampled with text classifier-free guidance.
 
 It is also the base the adaptation stages load (``base_ckpt``) and MDM's imputation inbetweening
-baseline (``sample(..., keyframes=..., key_mask=..., impute=True)``).
+baseline (``sample(Conditions(text_emb=..., keyframes=..., key_mask=...), lengths)``).
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from torch import Tensor
 
 from sceneadapt.datamodules.batch import lengths_to_pad_mask, sampling_pad_mask
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation, stack_conditions
+from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
-from sceneadapt.stages.common import MotionDiffusionModule, check_lengths
+from sceneadapt.stages.common import Conditions, Denoising, MotionDiffusionModule
 
 
 class TextToMotion(MotionDiffusionModule):
@@ -50,7 +51,8 @@ class TextToMotion(MotionDiffusionModule):
     def _log_sample_stats(self, batch: dict) -> None:
         """A few fast statistics of real samples (4 clips, 10 steps): root travel and joint speed."""
         n = min(4, batch["motion"].shape[0])
-        x = self.sample_from_embeddings(batch["text_emb"][:n], batch["lengths"][:n], steps=10, progress=False, seed=0)
+        x = self.sample(Conditions(text_emb=batch["text_emb"][:n]), batch["lengths"][:n],
+                        SamplingOptions(steps=10, progress=False, seed=0))
         pad = lengths_to_pad_mask(batch["lengths"][:n], x.shape[1])
         j = self.to_joints(x)
         valid = (~pad).float()
@@ -64,29 +66,16 @@ class TextToMotion(MotionDiffusionModule):
     def _model_fn(self, x: Tensor, t: Tensor, c: dict) -> Tensor:
         return self.predict_x0(x, t, c["text_emb"], pad_mask=c["pad_mask"], uncond=c["uncond"])
 
-    def sample_from_embeddings(
-        self,
-        text_emb: Tensor,
-        lengths: Tensor | Sequence[int],
-        *,
-        guidance: float | None = None,
-        keyframes: Tensor | None = None,
-        key_mask: Tensor | None = None,
-        **run: Any,
-    ) -> Tensor:
-        """Generate normalised motion ``(B, T, 263)`` (zeros past each length) for ``text_emb (B, D)``.
-
-        ``guidance`` is w_t (None: the module's; 1 = plain conditional; an all-zero ``text_emb`` row
-        samples unconditionally). ``keyframes``/``key_mask`` impose frames by imputation (MDM's
-        inbetweening baseline, docs/facts.md §2.3). ``run``: :meth:`run_sampler`'s keywords (steps, sampler,
-        spacing, eta, seed, progress, autocast_dtype, keyframe_warp).
-        """
-        B = text_emb.shape[0]
-        lengths = check_lengths(lengths, B, self.max_frames, self.device)
-        T = int(lengths.max())
+    def denoiser(self, conditions: Conditions, lengths: Tensor | Sequence[int], sampling: SamplingOptions) -> Denoising:
+        """Text classifier-free guidance at ``sampling.w_t`` (None: the module's; 1: the conditional term alone;
+        an all-zero text row samples unconditionally). Keyframes, if given, are imposed on every x̂0 by
+        imputation (MDM's inbetweening baseline, docs/facts.md §2.3)."""
+        if conditions.scene is not None:
+            raise InputError("scene", "a Stage 0 model takes no scene: a scene needs a Stage 2 model (SceneCo adapters)")
+        text_emb, lengths = self.conditions_batch(conditions, lengths)
+        B, T = text_emb.shape[0], int(lengths.max())
         pad = lengths_to_pad_mask(lengths, T)
-        w = self.guidance if guidance is None else guidance
-        text_emb = text_emb.to(self.device, torch.float32)
+        w = self.guidance if sampling.w_t is None else sampling.w_t
         null = text_emb.abs().sum(-1) == 0
         mp = self.backbone_pad_mask(sampling_pad_mask(pad))
         if w == 1.0:
@@ -99,19 +88,14 @@ class TextToMotion(MotionDiffusionModule):
                 {"text_emb": text_emb, "pad_mask": mp, "uncond": ones},  # D(∅)
                 {"text_emb": text_emb, "pad_mask": mp, "uncond": null},  # D(T)
             ])
-        impute = None
-        if keyframes is not None or key_mask is not None:
-            if keyframes is None or key_mask is None:
-                raise InputError("sample", "imputation needs both keyframes and key_mask")
-            impute = Imputation(keyframes[:, :T].to(self.device), key_mask[:, :T].to(self.device))
-        keys = None if impute is None else (impute.values, impute.mask)  # what keyframe_warp warps x̂0 through
-        return self.run_sampler(GuidedDenoiser(self._model_fn, g), (B, T, 263), cond, pad, impute=impute, keys=keys, **run)
-
-    def sample(self, texts: Sequence[str], lengths: Tensor | Sequence[int], **kwargs: Any) -> Tensor:
-        """:meth:`sample_from_embeddings` for caption strings (encoded by the module's text encoder)."""
-        return self.sample_from_embeddings(self.encode_text(list(texts)), lengths, **kwargs)
+        keyframes, key_mask = conditions.keyframes, conditions.key_mask
+        if keyframes is None and key_mask is None:
+            return Denoising(GuidedDenoiser(self._model_fn, g), cond, pad)
+        if keyframes is None or key_mask is None:
+            raise InputError("sample", "imputation needs both keyframes and key_mask")
+        impute = Imputation(keyframes[:, :T].to(self.device), key_mask[:, :T].to(self.device))
+        return Denoising(GuidedDenoiser(self._model_fn, g), cond, pad, impute=impute, keys=(impute.values, impute.mask))
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
-        x = self.sample_from_embeddings(batch["text_emb"], batch["lengths"], steps=self.sample_steps, sampler=self.sampler,
-                                        spacing=self.spacing, guidance_interval=self.guidance_interval, progress=False)
+        x = self.sample(Conditions(text_emb=batch["text_emb"]), batch["lengths"], self.default_sampling(progress=False))
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"], "text": batch.get("text")}
