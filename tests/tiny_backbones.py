@@ -5,6 +5,8 @@
 - :class:`PreNormTransformer`: a hand-written pre-norm, batch-first transformer with *two* prefix
   tokens (text, time) whose attention is a custom module returning a plain tensor: the second, different
   backbone the adapter API must serve through a spec alone.
+- :class:`UserDenoiser`: a batch-first ``nn.TransformerEncoder`` denoiser meeting the stages' backbone
+  protocol (:mod:`sceneadapt.backbones.protocol`), which recipes name by its class path.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from sceneadapt.backbones import null_text
 from sceneadapt.backbones.spec import BackboneSpec, transformer_encoder_spec
 
 
@@ -52,6 +55,24 @@ class EncoderMotionModel(nn.Module):
         if h.is_nested:  # the fast path returns a NestedTensor for padded batches
             h = h.to_padded_tensor(0.0, (B, T + 1, self.width))
         return self.out(h[:, 1:])
+
+
+class UserDenoiser(EncoderMotionModel):
+    """:class:`EncoderMotionModel`, batch-first, as a stage's backbone: the protocol's attributes, its
+    spec, and the null text for ``uncond`` and for a ``cond_mask_prob`` share of training samples."""
+
+    def __init__(self, nfeats: int, text_dim: int, width: int = 32, layers: int = 2, heads: int = 4, ff: int = 64,
+                 cond_mask_prob: float = 0.1):
+        super().__init__(nfeats=nfeats, text_dim=text_dim, width=width, layers=layers, heads=heads, ff=ff, batch_first=True)
+        self.nfeats, self.text_dim, self.latent_dim, self.cond_mask_prob = nfeats, text_dim, width, cond_mask_prob
+
+    def backbone_spec(self) -> BackboneSpec:
+        return self.spec()
+
+    def forward(self, x_t: Tensor, t: Tensor, text_emb: Tensor, pad_mask: Tensor | None = None,
+                uncond: bool | Tensor = False) -> Tensor:
+        text = null_text(text_emb, uncond, training=self.training, drop_prob=self.cond_mask_prob)
+        return super().forward(x_t, t, text, pad_mask)
 
 
 class SelfAttention(nn.Module):

@@ -33,9 +33,11 @@ hold. docs/backbones.md walks through bringing one's own model.
 from __future__ import annotations
 
 import importlib
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
+import torch
 from torch import Tensor, nn
 
 from sceneadapt.backbones.mdm import MDM, MDMConfig
@@ -99,7 +101,20 @@ def backbone_config(value: Any, where: str = "backbone") -> BackboneConfig:
         if ref.get("class_path") in MDM_PATHS:
             return MDMConfig.coerce(ref.get("init_args") or {}, where)
         return BackboneClass.coerce(ref, where)
+    if isinstance(value, dict):  # a recipe's fields reach here unchecked when they fail MDMConfig's types
+        _check_field_types(MDMConfig, value, where)
     return MDMConfig.coerce(value, where)
+
+
+def _check_field_types(cls: type, fields: dict[str, Any], where: str) -> None:
+    hints = typing.get_type_hints(cls)
+    for name, value in fields.items():
+        want = hints.get(name)
+        if want not in (int, float, str, bool):
+            continue
+        ok = isinstance(value, want) and (want is bool or not isinstance(value, bool))
+        if not ok and not (want is float and isinstance(value, int) and not isinstance(value, bool)):
+            raise InputError(f"{where}.{name}", f"must be {want.__name__}, got {value!r}")
 
 
 def build_backbone(config: BackboneConfig, *, nfeats: int, text_dim: int) -> nn.Module:
@@ -113,7 +128,28 @@ def build_backbone(config: BackboneConfig, *, nfeats: int, text_dim: int) -> nn.
     except TypeError as e:
         raise InputError("backbone.init_args", f"{config.class_path}: {e}") from None
     check_backbone(model, nfeats=nfeats, text_dim=text_dim, where=config.class_path)
+    guard = FusedPathOff()
+    model.register_forward_pre_hook(guard.enter)
+    model.register_forward_hook(guard.exit, always_call=True)
     return model
+
+
+class FusedPathOff:
+    """Keeps PyTorch's fused ``TransformerEncoderLayer`` inference path off for a backbone's calls: it
+    never calls ``self_attn`` as a module (so hooks there would not fire), it fails under CPU bf16
+    autocast, and it rounds differently from the module path, so a backbone with and without adapters
+    would compute two functions. The adapters turn it off under their hooks; this does so always."""
+
+    def __init__(self) -> None:
+        self.saved: list[bool] = []
+
+    def enter(self, module: nn.Module, args: Any) -> None:
+        self.saved.append(torch.backends.mha.get_fastpath_enabled())
+        torch.backends.mha.set_fastpath_enabled(False)
+
+    def exit(self, module: nn.Module, args: Any, output: Any) -> None:
+        if self.saved:
+            torch.backends.mha.set_fastpath_enabled(self.saved.pop())
 
 
 def check_backbone(model: nn.Module, *, nfeats: int, text_dim: int, where: str) -> None:
