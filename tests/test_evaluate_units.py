@@ -14,7 +14,8 @@ from sceneadapt.errors import InputError
 from sceneadapt.eval.claims import check_claims
 from sceneadapt.eval.recipe import DataPaths, EvalRecipe, EvalSetSpec, EvaluatorSpec, SamplingSpec, load_recipe
 from sceneadapt.eval.report import cell, main_table, write_report
-from sceneadapt.eval.scores import aggregate, record_metrics, scene_metrics, summarize
+from sceneadapt.eval.registry import RecordContext, record_metrics
+from sceneadapt.eval.scores import aggregate, summarize
 
 
 def test_interval_is_1_96_std_over_sqrt_reps_and_skips_missing():
@@ -31,7 +32,6 @@ def test_interval_is_1_96_std_over_sqrt_reps_and_skips_missing():
 
 def test_record_metrics_match_the_metric_classes():
     from sceneadapt.metrics import FID, Diversity, MMDist, RPrecision
-    from sceneadapt.metrics.scene.functional import penetration_stats
 
     g = np.random.default_rng(0)
     t, m = g.normal(size=(70, 8)).astype(np.float32), g.normal(size=(70, 8)).astype(np.float32)
@@ -39,7 +39,7 @@ def test_record_metrics_match_the_metric_classes():
     rec = {"text_emb": t, "motion_emb": m, "valid_frames": np.array([10, 20]), "colliding_frames": np.array([2, 0]),
            "depth_sum": np.array([0.3, 0.0]), "joint_fraction_sum": np.array([0.5, 0.0]),
            "colliding_depth": np.array([0.1, 0.2]), "seconds": np.array(7.0)}
-    out = record_metrics(rec, ref, seed=3, diversity_pairs=300)
+    out = record_metrics(rec, RecordContext(ref, seed=3, diversity_pairs=300))
     rp = RPrecision(top_k=3, seed=3)
     rp.update(torch.from_numpy(t), torch.from_numpy(m))
     np.testing.assert_allclose(rp.compute().numpy(), [out["rp1"], out["rp2"], out["rp3"]])
@@ -54,10 +54,11 @@ def test_record_metrics_match_the_metric_classes():
     div.update(torch.from_numpy(m))
     assert out["diversity"] == pytest.approx(float(div.compute()))
     assert (out["cfr"], out["mmp"], out["jcr"]) == pytest.approx((2 / 30, 0.15, 0.25))
-    stats = penetration_stats(torch.tensor([0.1, 0.2]), torch.tensor(30), torch.tensor(2))
-    assert (out["zr"], out["p50"], out["p90"]) == pytest.approx(tuple(float(stats[k]) for k in ("zr", "p50", "p90")))
+    # two colliding frames of depths 0.1, 0.2 m among 30 valid ones: 28/30 free, linear percentiles
+    assert (out["zr"], out["p50"], out["p90"]) == pytest.approx((100 * 28 / 30, 0.15, 0.19))
     assert out["seconds_per_sample"] == pytest.approx(0.1)
-    assert scene_metrics({**rec, "colliding_frames": np.array([0, 0]), "colliding_depth": np.zeros(0)})["mmp"] == 0.0
+    none = record_metrics({**rec, "colliding_frames": np.array([0, 0]), "colliding_depth": np.zeros(0)}, RecordContext(ref))
+    assert none["mmp"] == 0.0 and none["zr"] == 100.0 and none["p90"] == 0.0
 
 
 def _row(name: str, role: str, w_s=None, **metrics) -> dict:

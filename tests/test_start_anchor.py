@@ -135,7 +135,7 @@ def test_the_evaluation_records_the_offset_and_the_options_reach_it(tmp_path):
     from sceneadapt.commands.generate import arguments as generate_arguments
     from sceneadapt.eval.per_sample import coverage_scores
     from sceneadapt.eval.recipe import load_recipe
-    from sceneadapt.eval.scores import scene_metrics
+    from sceneadapt.eval.registry import RecordContext, record_metrics
     from sceneadapt.scene import LocalGridSpec
 
     joints = torch.zeros(3, 5, 22, 3)
@@ -145,7 +145,7 @@ def test_the_evaluation_records_the_offset_and_the_options_reach_it(tmp_path):
     np.testing.assert_allclose(rec["start_offset"], [0.0, 0.05, 0.5])
     rec.update(valid_frames=np.array([5]), colliding_frames=np.array([0]), colliding_depth=np.zeros(0),
                depth_sum=np.array([0.0]), joint_fraction_sum=np.array([0.0]))
-    m = scene_metrics(rec)
+    m = record_metrics(rec, RecordContext())
     assert m["start_offset"] == pytest.approx(0.55 / 3) and m["start_offset_p90"] == pytest.approx(0.41)
     path = tmp_path / "r.yaml"
     path.write_text("stage0: s.ckpt\nevaluator: e.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n")

@@ -2,7 +2,7 @@
 
 Every row's record of a replication is its shards' parts joined in batch order (as one process computed
 them), saved as ``samples/<row>_rep<r>.npz``, and its metrics computed once from it
-(:func:`~sceneadapt.eval.scores.record_metrics`). That is the reduction across ranks: the per-sample
+(:func:`~sceneadapt.eval.registry.record_metrics`). That is the reduction across ranks: the per-sample
 arrays are every metric's sufficient statistics (the torchmetrics states of :mod:`sceneadapt.metrics` are
 their concatenation), so the numbers equal one process's whatever the world size.
 """
@@ -19,7 +19,7 @@ import numpy as np
 
 from sceneadapt.eval.per_sample import concat_records
 from sceneadapt.eval.rows import Role, Row
-from sceneadapt.eval.scores import record_metrics
+from sceneadapt.eval.registry import RecordContext, record_metrics
 from sceneadapt.eval.shard import WorkItem
 from sceneadapt.io import atomic_write
 
@@ -42,7 +42,7 @@ def finish(ev, out: Path, row, rep: int, rec: dict, reference: str | None, ref_e
     """Save ``row``'s record of replication ``rep`` and append its metrics (FID against ``ref_emb``)."""
     name = save_sample(out, f"{slug(row.name)}_rep{rep}", rec)
     row.files.append({"record": name, "fid_reference": reference})
-    metrics = record_metrics(rec, ref_emb, ev.recipe.protocol.seed + rep, ev.recipe.protocol.diversity_pairs)
+    metrics = record_metrics(rec, RecordContext(ref_emb, ev.recipe.protocol.seed + rep, ev.recipe.protocol.diversity_pairs))
     row.per_rep.append({k: (v if math.isfinite(v) else None) for k, v in metrics.items()})
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from sceneadapt.eval.rows import Role
-from sceneadapt.eval.scores import RP_BATCH
+from sceneadapt.eval.registry import RP_BATCH
 
 CHANCE_RP3 = 3 / RP_BATCH
 REAL_CFR_RANGE = (0.25, 0.40)  # real motion at the start poses: MDM's regime in TRUMANS (~0.30, Table 1)

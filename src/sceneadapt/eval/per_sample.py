@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from sceneadapt.datamodules.batch import lengths_to_pad_mask
+from sceneadapt.eval.registry import Clips, per_sample_scores
 
 
 def scene_scores(world_joints: torch.Tensor, lengths: torch.Tensor, sdfs: Sequence[Any]) -> dict[str, np.ndarray]:
@@ -20,18 +21,18 @@ def scene_scores(world_joints: torch.Tensor, lengths: torch.Tensor, sdfs: Sequen
     each ``(B,)``, and the per-frame max depths of all colliding frames, ``colliding_depth (M,)``,
     clip ``i``'s at ``colliding_offsets[i]:colliding_offsets[i + 1]``.
     """
-    from sceneadapt.metrics.scene import frame_collisions
+    from sceneadapt.metrics.scene import CollisionSums, frame_collisions
 
     fc = frame_collisions(world_joints, list(sdfs), ~lengths_to_pad_mask(lengths, world_joints.shape[1]))
-    depth = torch.where(fc.colliding, fc.max_depth, 0.0)
-    counts = fc.colliding.sum(1)
+    sums = CollisionSums.of(fc, per_clip=True)
+    counts = sums.colliding_frames.numpy()
     return {
-        "valid_frames": fc.valid.sum(1).numpy().astype(np.int64),
-        "colliding_frames": counts.numpy().astype(np.int64),
-        "depth_sum": depth.sum(1).numpy().astype(np.float64),
-        "joint_fraction_sum": torch.where(fc.colliding, fc.joint_fraction, 0.0).sum(1).numpy().astype(np.float64),
+        "valid_frames": sums.valid_frames.numpy().astype(np.int64),
+        "colliding_frames": counts.astype(np.int64),
+        "depth_sum": sums.depth_sum.numpy().astype(np.float64),
+        "joint_fraction_sum": sums.joint_fraction_sum.numpy().astype(np.float64),
         "colliding_depth": fc.max_depth[fc.colliding].numpy().astype(np.float64),
-        "colliding_offsets": np.concatenate([[0], np.cumsum(counts.numpy())]).astype(np.int64),
+        "colliding_offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
     }
 
 
@@ -45,7 +46,7 @@ def concat_records(parts: list[dict]) -> dict[str, np.ndarray]:
 
 def coverage_scores(canonical_joints: torch.Tensor, lengths: torch.Tensor, spec) -> dict[str, np.ndarray]:
     """``inside_frames (B,)``: valid frames whose pelvis lies inside the local grid ``spec`` (canonical
-    frame); ``grid_coverage`` is their share of the valid frames (:func:`~sceneadapt.eval.scores.scene_metrics`).
+    frame); ``grid_coverage`` is their share of the valid frames (:mod:`sceneadapt.eval.registry`).
     ``start_offset (B,)``: the first frame's pelvis distance in x, z (m) from the canonical start, which
     the clip is placed at (the entry's start pose: the paper's first-frame position)."""
     inside = spec.covers(canonical_joints[:, :, 0].double()) & ~lengths_to_pad_mask(lengths, canonical_joints.shape[1])
@@ -72,3 +73,18 @@ def inbetween_scores(pred_joints: torch.Tensor, gt_joints: torch.Tensor, key_mas
         "foot_skating": np.asarray(foot_skating(pred_joints, valid, fps=fps), np.float64),
         "skating_ratio": np.asarray(skating_ratio(pred_joints, valid, fps=fps), np.float64),
     }
+
+
+def batch_scores(clips: Clips, sdfs: Sequence[Any] | None = None, grid_spec=None) -> dict[str, np.ndarray]:
+    """Every per-sample array of one batch of a row: the collision sums of ``clips.joints`` against ``sdfs`` (one
+    per clip; scene tables), the grid coverage and start offset of ``clips.canonical`` in ``grid_spec``, the
+    keyframe errors and skating against ``clips.reference`` (inbetweening rows), and every registered metric's
+    (:func:`~sceneadapt.eval.registry.per_sample_scores`)."""
+    out = {}
+    if sdfs is not None:
+        out.update(scene_scores(clips.joints, clips.lengths, sdfs))
+    if grid_spec is not None:
+        out.update(coverage_scores(clips.canonical, clips.lengths, grid_spec))
+    if clips.reference is not None:
+        out.update(inbetween_scores(clips.canonical, clips.reference, clips.key_mask, clips.lengths, clips.fps))
+    return {**out, **per_sample_scores(clips)}

@@ -17,22 +17,10 @@ import numpy as np
 
 from sceneadapt.eval import figures
 from sceneadapt.eval.figures import role_row, sweep_rows
+from sceneadapt.eval.registry import digits, table_columns
 from sceneadapt.eval.rows import Role
 from sceneadapt.io import atomic_path, atomic_write
 
-SCENE_COLUMNS = (("rp1", "RP@1 ↑"), ("rp2", "RP@2 ↑"), ("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mmdist", "MM-Dist ↓"),
-                 ("diversity", "Diversity →"), ("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"),
-                 ("zr", "ZR (%) ↑"), ("p50", "P50 (m) ↓"), ("p90", "P90 (m) ↓"), ("grid_coverage", "in grid ↑"),
-                 ("furniture_share", "at furniture"), ("start_offset", "start offset (m) ↓"),
-                 ("start_offset_p90", "p90 (m) ↓"),
-                 ("seconds_per_sample", "s/sample ↓"))
-SCENE_INBETWEEN_COLUMNS = (("cfr", "CFR ↓"), ("mmp", "MMP (m) ↓"), ("jcr", "JCR ↓"), ("mjpe_key", "MJPE key (m) ↓"),
-                           ("mjpe_all", "MJPE all (m) ↓"), ("foot_skating", "Foot skating ↓"), ("grid_coverage", "in grid ↑"),
-                           ("seconds_per_sample", "s/sample ↓"))
-INBETWEEN_COLUMNS = (("rp3", "RP@3 ↑"), ("fid", "FID ↓"), ("mjpe_key", "MJPE key (m) ↓"),
-                     ("mjpe_key_local", "MJPE key, root-rel. (m) ↓"), ("mjpe_all", "MJPE all (m) ↓"),
-                     ("mjpe_all_local", "MJPE all, root-rel. (m) ↓"), ("foot_skating", "Foot skating ↓"),
-                     ("skating_ratio", "Skating ratio ↓"), ("seconds_per_sample", "s/sample ↓"))
 MAIN_COLUMNS = ("rp3", "fid", "cfr", "mmp", "jcr", "grid_coverage", "seconds_per_sample")
 
 
@@ -45,8 +33,9 @@ def cell(metric: dict | None, digits: int = 3) -> str:
 
 
 def table_rows(rows: list[dict], columns) -> tuple[list[str], list[list[str]]]:
+    """Header and cells of ``rows`` under ``columns`` (``(key, label)``: a table's :func:`table_columns`)."""
     head = ["Method"] + [label for _, label in columns]
-    body = [[r["name"]] + [cell(r["metrics"].get(key), 1 if key == "zr" else 3) for key, _ in columns] for r in rows]
+    body = [[r["name"]] + [cell(r["metrics"].get(key), digits(key)) for key, _ in columns] for r in rows]
     return head, body
 
 
@@ -65,11 +54,11 @@ def html_table(head: list[str], body: list[list[str]]) -> str:
 def main_table(results: dict) -> str:
     """The compact Table 1 the CLI prints (R-P@3, FID, CFR, MMP, JCR, grid coverage, s/sample), and Table 4
     when the run has it."""
-    cols = [c for c in SCENE_COLUMNS if c[0] in MAIN_COLUMNS]
+    cols = [c for c in table_columns("scene_t2m") if c[0] in MAIN_COLUMNS]
     text = markdown_table(*table_rows(results["tables"]["scene_t2m"], cols))
     if results["tables"].get("scene_inbetween"):
         text += "\n\nTable 4 (scene-aware inbetweening):\n" + markdown_table(
-            *table_rows(results["tables"]["scene_inbetween"], SCENE_INBETWEEN_COLUMNS))
+            *table_rows(results["tables"]["scene_inbetween"], table_columns("scene_inbetween")))
     return text
 
 
@@ -187,7 +176,7 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
                         "the same start poses, so their CFR is that of scene-unaware real motion. R-P in batches of "
                         "32 (chance: top-1 0.031, top-3 0.094). \"in grid\": the share of frames whose pelvis lies "
                         "inside the local scene grid the scene model sees."))
-    blocks.append(("table", table_rows(t["scene_t2m"], SCENE_COLUMNS)))
+    blocks.append(("table", table_rows(t["scene_t2m"], table_columns("scene_t2m"))))
     for key, caption in (("tradeoff", "Scene guidance: CFR against R-P top-3, one point per w_s (95% intervals)"),
                          ("scene_vs_ws", "CFR / MMP / JCR versus w_s"), ("text_vs_ws", "R-P top-3 and FID versus w_s"),
                          ("family_cfr", "CFR per action family"),
@@ -211,14 +200,14 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
                             "phase; first and last frames always), no text: the same input for every row. MJPE in "
                             "metres (root-rel.: every frame's pelvis at the origin, so a wrong pose shows apart from a "
                             "misplaced root); foot skating (GMD) and skating ratio (both feet) as fractions of transitions."))
-        blocks.append(("table", table_rows(t["inbetween"], INBETWEEN_COLUMNS)))
+        blocks.append(("table", table_rows(t["inbetween"], table_columns("inbetween"))))
     if t.get("scene_inbetween"):
         blocks.append(("h2", "Table 4: scene-aware inbetweening"))
         blocks.append(("p", f"Scene clips of the TRUMANS {r['scene_inbetween']['split']} split with keyframes every "
                             f"{r['scene_inbetween']['keyframe_stride']} frames (Stage 2's stride; random phase, first and last frames "
                             "always), no text; Stage 2 samples with its scene (w_t = 0) and Stage 1 without. Each clip is "
                             "placed back with its own start pose and scored against its own scene."))
-        blocks.append(("table", table_rows(t["scene_inbetween"], SCENE_INBETWEEN_COLUMNS)))
+        blocks.append(("table", table_rows(t["scene_inbetween"], table_columns("scene_inbetween"))))
     if t.get("probes"):
         from sceneadapt.eval.probes import probe_table
 

@@ -24,15 +24,17 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from sceneadapt.errors import InputError
 from sceneadapt.datamodules.batch import lengths_to_pad_mask
+from sceneadapt.errors import InputError
+from sceneadapt.eval import shard as S
 from sceneadapt.eval.data import load_real_clips, pad_clips, rel_joints, to_relative
 from sceneadapt.eval.embedders import load_embedder
-from sceneadapt.eval.per_sample import coverage_scores, inbetween_scores, scene_scores
-from sceneadapt.eval.scenes import Scenes, other_room_partners, place_in_scene
-from sceneadapt.eval import shard as S
+from sceneadapt.eval.per_sample import batch_scores
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
+from sceneadapt.eval.registry import Clips
 from sceneadapt.eval.rows import MethodRow, Role, Row
+from sceneadapt.eval.scenes import Scenes, other_room_partners, place_in_scene
+from sceneadapt.motion.skeleton import FPS
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.stages.common import Conditions
 from sceneadapt.diffusion.samplers import SamplingOptions
@@ -274,10 +276,7 @@ class Evaluation:
         for k, i in enumerate(ids):
             joints[k, : len(self.real_joints[i])] = self.real_joints[i]
         world = place_in_scene(joints, [ents[i] for i in ids])
-        rec = {"entry": ids, "lengths": lengths.numpy(), **self._placement(ids),
-               **scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in ids]),
-               **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in ids]),
-               **coverage_scores(joints, lengths, self.grid_spec)}
+        rec = {"entry": ids, "lengths": lengths.numpy(), **self._placement(ids), **self._room_scores(world, joints, lengths, ids)}
         if r.save_joints:
             rec["world_joints"] = world.numpy()
         if self.embedder is None:  # a world check: scene metrics only
@@ -297,10 +296,24 @@ class Evaluation:
             parts[name] = {"entry": ids, "lengths": lens.numpy(), "motion_emb": self.embedder.motion(feats, lens),
                            "text_emb": self.eval_text[ids]}
         if self.inbetween_rows:
-            gt = inbetween_scores(joints, joints, ~lengths_to_pad_mask(lengths, T), lengths, self.stage0.fps)
+            every = ~lengths_to_pad_mask(lengths, T)  # the ground truth against itself, keyed at every frame
+            gt = batch_scores(Clips("inbetween", joints, joints, lengths, self.fps, reference=joints, key_mask=every))
             parts["gt"] = {"entry": ids, "lengths": lengths.numpy(), "motion_emb": self.real_emb[ids],
                            "text_emb": self.eval_text[ids], **gt}
         return parts
+
+    @property
+    def fps(self) -> float:
+        """The motion's frame rate (the stages'; HumanML3D's without a model)."""
+        return self.stage0.fps if self.stage0 is not None else FPS
+
+    def _room_scores(self, world: torch.Tensor, canonical: torch.Tensor, lengths: torch.Tensor,
+                     ids: Sequence[int]) -> dict[str, np.ndarray]:
+        """Per-sample arrays of a Table 1 batch of the entries ``ids``: ``world`` (placed at their start poses)
+        against their rooms, and ``canonical`` against the local grid (``(B, T, 22, 3)`` each)."""
+        rooms = [self.real.entries[i].scene for i in ids]
+        return {**batch_scores(Clips("scene_t2m", world, canonical, lengths, self.fps), [self.scenes.sdf(s) for s in rooms],
+                               self.grid_spec), **self.scenes.furniture_scores(world, lengths, rooms)}
 
     def _placement(self, ids: np.ndarray) -> dict[str, np.ndarray]:
         """Where each clip was placed: ``scene`` (N,) names and ``start`` (N, 3) = x, z, heading; and the
@@ -335,9 +348,7 @@ class Evaluation:
             world = place_in_scene(canon, [ents[i] for i in chunk])
         part = {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
                 "text_emb": self.eval_text[chunk], **self._placement(chunk),
-                **scene_scores(world, lengths, [self.scenes.sdf(ents[i].scene) for i in chunk]),
-                **self.scenes.furniture_scores(world, lengths, [ents[i].scene for i in chunk]),
-                **coverage_scores(canon, lengths, self.grid_spec), "seconds": np.array(seconds)}
+                **self._room_scores(world, canon, lengths, chunk), "seconds": np.array(seconds)}
         if self.recipe.save_joints:
             part["world_joints"] = world.numpy()
         return part
@@ -351,7 +362,7 @@ class Evaluation:
         for i, n in enumerate(lengths.tolist()):
             absf[i, :n] = to_abs_root(feats[i, :n])
         norm = (absf - self.stage0.mean.cpu()) / self.stage0.std.cpu()
-        return norm.masked_fill(~~lengths_to_pad_mask(lengths, norm.shape[1])[..., None], 0.0), lengths
+        return norm.masked_fill(lengths_to_pad_mask(lengths, norm.shape[1])[..., None], 0.0), lengths
 
     def _embed(self, model, x: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
         return self.embedder.motion(to_relative(model.denormalize(x).cpu(), lengths), lengths)
@@ -387,4 +398,5 @@ class Evaluation:
             pred_j, gt_j = row.model.to_joints(x).cpu(), self.stage0.to_joints(gt.to(self.device)).cpu()
         return {"entry": chunk, "lengths": lengths.numpy(), "motion_emb": self._embed(row.model, x, lengths),
                 "text_emb": self.eval_text[chunk], "key_frames": key_mask.sum(1).numpy(),
-                **inbetween_scores(pred_j, gt_j, key_mask, lengths, self.stage0.fps), "seconds": np.array(seconds)}
+                **batch_scores(Clips("inbetween", pred_j, pred_j, lengths, self.fps, reference=gt_j, key_mask=key_mask)),
+                "seconds": np.array(seconds)}

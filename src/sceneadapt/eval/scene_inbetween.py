@@ -31,10 +31,11 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from sceneadapt.eval.per_sample import coverage_scores, inbetween_scores, scene_scores
-from sceneadapt.eval.scenes import Scenes
 from sceneadapt.eval import shard as S
+from sceneadapt.eval.per_sample import batch_scores
+from sceneadapt.eval.registry import Clips
 from sceneadapt.eval.rows import Role, Row
+from sceneadapt.eval.scenes import Scenes
 from sceneadapt.stages.common import Conditions
 from sceneadapt.diffusion.samplers import SamplingOptions
 
@@ -121,8 +122,8 @@ class SceneInbetween:
         seconds = time.perf_counter() - t0
         world = to_world(pred.double(), **place).float()
         part = {"lengths": lengths.numpy(), "key_frames": key_mask.sum(1).numpy(),
-                **scene_scores(world, lengths, sdfs), **coverage_scores(pred, lengths, self.spec),
-                **inbetween_scores(pred, gt_j, key_mask, lengths, self.stage0.fps)}
+                **batch_scores(Clips("scene_inbetween", world, pred, lengths, self.stage0.fps, reference=gt_j, key_mask=key_mask),
+                               sdfs, self.spec)}
         if row.role != Role.SCENE_GT:
             part["seconds"] = np.array(seconds)
         return part

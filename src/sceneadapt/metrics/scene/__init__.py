@@ -7,7 +7,7 @@ Functional twins for one-off use live in :mod:`sceneadapt.metrics.scene.function
 from sceneadapt.metrics.scene import functional
 from sceneadapt.metrics.scene.base import SceneCollisionMetric
 from sceneadapt.metrics.scene.collision_frame_ratio import CollisionFrameRatio
-from sceneadapt.metrics.scene.functional import DEFAULT_DELTA, FrameCollisions, frame_collisions, joint_signed_distance, scene_metrics_per_clip
+from sceneadapt.metrics.scene.functional import DEFAULT_DELTA, CollisionSums, FrameCollisions, frame_collisions, joint_signed_distance, scene_metrics_per_clip
 from sceneadapt.metrics.scene.joint_collision_ratio import JointCollisionRatio
 from sceneadapt.metrics.scene.mean_max_penetration import MeanMaxPenetration
 from sceneadapt.metrics.scene.penetration_stats import PenetrationStats
@@ -15,6 +15,7 @@ from sceneadapt.metrics.scene.penetration_stats import PenetrationStats
 __all__ = [
     "DEFAULT_DELTA",
     "CollisionFrameRatio",
+    "CollisionSums",
     "FrameCollisions",
     "JointCollisionRatio",
     "MeanMaxPenetration",

@@ -7,7 +7,7 @@ from typing import Any
 import torch
 from torchmetrics import Metric
 
-from sceneadapt.metrics.scene.functional import DEFAULT_DELTA, FrameCollisions, SDFArg, frame_collisions
+from sceneadapt.metrics.scene.functional import DEFAULT_DELTA, CollisionSums, FrameCollisions, SDFArg, frame_collisions
 
 
 class SceneCollisionMetric(Metric):
@@ -40,10 +40,15 @@ class SceneCollisionMetric(Metric):
         self.add_state("joint_fraction_sum", torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
 
     def _accumulate(self, fc: FrameCollisions) -> None:
-        self.valid_frames += fc.valid.sum()
-        self.colliding_frames += fc.colliding.sum()
-        self.depth_sum += fc.max_depth[fc.colliding].sum()
-        self.joint_fraction_sum += fc.joint_fraction[fc.colliding].sum()
+        sums = CollisionSums.of(fc)
+        self.valid_frames += sums.valid_frames
+        self.colliding_frames += sums.colliding_frames
+        self.depth_sum += sums.depth_sum
+        self.joint_fraction_sum += sums.joint_fraction_sum
+
+    def sums(self) -> CollisionSums:
+        """The accumulated sums, whose ratios (:class:`CollisionSums`) the subclasses' ``compute`` return."""
+        return CollisionSums(self.valid_frames, self.colliding_frames, self.depth_sum, self.joint_fraction_sum)
 
     def update(self, joints: torch.Tensor, sdf: SDFArg, mask: torch.Tensor | None = None) -> None:
         self._accumulate(frame_collisions(joints, sdf, mask, self.delta))

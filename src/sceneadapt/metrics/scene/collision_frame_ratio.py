@@ -5,7 +5,6 @@ from __future__ import annotations
 import torch
 
 from sceneadapt.metrics.scene.base import SceneCollisionMetric
-from sceneadapt.metrics.scene.functional import safe_ratio
 
 
 class CollisionFrameRatio(SceneCollisionMetric):
@@ -27,4 +26,4 @@ class CollisionFrameRatio(SceneCollisionMetric):
     """
 
     def compute(self) -> torch.Tensor:
-        return safe_ratio(self.colliding_frames, self.valid_frames)
+        return self.sums().cfr().float()

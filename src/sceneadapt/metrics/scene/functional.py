@@ -94,28 +94,68 @@ def frame_collisions(
     )
 
 
-def safe_ratio(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
-    """``num / den`` as a float32 scalar, 0 where ``den == 0`` (no frames: nothing penetrates)."""
-    num, den = num.to(torch.float64), den.to(torch.float64)
-    return torch.where(den > 0, num / den.clamp(min=1), torch.zeros_like(num)).to(torch.float32)
+@dataclass
+class CollisionSums:
+    """The sums CFR, MMP, JCR and ZR are ratios of, each a tensor: scalars over a whole set of clips (the
+    :mod:`sceneadapt.metrics.scene` ``Metric`` states, an evaluation record's totals) or ``(B,)`` per clip.
+    Each ratio is computed here once, in float64; an empty denominator gives 0 (ZR 100 %).
+
+    Attributes:
+        valid_frames: frames that count.
+        colliding_frames: valid frames with a joint at ``d < −δ``.
+        depth_sum: Σ over colliding frames of the frame's max depth ``max_v(−d_{t,v})`` (m).
+        joint_fraction_sum: Σ over colliding frames of the fraction of joints at ``d < −δ``.
+    """
+
+    valid_frames: torch.Tensor
+    colliding_frames: torch.Tensor
+    depth_sum: torch.Tensor
+    joint_fraction_sum: torch.Tensor
+
+    @classmethod
+    def of(cls, fc: FrameCollisions, per_clip: bool = False) -> "CollisionSums":
+        """The sums of one batch's :class:`FrameCollisions`: over every frame, or ``(B,)`` per clip."""
+        dims = (1,) if per_clip else (0, 1)
+        return cls(valid_frames=fc.valid.sum(dims), colliding_frames=fc.colliding.sum(dims),
+                   depth_sum=torch.where(fc.colliding, fc.max_depth, 0.0).sum(dims),
+                   joint_fraction_sum=torch.where(fc.colliding, fc.joint_fraction, 0.0).sum(dims))
+
+    def cfr(self) -> torch.Tensor:
+        """Collision-frame ratio: colliding frames / valid frames."""
+        return safe_ratio(self.colliding_frames, self.valid_frames)
+
+    def mmp(self) -> torch.Tensor:
+        """Mean max penetration (m): mean of the per-frame max depth over colliding frames."""
+        return safe_ratio(self.depth_sum, self.colliding_frames)
+
+    def jcr(self) -> torch.Tensor:
+        """Joint-collision ratio: mean fraction of colliding joints over colliding frames."""
+        return safe_ratio(self.joint_fraction_sum, self.colliding_frames)
+
+    def zr(self) -> torch.Tensor:
+        """Penetration-free frames among the valid frames, in percent."""
+        return 100.0 * (1.0 - self.cfr())
+
+
+def safe_ratio(num: torch.Tensor | float, den: torch.Tensor | float) -> torch.Tensor:
+    """``num / den`` in float64 (elementwise), 0 where ``den == 0`` (no frames: nothing penetrates)."""
+    num, den = torch.as_tensor(num, dtype=torch.float64), torch.as_tensor(den, dtype=torch.float64)
+    return torch.where(den > 0, num / torch.where(den > 0, den, 1.0), torch.zeros_like(num))
 
 
 def collision_frame_ratio(joints: torch.Tensor, sdf: SDFArg, mask: torch.Tensor | None = None, delta: float = DEFAULT_DELTA) -> torch.Tensor:
-    """CFR of one batch (scalar float tensor)."""
-    fc = frame_collisions(joints, sdf, mask, delta)
-    return safe_ratio(fc.colliding.sum(), fc.valid.sum())
+    """CFR of one batch (scalar float32 tensor)."""
+    return CollisionSums.of(frame_collisions(joints, sdf, mask, delta)).cfr().float()
 
 
 def mean_max_penetration(joints: torch.Tensor, sdf: SDFArg, mask: torch.Tensor | None = None, delta: float = DEFAULT_DELTA) -> torch.Tensor:
-    """MMP of one batch in metres (scalar float tensor)."""
-    fc = frame_collisions(joints, sdf, mask, delta)
-    return safe_ratio(fc.max_depth[fc.colliding].sum(), fc.colliding.sum())
+    """MMP of one batch in metres (scalar float32 tensor)."""
+    return CollisionSums.of(frame_collisions(joints, sdf, mask, delta)).mmp().float()
 
 
 def joint_collision_ratio(joints: torch.Tensor, sdf: SDFArg, mask: torch.Tensor | None = None, delta: float = DEFAULT_DELTA) -> torch.Tensor:
-    """JCR of one batch (scalar float tensor)."""
-    fc = frame_collisions(joints, sdf, mask, delta)
-    return safe_ratio(fc.joint_fraction[fc.colliding].sum(), fc.colliding.sum())
+    """JCR of one batch (scalar float32 tensor)."""
+    return CollisionSums.of(frame_collisions(joints, sdf, mask, delta)).jcr().float()
 
 
 def scene_metrics_per_clip(
@@ -123,23 +163,15 @@ def scene_metrics_per_clip(
 ) -> dict[str, torch.Tensor]:
     """CFR, MMP and JCR of each clip from one SDF pass: ``{"cfr", "mmp", "jcr"}``, each ``(B,)``
     float32 (per-clip reports, the ``generate`` CLI). Per-frame flags: :func:`frame_collisions`."""
-    fc = frame_collisions(joints, sdf, mask, delta)
-    n_coll = fc.colliding.sum(dim=1).to(torch.float64)
-    n_valid = fc.valid.sum(dim=1).to(torch.float64)
-    per = lambda num, den: torch.where(den > 0, num / den.clamp(min=1), torch.zeros_like(num)).to(torch.float32)  # noqa: E731
-    return {
-        "cfr": per(n_coll, n_valid),
-        "mmp": per(torch.where(fc.colliding, fc.max_depth, 0.0).sum(dim=1), n_coll),
-        "jcr": per(torch.where(fc.colliding, fc.joint_fraction, 0.0).sum(dim=1), n_coll),
-    }
+    sums = CollisionSums.of(frame_collisions(joints, sdf, mask, delta), per_clip=True)
+    return {"cfr": sums.cfr().float(), "mmp": sums.mmp().float(), "jcr": sums.jcr().float()}
 
 
-def penetration_stats(depths: torch.Tensor, valid_frames: torch.Tensor, colliding_frames: torch.Tensor) -> dict[str, torch.Tensor]:
-    """ZR (%), P50 and P90 (metres) from the per-frame max depths of the colliding frames ``(N,)``
-    and the valid / colliding frame counts."""
-    zr = 100.0 * (1.0 - safe_ratio(colliding_frames, valid_frames))  # no frames: 100 % free
+def depth_percentiles(depths: torch.Tensor) -> dict[str, torch.Tensor]:
+    """P50 and P90 (m, float64, linear interpolation) of the per-frame max depths of the colliding frames
+    ``(N,)``; both 0 when no frame collides."""
     if depths.numel() == 0:
-        zero = torch.zeros((), dtype=torch.float32, device=depths.device)
-        return {"zr": zr.to(torch.float32), "p50": zero, "p90": zero.clone()}
+        zero = torch.zeros((), dtype=torch.float64, device=depths.device)
+        return {"p50": zero, "p90": zero.clone()}
     q = torch.quantile(depths.to(torch.float64), torch.tensor([0.5, 0.9], dtype=torch.float64, device=depths.device))
-    return {"zr": zr.to(torch.float32), "p50": q[0].to(torch.float32), "p90": q[1].to(torch.float32)}
+    return {"p50": q[0], "p90": q[1]}

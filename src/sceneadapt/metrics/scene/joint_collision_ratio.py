@@ -5,7 +5,6 @@ from __future__ import annotations
 import torch
 
 from sceneadapt.metrics.scene.base import SceneCollisionMetric
-from sceneadapt.metrics.scene.functional import safe_ratio
 
 
 class JointCollisionRatio(SceneCollisionMetric):
@@ -13,4 +12,4 @@ class JointCollisionRatio(SceneCollisionMetric):
     extent, decoupled from CFR's frequency). 0 when no frame collides."""
 
     def compute(self) -> torch.Tensor:
-        return safe_ratio(self.joint_fraction_sum, self.colliding_frames)
+        return self.sums().jcr().float()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import torch
 
 from sceneadapt.metrics.scene.base import SceneCollisionMetric
-from sceneadapt.metrics.scene.functional import safe_ratio
 
 
 class MeanMaxPenetration(SceneCollisionMetric):
@@ -16,4 +15,4 @@ class MeanMaxPenetration(SceneCollisionMetric):
     """
 
     def compute(self) -> torch.Tensor:
-        return safe_ratio(self.depth_sum, self.colliding_frames)
+        return self.sums().mmp().float()

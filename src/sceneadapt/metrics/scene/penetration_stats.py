@@ -8,7 +8,7 @@ import torch
 from torchmetrics.utilities import dim_zero_cat
 
 from sceneadapt.metrics.scene.base import SceneCollisionMetric
-from sceneadapt.metrics.scene.functional import DEFAULT_DELTA, FrameCollisions, penetration_stats
+from sceneadapt.metrics.scene.functional import DEFAULT_DELTA, FrameCollisions, depth_percentiles
 
 
 class PenetrationStats(SceneCollisionMetric):
@@ -34,4 +34,5 @@ class PenetrationStats(SceneCollisionMetric):
 
     def compute(self) -> dict[str, torch.Tensor]:
         depths = dim_zero_cat(self.depths) if len(self.depths) else torch.zeros(0, dtype=torch.float64, device=self.valid_frames.device)
-        return penetration_stats(depths, self.valid_frames, self.colliding_frames)
+        stats = {"zr": self.sums().zr(), **depth_percentiles(depths)}
+        return {k: v.float() for k, v in stats.items()}
