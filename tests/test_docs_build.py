@@ -1,0 +1,66 @@
+"""The documentation site builds strictly: ``mkdocs build --strict`` (Material theme, the API reference
+generated from the docstrings by mkdocstrings) with no warning, offline, and every page under docs/ is in
+its navigation."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> tuple[Path, str]:
+    site = tmp_path_factory.mktemp("site")
+    # the theme's banner about its successor is printed on every build; it is no warning about these docs
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    run = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--clean", "-f", str(ROOT / "mkdocs.yml"),
+                          "-d", str(site)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    log = run.stdout + run.stderr
+    assert run.returncode == 0, log[-4000:]
+    return site, log
+
+
+def test_the_site_builds_strictly_with_no_warning(built):
+    site, log = built
+    warnings = [line for line in log.splitlines() if re.search(r"\bWARNING\b|\bERROR\b", line)]
+    assert not warnings, "\n".join(warnings)
+    assert (site / "index.html").is_file() and (site / "search" / "search_index.json").is_file()
+
+
+def test_the_api_reference_is_generated_from_the_docstrings(built):
+    site, _ = built
+    pipeline = (site / "reference" / "pipeline" / "index.html").read_text()
+    assert "SceneAdaptPipeline" in pipeline and "from_checkpoints" in pipeline and "Motion" in pipeline
+    adapters = (site / "reference" / "adapters" / "index.html").read_text()
+    assert "register_adapter" in adapters and "CaKeyConfig" in adapters
+
+
+def test_the_site_fetches_nothing_from_outside(built):
+    site, _ = built
+    index = (site / "index.html").read_text()
+    assert "fonts.googleapis" not in index and "fonts.gstatic" not in index  # theme.font: false
+
+
+def test_every_docs_page_is_in_the_navigation():
+    nav = (ROOT / "mkdocs.yml").read_text()
+    pages = sorted(str(p.relative_to(ROOT / "docs")) for p in (ROOT / "docs").rglob("*.md"))
+    missing = [p for p in pages if f" {p}" not in nav]
+    assert not missing, f"docs pages not in mkdocs.yml's nav: {missing}"
+
+
+def test_the_architecture_page_draws_the_floors_the_import_test_holds():
+    from test_import_graph import FLOORS
+
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    table = text[text.index("## The floors"):text.index("## The data path")]
+    drawn: dict[int, set[str]] = {}
+    for floor, rooms in re.findall(r"^\| (\d+) \| ([^|]+) \|", table, re.M):
+        drawn.setdefault(int(floor), set()).update(re.findall(r"`([\w_]+)`", rooms))
+    assert drawn == dict(enumerate(FLOORS))
