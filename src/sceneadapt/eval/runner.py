@@ -24,6 +24,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from sceneadapt.adapters import read_adapter_config
 from sceneadapt.datamodules.batch import lengths_to_pad_mask
 from sceneadapt.errors import InputError
 from sceneadapt.eval import shard as S
@@ -38,12 +39,6 @@ from sceneadapt.motion.skeleton import FPS
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.stages.common import Conditions
 from sceneadapt.diffusion.samplers import SamplingOptions
-
-
-def _adapter_kinds(path: str) -> dict:
-    from sceneadapt.adapters import read_adapter_config
-
-    return read_adapter_config(path)
 
 
 class Evaluation:
@@ -88,7 +83,7 @@ class Evaluation:
             if self._absent(m):
                 continue
             role = m.role
-            config = _adapter_kinds(m.source)
+            config = read_adapter_config(m.source)
             stride = config.get("training", {}).get("keyframe_stride")
             if role == Role.SCENEADAPT:
                 main_stride = stride
@@ -120,7 +115,7 @@ class Evaluation:
         for m in r.inbetween_methods():
             if self._absent(m):
                 continue
-            config = _adapter_kinds(m.source)
+            config = read_adapter_config(m.source)
             if m.kinds and tuple(config["kinds"]) != m.kinds:
                 raise InputError(m.source, f"holds adapters {config['kinds']}; the recipe's inbetween.{m.role} needs a "
                                            f"Stage 1 {m.role} adapter file")

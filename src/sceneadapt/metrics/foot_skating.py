@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import torch
-from torchmetrics import Metric
 
 from sceneadapt.errors import InputError
+from sceneadapt.metrics._state import SequenceMean
 from sceneadapt.metrics.functional import check_frame_mask, check_joints, foot_skating
 
 
-class FootSkating(Metric):
+class FootSkating(SequenceMean):
     """Mean over sequences of the fraction of frame transitions where a foot skates (GMD).
 
     ``update(joints (B, T, 22, 3), mask=None)``: global joint positions in metres, Y up, at ``fps``;
@@ -21,10 +21,6 @@ class FootSkating(Metric):
     196 frames → 195). Sum states, exact under DDP.
     """
 
-    is_differentiable = False
-    higher_is_better = False
-    full_state_update = False
-
     def __init__(self, fps: float = 20.0, height_thresh: float = 0.05, speed_thresh: float = 0.5,
                  window: int = 5, padded_denominator: bool = False, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -32,8 +28,6 @@ class FootSkating(Metric):
             raise InputError("FootSkating", f"fps must be > 0 and window ≥ 1, got fps={fps}, window={window}")
         self.fps, self.height_thresh, self.speed_thresh = float(fps), float(height_thresh), float(speed_thresh)
         self.window, self.padded_denominator = int(window), bool(padded_denominator)
-        self.add_state("ratio_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("count", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum")
 
     def update(self, joints: torch.Tensor, mask: torch.Tensor | None = None) -> None:
         check_joints("FootSkating.update", "joints", joints)
@@ -42,10 +36,4 @@ class FootSkating(Metric):
         ratios = foot_skating(joints, mask, fps=self.fps, height_thresh=self.height_thresh,
                               speed_thresh=self.speed_thresh, window=self.window,
                               padded_denominator=self.padded_denominator)
-        self.ratio_sum += float(ratios.sum())
-        self.count += len(ratios)
-
-    def compute(self) -> torch.Tensor:
-        if int(self.count) == 0:
-            raise InputError("FootSkating", "no sequences were given")
-        return self.ratio_sum / self.count
+        self._add(ratios)

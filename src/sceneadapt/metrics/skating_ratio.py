@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import torch
-from torchmetrics import Metric
 
 from sceneadapt.errors import InputError
+from sceneadapt.metrics._state import SequenceMean
 from sceneadapt.metrics.functional import check_frame_mask, check_joints, skating_ratio
 
 
-class SkatingRatio(Metric):
+class SkatingRatio(SequenceMean):
     """Mean over sequences of the fraction of transitions where **both** feet slide near the floor.
 
     The reference variant uses heel markers (LHEE/RHEE) on a Z-up SMPL-X body; here they are
@@ -21,10 +21,6 @@ class SkatingRatio(Metric):
     Sum states, exact under DDP.
     """
 
-    is_differentiable = False
-    higher_is_better = False
-    full_state_update = False
-
     def __init__(self, fps: float = 20.0, disp_thresh: float = 5e-3, thresh_fps: float = 20.0,
                  height_thresh: float = 0.05, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -32,8 +28,6 @@ class SkatingRatio(Metric):
             raise InputError("SkatingRatio", f"fps and thresh_fps must be > 0, got {fps}, {thresh_fps}")
         self.fps, self.disp_thresh = float(fps), float(disp_thresh)
         self.thresh_fps, self.height_thresh = float(thresh_fps), float(height_thresh)
-        self.add_state("ratio_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("count", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum")
 
     def update(self, joints: torch.Tensor, mask: torch.Tensor | None = None) -> None:
         check_joints("SkatingRatio.update", "joints", joints)
@@ -41,10 +35,4 @@ class SkatingRatio(Metric):
             check_frame_mask("SkatingRatio.update", "mask", mask, tuple(joints.shape[:2]))
         ratios = skating_ratio(joints, mask, fps=self.fps, disp_thresh=self.disp_thresh,
                                thresh_fps=self.thresh_fps, height_thresh=self.height_thresh)
-        self.ratio_sum += float(ratios.sum())
-        self.count += len(ratios)
-
-    def compute(self) -> torch.Tensor:
-        if int(self.count) == 0:
-            raise InputError("SkatingRatio", "no sequences were given")
-        return self.ratio_sum / self.count
+        self._add(ratios)

@@ -12,7 +12,8 @@ is the maximum over its joints.
   colliding frames (paper, Table "penetration statistics").
 
 Empty reductions (no valid frame, or no colliding frame) give 0 (ZR: 100 %): nothing penetrates.
-The :mod:`sceneadapt.metrics.scene` ``Metric`` classes accumulate :class:`FrameCollisions` sums.
+The ratios are :class:`CollisionSums`' methods, the one home of each formula: the :mod:`sceneadapt.metrics.scene`
+``Metric`` classes accumulate these sums, and the evaluation reduces its records' totals with them.
 """
 
 from __future__ import annotations
