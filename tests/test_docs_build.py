@@ -64,3 +64,44 @@ def test_the_architecture_page_draws_the_floors_the_import_test_holds():
     for floor, rooms in re.findall(r"^\| (\d+) \| ([^|]+) \|", table, re.M):
         drawn.setdefault(int(floor), set()).update(re.findall(r"`([\w_]+)`", rooms))
     assert drawn == dict(enumerate(FLOORS))
+
+
+def _headings(page: Path) -> list[str]:
+    return [line.lstrip("#").strip() for line in page.read_text().splitlines() if line.startswith("#")]
+
+
+def _facts_sections() -> set[str]:
+    """Every §N the facts page has: its numbered headings (``## 2.``, ``### 2.1``) and the numbered items of a
+    numbered section (``8.2``: item 2 of ``## 8. Cautions``)."""
+    found, current = set(), None
+    for line in (ROOT / "docs" / "facts.md").read_text().splitlines():
+        if line.startswith("#"):
+            number = line.lstrip("#").split()[0].rstrip(".")
+            current = number if number[:1].isdigit() else None
+            if current:
+                found.add(current)
+        elif current and (item := re.match(r"(\d+)\. ", line)):
+            found.add(f"{current}.{item.group(1)}")
+    return found
+
+
+def test_the_sections_the_code_cites_exist():
+    """``docs/<page>.md, "<section>"`` and ``docs/facts.md §N`` in the code and the docs name a page and a
+    heading that are there (a heading may go on past the cited words: "No guidance at the pure-noise step
+    (the demo recipes)")."""
+    cite = re.compile(r'docs/([\w/]+)\.md,? "([^"<]+)"')
+    section = re.compile(r"docs/facts\.md((?:,? ?§[\d.]+(?:,? (?:and )?)?)+)")
+    files = [p for d in ("src", "tests", "benchmarks", "scripts") for p in (ROOT / d).rglob("*.py")]
+    files += [ROOT / "README.md", *(ROOT / "docs").rglob("*.md")]
+    facts, missing = _facts_sections(), []
+    for path in files:
+        text = path.read_text()
+        for page, heading in cite.findall(text):
+            heading = re.sub(r"\s*\n\s*#?\s*", " ", heading)  # a citation wrapped over comment lines
+            target = ROOT / "docs" / f"{page}.md"
+            if not target.is_file() or not any(h.startswith(heading) for h in _headings(target)):
+                missing.append(f"{path.relative_to(ROOT)}: docs/{page}.md, {heading!r}")
+        for refs in section.findall(text):
+            missing += [f"{path.relative_to(ROOT)}: docs/facts.md §{n}" for n in re.findall(r"§([\d.]+)", refs)
+                        if n.rstrip(".") not in facts]
+    assert not missing, "\n".join(missing)

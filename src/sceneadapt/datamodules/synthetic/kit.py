@@ -157,7 +157,7 @@ def locomote(lengths: np.ndarray, fps: float, root_xz: np.ndarray, heading: np.n
 # HumanML3D's motions were captured on motion-capture stages a few metres across (AMASS), so a clip
 # that keeps moving one way is short: the world's locomotion clips last at most STAGE_TRAVEL / speed
 # (never under their family's shortest duration). It also keeps the clips inside a local scene grid
-# around their start (docs/scene.md, "Local grid extent").
+# around their start (docs/scene.md, "The local grid").
 STAGE_TRAVEL = 5.0  # m
 
 
