@@ -1,4 +1,4 @@
-"""Adapter overhead on a denoiser call (issue 5 and 6 performance items).
+"""Adapter overhead on a denoiser call: what CaKey and SceneCo add to the bare backbone.
 
 Rows, each a ratio against the bare backbone timed in the same process, interleaved round by round so
 a busy machine slows every row alike:

@@ -11,7 +11,7 @@ Then, in one process:
 - throughput: training batches of 64 from the DataLoader (crop, abs-root, normalise, pad,
   collate), num_workers 0, against a baseline that reads each sample's own ``.npy`` per item.
 
-Goals (issue 2): cold index <= 30 s, >= 5,000 clips/s to the collate. Captions go through the
+Goals: cold index <= 30 s, >= 5,000 clips/s to the collate. Captions go through the
 ``hash`` encoder; the MiniLM row times the one-off caption encoding the cache then saves.
 
     .venv/bin/python benchmarks/bench_datamodule.py [--clips 29228] [--batches 60]

@@ -4,8 +4,8 @@
 
 Prints, per format, the fastest of ``--repeats`` runs (wall and this process's CPU time: the box
 is shared, and ffmpeg runs in a child process, so its CPU is not in the CPU column), the output
-size, and the ratio to the goal. Baselines run in the same process on the same frames: the
-previous writers (GIF through imageio's Pillow colour quantisation of RGB frames, MP4 through
+size, and the ratio to the goal. Baselines run in the same process on the same frames: plain
+imageio writers (GIF through imageio's Pillow colour quantisation of RGB frames, MP4 through
 imageio's v2 FFMPEG writer with default settings) and a bare ``np.save`` of the joints.
 The scene is a TRUMANS-layout (300, 100, 400) occupancy grid with two boxes (footprint per call).
 """
@@ -66,11 +66,11 @@ def main() -> None:
     import imageio.v2 as iio2
     import imageio.v3 as iio
 
-    def old_gif() -> None:  # previous writer: RGB frames quantised by Pillow inside imageio
+    def old_gif() -> None:  # baseline: RGB frames quantised by Pillow inside imageio
         frames = render_frames(joints, scene=scene)
         iio.imwrite(tmp / "old.gif", np.stack(frames), extension=".gif", duration=50.0, loop=0)
 
-    def old_mp4() -> None:  # previous writer: imageio v2 FFMPEG writer, default preset
+    def old_mp4() -> None:  # baseline: imageio v2 FFMPEG writer, default preset
         frames = render_frames(joints, scene=scene)
         with iio2.get_writer(tmp / "old.mp4", format="FFMPEG", mode="I", fps=20, codec="libx264",
                              macro_block_size=16, pixelformat="yuv420p") as w:
@@ -83,9 +83,9 @@ def main() -> None:
         ("bvh (non-rigid: + per-joint positions)", lambda: to_bvh(noisy, tmp / "b.bvh"), tmp / "b.bvh"),
         ("glb" + ("" if scene is None else " + scene mesh"), lambda: to_glb(joints, tmp / "a.glb", scene=scene), tmp / "a.glb"),
         ("mp4" + ("" if scene is None else " + footprint"), lambda: to_video(joints, tmp / "a.mp4", scene=scene), tmp / "a.mp4"),
-        ("mp4, previous writer (baseline)", old_mp4, tmp / "old.mp4"),
+        ("mp4, plain imageio writer (baseline)", old_mp4, tmp / "old.mp4"),
         ("gif" + ("" if scene is None else " + footprint"), lambda: to_video(joints, tmp / "a.gif", scene=scene), tmp / "a.gif"),
-        ("gif, previous writer (baseline)", old_gif, tmp / "old.gif"),
+        ("gif, plain imageio writer (baseline)", old_gif, tmp / "old.gif"),
         ("html viewer" + ("" if scene is None else " + footprint"),
          lambda: write_viewer(tmp / "v.html", [ViewerSample("clip", joints, scene, np.zeros(joints.shape[:2], bool))]), tmp / "v.html"),
     ]

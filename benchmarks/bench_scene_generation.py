@@ -1,4 +1,4 @@
-"""Text + scene generation speed at MDM size (issue: Stage 2 performance).
+"""Text + scene generation speed at MDM size: what Stage 2 sampling costs against Stage 0.
 
 Seconds per sample for 196 frames and 50 DDIM steps at B=32 with the paper's dual CFG (three terms in
 one batched backbone call per step; scene encoded once per sample), fp32 and bf16, next to text-only

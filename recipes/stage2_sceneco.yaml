@@ -32,7 +32,8 @@ data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule
   init_args:
     # x, y, z in metres around the frame-0 pelvis, facing +z: holds >= 95% of the scene clips' and the
-    # evaluation clips' pelvis positions (benchmarks/RESULTS.md, "Local grid coverage")
+    # evaluation clips' pelvis positions (benchmarks/RESULTS.md, "Embedded world: rooms, detours, collisions
+    # and local grid coverage")
     grid_extent: [-4.4, 4.4, 0.0, 2.4, -4.0, 4.8]
     scene_batch_size: 64
     prior_batch_size: 64

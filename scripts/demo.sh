@@ -7,8 +7,7 @@
 # DEMO_PROFILE=full (`make demo-full`) trains Stages 0-1 about twice and Stage 2 1.8 times as long (half the
 # scene samples keyframe-free in both, the Stage 2 recipe's keyframe_free_prob), adds the CaKey-dense,
 # single-stage SceneCo, class-token SceneCo and keyframe-stride-80 ablations and evaluates with more
-# replications (88 min from a clean clone on a quiet 2-core AMD EPYC, goal < 2 h: benchmarks/RESULTS.md,
-# "Session 11").
+# replications (goal < 2 h on a 2-core CPU; its time and report: benchmarks/RESULTS.md, "`make demo-full`").
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
@@ -17,11 +16,12 @@ PROFILE=${DEMO_PROFILE:-quick}
 if [ "$PROFILE" = full ]; then
   # ablations get the steps of the row they are compared with (CaKey dense vs CaKey, single-stage vs SceneCo).
   # Stage 2 (all four models): 1,800 steps with half the scene samples keyframe-free (the recipe's), the
-  # condition text + scene sampling runs under; chosen on the val split, where it is the first Stage 2 whose
-  # scene guidance lowers CFR at every w_s (benchmarks/RESULTS.md, "Session 10"; the paper: always keyframes).
+  # condition text + scene sampling runs under; chosen on the val split, where its scene guidance lowers CFR
+  # at every w_s (benchmarks/RESULTS.md, "The text weight w_t"; the paper: always keyframes).
   S0_STEPS=2400; S1_STEPS=1200; LORA_STEPS=600; S2_STEPS=1800; EV_STEPS=600
   # the Stage 0 that demo-full's measured numbers come from (192-d, batch 32; its CaKey a quarter of that width):
-  # the quick demo's 128-d, batch-16 Stage 0 (RESULTS.md, "Session 12") is not yet measured at this budget
+  # the quick demo's 128-d, batch-16 Stage 0 (benchmarks/RESULTS.md, "Stage 0's size against steps at the
+  # demo's budget") is not measured at this budget
   S0_ARGS="--model.init_args.backbone.latent_dim=192 --model.init_args.backbone.ff_size=384 --data.init_args.batch_size=32"
   S1_ARGS="--model.init_args.cakey.hidden=48"
   EVAL_ARGS="--replications 3 --num-samples 64"
@@ -39,8 +39,8 @@ fit() {  # fit RECIPE ROOT [overrides...]: train unless ROOT/checkpoints/last.ck
   sceneadapt fit -c "$recipe" "$@" --trainer.default_root_dir="$root" --trainer.enable_progress_bar=false
 }
 
-# the machine and its fp32 GEMM rate now: the same 2-core CPU has run 80-165 GFLOP/s in one day (80-141 within
-# an hour), so a demo's time is read against it (benchmarks/RESULTS.md, "make demo in 30 minutes")
+# the machine and its fp32 GEMM rate now: the same 2-core CPU's speed moves within an hour, so a demo's time
+# is read against it (benchmarks/RESULTS.md, "Machines" and "`make demo` wall time")
 read -r WORLD_VERSION MACHINE < <(python -c 'from sceneadapt.datamodules.synthetic.world import WORLD_VERSION
 from sceneadapt.precision import machine_line; print(WORLD_VERSION, machine_line())')
 say "machine: $MACHINE"

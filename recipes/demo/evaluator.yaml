@@ -1,7 +1,6 @@
-# The contrastive evaluator on the embedded world, sized for a 2-core CPU (52 s in `make demo` for 160
-# steps at batch 64 with length-bucketed batches on the AMD EPYC). Relative features (abs_root: false): see
-# recipes/evaluator.yaml. 160 steps: validation R-P@3 0.969 (0.875 at 80; 0.961 at 200 and at 400 in
-# earlier runs), real test motion's R-P@3 0.984 in the demo report (runs of 2026-12-17, benchmarks/RESULTS.md).
+# The contrastive evaluator on the embedded world, sized for a 2-core CPU, with length-bucketed batches.
+# Relative features (abs_root: false): see recipes/evaluator.yaml. 160 steps: its validation R-P@3 on real
+# motion is as high as with more steps (benchmarks/RESULTS.md, "The demo's evaluator").
 #   sceneadapt fit -c recipes/demo/evaluator.yaml
 seed_everything: 20
 model:

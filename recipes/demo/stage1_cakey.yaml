@@ -12,9 +12,9 @@ model:
       time_embedding: true
       modulator: mlp
       # a quarter of the backbone width (the paper gives no width; CaKeyConfig's default is the backbone's):
-      # on the val split it is the full width's equal within the intervals (MJPE(all) 0.202 vs 0.223 m, FID
-      # 0.230 vs 0.208, keyframes 0.045 vs 0.043 m) and it streams a quarter of the weights per sampler
-      # call (MDM size, B = 1: 4.4% over the bare call against 8.7%). RESULTS.md, "CaKey hidden = d/4"
+      # on the val split it equals the full width within the intervals, and it streams a quarter of the
+      # weights per sampler call, which is what CaKey costs at batch 1 (benchmarks/RESULTS.md, "CaKey's
+      # width" and "Adapters")
       hidden: 32
     keyframe_stride: 20
     # 800 steps instead of 200k: weight the keyframe rows up (they are ~5% of the frames; see
@@ -22,11 +22,9 @@ model:
     keyframe_loss_weight: 20.0
     # Train half of each batch on the sampler's own inputs (x_t = one DDIM step of the model from a
     # noisier step) and weight the keyframe term by EDM's 1/c_out(t)²: without them the keyframes'
-    # global root drifts along a sampling run (0.21 -> 0.51 m) although each step is within 0.07-0.21 m
-    # on q_sample'd inputs. Table 3 keyframe MJPE 0.544 -> 0.261 m, MJPE(all) 0.605 -> 0.362 m at
-    # ~+27% CPU per step (~7.6 min); rollout_prob 1.0 gives 0.207 / 0.307 m at ~+55% (~9.3 min, over
-    # the demo's Stage 1 budget). The paper recipe keeps both off.
-    # benchmarks/RESULTS.md ("Issue 13: where CaKey's global keyframe error comes from")
+    # global root drifts along a sampling run although each step lands near them on q_sample'd inputs
+    # (exposure bias). Half, not all, for the demo's Stage 1 time budget. The paper recipe keeps both off.
+    # benchmarks/RESULTS.md, "CaKey's keyframe error along a sampling run, and `rollout_prob`"
     keyframe_loss_t_weighting: edm
     rollout_prob: 0.5
     optim:
@@ -44,11 +42,11 @@ data:
     abs_root: true
     text_encoder: minilm
     max_motion_length: 120
-    # length-bucketed batches, each batch's loss weighed by its frames (datamodules/bucketing.py): ~30% fewer
-    # frames a step; measured through the whole demo in benchmarks/RESULTS.md ("make demo in 30 minutes")
+    # length-bucketed batches, each batch's loss weighed by its frames (datamodules/bucketing.py): fewer
+    # padded frames a step (benchmarks/RESULTS.md, "Length-bucketed, frame-weighted batches")
     bucket_pool: 20
 trainer:
-  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (RESULTS.md, "make demo in 30 minutes")
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (benchmarks/RESULTS.md, "`make demo` wall time")
   max_steps: 800
   val_check_interval: 400
   check_val_every_n_epoch: null

@@ -25,11 +25,11 @@ data:
     abs_root: true
     text_encoder: minilm
     max_motion_length: 120
-    # length-bucketed batches, each batch's loss weighed by its frames (datamodules/bucketing.py): ~30% fewer
-    # frames a step; measured through the whole demo in benchmarks/RESULTS.md ("make demo in 30 minutes")
+    # length-bucketed batches, each batch's loss weighed by its frames (datamodules/bucketing.py): fewer
+    # padded frames a step (benchmarks/RESULTS.md, "Length-bucketed, frame-weighted batches")
     bucket_pool: 20
 trainer:
-  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (RESULTS.md, "make demo in 30 minutes")
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (benchmarks/RESULTS.md, "`make demo` wall time")
   max_steps: 250
   val_check_interval: 125
   check_val_every_n_epoch: null

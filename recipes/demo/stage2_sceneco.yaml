@@ -24,9 +24,9 @@ model:
     grid_extent: ${data.init_args.grid_extent}   # the local grid's canonical box: the data's (docs/scene.md)
     keyframe_stride: 40
     # half the scene samples with no keyframes (the paper: always keyframes): text + scene sampling has none,
-    # and at 360 paper-style steps the scene model learnt no avoidance with no text (val split, 4 x 32:
-    # D(∅,S) 0.287 vs D(∅,∅) 0.320; with this and 1,000 steps 0.069 vs 0.267, and Table 4's Stage 2 below
-    # Stage 1, intervals apart; benchmarks/RESULTS.md, "Session 14"). demo-full's Stage 2 trains the same way.
+    # and with keyframes always the scene model learns no avoidance with no text at this budget
+    # (benchmarks/RESULTS.md, "The quick demo's Stage 2: 1,000 steps, half the scene samples
+    # keyframe-free"). demo-full's Stage 2 trains the same way.
     keyframe_free_prob: 0.5
     prior_loss: true
     prior_weight: 1.0
@@ -47,8 +47,9 @@ data:
   class_path: sceneadapt.datamodules.SceneAdaptDataModule
   init_args:
     # x, y, z in metres around the frame-0 pelvis, facing +z, fitted to the clips (benchmarks/bench_grid_extent.py):
-    # holds >= 95% of the evaluation clips' pelvis frames at 196 frames and 97% of the Stage 2 clips' at 120;
-    # y stops at 2.0 m, where the scene volume does (no layer empty in every grid); cells 27 x 8 x 28 cm
+    # it holds most of the evaluation and Stage 2 clips' pelvis frames (benchmarks/RESULTS.md, "Embedded
+    # world: rooms, detours, collisions and local grid coverage"); y stops at 2.0 m, where the scene volume
+    # does (no layer empty in every grid); cells 27 x 8 x 28 cm
     grid_extent: [-3.2, 3.2, 0.0, 2.0, -3.0, 3.8]
     root: data/world
     scene_batch_size: 16
@@ -58,7 +59,7 @@ data:
     max_frames: 120
     clip_frames: 120
     # length-bucketed batches for the text-motion prior stream, each batch's loss weighed by its frames
-    # (datamodules/bucketing.py); measured through the whole demo in RESULTS.md ("make demo in 30 minutes")
+    # (datamodules/bucketing.py; benchmarks/RESULTS.md, "Length-bucketed, frame-weighted batches")
     prior_bucket_pool: 20
     # scene clips split by room (held-out val/test rooms, the evaluation set's start poses in the test
     # rooms) from 10 rooms on, else by sequence (docs/scene.md, "Splits and augmentation")
@@ -68,8 +69,7 @@ data:
     mirror_prob: 0.5
     clip_stride: 60
 trainer:
-  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (~0.3 s a step on a fast hour of the AMD EPYC;
-  # RESULTS.md, "Session 14")
+  # steps sized for `make demo` in 30 min on a 2-core AVX2 CPU (benchmarks/RESULTS.md, "`make demo` wall time")
   max_steps: 1000
   gradient_clip_val: 1.0
   val_check_interval: 500

@@ -2,11 +2,10 @@
 # embedded world, from the models `make demo` trains (runs/demo/...). Report: runs/demo/report/.
 # Sized for a 2-core CPU: 13 rows x 32 entries x 4 replications, 10 DPM-Solver++(2M) steps at the
 # karras spacing (the demo models' schedule has 50): the same calls as 10 DDIM steps, and on the demo
-# models equal to the paper's 50 DDIM steps on every measured row (benchmarks/RESULTS.md, "Issue 15,
-# last must-show"; 10 evenly spaced DDIM or DPM++ steps missed there on the text + scene rows).
-# Measured: the whole evaluation took 116 s at 2 replications in a clean `make demo` on a quiet 2-core AMD
-# EPYC (session 12; the sampling is ~80% of it, so 4 replications take about 3.5 min). bf16 pays only on CPUs with
-# AMX/AVX512-BF16, which `precision: auto` detects. Tighter intervals: `--replications N --num-samples N`.
+# models equal to the paper's 50 DDIM steps on every measured row, where 10 evenly spaced steps are not
+# (benchmarks/RESULTS.md, "Sampler and timestep spacing"; its time: "`make demo` wall time"). bf16 pays
+# only on CPUs with AMX/AVX512-BF16, which `precision: auto` detects. Tighter intervals:
+# `--replications N --num-samples N`.
 data:
   world: data/world                 # holds humanml3d/ and trumans/ (sceneadapt synth data/world --size full)
 evalset:
@@ -22,19 +21,20 @@ sampling:
   spacing: karras                   # uniform (MDM's) | quadratic | logsnr | karras
   w_t: 2.5
   # no guidance at the first, pure-noise step (t = 49, σ ≈ 1015), as the demo's Stage 0 recipe samples; every
-  # other step is guided. Chosen on the val split (benchmarks/RESULTS.md, "Session 15"; docs/sampling.md)
+  # other step is guided. Chosen on the val split (benchmarks/RESULTS.md, "No guidance at the pure-noise
+  # step"; docs/sampling.md)
   guidance_interval: [0.0, 100.0]
   # Every keyframed row (imputation, LoRA, CaKey, Table 4) is warped through its keyframes' root at each
-  # step (docs/sampling.md "Keyframe motion warping"; the paper: none). Root only, because the val-split
-  # diagnosis (benchmarks/RESULTS.md, "where CaKey's global keyframe error comes from") puts the keyframe
-  # error in the sampler's drift of the global root (0.27 m) while the pose lands (0.05 m root-relative).
+  # step (docs/sampling.md "Keyframe motion warping"; the paper: none). Root only, because the keyframe
+  # error is the sampler's drift of the global root while the pose lands (benchmarks/RESULTS.md, "CaKey's
+  # keyframe error along a sampling run" and "Keyframe warping").
   keyframe_warp: root               # none | root | all
   batch_size: 64
   precision: auto                   # auto | fp32 | bf16
 w_s: [0.0, 0.3, 0.5, 1.0, 2.0]
 protocol:
-  # 4, not 2: one Stage 0 read R-P@3 0.672 at 2 x 32 and 0.766 at 4 x 64 on this test split, and an interval
-  # from two values is itself a guess (benchmarks/RESULTS.md, "Session 13")
+  # 4, not 2: an interval from two values is itself a guess, and a 2 x 32 draw can miss a larger run's
+  # mean by more than its interval (benchmarks/RESULTS.md, "Evaluation protocol size")
   replications: 4
   num_samples: 32                   # >= 32: R-precision batches of exactly 32
   seed: 0
