@@ -5,6 +5,7 @@ site_description: "Make any text-to-motion diffusion transformer scene-aware, th
 docs_dir: docs
 exclude_docs: |
   griffe_roles.py
+  __pycache__/
 strict: true
 
 theme:
