@@ -373,3 +373,45 @@ def test_lora_applies_under_the_fused_fast_path_conditions():
     torch.testing.assert_close(fast[valid], ref.detach()[valid], atol=1e-5, rtol=1e-5)
     assert not torch.allclose(fast[valid], bare[valid], atol=1e-4)
     handle.remove()
+
+
+def test_a_spec_wider_than_its_blocks_fails_at_inject():
+    """The width is checked where the adapters attach, not at the first forward: an attention module's
+    embed_dim, or a hand-written attention's output projection."""
+    for name, hook_says in (("encoder_bf", "embed_dim 64"), ("prenorm", "attn has proj.out_features 64")):
+        model, spec = make_backbone(name, width=64)
+        wide = BackboneSpec(**{**spec.to_dict(), "width": 128})
+        with pytest.raises(InputError, match=f"spec says width 128, but .*{hook_says}"):
+            inject(model, wide, {"cakey": CaKeyConfig()})
+        assert not model._forward_hooks and not model._forward_pre_hooks  # nothing left attached
+
+
+def test_identity_at_initialisation_on_a_user_backbone():
+    """A batch-first ``nn.TransformerEncoder`` called bare takes PyTorch's fused path, which the adapters turn
+    off under their hooks: at initialisation CaKey + SceneCo change its valid frames by rounding only (padded
+    frames come out zero from the fused path's nested tensors, and carry values otherwise). Built as a stage's
+    backbone, the fused path is always off, and initial adapters are exactly the identity."""
+    from tiny_backbones import UserDenoiser
+
+    from sceneadapt.adapters import SceneCoConfig
+    from sceneadapt.backbones import BackboneClass, build_backbone
+
+    inp = make_inputs()
+    valid = ~inp["pad_mask"][..., None]
+    scene = torch.randn(3, 8, 16, generator=torch.Generator().manual_seed(2))
+    conditions = cond(inp, scene=scene, has_scene=torch.ones(3, dtype=torch.bool))
+    kinds = {"cakey": CaKeyConfig(), "sceneco": SceneCoConfig(scene_dim=16, num_patches=8, heads=2)}
+    for staged in (False, True):
+        torch.manual_seed(0)
+        model = (build_backbone(BackboneClass("tiny_backbones.UserDenoiser"), nfeats=263, text_dim=16) if staged
+                 else UserDenoiser(263, 16)).eval()
+        with torch.no_grad():
+            bare = call(model, inp)
+            handle = inject(model, model.backbone_spec(), kinds)
+            with handle.conditions(**conditions):
+                adapted = call(model, inp)
+        handle.remove()
+        if staged:
+            assert torch.equal(adapted, bare)
+        else:
+            assert ((adapted - bare) * valid).abs().max() < 1e-5

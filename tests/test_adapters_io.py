@@ -167,3 +167,30 @@ def test_training_record_is_kept_and_optional(tmp_path):
     with_record = save_adapters(handle, tmp_path / "a.safetensors", training={"stage": "SceneAware", "keyframe_stride": 80})
     assert read_adapter_config(with_record)["training"] == {"stage": "SceneAware", "keyframe_stride": 80}
     assert "training" not in read_adapter_config(save_adapters(handle, tmp_path / "b.safetensors"))
+
+
+def test_a_wider_file_on_a_narrower_model_says_the_widths(tmp_path):
+    """A 64-d backbone's adapters onto the same class at 32-d: one line naming the file and the two widths."""
+    _, _, handle, _ = trained_handle("encoder_bf", width=64)
+    path = save_adapters(handle, tmp_path / "wide.safetensors")
+    narrow, spec = make_backbone("encoder_bf", width=32)
+    with pytest.raises(InputError) as e:
+        load_adapters(narrow, path, spec)
+    msg = str(e.value)
+    assert str(path) in msg and "\n" not in msg and msg.endswith("width 64 in the file, 32 here")
+
+
+def test_a_file_of_another_class_names_both(tmp_path):
+    """Same blocks count, width, layout and prefix tokens, but another class, block path and hook point:
+    each named with the file's value and this model's."""
+    from sceneadapt.adapters import BackboneSpec
+
+    _, _, handle, _ = trained_handle("encoder_bf", width=48, layers=3)
+    path = save_adapters(handle, tmp_path / "a.safetensors")
+    other, _ = make_backbone("prenorm")  # 48-d, 3 blocks; read with one prefix token, as the file's
+    spec = BackboneSpec(blocks="blocks.*", hook="attn", layout="batch_first", prefix_tokens=1, width=48, num_blocks=3)
+    with pytest.raises(InputError) as e:
+        load_adapters(other, path, spec)
+    msg = str(e.value)
+    assert str(path) in msg and "trained on another backbone: class EncoderMotionModel in the file, PreNormTransformer here" in msg
+    assert "blocks 'encoder.layers.*' in the file, 'blocks.*' here" in msg and "hook 'self_attn' in the file, 'attn' here" in msg
