@@ -66,3 +66,31 @@ def test_fit_bar_describes_steps_not_negative_epochs(tiny_world: Path, tmp_path:
     bar._trainer = cli.trainer  # what Lightning sets when the run starts
     text = bar._get_train_description(0)
     assert "step 0/4" in text and "-2" not in text
+
+
+@pytest.mark.parametrize("name", ["fit", "validate", "test", "predict"])
+def test_lightning_commands_have_a_short_help_with_recipe_examples(name, capsys):
+    assert main([name, "--help"]) == 0
+    out = capsys.readouterr().out
+    examples = [line for line in out.splitlines() if line.startswith(f"  sceneadapt {name} -c recipes/")]
+    assert len(out.splitlines()) < 30 and 1 <= len(examples) <= 3
+    root = Path(__file__).resolve().parents[1]
+    assert all((root / line.split()[3]).is_file() for line in examples)  # the recipes named exist
+    assert f"sceneadapt {name} --help-all" in out and "--data.help HumanML3DDataModule" in out
+    assert f"sceneadapt {name} --model.help TextToMotion | Inbetweening | SceneAware" in out
+
+
+def test_help_all_is_lightnings_full_text(capsys):
+    try:
+        rc = main(["fit", "--help-all"])
+    except SystemExit as e:  # jsonargparse exits after printing its help
+        rc = e.code
+    out = capsys.readouterr().out
+    assert rc == 0 and "--trainer.accelerator" in out and len(out.splitlines()) > 100
+
+
+@pytest.mark.parametrize("argv", [["fit"], ["fit", "--trainer.max_steps=3"], ["validate"]])
+def test_no_recipe_is_one_line_saying_what_to_give(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "-c recipes/demo/stage0_t2m.yaml" in err and "fit.data" not in err

@@ -1,7 +1,8 @@
 """The ``sceneadapt`` console script.
 
 ``fit | validate | test | predict`` go to LightningCLI (omegaconf parser mode, subclass mode, so a
-recipe names its model and data classes). Every other subcommand is a module of this package,
+recipe names its model and data classes) through :mod:`sceneadapt.commands.train`, which gives them a
+short ``--help``. Every other subcommand is a module of this package,
 registered in :data:`COMMANDS`, that defines ``arguments(parser)`` and ``main(args) -> int``. Bad input
 anywhere surfaces as :class:`~sceneadapt.errors.InputError` and becomes one line on stderr with exit code 2.
 """
@@ -15,9 +16,10 @@ from typing import NamedTuple, Sequence
 
 from sceneadapt._version import __version__
 from sceneadapt.checks import OneLineArgumentParser, join_negative_values
+from sceneadapt.commands.train import SUBCOMMANDS as LIGHTNING_COMMANDS
 from sceneadapt.errors import InputError
 
-LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
+LIGHTNING_SUBCOMMANDS = tuple(LIGHTNING_COMMANDS)
 
 class Command(NamedTuple):
     """A subcommand: ``sceneadapt.commands.<module>`` defines ``arguments(parser)`` and ``main(args) -> int``."""
@@ -66,12 +68,6 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescript
         return super()._get_help_string(action)
 
 
-def _run_lightning(argv: Sequence[str]) -> int:
-    from sceneadapt.training.cli import run_lightning_cli
-
-    return run_lightning_cli(list(argv))
-
-
 def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sceneadapt", formatter_class=HelpFormatter,
@@ -83,7 +79,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("-V", "--version", action="version", version=f"sceneadapt {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in LIGHTNING_SUBCOMMANDS:
-        sub.add_parser(name, help=f"LightningCLI {name} (see `sceneadapt {name} --help`)", add_help=False)
+        sub.add_parser(name, help=LIGHTNING_COMMANDS[name].help, add_help=False)
     for name, command in COMMANDS.items():
         sub.add_parser(name, help=command.help, add_help=False)
     return p
@@ -100,7 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     name, rest = argv[0], argv[1:]
     try:
         if name in LIGHTNING_SUBCOMMANDS:
-            return _run_lightning(argv)
+            from sceneadapt.commands.train import run
+
+            return run(name, rest)
         if name not in COMMANDS:
             print(f"sceneadapt: unknown command {name!r} (try `sceneadapt --help`)", file=sys.stderr)
             return 2

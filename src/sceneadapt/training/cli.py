@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -225,6 +226,9 @@ def _one_line(msg: str) -> str:
     return msg.split(" - Expected a <class 'NoneType'>")[0]
 
 
+NO_RECIPE = "no model and data: give a recipe, e.g. -c recipes/demo/stage0_t2m.yaml (see --help)"
+
+
 def run_lightning_cli(args: list[str]) -> int:
     """Entry point used by :func:`sceneadapt.commands.main`; returns the process exit code."""
     from jsonargparse import ArgumentError
@@ -244,6 +248,9 @@ def run_lightning_cli(args: list[str]) -> int:
             raise
         _remove_new_dirs()
         msg = _one_line(str(e))
-        print(f"sceneadapt {args[0] if args else ''}: recipe error: {msg}", file=sys.stderr)
+        if re.search(r"arguments are required: \w+\.(data|model)", msg):  # nothing says what to train
+            print(f"sceneadapt {args[0] if args else ''}: error: {NO_RECIPE}", file=sys.stderr)
+        else:
+            print(f"sceneadapt {args[0] if args else ''}: recipe error: {msg}", file=sys.stderr)
         return 2
     return 0
