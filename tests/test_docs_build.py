@@ -86,9 +86,9 @@ def _facts_sections() -> set[str]:
 
 
 def test_the_sections_the_code_cites_exist():
-    """``docs/<page>.md, "<section>"`` and ``docs/facts.md §N`` in the code and the docs name a page and a
-    heading that are there (a heading may go on past the cited words: "No guidance at the pure-noise step
-    (the demo recipes)")."""
+    """``docs/<page>.md, "<section>"`` and ``docs/facts.md §N`` in the code and the docs, and
+    ``benchmarks/RESULTS.md, "<title>"`` in the docs, name a page and a heading that are there (a heading
+    may go on past the cited words: "No guidance at the pure-noise step (the demo recipes)")."""
     cite = re.compile(r'docs/([\w/]+)\.md,? "([^"<]+)"')
     section = re.compile(r"docs/facts\.md((?:,? ?§[\d.]+(?:,? (?:and )?)?)+)")
     files = [p for d in ("src", "tests", "benchmarks", "scripts") for p in (ROOT / d).rglob("*.py")]
@@ -104,4 +104,10 @@ def test_the_sections_the_code_cites_exist():
         for refs in section.findall(text):
             missing += [f"{path.relative_to(ROOT)}: docs/facts.md §{n}" for n in re.findall(r"§([\d.]+)", refs)
                         if n.rstrip(".") not in facts]
+    results = _headings(ROOT / "benchmarks" / "RESULTS.md")
+    for path in [ROOT / "README.md", *(ROOT / "docs").rglob("*.md")]:  # the pages cite measurements by title
+        for title in re.findall(r'RESULTS\.md`?,\s+"([^"]+)"', path.read_text()):
+            title = re.sub(r"\s+", " ", title)
+            if not any(h.startswith(title) for h in results):
+                missing.append(f"{path.relative_to(ROOT)}: benchmarks/RESULTS.md, {title!r}")
     assert not missing, "\n".join(missing)
