@@ -5,6 +5,8 @@ checkpoint made from its own weights; the one-line refusals on the way in."""
 from __future__ import annotations
 
 import json
+import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -151,3 +153,39 @@ def test_refusals_name_the_fault(tmp_path, capsys):
         TextToMotion(text_encoder="hash:16", backbone={**USER, "init_args": {"depth": 3}})
     with pytest.raises(InputError, match="lacks \\['nfeats', 'text_dim', 'latent_dim', 'backbone_spec'\\]"):
         TextToMotion(text_encoder="hash:16", backbone={"class_path": "tiny_backbones.EncoderMotionModel"})
+
+
+def _python_blocks(page: Path) -> dict[str, str]:
+    """``{"## heading": code}``: the one python block under each second-level heading of a page."""
+    sections = re.split(r"^(?=## )", page.read_text(), flags=re.M)
+    found = {s.splitlines()[0]: re.findall(r"^```python\n(.*?)^```$", s, flags=re.M | re.S) for s in sections}
+    return {heading: blocks[0] for heading, blocks in found.items() if len(blocks) == 1}
+
+
+def test_the_backbones_page_examples_run(tmp_path, monkeypatch):
+    """docs/backbones.md's Python, as written: the protocol's example class (importable by the class path the
+    page names), a Stage 0 checkpoint from its weights, SceneCo on it, and the training loop."""
+    import types
+
+    blocks = _python_blocks(Path(__file__).resolve().parents[1] / "docs" / "backbones.md")
+    monkeypatch.chdir(tmp_path)
+    write_room(tmp_path / "room.glb")
+    (tmp_path / "HumanML3D").mkdir()
+    np.save(tmp_path / "HumanML3D" / "Mean.npy", np.zeros(263, np.float32))
+    np.save(tmp_path / "HumanML3D" / "Std.npy", np.ones(263, np.float32))
+    models = types.ModuleType("my_pkg.models")
+    exec(compile(blocks["## The protocol"], "docs/backbones.md", "exec"), models.__dict__)
+    monkeypatch.setitem(sys.modules, "my_pkg", types.ModuleType("my_pkg"))
+    monkeypatch.setitem(sys.modules, "my_pkg.models", models)
+    torch.manual_seed(0)
+    torch.save(models.MyDenoiser(263, 16, width=64).state_dict(), tmp_path / "my_denoiser.pt")
+    exec(compile(blocks["## Bringing your model through every command"], "docs/backbones.md", "exec"), {})
+    assert type(load_stage(tmp_path / "stage0_mine.ckpt").backbone) is models.MyDenoiser
+    scope = dict(models.__dict__)
+    exec(compile(blocks["## SceneCo on your own model"], "docs/backbones.md", "exec"), scope)
+    assert scope["x0"].shape == (1, 40, 263) and (scope["x0"] - scope["bare"]).abs().max() < 1e-5  # identity at init
+    assert (tmp_path / "my_sceneco.safetensors").is_file()
+    before = [p.detach().clone() for p in scope["handle"].trainable_parameters()]
+    exec(compile(blocks["## A training loop"], "docs/backbones.md", "exec"), scope)
+    after = scope["handle"].trainable_parameters()
+    assert any(not torch.equal(a, b) for a, b in zip(before, after)) and torch.isfinite(scope["loss"])
