@@ -36,11 +36,16 @@ class _RecordingModel:
     def __init__(self):
         self.calls = []
 
-    def sample(self, texts, lengths, **kwargs):
+    def encode_text(self, texts):
         import torch
 
-        self.calls.append(kwargs)
-        return torch.zeros(len(texts), lengths[0], 263)
+        return torch.zeros(len(texts), 4)
+
+    def sample(self, conditions, lengths, sampling):
+        import torch
+
+        self.calls.append({"guidance": sampling.w_t, "guidance_interval": sampling.guidance_interval})
+        return torch.zeros(len(conditions.text_emb), lengths[0], 263)
 
     def to_joints(self, x):
         import torch
