@@ -9,6 +9,7 @@
   ``--trainer.devices``, ``--trainer.num_nodes``);
 - checkpoint files are written atomically (temp file + rename) by :class:`AtomicCheckpointIO`;
 - a recipe with an unknown key or a wrong type gives jsonargparse's message as one line, exit 2;
+- Lightning's lines a user cannot act on are left out (:mod:`sceneadapt.training.quiet`);
 - ``trainer.precision`` defaults to the machine's choice (:func:`sceneadapt.precision.lightning_precision`
   of ``auto``): ``bf16-mixed`` where the GPU, or else the CPU, multiplies bf16 natively, ``32-true``
   elsewhere; a recipe or ``--trainer.precision`` that names one wins.
@@ -33,6 +34,7 @@ from sceneadapt.io import atomic_path, load_torch_file
 from sceneadapt.stages.migrate import is_stage_class, migrate_init_args
 from sceneadapt.training.legacy_flags import migrate_cli_args
 from sceneadapt.training.predict_writer import MotionPredictionWriter
+from sceneadapt.training.quiet import FrozenPartsNote, quiet_lightning
 from sceneadapt.training.resume import LOG_VERSION_KEY, ExactResume
 from sceneadapt.training.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
 
@@ -79,6 +81,11 @@ class StepProgressBar(RichProgressBar):
         if trainer.max_steps is not None and trainer.max_steps > 0:
             text += f" · step {trainer.global_step}/{trainer.max_steps}"
         return f"{text:{len(self.validation_description)}}"
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
+        super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
+        if self.progress is not None and self.train_progress_bar_id is not None:  # the step count moves per batch
+            self.progress.update(self.train_progress_bar_id, description=self._get_train_description(trainer.current_epoch))
 
 
 class SceneAdaptCLI(LightningCLI):
@@ -194,6 +201,7 @@ def _trainer_defaults() -> dict[str, Any]:
             ),
             ExactResume(),
             ReleaseStartupLog(),
+            FrozenPartsNote(),  # no "modules in eval mode" warning for a backbone frozen by design
             MotionPredictionWriter(),  # `predict` writes <default_root_dir>/predictions/results.npz
         ],
         "plugins": [{"class_path": "sceneadapt.training.cli.AtomicCheckpointIO"}],
@@ -235,6 +243,7 @@ def run_lightning_cli(args: list[str]) -> int:
 
     warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python.*")
     warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)` is deprecated.*")
+    quiet_lightning()  # Lightning's lines a user cannot act on (training/quiet.py)
     _NEW_DIRS.clear()
     args = migrate_cli_args(list(args), lambda s: print(f"sceneadapt {args[0] if args else ''}: {s}", file=sys.stderr))
     try:
