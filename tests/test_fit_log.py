@@ -1,7 +1,7 @@
 """What ``sceneadapt fit`` prints is progress and results: no Lightning advertisement, no "GPU available:
 False" chatter, no model-summary precision note and no "modules in eval mode" warning for a backbone frozen
 by design, while the lines about the user's recipe stay and a module left in eval mode by mistake is still
-warned about."""
+warned about; without a progress bar, progress lines."""
 
 from __future__ import annotations
 
@@ -52,6 +52,9 @@ def test_a_stage1_fit_on_a_frozen_backbone_is_not_warned_about_its_eval_mode(sta
     log = run.stdout + run.stderr
     assert "eval" in run.stdout  # the summary still shows the backbone's mode
     assert not [line for line in log.splitlines() if any(c in line for c in CHATTER)]
+    # no bar (the recipe's enable_progress_bar: false, as make demo runs): progress lines instead
+    steps = [line for line in run.stderr.splitlines() if line.startswith("sceneadapt fit: step ")]
+    assert steps[-1].startswith("sceneadapt fit: step 4/4 (100%) · train/loss ") and len(steps) == 4
 
 
 def test_only_frozen_parts_in_eval_mode_are_by_design():

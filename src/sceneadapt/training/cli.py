@@ -36,6 +36,7 @@ from sceneadapt.training.legacy_flags import migrate_cli_args
 from sceneadapt.training.predict_writer import MotionPredictionWriter
 from sceneadapt.training.quiet import FrozenPartsNote, quiet_lightning
 from sceneadapt.training.resume import LOG_VERSION_KEY, ExactResume
+from sceneadapt.training.step_log import StepLog
 from sceneadapt.training.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
 
 
@@ -202,6 +203,7 @@ def _trainer_defaults() -> dict[str, Any]:
             ExactResume(),
             ReleaseStartupLog(),
             FrozenPartsNote(),  # no "modules in eval mode" warning for a backbone frozen by design
+            StepLog(),  # progress lines when the bar is off (a log file, make demo)
             MotionPredictionWriter(),  # `predict` writes <default_root_dir>/predictions/results.npz
         ],
         "plugins": [{"class_path": "sceneadapt.training.cli.AtomicCheckpointIO"}],
