@@ -1,4 +1,4 @@
-"""Guidance on an interval of noise levels (issue 15; Kynkäänniemi et al. 2024): inside the interval
+"""Guidance on an interval of noise levels (Kynkäänniemi et al. 2024): inside the interval
 every term runs and is combined; outside only the conditional (text) term runs and is returned as
 is; the term evaluations are counted; chunked and one-call evaluation agree."""
 

@@ -1,4 +1,4 @@
-"""Stage-level reuse across sampling steps (issue 15): Stage 2 text + scene sampling runs the ViT once
+"""Stage-level reuse across sampling steps: Stage 2 text + scene sampling runs the ViT once
 per sample, SceneCo's scene keys/values once per run, never CaKey's modulator under the all-zero
 keyframe mask, and gives the same motion (float tolerance) as the uncached path with CaKey evaluated."""
 
