@@ -415,3 +415,20 @@ def test_identity_at_initialisation_on_a_user_backbone():
             assert torch.equal(adapted, bare)
         else:
             assert ((adapted - bare) * valid).abs().max() < 1e-5
+
+
+def test_the_fused_path_switch_is_restored_under_a_stage_backbone():
+    """A stage's backbone keeps the fused path off with hooks of its own; adapters injected on it later
+    restore the switch in the opposite order, so it ends as it began, raised or not."""
+    from sceneadapt.backbones import BackboneClass, build_backbone
+
+    model = build_backbone(BackboneClass("tiny_backbones.UserDenoiser"), nfeats=263, text_dim=16).eval()
+    handle = inject(model, model.backbone_spec(), {"cakey": CaKeyConfig()})
+    inp = make_inputs()
+    with handle.conditions(**cond(inp)):
+        call(model, inp)
+    assert torch.backends.mha.get_fastpath_enabled()
+    with pytest.raises(RuntimeError, match="outside `handle.conditions"):
+        call(model, inp)
+    assert torch.backends.mha.get_fastpath_enabled()
+    handle.remove()

@@ -96,28 +96,32 @@ def test_the_pipeline_takes_the_user_backbone(runs, tmp_path):
     assert motion.joints.shape == (40, 22, 3) and finite(motion.joints)
 
 
-def test_evaluate_runs_on_the_user_backbone(runs, tiny_world, tmp_path):
+def evaluate(world: Path, tmp: Path, stage0: Path, stage2: Path, inbetween: dict) -> dict[str, dict]:
+    """``sceneadapt evaluate`` at tiny size (one replication of 32 samples, 2 steps, an evaluator trained one
+    step) over a Stage 0 checkpoint, a Stage 2 adapter file and the ``inbetween`` rows; the rows by role."""
     from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
     from sceneadapt.metrics.evaluator import ContrastiveEvaluator
 
     torch.manual_seed(0)
-    evaluator = tmp_path / "evaluator.ckpt"
-    edm = HumanML3DDataModule(str(tiny_world / "humanml3d"), batch_size=8, abs_root=False, text_encoder="hash:16")
-    _fit(ContrastiveEvaluator(text_encoder="hash:16", width=32, layers=1, heads=2, embed_dim=16), edm, tmp_path, 1
+    evaluator = tmp / "evaluator.ckpt"
+    edm = HumanML3DDataModule(str(world / "humanml3d"), batch_size=8, abs_root=False, text_encoder="hash:16")
+    _fit(ContrastiveEvaluator(text_encoder="hash:16", width=32, layers=1, heads=2, embed_dim=16), edm, tmp, 1
          ).save_checkpoint(evaluator)
-    out = tmp_path / "report"
-    recipe = tmp_path / "eval.yaml"
+    out, recipe = tmp / "report", tmp / "eval.yaml"
     recipe.write_text(yaml.safe_dump({
-        "data": {"world": str(tiny_world)}, "evaluator": str(evaluator), "stage0": str(runs["stage0"]),
-        "evalset": {"path": str(tmp_path / "evalset.json"), "num": 32, "seed": 0, "split": "train"},
+        "data": {"world": str(world)}, "evaluator": str(evaluator), "stage0": str(stage0),
+        "evalset": {"path": str(tmp / "evalset.json"), "num": 32, "seed": 0, "split": "train"},
         "sampling": {"steps": 2, "w_t": 2.5, "batch_size": 32}, "w_s": [1.0],
         "protocol": {"replications": 1, "num_samples": 32, "seed": 0},
-        "scene": {"sceneadapt": str(runs["stage2"]), "scene_term": False},
-        "inbetween": {"keyframe_stride": 20, "cakey": str(runs["stage1"])},
+        "scene": {"sceneadapt": str(stage2), "scene_term": False}, "inbetween": inbetween,
         "scene_inbetween": {"enabled": False}, "out": str(out)}))
     assert main(["evaluate", "-c", str(recipe), "--quiet"]) == 0
-    res = json.loads((out / "results.json").read_text())
-    rows = {r["role"]: r for r in res["tables"]["scene_t2m"] + res["tables"]["inbetween"]}
+    tables = json.loads((out / "results.json").read_text())["tables"]
+    return {r["role"]: r for r in tables["scene_t2m"] + tables["inbetween"]}
+
+
+def test_evaluate_runs_on_the_user_backbone(runs, tiny_world, tmp_path):
+    rows = evaluate(tiny_world, tmp_path, runs["stage0"], runs["stage2"], {"keyframe_stride": 20, "cakey": str(runs["stage1"])})
     assert {"stage0", "sceneadapt", "cakey"} <= set(rows)
     assert all(np.isfinite(rows[r]["metrics"]["fid"]["mean"]) for r in ("stage0", "sceneadapt"))
 

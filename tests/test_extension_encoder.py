@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
-from test_extension_backbone import EXTENT, fit
+from test_extension_backbone import EXTENT, evaluate, fit
 from tiny_encoders import ConvGridConfig, ConvGridEncoder
 from tiny_stage_files import finite, write_room, write_stage0
 
@@ -66,29 +65,8 @@ def test_generate_and_evaluate_read_the_room_through_it(run, tiny_world, tmp_pat
     assert main(["generate", "--ckpt", str(run["stage0"]), "--adapters", str(run["stage2"]), "--scene", str(room),
                  "--text", "walk", "--seconds", "2", "--steps", "2", "--video", "none", "--out", str(tmp_path / "g")]) == 0
     assert finite(np.load(tmp_path / "g" / "sample00_joints.npy"))
-    from evaluate_fixtures import _fit
-
-    from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
-    from sceneadapt.metrics.evaluator import ContrastiveEvaluator
-
-    torch.manual_seed(0)
-    evaluator = tmp_path / "evaluator.ckpt"
-    edm = HumanML3DDataModule(str(tiny_world / "humanml3d"), batch_size=8, abs_root=False, text_encoder="hash:16")
-    _fit(ContrastiveEvaluator(text_encoder="hash:16", width=32, layers=1, heads=2, embed_dim=16), edm, tmp_path, 1
-         ).save_checkpoint(evaluator)
-    out = tmp_path / "report"
-    recipe = tmp_path / "eval.yaml"
-    recipe.write_text(yaml.safe_dump({
-        "data": {"world": str(tiny_world)}, "evaluator": str(evaluator), "stage0": str(run["stage0"]),
-        "evalset": {"path": str(tmp_path / "evalset.json"), "num": 32, "seed": 0, "split": "train"},
-        "sampling": {"steps": 2, "w_t": 2.5, "batch_size": 32}, "w_s": [1.0],
-        "protocol": {"replications": 1, "num_samples": 32, "seed": 0},
-        "scene": {"sceneadapt": str(run["stage2"]), "scene_term": False},
-        "inbetween": {"imputation": False}, "scene_inbetween": {"enabled": False}, "out": str(out)}))
-    assert main(["evaluate", "-c", str(recipe), "--quiet"]) == 0
-    rows = {r["role"]: r for r in json.loads((out / "results.json").read_text())["tables"]["scene_t2m"]}
+    rows = evaluate(tiny_world, tmp_path, run["stage0"], run["stage2"], {"imputation": False})
     assert np.isfinite(rows["sceneadapt"]["metrics"]["cfr"]["mean"])
-
 
 def test_the_registry_holds_the_voxel_vit_and_refuses_by_name():
     assert get_scene_encoder("VoxelViT", "here").module_cls is VoxelViT

@@ -158,9 +158,9 @@ class AdapterHandle(nn.Module):
                 anc = model.get_submodule(".".join(parts[:k]))
                 guarded[id(anc)] = anc
             guarded[id(block)] = block
-        for mod in guarded.values():
+        for mod in guarded.values():  # restored first among the forward hooks: the last to turn it off, the first back
             self._hooks.append(mod.register_forward_pre_hook(self._fastpath_off))
-            self._hooks.append(mod.register_forward_hook(self._fastpath_restore, always_call=True))
+            self._hooks.append(mod.register_forward_hook(self._fastpath_restore, always_call=True, prepend=True))
 
     def _fastpath_off(self, module: nn.Module, args: Any) -> None:
         if not self._fastpath_saved and self._ctx is not None:
