@@ -147,6 +147,14 @@ def test_a_stage0_checkpoint_from_the_models_own_weights(tmp_path):
 
 
 def test_refusals_name_the_fault(tmp_path, capsys):
+    from tiny_stage_files import write_stage0
+
+    ckpt = torch.load(write_stage0(tmp_path / "s0.ckpt"), weights_only=True)
+    assert ckpt["sceneadapt_backbone"] == "sceneadapt.backbones.MDM"
+    torch.save({**ckpt, "sceneadapt_backbone": "tiny_backbones.UserDenoiser"}, tmp_path / "relabelled.ckpt")
+    with pytest.raises(InputError, match="records a tiny_backbones.UserDenoiser backbone but its hyperparameters build "
+                                         "sceneadapt.backbones.MDM"):
+        load_stage(tmp_path / "relabelled.ckpt")
     other = tmp_path / "other.ckpt"
     torch.save({"state_dict": {"w": torch.zeros(1)}, "hyper_parameters": {"_class_path": "my_pkg.MyModule", "lr": 1.0}}, other)
     with pytest.raises(InputError, match="holds my_pkg.MyModule, not a Stage 0 checkpoint.*docs/backbones.md"):
