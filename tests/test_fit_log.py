@@ -12,7 +12,7 @@ import torch
 import yaml
 from test_cli_stages import RECIPE, _sceneadapt
 
-from sceneadapt.training.quiet import frozen_by_design
+from sceneadapt.training.quiet import frozen_by_design, one_line_warnings
 
 CHATTER = ("💡", "litlogger", "litmodels", "module(s) in eval mode", "GPU available: False", "TPU available: False",
            "is not supported by the model summary")
@@ -68,3 +68,13 @@ def test_only_frozen_parts_in_eval_mode_are_by_design():
     net[0].train()
     stray = torch.nn.Sequential(net, torch.nn.Dropout().eval())  # a parameter-free module in eval outside it
     assert frozen_by_design(stray) is None
+
+
+def test_a_warning_that_stays_is_one_line_naming_the_command(monkeypatch):
+    import warnings
+
+    monkeypatch.setattr(warnings, "formatwarning", warnings.formatwarning)  # restored after the test
+    one_line_warnings("fit")
+    text = warnings.formatwarning("data/world/trumans: the val split\n has no clips", UserWarning, "/x/trumans.py", 429,
+                                  "return self._loader()")
+    assert text == "sceneadapt fit: warning: data/world/trumans: the val split has no clips\n"

@@ -34,7 +34,7 @@ from sceneadapt.io import atomic_path, load_torch_file
 from sceneadapt.stages.migrate import is_stage_class, migrate_init_args
 from sceneadapt.training.legacy_flags import migrate_cli_args
 from sceneadapt.training.predict_writer import MotionPredictionWriter
-from sceneadapt.training.quiet import FrozenPartsNote, quiet_lightning
+from sceneadapt.training.quiet import FrozenPartsNote, one_line_warnings, quiet_lightning
 from sceneadapt.training.resume import LOG_VERSION_KEY, ExactResume
 from sceneadapt.training.step_log import StepLog
 from sceneadapt.training.run_guard import ReleaseStartupLog, StartupLog, check_ckpt_path, check_run_config
@@ -246,6 +246,7 @@ def run_lightning_cli(args: list[str]) -> int:
     warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python.*")
     warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)` is deprecated.*")
     quiet_lightning()  # Lightning's lines a user cannot act on (training/quiet.py)
+    one_line_warnings(args[0] if args else "fit")
     _NEW_DIRS.clear()
     args = migrate_cli_args(list(args), lambda s: print(f"sceneadapt {args[0] if args else ''}: {s}", file=sys.stderr))
     try:

@@ -1,6 +1,7 @@
 """Lightning's lines a user of ``sceneadapt fit | validate | test | predict`` cannot act on, left out of the log.
 
-Only these, matched exactly, so that every line about the user's recipe, data or machine stays:
+The warnings that stay are one line each (:func:`one_line_warnings`). Left out are only these, matched
+exactly, so that every line about the user's recipe, data or machine stays:
 
 - the advertisements (``💡 Tip: ... litlogger`` / ``litmodels``);
 - ``GPU available: False, used: False`` and ``TPU available: False, using: 0 TPU cores`` (nothing there);
@@ -39,6 +40,17 @@ def quiet_lightning() -> None:
             if not any(isinstance(f, LeaveOut) for f in handler.filters):
                 handler.addFilter(LeaveOut())
     warnings.filterwarnings("ignore", message=SUMMARY_PRECISION)
+
+
+def one_line_warnings(command: str) -> None:
+    """Python warnings as ``sceneadapt COMMAND: warning: MESSAGE``: the message alone, without the file,
+    line and source line of the code that raised it (the message names what to look at)."""
+
+    def formatwarning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                      line: str | None = None) -> str:
+        return f"sceneadapt {command}: warning: {' '.join(str(message).split())}\n"
+
+    warnings.formatwarning = formatwarning
 
 
 def frozen_by_design(module: Any) -> int | None:
