@@ -107,7 +107,8 @@ class MotionDiffusionModule(L.LightningModule):
         losses: the loss's λs (:class:`~sceneadapt.diffusion.LossConfig`).
         sampling: ``predict_step``'s sampler, steps and guidance (:class:`~sceneadapt.diffusion.SamplingConfig`).
 
-    Subclasses implement ``training_step``; validation computes the same loss on the val split. The
+    Subclasses implement ``training_step`` and ``denoiser`` (how their conditions become the denoiser that
+    :meth:`sample`, the one sampling entry, runs); validation computes the same loss on the val split. The
     hyperparameters saved are the concrete class's arguments, configs as plain dicts (:meth:`save_config`).
     """
 
