@@ -37,8 +37,8 @@ The loops run without autograd: under ``torch.inference_mode`` (results are infe
 ``.clone()`` them before using them in autograd), or, with ``autocast_dtype`` (e.g. bf16 on CPU or
 GPU), under ``torch.no_grad`` inside ONE autocast region for the whole loop, because autocast's cache
 of bf16 weight copies is inactive under inference mode and is cleared when a region exits: this way
-the weights are cast once per sampling run instead of once per step (measured here: -30% CPU time
-per MDM call at B = 1, -10..20% at B = 8). The update arithmetic stays in float32 either way.
+the weights are cast once per sampling run instead of once per step. The update arithmetic stays in
+float32 either way.
 """
 
 from __future__ import annotations
@@ -243,20 +243,10 @@ def _no_grad_region(device: torch.device, autocast_dtype: torch.dtype | None) ->
 
 
 def p_sample_loop(
-    denoise_fn: DenoiseFn,
-    shape: tuple[int, ...],
-    schedule: DiffusionSchedule,
-    *,
-    cond: Any = None,
-    steps: int | None = None,
-    spacing: str = "uniform",
-    impute: Imputation | None = None,
-    warp: KeyframeWarp | StartAnchor | None = None,
-    noise: Tensor | None = None,
-    generator: Noise = None,
-    device: torch.device | str | None = None,
-    autocast_dtype: torch.dtype | None = None,
-    progress: bool = True,
+    denoise_fn: DenoiseFn, shape: tuple[int, ...], schedule: DiffusionSchedule, *, cond: Any = None,
+    steps: int | None = None, spacing: str = "uniform", impute: Imputation | None = None,
+    warp: KeyframeWarp | StartAnchor | None = None, noise: Tensor | None = None, generator: Noise = None,
+    device: torch.device | str | None = None, autocast_dtype: torch.dtype | None = None, progress: bool = True,
 ) -> Tensor:
     """Ancestral DDPM sampling (MDM's ``p_sample_loop``, ``clip_denoised=False``).
 
@@ -290,21 +280,10 @@ def p_sample_loop(
 
 
 def ddim_sample_loop(
-    denoise_fn: DenoiseFn,
-    shape: tuple[int, ...],
-    schedule: DiffusionSchedule,
-    *,
-    cond: Any = None,
-    steps: int | None = None,
-    spacing: str = "uniform",
-    eta: float = 0.0,
-    impute: Imputation | None = None,
-    warp: KeyframeWarp | StartAnchor | None = None,
-    noise: Tensor | None = None,
-    generator: Noise = None,
-    device: torch.device | str | None = None,
-    autocast_dtype: torch.dtype | None = None,
-    progress: bool = True,
+    denoise_fn: DenoiseFn, shape: tuple[int, ...], schedule: DiffusionSchedule, *, cond: Any = None,
+    steps: int | None = None, spacing: str = "uniform", eta: float = 0.0, impute: Imputation | None = None,
+    warp: KeyframeWarp | StartAnchor | None = None, noise: Tensor | None = None, generator: Noise = None,
+    device: torch.device | str | None = None, autocast_dtype: torch.dtype | None = None, progress: bool = True,
 ) -> Tensor:
     """DDIM sampling (``eta = 0``: deterministic; ``eta = 1``: DDPM-like noise). Arguments as
     :func:`p_sample_loop`; returns the ``(B, T, F)`` float32 sample."""
@@ -324,20 +303,10 @@ def ddim_sample_loop(
 
 
 def dpmpp_2m_sample_loop(
-    denoise_fn: DenoiseFn,
-    shape: tuple[int, ...],
-    schedule: DiffusionSchedule,
-    *,
-    cond: Any = None,
-    steps: int | None = None,
-    spacing: str = "uniform",
-    impute: Imputation | None = None,
-    warp: KeyframeWarp | StartAnchor | None = None,
-    noise: Tensor | None = None,
-    generator: Noise = None,
-    device: torch.device | str | None = None,
-    autocast_dtype: torch.dtype | None = None,
-    progress: bool = True,
+    denoise_fn: DenoiseFn, shape: tuple[int, ...], schedule: DiffusionSchedule, *, cond: Any = None,
+    steps: int | None = None, spacing: str = "uniform", impute: Imputation | None = None,
+    warp: KeyframeWarp | StartAnchor | None = None, noise: Tensor | None = None, generator: Noise = None,
+    device: torch.device | str | None = None, autocast_dtype: torch.dtype | None = None, progress: bool = True,
 ) -> Tensor:
     """DPM-Solver++(2M) in the x0 (data-prediction) form: deterministic, one denoiser call per step,
     second order (module docstring). Arguments as :func:`p_sample_loop`; returns ``(B, T, F)`` float32."""
