@@ -87,7 +87,7 @@ def _facts_sections() -> set[str]:
 
 def test_the_sections_the_code_cites_exist():
     """``docs/<page>.md, "<section>"`` and ``docs/facts.md §N`` in the code and the docs, and
-    ``benchmarks/RESULTS.md, "<title>"`` in the docs, name a page and a heading that are there (a heading
+    ``benchmarks/RESULTS.md, "<title>"`` anywhere, name a page and a heading that are there (a heading
     may go on past the cited words: "No guidance at the pure-noise step (the demo recipes)")."""
     cite = re.compile(r'docs/([\w/]+)\.md,? "([^"<]+)"')
     section = re.compile(r"docs/facts\.md((?:,? ?§[\d.]+(?:,? (?:and )?)?)+)")
@@ -105,9 +105,10 @@ def test_the_sections_the_code_cites_exist():
             missing += [f"{path.relative_to(ROOT)}: docs/facts.md §{n}" for n in re.findall(r"§([\d.]+)", refs)
                         if n.rstrip(".") not in facts]
     results = _headings(ROOT / "benchmarks" / "RESULTS.md")
-    for path in [ROOT / "README.md", *(ROOT / "docs").rglob("*.md")]:  # the pages cite measurements by title
-        for title in re.findall(r'RESULTS\.md`?,\s+"([^"]+)"', path.read_text()):
-            title = re.sub(r"\s+", " ", title)
+    recipes = list((ROOT / "recipes").rglob("*.yaml"))
+    for path in [*files, *recipes]:  # code, recipes and pages cite measurements by title
+        for title in re.findall(r'RESULTS\.md`?[,:]?\s+(?:#\s*)?\(?"([^"{<]+)"', path.read_text()):
+            title = re.sub(r"\s+", " ", re.sub(r"\s+#\s+", " ", title))  # a title wrapped over comment lines
             if not any(h.startswith(title) for h in results):
                 missing.append(f"{path.relative_to(ROOT)}: benchmarks/RESULTS.md, {title!r}")
     assert not missing, "\n".join(missing)

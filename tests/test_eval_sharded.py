@@ -119,7 +119,7 @@ def tiny_eval(tiny_world: Path, tmp_path_factory) -> dict:
 @pytest.mark.ddp
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="two CPU processes need two cores (--devices refuses more)")
 def test_two_gloo_processes_write_what_one_process_writes(tiny_eval):
-    """The must-show: ``--devices 2`` on the CPU (two processes, gloo) gives the same results.json, bitwise, and
+    """``--devices 2`` on the CPU (two processes, gloo) gives the same results.json, bitwise, and
     the same sample files as one process; both ranks ran shards, and the shard records are gone afterwards."""
     root = tiny_eval["root"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}

@@ -83,7 +83,7 @@ def test_results_schema_rows_and_finite_values(run, capsys):
     assert gt["mjpe_key_local"]["mean"] == 0.0 and imputation["mjpe_key_local"]["mean"] < 1e-5
     assert {c["status"] for c in res["claims"]} <= {"reproduced", "within noise", "not reproduced", "not evaluated"}
     # + the world's two checks and Table 4's claim
-    # + the halving and w_s = 0 claims of the sweep (issue 14)
+    # + the halving and w_s = 0 claims of the sweep
     # with the single-stage ablation (found from its adapter kinds) and the stride ablation (its training record)
     # + the scene term's premise (the no-text rows), + the start-pose check of every generated row, + the
     # world's furniture share (the embedded world has a layout)

@@ -137,7 +137,7 @@ def test_world_table4_and_single_stage_claims_come_from_the_same_table():
 
 
 def test_table1_shape_ablation_and_any_of_claims():
-    """Issue 14's must-shows as claims: CFR halved over the sweep with intervals apart, w_s = 0 keeping
+    """The paper's claims the demo checks: CFR halved over the sweep with intervals apart, w_s = 0 keeping
     Stage 0's R-P@3, patch tokens beating the class token on CFR, and the dense CaKey losing FID *or* R-P."""
     halved = check_claims(_scene_rows({0.0: 0.30, 1.0: 0.2, 2.0: 0.14}), [])
     assert _status(halved, "Scene guidance halves collisions") == "reproduced"

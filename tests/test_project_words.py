@@ -1,5 +1,5 @@
 """The repository speaks of the project only: what it is, how to use it, what it measured. How the work went
-(sessions, issues, must-shows, branch names, commit hashes) lives in git history, not in its files."""
+(its dated steps, the tasks it answered, branch names, commit hashes) lives in git history, not in its files."""
 
 from __future__ import annotations
 
@@ -13,8 +13,9 @@ ROOT = Path(__file__).resolve().parents[1]
 HISTORY = re.compile(r"\b(" + "|".join(["sess" + "ions?", "iss" + "ues?", "must" + r"[- ]shows?"]) + r")\b", re.I)
 # uses of the words that are about the project itself
 ALLOWED = [
-    re.compile(r"scope\s*=\s*[\"']" + "sess" + r"ion[\"']"),  # pytest's session-scoped fixtures
-    re.compile(r"requests?\." + "Sess" + "ion"),  # an HTTP session object
+    re.compile(r"scope\s*=\s*[\"']" + "sess" + r"ion[\"']"),  # pytest's fixtures scoped to the whole run
+    re.compile(r"requests?\." + "Sess" + "ion"),  # an HTTP client object
+    re.compile("Python " + "sess" + "ion", re.I),  # an interactive interpreter
 ]
 VENDORED = {"src/sceneadapt/export/assets/three.module.min.js"}  # three.js, as released
 HASH = re.compile(r"\b(commit|branch)\b[^\n]{0,20}\b[0-9a-f]{7,40}\b", re.I)
@@ -53,6 +54,7 @@ def test_the_check_sees_history_and_spares_fixtures():
     assert _hits("Measured in " + "sess" + "ion 12.")
     assert _hits("as the " + "iss" + "ue asks")
     assert _hits("the " + "must" + "-show holds")
-    assert _hits("see " + "commit 557d3f2")
+    assert _hits("see " + "commit " + "557d" + "3f2")
     assert not _hits('@pytest.fixture(scope="' + "sess" + 'ion")')
     assert not _hits("the leading foot; an unbroken chain")
+    assert not _hits("run() in a Python " + "sess" + "ion")

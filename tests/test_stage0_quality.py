@@ -25,7 +25,7 @@ every run tried, x0 or EDM parameterisation, 500 or 800 steps) and wave came and
 (0 to 0.75): at this budget they are not learnt, and a test of them is a coin toss. So the test
 asserts the families the recipe learns with margin, walk, turn and circle each right in at least
 half the samples (lowest measured rate 0.75); jump and wave are measured on the demo's Stage 0
-(benchmarks/bench_stage0_quality.py; benchmarks/RESULTS.md, "Stage 0 quality test").
+(benchmarks/bench_stage0_quality.py; benchmarks/RESULTS.md, "The Stage 0 quality test").
 """
 
 from __future__ import annotations

@@ -130,8 +130,8 @@ def cfr_by_text_kind(results: dict, out: Path) -> list[dict] | None:
     flag in ``clips.csv``) or keeps it in place: ``[{name, locomotion: (cfr, samples), in_place: (cfr, samples),
     displacement: {locomotion: m, in_place: m}}]`` (mean pelvis start-to-end distance; None without saved joints).
 
-    Pooled CFR mixes effects of scene guidance that can cancel (benchmarks/RESULTS.md, "make demo-full end to
-    end"): fewer collisions on the way somewhere, less travel, and in-place texts that start to move. None when
+    Pooled CFR mixes effects of scene guidance that can cancel (benchmarks/RESULTS.md, "`make demo-full`"):
+    fewer collisions on the way somewhere, less travel, and in-place texts that start to move. None when
     the world does not flag its clips."""
     table = _clip_table(results)
     if not table or "locomotion" not in table[0]:

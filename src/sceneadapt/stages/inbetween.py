@@ -14,29 +14,20 @@ Adapters (``adapter=``):
   by the clean keyframes, in training and at every sampling step, and x̂0 is imputed at keyframes.
 
 ``keyframe_loss_weight`` (default 0: the paper's loss) adds ``λ_key · L_key``, the loss over the keyframe
-rows alone (:meth:`Inbetweening.keyframe_loss`).
-Keyframe rows are ~5% of the frames, so under the plain Stage 0 loss the adapter's gradient is mostly
-about the frames in between and keyframe fidelity comes late (the paper trains 200k steps); the CPU
-demo recipe (800 steps) weights them up. Measured in benchmarks/RESULTS.md ("Demo recipes: learning-rate schedule and the Stage 1
-keyframe term").
+rows alone (:meth:`Inbetweening.keyframe_loss`): keyframe rows are a few percent of the frames, so under the
+plain loss keyframe fidelity comes late (the paper trains 200k steps); a short CPU run weights them up.
 
-``keyframe_loss_t_weighting`` (default ``"uniform"``: every t alike, as the Stage 0 loss) can weight
-``L_key`` per clip by EDM's ``λ(σ) = 1 / c_out(t)²`` (Karras et al. 2022, eq. 8; mean 1 over t) instead:
-the sampled keyframes are the last steps' x̂0, which the network (and CaKey through it) moves by
-``c_out · F`` only, so a keyframe error ε of x̂0 at low noise is an error ε / c_out of the network's
-output; uniform weights in x̂0 weigh that output least where it decides the final keyframes
-(c_out = 0.041 at t = 0 against ≤ 0.2 above t = 15 on the demo's EDM Stage 0). With MDM's x0 output
-c_out ≡ 1 and both weightings are the same. Measured on the demo models: a small gain on top of
-``rollout_prob`` (sampled keyframes 0.309 → 0.286 m, one seed), the rollout being the main lever.
+``keyframe_loss_t_weighting`` (default ``"uniform"``) can weight ``L_key`` per clip by EDM's
+``λ(σ) = 1 / c_out(t)²`` (Karras et al. 2022, eq. 8): the sampled keyframes are the last steps' x̂0, which the
+network moves by ``c_out · F`` only, so uniform weights in x̂0 weigh the output least where it decides the final
+keyframes. With MDM's x0 output c_out ≡ 1 and both weightings are the same.
 
-``rollout_prob`` (default 0: the paper's q_sample inputs) trains that share of each batch on the
-sampler's own inputs instead (:meth:`Inbetweening.rollout_inputs`). Training only ever shows the
-network x_t drawn around the *true* clip, whose keyframe rows already hold the right global root; the
-sampler's x_t hold its own earlier x̂0, and the network, which trusts x_t more the lower the noise,
-carries their error along: on the demo models the keyframes' x̂0 error is ≤ 0.21 m at every t given
-q_sample'd clips, but grows from 0.21 m to 0.51 m along a DDIM run (benchmarks/RESULTS.md, "Issue 13:
-where CaKey's global keyframe error comes from"). The remedy is the exposure-bias one (scheduled
-sampling; Ning et al. 2023 for diffusion): build x_t as the sampler would and keep the target x0.
+``rollout_prob`` (default 0: the paper's q_sample inputs) trains that share of each batch on the sampler's own
+inputs (:meth:`Inbetweening.rollout_inputs`): training shows x_t drawn around the *true* clip, the sampler's x_t
+hold its own earlier x̂0, whose keyframe error the network carries along. The remedy is the exposure-bias one
+(scheduled sampling; Ning et al. 2023 for diffusion): build x_t as the sampler would, keep the target x0.
+Measured in benchmarks/RESULTS.md ("Learning-rate schedule and the Stage 1 keyframe term"; "CaKey's keyframe
+error along a sampling run, and `rollout_prob`").
 
 MDM's imputation baseline needs no training: ``TextToMotion.sample(Conditions(text_emb=, keyframes=, key_mask=), lengths)``.
 """

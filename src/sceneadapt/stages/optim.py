@@ -19,7 +19,7 @@ class OptimConfig(Config):
     """AdamW at ``lr`` with ``weight_decay`` (the paper: 1e-4, constant). ``warmup_steps`` ramps the rate
     up linearly; ``decay="cosine"`` takes it down to ``min_lr_ratio * lr`` at ``trainer.max_steps``
     (nanoGPT's 0.1): short CPU runs (the demo recipes) converge much further with both than at a
-    constant rate (benchmarks/RESULTS.md, "Demo recipes: learning-rate schedule")."""
+    constant rate (benchmarks/RESULTS.md, "Learning-rate schedule and the Stage 1 keyframe term")."""
 
     lr: float = 1e-4
     weight_decay: float = 0.0

@@ -11,8 +11,8 @@ Training mixes, every step (``SceneAdaptDataModule`` yields ``{"scene": ..., "pr
 
 ``keyframe_free_prob`` (default 0: the paper) gives that share of the scene samples an all-zero keyframe
 mask. Text + scene sampling has no keyframes, a case the paper's Stage 2 never trains; its stride
-ablation (sparser keyframes, more scene-awareness) points the same way. Both demo recipes use 0.5: with it
-the no-text scene model learns to avoid the scene (benchmarks/RESULTS.md, "Session 10", "Session 14").
+ablation (sparser keyframes, more scene-awareness) points the same way; the demo recipes use 0.5
+(benchmarks/RESULTS.md, "The quick demo's Stage 2: 1,000 steps, half the scene samples keyframe-free").
 
 Frozen: MDM and CaKey. Trained: SceneCo and the voxel ViT. ``adapters=None`` is the paper's
 "w/o inbetweening" ablation (SceneCo on the bare Stage 0 model; no keyframes then reach the model,

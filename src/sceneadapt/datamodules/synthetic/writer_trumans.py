@@ -19,8 +19,8 @@ turning to face it (``FACE_KINDS``); the motion slows and stops before obstacles
 action ``ACTION_PROB`` of the time (:data:`SCENE_ACTIONS`: waves, stretches, bows, kicks, jumps in
 place...; :func:`splice_action`), as TRUMANS's captures walk to an object and act there: a corpus of
 walks alone teaches a scene-conditional model that a scene means walking, which scene guidance then
-amplifies into travel for texts that should stay in place (benchmarks/RESULTS.md, "`make demo` with
-the EDM Stage 0"). Every sequence is checked against
+amplifies into travel for texts that should stay in place (benchmarks/RESULTS.md,
+"Embedded world: rooms, detours, collisions and local grid coverage"). Every sequence is checked against
 its room's clearance map (all 22 joints, every frame: >= 4 cm from any occupied column, over all
 heights), so CFR is 0 by construction; the tests confirm it with ``SDFGrid``.
 """
