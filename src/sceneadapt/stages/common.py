@@ -183,8 +183,8 @@ class MotionDiffusionModule(L.LightningModule):
             torch.allclose(self.mean.cpu(), mean) and torch.allclose(self.std.cpu(), std)
         ):
             raise InputError("datamodule", "normalisation statistics differ from the ones this model was trained with "
-                                           "(to fine-tune on other data use sceneadapt.training.FineTune: docs/usage.md, "
-                                           "'Fine-tuning on other data')")
+                                           "(to fine-tune on other data use sceneadapt.training.FineTune: "
+                                           "docs/usage.md, 'Fine-tuning on other data')")
         self.mean.copy_(mean)
         self.std.copy_(std)
         if getattr(dm, "abs_root", self.abs_root) != self.abs_root:
