@@ -33,8 +33,8 @@ The loops only ever ask the denoiser for x̂0, so any parameterisation converted
 guidance works with all of them. Which steps they visit is the schedule's respacing
 (:func:`~sceneadapt.diffusion.schedule.space_timesteps`, ``spacing=``; docs/sampling.md).
 
-The loops run without autograd: under ``torch.inference_mode`` (results are inference tensors:
-``.clone()`` them before using them in autograd), or, with ``autocast_dtype`` (e.g. bf16 on CPU or
+The loops run without autograd unless asked (``grad=True``, for noise optimisation): under ``torch.inference_mode``
+(results are inference tensors: ``.clone()`` them before using them in autograd), or, with ``autocast_dtype`` (e.g. bf16 on CPU or
 GPU), under ``torch.no_grad`` inside ONE autocast region for the whole loop, because autocast's cache
 of bf16 weight copies is inactive under inference mode and is cleared when a region exits: this way
 the weights are cast once per sampling run instead of once per step. The update arithmetic stays in
@@ -231,10 +231,14 @@ def _x0_at(denoise_fn: DenoiseFn, x: Tensor, spaced: DiffusionSchedule, i: int, 
     return x0 if impute is None else impute.apply(x0)
 
 
-def _no_grad_region(device: torch.device, autocast_dtype: torch.dtype | None) -> contextlib.ExitStack:
-    """inference_mode, or no_grad + one autocast region spanning the loop (see the module doc)."""
+def _no_grad_region(device: torch.device, autocast_dtype: torch.dtype | None, grad: bool = False) -> contextlib.ExitStack:
+    """inference_mode, or no_grad + one autocast region spanning the loop (see the module doc); with ``grad``
+    autograd stays on (only the autocast region, if any), so the sample is differentiable in ``noise``."""
     stack = contextlib.ExitStack()
-    if autocast_dtype is None:
+    if grad:
+        if autocast_dtype is not None:
+            stack.enter_context(torch.autocast(device.type, dtype=autocast_dtype))
+    elif autocast_dtype is None:
         stack.enter_context(torch.inference_mode())
     else:
         stack.enter_context(torch.no_grad())
@@ -247,6 +251,7 @@ def p_sample_loop(
     steps: int | None = None, spacing: str = "uniform", impute: Imputation | None = None,
     warp: KeyframeWarp | StartAnchor | None = None, noise: Tensor | None = None, generator: Noise = None,
     device: torch.device | str | None = None, autocast_dtype: torch.dtype | None = None, progress: bool = True,
+    grad: bool = False,
 ) -> Tensor:
     """Ancestral DDPM sampling (MDM's ``p_sample_loop``, ``clip_denoised=False``).
 
@@ -263,12 +268,14 @@ def p_sample_loop(
         generator: a ``torch.Generator`` for the batch or a :class:`SampleNoise` (one stream per sample).
         autocast_dtype: e.g. ``torch.bfloat16`` to run the denoiser under autocast on CPU or GPU.
         progress: show a tqdm bar.
+        grad: run with autograd on (noise optimisation, :mod:`~sceneadapt.diffusion.noise_opt`): the sample
+            is differentiable in ``noise`` and in the denoiser's parameters.
 
     Returns:
         ``(B, T, F)`` float32 sample ``x_0``.
     """
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
-    with _no_grad_region(x.device, autocast_dtype):
+    with _no_grad_region(x.device, autocast_dtype, grad):
         for i in _reverse_steps(spaced, "DDPM", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             mean, _, log_var = spaced.q_posterior_mean_variance(x0, x, i)  # i: one step for the batch
@@ -284,13 +291,14 @@ def ddim_sample_loop(
     steps: int | None = None, spacing: str = "uniform", eta: float = 0.0, impute: Imputation | None = None,
     warp: KeyframeWarp | StartAnchor | None = None, noise: Tensor | None = None, generator: Noise = None,
     device: torch.device | str | None = None, autocast_dtype: torch.dtype | None = None, progress: bool = True,
+    grad: bool = False,
 ) -> Tensor:
     """DDIM sampling (``eta = 0``: deterministic; ``eta = 1``: DDPM-like noise). Arguments as
     :func:`p_sample_loop`; returns the ``(B, T, F)`` float32 sample."""
     if not eta >= 0:
         raise InputError("sampler", f"eta must be >= 0, got {eta}")
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
-    with _no_grad_region(x.device, autocast_dtype):
+    with _no_grad_region(x.device, autocast_dtype, grad):
         for i in _reverse_steps(spaced, "DDIM", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             eps = spaced.eps_from_x0(x, i, x0)
@@ -307,13 +315,14 @@ def dpmpp_2m_sample_loop(
     steps: int | None = None, spacing: str = "uniform", impute: Imputation | None = None,
     warp: KeyframeWarp | StartAnchor | None = None, noise: Tensor | None = None, generator: Noise = None,
     device: torch.device | str | None = None, autocast_dtype: torch.dtype | None = None, progress: bool = True,
+    grad: bool = False,
 ) -> Tensor:
     """DPM-Solver++(2M) in the x0 (data-prediction) form: deterministic, one denoiser call per step,
     second order (module docstring). Arguments as :func:`p_sample_loop`; returns ``(B, T, F)`` float32."""
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
     ab, ab_prev = spaced.alphas_cumprod, spaced.alphas_cumprod_prev
     x0_prev, h_prev = None, 0.0
-    with _no_grad_region(x.device, autocast_dtype):
+    with _no_grad_region(x.device, autocast_dtype, grad):
         for i in _reverse_steps(spaced, "DPM++2M", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             if i == 0:  # σ = 0 next: the ODE ends at the (imputed) x0 prediction, as DDIM's last step does
@@ -349,6 +358,7 @@ class SamplingOptions:
             to start from instead of drawing it.
         autocast_dtype: e.g. ``torch.bfloat16``: the denoiser under one autocast region (module docstring).
         progress: a tqdm bar over the steps.
+        grad: autograd on through the loop (the sample differentiable in ``noise``; noise optimisation).
     """
 
     steps: int = 50
@@ -364,6 +374,7 @@ class SamplingOptions:
     noise: Tensor | None = None
     autocast_dtype: torch.dtype | None = None
     progress: bool = True
+    grad: bool = False
 
     def but(self, **changes: Any) -> "SamplingOptions":
         """A copy with ``changes`` (``dataclasses.replace``)."""

@@ -127,6 +127,15 @@ class SDFGrid:
         Runs on the grid's device; differentiable in ``points``. Points outside the grid follow
         the free-space policy of the module docstring. Output dtype: float32 (or the points' dtype
         if that is float64).
+
+        Gradient (what autograd returns; tests/test_sdf_grad.py checks it against finite differences):
+        inside a cell, the trilinear interpolant's; on a face between two cells, where the interpolant
+        has a kink, the one-sided slope of the cell on the upper side along that axis (grid_sample's
+        floor index); on the grid's outer faces the slope along that axis is zero (the border clamp's);
+        beyond the grid, the clamped coordinate has no slope of its own, so along the
+        outward axis the gradient is the distance-to-box term's (``"free"``: ``gap / d`` outward, plus
+        ``max(sdf, 0) / d`` times the face's tangential slope; ``"solid"``: minus the unit outward x/z
+        direction, plus the face's tangential slope) and it is finite everywhere.
         """
         if points.shape[-1] != 3:
             raise ValueError(f"points must have shape (..., 3), got {tuple(points.shape)}")
@@ -153,5 +162,8 @@ class SDFGrid:
                 do = do - torch.linalg.vector_norm(over[:, [0, 2]], dim=-1)
                 over = over[:, 1:2]
             gap = torch.linalg.vector_norm(over, dim=-1)
-            d = d.index_put((outside,), torch.where(gap > 0, torch.sqrt(gap**2 + torch.clamp(do, min=0.0) ** 2), do))
+            # the unused branch of the where is kept away from sqrt(0), whose infinite slope would turn the
+            # gradient of the used one into NaN
+            square = torch.where(gap > 0, gap**2 + torch.clamp(do, min=0.0) ** 2, torch.ones_like(gap))
+            d = d.index_put((outside,), torch.where(gap > 0, torch.sqrt(square), do))
         return d.reshape(lead)

@@ -267,9 +267,12 @@ class MotionDiffusionModule(L.LightningModule):
         every stage: ``sampling.sampler`` over ``sampling.steps`` timesteps placed by ``sampling.spacing``
         in eval mode, inside the adapters' static cache when the stage has adapters (what depends on
         neither x_t nor t is computed once per run), with the guidance interval, the keyframe warp and the
-        start anchor of ``sampling`` (:class:`~sceneadapt.diffusion.SamplingOptions`; None: its defaults).
+        start anchor of ``sampling`` (:class:`~sceneadapt.diffusion.SamplingOptions`; None: its defaults); with
+        ``sampling.grad`` autograd stays on, so the sample is differentiable in ``sampling.noise`` (noise optimisation).
         """
         run = SamplingOptions() if sampling is None else sampling
+        if run.grad:  # conditions made under inference mode (the text encoder's) cannot enter autograd as they are
+            conditions = Conditions(**{k: None if v is None else v.clone() for k, v in vars(conditions).items()})
         plan = self.denoiser(conditions, lengths, run)
         check_sampler(run.sampler, "sample")
         check_spacing(run.spacing, "sample")
@@ -282,7 +285,7 @@ class MotionDiffusionModule(L.LightningModule):
         shape = (*plan.pad.shape, NFEATS)
         kw = dict(cond=plan.cond, steps=run.steps, spacing=run.spacing, impute=plan.impute, warp=warp, noise=run.noise,
                   generator=noise_source(run.seed, self.device), device=self.device, progress=run.progress,
-                  autocast_dtype=run.autocast_dtype)
+                  autocast_dtype=run.autocast_dtype, grad=run.grad)
         was_training = self.training
         self.eval()
         handle = getattr(self, "handle", None)
