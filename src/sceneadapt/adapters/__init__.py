@@ -17,6 +17,7 @@ from sceneadapt.adapters.base import (
     unregister_adapter,
 )
 from sceneadapt.adapters.cakey import CaKeyAdapter, CaKeyConfig
+from sceneadapt.adapters.controlnet import ControlNetAdapter, ControlNetConfig
 from sceneadapt.adapters.inject import AdapterHandle, inject, match_blocks
 from sceneadapt.adapters.io import backbone_fingerprint, config_path, load_adapters, read_adapter_config, save_adapters
 from sceneadapt.adapters.lora import LoRAAdapter, LoRAConfig
@@ -26,6 +27,7 @@ from sceneadapt.backbones.spec import BackboneSpec, infer_spec, infer_transforme
 register_adapter("cakey", CaKeyConfig, CaKeyAdapter)
 register_adapter("sceneco", SceneCoConfig, SceneCoAdapter)
 register_adapter("lora", LoRAConfig, LoRAAdapter)
+register_adapter("controlnet", ControlNetConfig, ControlNetAdapter)
 
 __all__ = [
     "Adapter",
@@ -35,6 +37,8 @@ __all__ = [
     "BackboneSpec",
     "CaKeyAdapter",
     "CaKeyConfig",
+    "ControlNetAdapter",
+    "ControlNetConfig",
     "LoRAAdapter",
     "LoRAConfig",
     "SceneCoAdapter",

@@ -207,7 +207,11 @@ class Adapter(nn.Module):
 class WeightSwapAdapter(Adapter):
     """The weight-swap form: :meth:`attach` creates the layer's parameters for ``block``'s target modules
     and hooks those modules (adding to their outputs, or substituting effective weights for one call),
-    gated by ``enabled()``; it returns the hooks, which the handle removes with the rest."""
+    gated by ``enabled()``; it returns the hooks, which the handle removes with the rest. A layer that
+    reads the call's conditions (ControlNet's scene) sets ``reads_context``; ``attach`` then also gets
+    ``context``, a callable returning the current :class:`AdapterContext` (None outside ``handle.conditions``)."""
+
+    reads_context: ClassVar[bool] = False
 
     def attach(self, block: nn.Module, block_name: str, enabled: Callable[[], bool]) -> list[RemovableHandle]:
         raise NotImplementedError

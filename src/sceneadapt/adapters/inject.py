@@ -188,8 +188,9 @@ class AdapterHandle(nn.Module):
         swaps = issubclass(entry.layer_cls, WeightSwapAdapter)  # the two forms of adapters/base.py
         if swaps:  # hooks on the block's own modules (LoRA on the attention projections)
             on = lambda k=kind: self._enabled and k not in self._off  # noqa: E731
+            ctx = {"context": lambda: self._ctx} if entry.layer_cls.reads_context else {}  # ControlNet's scene
             for i, layer in enumerate(layers):
-                self._hooks.extend(layer.attach(self._blocks[i], self.block_names[i], on))
+                self._hooks.extend(layer.attach(self._blocks[i], self.block_names[i], on, **ctx))
         elif not self._dispatch_installed:
             for i, mod in enumerate(self._hook_points):
                 self._hooks.append(mod.register_forward_hook(self._make_dispatch(i)))
