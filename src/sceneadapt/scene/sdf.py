@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -167,3 +168,16 @@ class SDFGrid:
             square = torch.where(gap > 0, gap**2 + torch.clamp(do, min=0.0) ** 2, torch.ones_like(gap))
             d = d.index_put((outside,), torch.where(gap > 0, torch.sqrt(square), do))
         return d.reshape(lead)
+
+
+def penetration_loss(joints: torch.Tensor, sdfs: Sequence[SDFGrid], lengths: torch.Tensor | Sequence[int],
+                     margin: float = 0.0) -> torch.Tensor:
+    """``(B,)`` scene penetration of ``joints (B, T, 22, 3)`` (world metres), sample ``b`` against ``sdfs[b]``:
+    ``relu(margin − sdf)`` at every joint (DART's form, read by trilinear interpolation, so it is
+    differentiable in the joints), summed over the joints and averaged over the first ``lengths[b]`` frames."""
+    out = []
+    for b, sdf in enumerate(sdfs):
+        n = int(lengths[b])
+        depth = torch.relu(margin - sdf.query(joints[b, :n]))  # (n, 22)
+        out.append(depth.sum(-1).mean().to(joints.device))
+    return torch.stack(out)
