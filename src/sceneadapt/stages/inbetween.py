@@ -46,7 +46,29 @@ from sceneadapt.diffusion import Guidance, GuidedDenoiser, Imputation
 from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.stages.adapted import AdaptedStage
-from sceneadapt.stages.common import Conditions, Denoising, check_lengths
+from sceneadapt.stages.common import Conditions, Denoising, MotionDiffusionModule, check_lengths
+
+
+def stage1_keyframes(module: MotionDiffusionModule, conditions: Conditions,
+                     lengths: Tensor | Sequence[int]) -> tuple[Tensor, Tensor, Tensor]:
+    """A Stage 1 model's keyframe conditions, checked, on ``module``'s device: ``keyframes (B, T, 263)``, zero
+    off the keys, ``key_mask (B, T)`` bool and the padding ``pad (B, T)`` of ``lengths``; no scene."""
+    keyframes, key_mask = conditions.keyframes, conditions.key_mask
+    if keyframes is None or key_mask is None:
+        raise InputError("keyframes", "a Stage 1 (inbetweening) model needs keyframes and their key mask")
+    if conditions.scene is not None:
+        raise InputError("scene", "a Stage 1 model takes no scene: a scene needs a Stage 2 model (SceneCo adapters)")
+    B, T = key_mask.shape
+    lengths = check_lengths(lengths, B, module.max_frames, module.device)
+    if keyframes.shape != (B, T, 263):
+        raise InputError("keyframes", f"expected ({B}, {T}, 263) for a ({B}, {T}) key mask, got {tuple(keyframes.shape)}")
+    if key_mask.dtype != torch.bool:
+        raise InputError("key_mask", f"must be bool, got {key_mask.dtype}")
+    keyframes, key_mask = keyframes.to(module.device), key_mask.to(module.device)
+    if not bool(torch.isfinite(keyframes[key_mask]).all()):
+        raise InputError("keyframes", "keyframe values contain NaN/inf")
+    keyframes = torch.where(key_mask[..., None], keyframes, torch.zeros_like(keyframes))
+    return keyframes, key_mask, lengths_to_pad_mask(lengths, T)
 
 
 class Inbetweening(AdaptedStage):
@@ -193,22 +215,7 @@ class Inbetweening(AdaptedStage):
         """The motion between keyframes (any frames; a goal pose is one late keyframe), sampled conditionally
         with the null text (a text embedding is not read). ``conditions.keyframes (B, T, 263)``: only the
         rows at ``key_mask (B, T)`` are read; LoRA's also impose them on every x̂0 (CondMDI's input)."""
-        keyframes, key_mask = conditions.keyframes, conditions.key_mask
-        if keyframes is None or key_mask is None:
-            raise InputError("keyframes", "a Stage 1 (inbetweening) model needs keyframes and their key mask")
-        if conditions.scene is not None:
-            raise InputError("scene", "a Stage 1 model takes no scene: a scene needs a Stage 2 model (SceneCo adapters)")
-        B, T = key_mask.shape
-        lengths = check_lengths(lengths, B, self.max_frames, self.device)
-        if keyframes.shape != (B, T, 263):
-            raise InputError("keyframes", f"expected ({B}, {T}, 263) for a ({B}, {T}) key mask, got {tuple(keyframes.shape)}")
-        if key_mask.dtype != torch.bool:
-            raise InputError("key_mask", f"must be bool, got {key_mask.dtype}")
-        keyframes, key_mask = keyframes.to(self.device), key_mask.to(self.device)
-        if not bool(torch.isfinite(keyframes[key_mask]).all()):
-            raise InputError("keyframes", "keyframe values contain NaN/inf")
-        pad = lengths_to_pad_mask(lengths, T)
-        keyframes = torch.where(key_mask[..., None], keyframes, torch.zeros_like(keyframes))
+        keyframes, key_mask, pad = stage1_keyframes(self, conditions, lengths)
         cond = {"keyframes": keyframes, "key_mask": key_mask, "pad_mask": sampling_pad_mask(pad)}
 
         def model_fn(x, t, c):
