@@ -35,6 +35,7 @@ class Role(StrEnum):
     GT = "gt"  # Table 3
     IMPUTATION = "imputation"
     LORA = "lora"
+    CONDMDI = "condmdi"  # the whole MDM fine-tuned with keyframe input channels (Table 3's CondMDI)
     CAKEY = "cakey"
     CAKEY_DENSE = "cakey_dense"
     INBETWEEN_EXTRA = "inbetween_extra"
