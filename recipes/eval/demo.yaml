@@ -60,6 +60,9 @@ inbetween:
   imputation: true
   lora: runs/demo/stage1_lora/checkpoints/adapters-last.safetensors
   cakey: runs/demo/stage1_cakey/checkpoints/adapters-last.safetensors
+  condmdi:                          # Table 3's CondMDI: the whole MDM fine-tuned with keyframe input channels
+    path: runs/demo/stage1_condmdi/checkpoints/last.ckpt
+    optional: true                  # absent (not trained): the row is left out with a note
   extra:
     - name: CaKey w/o sparse modulation
       adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors

@@ -13,7 +13,8 @@ example; the sections::
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
     protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
     scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}], scene_term: true}
-    inbetween: {keyframe_stride: 20, imputation: true, lora: FILE, cakey: FILE, extra: [...]}
+    inbetween: {keyframe_stride: 20, imputation: true, lora: FILE, cakey: FILE, extra: [...],
+                condmdi: CKPT | {path: CKPT, optional: true}}   # CondMDI: a stage checkpoint (stages/condmdi.py)
     scene_inbetween: {keyframe_stride: 40, split: test, clip_stride: null, w_s: 1.0, enabled: true}   # Table 4
     probes:    {enabled: false, num: 32, w_s: 1.0, caption: ..., box_distance: 1.5, ...}   # eval/probes.py
     real_motion: true                                    # the real-motion rows (no model needed)
@@ -171,15 +172,27 @@ class SceneRows:
 
 
 @dataclass(frozen=True)
+class StageCheckpoint:
+    """A method row read from a stage checkpoint (CondMDI's: the whole network), and whether an absent file
+    only leaves it out (``optional``)."""
+
+    path: str
+    optional: bool = False
+
+
+@dataclass(frozen=True)
 class InbetweenRows:
     keyframe_stride: int = 20
     imputation: bool = True
     lora: Optional[str] = None
     cakey: Optional[str] = None
     extra: list[ExtraRow] = field(default_factory=list)
+    condmdi: Union[str, StageCheckpoint, None] = None
 
     def __post_init__(self) -> None:
         at_least("inbetween.keyframe_stride", self.keyframe_stride, 1)
+        if isinstance(self.condmdi, str):
+            object.__setattr__(self, "condmdi", StageCheckpoint(self.condmdi))
 
 
 @dataclass(frozen=True)
@@ -220,7 +233,7 @@ class EvalRecipe:
             object.__setattr__(self, "evaluator", EvaluatorSpec(self.evaluator))
         _weights("w_s", self.w_s)
         models = [k for k, v in (("scene.sceneadapt", self.scene.sceneadapt), ("inbetween.lora", self.inbetween.lora),
-                                 ("inbetween.cakey", self.inbetween.cakey)) if v]
+                                 ("inbetween.cakey", self.inbetween.cakey), ("inbetween.condmdi", self.inbetween.condmdi)) if v]
         models += [f"{k}.extra" for k, d in (("scene", self.scene), ("inbetween", self.inbetween)) if d.extra]
         if models and not self.stage0:
             raise ValueError(f"names {', '.join(models)} but no stage0 (every adapter row is built on it)")
@@ -243,6 +256,8 @@ class EvalRecipe:
         files = [(k, v) for k, v in (("stage0", self.stage0), ("evaluator", ev), ("scene.sceneadapt", self.scene.sceneadapt),
                                      ("inbetween.lora", self.inbetween.lora), ("inbetween.cakey", self.inbetween.cakey)) if v]
         files += [(f"extra row {r.name!r}", r.adapters) for r in self.scene.extra + self.inbetween.extra if not r.optional]
+        cm = self.inbetween.condmdi
+        files += [("inbetween.condmdi", cm.path)] if cm is not None and not cm.optional else []
         return files
 
     def scene_methods(self) -> list[MethodRow]:
@@ -251,10 +266,14 @@ class EvalRecipe:
         return rows + [MethodRow(x.name, Role.SCENE_EXTRA, x.adapters, x.w_s or (0.5,), x.optional) for x in self.scene.extra]
 
     def inbetween_methods(self) -> list[MethodRow]:
-        """Table 3's adapter rows: MDM + LoRA, CaKey, then the extra rows (ablation files of either kind)."""
+        """Table 3's trained rows: MDM + LoRA, CondMDI (a stage checkpoint), CaKey, then the extra rows (ablation
+        files of either adapter kind)."""
         ib = self.inbetween
         rows = [MethodRow(name, role, path, kinds=(role,)) for name, role, path in
                 (("MDM + LoRA", Role.LORA, ib.lora), ("CaKey (ours)", Role.CAKEY, ib.cakey)) if path]
+        if ib.condmdi is not None:
+            rows.insert(len(rows) - bool(ib.cakey), MethodRow("CondMDI", Role.CONDMDI, ib.condmdi.path,
+                                                              optional=ib.condmdi.optional))
         return rows + [MethodRow(x.name, Role.INBETWEEN_EXTRA, x.adapters, optional=x.optional) for x in ib.extra]
 
 
