@@ -10,8 +10,8 @@ starting noise); each entry's seed is its own (:func:`~sceneadapt.eval.shard.ent
 does not depend on its batch mates, nor on how many processes share the run. Table 1 rows generate from the caption and, for SceneAdapt rows, the entry's local
 occupancy grid; the clip's frame 0 is placed at the entry's start pose. Table 3 rows inbetween the
 ground-truth clip of the same entry from keyframes every ``keyframe_stride`` frames (random phase,
-first and last frames always), with no text: the same input for imputation, LoRA and CaKey, as
-Stage 1 is trained with the null text.
+first and last frames always), with no text: the same input for imputation, LoRA, CondMDI and CaKey,
+as Stage 1 is trained with the null text.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from sceneadapt.eval.scenes import Scenes, other_room_partners, place_in_scene
 from sceneadapt.motion.skeleton import FPS
 from sceneadapt.scene import LocalGridSpec
 from sceneadapt.stages.common import Conditions
+from sceneadapt.stages.condmdi import load_condmdi
 from sceneadapt.diffusion.samplers import SamplingOptions
 
 
@@ -114,6 +115,11 @@ class Evaluation:
                                                b["lengths"], SamplingOptions(w_t=1.0, seed=b["seed"], **common))))
         for m in r.inbetween_methods():
             if self._absent(m):
+                continue
+            if m.role == Role.CONDMDI:  # the whole fine-tuned network: a stage checkpoint, not an adapter file
+                model = load_condmdi(m.source, s0).to(self.device)
+                self.inbetween_rows.append(Row(m.name, m.role, "inbetween", model, source=m.source,
+                                               sample=self._inbetween_sampler(model, common)))
                 continue
             config = read_adapter_config(m.source)
             if m.kinds and tuple(config["kinds"]) != m.kinds:

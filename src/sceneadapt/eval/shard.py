@@ -154,7 +154,7 @@ def guidance_terms(role: str) -> int:
 
     if role == Role.STAGE0:
         return 2
-    if role in (Role.IMPUTATION, Role.LORA, Role.CAKEY, Role.CAKEY_DENSE, Role.INBETWEEN_EXTRA, Role.STAGE1, Role.GT,
+    if role in (Role.IMPUTATION, Role.LORA, Role.CONDMDI, Role.CAKEY, Role.CAKEY_DENSE, Role.INBETWEEN_EXTRA, Role.STAGE1, Role.GT,
                 Role.SCENE_GT):
         return 1
     return 3
