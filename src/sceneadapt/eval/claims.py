@@ -171,6 +171,15 @@ def _lora_extra(rows: dict[str, dict]) -> str:
             f"{_fmt(lora, 'mjpe_all_local')} m")
 
 
+def _condmdi_extra(rows: dict[str, dict]) -> str:
+    # what each costs a sample in the same run: the same steps, one denoiser term each; CaKey adds its layers
+    cakey, condmdi = rows[Role.CAKEY], rows[Role.CONDMDI]
+    if _mean(cakey, "seconds_per_sample") is None or _mean(condmdi, "seconds_per_sample") is None:
+        return ""
+    return (f"; s/sample {cakey['name']} {_fmt(cakey, 'seconds_per_sample')} vs {condmdi['name']} "
+            f"{_fmt(condmdi, 'seconds_per_sample')}")
+
+
 def _table4_extra(rows: dict[str, dict]) -> str:
     s1, s2 = rows[Role.STAGE1], rows[Role.STAGE2]
     return (f"; MJPE(all) {_fmt(s2, 'mjpe_all')} vs {_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs "
@@ -287,6 +296,12 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
                   (Test("mjpe_all", (Role.CAKEY, Role.LORA), "<"), Test("mjpe_all", (Role.LORA, Role.IMPUTATION), "<")),
                   apart=(("mjpe_all", Role.LORA, Role.IMPUTATION), ("mjpe_all", Role.LORA, Role.CAKEY)),
                   needs="Needs the three rows.", note=_lora_extra),
+        ClaimSpec("CaKey beats CondMDI (the whole MDM fine-tuned with keyframe input channels) on MJPE(all), "
+                  "keyframe MJPE and FID (Table 3: 0.055 vs 0.296 m, 0.002 vs 0.280 m, 0.036 vs 0.356).",
+                  "MJPE all; MJPE key; FID", "CaKey < CondMDI on each",
+                  tuple(Test(k, (Role.CAKEY, Role.CONDMDI), "<") for k in ("mjpe_all", "mjpe_key", "fid")),
+                  apart=tuple((k, Role.CAKEY, Role.CONDMDI) for k in ("mjpe_all", "mjpe_key", "fid")),
+                  skip_if_absent=True, note=_condmdi_extra),
         ClaimSpec("Without sparse modulation (sparse=False) the motion degrades: higher FID or lower R-P top-3 than "
                   "CaKey.", "FID; R-P@3", "dense FID > CaKey's or dense R-P@3 < CaKey's",
                   (Test("fid", (Role.CAKEY_DENSE, Role.CAKEY), ">"), Test("rp3", (Role.CAKEY_DENSE, Role.CAKEY), "<")),
