@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # `make demo`: the paper in miniature on the embedded world, on a CPU.
-#   synth -> stage 0 (MDM) -> samples -> stage 1 (CaKey; LoRA baseline) -> inbetweening sample
+#   synth -> stage 0 (MDM) -> samples -> stage 1 (CaKey; LoRA and CondMDI baselines) -> inbetweening sample
 #   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
@@ -18,7 +18,7 @@ if [ "$PROFILE" = full ]; then
   # Stage 2 (all four models): 1,800 steps with half the scene samples keyframe-free (the recipe's), the
   # condition text + scene sampling runs under; chosen on the val split, where its scene guidance lowers CFR
   # at every w_s (benchmarks/RESULTS.md, "The text weight w_t"; the paper: always keyframes).
-  S0_STEPS=2400; S1_STEPS=1200; LORA_STEPS=600; S2_STEPS=1800; EV_STEPS=600
+  S0_STEPS=2400; S1_STEPS=1200; LORA_STEPS=600; CONDMDI_STEPS=600; S2_STEPS=1800; EV_STEPS=600
   # the Stage 0 that demo-full's measured numbers come from (192-d, batch 32; its CaKey a quarter of that width):
   # the quick demo's 128-d, batch-16 Stage 0 (benchmarks/RESULTS.md, "Stage 0's size against steps at the
   # demo's budget") is not measured at this budget
@@ -26,7 +26,7 @@ if [ "$PROFILE" = full ]; then
   S1_ARGS="--model.init_args.cakey.hidden=48"
   EVAL_ARGS="--replications 3 --num-samples 64"
 else
-  S0_STEPS=; S1_STEPS=; LORA_STEPS=; S2_STEPS=; EV_STEPS=; S0_ARGS=; S1_ARGS=; EVAL_ARGS=
+  S0_STEPS=; S1_STEPS=; LORA_STEPS=; CONDMDI_STEPS=; S2_STEPS=; EV_STEPS=; S0_ARGS=; S1_ARGS=; EVAL_ARGS=
 fi
 steps() { [ -n "$1" ] && echo "--trainer.max_steps=$1 --trainer.val_check_interval=$(( $1 / 4 ))"; true; }
 export PYTHONUNBUFFERED=1
@@ -61,9 +61,10 @@ say "3/8 text-to-motion samples"
 # sampling, as the Stage 2 adapter file below does (recipes/eval/demo.yaml, docs/sampling.md)
 sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage0"
 
-say "4/8 stage 1: CaKey inbetweening (and the MDM + LoRA baseline)"
+say "4/8 stage 1: CaKey inbetweening (and the MDM + LoRA and CondMDI baselines)"
 fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS") $S1_ARGS
 fit recipes/demo/stage1_lora.yaml "$RUNS/stage1_lora" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$LORA_STEPS")
+fit recipes/demo/stage1_condmdi.yaml "$RUNS/stage1_condmdi" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$CONDMDI_STEPS")
 A1="$RUNS/stage1_cakey/checkpoints/adapters-last.safetensors"
 if [ "$PROFILE" = full ]; then
   fit recipes/demo/stage1_cakey.yaml "$RUNS/ablations/cakey_dense" -c recipes/ablations/cakey_dense.yaml \
