@@ -29,6 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from sceneadapt.diffusion.noise_opt import NoiseOptConfig, optimise_stage_noise, scene_criterion
 from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.stages.common import Conditions
@@ -56,6 +57,7 @@ class Motion:
     scene: str | None = None
     z_up: bool = False
     grids: tuple[Any, Any] | None = field(default=None, repr=False)  # the scene's (OccupancyGrid, SDFGrid)
+    noise_opt_log: list[dict] | None = field(default=None, repr=False)  # per-iteration losses of a DNO run (its own)
 
     @property
     def seconds(self) -> float:
@@ -133,6 +135,8 @@ class SceneAdaptPipeline:
         precision: str = "auto",
         z_up: bool = False,
         progress: bool = False,
+        optimise_noise: NoiseOptConfig | None = None,
+        goal: Sequence[float] | None = None,
     ) -> Motion | list[Motion]:
         """One motion for ``text`` (``num`` given: a list of ``num`` motions).
 
@@ -157,6 +161,10 @@ class SceneAdaptPipeline:
                 the steps lie (``uniform``, MDM's; ``quadratic`` | ``logsnr`` | ``karras``, docs/sampling.md).
             precision: ``auto`` (bf16 only where the machine has it natively), ``fp32`` or ``bf16``.
             z_up: the scene mesh is Z-up.
+            optimise_noise: diffusion noise optimisation (DNO, :mod:`sceneadapt.diffusion.noise_opt`) on any
+                stage's model: the starting noise optimised against the scene's penetration (and ``goal``, the
+                world ``(x, z)`` the final root should reach, with ``goal_weight``); each Motion carries its
+                ``noise_opt_log``. A Stage 0 or Stage 1 model takes the scene as the loss only.
         """
         from sceneadapt.precision import resolve_precision
 
@@ -169,7 +177,7 @@ class SceneAdaptPipeline:
         if scene is not None:
             from sceneadapt.stages import SceneAware
 
-            if not isinstance(self.model, SceneAware):  # before the seconds of voxelising the room
+            if not isinstance(self.model, SceneAware) and optimise_noise is None:  # before voxelising the room
                 raise InputError(scene, "a scene needs a Stage 2 model (from_checkpoints(..., adapters=<stage 2 file>))")
             grids = self._scene(scene, z_up)
             sdf = grids[1]
@@ -188,12 +196,18 @@ class SceneAdaptPipeline:
         run = SamplingOptions(steps=steps, sampler=sampler, spacing=spacing, w_t=w_t, w_s=w_s,
                               guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp,
                               seed=seeds, progress=progress, autocast_dtype=resolve_precision(precision, self.model.device))
-        with torch.no_grad():
-            feats, joints = sample_motion(self.model, text.strip(), frames, count, run, sdf=sdf, start=start, keys=keys)
+        logs = [None] * count
+        if optimise_noise is not None:
+            feats, joints, log = optimised_motion(self.model, text.strip(), frames, count, run, optimise_noise, sdf=sdf,
+                                                  start=start, keys=keys, goal=goal, progress=progress)
+            logs = [[{k: v[i] if isinstance(v, list) else v for k, v in e.items()} for e in log] for i in range(count)]
+        else:
+            with torch.no_grad():
+                feats, joints = sample_motion(self.model, text.strip(), frames, count, run, sdf=sdf, start=start, keys=keys)
         motions = [Motion(joints=j.numpy().astype(np.float32), features=f.numpy().astype(np.float32), text=text.strip(),
                           seed=None if seeds is None else seeds[i], fps=float(self.model.fps),
                           abs_root=bool(self.model.abs_root), scene=None if scene is None else str(scene), z_up=z_up,
-                          grids=grids) for i, (f, j) in enumerate(zip(feats, joints))]
+                          grids=grids, noise_opt_log=logs[i]) for i, (f, j) in enumerate(zip(feats, joints))]
         return motions[0] if num is None else motions
 
 
@@ -307,7 +321,34 @@ def sample_motion(model, text: str, frames: int, num: int, sampling: SamplingOpt
     """
     local = None if sdf is None else model.local_scene(sdf, start).repeat(num, 1, 1, 1, 1)
     conditions = Conditions(text_emb=model.encode_text([text] * num), scene=local, **(keys or {}))
-    x = model.sample(conditions, [frames] * num, sampling)
+    return _placed(model, model.sample(conditions, [frames] * num, sampling), sdf, start)
+
+
+def optimised_motion(model, text: str, frames: int, num: int, sampling: SamplingOptions, config: NoiseOptConfig, *,
+                     sdf=None, start: Sequence[float] = (0.0, 0.0, 0.0), keys: dict[str, torch.Tensor] | None = None,
+                     goal: Sequence[float] | None = None, progress: bool = True
+                     ) -> tuple[torch.Tensor, torch.Tensor, list[dict]]:
+    """:func:`sample_motion` by diffusion noise optimisation (:func:`~sceneadapt.diffusion.noise_opt.optimise_stage_noise`)
+    against ``sdf``'s penetration at ``start`` and, given, the world ``goal (x, z)``: features, joints and the
+    per-iteration log (each term a list over the ``num`` samples). A scene-aware model also reads the local grid."""
+    from sceneadapt.stages import SceneAware
+
+    if sdf is None and (goal is None or config.goal_weight <= 0):
+        raise InputError("optimise_noise", "has nothing to optimise towards: give a scene, or a goal with goal_weight > 0")
+    if goal is not None and len(goal) != 2:
+        raise InputError("goal", f"expected the world (x, z) of the final root, got {goal!r}")
+    local = model.local_scene(sdf, start).repeat(num, 1, 1, 1, 1) if sdf is not None and isinstance(model, SceneAware) else None
+    conditions = Conditions(text_emb=model.encode_text([text] * num), scene=local, **(keys or {}))
+    lengths = torch.full((num,), frames, dtype=torch.long)
+    goals = None if goal is None else torch.tensor([list(goal)] * num, dtype=torch.float32)
+    criterion = scene_criterion(model, None if sdf is None else [sdf] * num, torch.tensor([list(start)] * num), lengths,
+                                config, goals)
+    result = optimise_stage_noise(model, conditions, lengths, sampling, config, criterion, progress)
+    return (*_placed(model, result.x, sdf, start), result.log)
+
+
+def _placed(model, x: torch.Tensor, sdf, start: Sequence[float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """De-normalised features and joints of samples ``x`` (joints in the scene's frame at ``start`` with a scene)."""
     feats = model.denormalize(x).cpu()
     joints = model.to_joints(x).cpu()
     if sdf is not None:

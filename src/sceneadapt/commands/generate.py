@@ -8,7 +8,9 @@ Needs no dataset: the normalisation statistics travel in the checkpoint. ``--sec
 the model's trained maximum (196 frames = 9.8 s at 20 fps) is an error, not a silent clamp. Per
 sample it writes ``<stem>_joints.npy`` (T, 22, 3) (world frame when a scene is given),
 ``<stem>_features.npy`` (T, 263) (de-normalised, canonical frame) and ``<stem>.mp4`` / ``.gif``, and
-prints where; with a scene it prints CFR/MMP/JCR of each sample against it.
+prints where; with a scene it prints CFR/MMP/JCR of each sample against it. ``--optimise-noise`` draws
+each sample by diffusion noise optimisation against the scene (any stage's model) and writes the
+per-iteration losses to ``noise_opt_log.json`` beside the samples.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import torch
 
 from sceneadapt.checks import check_device, check_finite
 from sceneadapt.diffusion import SAMPLERS, SPACINGS
+from sceneadapt.diffusion.noise_opt import NoiseOptConfig
 from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
@@ -36,6 +39,7 @@ from sceneadapt.pipeline import (
     joint_features,
     keyframe_conditions,
     model_guidance,
+    optimised_motion,
     sample_motion,
     sample_seeds,
 )
@@ -90,6 +94,41 @@ def arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bf16", action="store_true", help=argparse.SUPPRESS)  # old spelling of --precision bf16
     p.add_argument("--video", choices=("mp4", "gif", "none"), default="mp4", help="a video per sample, or none")
     p.add_argument("--out", required=True, help="output folder")
+    dno = p.add_argument_group("noise optimisation (DNO; docs/sampling.md, \"Noise optimisation (DNO)\")")
+    dno.add_argument("--optimise-noise", action="store_true",
+                     help="optimise each sample's starting noise against --scene's penetration (and --noise-opt-goal) "
+                          "through a deterministic DDIM sampler, on any stage's model; writes noise_opt_log.json")
+    for flag, field, kind, what in _NOISE_OPT_FLAGS:
+        dno.add_argument(flag, dest=f"noise_opt_{field}", type=kind, default=None,
+                         help=f"{what} (default {getattr(NoiseOptConfig(), field):g})")
+    dno.add_argument("--noise-opt-goal", default=None, help="world x,z the final root should reach (with --noise-opt-goal-weight)")
+
+
+_NOISE_OPT_FLAGS = (  # (flag, NoiseOptConfig field, type, help)
+    ("--noise-opt-iterations", "iterations", int, "optimiser steps"),
+    ("--noise-opt-lr", "lr", float, "Adam learning rate"),
+    ("--noise-opt-warm-up", "warm_up", int, "linear learning-rate warm-up steps"),
+    ("--noise-opt-steps", "ddim_steps", int, "DDIM steps of the sampler optimised through"),
+    ("--noise-opt-margin", "margin", float, "metres: joints closer to the scene than this are penalised"),
+    ("--noise-opt-decorrelation", "decorrelation_weight", float, "weight of the noise decorrelation penalty"),
+    ("--noise-opt-goal-weight", "goal_weight", float, "weight of the final root's distance to --noise-opt-goal"),
+    ("--noise-opt-start-weight", "start_weight", float, "weight of the noise's distance to its starting value"),
+)
+
+
+def noise_opt_config(args: argparse.Namespace) -> NoiseOptConfig | None:
+    """The run's :class:`NoiseOptConfig` (None without ``--optimise-noise``); a bad value names its option."""
+    given = {field: getattr(args, f"noise_opt_{field}", None) for _, field, _, _ in _NOISE_OPT_FLAGS}
+    if not getattr(args, "optimise_noise", False):
+        extra = [flag for flag, field, _, _ in _NOISE_OPT_FLAGS if given[field] is not None]
+        if extra or getattr(args, "noise_opt_goal", None):
+            raise InputError(extra[0] if extra else "--noise-opt-goal", "needs --optimise-noise")
+        return None
+    try:
+        return NoiseOptConfig(**{k: v for k, v in given.items() if v is not None})
+    except ValueError as e:
+        flag = next(f for f, field, _, _ in _NOISE_OPT_FLAGS if str(e).startswith(f"{field} "))
+        raise InputError(flag, str(e).split(" ", 1)[1]) from None
 
 
 def _parse_start(s: str) -> tuple[float, float, float]:
@@ -103,7 +142,8 @@ def _parse_start(s: str) -> tuple[float, float, float]:
 
 
 def _build_model(args: argparse.Namespace):
-    return build_model(args.ckpt, args.adapters, text_encoder=getattr(args, "text_encoder", None), scene=bool(args.scene))
+    scene = bool(args.scene) and not getattr(args, "optimise_noise", False)  # DNO reads a scene with any stage
+    return build_model(args.ckpt, args.adapters, text_encoder=getattr(args, "text_encoder", None), scene=scene)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -124,6 +164,10 @@ def main(args: argparse.Namespace) -> int:
     if args.prompts and text:
         raise InputError("--prompts", "give either --text or --prompts, not both")
     jobs = read_prompts(args.prompts, args.seconds) if args.prompts else [(text, args.seconds)]
+    noise_opt = noise_opt_config(args)
+    goal = _parse_goal(args.noise_opt_goal) if noise_opt is not None and args.noise_opt_goal else None
+    if noise_opt is not None and not args.scene and goal is None:
+        raise InputError("--optimise-noise", "needs --scene (or --noise-opt-goal) to optimise towards")
     _check_args(args, out, len(jobs))
     if not text and not args.keyframes and not args.prompts:
         raise InputError("--text", "empty caption (describe the motion, or give --keyframes to a Stage 1 model)")
@@ -138,13 +182,14 @@ def main(args: argparse.Namespace) -> int:
         raise InputError("--keyframes", "a Stage 1 (inbetweening) model needs keyframes (joints .npy)")
     scene = sdf = None
     if args.scene:
-        if not isinstance(model, SceneAware):
-            raise InputError(args.scene, "a scene needs a Stage 2 model (--adapters with SceneCo)")
+        if not isinstance(model, SceneAware) and noise_opt is None:
+            raise InputError(args.scene, "a scene needs a Stage 2 model (--adapters with SceneCo), or --optimise-noise")
         scene, sdf = scene_grids(args.scene, z_up=args.z_up)
         _warn_if_blocked(sdf, start)
     precision = "bf16" if args.bf16 and args.precision is None else (args.precision or "auto")
     autocast_dtype = resolve_precision(precision, args.device)
     samples = []  # (text, seed, features (T, 263), joints (T, 22, 3)) per sample
+    logs = []  # per caption, the noise optimisation's per-iteration losses (each a list over its samples)
     for j, (caption, seconds) in enumerate(jobs):
         frames = check_frames(model, seconds)
         keys = _keyframes(args, model, frames) if args.keyframes else None
@@ -153,10 +198,19 @@ def main(args: argparse.Namespace) -> int:
                               guidance_interval=None if args.guidance_interval is None else tuple(args.guidance_interval),
                               keyframe_warp=args.keyframe_warp, anchor_start=False if args.free_start else None,
                               seed=seeds, autocast_dtype=autocast_dtype)
-        feats, joints = sample_motion(model, caption, frames, args.num, run, sdf=sdf, start=start, keys=keys)
+        if noise_opt is None:
+            feats, joints = sample_motion(model, caption, frames, args.num, run, sdf=sdf, start=start, keys=keys)
+        else:
+            feats, joints, log = optimised_motion(model, caption, frames, args.num, run, noise_opt, sdf=sdf, start=start,
+                                                  keys=keys, goal=goal)
+            logs.append({"text": caption, "seeds": seeds, "iterations": log})
         samples += [(caption, seed, f, jt) for seed, f, jt in zip(seeds, feats.numpy(), joints.numpy())]
     with staged_output(out) as stage:  # the sample set appears whole or not at all
         summary = _write(out, samples, scene, sdf, args, stage=stage)
+        if noise_opt is not None:
+            with atomic_write(stage / "noise_opt_log.json", "w") as f:
+                json.dump({"config": noise_opt.to_dict(), "captions": logs}, f)
+            summary["noise_opt_log"] = str(out / "noise_opt_log.json")
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -169,7 +223,17 @@ def _check_args(args: argparse.Namespace, out: Path, captions: int = 1) -> None:
     stems = [f"sample{i:02d}" for i in range(args.num * captions)]
     videos = [f"{s}.{args.video}" for s in stems] if args.video != "none" else []
     check_output_dir(out, [f"{s}_{k}.npy" for s in stems for k in ("joints", "features")] + videos
-                     + ["samples.json", "results.npz"])
+                     + ["samples.json", "results.npz"] + (["noise_opt_log.json"] if getattr(args, "optimise_noise", False) else []))
+
+
+def _parse_goal(s: str) -> tuple[float, float]:
+    try:
+        x, z = (float(v) for v in s.split(","))
+    except ValueError:
+        raise InputError("--noise-opt-goal", f"expected x,z (two numbers), got {s!r}") from None
+    if not (math.isfinite(x) and math.isfinite(z)):
+        raise InputError("--noise-opt-goal", f"values must be finite, got {s!r}")
+    return x, z
 
 
 def _keyframes(args: argparse.Namespace, model, frames: int) -> dict[str, torch.Tensor]:

@@ -45,14 +45,17 @@ class NoiseOptConfig(Config):
         start_weight: weight of the noise's L2 distance to its starting value (0: none).
     """
 
+    # the optimiser
     iterations: int = 500
     lr: float = 5e-2
     warm_up: int = 50
     cosine_decay: bool = True
     normalise_gradient: bool = True
+    # the noise prior and the sampler
     decorrelation_weight: float = 1e3
     decorrelation_min_length: int = 2
     ddim_steps: int = 10
+    # the losses
     margin: float = 0.0
     goal_weight: float = 0.0
     start_weight: float = 0.0
@@ -177,12 +180,12 @@ def optimise_stage_noise(model: Any, conditions: Any, lengths: Tensor | Sequence
                           config, progress)
 
 
-def scene_criterion(model: Any, sdfs: Sequence[Any], starts: Tensor, lengths: Tensor | Sequence[int],
+def scene_criterion(model: Any, sdfs: Sequence[Any] | None, starts: Tensor, lengths: Tensor | Sequence[int],
                     config: NoiseOptConfig, goals: Tensor | None = None) -> Criterion:
     """The scene loss of a stage's samples: each sample's joints placed at its start ``(x, z, heading)``
     (``starts (B, 3)``) in its scene, penetration against its SDF (:func:`~sceneadapt.scene.sdf.penetration_loss`,
-    margin ``config.margin``) and, with ``goals (B, 2)`` (world x, z) and ``config.goal_weight``, the final
-    root's distance to its goal."""
+    margin ``config.margin``; no term when ``sdfs`` is None) and, with ``goals (B, 2)`` (world x, z) and
+    ``config.goal_weight``, the final root's distance to its goal."""
     from sceneadapt.scene import to_world
     from sceneadapt.scene.sdf import penetration_loss
 
@@ -191,7 +194,7 @@ def scene_criterion(model: Any, sdfs: Sequence[Any], starts: Tensor, lengths: Te
 
     def criterion(x: Tensor) -> dict[str, Tensor]:
         world = to_world(model.to_joints(x), starts[:, :2], starts[:, 2])  # (B, T, 22, 3)
-        terms = {"scene": penetration_loss(world, sdfs, lengths, config.margin)}
+        terms = {} if sdfs is None else {"scene": penetration_loss(world, sdfs, lengths, config.margin)}
         if goals is not None and config.goal_weight > 0:
             last = world[torch.arange(len(lengths)), lengths.to(world.device) - 1, 0][:, [0, 2]]
             terms["goal"] = config.goal_weight * (last - goals.to(last)).norm(dim=-1)
