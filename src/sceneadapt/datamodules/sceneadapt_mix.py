@@ -14,7 +14,9 @@ separate (``scene_batch_size``, ``prior_batch_size``). The 10% text dropout on p
 
 One normalisation for both: the abs-root statistics of the HumanML3D training split (what Stage 0 was
 trained with, ``HumanML3DDataModule(abs_root=True).normalizer``) normalise the TRUMANS clips too.
-Scene batches carry zero text embeddings of the prior's encoder width.
+Scene batches carry zero text embeddings of the prior's encoder width, or with ``captions="actions"`` the
+template captions of the actions placed in each clip, encoded by the prior's encoder (text–scene–motion
+triplets, :mod:`~sceneadapt.datamodules.triplets`).
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         prior_bucket_pool: length-bucketed prior batches (``HumanML3DDataModule(bucket_pool=...)``;
             the prior loss is its own forward pass, so its T need not be the scene clips').
         cache_dir: cache folder for both (default: each dataset's own).
+        captions: ``"none"`` (the paper's scene–motion pairs) or ``"actions"`` (triplet captions on the scene
+            clips, :class:`TrumansDataModule`'s).
     """
 
     def __init__(
@@ -75,6 +79,7 @@ class SceneAdaptDataModule(pl.LightningDataModule):
         prior_bucket_pool: int = 0,
         split_by: SplitBy = "auto",
         mirror_prob: float = 0.0,
+        captions: str = "none",
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -94,7 +99,7 @@ class SceneAdaptDataModule(pl.LightningDataModule):
             batch_size=scene_batch_size, num_workers=num_workers, joints_file=joints_file, source_fps=source_fps,
             target_fps=target_fps, clip_frames=clip_frames, clip_stride=clip_stride, max_frames=max_frames,
             grid_extent=grid_extent, scene_outside=scene_outside, val_fraction=val_fraction, test_fraction=test_fraction,
-            cache_dir=sub_cache("trumans"), split_by=split_by, mirror_prob=mirror_prob,
+            cache_dir=sub_cache("trumans"), split_by=split_by, mirror_prob=mirror_prob, captions=captions,
         )
         self._trumans_root = str(self.root / trumans_dir)
         self._scene: TrumansDataModule | None = None
@@ -116,6 +121,8 @@ class SceneAdaptDataModule(pl.LightningDataModule):
             self._scene = TrumansDataModule(
                 self._trumans_root, normalizer=self.normalizer.to_dict(), text_dim=self.prior.text_dim, **self._scene_kwargs
             )
+            if self._scene.captions != "none":
+                self._scene.use_text_encoder(self.prior.text_encoder)
         return self._scene
 
     def prepare_data(self) -> None:

@@ -41,6 +41,10 @@ Splits: ``split_by`` ``"sequence" | "room" | "auto"`` with ``val_fraction`` / ``
 the evaluation set shares (:mod:`~sceneadapt.datamodules.trumans_split`). ``mirror_prob``: training clips
 served mirrored, motion and grid (:mod:`~sceneadapt.datamodules.augment`). ``clip_stride`` < ``clip_frames``:
 overlapping windows (all splits).
+
+``captions="actions"``: each clip carries a template caption of the actions placed in its window and its
+embedding (text–scene–motion triplets for the Table 1 baselines; :mod:`~sceneadapt.datamodules.triplets`);
+the default ``"none"`` gives TRUMANS's empty text and zero embeddings.
 """
 
 from __future__ import annotations
@@ -64,6 +68,7 @@ from sceneadapt.datamodules.trumans_release import TrumansRelease, check_inside_
 from sceneadapt.datamodules.trumans_split import AUGMENT_SUFFIX as AUGMENT_SUFFIX  # re-exported: its old home
 from sceneadapt.datamodules.trumans_split import SPLITS, SplitBy, SplitRule, check_split_by, split_rule
 from sceneadapt.datamodules.trumans_split import hash_split as hash_split
+from sceneadapt.datamodules.triplets import clip_captions
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, cache_dir_for
 from sceneadapt.motion import Normalizer, canonical_frame, features_from_joints, to_abs_root
@@ -168,9 +173,11 @@ class TrumansClips(Dataset):
     """Clips of one split as :class:`~sceneadapt.datamodules.batch.MotionSample` dicts plus ``start_xz``
     (2,), ``start_heading`` () and ``scene_name``; ``motion`` (L, 263) normalised, ``scene`` (1, *grid)."""
 
-    def __init__(self, arrays: dict[str, np.ndarray], index: np.ndarray, scene_list: list[str], normalizer: Normalizer, text_dim: int):
+    def __init__(self, arrays: dict[str, np.ndarray], index: np.ndarray, scene_list: list[str], normalizer: Normalizer, text_dim: int,
+                 captions: tuple[list[str], torch.Tensor] | None = None):
         self.arrays, self.index, self.scene_list = arrays, np.asarray(index, np.int64), scene_list
         self.normalizer, self.text_dim = normalizer, int(text_dim)
+        self.captions = captions  # (one caption per clip, (M, text_dim) embeddings) or None: TRUMANS's empty text
 
     def __len__(self) -> int:
         return len(self.index)
@@ -180,8 +187,8 @@ class TrumansClips(Dataset):
         a = self.arrays
         return {
             "motion": torch.from_numpy(self.normalizer.normalize(a["features"][k])),
-            "text": "",
-            "text_emb": torch.zeros(self.text_dim),
+            "text": self.captions[0][k] if self.captions else "",
+            "text_emb": self.captions[1][k] if self.captions else torch.zeros(self.text_dim),
             "tokens": "",
             "name": f"{a['seg_name'][k]}@{int(a['frame_id'][k])}",
             "scene": torch.from_numpy(a["grid"][k].astype(np.float32))[None],
@@ -239,6 +246,9 @@ class TrumansDataModule(pl.LightningDataModule):
     of the test split (the clips are those of a full preprocessing; the other splits are then empty).
     ``split_by``: ``"auto" | "sequence" | "room"`` (:mod:`~sceneadapt.datamodules.trumans_split`).
     ``mirror_prob``: probability in [0, 1] of serving a training clip mirrored (module docstring).
+    ``captions``: ``"none"`` or ``"actions"`` (triplet captions; module docstring), encoded with
+    ``text_encoder`` (a :func:`~sceneadapt.text.build_text_encoder` name) or the encoder given to
+    :meth:`use_text_encoder`.
     """
 
     def __init__(
@@ -265,6 +275,8 @@ class TrumansDataModule(pl.LightningDataModule):
         preprocess_split: str | None = None,
         split_by: SplitBy = "auto",
         mirror_prob: float = 0.0,
+        captions: str = "none",
+        text_encoder: str = "minilm",
     ):
         _init_args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         super().__init__()
@@ -290,6 +302,10 @@ class TrumansDataModule(pl.LightningDataModule):
             raise InputError("preprocess_split", f"must be one of {', '.join(SPLITS)} or None, got {preprocess_split!r}")
         self.preprocess_split, self.split_by = preprocess_split, check_split_by(split_by)
         self.mirror_prob, self.mirrors, self._mirror_sdfs = check_mirror_prob(mirror_prob), None, {}
+        if captions not in ("none", "actions"):
+            raise InputError("captions", f"must be 'none' or 'actions', got {captions!r}")
+        self.captions, self.text_encoder_name, self._text_encoder = captions, text_encoder, None
+        self._captions: tuple[list[str], torch.Tensor] | None = None
         self._rule: SplitRule | None = None
         self.release: TrumansRelease | None = None
         self.arrays: dict[str, np.ndarray] | None = None
@@ -398,15 +414,37 @@ class TrumansDataModule(pl.LightningDataModule):
             if train.size == 0:
                 raise InputError(self.root, "no training clips to compute normalisation statistics from")
             self.normalizer = Normalizer.from_features(self.arrays["features"][k] for k in train)
+        if self.captions == "actions" and self._captions is None:
+            self._captions = self.clip_captions()
         if self.mirror_prob > 0 and self.mirrors is None:
             self.mirrors = load_or_build_mirrors(self.release, self.arrays, self.splits["train"], self.cache_path(), step=self.step,
                                                  clip_frames=self.clip_frames, grid=self.grid_spec)
+
+    def use_text_encoder(self, encoder: Any) -> None:
+        """Encode the triplet captions with ``encoder`` (a :class:`~sceneadapt.text.TextEncoder`: the prior
+        stream's, so both streams share one)."""
+        self._text_encoder = encoder
+
+    def clip_captions(self) -> tuple[list[str], torch.Tensor]:
+        """Every clip's triplet caption and its ``(M, text_dim)`` embedding (module docstring)."""
+        from sceneadapt.text import CachedTextEncoder, build_text_encoder
+
+        self._load_or_build()
+        texts = clip_captions(self.root, self.arrays["seg_name"], self.arrays["frame_id"], self.clip_frames * self.step)
+        encoder = self._text_encoder or build_text_encoder(self.text_encoder_name)
+        if encoder.dim != self.text_dim:
+            raise InputError("text_encoder", f"{encoder.name} gives {encoder.dim}-d embeddings, the batches carry {self.text_dim}")
+        unique = sorted(set(texts))
+        table = CachedTextEncoder(encoder, self.cache_dir / "text").encode(unique) if unique else torch.zeros(0, self.text_dim)
+        row = {t: i for i, t in enumerate(unique)}
+        return texts, table[[row[t] for t in texts]] if texts else torch.zeros(0, self.text_dim)
 
     def dataset(self, split: str) -> TrumansClips:
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         self.setup()
-        clips = TrumansClips(self.arrays, self.splits[split], self.release.scene_list, self.normalizer, self.text_dim)
+        clips = TrumansClips(self.arrays, self.splits[split], self.release.scene_list, self.normalizer, self.text_dim,
+                             self._captions)
         if split == "train" and self.mirror_prob > 0:  # val and test are never mirrored
             return MirroredClips(clips, self.mirrors, self.mirror_prob)
         return clips

@@ -113,6 +113,8 @@ class AdaptedStage(MotionDiffusionModule):
         training = {"stage": type(self).__name__}
         if getattr(self, "keyframe_stride", None) is not None:
             training["keyframe_stride"] = int(self.keyframe_stride)
+        if getattr(self, "scene_text", False):  # trained on text-scene-motion triplets: how it samples
+            training["scene_text"] = True
         return save_adapters(self.handle, path, base_checkpoint=base, denoiser=self.parameterisation.signature(),
                              training=training, sampling=self.sampling.to_dict())
 

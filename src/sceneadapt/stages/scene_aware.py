@@ -18,6 +18,13 @@ Frozen: MDM and CaKey. Trained: SceneCo and the voxel ViT. ``adapters=None`` is 
 "w/o inbetweening" ablation (SceneCo on the bare Stage 0 model; no keyframes then reach the model,
 so its scene batches are plain scene–motion denoising).
 
+The feed-forward baselines of Table 1 trained on text–scene–motion triplets are this stage too:
+``adapter="controlnet"`` trains a ControlNet (:mod:`sceneadapt.adapters.controlnet`) in place of SceneCo,
+and ``scene_text=True`` keeps the scene batches' captions (``SceneAdaptDataModule(captions="actions")``),
+dropped for ``text_drop`` of the samples. Such a model samples with text guidance and the scene in both
+terms, ``x̂0 = D(∅,S) + w_t (D(T,S) − D(∅,S))``, its trained condition (OmniControl's sampling of its
+ControlNet); ``w_s`` is then unused.
+
 Sampling (§"Text to Scene-aware Motion Generation"): all-zero keyframe mask, and
 ``x̂0 = D(∅,∅) + w_t (D(T,∅) − D(∅,∅)) + w_s (D(∅,S) − D(∅,∅))`` with the three terms in one batched
 backbone call per step. Nothing that depends on neither x_t nor t is recomputed per step: the ViT
@@ -31,12 +38,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Literal, Sequence
 
 import torch
 from torch import Tensor
 
-from sceneadapt.adapters import SceneCoConfig, inject
+from sceneadapt.adapters import ControlNetConfig, SceneCoConfig, inject
 from sceneadapt.datamodules.batch import lengths_to_pad_mask, sample_keyframe_mask, sampling_pad_mask
 from sceneadapt.diffusion import Guidance, GuidedDenoiser, stack_conditions
 from sceneadapt.diffusion.samplers import SamplingOptions
@@ -52,6 +59,8 @@ class SceneAware(AdaptedStage):
     """Args:
         base_ckpt: Stage 0 checkpoint. adapters: the Stage 1 adapter file (CaKey), or None for the
             single-stage ablation.
+        adapter: ``"sceneco"`` (the paper) or ``"controlnet"`` (the Table 1 baseline): which of the two
+            configs below is trained.
         sceneco: the SceneCo layers (:class:`~sceneadapt.adapters.SceneCoConfig`: ``scene_tokens``
             ``"patch"`` (paper) or ``"class"`` (Table 5), ``heads``, ``mask_text_token`` (ablation: off));
             ``scene_dim`` and ``num_patches`` left None follow the scene encoder.
@@ -67,6 +76,10 @@ class SceneAware(AdaptedStage):
         keyframe_free_prob: share of scene samples trained with no keyframes at all (0: the paper).
         endpoint_keys_prob: share of the (keyframed) scene samples keyed at their first and last frames only, so
             the path from start to goal is left to the scene (0: the paper's every-``s_k`` keyframes).
+        controlnet: the ControlNet baseline (:class:`~sceneadapt.adapters.ControlNetConfig`); its scene
+            width and patch count follow the scene encoder.
+        scene_text: train the scene batches with their captions (triplets; module docstring) and sample with
+            text guidance over text + scene; False: the paper's null text on scene batches.
         prior_loss: add the text–motion prior loss (ablation: off). prior_weight: its weight.
         text_drop: text dropout on the prior batch. scene_drop: null-scene rate on scene batches.
         optim, losses, sampling: :class:`~sceneadapt.stages.adapted.AdaptedStage`'s; ``sampling.w_t`` and
@@ -79,6 +92,9 @@ class SceneAware(AdaptedStage):
         adapters: str | None = None,
         sceneco: SceneCoConfig = SceneCoConfig(),
         vit: VoxelViTConfig = VoxelViTConfig(),
+        adapter: Literal["sceneco", "controlnet"] = "sceneco",
+        controlnet: ControlNetConfig = ControlNetConfig(),
+        scene_text: bool = False,
         scene_encoder: dict[str, Any] | None = None,
         grid_extent: list[float] | None = None,
         keyframe_stride: int = 20,
@@ -100,8 +116,14 @@ class SceneAware(AdaptedStage):
         self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
         spec = self.backbone.backbone_spec()
         encoder = build_scene_encoder(scene_encoder, vit, grid_extent)
-        sceneco_config = sceneco_for(SceneCoConfig.coerce(sceneco, "sceneco"), encoder)
-        if sceneco_config.query_position == "root" and not self.abs_root:
+        if adapter not in ("sceneco", "controlnet"):
+            raise InputError("adapter", f"must be 'sceneco' or 'controlnet', got {adapter!r}")
+        self.adapter_kind, self.scene_text = adapter, bool(scene_text)
+        if adapter == "controlnet":
+            layer_config = controlnet_for(ControlNetConfig.coerce(controlnet, "controlnet"), encoder)
+        else:
+            layer_config = sceneco_for(SceneCoConfig.coerce(sceneco, "sceneco"), encoder)
+        if getattr(layer_config, "query_position", "none") == "root" and not self.abs_root:
             raise InputError("sceneco.query_position", "'root' reads each frame's root from global-root features; "
                                                        "the base has abs_root=False")
         self.has_cakey = adapters is not None
@@ -111,9 +133,9 @@ class SceneAware(AdaptedStage):
                 self.handle.remove()
                 raise InputError(adapters, f"holds {self.handle.kinds}; Stage 2 builds on a CaKey (Stage 1) adapter file")
             self.handle.freeze()  # CaKey stays as Stage 1 left it
-            self.handle.add("sceneco", sceneco_config)
+            self.handle.add(adapter, layer_config)
         else:
-            self.handle = inject(self.backbone, spec, {"sceneco": sceneco_config})
+            self.handle = inject(self.backbone, spec, {adapter: layer_config})
         self.handle.attach_extra("scene_encoder", encoder)
 
     @property
@@ -165,8 +187,10 @@ class SceneAware(AdaptedStage):
         if drop is None:
             drop = torch.rand(B, device=x0.device) < self.scene_drop
         has_scene &= ~drop
-        null_text = torch.zeros(B, self.text_dim, device=x0.device)
-        x0_hat = self.adapted_call(x_t, t, null_text, True, pad, scene=self.encode_scene(sb["scene"]),
+        text_emb, uncond = torch.zeros(B, self.text_dim, device=x0.device), True
+        if self.scene_text:  # triplets: the clip's caption, dropped as on the prior batches
+            text_emb, uncond = sb["text_emb"], torch.rand(B, device=x0.device) < self.text_drop
+        x0_hat = self.adapted_call(x_t, t, text_emb, uncond, pad, scene=self.encode_scene(sb["scene"]),
                                    has_scene=has_scene, **self._keyframe_inputs(x0, sb["lengths"], generator))
         return self.loss(x0, x0_hat, pad)
 
@@ -256,7 +280,10 @@ class SceneAware(AdaptedStage):
         no = ~yes
         mp = sampling_pad_mask(pad)
         per_term = []
-        for text_null, scene_on in ((yes, no), (text_emb.abs().sum(-1) == 0, no), (yes, has)):  # (∅,∅) (T,∅) (∅,S)
+        terms = ((yes, no), (text_emb.abs().sum(-1) == 0, no), (yes, has))  # (∅,∅) (T,∅) (∅,S)
+        if self.scene_text:  # trained on triplets: (∅,S) (T,S), text guidance (module docstring)
+            guidance, terms = Guidance.text(w_t), ((yes, has), (text_emb.abs().sum(-1) == 0, has))
+        for text_null, scene_on in terms:
             per_term.append({"text_emb": text_emb, "uncond": text_null, "pad_mask": mp, "patch": tokens[0],
                              "cls": tokens[1], "has_scene": scene_on, **keys})
 
@@ -283,8 +310,9 @@ class SceneAware(AdaptedStage):
         from sceneadapt.adapters import read_adapter_config
 
         config = read_adapter_config(adapters)
-        if "sceneco" not in config["kinds"]:
-            raise InputError(adapters, f"holds only {config['kinds']}: Stage 2 generation needs SceneCo")
+        kind = next((k for k in ("sceneco", "controlnet") if k in config["kinds"]), None)
+        if kind is None:
+            raise InputError(adapters, f"holds only {config['kinds']}: Stage 2 generation needs SceneCo or ControlNet")
         enc = (config.get("extra_modules") or {}).get("scene_encoder") or {}
         if enc.get("config") is None:
             raise InputError(adapters, "holds no scene encoder config (extra_modules.scene_encoder)")
@@ -296,10 +324,11 @@ class SceneAware(AdaptedStage):
         encoder = {"vit": saved} if entry.name == DEFAULT_SCENE_ENCODER else \
             {"scene_encoder": {"name": entry.name, "config": saved.to_dict(), "module": entry.module}}
         try:
-            sceneco = SceneCoConfig.from_dict(config["configs"]["sceneco"])
+            layers = (SceneCoConfig if kind == "sceneco" else ControlNetConfig).from_dict(config["configs"][kind])
         except (KeyError, TypeError, ValueError) as e:
-            raise InputError(adapters, f"bad 'sceneco' config ({e})") from None
-        module = cls(str(base_ckpt), adapters=None, sceneco=sceneco, **encoder,
+            raise InputError(adapters, f"bad {kind!r} config ({e})") from None
+        scene_text = bool((config.get("training") or {}).get("scene_text", False))
+        module = cls(str(base_ckpt), adapters=None, adapter=kind, **{kind: layers}, **encoder, scene_text=scene_text,
                      sampling=cls.saved_sampling(adapters, config))
         module.handle.remove()
         module.handle = module.load_adapters(adapters)
@@ -310,6 +339,15 @@ class SceneAware(AdaptedStage):
         x = self.sample(Conditions(text_emb=batch["text_emb"], scene=batch.get("scene")), batch["lengths"],
                         self.default_sampling(progress=False))
         return {"motion": x, "joints": self.to_joints(x), "lengths": batch["lengths"]}
+
+
+def controlnet_for(controlnet: ControlNetConfig, encoder: SceneEncoder) -> ControlNetConfig:
+    """``controlnet`` with ``scene_dim``/``num_patches`` taken from the scene encoder (set ones must agree)."""
+    for name, value in (("scene_dim", encoder.width), ("num_patches", encoder.num_patches)):
+        given = getattr(controlnet, name)
+        if given is not None and given != value:
+            raise InputError(f"controlnet.{name}", f"is {given}, but the scene encoder gives {value} (leave it unset)")
+    return dataclasses.replace(controlnet, scene_dim=encoder.width, num_patches=encoder.num_patches)
 
 
 def sceneco_for(sceneco: SceneCoConfig, encoder: SceneEncoder) -> SceneCoConfig:

@@ -10,14 +10,15 @@ from pathlib import Path
 
 from sceneadapt.errors import InputError
 
-WORLD_VERSION = 5
+WORLD_VERSION = 6
 """Bumped whenever the generator's output changes for the same seed, so a world written by an older
 version is not silently reused (scripts/demo.sh). 2: in-place actions at the scene sequences' goals.
 3: many varied rooms (off-centre and L-shaped, free-standing furniture, every piece placed), walks whose
 straight line is blocked and walks that end facing furniture, and ``trumans/room_layout.json``; the
 release files keep their format, so older worlds still load. 4: ``trumans/{train,val,test}_rooms.txt``,
 the held-out rooms. 5: deeper, wider shelves and cabinets along the walls and solid kitchen islands among the
-free-standing pieces, so that furniture, not only the walls, meets the motion started at the evaluation poses."""
+free-standing pieces, so that furniture, not only the walls, meets the motion started at the evaluation poses.
+6: ``trumans/actions.json``, the walks and actions placed in each scene sequence (the other files unchanged)."""
 
 # size -> (text clips, rooms, sequences per room); ``--rooms`` / ``--seqs-per-room`` override the last two
 SIZES: dict[str, tuple[int, int, int]] = {

@@ -10,6 +10,9 @@
     trumans/Scene/<room>.npy  bool (300, 100, 400) occupancy at 2 cm (sceneadapt.scene.voxelize)
     trumans/Scene_mesh/<room>.obj  walls + furniture (no floor)
     trumans/room_layout.json  the rooms' interiors and furniture (:mod:`.layout`; not a release file)
+    trumans/actions.json      per sequence, the walks and in-place actions placed in it, in frames
+                              (:data:`ACTIONS_FILE`; not a release file): what the triplet captions of
+                              :mod:`sceneadapt.datamodules.triplets` are written from
 
 Each sequence chains walks between goals planned around the furniture (:mod:`.paths`), with
 turns in place towards the next goal and pauses. Goals are drawn so that most walks' straight
@@ -27,6 +30,7 @@ heights), so CFR is 0 by construction; the tests confirm it with ``SDFGrid``.
 
 from __future__ import annotations
 
+import json
 from concurrent.futures import Executor
 from pathlib import Path
 
@@ -41,7 +45,8 @@ from sceneadapt.datamodules.synthetic.paths import ClearanceMap, free_points, pl
 from sceneadapt.datamodules.synthetic.rooms import MIN_OPEN_M2, OPEN_CLEARANCE, PLAN_RADIUS, make_room
 from sceneadapt.datamodules.synthetic.skeleton_motion import Gait, target_bone_lengths
 from sceneadapt.datamodules.synthetic.writer_hml import remove_stale
-from sceneadapt.io import atomic_path, save_npy
+from sceneadapt.datamodules.triplets import ACTIONS_FILE
+from sceneadapt.io import atomic_path, atomic_write, save_npy
 from sceneadapt.motion import T2M_SKELETON
 from sceneadapt.motion.kinematics import facing_direction
 
@@ -85,9 +90,11 @@ def _turn(heading: float, target: float) -> tuple[np.ndarray, float]:
 
 def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndarray,
                   duration: tuple[float, float] = (14.0, 40.0),
-                  pieces: tuple[FurniturePiece, ...] = ()) -> np.ndarray | None:
-    """Joints (T, 22, 3) at 30 fps of one sequence of walks, turns and stops, or None if planning failed.
-    ``pieces``: the room's furniture; walks end in front of those of ``FACE_KINDS``, facing them."""
+                  pieces: tuple[FurniturePiece, ...] = ()) -> tuple[np.ndarray, list[list]] | None:
+    """Joints (T, 22, 3) at 30 fps of one sequence of walks, turns and stops, and the events placed in it
+    (``[kind, first frame, end frame, what]``: ``["walk", a, b, piece kind or ""]``, ``["action", a, b,
+    family]``), or None if planning failed. ``pieces``: the room's furniture; walks end in front of those of
+    ``FACE_KINDS``, facing them."""
     open_pts = free_points(cmap, OPEN_CLEARANCE)
     near_pts = free_points(cmap, PLAN_RADIUS + 0.02)
     near_pts = near_pts[cmap.at(near_pts) < 0.65]
@@ -99,21 +106,23 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
     at = [(d < AT_PIECE[1]) & (cmap.at(arm) < d + 0.05) for d in dist]  # this piece is the nearest geometry
     spots = np.concatenate([arm[m] for m in at]) if faced else np.zeros((0, 2))
     spot_box = [f.box for f, m in zip(faced, at) for _ in range(int(m.sum()))]
+    spot_kind = [f.kind for f, m in zip(faced, at) for _ in range(int(m.sum()))]
 
-    def draw_goal():  # (x/z, the box to face or None)
+    def draw_goal():  # (x/z, the box to face or None, its piece's kind or "")
         u = rng.random()
         if len(spots) and u < 0.5:
             k = int(rng.integers(len(spots)))
-            return spots[k], spot_box[k]
+            return spots[k], spot_box[k], spot_kind[k]
         pool = near_pts if (len(near_pts) and u < 0.75) else open_pts
-        return pool[int(rng.integers(len(pool)))], None
+        return pool[int(rng.integers(len(pool)))], None, ""
 
     target = rng.uniform(*duration)
     pos = open_pts[int(rng.integers(len(open_pts)))]
     heading = float(rng.uniform(-np.pi, np.pi))
     stand = int(rng.uniform(0.5, 1.2) * FPS)
     roots, heads = [np.repeat(pos[None], stand, 0)], [np.full(stand, heading)]
-    actions: list[tuple[int, np.ndarray]] = []  # (first frame, joints) of the in-place actions
+    actions: list[tuple[int, np.ndarray, str]] = []  # (first frame, joints, family) of the in-place actions
+    events: list[list] = []
     total, v_max, tries = stand / FPS, rng.uniform(0.9, 1.4), 0
     while total < target and tries < 30:
         tries += 1
@@ -123,7 +132,7 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
             continue
         if rng.random() < DETOUR_PROB:
             cands = [c for c in cands if line_blocked(cmap, pos, c[0], BODY_RADIUS)] or cands
-        goal, box = cands[0]
+        goal, box, kind = cands[0]
         path = plan_path(cmap, pos, goal, PLAN_RADIUS)
         if path is None:
             continue
@@ -134,6 +143,7 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
         heads.append(turned)
         direction = heading + np.array([_wrap(d - heading) for d in direction])
         direction = heading + np.unwrap(direction - heading)
+        events.append(["walk", sum(len(r) for r in roots), sum(len(r) for r in roots) + len(walk), kind])
         roots.append(walk)
         heads.append(direction)
         pos, heading = walk[-1], float(direction[-1])
@@ -150,7 +160,7 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
             family = families[int(rng.integers(len(families)))]
             action = BODY_FAMILIES[family](rng, FPS, lengths).joints
             lead, tail = int(ACTION_LEAD_S * FPS), int(ACTION_TAIL_S * FPS)
-            actions.append((sum(len(r) for r in roots) + lead, action))  # walk included
+            actions.append((sum(len(r) for r in roots) + lead, action, family))  # walk included
             pause = lead + len(action) + tail
         roots.append(np.repeat(pos[None], pause, 0))
         heads.append(np.full(pause, heading))
@@ -160,9 +170,12 @@ def make_sequence(rng: np.random.Generator, cmap: ClearanceMap, lengths: np.ndar
     root, head = np.concatenate(roots), np.unwrap(np.concatenate(heads))
     gait = Gait(cycle_hz=_cycle_hz(v_max), swing=0.40, lift=0.10)
     J = locomote(lengths, FPS, root, head, gait, rng, pad_s=0.5)
-    for start, action in actions:
-        J = splice_action(J, start, action, cmap)
-    return J
+    for start, action, family in actions:
+        placed = splice_action(J, start, action, cmap)
+        if placed is not J:  # left out when it would touch the furniture: then no event
+            events.append(["action", start, start + len(action), family])
+        J = placed
+    return J, sorted(events, key=lambda e: e[1])
 
 
 def body_yaw(pose: np.ndarray) -> float:
@@ -221,9 +234,11 @@ def write_room(root: Path, r: int, seqs_per_room: int, seed: int) -> dict:
     for q in range(seqs_per_room):
         rng = np.random.default_rng([seed, 2, r, q])
         for _ in range(6):
-            J = make_sequence(rng, cmap, lengths, pieces=tuple(room.pieces))
-            if J is None:
+            made = make_sequence(rng, cmap, lengths, pieces=tuple(room.pieces))
+            if made is None:
+                J = None
                 continue
+            J, events = made
             d = float(cmap.at(J[..., [0, 2]]).min())
             if d >= MIN_CLEARANCE:
                 break
@@ -238,7 +253,7 @@ def write_room(root: Path, r: int, seqs_per_room: int, seed: int) -> dict:
             b[a:a + int(rng.integers(6, 13))] = True
             J = J.copy()
             J[b, :, 1] += GLITCH_LIFT
-        out["seqs"].append((q, J.astype(np.float32), b))
+        out["seqs"].append((q, J.astype(np.float32), b, events))
     return out
 
 
@@ -260,10 +275,11 @@ def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int,
             rooms.append(job.result())
             bar.update(1)
     bar.close()
-    joints, seg, fid, flag, bad = [], [], [], [], []
+    joints, seg, fid, flag, bad, placed = [], [], [], [], [], {}
     for r, room in enumerate(rooms):
-        for q, J, b in room["seqs"]:
+        for q, J, b, events in room["seqs"]:
             joints.append(J)
+            placed[f"{room['name']}_seq{q:03d}"] = events
             seg += [f"{room['name']}_seq{q:03d}"] * len(J)
             fid.append(np.arange(len(J)))
             flag.append(np.full(len(J), r))
@@ -278,6 +294,8 @@ def write_trumans(root: str | Path, n_rooms: int, seqs_per_room: int, seed: int,
     save_npy(root / "scene_flag.npy", np.concatenate(flag).astype(np.int64))
     save_npy(root / "bad_frames.npy", np.concatenate(bad))
     write_room_layout(root, [room["layout"] for room in rooms])
+    with atomic_write(root / ACTIONS_FILE, "w") as f:
+        json.dump({"fps": FPS, "sequences": placed}, f, indent=1, sort_keys=True)
     remove_stale(root, {"Scene": ".npy", "Scene_mesh": ".obj"}, set(names), r"room_\d{3}")
     pieces = [f for room in rooms for f in room["layout"].furniture]
     return {"dir": str(root), "rooms": n_rooms, "sequences": len(joints),
