@@ -32,6 +32,7 @@ class Role(StrEnum):
     # D(∅,S′): the same no-text sampling given another room's local grid (the entry's partner): how much of
     # D(∅,S)'s avoidance is *this* scene's geometry rather than what every scene grid says
     SCENE_TERM_OTHER = "scene_term_other"
+    DNO = "dno"  # diffusion noise optimisation on Stage 0 against the entry's room (Table 1's optimisation baseline)
     GT = "gt"  # Table 3
     IMPUTATION = "imputation"
     LORA = "lora"
