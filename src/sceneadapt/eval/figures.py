@@ -122,7 +122,8 @@ def _group_cfr(acc: dict[str, np.ndarray], group: str) -> float | None:
 
 # Table 1's generated and real rows, ablations included (not the shuffled-real references)
 _TEXT_KIND_ROLES = (Role.REAL, Role.STAGE0, Role.SCENEADAPT, Role.SCENE_TERM_NULL, Role.SCENE_TERM, Role.SCENE_TERM_OTHER,
-                    Role.SCENE_EXTRA, Role.SINGLE_STAGE, Role.CLASS_TOKEN, Role.SPARSE_STRIDE)
+                    Role.SCENE_EXTRA, Role.SINGLE_STAGE, Role.CLASS_TOKEN, Role.SPARSE_STRIDE, Role.TRIPLET_CONTROLNET,
+                    Role.TRIPLET_SCENECO)
 
 
 def cfr_by_text_kind(results: dict, out: Path) -> list[dict] | None:

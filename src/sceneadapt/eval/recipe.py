@@ -12,7 +12,7 @@ example; the sections::
     sampling:  {sampler: ddim, steps: 50, spacing: uniform, keyframe_warp: none, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
     protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
-    scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional}], scene_term: true}
+    scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional, role}], scene_term: true}
     inbetween: {keyframe_stride: 20, imputation: true, lora: FILE, cakey: FILE, extra: [...],
                 condmdi: CKPT | {path: CKPT, optional: true}}   # CondMDI: a stage checkpoint (stages/condmdi.py)
     scene_inbetween: {keyframe_stride: 40, split: test, clip_stride: null, w_s: 1.0, enabled: true}   # Table 4
@@ -22,7 +22,9 @@ example; the sections::
     save_joints: false                                   # also keep world joints per sample
 
 A method file may be ``null`` (the row is left out); an ``extra`` row with ``optional: true`` whose
-file is absent is reported as "not evaluated" instead of failing the run.
+file is absent is reported as "not evaluated" instead of failing the run. An extra scene row's ``role``
+(e.g. ``triplet_controlnet``) says what it is; left out, the adapter file's records tell (a file trained on
+triplets: ``triplet_controlnet`` / ``triplet_sceneco``; no CaKey: ``single_stage``; ...).
 
 A recipe with no ``stage0`` and no ``evaluator`` is a **world check**: only the real-motion rows, with
 their scene metrics and grid coverage, in a minute (``protocol.max_frames``, default 196, caps the clips
@@ -144,16 +146,20 @@ class ProtocolSpec:
 
 @dataclass(frozen=True)
 class ExtraRow:
-    """An additional method row: an adapter file, its display name, optional w_s values (scene rows)."""
+    """An additional method row: an adapter file, its display name, optional w_s values (scene rows) and
+    role (a :class:`~sceneadapt.eval.rows.Role` value; None: read from the adapter file)."""
 
     name: str
     adapters: str
     w_s: Optional[tuple[float, ...]] = None
     optional: bool = False
+    role: Optional[str] = None
 
     def __post_init__(self) -> None:
         if not self.name or not self.adapters:
             raise ValueError("an extra row needs a name and an adapters file")
+        if self.role is not None and self.role not in Role.__members__.values():
+            raise ValueError(f"extra row {self.name!r}: unknown role {self.role!r} (roles: {', '.join(Role)})")
         if self.w_s is not None:
             _weights(f"extra row {self.name!r} w_s", self.w_s)
 
@@ -263,7 +269,8 @@ class EvalRecipe:
     def scene_methods(self) -> list[MethodRow]:
         """Table 1's adapter rows: SceneAdapt over the ``w_s`` sweep, then the extra rows (at 0.5 unless given)."""
         rows = [MethodRow("SceneAdapt", Role.SCENEADAPT, self.scene.sceneadapt, self.w_s)] if self.scene.sceneadapt else []
-        return rows + [MethodRow(x.name, Role.SCENE_EXTRA, x.adapters, x.w_s or (0.5,), x.optional) for x in self.scene.extra]
+        return rows + [MethodRow(x.name, Role(x.role or Role.SCENE_EXTRA), x.adapters, x.w_s or (0.5,), x.optional)
+                       for x in self.scene.extra]
 
     def inbetween_methods(self) -> list[MethodRow]:
         """Table 3's trained rows: MDM + LoRA, CondMDI (a stage checkpoint), CaKey, then the extra rows (ablation

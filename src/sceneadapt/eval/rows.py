@@ -25,6 +25,9 @@ class Role(StrEnum):
     SINGLE_STAGE = "single_stage"
     CLASS_TOKEN = "class_token"  # SceneCo attending to the ViT's class token only (Table 5)
     SPARSE_STRIDE = "sparse_stride"  # SceneCo trained with sparser keyframes than SceneAdapt's (Fig. "keyframe strides")
+    # the feed-forward baselines trained on text-scene-motion triplets (Table 1): MDM + ControlNet, MDM + SceneCo
+    TRIPLET_CONTROLNET = "triplet_controlnet"
+    TRIPLET_SCENECO = "triplet_sceneco"
     # SceneAdapt with no text (w_t = 0): D(∅,∅) and D(∅,S), the two ends of the scene guidance term. Not the
     # paper's rows: whether the scene-conditional model avoids the scene at all, which guidance presumes.
     SCENE_TERM_NULL = "scene_term_null"

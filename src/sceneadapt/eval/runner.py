@@ -89,7 +89,9 @@ class Evaluation:
             if role == Role.SCENEADAPT:
                 main_stride = stride
             elif role == Role.SCENE_EXTRA:
-                if "cakey" not in config["kinds"]:
+                if (config.get("training") or {}).get("scene_text"):  # trained on triplets (Table 1's feed-forward rows)
+                    role = Role.TRIPLET_CONTROLNET if "controlnet" in config["kinds"] else Role.TRIPLET_SCENECO
+                elif "cakey" not in config["kinds"]:
                     role = Role.SINGLE_STAGE  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
                 elif config["configs"].get("sceneco", {}).get("scene_tokens") == "class":
                     role = Role.CLASS_TOKEN  # Table 5: the class token instead of the patch tokens
@@ -98,8 +100,10 @@ class Evaluation:
             model = SceneAware.from_adapter_file(r.stage0, m.source).to(self.device)
             if role == Role.SCENEADAPT:
                 self.grid_spec = model.grid_spec
-            for w in m.w_s:
-                self.scene_rows.append(Row(f"{m.name} (w_s = {w:g})", role, "scene", model, w_s=w, source=m.source,
+            triplet = role in (Role.TRIPLET_CONTROLNET, Role.TRIPLET_SCENECO)  # text guidance over text + scene: no w_s
+            for w in m.w_s[:1] if triplet else m.w_s:
+                name, row_w = (m.name, None) if triplet else (f"{m.name} (w_s = {w:g})", w)
+                self.scene_rows.append(Row(name, role, "scene", model, w_s=row_w, source=m.source,
                                            sample=self._scene_sampler(model, w, common)))
             if role == Role.SCENEADAPT and r.scene.scene_term:  # the scene term's two ends, no text (recipe.SceneRows)
                 no_interval = {**common, "guidance_interval": None}  # outside an interval the text term would run alone
