@@ -311,6 +311,35 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
     return specs
 
 
+# Table 1's feed-forward rows trained on triplets: (role, name, the paper's R-P@3 and CFR, SceneAdapt's it is set against)
+TRIPLET_ROWS = ((Role.TRIPLET_CONTROLNET, "MDM + ControlNet", "0.365 at CFR 0.142 vs SceneAdapt's 0.588 at 0.136 (w_s = 1)"),
+                (Role.TRIPLET_SCENECO, "MDM + SceneCo", "0.094 at CFR 0.050 vs SceneAdapt's 0.365 at 0.072 (w_s = 2)"))
+
+
+def triplet_claims(scene_rows: list[dict]) -> list[ClaimSpec]:
+    """One claim per triplet-trained row present: its R-P@3 below SceneAdapt's at matched or lower CFR. The
+    SceneAdapt row compared is the sweep's best R-P@3 among those whose CFR is not above the triplet row's
+    interval top; when none is, the least colliding one (whose CFR test then fails: not reproduced)."""
+    sweep = [r for r in scene_rows if r["role"] == Role.SCENEADAPT and None not in (_mean(r, "cfr"), _mean(r, "rp3"))]
+    specs = []
+    for role, name, paper in TRIPLET_ROWS:
+        row = next((r for r in scene_rows if r["role"] == role), None)
+        if row is None:
+            continue
+        top = None if _mean(row, "cfr") is None else _mean(row, "cfr") + row["metrics"]["cfr"]["ci"]
+        matched = [r for r in sweep if top is not None and _mean(r, "cfr") <= top]
+        twin = max(matched, key=lambda r: _mean(r, "rp3")) if matched else min(sweep, key=lambda r: _mean(r, "cfr"), default=None)
+        twin_name = f"{Role.SCENEADAPT}@{twin['w_s']:g}" if twin is not None else Role.SCENEADAPT
+        at = f" (w_s = {twin['w_s']:g})" if twin is not None else ""
+        specs.append(ClaimSpec(
+            f"{name} trained on text–scene–motion triplets (no Stage 1, no prior loss) has a lower R-P top-3 than "
+            f"SceneAdapt at matched or lower CFR{at} (Table 1: {paper}).", "R-P@3; CFR", "R-P@3 < SceneAdapt's; SceneAdapt's CFR ≤ its mean + interval",
+            (Test("rp3", (role, twin_name), "<"), Test("cfr", (twin_name, role), "keeps_below")),
+            apart=(("rp3", role, twin_name),), needs="Needs the SceneAdapt sweep and the row's metrics.",
+            note=_fid_extra(role, twin_name)))
+    return specs
+
+
 TABLE4 = ClaimSpec("Scene-aware inbetweening (Table 4): Stage 2 collides less than Stage 1 on scene clips at the Stage 2 "
                    "keyframe stride, 95% intervals apart.", "CFR (Table 4)", "Stage 2 < Stage 1",
                    (Test("cfr", (Role.STAGE2, Role.STAGE1), "<"),), apart=(("cfr", Role.STAGE2, Role.STAGE1),),
@@ -362,6 +391,7 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
         return [r["w_s"] for r in scene_rows if r["role"] == role and f"{Role.SCENEADAPT}@{r['w_s']:g}" in rows]
 
     specs = claim_table(sweep, twinned(Role.SINGLE_STAGE), twinned(Role.CLASS_TOKEN), twinned(Role.SPARSE_STRIDE))
+    specs += triplet_claims(scene_rows)
     specs += [TABLE4] if scene_inbetween_rows else []
     specs += PROBE_CLAIMS
     return [c for c in (evaluate_claim(s, rows) for s in specs) if c is not None]
