@@ -17,6 +17,7 @@ example; the sections::
                 condmdi: CKPT | {path: CKPT, optional: true}}   # CondMDI: a stage checkpoint (stages/condmdi.py)
     scene_inbetween: {keyframe_stride: 40, split: test, clip_stride: null, w_s: 1.0, enabled: true}   # Table 4
     probes:    {enabled: false, num: 32, w_s: 1.0, caption: ..., box_distance: 1.5, ...}   # eval/probes.py
+    dno:       {enabled: false, num_samples: 32, iterations: 500, lr: 0.05, ddim_steps: 10, margin: 0.0, ...}   # eval/dno.py
     real_motion: true                                    # the real-motion rows (no model needed)
     out:       DIR
     save_joints: false                                   # also keep world joints per sample
@@ -46,6 +47,7 @@ from sceneadapt.diffusion.guidance import check_interval
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.errors import InputError
+from sceneadapt.eval.dno import DNOSpec
 from sceneadapt.eval.probes import ProbeConfig
 from sceneadapt.eval.rows import MethodRow, Role
 from sceneadapt.motion.warp import KEYFRAME_WARPS
@@ -231,6 +233,7 @@ class EvalRecipe:
     inbetween: InbetweenRows = field(default_factory=InbetweenRows)
     scene_inbetween: SceneInbetweenSpec = field(default_factory=SceneInbetweenSpec)
     probes: ProbeConfig = field(default_factory=ProbeConfig)
+    dno: DNOSpec = field(default_factory=DNOSpec)  # Table 1's noise-optimisation row on Stage 0 (eval/dno.py)
     real_motion: bool = True
     save_joints: bool = False
 
@@ -243,6 +246,8 @@ class EvalRecipe:
         models += [f"{k}.extra" for k, d in (("scene", self.scene), ("inbetween", self.inbetween)) if d.extra]
         if models and not self.stage0:
             raise ValueError(f"names {', '.join(models)} but no stage0 (every adapter row is built on it)")
+        if self.dno.enabled and not self.stage0:
+            raise ValueError("dno.enabled needs a stage0 (DNO optimises Stage 0's sampling)")
         if not self.stage0 and not self.real_motion:
             raise ValueError("has no rows at all: no stage0 (so no model rows) and real_motion: false")
         if not self.data.humanml3d or not self.data.trumans:
