@@ -29,6 +29,7 @@ from sceneadapt.datamodules.batch import lengths_to_pad_mask
 from sceneadapt.errors import InputError
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.data import load_real_clips, pad_clips, rel_joints, to_relative
+from sceneadapt.eval.dno import dno_chunk, dno_items, dno_row
 from sceneadapt.eval.embedders import load_embedder
 from sceneadapt.eval.per_sample import batch_scores
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
@@ -111,6 +112,8 @@ class Evaluation:
                                       ("D(∅,S′), another room's grid", Role.SCENE_TERM_OTHER, 1.0)):
                     self.scene_rows.append(Row(f"{m.name}, no text: {name}", term, "scene", model, source=m.source,
                                                sample=self._scene_sampler(model, w, no_interval, w_t=0.0)))
+        if r.dno.enabled:  # last of Table 1's rows: no other row's index moves with it
+            self.scene_rows.append(dno_row(self, common))
         if r.inbetween.imputation:
             self.inbetween_rows.append(Row("MDM (imputation)", Role.IMPUTATION, "inbetween", s0, source=r.stage0,
                                            sample=lambda b: s0.sample(
@@ -226,6 +229,9 @@ class Evaluation:
                 items.append(S.WorkItem("real", -1, rep, -1, "real motion", 0.05 * sum(frames), sum(frames)))
             for kind, rows in (("scene", self.scene_rows), ("inbetween", self.inbetween_rows)):
                 for i, row in enumerate(rows):
+                    if row.role == Role.DNO:  # only the batches holding its subset (eval/dno.py)
+                        items += dno_items(self, i, rep, chunks)
+                        continue
                     terms = S.guidance_terms(row.role)
                     items += [S.WorkItem(kind, i, rep, b, row.name, steps * terms * f, f) for b, f in enumerate(frames)]
             if self.scene_ib is not None:
@@ -246,7 +252,9 @@ class Evaluation:
         ids, _ = self.replication_entries(item.rep, self.num_per_replication())
         _, chunk, seeds = list(self.batches(ids, item.rep))[item.batch]
         if item.kind == "scene":
-            return {"part": self._scene_part(self.scene_rows[item.row], chunk, seeds)}, {}
+            row = self.scene_rows[item.row]
+            chunk, seeds = dno_chunk(self, item.rep, chunk, seeds) if row.role == Role.DNO else (chunk, seeds)
+            return {"part": self._scene_part(row, chunk, seeds)}, {}
         return {"part": self._inbetween_part(self.inbetween_rows[item.row], chunk, seeds)}, {}
 
     def _scene_inbetween(self):
@@ -332,7 +340,7 @@ class Evaluation:
         the seed(s) (one per entry in an evaluation) and, for a scene ``model`` (None: Stage 0), the local grids
         in its grid spec: the entries' own, or (``other_room``) their partners' in another room
         (:func:`~sceneadapt.eval.scenes.other_room_partners`)."""
-        batch = {"text": self.gen_text[chunk], "lengths": torch.from_numpy(self.real.lengths[chunk]), "seed": seed}
+        batch = {"text": self.gen_text[chunk], "lengths": torch.from_numpy(self.real.lengths[chunk]), "seed": seed, "chunk": chunk}
         if model is not None:
             spec, grid_ids = model.grid_spec, self.partners[chunk] if other_room else chunk
             batch["grids"] = {spec: self.scenes.local_grids([self.real.entries[i] for i in grid_ids], list(grid_ids), spec)}
@@ -341,7 +349,7 @@ class Evaluation:
     def _scene_part(self, row: Row, chunk: np.ndarray, seeds: list[int]) -> dict[str, np.ndarray]:
         """One batch of a Table 1 row: its per-sample scores (and world joints when saved) and ``seconds``."""
         ents = self.real.entries
-        batch = self.scene_batch(chunk, seeds, None if row.role == Role.STAGE0 else row.model,
+        batch = self.scene_batch(chunk, seeds, None if row.role in (Role.STAGE0, Role.DNO) else row.model,
                                  other_room=row.role == Role.SCENE_TERM_OTHER)
         lengths = batch["lengths"]
         t0 = time.perf_counter()
