@@ -55,6 +55,16 @@ scene:
       adapters: runs/ablations/sceneco_class_token/checkpoints/adapters-last.safetensors
       w_s: [1.0]
       optional: true
+    # Table 1's feed-forward baselines trained on the world's text-scene-motion triplets (docs/data.md,
+    # "Text–scene–motion triplets"); sampled with text guidance over text + scene, so no w_s
+    - name: MDM + ControlNet (triplets)   # sceneadapt fit -c recipes/demo/baseline_controlnet.yaml
+      adapters: runs/demo/baseline_controlnet/checkpoints/adapters-last.safetensors
+      role: triplet_controlnet
+      optional: true
+    - name: MDM + SceneCo (triplets)      # sceneadapt fit -c recipes/demo/baseline_sceneco_triplets.yaml
+      adapters: runs/demo/baseline_sceneco_triplets/checkpoints/adapters-last.safetensors
+      role: triplet_sceneco
+      optional: true
 inbetween:
   keyframe_stride: 20
   imputation: true
