@@ -67,3 +67,12 @@ def test_solid_beyond_a_wall_deepens_at_unit_rate():
     pts = _points([-0.3, 0.35, 0.42])
     grad, = torch.autograd.grad(sdf.query(pts).sum(), pts)
     assert torch.allclose(grad[0, 0], torch.tensor(1.0, dtype=torch.float64))  # d falls as x goes further below 0
+
+
+def test_gradient_after_a_query_under_inference_mode():
+    sdf = _grid("free")
+    with torch.inference_mode():
+        sdf.query(torch.zeros(1, 3, dtype=torch.float64))  # caches the volume as an inference tensor
+    pts = _points([0.23, 0.17, 0.31])
+    grad, = torch.autograd.grad(sdf.query(pts).sum(), pts)
+    assert bool(torch.isfinite(grad).all()) and float(grad.abs().sum()) > 0

@@ -117,8 +117,10 @@ class SDFGrid:
         coordinates in (x, y, z) order, so query points need no reordering. Cached; ``values`` is
         treated as read-only once queried."""
         vol = self.__dict__.get("_vol")
-        if vol is None or vol.device != self.values.device or vol.dtype != self.values.dtype:
-            vol = self.values.permute(2, 1, 0).contiguous()[None, None]
+        # a copy made under inference mode cannot be saved for a backward pass (a loss on the query points)
+        stale = vol is not None and vol.is_inference() and not torch.is_inference_mode_enabled()
+        if vol is None or stale or vol.device != self.values.device or vol.dtype != self.values.dtype:
+            vol = self.values.permute(2, 1, 0).clone(memory_format=torch.contiguous_format)[None, None]
             self.__dict__["_vol"] = vol
         return vol
 
