@@ -30,7 +30,9 @@ ROOT_DRIFT = 0.2  # m: keyframe error this much above its root-relative part is 
 OPS: dict[str, Callable[[float, float], bool]] = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
 LABELS = {"rp3": "R-P@3", "fid": "FID", "cfr": "CFR", "mmp": "MMP", "jcr": "JCR", "mjpe_all": "MJPE(all)",
           "mjpe_key": "MJPE(key)", "grid_coverage": "grid coverage", "foot_skating": "foot skating",
-          "start_offset": "start offset (m)", "furniture_share": "furniture share", "start_offset_p90": "start offset p90 (m)"}
+          "start_offset": "start offset (m)", "furniture_share": "furniture share", "start_offset_p90": "start offset p90 (m)",
+          "seconds_per_sample": "s/sample"}
+DNO_SPEED_FACTOR = 20.0  # "orders of magnitude faster" (Table 1: DNO 333 s against SceneAdapt's 1.7 s per sample)
 
 
 @dataclass(frozen=True)
@@ -340,6 +342,18 @@ def triplet_claims(scene_rows: list[dict]) -> list[ClaimSpec]:
     return specs
 
 
+DNO = ClaimSpec(f"DNO, noise optimisation on Stage 0 (Table 1), buys collisions with text and time: CFR at most half of "
+                "Stage 0's, R-P top-3 below SceneAdapt's at w_s = 0.5, and SceneAdapt at w_s = 0.5 at least "
+                f"{DNO_SPEED_FACTOR:g}× faster per sample (its row's entries are a subset of the others').",
+                "CFR ratio; R-P@3; s/sample ratio",
+                f"CFR ≤ 50% of Stage 0's; R-P@3 < SceneAdapt's; s/sample ≥ {DNO_SPEED_FACTOR:g} × SceneAdapt's",
+                (Test("cfr", (Role.DNO, Role.STAGE0), "<=", factor=0.5),
+                 Test("rp3", (Role.DNO, f"{Role.SCENEADAPT}@0.5"), "<"),
+                 Test("seconds_per_sample", (Role.DNO, f"{Role.SCENEADAPT}@0.5"), ">=", factor=DNO_SPEED_FACTOR)),
+                apart=(("cfr", Role.DNO, Role.STAGE0), ("rp3", Role.DNO, f"{Role.SCENEADAPT}@0.5")),
+                needs="Needs the DNO, Stage 0 and SceneAdapt w_s = 0.5 rows, and ≥ 32 DNO entries for R-precision.")
+
+
 TABLE4 = ClaimSpec("Scene-aware inbetweening (Table 4): Stage 2 collides less than Stage 1 on scene clips at the Stage 2 "
                    "keyframe stride, 95% intervals apart.", "CFR (Table 4)", "Stage 2 < Stage 1",
                    (Test("cfr", (Role.STAGE2, Role.STAGE1), "<"),), apart=(("cfr", Role.STAGE2, Role.STAGE1),),
@@ -392,6 +406,7 @@ def check_claims(scene_rows: list[dict], inbetween_rows: list[dict],
 
     specs = claim_table(sweep, twinned(Role.SINGLE_STAGE), twinned(Role.CLASS_TOKEN), twinned(Role.SPARSE_STRIDE))
     specs += triplet_claims(scene_rows)
+    specs += [DNO] if Role.DNO in rows else []
     specs += [TABLE4] if scene_inbetween_rows else []
     specs += PROBE_CLAIMS
     return [c for c in (evaluate_claim(s, rows) for s in specs) if c is not None]
