@@ -96,9 +96,10 @@ def test_the_pipeline_takes_the_user_backbone(runs, tmp_path):
     assert motion.joints.shape == (40, 22, 3) and finite(motion.joints)
 
 
-def evaluate(world: Path, tmp: Path, stage0: Path, stage2: Path, inbetween: dict) -> dict[str, dict]:
+def evaluate(world: Path, tmp: Path, stage0: Path, stage2: Path, inbetween: dict, scene: dict | None = None) -> dict[str, dict]:
     """``sceneadapt evaluate`` at tiny size (one replication of 32 samples, 2 steps, an evaluator trained one
-    step) over a Stage 0 checkpoint, a Stage 2 adapter file and the ``inbetween`` rows; the rows by role."""
+    step) over a Stage 0 checkpoint, a Stage 2 adapter file and the ``inbetween`` rows (``scene``: more keys of
+    the scene section, e.g. its ``extra`` rows); the rows by role, and the claims under ``"claims"``."""
     from sceneadapt.datamodules.humanml3d import HumanML3DDataModule
     from sceneadapt.metrics.evaluator import ContrastiveEvaluator
 
@@ -113,11 +114,12 @@ def evaluate(world: Path, tmp: Path, stage0: Path, stage2: Path, inbetween: dict
         "evalset": {"path": str(tmp / "evalset.json"), "num": 32, "seed": 0, "split": "train"},
         "sampling": {"steps": 2, "w_t": 2.5, "batch_size": 32}, "w_s": [1.0],
         "protocol": {"replications": 1, "num_samples": 32, "seed": 0},
-        "scene": {"sceneadapt": str(stage2), "scene_term": False}, "inbetween": inbetween,
+        "scene": {"sceneadapt": str(stage2), "scene_term": False, **(scene or {})}, "inbetween": inbetween,
         "scene_inbetween": {"enabled": False}, "out": str(out)}))
     assert main(["evaluate", "-c", str(recipe), "--quiet"]) == 0
-    tables = json.loads((out / "results.json").read_text())["tables"]
-    return {r["role"]: r for r in tables["scene_t2m"] + tables["inbetween"]}
+    results = json.loads((out / "results.json").read_text())
+    tables = results["tables"]
+    return {**{r["role"]: r for r in tables["scene_t2m"] + tables["inbetween"]}, "claims": results["claims"]}
 
 
 def test_evaluate_runs_on_the_user_backbone(runs, tiny_world, tmp_path):

@@ -10,11 +10,12 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
-from test_extension_backbone import EXTENT, fit
-from tiny_stage_files import write_stage0
+from test_extension_backbone import EXTENT, evaluate, fit
+from tiny_stage_files import write_stage0, write_stage2
 
 from sceneadapt.commands import main
 from sceneadapt.datamodules.trumans import TrumansDataModule
@@ -127,3 +128,37 @@ def test_fit_of_a_triplet_recipe_on_a_world_without_actions_exits_2_naming_the_f
     lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert any(str(world_without_actions / "trumans" / ACTIONS_FILE) in line for line in lines), lines
     assert "Traceback" not in "\n".join(lines)
+
+
+@pytest.mark.slow
+def test_evaluate_reports_the_triplet_rows_and_their_claims(runs, tiny_world, tmp_path):
+    stage2 = write_stage2(runs["stage0"], tmp_path / "stage2.safetensors")
+    extra = [{"name": "MDM + ControlNet (triplets)", "adapters": str(runs["baseline_controlnet"])},  # role from the file
+             {"name": "MDM + SceneCo (triplets)", "adapters": str(runs["baseline_sceneco_triplets"]),
+              "role": "triplet_sceneco"}]
+    rows = evaluate(tiny_world, tmp_path, runs["stage0"], stage2, {"imputation": False}, {"extra": extra})
+    for role, name in (("triplet_controlnet", "MDM + ControlNet (triplets)"), ("triplet_sceneco", "MDM + SceneCo (triplets)")):
+        assert rows[role]["name"] == name and rows[role]["w_s"] is None
+        assert all(np.isfinite(rows[role]["metrics"][k]["mean"]) for k in ("rp3", "cfr"))
+    claims = [c for c in rows["claims"] if "trained on text–scene–motion triplets" in c["claim"]]
+    assert [c["claim"].split(" trained")[0] for c in claims] == ["MDM + ControlNet", "MDM + SceneCo"]
+    assert all(c["status"] in ("reproduced", "within noise", "not reproduced") and "R-P@3" in c["evidence"] for c in claims)
+
+
+def _row(role: str, w_s, rp3: float, cfr: float, ci: float = 0.01) -> dict:
+    metrics = {k: {"mean": v, "ci": ci} for k, v in (("rp3", rp3), ("cfr", cfr), ("fid", 1.0))}
+    return {"name": f"{role} {w_s}", "role": role, "w_s": w_s, "metrics": metrics}
+
+
+def test_the_triplet_claim_compares_with_sceneadapt_at_matched_or_lower_cfr():
+    from sceneadapt.eval.claims import check_claims
+
+    sweep = [_row("sceneadapt", 0.0, 0.80, 0.30), _row("sceneadapt", 1.0, 0.60, 0.14), _row("sceneadapt", 2.0, 0.40, 0.07)]
+    beaten = _row("triplet_controlnet", None, 0.35, 0.14)  # SceneAdapt at w_s = 1: same CFR, higher R-P@3
+    unmatched = _row("triplet_sceneco", None, 0.09, 0.02)  # collides less than any SceneAdapt row
+    claims = {c["claim"].split(" trained")[0]: c for c in check_claims([*sweep, beaten, unmatched], [])
+              if "trained on text–scene–motion triplets" in c["claim"]}
+    assert claims["MDM + ControlNet"]["status"] == "reproduced" and "(w_s = 1)" in claims["MDM + ControlNet"]["claim"]
+    assert "R-P@3 triplet_controlnet None 0.350 ± 0.010 vs sceneadapt 1.0 0.600" in claims["MDM + ControlNet"]["evidence"]
+    assert claims["MDM + SceneCo"]["status"] == "not reproduced" and "(w_s = 2)" in claims["MDM + SceneCo"]["claim"]
+    assert not [c for c in check_claims(sweep, []) if "triplets" in c["claim"]]  # no triplet rows: no claim
