@@ -164,22 +164,14 @@ def _dense_extra(rows: dict[str, dict]) -> str:
                    if _mean(dense, k) is not None and _mean(cakey, k) is not None)
 
 
-def _lora_extra(rows: dict[str, dict]) -> str:
-    # which part of MJPE(all) orders them: the root-relative pose, or the root's path (the rest of the gap)
-    cakey, lora = rows[Role.CAKEY], rows[Role.LORA]
-    if _mean(cakey, "mjpe_all_local") is None or _mean(lora, "mjpe_all_local") is None:
-        return ""
-    return (f"; root-relative MJPE(all) {cakey['name']} {_fmt(cakey, 'mjpe_all_local')} vs {lora['name']} "
-            f"{_fmt(lora, 'mjpe_all_local')} m")
-
-
-def _condmdi_extra(rows: dict[str, dict]) -> str:
-    # what each costs a sample in the same run: the same steps, one denoiser term each; CaKey adds its layers
-    cakey, condmdi = rows[Role.CAKEY], rows[Role.CONDMDI]
-    if _mean(cakey, "seconds_per_sample") is None or _mean(condmdi, "seconds_per_sample") is None:
-        return ""
-    return (f"; s/sample {cakey['name']} {_fmt(cakey, 'seconds_per_sample')} vs {condmdi['name']} "
-            f"{_fmt(condmdi, 'seconds_per_sample')}")
+def _pair_extra(first: str, second: str, key: str, label: str, unit: str = "") -> Callable[[dict[str, dict]], str]:
+    """A claim's note: one more metric of its two rows, ``first``'s beside ``second``'s, when both have it."""
+    def note(rows: dict[str, dict]) -> str:
+        a, b = rows[first], rows[second]
+        if _mean(a, key) is None or _mean(b, key) is None:
+            return ""
+        return f"; {label} {a['name']} {_fmt(a, key)} vs {b['name']} {_fmt(b, key)}{unit}"
+    return note
 
 
 def _table4_extra(rows: dict[str, dict]) -> str:
@@ -297,13 +289,16 @@ def claim_table(sweep: list[float], single_stage: list[float], class_token: list
                   "CaKey < LoRA < imputation",
                   (Test("mjpe_all", (Role.CAKEY, Role.LORA), "<"), Test("mjpe_all", (Role.LORA, Role.IMPUTATION), "<")),
                   apart=(("mjpe_all", Role.LORA, Role.IMPUTATION), ("mjpe_all", Role.LORA, Role.CAKEY)),
-                  needs="Needs the three rows.", note=_lora_extra),
+                  # which part of MJPE(all) orders them: the root-relative pose, or the root's path (the rest of the gap)
+                  needs="Needs the three rows.", note=_pair_extra(Role.CAKEY, Role.LORA, "mjpe_all_local",
+                                                                  "root-relative MJPE(all)", " m")),
         ClaimSpec("CaKey beats CondMDI (the whole MDM fine-tuned with keyframe input channels) on MJPE(all), "
                   "keyframe MJPE and FID (Table 3: 0.055 vs 0.296 m, 0.002 vs 0.280 m, 0.036 vs 0.356).",
                   "MJPE all; MJPE key; FID", "CaKey < CondMDI on each",
                   tuple(Test(k, (Role.CAKEY, Role.CONDMDI), "<") for k in ("mjpe_all", "mjpe_key", "fid")),
                   apart=tuple((k, Role.CAKEY, Role.CONDMDI) for k in ("mjpe_all", "mjpe_key", "fid")),
-                  skip_if_absent=True, note=_condmdi_extra),
+                  # what a sample costs each in the same run: the same steps, one denoiser term each
+                  skip_if_absent=True, note=_pair_extra(Role.CAKEY, Role.CONDMDI, "seconds_per_sample", "s/sample")),
         ClaimSpec("Without sparse modulation (sparse=False) the motion degrades: higher FID or lower R-P top-3 than "
                   "CaKey.", "FID; R-P@3", "dense FID > CaKey's or dense R-P@3 < CaKey's",
                   (Test("fid", (Role.CAKEY_DENSE, Role.CAKEY), ">"), Test("rp3", (Role.CAKEY_DENSE, Role.CAKEY), "<")),
