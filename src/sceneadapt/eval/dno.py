@@ -19,6 +19,7 @@ import torch
 from sceneadapt.diffusion.noise_opt import NoiseOptConfig, optimise_stage_noise, scene_criterion
 from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.eval import shard as S
+from sceneadapt.eval.registry import RP_BATCH
 from sceneadapt.eval.rows import Role, Row
 
 SUBSET_STREAM = 7  # the subset's seed stream, apart from every other draw of the protocol
@@ -35,8 +36,8 @@ class DNOSpec(NoiseOptConfig):
     def __post_init__(self) -> None:
         try:
             super().__post_init__()
-            if self.num_samples < 1:
-                raise ValueError(f"num_samples must be >= 1, got {self.num_samples!r}")
+            if self.num_samples < RP_BATCH:  # R-precision ranks batches of that many captions
+                raise ValueError(f"num_samples must be >= {RP_BATCH} (R-precision's batch), got {self.num_samples!r}")
         except ValueError as e:
             raise ValueError(f"dno.{e}") from None
 
