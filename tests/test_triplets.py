@@ -15,7 +15,7 @@ import pytest
 import torch
 import yaml
 from test_extension_backbone import EXTENT, evaluate, fit
-from tiny_stage_files import write_stage0, write_stage2
+from tiny_stage_files import finite, write_room, write_stage0, write_stage2
 
 from sceneadapt.commands import main
 from sceneadapt.datamodules.trumans import TrumansDataModule
@@ -114,6 +114,15 @@ def test_each_baseline_recipe_trains_on_triplets_and_its_file_samples_text_and_s
     with torch.no_grad():
         x = model.sample(conditions, [20, 16], SamplingOptions(steps=2))
     assert x.shape == (2, 20, 263) and torch.isfinite(x).all()
+
+
+@pytest.mark.slow
+def test_generate_samples_a_controlnet_file_in_a_room(runs, tmp_path):
+    room = write_room(tmp_path / "room.glb")
+    assert main(["generate", "--ckpt", str(runs["stage0"]), "--adapters", str(runs["baseline_controlnet"]), "--scene", str(room),
+                 "--text", "a person walks to the table", "--seconds", "2", "--steps", "2", "--video", "none",
+                 "--out", str(tmp_path / "g")]) == 0
+    assert finite(np.load(tmp_path / "g" / "sample00_joints.npy"))
 
 
 @pytest.mark.slow

@@ -228,10 +228,10 @@ def build_model(ckpt: str | Path, adapters: str | Path | None = None, *, text_en
     hp = read_checkpoint(ckpt)["hyper_parameters"]
     if "base_ckpt" in hp:
         raise InputError(ckpt, "with --adapters, --ckpt must be the Stage 0 checkpoint the adapters were trained on")
-    if "sceneco" in kinds:
+    if any(k in kinds for k in SceneAware.scene_kinds):
         model = SceneAware.from_adapter_file(ckpt, adapters)
     elif scene:
-        raise InputError(adapters, f"holds only {kinds}: a scene needs a Stage 2 adapter file (with SceneCo)")
+        raise InputError(adapters, f"holds only {kinds}: a scene needs a Stage 2 adapter file (with SceneCo or ControlNet)")
     else:
         model = Inbetweening.from_adapter_file(ckpt, adapters)
     if text_encoder is not None:

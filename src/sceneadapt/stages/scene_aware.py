@@ -86,6 +86,8 @@ class SceneAware(AdaptedStage):
             ``sampling.w_s`` are the dual guidance's defaults, ``sampling.steps``/``sampler`` ``predict_step``'s.
     """
 
+    scene_kinds = ("sceneco", "controlnet")  # the scene-conditioning adapters this stage trains (``adapter``)
+
     def __init__(
         self,
         base_ckpt: str,
@@ -116,7 +118,7 @@ class SceneAware(AdaptedStage):
         self.text_drop, self.scene_drop, self.keyframe_free_prob = text_drop, scene_drop, keyframe_free_prob
         spec = self.backbone.backbone_spec()
         encoder = build_scene_encoder(scene_encoder, vit, grid_extent)
-        if adapter not in ("sceneco", "controlnet"):
+        if adapter not in self.scene_kinds:
             raise InputError("adapter", f"must be 'sceneco' or 'controlnet', got {adapter!r}")
         self.adapter_kind, self.scene_text = adapter, bool(scene_text)
         if adapter == "controlnet":
@@ -310,7 +312,7 @@ class SceneAware(AdaptedStage):
         from sceneadapt.adapters import read_adapter_config
 
         config = read_adapter_config(adapters)
-        kind = next((k for k in ("sceneco", "controlnet") if k in config["kinds"]), None)
+        kind = next((k for k in cls.scene_kinds if k in config["kinds"]), None)
         if kind is None:
             raise InputError(adapters, f"holds only {config['kinds']}: Stage 2 generation needs SceneCo or ControlNet")
         enc = (config.get("extra_modules") or {}).get("scene_encoder") or {}
