@@ -81,6 +81,13 @@ probes:                             # does the model read the room? (eval/probes
   enabled: true
   num: 32
   w_s: 1.0
+dno:                                # Table 1's optimisation baseline: noise optimisation on Stage 0 (eval/dno.py)
+  enabled: false                    # CPU-sized below, yet each entry costs ~150 plain samples: off until budgeted
+  num_samples: 32                   # entries per replication (a seeded subset; R-precision's batch at least)
+  iterations: 50                    # the demo's budget, not the paper's 500 (the row's name says which)
+  warm_up: 5
+  ddim_steps: 10
+  margin: 0.0
 scene_inbetween:                    # Table 4: Stage 1 vs Stage 2 on TRUMANS test clips, no text
   keyframe_stride: 40               # Stage 2's (recipes/demo/stage2_sceneco.yaml)
   clip_stride: 60                   # overlapping 120-frame clips: about twice as many test clips

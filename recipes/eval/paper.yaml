@@ -48,6 +48,15 @@ inbetween:
     - {name: w/o time embedding, adapters: runs/ablations/cakey_no_time/checkpoints/adapters-last.safetensors, optional: true}
     - {name: w/o adaptivity, adapters: runs/ablations/cakey_not_adaptive/checkpoints/adapters-last.safetensors, optional: true}
     - {name: w/o sparse modulation, adapters: runs/ablations/cakey_dense/checkpoints/adapters-last.safetensors, optional: true}
+dno:                                # Table 1's DNO row: noise optimisation on Stage 0 against each entry's room
+  enabled: true                     # hundreds of sampling runs per entry: dno.enabled: false leaves the row out
+  num_samples: 1000                 # every entry of a replication
+  iterations: 500                   # the public DNO code's defaults: Adam, lr 0.05, 50 warm-up steps, cosine decay
+  lr: 0.05
+  warm_up: 50
+  ddim_steps: 10
+  decorrelation_weight: 1000.0
+  margin: 0.0
 scene_inbetween:                    # Table 4 at Stage 2's stride (recipes/stage2_sceneco.yaml)
   keyframe_stride: 20
   split: test
