@@ -171,3 +171,17 @@ def test_the_triplet_claim_compares_with_sceneadapt_at_matched_or_lower_cfr():
     assert "R-P@3 triplet_controlnet None 0.350 ± 0.010 vs sceneadapt 1.0 0.600" in claims["MDM + ControlNet"]["evidence"]
     assert claims["MDM + SceneCo"]["status"] == "not reproduced" and "(w_s = 2)" in claims["MDM + SceneCo"]["claim"]
     assert not [c for c in check_claims(sweep, []) if "triplets" in c["claim"]]  # no triplet rows: no claim
+
+
+def test_an_extra_rows_unknown_role_is_one_line_naming_the_recipe(tmp_path):
+    from sceneadapt.eval.recipe import load_recipe
+
+    recipe = yaml.safe_load((RECIPES.parent / "eval" / "demo.yaml").read_text())
+    rows = {m.name: m.role for m in load_recipe(RECIPES.parent / "eval" / "demo.yaml").scene_methods()}
+    assert rows["MDM + ControlNet (triplets)"] == "triplet_controlnet" and rows["MDM + SceneCo (triplets)"] == "triplet_sceneco"
+    recipe["scene"]["extra"][-1]["role"] = "triplet_cvae"
+    path = tmp_path / "eval.yaml"
+    path.write_text(yaml.safe_dump(recipe))
+    with pytest.raises(InputError, match="unknown role 'triplet_cvae'") as err:
+        load_recipe(path)
+    assert str(err.value).startswith(str(path)) and "\n" not in str(err.value)
