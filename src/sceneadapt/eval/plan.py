@@ -149,8 +149,8 @@ def _synthetic_batch(ev, row, chunk: np.ndarray, seeds: list[int]) -> dict:
 
     B, T = len(chunk), int(ev.real.lengths[chunk].max())
     lengths = torch.full((B,), T, dtype=torch.long)
-    batch = {"text": torch.zeros(B, ev.stage0.text_dim), "lengths": lengths, "seed": seeds}
-    if row.table == "scene" and row.role != Role.STAGE0:
+    batch = {"text": torch.zeros(B, ev.stage0.text_dim), "lengths": lengths, "seed": seeds, "chunk": chunk}
+    if row.table == "scene" and row.role not in (Role.STAGE0, Role.DNO):  # DNO: Stage 0's model, its rooms by entry
         batch["grids"] = {row.model.grid_spec: torch.zeros(B, 1, *row.model.grid_spec.shape)}
     if row.table == "inbetween":
         batch["keyframes"] = torch.zeros(B, T, 263)
