@@ -36,6 +36,9 @@ def test_identity_at_init_bitwise_and_removal_restores_the_model(name):
     block0 = handle._blocks[0]
     assert same_state(copy0.state_dict(), block0.state_dict())  # the copy starts from the base block
     assert all(p.requires_grad for p in copy0.parameters())
+    assert copy0.training and not block0.training  # trains (dropout on) as the handle does; the base stays in eval
+    handle.eval()
+    assert not copy0.training
     with torch.no_grad(), handle.conditions(**cond(inp, scene=scene_tokens())):
         assert torch.equal(call(model, inp), ref)
     perturbed(handle)

@@ -62,7 +62,7 @@ def zero_linear(d_in: int, d_out: int) -> nn.Linear:
 
 def bare_copy(block: nn.Module) -> nn.Module:
     """A deep copy of ``block`` without any of its hooks (the adapter handle's and other kinds' live on the
-    base block only), its parameters trainable."""
+    base block only), its parameters trainable; its mode is the base's until set."""
     memo: dict[int, Any] = {}
     for mod in block.modules():
         for name, value in vars(mod).items():
@@ -135,7 +135,7 @@ class ControlNetAdapter(WeightSwapAdapter):
     def attach(self, block: nn.Module, block_name: str, enabled: Callable[[], bool],
                context: Callable[[], AdapterContext | None] = lambda: None) -> list[RemovableHandle]:
         """Copy ``block`` (its weights now: the base's) and hook it: its output gains ``Z_i(c_i)``."""
-        self.block_copy = bare_copy(block)
+        self.block_copy = bare_copy(block).train(self.training)  # trains as the handle does, not as the frozen base
 
         def add_control(module: nn.Module, args: tuple, kwargs: dict, output: Any) -> Any:
             ctx = context()
