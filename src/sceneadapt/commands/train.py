@@ -54,7 +54,7 @@ options:
   --ckpt_path PATH     the checkpoint to start from (fit: `last` resumes the run in default_root_dir)
   --print_config       print the whole recipe after overrides and exit
 
-a model's settings:  sceneadapt {name} --model.help TextToMotion | Inbetweening | SceneAware
+a model's settings:  sceneadapt {name} --model.help TextToMotion | Inbetweening | SceneAware | CondMDI
 a data module's:     sceneadapt {name} --data.help HumanML3DDataModule | SceneAdaptDataModule
 LightningCLI's full option list (trainer, callbacks, loggers): sceneadapt {name} --help-all
 """
