@@ -50,7 +50,7 @@ def test_at_initialisation_it_samples_as_its_stage0_base(tmp_path: Path):
 
 def test_checkpoint_rebuilds_without_the_base_file(tmp_path: Path):
     s0_path = write_stage0(tmp_path / "s0.ckpt")
-    cm = CondMDI(base_ckpt=str(s0_path), num_keyframes=7).eval()
+    cm = CondMDI(base_ckpt=str(s0_path), num_keyframes=7, sampling={"steps": 3}).eval()
     with torch.no_grad():
         cm.keyframe_input.proj.weight.normal_(0.0, 0.1, generator=torch.Generator().manual_seed(3))
         cm.backbone.output_process.bias.add_(0.5)  # a backbone of its own, not the base's
@@ -63,6 +63,11 @@ def test_checkpoint_rebuilds_without_the_base_file(tmp_path: Path):
     keyframes, key_mask, lengths = _keys()
     cond = Conditions(keyframes=keyframes, key_mask=key_mask)
     assert torch.equal(back.sample(cond, lengths, SamplingOptions(**RUN)), cm.sample(cond, lengths, SamplingOptions(**RUN)))
+    # `sceneadapt predict`: a batch without a key mask is keyed at training keyframes, the same every run
+    batch = {"motion": keyframes, "lengths": lengths}
+    first, again = back.predict_step(batch, 0), back.predict_step(batch, 0)
+    assert torch.equal(first["key_mask"], again["key_mask"])
+    assert first["joints"].shape == (3, 40, 22, 3) and first["key_mask"].sum(1).tolist() == [7, 7, 7]
     with pytest.raises(InputError, match="expected CondMDI"):
         load_stage(write_stage0(tmp_path / "other.ckpt"), CondMDI)
 

@@ -38,7 +38,7 @@ from sceneadapt.errors import InputError
 from sceneadapt.stages.adapted import BASE_KEYS
 from sceneadapt.stages.checkpoint import base_hparams, load_stage
 from sceneadapt.stages.common import NFEATS, Conditions, Denoising, MotionDiffusionModule
-from sceneadapt.stages.inbetween import stage1_keyframes
+from sceneadapt.stages.inbetween import predict_inbetween, stage1_keyframes
 from sceneadapt.stages.optim import OptimConfig
 
 
@@ -211,6 +211,10 @@ class CondMDI(MotionDiffusionModule):
             return self.denoise(x, t, c["text_emb"], c["keyframes"], c["key_mask"], c["pad_mask"], c["uncond"])
 
         return Denoising(GuidedDenoiser(model_fn, guidance), cond, pad, keys=(keyframes, key_mask))
+
+    def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
+        """The batch's clips inbetweened from its ``key_mask``, or from training keyframes (no dropout) without one."""
+        return predict_inbetween(self, batch, batch_idx, lambda lengths, T, g: self.training_keyframes(lengths, T, g, drop=False))
 
 
 def load_condmdi(path: str | Path, base: MotionDiffusionModule) -> CondMDI:

@@ -35,7 +35,7 @@ MDM's imputation baseline needs no training: ``TextToMotion.sample(Conditions(te
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 import torch
 from torch import Tensor
@@ -69,6 +69,18 @@ def stage1_keyframes(module: MotionDiffusionModule, conditions: Conditions,
         raise InputError("keyframes", "keyframe values contain NaN/inf")
     keyframes = torch.where(key_mask[..., None], keyframes, torch.zeros_like(keyframes))
     return keyframes, key_mask, lengths_to_pad_mask(lengths, T)
+
+
+def predict_inbetween(module: MotionDiffusionModule, batch: dict, batch_idx: int,
+                      draw_keys: Callable[[Tensor, int, torch.Generator], Tensor]) -> dict[str, Any]:
+    """``predict_step`` of a Stage 1 model: the batch's clips inbetweened from their rows at ``batch["key_mask"]``,
+    or, without one, at ``draw_keys(lengths, T, generator)`` seeded by ``batch_idx`` (the same every run)."""
+    x0 = batch["motion"]
+    key_mask = batch.get("key_mask")
+    if key_mask is None:
+        key_mask = draw_keys(batch["lengths"].cpu(), x0.shape[1], torch.Generator().manual_seed(batch_idx)).to(x0.device)
+    x = module.sample(Conditions(keyframes=x0, key_mask=key_mask), batch["lengths"], module.default_sampling(progress=False))
+    return {"motion": x, "joints": module.to_joints(x), "key_mask": key_mask, "lengths": batch["lengths"]}
 
 
 class Inbetweening(AdaptedStage):
@@ -226,13 +238,8 @@ class Inbetweening(AdaptedStage):
                          keys=(keyframes, key_mask))
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict[str, Any]:
-        x0 = batch["motion"]
-        key_mask = batch.get("key_mask")
-        if key_mask is None:
-            g = torch.Generator().manual_seed(batch_idx)
-            key_mask = sample_keyframe_mask(batch["lengths"].cpu(), x0.shape[1], self.keyframe_stride, generator=g).to(x0.device)
-        x = self.sample(Conditions(keyframes=x0, key_mask=key_mask), batch["lengths"], self.default_sampling(progress=False))
-        return {"motion": x, "joints": self.to_joints(x), "key_mask": key_mask, "lengths": batch["lengths"]}
+        return predict_inbetween(self, batch, batch_idx,
+                                 lambda lengths, T, g: sample_keyframe_mask(lengths, T, self.keyframe_stride, generator=g))
 
     @classmethod
     def from_adapter_file(cls, base_ckpt: str | Path, adapters: str | Path) -> "Inbetweening":
