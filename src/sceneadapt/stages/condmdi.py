@@ -5,8 +5,9 @@ Input. Each frame's input is widened from ``x_t`` to ``[x_t, keyframes · mask, 
 widened projection is ``W_x x_t + W_k [keyframes · mask, mask]``: ``W_x`` is the backbone's own input layer, and
 ``W_k`` (:class:`KeyframeInput`, zero-initialised, no bias) is added to the frame tokens where the backbone's
 first block reads them (its :class:`~sceneadapt.backbones.BackboneSpec` says where), by a forward pre-hook, so
-MDM's forward is unchanged and any backbone of the protocol takes it. At step 0 the model is its Stage 0 base
-exactly. CondMDI's own network pastes the keyframes into ``x_t`` instead; giving them their own channels keeps
+MDM's forward is unchanged and any backbone of the protocol takes it. In MDM that is after the positional
+encoding, which is added too, so the sum is the widened layer's (only the encoding's dropout misses the new
+term). At step 0 the model is its Stage 0 base exactly. CondMDI's own network pastes the keyframes into ``x_t`` instead; giving them their own channels keeps
 that starting point (no frame of ``x_t`` is replaced) and lets the network learn how much to trust them.
 
 Training (CondMDI's scheme): ``num_keyframes`` distinct frames drawn uniformly within each clip (its
