@@ -75,3 +75,14 @@ def test_other_rows_do_not_change_with_the_dno_row(runs):
             ma.pop("seconds_per_sample", None)
             mb.pop("seconds_per_sample", None)
             assert ma == mb, ra["name"]
+
+
+def test_plan_counts_the_dno_subset(runs):
+    from sceneadapt.eval.plan import make_plan
+
+    out, _ = runs["with"]
+    plan = make_plan(out.parent / "with.yaml", log=lambda s: None)
+    (row,) = [r for r in plan.rows if r.name.startswith("DNO")]
+    assert (row.samples, row.total) == (32, 64) and row.seconds > 0
+    stage0 = [r for r in plan.rows if r.name == "MDM (Stage 0)"][0]
+    assert (stage0.samples, stage0.total) == (40, 80)

@@ -177,7 +177,7 @@ def _warm_up(ev, chunk: np.ndarray, seeds: list[int], full: bool) -> float:
         seen.add(id(row.model))
         one, s1 = chunk[:1], seeds[:1]
         if full:
-            batch = (ev.scene_batch(one, s1, None if row.role == Role.STAGE0 else row.model) if row.table == "scene"
+            batch = (ev.scene_batch(one, s1, None if row.role in (Role.STAGE0, Role.DNO) else row.model) if row.table == "scene"
                      else ev.inbetween_batch(one, s1))
         else:
             batch = _synthetic_batch(ev, row, one, s1)
@@ -287,7 +287,7 @@ def _grid_seconds(ev, chunk: np.ndarray) -> float:
     the run) and each entry's local grid in every grid spec the rows use (per entry of the run, partners too)."""
     rooms = sorted({ev.real.entries[i].scene for i in chunk})
     sdf_s = _timed(lambda: [ev.scenes.sdf(room) for room in rooms])[0] / len(rooms)
-    specs = {row.model.grid_spec for row in ev.scene_rows if row.role != Role.STAGE0}
+    specs = {row.model.grid_spec for row in ev.scene_rows if row.role not in (Role.STAGE0, Role.DNO)}
     grid_s = _timed(lambda: [ev.scenes.local_grids([ev.real.entries[i] for i in chunk], list(chunk), spec) for spec in specs])[0]
     n = ev.num_per_replication()
     used = set()
@@ -367,7 +367,8 @@ def _row_table(ev, items: list[S.WorkItem], seconds: dict[str, float]) -> list[R
     if ev.recipe.real_motion:
         rows.append(RowPlan("real motion (real, shuffled, ground truth)", n, n * reps, by_label.get("real motion", 0.0)))
     for row in ev.scene_rows + ev.inbetween_rows:
-        rows.append(RowPlan(row.name, n, n * reps, by_label.get(row.name, 0.0)))
+        m = min(ev.recipe.dno.num_samples, n) if row.role == Role.DNO else n  # DNO runs on a subset (eval/dno.py)
+        rows.append(RowPlan(row.name, m, m * reps, by_label.get(row.name, 0.0)))
     if ev.scene_ib is not None and ev.scene_ib.has_clips:
         clips = len(ev.scene_ib.data)
         rows += [RowPlan(f"Table 4: {row.name}", clips, clips * reps, by_label.get(f"Table 4: {row.name}", 0.0))
