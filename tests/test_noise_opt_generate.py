@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tiny_stage_files import write_room, write_stage0
+from tiny_stage_files import write_room, write_stage0, write_stage2
 
 from sceneadapt import SceneAdaptPipeline
 from sceneadapt.commands import main
@@ -20,7 +20,7 @@ from sceneadapt.errors import InputError
 @pytest.fixture(scope="module")
 def files(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("dno")
-    write_stage0(root / "stage0.ckpt")
+    write_stage2(write_stage0(root / "stage0.ckpt"), root / "stage2.safetensors")
     write_room(root / "room.glb")
     return root
 
@@ -39,6 +39,14 @@ def test_pipeline_optimises_noise_on_stage0_in_a_room(files):
     assert not np.array_equal(motions[0].joints, first[0].joints)  # the optimised sample moved
     with pytest.raises(InputError, match="nothing to optimise"):
         pipe("a person walks", seconds=1.0, optimise_noise=config)
+
+
+def test_a_scene_aware_model_optimises_with_its_grid_too(files):
+    pipe = SceneAdaptPipeline.from_checkpoints(files / "stage0.ckpt", adapters=files / "stage2.safetensors")
+    (m,) = pipe("a person walks", scene=files / "room.glb", start=(1.0, 1.0, 0.0), seconds=1.0, num=1, w_s=0.5,
+                optimise_noise=NoiseOptConfig(iterations=3, warm_up=0, ddim_steps=2))
+    assert [e["iteration"] for e in m.noise_opt_log] == [0, 1, 2, "final"] and np.isfinite(m.joints).all()
+    assert m.noise_opt_log[-1]["scene"] != m.noise_opt_log[0]["scene"]
 
 
 def test_generate_writes_the_log_beside_the_samples(files, tmp_path):
