@@ -66,6 +66,30 @@ def test_the_architecture_page_draws_the_floors_the_import_test_holds():
     assert drawn == dict(enumerate(FLOORS))
 
 
+def test_the_architecture_page_names_what_each_package_imports():
+    """The floors table's last column is the code's imports: every room a package imports (the leaves of the
+    two bottom floors summed up as "leaves") and nothing it does not."""
+    from test_import_graph import FLOORS, _graph, _room
+
+    leaves = FLOORS[-2] | FLOORS[-1]
+    code: dict[str, set[str]] = {}
+    for module, targets in _graph().items():
+        code.setdefault(_room(module), set()).update(_room(t) for t in targets if _room(t) != _room(module))
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    table = text[text.index("## The floors"):text.index("## The data path")]
+    wrong = []
+    for rooms, imports in re.findall(r"^\| \d+ \| ([^|]+) \|[^|]+\| ([^|]+) \|", table, re.M):
+        names = re.findall(r"`([\w_]+)`", rooms)
+        if set(names) & leaves:
+            continue  # the leaves' row: each imports errors at most
+        drawn = set(re.findall(r"[\w_]+", imports.replace("`", ""))) - {"and", "the", "leaves"} - leaves
+        for name in names:
+            real = code.get(name, set()) - leaves
+            if drawn != real:
+                wrong.append(f"{name}: page {sorted(drawn)}, code {sorted(real)}")
+    assert not wrong, "\n".join(wrong)
+
+
 def _headings(page: Path) -> list[str]:
     return [line.lstrip("#").strip() for line in page.read_text().splitlines() if line.startswith("#")]
 
