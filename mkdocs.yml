@@ -67,6 +67,7 @@ nav:
       - Metrics: metrics.md
       - Evaluation at scale: scale.md
       - "The paper's claims, measured": paper_claims.md
+      - Baselines: baselines.md
   - Export and viewing: export.md
   - Develop:
       - Extending: extending.md
