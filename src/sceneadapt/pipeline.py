@@ -319,8 +319,7 @@ def sample_motion(model, text: str, frames: int, num: int, sampling: SamplingOpt
     ``sdf`` is given). ``keys`` (``keyframes``/``key_mask``, :func:`keyframe_conditions`) make it
     inbetweening (Stage 1), imputation (Stage 0) or a goal pose (Stage 2).
     """
-    local = None if sdf is None else model.local_scene(sdf, start).repeat(num, 1, 1, 1, 1)
-    conditions = Conditions(text_emb=model.encode_text([text] * num), scene=local, **(keys or {}))
+    conditions = _conditions(model, text, num, sdf, start, keys)
     return _placed(model, model.sample(conditions, [frames] * num, sampling), sdf, start)
 
 
@@ -337,14 +336,22 @@ def optimised_motion(model, text: str, frames: int, num: int, sampling: Sampling
         raise InputError("optimise_noise", "has nothing to optimise towards: give a scene, or a goal with goal_weight > 0")
     if goal is not None and len(goal) != 2:
         raise InputError("goal", f"expected the world (x, z) of the final root, got {goal!r}")
-    local = model.local_scene(sdf, start).repeat(num, 1, 1, 1, 1) if sdf is not None and isinstance(model, SceneAware) else None
-    conditions = Conditions(text_emb=model.encode_text([text] * num), scene=local, **(keys or {}))
+    # a scene-aware model also reads the local grid; the others meet the scene through the loss alone
+    conditions = _conditions(model, text, num, sdf if isinstance(model, SceneAware) else None, start, keys)
     lengths = torch.full((num,), frames, dtype=torch.long)
     goals = None if goal is None else torch.tensor([list(goal)] * num, dtype=torch.float32)
     criterion = scene_criterion(model, None if sdf is None else [sdf] * num, torch.tensor([list(start)] * num), lengths,
                                 config, goals)
     result = optimise_stage_noise(model, conditions, lengths, sampling, config, criterion, progress)
     return (*_placed(model, result.x, sdf, start), result.log)
+
+
+def _conditions(model, text: str, num: int, sdf, start: Sequence[float], keys: dict[str, torch.Tensor] | None
+                ) -> Conditions:
+    """``num`` copies of one caption's conditions: its embedding, the local grid of ``sdf`` at ``start`` (none without
+    ``sdf``; a model that reads no scene refuses one) and the keyframes ``keys``."""
+    local = None if sdf is None else model.local_scene(sdf, start).repeat(num, 1, 1, 1, 1)
+    return Conditions(text_emb=model.encode_text([text] * num), scene=local, **(keys or {}))
 
 
 def _placed(model, x: torch.Tensor, sdf, start: Sequence[float]) -> tuple[torch.Tensor, torch.Tensor]:

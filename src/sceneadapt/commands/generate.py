@@ -147,7 +147,6 @@ def _build_model(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from sceneadapt.commands.generate import read_prompts
     from sceneadapt.stages import Inbetweening, SceneAware
 
     text = args.text.strip()
