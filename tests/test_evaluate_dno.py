@@ -26,7 +26,7 @@ def runs(tiny_world: Path, tmp_path_factory) -> dict:
                  inbetween={"imputation": False}, scene_inbetween={"enabled": False},
                  protocol={"replications": 2, "num_samples": 40, "seed": 0}, save_joints=False)
     out = {}
-    for name, dno in (("with", DNO), ("without", {"enabled": False})):
+    for name, dno in (("with", DNO), ("without", {"enabled": False}), ("first", {**DNO, "replications": 1})):
         recipe = write_recipe(root / f"{name}.yaml", tiny_world, files, root / name, root / "evalset.json", dno=dno, **small)
         evaluate(recipe, log=lambda *_: None)
         out[name] = (root / name, json.loads((root / name / "results.json").read_text()))
@@ -36,7 +36,7 @@ def runs(tiny_world: Path, tmp_path_factory) -> dict:
 def test_dno_row_is_labelled_timed_and_on_its_subset(runs):
     out, results = runs["with"]
     (row,) = [r for r in results["tables"]["scene_t2m"] if r["role"] == "dno"]
-    assert row["name"] == "DNO (3 iterations, 2 DDIM steps)"
+    assert row["name"] == "DNO (3 iterations, 2 DDIM steps, 32 entries)"
     assert row["generate_s"] > 0 and all(m["seconds_per_sample"] > 0 for m in row["per_replication"])
     assert all(m["cfr"] is not None for m in row["per_replication"])
     records = [np.load(out / f["record"]) for f in row["files"]]
@@ -44,6 +44,17 @@ def test_dno_row_is_labelled_timed_and_on_its_subset(runs):
     stage0 = [r for r in results["tables"]["scene_t2m"] if r["role"] == "stage0"][0]
     assert set(records[0]["entry"]) <= set(np.load(out / stage0["files"][0]["record"])["entry"])
     assert not np.array_equal(records[0]["entry"], records[1]["entry"])  # each replication draws its own subset
+
+
+def test_dno_on_the_first_replications_only(runs):
+    """``dno.replications: 1``: the row's one replication is the full run's first, number for number."""
+    rows = {k: [r for r in runs[k][1]["tables"]["scene_t2m"] if r["role"] == "dno"][0] for k in ("with", "first")}
+    assert len(rows["first"]["per_replication"]) == 1 and len(rows["first"]["files"]) == 1
+    a, b = (dict(rows[k]["per_replication"][0]) for k in ("first", "with"))
+    a.pop("seconds_per_sample"), b.pop("seconds_per_sample")
+    assert a == b
+    others = [r for r in runs["first"][1]["tables"]["scene_t2m"] if r["role"] != "dno"]
+    assert all(len(r["per_replication"]) == 2 for r in others)
 
 
 def test_dno_claim_reports_its_numbers(runs):
@@ -63,6 +74,8 @@ def test_dno_needs_r_precisions_batch(tmp_path):
         DNOSpec(num_samples=8)
     with pytest.raises(ValueError, match="^dno.iterations must be"):
         DNOSpec(iterations=0)
+    with pytest.raises(ValueError, match="^dno.replications must be >= 1"):
+        DNOSpec(replications=0)
 
 
 def test_other_rows_do_not_change_with_the_dno_row(runs):

@@ -324,3 +324,28 @@ def test_other_room_partners_and_the_control_rows_grids():
     assert own["grids"]["spec"][:, 0].tolist() == [4, 0, 3] and other["grids"]["spec"][:, 0].tolist() == [2, 2, 4]
     assert torch.equal(own["text"], other["text"]) and torch.equal(own["lengths"], other["lengths"]) and own["seed"] == other["seed"] == 7
     assert "grids" not in ev.scene_batch(chunk, 7)  # Stage 0: no scene
+
+
+def test_set_overrides_any_recipe_key(tmp_path):
+    """``evaluate --set KEY=VALUE``: values read as YAML reach the recipe; a malformed setting or an unknown key is
+    one line naming it."""
+    import argparse
+
+    from sceneadapt.commands.evaluate import _overrides, arguments
+
+    p = argparse.ArgumentParser()
+    arguments(p)
+    path = _write(tmp_path / "r.yaml", "stage0: s.ckpt\nevaluator: e.ckpt\nout: o\nevalset: {path: es.json}\ndata: {world: w}\n")
+    args = p.parse_args(["-c", str(path), "--set", "dno.enabled=true", "--set", "dno.iterations=300",
+                         "--set", "dno.replications=2", "--replications", "4"])
+    r = load_recipe(path, _overrides(args))
+    assert (r.dno.enabled, r.dno.iterations, r.dno.replications, r.protocol.replications) == (True, 300, 2, 4)
+    for setting, msg in (("dno.enabled", "expected KEY=VALUE"), ("=3", "expected KEY=VALUE"),
+                         ("dno.iterations=[1,", "is not YAML")):
+        with pytest.raises(InputError, match=msg):
+            _overrides(p.parse_args(["-c", str(path), "--set", setting]))
+    with pytest.raises(InputError, match="dno.iterations must be") as e:
+        load_recipe(path, _overrides(p.parse_args(["-c", str(path), "--set", "dno.iterations=0"])))
+    assert str(path) in str(e.value)
+    with pytest.raises(InputError, match="unknown key"):
+        load_recipe(path, _overrides(p.parse_args(["-c", str(path), "--set", "dno.colour=red"])))

@@ -7,7 +7,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+import yaml
+
 from sceneadapt.diffusion.samplers import SAMPLERS
+from sceneadapt.errors import InputError
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.eval.evaluate import run
 from sceneadapt.eval.launch import STRATEGIES
@@ -37,6 +40,9 @@ def arguments(p: argparse.ArgumentParser) -> None:
                    help="discard the shard records of an earlier, unfinished run in the output folder instead of resuming")
     p.add_argument("--plan", action="store_true",
                    help="print the samples per row and the estimated time here and on N devices (a short calibration), run nothing")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                   help="override any recipe key, the value read as YAML (repeatable), e.g. --set dno.enabled=true "
+                        "--set dno.iterations=300")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -49,6 +55,14 @@ def _overrides(args: argparse.Namespace) -> dict:
                        ("sampling.precision", args.precision)):
         if value is not None:
             overrides[key] = value
+    for setting in getattr(args, "settings", []):
+        key, sep, text = setting.partition("=")
+        if not sep or not key.strip():
+            raise InputError("--set", f"expected KEY=VALUE (a dotted recipe key), got {setting!r}")
+        try:
+            overrides[key.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise InputError("--set", f"{key.strip()}: the value {text!r} is not YAML") from None
     return overrides
 
 

@@ -94,6 +94,8 @@ def assemble(ev, items: list[WorkItem], read: Reader, out: Path) -> dict[str, An
                         finish(ev, out, row, rep, parts[name], train_ref, train)
         for kind, rows in (("scene", ev.scene_rows), ("inbetween", ev.inbetween_rows)):
             for i, row in enumerate(rows):
+                if (kind, i, rep) not in groups:  # a row that runs on fewer replications (dno.replications)
+                    continue
                 rec = join_parts(parts_of(kind, i, rep))
                 row.seconds += float(rec["seconds"])
                 finish(ev, out, row, rep, rec, real_ref, ev.real_emb[rec["entry"]])

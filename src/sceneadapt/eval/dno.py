@@ -32,12 +32,15 @@ class DNOSpec(NoiseOptConfig):
 
     enabled: bool = False
     num_samples: int = 32
+    replications: int | None = None  # the first N of the protocol's replications (None: all of them)
 
     def __post_init__(self) -> None:
         try:
             super().__post_init__()
             if self.num_samples < RP_BATCH:  # R-precision ranks batches of that many captions
                 raise ValueError(f"num_samples must be >= {RP_BATCH} (R-precision's batch), got {self.num_samples!r}")
+            if self.replications is not None and self.replications < 1:
+                raise ValueError(f"replications must be >= 1 (or null: all), got {self.replications!r}")
         except ValueError as e:
             raise ValueError(f"dno.{e}") from None
 
@@ -46,7 +49,7 @@ class DNOSpec(NoiseOptConfig):
 
     @property
     def label(self) -> str:
-        return f"DNO ({self.iterations} iterations, {self.ddim_steps} DDIM steps)"
+        return f"DNO ({self.iterations} iterations, {self.ddim_steps} DDIM steps, {self.num_samples} entries)"
 
 
 def dno_row(ev: Any, common: dict[str, Any]) -> Row:
@@ -86,8 +89,10 @@ def dno_chunk(ev: Any, rep: int, chunk: np.ndarray, seeds: list[int]) -> tuple[n
 def dno_items(ev: Any, row: int, rep: int, chunks: list[np.ndarray]) -> list[S.WorkItem]:
     """The DNO row's shards of replication ``rep``: the batches holding some of its entries, each costed as
     ``iterations`` forward-and-backward sampling runs (about three forward runs each) plus the final one."""
-    spec, subset = ev.recipe.dno, dno_subset(ev, rep)
-    items = []
+    spec = ev.recipe.dno
+    if spec.replications is not None and rep >= spec.replications:
+        return []
+    subset, items = dno_subset(ev, rep), []
     for b, chunk in enumerate(chunks):
         mine = chunk[np.isin(chunk, subset)]
         if len(mine):

@@ -367,8 +367,10 @@ def _row_table(ev, items: list[S.WorkItem], seconds: dict[str, float]) -> list[R
     if ev.recipe.real_motion:
         rows.append(RowPlan("real motion (real, shuffled, ground truth)", n, n * reps, by_label.get("real motion", 0.0)))
     for row in ev.scene_rows + ev.inbetween_rows:
-        m = min(ev.recipe.dno.num_samples, n) if row.role == Role.DNO else n  # DNO runs on a subset (eval/dno.py)
-        rows.append(RowPlan(row.name, m, m * reps, by_label.get(row.name, 0.0)))
+        m, k = n, reps
+        if row.role == Role.DNO:  # a subset of the entries, on the first dno.replications (eval/dno.py)
+            m, k = min(ev.recipe.dno.num_samples, n), min(ev.recipe.dno.replications or reps, reps)
+        rows.append(RowPlan(row.name, m, m * k, by_label.get(row.name, 0.0)))
     if ev.scene_ib is not None and ev.scene_ib.has_clips:
         clips = len(ev.scene_ib.data)
         rows += [RowPlan(f"Table 4: {row.name}", clips, clips * reps, by_label.get(f"Table 4: {row.name}", 0.0))
