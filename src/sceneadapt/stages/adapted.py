@@ -20,6 +20,7 @@ from torch import Tensor
 
 from sceneadapt.diffusion import LossConfig, SamplingConfig
 from sceneadapt.errors import InputError
+from sceneadapt.precision import training_record
 from sceneadapt.stages.checkpoint import base_hparams
 from sceneadapt.stages.common import MotionDiffusionModule
 from sceneadapt.stages.optim import OptimConfig
@@ -115,6 +116,8 @@ class AdaptedStage(MotionDiffusionModule):
             training["keyframe_stride"] = int(self.keyframe_stride)
         if getattr(self, "scene_text", False):  # trained on text-scene-motion triplets: how it samples
             training["scene_text"] = True
+        if (trained_in := training_record(self._trainer)) is not None:  # the precision it was trained in
+            training["precision"] = trained_in
         return save_adapters(self.handle, path, base_checkpoint=base, denoiser=self.parameterisation.signature(),
                              training=training, sampling=self.sampling.to_dict())
 

@@ -38,6 +38,7 @@ from sceneadapt.diffusion import (
 from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.motion.warp import check_keyframe_warp
+from sceneadapt.precision import RECORD_KEY, training_record
 from sceneadapt.stages.optim import OptimConfig, configure_optimizers
 from sceneadapt.text.factory import text_encoder_dim
 
@@ -322,6 +323,8 @@ class MotionDiffusionModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["sceneadapt_class"] = type(self).__name__  # what load_stage rebuilds
         checkpoint["sceneadapt_backbone"] = backbone_name(self.backbone_config)  # the class hyper_parameters rebuild
+        if (trained_in := training_record(self._trainer)) is not None:  # read back by the evaluation's report
+            checkpoint[RECORD_KEY] = trained_in
 
     @classmethod
     def _from_checkpoint(cls, hp: dict[str, Any], ckpt: dict[str, Any], path: Path) -> "MotionDiffusionModule":
