@@ -43,7 +43,7 @@ from sceneadapt.pipeline import (
     sample_motion,
     sample_seeds,
 )
-from sceneadapt.precision import add_precision_argument, resolve_precision
+from sceneadapt.precision import add_precision_argument, resolve_precision, sampling_record
 from sceneadapt.scene.files import scene_grids
 
 
@@ -187,6 +187,7 @@ def main(args: argparse.Namespace) -> int:
         _warn_if_blocked(sdf, start)
     precision = "bf16" if args.bf16 and args.precision is None else (args.precision or "auto")
     autocast_dtype = resolve_precision(precision, args.device)
+    args.sampled_in = sampling_record(precision, autocast_dtype, args.device)  # samples.json's record of it
     samples = []  # (text, seed, features (T, 263), joints (T, 22, 3)) per sample
     logs = []  # per caption, the noise optimisation's per-iteration losses (each a list over its samples)
     for j, (caption, seconds) in enumerate(jobs):
