@@ -195,7 +195,7 @@ class SceneAdaptPipeline:
         seeds = sample_seeds(seed, count)
         run = SamplingOptions(steps=steps, sampler=sampler, spacing=spacing, w_t=w_t, w_s=w_s,
                               guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp,
-                              seed=seeds, progress=progress, autocast_dtype=resolve_precision(precision, self.model.device))
+                              seed=seeds, progress=progress, autocast_dtype=resolve_precision(precision, self.model.device, "precision"))
         logs = [None] * count
         if optimise_noise is not None:
             feats, joints, log = optimised_motion(self.model, text.strip(), frames, count, run, optimise_noise, sdf=sdf,
