@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # `make demo`: the paper in miniature on the embedded world, on a CPU.
 #   synth -> stage 0 (MDM) -> samples -> stage 1 (CaKey; LoRA and CondMDI baselines) -> inbetweening sample
-#   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report)
+#   -> stage 2 (SceneCo) -> scene-aware sample with its metrics -> evaluator -> evaluate (report, with DNO)
 # Each step is skipped when its result already exists, so an interrupted demo resumes where it stopped
 # (`make clean-demo` starts over). WORLD and RUNS choose the folders; DEMO_SIZE=full|small the world.
 # DEMO_PROFILE=full (`make demo-full`) trains Stages 0-1 about twice and Stage 2 1.8 times as long (half the
 # scene samples keyframe-free in both, the Stage 2 recipe's keyframe_free_prob), adds the CaKey-dense,
-# single-stage SceneCo, class-token SceneCo and keyframe-stride-80 ablations and evaluates with more
-# replications (goal < 2 h on a 2-core CPU; its time and report: benchmarks/RESULTS.md, "`make demo-full`").
+# single-stage SceneCo, class-token SceneCo and keyframe-stride-80 ablations and the two triplet-trained baselines,
+# and evaluates with more replications and DNO at 300 iterations (goal < 2 h on a 2-core CPU; its time and report: benchmarks/RESULTS.md, "`make demo-full`").
 set -euo pipefail
 WORLD=${WORLD:-data/world}
 RUNS=${RUNS:-runs/demo}
@@ -24,9 +24,12 @@ if [ "$PROFILE" = full ]; then
   # demo's budget") is not measured at this budget
   S0_ARGS="--model.init_args.backbone.latent_dim=192 --model.init_args.backbone.ff_size=384 --data.init_args.batch_size=32"
   S1_ARGS="--model.init_args.cakey.hidden=48"
-  EVAL_ARGS="--replications 3 --num-samples 64"
+  # DNO at the public code's lowest iteration count (300-800) with its 50 warm-up steps, 32 entries a replication
+  DNO_ITERATIONS=300; DNO_REPLICATIONS=3
+  EVAL_ARGS="--replications 3 --num-samples 64 --set dno.iterations=$DNO_ITERATIONS --set dno.warm_up=50 --set dno.replications=$DNO_REPLICATIONS"
 else
   S0_STEPS=; S1_STEPS=; LORA_STEPS=; CONDMDI_STEPS=; S2_STEPS=; EV_STEPS=; S0_ARGS=; S1_ARGS=; EVAL_ARGS=
+  DNO_ITERATIONS=50; DNO_REPLICATIONS=1  # the quick demo's DNO: recipes/eval/demo.yaml's dno section
 fi
 steps() { [ -n "$1" ] && echo "--trainer.max_steps=$1 --trainer.val_check_interval=$(( $1 / 4 ))"; true; }
 export PYTHONUNBUFFERED=1
@@ -79,6 +82,11 @@ say "5/8 stage 2: SceneCo + voxel ViT with prior preservation"
 fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.base_ckpt="$S0" \
   --model.init_args.adapters="$A1" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
 if [ "$PROFILE" = full ]; then
+  say "    Table 1's feed-forward baselines: MDM + ControlNet and MDM + SceneCo on the world's text-scene-motion triplets"
+  fit recipes/demo/baseline_controlnet.yaml "$RUNS/baseline_controlnet" --model.init_args.base_ckpt="$S0" \
+    --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
+  fit recipes/demo/baseline_sceneco_triplets.yaml "$RUNS/baseline_sceneco_triplets" --model.init_args.base_ckpt="$S0" \
+    --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
   fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_single_stage" -c recipes/ablations/sceneco_single_stage.yaml \
     --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD" $(steps "$S2_STEPS")
   fit recipes/demo/stage2_sceneco.yaml "$RUNS/ablations/sceneco_stride80" -c recipes/ablations/sceneco_stride80.yaml \
@@ -100,6 +108,7 @@ say "7/8 text-motion evaluator (contrastive, for FID / R-precision)"
 fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d" $(steps "$EV_STEPS")
 
 say "8/8 evaluation: the paper's tables in miniature"
+say "    DNO (Table 1's optimisation baseline): $DNO_ITERATIONS iterations of 10 DDIM steps on 32 entries x $DNO_REPLICATIONS replication(s)"
 # the evaluation recipe names the default folders; point it at this run's
 mkdir -p "$RUNS"
 sed -e "s#data/world#$WORLD#g" -e "s#runs/demo#$RUNS#g" -e "s#runs/ablations#$RUNS/ablations#g" recipes/eval/demo.yaml > "$RUNS/eval_recipe.yaml"

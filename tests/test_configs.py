@@ -71,9 +71,10 @@ def test_demo_script_overrides_still_apply(capsys, tmp_path):
     for flag in ("--model.init_args.base_ckpt=", "--model.init_args.adapters=", "--trainer.max_steps=",
                  "--data.init_args.root="):
         assert flag in text
-    # every Stage 2 fit of the full profile (SceneCo and its three ablations) gets the profile's Stage 2 steps
+    # every Stage 2 fit of the full profile (SceneCo, its three ablations and the two triplet baselines) gets the
+    # profile's Stage 2 steps
     stage2_fits = [line for line in text.splitlines() if '$(steps "$S2_STEPS")' in line]
-    assert len(stage2_fits) == 4
+    assert len(stage2_fits) == 6
     cfg, _ = print_config(capsys, "-c", str(REPO / "recipes/demo/stage2_sceneco.yaml"), "--model.init_args.base_ckpt=a.ckpt",
                           "--model.init_args.adapters=b.safetensors", "--data.init_args.root=w", "--trainer.max_steps=8",
                           "--trainer.val_check_interval=2", f"--trainer.default_root_dir={tmp_path}")

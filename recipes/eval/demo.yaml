@@ -1,6 +1,6 @@
 # `sceneadapt evaluate -c recipes/eval/demo.yaml`: the paper's Tables 1 and 3 in miniature on the
 # embedded world, from the models `make demo` trains (runs/demo/...). Report: runs/demo/report/.
-# Sized for a 2-core CPU: 13 rows x 32 entries x 4 replications, 10 DPM-Solver++(2M) steps at the
+# Sized for a 2-core CPU: every row x 32 entries x 4 replications (DNO: the first), 10 DPM-Solver++(2M) steps at the
 # karras spacing (the demo models' schedule has 50): the same calls as 10 DDIM steps, and on the demo
 # models equal to the paper's 50 DDIM steps on every measured row, where 10 evenly spaced steps are not
 # (benchmarks/RESULTS.md, "Sampler and timestep spacing"; its time: "`make demo` wall time"). bf16 pays
@@ -82,10 +82,11 @@ probes:                             # does the model read the room? (eval/probes
   num: 32
   w_s: 1.0
 dno:                                # Table 1's optimisation baseline: noise optimisation on Stage 0 (eval/dno.py)
-  enabled: false                    # CPU-sized below, yet each entry costs ~150 plain samples: off until budgeted
+  enabled: true
   num_samples: 32                   # entries per replication (a seeded subset; R-precision's batch at least)
-  iterations: 50                    # the demo's budget, not the paper's 500 (the row's name says which)
-  warm_up: 5
+  replications: 1                   # each entry costs ~150 plain samples at 50 iterations: the first replication only
+  iterations: 50                    # the quick demo's budget, not the public code's 300-800 (the row's name says which;
+  warm_up: 5                        # `make demo-full` runs 300 with its 50 warm-up steps)
   ddim_steps: 10
   margin: 0.0
 scene_inbetween:                    # Table 4: Stage 1 vs Stage 2 on TRUMANS test clips, no text
