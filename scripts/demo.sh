@@ -62,7 +62,7 @@ S0="$RUNS/stage0/checkpoints/last.ckpt"
 say "3/8 text-to-motion samples"
 # sampled as the report samples (no guidance at the pure-noise step): the checkpoint carries its recipe's
 # sampling, as the Stage 2 adapter file below does (recipes/eval/demo.yaml, docs/sampling.md)
-sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage0"
+sceneadapt generate --ckpt "$S0" --text "a person walks in a circle" --seconds 6 --num 2 --out "$RUNS/samples/stage0"
 
 say "4/8 stage 1: CaKey inbetweening (and the MDM + LoRA and CondMDI baselines)"
 fit recipes/demo/stage1_cakey.yaml "$RUNS/stage1_cakey" --model.init_args.base_ckpt="$S0" --data.init_args.root="$WORLD/humanml3d" $(steps "$S1_STEPS") $S1_ARGS
@@ -76,7 +76,7 @@ fi
 say "    an inbetweening sample: keyframes every second of a held-out clip"
 KEYCLIP=$(head -n 1 "$WORLD/humanml3d/test.txt")
 sceneadapt generate --ckpt "$S0" --adapters "$A1" --keyframes "$WORLD/humanml3d/new_joints/$KEYCLIP.npy" \
-  --key-stride 20 --seconds 5 --num 1 --steps 20 --keyframe-warp root --out "$RUNS/samples/stage1"
+  --key-stride 20 --seconds 5 --num 1 --keyframe-warp root --out "$RUNS/samples/stage1"
 
 say "5/8 stage 2: SceneCo + voxel ViT with prior preservation"
 fit recipes/demo/stage2_sceneco.yaml "$RUNS/stage2_sceneco" --model.init_args.base_ckpt="$S0" \
@@ -102,7 +102,7 @@ EVALSET="$RUNS/report/evalset.json"
 [ -f "$EVALSET" ] || sceneadapt evalset --world "$WORLD" --out "$EVALSET" --num 256 --seed 0 --split test
 read -r ROOM START < <(python -c "import json,sys; e=json.load(open(sys.argv[1]))['entries'][0]; print(e['scene'], f\"{e['x']},{e['z']},{e['heading']}\")" "$EVALSET")
 sceneadapt generate --ckpt "$S0" --adapters "$A2" --text "a person runs forward" --scene "$WORLD/trumans/Scene/$ROOM.npy" \
-  --start="$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --steps 20 --out "$RUNS/samples/stage2"
+  --start="$START" --ws 1.0 --wt 2.5 --seconds 6 --num 2 --out "$RUNS/samples/stage2"
 
 say "7/8 text-motion evaluator (contrastive, for FID / R-precision)"
 fit recipes/demo/evaluator.yaml "$RUNS/evaluator" --data.init_args.root="$WORLD/humanml3d" $(steps "$EV_STEPS")
