@@ -25,7 +25,7 @@ if [ "$PROFILE" = full ]; then
   S0_ARGS="--model.init_args.backbone.latent_dim=192 --model.init_args.backbone.ff_size=384 --data.init_args.batch_size=32"
   S1_ARGS="--model.init_args.cakey.hidden=48"
   # DNO at the public code's lowest iteration count (300-800) with its 50 warm-up steps, 32 entries a replication
-  DNO_ITERATIONS=300; DNO_REPLICATIONS=3
+  DNO_ITERATIONS=300; DNO_REPLICATIONS=2
   EVAL_ARGS="--replications 3 --num-samples 64 --set dno.iterations=$DNO_ITERATIONS --set dno.warm_up=50 --set dno.replications=$DNO_REPLICATIONS"
 else
   S0_STEPS=; S1_STEPS=; LORA_STEPS=; CONDMDI_STEPS=; S2_STEPS=; EV_STEPS=; S0_ARGS=; S1_ARGS=; EVAL_ARGS=
