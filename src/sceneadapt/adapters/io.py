@@ -13,7 +13,9 @@ layout, prefix tokens, sceneadapt version) and which backbone the adapters were 
 checkpoint of the same shape only warns: fine-tuned bases are legitimate). When the caller gives one,
 it also holds the base denoiser's signature (its parameterisation: adapters learnt against an
 x0-predicting base do not fit a preconditioned one of the same shape; files without it came from x0
-bases, the only kind there was). Both files are written atomically; nothing is pickled.
+bases, the only kind there was). ``training.precision``, when the file was written by a fit, records the
+precision it was trained in (:func:`adapter_precision`). Both files are written atomically; nothing is
+pickled.
 """
 
 from __future__ import annotations
@@ -77,8 +79,8 @@ def save_adapters(
 ) -> Path:
     """Write ``handle``'s adapters (and ``handle.extras`` + ``extra_modules``) to ``path``; returns it.
     ``denoiser`` is the base's parameterisation signature, checked by :func:`load_adapters`.
-    ``training``: how the adapters were trained, as JSON (e.g. the stage's ``keyframe_stride``), for
-    readers that compare files (an evaluation tells a stride ablation by it); not checked on load.
+    ``training``: how the adapters were trained, as JSON (e.g. the stage's ``keyframe_stride``, the
+    ``precision`` record of its fit), for readers that compare files (an evaluation tells a stride ablation by it); not checked on load.
     ``sampling``: the stage's sampling defaults (a ``SamplingConfig`` as a dict: guidance weights, interval,
     sampler), so a model rebuilt from the file samples as its recipe says; not checked on load.
 
@@ -122,6 +124,13 @@ def save_adapters(
     with atomic_write(config_path(path), "w") as f:
         f.write(text + "\n")
     return path
+
+
+def adapter_precision(config: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The precision an adapter file's ``config`` records it was trained in (``training.precision``:
+    :func:`sceneadapt.precision.training_record`); None for a file written without one."""
+    record = (config.get("training") or {}).get("precision")
+    return record if isinstance(record, dict) else None
 
 
 def read_adapter_config(path: str | os.PathLike) -> dict[str, Any]:

@@ -1,7 +1,10 @@
 """Stage checkpoints without pickle: read, write, and rebuild the module a checkpoint describes.
 
 A stage checkpoint is self-describing: ``hyper_parameters`` rebuild the module, the ``mean``/``std``
-buffers travel in the state dict, so generation needs no dataset on disk.
+buffers travel in the state dict, so generation needs no dataset on disk. A checkpoint written by a fit
+also records the precision it was trained in (``sceneadapt_precision``: the Lightning precision, the
+machine, whether bf16 was native there; :func:`checkpoint_precision`); older files and imported weights
+have none and load the same.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import torch
 
 from sceneadapt.backbones.protocol import backbone_config, backbone_name
 from sceneadapt.errors import InputError
+from sceneadapt.precision import RECORD_KEY, training_record
 from sceneadapt.stages.common import STAGES, MotionDiffusionModule
 from sceneadapt.text.factory import text_encoder_dim
 
@@ -58,17 +62,31 @@ def stage_hparams(ckpt: dict[str, Any], path: str | os.PathLike) -> dict[str, An
 
 def write_checkpoint(module: MotionDiffusionModule, path: str | os.PathLike, **extra: Any) -> Path:
     """Write ``module`` as a checkpoint :func:`load_stage` reads, without a Trainer (imported weights,
-    a fresh model); ``extra`` entries are stored beside the state. Atomic."""
+    a fresh model; a module that a Trainer fitted keeps that fit's precision record); ``extra`` entries
+    are stored beside the state. Atomic."""
     from sceneadapt.io import atomic_path
 
     ckpt = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
             "sceneadapt_class": type(module).__name__,
-            "sceneadapt_backbone": backbone_name(module.backbone_config), **extra}
+            "sceneadapt_backbone": backbone_name(module.backbone_config)}
+    if (trained_in := training_record(module._trainer)) is not None:  # a module written after its fit
+        ckpt[RECORD_KEY] = trained_in
+    ckpt.update(extra)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         torch.save(ckpt, tmp)
     return path
+
+
+def checkpoint_precision(path: str | os.PathLike) -> dict[str, Any] | None:
+    """The precision record of a stage checkpoint (:func:`sceneadapt.precision.training_record`), read
+    memory-mapped; None for a file written without one."""
+    from sceneadapt.io import load_torch_file
+
+    ckpt = load_torch_file(path, mmap=True)
+    record = ckpt.get(RECORD_KEY) if isinstance(ckpt, dict) else None
+    return record if isinstance(record, dict) else None
 
 
 def load_stage(path: str | os.PathLike, expected: type | tuple[type, ...] | None = None, **overrides: Any):

@@ -12,7 +12,9 @@
 - Lightning's lines a user cannot act on are left out (:mod:`sceneadapt.training.quiet`);
 - ``trainer.precision`` defaults to the machine's choice (:func:`sceneadapt.precision.lightning_precision`
   of ``auto``): ``bf16-mixed`` where the GPU, or else the CPU, multiplies bf16 natively, ``32-true``
-  elsewhere; a recipe or ``--trainer.precision`` that names one wins.
+  elsewhere; a recipe or ``--trainer.precision`` that names one wins, except a bf16 one where bf16 is
+  emulated (:func:`sceneadapt.precision.check_trainer_precision`: one line, exit 2, as ``--precision bf16``
+  is for sampling); each checkpoint and adapter file records the precision its fit used.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_path, load_torch_file
+from sceneadapt.precision import check_trainer_precision, lightning_precision
 from sceneadapt.stages.migrate import is_stage_class, migrate_init_args
 from sceneadapt.training.legacy_flags import migrate_cli_args
 from sceneadapt.training.predict_writer import MotionPredictionWriter
@@ -136,6 +139,7 @@ class SceneAdaptCLI(LightningCLI):
             version_dir = Path(root) / "logs" / f"version_{csv.version}"
             _NEW_DIRS.extend(p for p in (version_dir, version_dir.parent, Path(root)) if not p.exists())
         trainer = super().instantiate_trainer(**kwargs)
+        check_trainer_precision(trainer.precision, trainer.strategy.root_device)  # before anything is written
         for i, cb in enumerate(trainer.callbacks):  # Lightning's default bar -> one that reads right
             if type(cb) is RichProgressBar:
                 trainer.callbacks[i] = StepProgressBar()
@@ -185,8 +189,6 @@ def keep_rows_before(csv_logger, step: int) -> None:
 
 
 def _trainer_defaults() -> dict[str, Any]:
-    from sceneadapt.precision import lightning_precision
-
     device = "cuda" if torch.cuda.is_available() else "cpu"  # where Lightning's "auto" accelerator trains
     return {
         "precision": lightning_precision("auto", device),
