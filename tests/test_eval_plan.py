@@ -60,3 +60,58 @@ def test_plan_of_absent_models_uses_stand_ins(tiny, tmp_path, capsys):
     assert "SceneAdapt (w_s = 1)" in text and "MDM + LoRA" in text
     row = next(line for line in text.splitlines() if line.startswith("SceneAdapt (w_s = 1)"))
     assert row.split()[4:6] == ["40", "80"], row
+
+
+def _baseline_recipe(tiny, folder: Path) -> Path:
+    """The tiny recipe with the paper's baseline rows absent (CondMDI, the two triplet rows; DNO needs no file) and
+    SceneAdapt's file too (a required file: the stand-in plan, the paper recipe's)."""
+    from evaluate_fixtures import write_recipe
+
+    files = dict(tiny["files"])
+    scene = {"sceneadapt": str(folder / "absent_stage2.safetensors"), "scene_term": False, "extra": [
+        {"name": "MDM + ControlNet (triplets)", "adapters": str(folder / "absent_controlnet.safetensors"),
+         "role": "triplet_controlnet", "optional": True},
+        {"name": "MDM + SceneCo (triplets)", "adapters": str(folder / "absent_sceneco.safetensors"),
+         "role": "triplet_sceneco", "optional": True}]}
+    inbetween = {"keyframe_stride": 20, "cakey": str(files["cakey"]),
+                 "condmdi": {"path": str(folder / "absent_condmdi.ckpt"), "optional": True}}
+    return write_recipe(folder / "baselines.yaml", tiny["world"], files, folder / "out", tiny["root"] / "evalset.json",
+                        w_s=[0.5], scene=scene, inbetween=inbetween, scene_inbetween={"enabled": False},
+                        dno={"enabled": True, "num_samples": 32, "iterations": 4, "warm_up": 0, "ddim_steps": 2},
+                        sampling={"steps": 2, "w_t": 2.5, "batch_size": 16}, protocol={"replications": 2, "num_samples": 40})
+
+
+def test_absent_baselines_get_stand_ins_of_their_kind(tiny, tmp_path):
+    """A triplet ControlNet row is stood in by a ControlNet file, a triplet SceneCo row by a SceneCo file trained
+    with captions, CondMDI by a CondMDI checkpoint on the recipe's Stage 0."""
+    from sceneadapt.adapters import read_adapter_config
+    from sceneadapt.eval.plan import _stand_ins
+    from sceneadapt.eval.recipe import load_recipe
+    from sceneadapt.stages import CondMDI, load_stage
+
+    notes: list[str] = []
+    recipe = _stand_ins(load_recipe(_baseline_recipe(tiny, tmp_path)), tmp_path, notes)
+    controlnet, sceneco = (read_adapter_config(x.adapters) for x in recipe.scene.extra)
+    assert controlnet["kinds"] == ["controlnet"] and controlnet["training"]["scene_text"]
+    assert sceneco["kinds"] == ["sceneco"] and sceneco["training"]["scene_text"]
+    assert not any(x.optional for x in recipe.scene.extra)  # counted, not left out
+    assert recipe.stage0 == str(tiny["files"]["stage0"])  # present: the stand-ins are built on it
+    assert isinstance(load_stage(recipe.inbetween.condmdi.path), CondMDI)
+    assert recipe.inbetween.cakey == str(tiny["files"]["cakey"])  # present files stay
+    assert "inbetween.condmdi" in notes[0] and "'MDM + ControlNet (triplets)' (triplet_controlnet)" in notes[0]
+
+
+def test_plan_of_absent_baselines_times_every_row(tiny, tmp_path):
+    from sceneadapt.eval.plan import make_plan
+
+    plan = make_plan(_baseline_recipe(tiny, tmp_path), log=lambda s: None)
+    rows = {r.name: r for r in plan.rows}
+    for name in ("CondMDI", "MDM + ControlNet (triplets)", "MDM + SceneCo (triplets)",
+                 "DNO (4 iterations, 2 DDIM steps, 32 entries)"):
+        assert rows[name].seconds > 0, name
+    assert (rows["CondMDI"].samples, rows["CondMDI"].total) == (40, 80)
+    assert rows["DNO (4 iterations, 2 DDIM steps, 32 entries)"].total == 64
+    assert all(r.seconds > 0 for r in plan.rows)
+    note = next(n for n in plan.notes if "stand-ins" in n)
+    assert all(k in note for k in ("inbetween.condmdi", "MDM + ControlNet (triplets)", "MDM + SceneCo (triplets)"))
+    assert any(n.startswith("DNO timed at 1 iteration(s)") for n in plan.notes)

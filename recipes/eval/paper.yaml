@@ -22,6 +22,7 @@ stage0: runs/stage0/checkpoints/last.ckpt
 sampling:
   sampler: ddim                     # the paper's protocol (50 DDIM steps)
   steps: 50
+  spacing: uniform                  # evenly spaced, as MDM (unset: the sampler quality table's)
   w_t: 2.5
   batch_size: 64
   precision: auto                   # bf16 only where the CPU/GPU multiplies it natively
@@ -39,11 +40,24 @@ scene:
       adapters: runs/ablations/sceneco_single_stage/checkpoints/adapters-last.safetensors
       w_s: [0.3]                    # Table 6 compares at w_s = 0.3
       optional: true
+    # Table 1's feed-forward baselines trained on text-scene-motion triplets (docs/baselines.md); sampled with
+    # text guidance over text + scene, so no w_s
+    - name: MDM + ControlNet (triplets)   # sceneadapt fit -c recipes/baseline_controlnet.yaml
+      adapters: runs/baseline_controlnet/checkpoints/adapters-last.safetensors
+      role: triplet_controlnet
+      optional: true
+    - name: MDM + SceneCo (triplets)      # sceneadapt fit -c recipes/baseline_sceneco_triplets.yaml
+      adapters: runs/baseline_sceneco_triplets/checkpoints/adapters-last.safetensors
+      role: triplet_sceneco
+      optional: true
 inbetween:
   keyframe_stride: 20
   imputation: true
   lora: runs/stage1_lora/checkpoints/adapters-last.safetensors
   cakey: runs/stage1_cakey/checkpoints/adapters-last.safetensors
+  condmdi:                          # Table 3's CondMDI: the whole MDM fine-tuned with keyframe input channels
+    path: runs/stage1_condmdi/checkpoints/last.ckpt   # sceneadapt fit -c recipes/stage1_condmdi.yaml
+    optional: true                  # absent (not trained): the row is left out with a note
   extra:
     - {name: w/o time embedding, adapters: runs/ablations/cakey_no_time/checkpoints/adapters-last.safetensors, optional: true}
     - {name: w/o adaptivity, adapters: runs/ablations/cakey_not_adaptive/checkpoints/adapters-last.safetensors, optional: true}

@@ -11,10 +11,12 @@ and scales it to them:
   loading as the plan loads, start-up as this process took. A row's estimate is its seconds per frame
   (batch size × padded length) times the frames of all its shards.
 - **files are absent** (the paper recipe's placeholder paths): each absent model is an untrained stand-in
-  of the default architecture (the paper's: MDM 512 × 8, the default CaKey, SceneCo and voxel ViT) and
-  sampling alone is timed, on 2 clips of ``max_frames`` frames (HumanML3D's cap, so an upper bound), at up
-  to 5 of the recipe's steps, scaled per step and per frame; what needs the data (scoring, real rows, Table 4, probes,
-  loading, the report) is left out, and the plan says so.
+  of the default architecture and of its row's kind (the paper's: MDM 512 × 8, the default CaKey, SceneCo and
+  voxel ViT; a ControlNet or a SceneCo on triplets for those rows; a CondMDI checkpoint of the stand-in Stage 0)
+  and sampling alone is timed, on 2 clips of ``max_frames`` frames (HumanML3D's cap, so an upper bound), at up
+  to 5 of the recipe's steps, scaled per step and per frame (DNO at one iteration in a stand-in room, scaled per
+  iteration); what needs the data (scoring, real rows, Table 4, probes, loading, the report) is left out, and
+  the plan says so.
 
 On N devices: the shards shared by :func:`~sceneadapt.eval.shard.assign` as the run shares them, each at its
 calibrated time, plus start-up and loading (twice in a row when the command starts the other processes
@@ -43,6 +45,9 @@ from sceneadapt.eval.rows import Role
 
 CAL_BATCH, STAND_IN_BATCH, STAND_IN_STEPS = 16, 2, 5
 CAL_PROBES = (2, 6)  # starts the probes are timed at
+STAND_IN_ITERATIONS = 1  # DNO's iterations timed on stand-ins, scaled to the recipe's
+# the roles of an extra scene row whose absent file gets a stand-in of its own kind (any other: SceneAdapt's)
+SCENE_ROLE_STAND_INS = (Role.SINGLE_STAGE, Role.TRIPLET_CONTROLNET, Role.TRIPLET_SCENECO)
 
 
 @dataclass
@@ -93,40 +98,63 @@ def _stand_ins(recipe, folder: Path, notes: list[str]):
     """``recipe`` with every absent model file replaced by an untrained stand-in of the default architecture
     (optional rows too: the plan counts the whole protocol), and the rows that need data switched off."""
     from sceneadapt.backbones import MDMConfig
-    from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
+    from sceneadapt.eval.recipe import StageCheckpoint
+    from sceneadapt.stages import CondMDI, Inbetweening, SceneAware, TextToMotion
     from sceneadapt.stages.checkpoint import write_checkpoint
 
     def have(path) -> bool:
         return bool(path) and Path(path).exists()
 
     torch.manual_seed(0)
+    absent: list[str] = []
+    if not have(recipe.stage0):
+        absent.append("stage0")
     stage0 = recipe.stage0 if have(recipe.stage0) else str(write_checkpoint(
         TextToMotion(text_encoder="hash:512", backbone=MDMConfig()), folder / "stage0.ckpt"))
+    # each stand-in as its file's recipe trains it: Stage 2 on CaKey, the triplet baselines on the bare Stage 0
+    # with the scene clips' captions (recipes/baseline_*.yaml), CondMDI the whole network (a stage checkpoint)
+    builders = {
+        "lora": lambda f: Inbetweening(base_ckpt=stage0, adapter="lora").save_adapter_file(f),
+        "cakey": lambda f: Inbetweening(base_ckpt=stage0, adapter="cakey").save_adapter_file(f),
+        "sceneadapt": lambda f: SceneAware(base_ckpt=stage0, adapters=stand_in("cakey")).save_adapter_file(f),
+        Role.SINGLE_STAGE: lambda f: SceneAware(base_ckpt=stage0, adapters=None).save_adapter_file(f),
+        Role.TRIPLET_CONTROLNET: lambda f: SceneAware(base_ckpt=stage0, adapter="controlnet",
+                                                      scene_text=True).save_adapter_file(f),
+        Role.TRIPLET_SCENECO: lambda f: SceneAware(base_ckpt=stage0, scene_text=True).save_adapter_file(f),
+        Role.CONDMDI: lambda f: write_checkpoint(CondMDI(base_ckpt=stage0), f),
+    }
     made: dict[str, str] = {}
 
     def stand_in(kind: str) -> str:
         if kind not in made:
-            if kind == "sceneadapt":
-                made[kind] = str(SceneAware(base_ckpt=stage0, adapters=stand_in("cakey")).save_adapter_file(folder / "s2.safetensors"))
-            else:
-                made[kind] = str(Inbetweening(base_ckpt=stage0, adapter=kind).save_adapter_file(folder / f"{kind}.safetensors"))
+            made[kind] = str(builders[kind](folder / (f"{kind}.ckpt" if kind == Role.CONDMDI else f"{kind}.safetensors")))
         return made[kind]
 
-    def extra(rows, kind):
-        return [dataclasses.replace(x, adapters=x.adapters if have(x.adapters) else stand_in(kind), optional=False) for x in rows]
+    def swap(key: str, path, kind: str):
+        """``path``, or (absent) the stand-in of ``kind``, noted under ``key``; None stays None (no row)."""
+        if not path or have(path):
+            return path
+        absent.append(key if key.endswith(kind) else f"{key} ({kind})")
+        return stand_in(kind)
+
+    def extra(rows, default: str, roles: tuple[str, ...] = ()):
+        return [dataclasses.replace(x, adapters=swap(f"extra row {x.name!r}", x.adapters, x.role if x.role in roles else default),
+                                    optional=False) for x in rows]
 
     sc, ib = recipe.scene, recipe.inbetween
-    scene = dataclasses.replace(sc, sceneadapt=(sc.sceneadapt if have(sc.sceneadapt) else stand_in("sceneadapt")) if sc.sceneadapt else None,
-                                extra=extra(sc.extra, "sceneadapt"))
-    inbetween = dataclasses.replace(ib, lora=(ib.lora if have(ib.lora) else stand_in("lora")) if ib.lora else None,
-                                    cakey=(ib.cakey if have(ib.cakey) else stand_in("cakey")) if ib.cakey else None,
-                                    extra=extra(ib.extra, "cakey"))
-    absent = [k for k, f in recipe.required_files() if not have(f) and k != "evaluator"]
-    absent += [f"extra row {x.name!r}" for x in sc.extra + ib.extra if not have(x.adapters)]
+    scene = dataclasses.replace(sc, sceneadapt=swap("scene.sceneadapt", sc.sceneadapt, "sceneadapt"),
+                                extra=extra(sc.extra, "sceneadapt", SCENE_ROLE_STAND_INS))
+    cm = ib.condmdi
+    condmdi = None if cm is None else StageCheckpoint(swap("inbetween.condmdi", cm.path, Role.CONDMDI), cm.optional)
+    inbetween = dataclasses.replace(ib, lora=swap("inbetween.lora", ib.lora, "lora"), cakey=swap("inbetween.cakey", ib.cakey, "cakey"),
+                                    condmdi=condmdi, extra=extra(ib.extra, "cakey"))
     if absent:
         notes.append(f"absent, planned with untrained stand-ins of the default architecture: {', '.join(absent)}")
     notes.append("sampling alone is timed (the data is not read): scoring, the real rows, Table 4, the probes, "
                  "loading and the report are not in the estimate; clips assumed max_frames long (an upper bound)")
+    if recipe.dno.enabled:
+        notes.append(f"DNO timed at {min(recipe.dno.iterations, STAND_IN_ITERATIONS)} iteration(s) in a stand-in room and "
+                     f"scaled to {recipe.dno.iterations} (an iteration about three sampling runs)")
     steps = min(recipe.sampling.steps, STAND_IN_STEPS)  # sampled at a few steps, scaled per step
     return dataclasses.replace(recipe, stage0=stage0, scene=scene, inbetween=inbetween, real_motion=False,
                                sampling=dataclasses.replace(recipe.sampling, steps=steps),
@@ -201,11 +229,14 @@ def _calibrate(ev, items: list[S.WorkItem], full: bool, folder: Path, steps_scal
             if full:
                 run = ev._scene_part if kind == "scene" else ev._inbetween_part
                 seconds, parts[(kind, i)] = _timed(lambda: run(row, chunk, seeds))  # noqa: B023
+                seconds *= steps_scale
             else:
                 batch = _synthetic_batch(ev, row, chunk, seeds)
+                sample, scale = _short_dno(ev) if row.role == Role.DNO else (row.sample, steps_scale)
                 with torch.inference_mode():
-                    seconds, _ = _timed(lambda: row.sample(batch))  # noqa: B023
-            per_frame[(kind, i)] = steps_scale * seconds / frames
+                    seconds, _ = _timed(lambda: sample(batch))  # noqa: B023
+                seconds *= scale
+            per_frame[(kind, i)] = seconds / frames
     per_frame = _pooled(ev, per_frame)
     real_s, real_parts = _timed(lambda: ev._real_parts(0)) if full and r.real_motion else (0.0, None)
     t4: dict[int, float] = {}
@@ -232,6 +263,31 @@ def _calibrate(ev, items: list[S.WorkItem], full: bool, folder: Path, steps_scal
     if full and parts:
         fixed.update(_merge_and_report_seconds(ev, items, parts, real_parts, probe_rows, folder))
     return out, fixed
+
+
+def _short_dno(ev) -> tuple:
+    """The DNO row's ``sample`` at :data:`STAND_IN_ITERATIONS` iterations (its sampler is DDIM at ``dno.ddim_steps``
+    whatever the stand-in steps) and the factor to the recipe's iterations: each about three sampling runs (forward
+    and backward), plus the final run, as :func:`~sceneadapt.eval.dno.dno_items` costs them."""
+    from sceneadapt.eval.dno import dno_row
+
+    spec = ev.recipe.dno
+    k = min(spec.iterations, STAND_IN_ITERATIONS)
+    view = copy.copy(ev)
+    view.recipe = dataclasses.replace(ev.recipe, dno=dataclasses.replace(spec, iterations=k))
+    return dno_row(view, ev.common).sample, (3 * spec.iterations + 1) / (3 * k + 1)
+
+
+def _stand_in_room(device) -> tuple[SimpleNamespace, SimpleNamespace]:
+    """An evaluation-set entry and scenes for the stand-in plan's DNO row (no data read): every entry at the
+    middle of a 6 m × 6 m room holding one 1 m box, its SDF at 5 cm (a TRUMANS room's scale)."""
+    from sceneadapt.scene.sdf import SDFGrid
+    from sceneadapt.scene.voxel import OccupancyGrid
+
+    occupancy = np.zeros((120, 40, 120), dtype=bool)
+    occupancy[70:90, :20, 50:70] = True
+    room = SDFGrid.from_occupancy(OccupancyGrid(occupancy, np.array([-3.0, 0.0, -3.0]), np.full(3, 0.05)), "solid").to(device)
+    return SimpleNamespace(scene="stand-in room", x=0.0, z=0.0, heading=0.0), SimpleNamespace(sdf=lambda scene: room)
 
 
 def _pooled(ev, per_frame: dict[tuple[str, int], float]) -> dict[tuple[str, int], float]:
@@ -334,7 +390,8 @@ def make_plan(recipe_path: str | Path, *, out: str | None = None, overrides: dic
             ev.load_data()
         else:
             n = recipe.evalset.num or recipe.protocol.num_samples
-            ev.real = SimpleNamespace(entries=[None] * n, lengths=np.full(n, int(ev.stage0.max_frames)), dropped=0)
+            entry, ev.scenes = _stand_in_room(ev.device)
+            ev.real = SimpleNamespace(entries=[entry] * n, lengths=np.full(n, int(ev.stage0.max_frames)), dropped=0)
         loading = time.perf_counter() - t0 if full else 0.0
         items = ev.work_items()
         notes += ev.notes
