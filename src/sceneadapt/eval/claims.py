@@ -1,23 +1,15 @@
 """The paper's claims (Tables 1, 3, 4) and the world's calibration, as a table of specifications
-checked against a run's rows by one function, :func:`evaluate_claim`.
-
-A :class:`ClaimSpec` names the claim, the metric and threshold the report shows, and its tests: each
-:class:`Test` compares one metric of named rows (``row.metric OP factor · other.metric``, or against a
-constant, or "falls along these rows"). Row names are the rows' roles (:class:`~sceneadapt.eval.rows.Role`),
-``sceneadapt@W`` for the SceneAdapt row at ``w_s = W``, ``single_stage@W``, ``class_token@W`` and
-``sparse_stride@W``. Verdicts:
-
-- "reproduced": every test holds and the intervals of the spec's ``apart`` pairs do not overlap;
-- "within noise": every test holds but one of those pairs overlaps (more replications would settle it);
-- "not reproduced": a test fails; "not evaluated": a row or a metric is missing.
+(:class:`~sceneadapt.eval.claim_spec.ClaimSpec`) checked against a run's rows by one function,
+:func:`~sceneadapt.eval.claim_spec.evaluate_claim` (:mod:`sceneadapt.eval.claim_spec`: the tests and the
+verdicts). Row names are the rows' roles (:class:`~sceneadapt.eval.rows.Role`), ``sceneadapt@W`` for the
+SceneAdapt row at ``w_s = W``, ``single_stage@W``, ``class_token@W`` and ``sparse_stride@W``.
 """
 
 from __future__ import annotations
 
-import operator
-from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Callable
 
+from sceneadapt.eval.claim_spec import LABELS, ClaimSpec, Test, evaluate_claim, row_interval, row_mean
 from sceneadapt.eval.rows import Role
 from sceneadapt.eval.registry import RP_BATCH
 
@@ -27,123 +19,15 @@ MIN_GRID_COVERAGE = 0.95  # share of frames whose pelvis the local grid holds
 KEY_MJPE_NEAR_ZERO = 0.05  # m: "keyframe MJPE near zero" (the paper's CaKey: 0.0018 m)
 START_OFFSET_MAX = 0.05  # m: a generated clip's first pelvis this near its start pose (mean and p90)
 ROOT_DRIFT = 0.2  # m: keyframe error this much above its root-relative part is a misplaced global root
-OPS: dict[str, Callable[[float, float], bool]] = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
-LABELS = {"rp3": "R-P@3", "fid": "FID", "cfr": "CFR", "mmp": "MMP", "jcr": "JCR", "mjpe_all": "MJPE(all)",
-          "mjpe_key": "MJPE(key)", "grid_coverage": "grid coverage", "foot_skating": "foot skating",
-          "start_offset": "start offset (m)", "furniture_share": "furniture share", "start_offset_p90": "start offset p90 (m)",
-          "seconds_per_sample": "s/sample"}
 DNO_SPEED_FACTOR = 20.0  # "orders of magnitude faster" (Table 1: DNO 333 s against SceneAdapt's 1.7 s per sample)
 
 
-@dataclass(frozen=True)
-class Test:
-    """``rows[0].metric OP factor · rows[1].metric`` (two rows), ``rows[0].metric OP value`` (one row;
-    ``"in"`` takes a ``(lo, hi)`` value), ``"falls"``: non-increasing along ``rows``, last < first, or
-    ``"keeps"``: ``rows[0]`` is not below ``rows[1]``'s 95% interval (mean - ci); ``"keeps_below"``: not
-    above it (mean + ci), for a metric where lower is better."""
-
-    metric: str
-    rows: tuple[str, ...]
-    op: str
-    value: Any = None
-    factor: float = 1.0
-
-
-@dataclass(frozen=True)
-class ClaimSpec:
-    claim: str
-    metric: str
-    threshold: str
-    tests: tuple[Test, ...]
-    apart: tuple[tuple[str, str, str], ...] = ()  # (metric, row, row): overlapping intervals = "within noise"
-    needs: str = "Needs the rows it compares."  # the evidence when it cannot be evaluated
-    note: Callable[[dict[str, dict]], str] | None = None  # more evidence (a diagnosis), from the rows
-    skip_if_absent: bool = False  # a calibration check that is no claim without its rows: left out
-    any_of: bool = False  # the claim holds when one of its tests does ("loses FID or R-P")
-
-
-def _mean(row: dict | None, key: str) -> float | None:
-    s = None if row is None else row["metrics"].get(key)
-    return None if s is None or s.get("mean") is None else s["mean"]
-
-
-def _fmt(row: dict, key: str) -> str:
-    s = row["metrics"][key]
-    return f"{s['mean']:.3f} ± {s['ci']:.3f}"
-
-
-def _overlap(a: dict, b: dict, key: str) -> bool:
-    sa, sb = a["metrics"][key], b["metrics"][key]
-    return abs(sa["mean"] - sb["mean"]) <= sa["ci"] + sb["ci"]
-
-
-def _check(test: Test, rows: dict[str, dict]) -> tuple[bool, str] | None:
-    """(holds, what was measured) or None when a row or a value is missing."""
-    got = [rows.get(name) for name in test.rows]
-    if any(r is None or _mean(r, test.metric) is None for r in got):
-        return None
-    label, vals = LABELS.get(test.metric, test.metric), [_mean(r, test.metric) for r in got]
-    if test.op == "falls":
-        ok = all(b <= a for a, b in zip(vals, vals[1:])) and vals[-1] < vals[0]
-        return ok, f"{label} " + " → ".join(f"{v:.3f}" for v in vals)
-    if test.op in ("keeps", "keeps_below"):
-        below = test.op == "keeps_below"
-        edge = vals[1] + (1 if below else -1) * got[1]["metrics"][test.metric]["ci"]
-        return (vals[0] <= edge if below else vals[0] >= edge), (
-            f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} vs {got[1]['name']} {_fmt(got[1], test.metric)} "
-            f"(its interval's {'top' if below else 'floor'} {edge:.3f})")
-    if test.op == "in":
-        lo, hi = test.value
-        return lo <= vals[0] <= hi, f"{label} {got[0]['name']} {_fmt(got[0], test.metric)}"
-    if len(got) == 1:
-        return OPS[test.op](vals[0], test.value), f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} (vs {test.value:g})"
-    a, b = vals
-    scaled = f"{test.factor:g} × " if test.factor != 1 else ""
-    ratio = f", ratio {a / b:.2f}" if test.factor != 1 and b else ""
-    return OPS[test.op](a, test.factor * b), (f"{label} {got[0]['name']} {_fmt(got[0], test.metric)} vs {scaled}"
-                                              f"{got[1]['name']} {_fmt(got[1], test.metric)}{ratio}")
-
-
-def evaluate_claim(spec: ClaimSpec, rows: dict[str, dict]) -> dict[str, str] | None:
-    """The report's claims-table row for ``spec`` against ``rows`` (name -> row); None for a left-out check."""
-    measured = [(t, _check(t, rows)) for t in spec.tests]
-    if spec.any_of and any(c is not None for _, c in measured):  # one measured alternative is enough to judge
-        measured = [(t, c) for t, c in measured if c is not None]
-    checks = [c for _, c in measured]
-    out = {"claim": spec.claim, "metric": spec.metric, "threshold": spec.threshold}
-    if not checks or any(c is None for c in checks):  # no tests: the rows it ranges over are absent
-        if spec.skip_if_absent:
-            return None
-        return {**out, "status": "not evaluated", "evidence": spec.needs}
-    ok = (any if spec.any_of else all)(c[0] for c in checks)
-    evidence = "; ".join(c[1] for c in checks) + (spec.note(rows) if spec.note else "") + "."
-
-    def overlaps(metric: str, a: str, b: str) -> bool:
-        return all(_mean(rows.get(n), metric) is not None for n in (a, b)) and _overlap(rows[a], rows[b], metric)
-
-    if spec.any_of:  # within noise when every alternative that holds is inside the intervals
-        held = {t.metric for t, c in measured if c[0]}
-        pairs = [p for p in spec.apart if p[0] in held]
-        noise = bool(pairs) and all(overlaps(*p) for p in pairs)
-    else:
-        noise = any(overlaps(*p) for p in spec.apart)
-    if not ok:
-        status = "not reproduced"
-    elif noise:
-        status = "within noise"
-        evidence += " The direction holds, but the 95% intervals overlap: more replications/samples would settle it."
-    else:
-        status = "reproduced"
-    return {**out, "status": status, "evidence": evidence}
-
-
-# --------------------------------------------------------------------------- the table
 def _root_drift(rows: dict[str, dict]) -> str:
     """Why Table 4's collisions may not follow the scene: when the keyframes' pose lands (root-relative error
     small) but their global position does not, the whole clip is displaced, into geometry the scene cannot move."""
     parts = []
     for name, role in (("Stage 1", Role.STAGE1), ("Stage 2", Role.STAGE2)):
-        key, local = _mean(rows.get(role), "mjpe_key"), _mean(rows.get(role), "mjpe_key_local")
+        key, local = row_mean(rows.get(role), "mjpe_key"), row_mean(rows.get(role), "mjpe_key_local")
         if key is not None and local is not None and key - local > ROOT_DRIFT:
             parts.append(f"{name} {key:.2f} m at keyframes but {local:.2f} m root-relative")
     if not parts:
@@ -155,35 +39,35 @@ def _root_drift(rows: dict[str, dict]) -> str:
 
 def _cakey_local(rows: dict[str, dict]) -> str:
     row = rows[Role.CAKEY]
-    return f" (root-relative {_fmt(row, 'mjpe_key_local')} m)" if _mean(row, "mjpe_key_local") is not None else ""
+    return f" (root-relative {row_interval(row, 'mjpe_key_local')} m)" if row_mean(row, "mjpe_key_local") is not None else ""
 
 
 def _dense_extra(rows: dict[str, dict]) -> str:
     dense, cakey = rows[Role.CAKEY_DENSE], rows[Role.CAKEY]
-    return "".join(f"; {LABELS[k]} {_fmt(dense, k)} vs {_fmt(cakey, k)}" for k in ("mjpe_all", "foot_skating")
-                   if _mean(dense, k) is not None and _mean(cakey, k) is not None)
+    return "".join(f"; {LABELS[k]} {row_interval(dense, k)} vs {row_interval(cakey, k)}" for k in ("mjpe_all", "foot_skating")
+                   if row_mean(dense, k) is not None and row_mean(cakey, k) is not None)
 
 
 def _pair_extra(first: str, second: str, key: str, label: str, unit: str = "") -> Callable[[dict[str, dict]], str]:
     """A claim's note: one more metric of its two rows, ``first``'s beside ``second``'s, when both have it."""
     def note(rows: dict[str, dict]) -> str:
         a, b = rows[first], rows[second]
-        if _mean(a, key) is None or _mean(b, key) is None:
+        if row_mean(a, key) is None or row_mean(b, key) is None:
             return ""
-        return f"; {label} {a['name']} {_fmt(a, key)} vs {b['name']} {_fmt(b, key)}{unit}"
+        return f"; {label} {a['name']} {row_interval(a, key)} vs {b['name']} {row_interval(b, key)}{unit}"
     return note
 
 
 def _table4_extra(rows: dict[str, dict]) -> str:
     s1, s2 = rows[Role.STAGE1], rows[Role.STAGE2]
-    return (f"; MJPE(all) {_fmt(s2, 'mjpe_all')} vs {_fmt(s1, 'mjpe_all')} m; MJPE(key) {_fmt(s2, 'mjpe_key')} vs "
-            f"{_fmt(s1, 'mjpe_key')} m" + _root_drift(rows))
+    return (f"; MJPE(all) {row_interval(s2, 'mjpe_all')} vs {row_interval(s1, 'mjpe_all')} m; MJPE(key) {row_interval(s2, 'mjpe_key')} vs "
+            f"{row_interval(s1, 'mjpe_key')} m" + _root_drift(rows))
 
 
 def _fid_extra(single: str, twin: str) -> Callable[[dict[str, dict]], str]:
     def note(rows: dict[str, dict]) -> str:
         a, b = rows[single], rows[twin]
-        return f"; FID {_fmt(a, 'fid')} vs {_fmt(b, 'fid')}" if _mean(a, "fid") is not None and _mean(b, "fid") is not None else ""
+        return f"; FID {row_interval(a, 'fid')} vs {row_interval(b, 'fid')}" if row_mean(a, "fid") is not None and row_mean(b, "fid") is not None else ""
     return note
 
 
@@ -317,15 +201,15 @@ def triplet_claims(scene_rows: list[dict]) -> list[ClaimSpec]:
     """One claim per triplet-trained row present: its R-P@3 below SceneAdapt's at matched or lower CFR. The
     SceneAdapt row compared is the sweep's best R-P@3 among those whose CFR is not above the triplet row's
     interval top; when none is, the least colliding one (whose CFR test then fails: not reproduced)."""
-    sweep = [r for r in scene_rows if r["role"] == Role.SCENEADAPT and None not in (_mean(r, "cfr"), _mean(r, "rp3"))]
+    sweep = [r for r in scene_rows if r["role"] == Role.SCENEADAPT and None not in (row_mean(r, "cfr"), row_mean(r, "rp3"))]
     specs = []
     for role, name, paper in TRIPLET_ROWS:
         row = next((r for r in scene_rows if r["role"] == role), None)
         if row is None:
             continue
-        top = None if _mean(row, "cfr") is None else _mean(row, "cfr") + row["metrics"]["cfr"]["ci"]
-        matched = [r for r in sweep if top is not None and _mean(r, "cfr") <= top]
-        twin = max(matched, key=lambda r: _mean(r, "rp3")) if matched else min(sweep, key=lambda r: _mean(r, "cfr"), default=None)
+        top = None if row_mean(row, "cfr") is None else row_mean(row, "cfr") + row["metrics"]["cfr"]["ci"]
+        matched = [r for r in sweep if top is not None and row_mean(r, "cfr") <= top]
+        twin = max(matched, key=lambda r: row_mean(r, "rp3")) if matched else min(sweep, key=lambda r: row_mean(r, "cfr"), default=None)
         twin_name = f"{Role.SCENEADAPT}@{twin['w_s']:g}" if twin is not None else Role.SCENEADAPT
         at = f" (w_s = {twin['w_s']:g})" if twin is not None else ""
         specs.append(ClaimSpec(
