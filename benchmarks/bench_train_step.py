@@ -14,7 +14,8 @@ FLOPs are counted by ``torch.utils.flop_counter`` over forward and backward (mat
 attention, the CPU attention kernels included: ``bench_denoiser.flop_counter``); forward kinematics and the
 other elementwise work are not counted, so GFLOP/s is a lower bound of the arithmetic done. Each figure is given by the wall clock and by this process's CPU time / threads
 (what the step costs with the cores to itself; the shared machine's other jobs inflate the wall
-clock), against the fp32 GEMM peak measured the same two ways in the same run.
+clock), against the GEMM peak of the step's own precision (fp32, or bf16 where it runs) measured the same two
+ways in the same run. Where bf16 runs, a third table gives each stage's bf16 step rate over its fp32 one.
 
 A second table splits a profiled step (``torch.profiler``, self time of each op) into the matrix products,
 the attention kernels and everything else, each kernel class with its own GFLOP/s, and gives the ceiling:
@@ -22,8 +23,8 @@ the share of the peak the step would reach if everything but those kernels took 
 what the kernels allow at these shapes; the gap between it and the step's share is ours (elementwise work,
 copies, the optimiser).
 
-Precision: fp32, and bf16 autocast only where the CPU does bf16 natively (AMX or AVX512-BF16 in
-/proc/cpuinfo); elsewhere bf16 matmul is emulated (measured 0.28 against fp32's 125 GFLOP/s on an
+Precision: fp32, and bf16 autocast (what Lightning's ``bf16-mixed`` runs) only where the CPU does bf16
+natively (``sceneadapt.precision.bf16_support``: AMX or AVX512-BF16); elsewhere bf16 matmul is emulated (measured 0.28 against fp32's 125 GFLOP/s on an
 AVX2 EPYC) and the row is skipped with the reason printed, never run silently.
 """
 
@@ -39,6 +40,7 @@ from bench_denoiser import flop_counter, gemm_peak, timed
 from omegaconf import OmegaConf
 from torch.profiler import ProfilerActivity, profile
 
+from sceneadapt.precision import bf16_support
 from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion
 from sceneadapt.stages.checkpoint import write_checkpoint
 
@@ -53,18 +55,6 @@ def recipe(name: str) -> tuple[dict, dict]:
     for key in ("base_ckpt", "adapters"):
         model.pop(key, None)
     return model, data
-
-
-def native_bf16() -> tuple[bool, str]:
-    """Whether this CPU has bf16 matmul units (AMX-BF16 or AVX512-BF16), and which flag says so."""
-    try:
-        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags")).split()
-    except (OSError, StopIteration):
-        return False, "no /proc/cpuinfo flags"
-    for flag in ("amx_bf16", "avx512_bf16"):
-        if flag in flags:
-            return True, flag
-    return False, f"no amx_bf16 / avx512_bf16 (torch CPU capability {torch.backends.cpu.get_cpu_capability()})"
 
 
 def motion_batch(B: int, frames: int, g: torch.Generator, grid: int | None = None) -> dict:
@@ -170,18 +160,19 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    bf16, why = native_bf16()
-    precisions: list[tuple[str, torch.dtype | None]] = [("fp32", None)] + ([("bf16", torch.bfloat16)] if bf16 else [])
-    peak = gemm_peak(torch.float32)
+    support = bf16_support("cpu")
+    precisions: list[tuple[str, torch.dtype | None]] = [("fp32", None)] + ([("bf16", torch.bfloat16)] if support.native else [])
+    peaks = {prec: gemm_peak(dtype or torch.float32) for prec, dtype in precisions}
     print(f"threads={args.threads}  load average (1 min) at start: {os.getloadavg()[0]:.2f}  torch {torch.__version__}  "
           f"parameterisation={args.parameterisation or 'as the recipe'}")
-    print(f"fp32 GEMM peak (2048^3), wall | CPU-time: {peak[0]:.0f} | {peak[1]:.0f} GFLOP/s")
-    print(f"bf16: {'measured (' + why + ')' if bf16 else 'skipped: ' + why + ' (bf16 matmul would be emulated)'}\n")
-    print(f"best of {args.reps} steps; 'CPU' columns use this process's CPU time / threads")
+    for prec, (w, c) in peaks.items():
+        print(f"{prec} GEMM peak (2048^3), wall | CPU-time: {w:.0f} | {c:.0f} GFLOP/s")
+    print(f"bf16: {'measured (' + support.reason + ')' if support.native else 'skipped: ' + support.reason + ' (bf16 matmul would be emulated)'}\n")
+    print(f"best of {args.reps} steps; 'CPU' columns use this process's CPU time / threads; each row's peak is its own precision's")
     print("| stage | size (recipes/demo) | precision | GFLOP / step | forward + losses ms | backward ms | optimiser ms | step ms (wall) "
-          "| step ms (CPU) | GFLOP/s (wall) | % fp32 peak (wall) | GFLOP/s (CPU) | % fp32 peak (CPU) |")
+          "| step ms (CPU) | GFLOP/s (wall) | % peak (wall) | GFLOP/s (CPU) | % peak (CPU) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    splits = []
+    splits, steps_ms = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, (module, batch, size) in build(Path(tmp), args.parameterisation, args.frames).items():
             for prec, dtype in precisions:
@@ -198,21 +189,29 @@ def main() -> None:
                 best = min(range(args.reps), key=lambda i: wall[i])
                 ms = [1e3 * rows[best][k][0] for k in range(3)]
                 w, c = min(wall), min(cpu)
+                own = peaks[prec]
+                steps_ms.setdefault(name, {})[prec] = 1e3 * w
                 print(f"| {name} | {size} | {prec} | {flops / 1e9:.2f} | {ms[0]:.0f} | {ms[1]:.0f} | {ms[2]:.0f} | {1e3 * w:.0f} | "
-                      f"{1e3 * c:.0f} | {flops / w / 1e9:.0f} | {100 * flops / w / 1e9 / peak[0]:.0f}% | "
-                      f"{flops / c / 1e9:.0f} | {100 * flops / c / 1e9 / peak[1]:.0f}% |")
+                      f"{1e3 * c:.0f} | {flops / w / 1e9:.0f} | {100 * flops / w / 1e9 / own[0]:.0f}% | "
+                      f"{flops / c / 1e9:.0f} | {100 * flops / c / 1e9 / own[1]:.0f}% |")
                 split = kernel_split(lambda: (forward(), backward(), optimise()), counter.get_flop_counts()["Global"], args.reps)
                 splits.append((name, prec, split))
     print(f"\nwhere a profiled step's time goes (self time of each op, mean of {args.reps} steps; the profiler adds a little "
           "to 'other'); ceiling = the step's GFLOP over the products' and attention's time alone, against the wall peak")
     print("| stage | precision | products: GFLOP, ms, GFLOP/s | attention: GFLOP, ms, GFLOP/s | other ms | profiled step ms "
-          "| ceiling (% fp32 peak) |")
+          "| ceiling (% peak) |")
     print("|---|---|---|---|---|---|---|")
     for name, prec, split in splits:
         (pf, pm), (af, am), (_, om) = split["products"], split["attention"], split["other"]
         cells = [f"{f:.2f}, {m:.0f}, {f / m * 1e3:.0f}" if m > 0 else f"{f:.2f}, 0, -" for f, m in ((pf, pm), (af, am))]
-        ceiling = 100 * (pf + af) / ((pm + am) / 1e3) / peak[0]
+        ceiling = 100 * (pf + af) / ((pm + am) / 1e3) / peaks[prec][0]
         print(f"| {name} | {prec} | {cells[0]} | {cells[1]} | {om:.0f} | {pm + am + om:.0f} | {ceiling:.0f}% |")
+    if support.native:
+        print("\nbf16 autocast against fp32, the same steps in this run (best-of wall clock):")
+        print("| stage | fp32 step ms | bf16 step ms | bf16 step rate / fp32's |")
+        print("|---|---|---|---|")
+        for name, ms in steps_ms.items():
+            print(f"| {name} | {ms['fp32']:.0f} | {ms['bf16']:.0f} | {ms['fp32'] / ms['bf16']:.2f}× |")
     end = gemm_peak(torch.float32)
     print(f"\nload average (1 min) at end: {os.getloadavg()[0]:.2f}; fp32 GEMM peak re-measured at end, wall | CPU: "
           f"{end[0]:.0f} | {end[1]:.0f} GFLOP/s")
