@@ -3,6 +3,7 @@ tiny models through the evaluation machinery, and its match criterion does what 
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from evaluate_fixtures import build_models, write_recipe
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_sampler_quality as Q  # noqa: E402
 
+from sceneadapt.diffusion.sampler_quality import read_quality_table  # noqa: E402
 from sceneadapt.precision import cpu_model_name  # noqa: E402
 
 
@@ -59,6 +61,27 @@ def test_grid_names_spacings_and_the_table_shows_them(monkeypatch, tmp_path):
     runs = Q.run_grid("r.yaml", ["ddim", "dpm++2m"], [10, 50], tmp_path, spacings=["uniform", "quadratic"], log=lambda s: None)
     assert [n for n, _ in seen] == ["ddim_10", "ddim_50", "ddim_quadratic_10", "dpmpp2m_10", "dpmpp2m_50",
                                     "dpmpp2m_quadratic_10"]  # no spacing variant at the full step count
-    table = Q.quality_table(runs)
+    table = Q.quality_table(Q.quality_rows(runs))
     assert "| SceneAdapt (w_s = 0) | ddim | uniform | 50 |" in table and "| reference |" in table
     assert "| SceneAdapt (w_s = 0) | dpm++2m | quadratic | 10 |" in table
+
+
+def test_the_written_table_is_what_the_package_reads_and_round_trips_through_markdown(tmp_path):
+    ref, fast, slow = (_row(fid=(0.40, 0.05), rp3=(0.70, 0.05), cfr=(0.20, 0.05)), _row(fid=(0.42, 0.05), rp3=(0.71, 0.05), cfr=(0.21, 0.05)),
+                       _row(fid=(0.60, 0.05), rp3=(0.70, 0.05), cfr=(0.20, 0.05)))
+    rows = [{"method": "S0", "sampler": s, "spacing": sp, "steps": n, "s_per_sample": 1.0, **r}
+            for s, sp, n, r in (("ddim", "uniform", 50, ref), ("dpm++2m", "karras", 8, fast), ("dpm++2m", "uniform", 6, slow))]
+    markdown = Q.quality_table(rows)
+    assert Q.rows_from_markdown("intro\n\n" + markdown + "\n\nafter") == rows
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps(Q.table_json(rows, {"command": "test"})))
+    assert str(read_quality_table(path).choice()) == "dpm++2m, 8 karras steps"  # 6 uniform steps miss on FID
+
+
+def test_the_packaged_table_holds_the_rows_of_results_md():
+    """The package's table is the benchmark's reading of the RESULTS.md table it cites (to the printed digits)."""
+    def rounded(rows):
+        return [(r["method"], r["sampler"], r["spacing"], r["steps"],
+                 {k: (round(v["mean"], 3), round(v["ci"], 3)) for k, v in r["metrics"].items()}) for r in rows]
+    results = (Path(__file__).resolve().parents[1] / "benchmarks" / "RESULTS.md").read_text()
+    assert rounded(read_quality_table().rows) == rounded(Q.rows_from_markdown(results))

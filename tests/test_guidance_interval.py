@@ -106,7 +106,8 @@ def test_a_stage_run_guides_only_inside_the_interval(monkeypatch):
     run_t = model.schedule.respace(6).timestep_map.tolist()
     guided = interval_timesteps(model.schedule.alphas_cumprod, run_t, (0.5, 5.0))
     assert 0 < len(guided) < len(run_t)
-    model.sample(Conditions(text_emb=emb), [8, 8], SamplingOptions(w_t=2.5, steps=6, guidance_interval=(0.5, 5.0), progress=False, seed=0))
+    model.sample(Conditions(text_emb=emb), [8, 8], SamplingOptions(w_t=2.5, steps=6, spacing="uniform", guidance_interval=(0.5, 5.0),
+                                                  progress=False, seed=0))
     assert sorted(t for t, rows in seen if rows == 4) == sorted(guided)
     assert sorted(t for t, rows in seen if rows == 2) == sorted(set(run_t) - set(guided))
     seen.clear()

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from sceneadapt import precision as P
+from sceneadapt.diffusion.sampler_quality import default_sampling
 from sceneadapt.errors import InputError
 from sceneadapt.eval.recipe import load_recipe
 
@@ -94,7 +95,7 @@ def _recipe(tmp_path: Path, sampling: str):
 
 def test_eval_recipe_precision_and_sampler_keys(tmp_path):
     r = _recipe(tmp_path, "{steps: 20}")
-    assert (r.sampling.mode, r.sampling.sampler, r.sampling.steps) == ("auto", "ddim", 20)
+    assert (r.sampling.mode, r.sampling.sampler, r.sampling.steps) == ("auto", default_sampling().sampler, 20)
     assert _recipe(tmp_path, "{precision: fp32, sampler: dpm++2m}").sampling.mode == "fp32"
     assert _recipe(tmp_path, "{sampler: dpm++2m}").sampling.sampler == "dpm++2m"
     assert _recipe(tmp_path, "{bf16: true}").sampling.mode == "bf16"  # the old key

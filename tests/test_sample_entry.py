@@ -64,7 +64,7 @@ def test_stage0_text_guidance_is_the_loop_with_two_stacked_terms(stages, inputs)
                                                        m.schedule.respace(4, "uniform").timestep_map.tolist(), (0.5, 5.0)))
     want = _loop(m, "ddpm", fn, cond, 4, SampleNoise([3, 4]), warp=StartAnchor(m.mean, m.std))
     got = m.sample(Conditions(text_emb=emb), LENGTHS,
-                   SamplingOptions(steps=4, sampler="ddpm", w_t=3.0, guidance_interval=(0.5, 5.0), seed=[3, 4], progress=False))
+                   SamplingOptions(steps=4, sampler="ddpm", spacing="uniform", w_t=3.0, guidance_interval=(0.5, 5.0), seed=[3, 4], progress=False))
     assert torch.equal(got, want)
     # imputation (MDM's inbetweening baseline): keyframes pasted into every x̂0, warped through first
     solo = GuidedDenoiser(lambda x, t, c: m.predict_x0(x, t, c["text_emb"], pad_mask=c["pad_mask"], uncond=c["uncond"]),
@@ -73,7 +73,7 @@ def test_stage0_text_guidance_is_the_loop_with_two_stacked_terms(stages, inputs)
     want = _loop(m, "ddim", solo, {"text_emb": emb, "pad_mask": pad, "uncond": null}, 3, torch.Generator().manual_seed(5),
                  warp=warp, impute=Imputation(kf, key))
     got = m.sample(Conditions(text_emb=emb, keyframes=kf, key_mask=key), LENGTHS,
-                   SamplingOptions(steps=3, w_t=1.0, keyframe_warp="root", anchor_start=False, seed=5, progress=False))
+                   SamplingOptions(steps=3, sampler="ddim", spacing="uniform", w_t=1.0, keyframe_warp="root", anchor_start=False, seed=5, progress=False))
     assert torch.equal(got, want)
 
 
@@ -86,7 +86,7 @@ def test_stage1_is_the_loop_over_its_keyframe_denoiser(stages, inputs, row):
     impute = Imputation(kf, key) if row == "lora" else None  # LoRA's keyframes enter as CondMDI's
     want = _loop(m, "dpm++2m", fn, cond, 3, torch.Generator().manual_seed(2), warp=anchor, impute=impute, cache=True)
     got = m.sample(Conditions(keyframes=kf, key_mask=key), LENGTHS,
-                   SamplingOptions(steps=3, sampler="dpm++2m", keyframe_warp="all", anchor_start=True, seed=2, progress=False))
+                   SamplingOptions(steps=3, sampler="dpm++2m", spacing="uniform", keyframe_warp="all", anchor_start=True, seed=2, progress=False))
     assert torch.equal(got, want)
 
 
@@ -108,13 +108,14 @@ def test_stage2_dual_guidance_is_the_loop_with_three_stacked_terms(stages, input
     want = _loop(m, "ddim", GuidedDenoiser(model_fn, Guidance.dual(2.5, 0.5)), cond, 3, SampleNoise([7, 8]), warp=anchor,
                  cache=True)
     got = m.sample(Conditions(text_emb=emb, keyframes=kf, key_mask=key, scene=grid), LENGTHS,
-                   SamplingOptions(steps=3, w_t=2.5, w_s=0.5, seed=[7, 8], progress=False))
+                   SamplingOptions(steps=3, sampler="ddim", spacing="uniform", w_t=2.5, w_s=0.5, seed=[7, 8],
+                                   progress=False))
     assert torch.equal(got, want)
 
 
 def test_given_noise_is_the_start_and_predict_step_samples_with_the_recipe(stages, inputs):
     m, (emb, *_) = stages["stage0"], inputs
-    run = SamplingOptions(steps=3, progress=False)  # DDIM, η = 0: x_T is the run's only draw
+    run = SamplingOptions(steps=3, sampler="ddim", progress=False)  # DDIM, η = 0: x_T is the run's only draw
     noise = torch.randn(2, 16, 263, generator=torch.Generator().manual_seed(9))
     given = m.sample(Conditions(text_emb=emb), LENGTHS, run.but(noise=noise))
     assert torch.equal(given, m.sample(Conditions(text_emb=emb), LENGTHS, run.but(seed=9)))

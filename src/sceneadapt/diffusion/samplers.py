@@ -47,7 +47,7 @@ import contextlib
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -55,9 +55,15 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from sceneadapt.diffusion.constraints import Imputation, KeyframeWarp, StartAnchor
+from sceneadapt.diffusion.sampler_names import SAMPLERS, check_sampler, check_steps
+from sceneadapt.diffusion.sampler_quality import default_sampling
 from sceneadapt.diffusion.schedule import DiffusionSchedule
 from sceneadapt.errors import InputError
-from sceneadapt.motion.warp import anchor_start, keyframe_warp_channels, warp_to_keyframes
+
+__all__ = ["SAMPLERS", "Imputation", "KeyframeWarp", "SampleNoise", "SamplingOptions", "StartAnchor",
+           "check_sampler", "check_steps", "ddim_sample_loop", "dpmpp_2m_sample_loop", "noise_source", "p_sample_loop",
+           "sample_loop", "sampling_region"]
 
 DenoiseFn = Callable[[Tensor, Tensor, Any], Tensor]
 
@@ -103,101 +109,6 @@ def _randn(shape: Sequence[int], device: torch.device | str | None, generator: N
     return torch.randn(tuple(shape), device=device, generator=generator)
 
 
-@dataclass
-class Imputation:
-    """Keyframes to impose on every x0 prediction (MDM's ``inpainted_motion`` / ``inpainting_mask``).
-
-    Args:
-        values: ``(B, T, F)`` ground-truth motion in the denoiser's (normalised) feature space.
-        mask: ``(B, T)`` bool per frame (True = keyframe, all features imposed) or ``(B, T, F)``
-            bool per feature (e.g. root only).
-    """
-
-    values: Tensor
-    mask: Tensor
-
-    def check(self, shape: tuple[int, ...]) -> None:
-        where = "imputation"
-        if tuple(self.values.shape) != tuple(shape):
-            raise InputError(where, f"keyframe values must be {tuple(shape)}, got {tuple(self.values.shape)}")
-        if self.mask.dtype != torch.bool or tuple(self.mask.shape) not in (tuple(shape[:2]), tuple(shape)):
-            raise InputError(where, f"key mask must be bool {tuple(shape[:2])} or {tuple(shape)}, "
-                                    f"got {self.mask.dtype} {tuple(self.mask.shape)}")
-        if not bool(torch.isfinite(self.values[self._full_mask()]).all()):
-            raise InputError(where, "keyframe values contain NaN or Inf at masked positions")
-
-    def _full_mask(self) -> Tensor:
-        return self.mask[..., None].expand_as(self.values) if self.mask.ndim == 2 else self.mask
-
-    def apply(self, x0: Tensor) -> Tensor:
-        """``where(mask, values, x0)``: keyframe entries replaced by the ground truth."""
-        return torch.where(self._full_mask().to(x0.device), self.values.to(x0), x0)
-
-
-@dataclass
-class KeyframeWarp:
-    """Keyframes every x0 prediction is warped through (displacement map; docs/sampling.md).
-
-    Args:
-        values: ``(B, T, F)`` target motion in the denoiser's (normalised) feature space.
-        mask: ``(B, T)`` bool, True = keyframe (a sample with none is left as it is).
-        kind: ``root`` (channels 0..3) or ``all`` (:data:`~sceneadapt.motion.warp.KEYFRAME_WARPS`).
-    """
-
-    values: Tensor
-    mask: Tensor
-    kind: str = "all"
-
-    def check(self, shape: tuple[int, ...]) -> None:
-        if keyframe_warp_channels(self.kind) is None:
-            raise InputError("keyframe warp", f"kind must be root or all, got {self.kind!r}")
-        Imputation(self.values, self.mask).check(shape)
-        if self.mask.ndim != 2:
-            raise InputError("keyframe warp", f"key mask must be per frame {tuple(shape[:2])}, got {tuple(self.mask.shape)}")
-
-    def apply(self, x0: Tensor) -> Tensor:
-        """x̂0 ``(B, T, F)`` warped through the keyframes on the kind's channels."""
-        return warp_to_keyframes(x0, self.values, self.mask, keyframe_warp_channels(self.kind))
-
-
-@dataclass
-class StartAnchor:
-    """Every x̂0 moved rigidly so that its first frame's root is at the canonical start pose
-    (:func:`~sceneadapt.motion.warp.anchor_start`; docs/sampling.md "Start-pose anchoring"), then, if
-    ``warp`` is given, warped through its keyframes with frame 0 held where the anchor put it (frame 0
-    joins the keyframes at its own value, so a goal keyframe's offset fades in from zero at the start).
-
-    Args:
-        mean, std: ``(F,)`` the denoiser's feature normalisation (abs-root features).
-        which: ``(B,)`` bool, the samples to anchor (None: all); a sample whose frame 0 is a keyframe
-            is left to its keyframe.
-        warp: the run's keyframe warp, or None.
-    """
-
-    mean: Tensor
-    std: Tensor
-    which: Tensor | None = None
-    warp: KeyframeWarp | None = None
-
-    def check(self, shape: tuple[int, ...]) -> None:
-        if tuple(self.mean.shape) != (shape[-1],) or tuple(self.std.shape) != (shape[-1],):
-            raise InputError("start anchor", f"mean and std must be ({shape[-1]},), got {tuple(self.mean.shape)}, "
-                                             f"{tuple(self.std.shape)}")
-        if self.which is not None and (self.which.dtype != torch.bool or tuple(self.which.shape) != (shape[0],)):
-            raise InputError("start anchor", f"which must be bool ({shape[0]},), got {self.which.dtype} {tuple(self.which.shape)}")
-        if self.warp is not None:
-            self.warp.check(shape)
-
-    def apply(self, x0: Tensor) -> Tensor:
-        """x̂0 ``(B, T, F)`` anchored at its start (and warped through the keyframes, frame 0 held)."""
-        x0 = anchor_start(x0, self.mean, self.std, self.which)
-        if self.warp is None:
-            return x0
-        first = torch.zeros(self.warp.mask.shape, dtype=torch.bool, device=x0.device)
-        first[:, 0] = True if self.which is None else self.which.to(x0.device)
-        values = torch.where(first[..., None], x0, self.warp.values.to(x0))
-        return warp_to_keyframes(x0, values, self.warp.mask.to(x0.device) | first, keyframe_warp_channels(self.warp.kind))
-
 
 def _prepare(shape, schedule, steps, noise, impute, device, generator, spacing="uniform", warp=None):
     spaced = schedule.respace(steps, spacing)
@@ -231,7 +142,7 @@ def _x0_at(denoise_fn: DenoiseFn, x: Tensor, spaced: DiffusionSchedule, i: int, 
     return x0 if impute is None else impute.apply(x0)
 
 
-def _no_grad_region(device: torch.device, autocast_dtype: torch.dtype | None, grad: bool = False) -> contextlib.ExitStack:
+def sampling_region(device: torch.device, autocast_dtype: torch.dtype | None, grad: bool = False) -> contextlib.ExitStack:
     """inference_mode, or no_grad + one autocast region spanning the loop (see the module doc); with ``grad``
     autograd stays on (only the autocast region, if any), so the sample is differentiable in ``noise``."""
     stack = contextlib.ExitStack()
@@ -275,7 +186,7 @@ def p_sample_loop(
         ``(B, T, F)`` float32 sample ``x_0``.
     """
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
-    with _no_grad_region(x.device, autocast_dtype, grad):
+    with sampling_region(x.device, autocast_dtype, grad):
         for i in _reverse_steps(spaced, "DDPM", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             mean, _, log_var = spaced.q_posterior_mean_variance(x0, x, i)  # i: one step for the batch
@@ -298,7 +209,7 @@ def ddim_sample_loop(
     if not eta >= 0:
         raise InputError("sampler", f"eta must be >= 0, got {eta}")
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
-    with _no_grad_region(x.device, autocast_dtype, grad):
+    with sampling_region(x.device, autocast_dtype, grad):
         for i in _reverse_steps(spaced, "DDIM", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             eps = spaced.eps_from_x0(x, i, x0)
@@ -322,7 +233,7 @@ def dpmpp_2m_sample_loop(
     spaced, x = _prepare(shape, schedule, steps, noise, impute, device, generator, spacing, warp)
     ab, ab_prev = spaced.alphas_cumprod, spaced.alphas_cumprod_prev
     x0_prev, h_prev = None, 0.0
-    with _no_grad_region(x.device, autocast_dtype, grad):
+    with sampling_region(x.device, autocast_dtype, grad):
         for i in _reverse_steps(spaced, "DPM++2M", progress):
             x0 = _x0_at(denoise_fn, x, spaced, i, cond, impute, warp)
             if i == 0:  # σ = 0 next: the ODE ends at the (imputed) x0 prediction, as DDIM's last step does
@@ -346,7 +257,8 @@ class SamplingOptions:
 
     Args:
         steps, sampler, spacing: ``steps`` respaced steps of ``sampler`` (:data:`SAMPLERS`) placed by
-            ``spacing`` (:data:`~sceneadapt.diffusion.schedule.SPACINGS`). eta: DDIM's η (0: deterministic).
+            ``spacing`` (:data:`~sceneadapt.diffusion.schedule.SPACINGS`); default the sampler quality table's
+            choice (:func:`~sceneadapt.diffusion.sampler_quality.default_sampling`). eta: DDIM's η (0: deterministic).
         w_t, w_s: text and scene guidance weights (None: the model's ``sampling.w_t`` / ``w_s``).
         guidance_interval: ``(σ_lo, σ_hi)``: every guidance term only at the steps whose σ lies in
             ``(σ_lo, σ_hi]``, the conditional term alone elsewhere (None: every step; Kynkäänniemi et al. 2024).
@@ -361,9 +273,9 @@ class SamplingOptions:
         grad: autograd on through the loop (the sample differentiable in ``noise``; noise optimisation).
     """
 
-    steps: int = 50
-    sampler: str = "ddim"
-    spacing: str = "uniform"
+    steps: int = field(default_factory=lambda: default_sampling().steps)
+    sampler: str = field(default_factory=lambda: default_sampling().sampler)
+    spacing: str = field(default_factory=lambda: default_sampling().spacing)
     eta: float = 0.0
     w_t: float | None = None
     w_s: float | None = None
@@ -379,17 +291,6 @@ class SamplingOptions:
     def but(self, **changes: Any) -> "SamplingOptions":
         """A copy with ``changes`` (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
-
-
-SAMPLERS = ("ddim", "ddpm", "dpm++2m")
-"""The sampler names every sampling entry point accepts (``--sampler``, recipes)."""
-
-
-def check_sampler(name: str, where: str = "sampler") -> str:
-    """``name`` if it is one of :data:`SAMPLERS`, else :class:`InputError` naming ``where``."""
-    if name not in SAMPLERS:
-        raise InputError(where, f"must be one of {' | '.join(SAMPLERS)}, got {name!r}")
-    return name
 
 
 def sample_loop(sampler: str, denoise_fn: DenoiseFn, shape: tuple[int, ...], schedule: DiffusionSchedule, *,

@@ -111,7 +111,8 @@ def judge_model(model, n: int = 4, seconds: float = 6.0, guidance: float | None 
     rates = {}
     for family, prompt in PROMPTS.items():
         x = model.sample(Conditions(text_emb=model.encode_text([prompt] * n)), [frames] * n,
-                         SamplingOptions(w_t=w, steps=steps, seed=seed, progress=False, guidance_interval=interval))
+                         SamplingOptions(w_t=w, steps=steps, sampler="ddim", spacing="uniform", seed=seed, progress=False,
+                                         guidance_interval=interval))
         joints = model.to_joints(x).detach().cpu().numpy()
         rates[family] = sum(judge(family, j, model.fps) for j in joints) / n
     return rates

@@ -10,6 +10,7 @@ example; the sections::
     evaluator: CKPT | {kind: contrastive, path: CKPT} | {kind: t2m, path: DIR}
     stage0:    CKPT                                      # MDM baseline, base of every adapter file
     sampling:  {sampler: ddim, steps: 50, spacing: uniform, keyframe_warp: none, w_t: 2.5, batch_size: 64, precision: auto}   # old bf16: true|false still read
+               # (sampler, steps, spacing unset: the sampler quality table's choice, diffusion/sampler_quality.py)
     w_s:       [0, 0.3, 0.5, 1, 2]                       # SceneAdapt's sweep (Table 1)
     protocol:  {replications: 20, num_samples: 1000, seed: 0, diversity_pairs: 300, max_frames: null}
     scene:     {sceneadapt: FILE, extra: [{name, adapters, w_s: [..], optional, role}], scene_term: true}
@@ -44,6 +45,7 @@ from typing import Any, Literal, Optional, Union
 
 from sceneadapt.config import at_least
 from sceneadapt.diffusion.guidance import check_interval
+from sceneadapt.diffusion.sampler_quality import default_sampling
 from sceneadapt.diffusion.samplers import SAMPLERS
 from sceneadapt.diffusion.schedule import SPACINGS
 from sceneadapt.errors import InputError
@@ -101,9 +103,11 @@ class SamplingSpec:
     """``precision``: auto | fp32 | bf16 (None: ``auto``, or what the old ``bf16: true|false`` says:
     ``bf16`` / ``fp32``); :attr:`mode` is the one that applies."""
 
-    sampler: str = "ddim"  # the paper's protocol; dpm++2m reaches it in fewer steps (benchmarks/bench_sampler_quality.py)
-    steps: int = 50
-    spacing: str = "uniform"  # uniform (MDM's) | quadratic | logsnr | karras: where the respaced steps lie
+    # unset: the sampler quality table's choice, the fewest steps matching the paper's DDIM 50 (docs/sampling.md,
+    # "Defaults, and why"); the paper's protocol is sampler: ddim, steps: 50, spacing: uniform
+    sampler: str = field(default_factory=lambda: default_sampling().sampler)
+    steps: int = field(default_factory=lambda: default_sampling().steps)
+    spacing: str = field(default_factory=lambda: default_sampling().spacing)  # uniform (MDM's) | quadratic | logsnr | karras
     guidance_interval: Optional[tuple[float, float]] = None  # [σ_lo, σ_hi]: guide only there (None: every step)
     keyframe_warp: str = "none"  # none (the paper's) | root | all: x̂0 warped through the keyframes of every row with keyframes
     anchor_start: bool = True  # every generated row's first frame at its entry's start pose (docs/sampling.md)
