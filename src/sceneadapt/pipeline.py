@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from sceneadapt.diffusion.noise_opt import NoiseOptConfig, optimise_stage_noise, scene_criterion
+from sceneadapt.diffusion.sampler_quality import SamplingChoice, resolve_sampling
 from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.stages.common import Conditions
@@ -128,10 +129,12 @@ class SceneAdaptPipeline:
         keyframes: np.ndarray | torch.Tensor | None = None,
         key_frames: Sequence[int] | None = None,
         keyframe_warp: str = "none",
-        steps: int | None = None,
+        steps: int | str | None = "auto",
         guidance_interval: tuple[float, float] | None | str = "model",
-        sampler: str = "dpm++2m",
-        spacing: str = "uniform",
+        sampler: str | None = None,
+        spacing: str | None = None,
+        sampling: str = "auto",
+        quality_table: str | os.PathLike | None = None,
         precision: str = "auto",
         z_up: bool = False,
         progress: bool = False,
@@ -156,9 +159,14 @@ class SceneAdaptPipeline:
                 pose (Stage 2). keyframe_warp: none | root | all: every x̂0 warped through them (docs/sampling.md).
             guidance_interval: ``(σ_lo, σ_hi)``: guidance only at the steps whose σ lies there; ``"model"``
                 (default) the model's ``sampling.guidance_interval``, as ``sceneadapt generate``; ``None`` every step.
-            steps: respaced sampling steps (default the model's ``sample_steps``, at most its diffusion
-                steps). sampler: ``dpm++2m`` (as ``sceneadapt generate``), ``ddim`` or ``ddpm``. spacing: where
-                the steps lie (``uniform``, MDM's; ``quadratic`` | ``logsnr`` | ``karras``, docs/sampling.md).
+            steps: respaced sampling steps (at most the model's diffusion steps), or ``"auto"`` (default): the
+                fewest the sampler quality table says match the paper's DDIM 50 for ``sampler`` / ``spacing``, as
+                ``sceneadapt generate``. sampler: ``dpm++2m``, ``ddim`` or ``ddpm``; spacing: where the steps lie
+                (``uniform``, MDM's; ``quadratic`` | ``logsnr`` | ``karras``, docs/sampling.md); None: the table's.
+            sampling: ``"auto"`` (the above) or ``"paper"``: the paper's sampling, DDIM at 50 uniform steps with
+                guidance at every step (then give none of steps, sampler, spacing, guidance_interval).
+            quality_table: a sampler quality table file instead of the packaged one
+                (:mod:`sceneadapt.diffusion.sampler_quality`).
             precision: ``auto`` (bf16 only where the machine has it natively), ``fp32`` or ``bf16``.
             z_up: the scene mesh is Z-up.
             optimise_noise: diffusion noise optimisation (DNO, :mod:`sceneadapt.diffusion.noise_opt`) on any
@@ -189,11 +197,14 @@ class SceneAdaptPipeline:
         if keyframes is not None:
             keys = keyframe_conditions(self.model, pose_features(self.model, keyframes, "keyframes"),
                                        key_frames, frames, count)
-        if steps is None:
-            steps = min(int(getattr(self.model, "sample_steps", 50)), self.model.schedule.num_timesteps)
+        setting = pipeline_sampling(self.model, sampling, steps, sampler, spacing, quality_table)
+        if sampling == "paper":
+            if not (isinstance(guidance_interval, str) and guidance_interval == "model"):
+                raise InputError("sampling", "'paper' guides at every step: give it or guidance_interval, not both")
+            guidance_interval = None
         w_t, w_s, interval = model_guidance(self.model, w_t, w_s, guidance_interval)
         seeds = sample_seeds(seed, count)
-        run = SamplingOptions(steps=steps, sampler=sampler, spacing=spacing, w_t=w_t, w_s=w_s,
+        run = SamplingOptions(steps=setting.steps, sampler=setting.sampler, spacing=setting.spacing, w_t=w_t, w_s=w_s,
                               guidance_interval=None if interval is None else tuple(interval), keyframe_warp=keyframe_warp,
                               seed=seeds, progress=progress, autocast_dtype=resolve_precision(precision, self.model.device, "precision"))
         logs = [None] * count
@@ -209,6 +220,19 @@ class SceneAdaptPipeline:
                           abs_root=bool(self.model.abs_root), scene=None if scene is None else str(scene), z_up=z_up,
                           grids=grids, noise_opt_log=logs[i]) for i, (f, j) in enumerate(zip(feats, joints))]
         return motions[0] if num is None else motions
+
+
+PIPELINE_OPTIONS = {"steps": "steps", "sampler": "sampler", "spacing": "spacing", "paper": "sampling"}
+
+
+def pipeline_sampling(model, sampling: str, steps: int | str | None, sampler: str | None, spacing: str | None,
+                      quality_table: str | os.PathLike | None = None) -> SamplingChoice:
+    """The setting a pipeline call samples ``model`` with (:func:`~sceneadapt.diffusion.sampler_quality.resolve_sampling`:
+    ``sampling`` ``"auto"`` or ``"paper"``), checked against its schedule; a fault names the argument."""
+    if sampling not in ("auto", "paper"):
+        raise InputError("sampling", f"must be 'auto' or 'paper', got {sampling!r}")
+    return resolve_sampling(steps, sampler, spacing, paper=sampling == "paper", table=quality_table,
+                            num_timesteps=model.schedule.num_timesteps, options=PIPELINE_OPTIONS)
 
 
 def build_model(ckpt: str | Path, adapters: str | Path | None = None, *, text_encoder: str | None = None,

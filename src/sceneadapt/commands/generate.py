@@ -10,7 +10,10 @@ sample it writes ``<stem>_joints.npy`` (T, 22, 3) (world frame when a scene is g
 ``<stem>_features.npy`` (T, 263) (de-normalised, canonical frame) and ``<stem>.mp4`` / ``.gif``, and
 prints where; with a scene it prints CFR/MMP/JCR of each sample against it. ``--optimise-noise`` draws
 each sample by diffusion noise optimisation against the scene (any stage's model) and writes the
-per-iteration losses to ``noise_opt_log.json`` beside the samples.
+per-iteration losses to ``noise_opt_log.json`` beside the samples. Unless told otherwise it samples with the
+sampler quality table's choice, the fewest steps that match the paper's DDIM 50 (``--steps auto``;
+:mod:`sceneadapt.diffusion.sampler_quality`); ``--paper-sampling`` gives the paper's. ``samples.json`` records the
+sampler, steps and spacing used.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ import torch
 from sceneadapt.checks import check_device, check_finite
 from sceneadapt.diffusion import SAMPLERS, SPACINGS
 from sceneadapt.diffusion.noise_opt import NoiseOptConfig
+from sceneadapt.diffusion.sampler_names import check_steps
+from sceneadapt.diffusion.sampler_quality import resolve_sampling
 from sceneadapt.diffusion.samplers import SamplingOptions
 from sceneadapt.errors import InputError
 from sceneadapt.io import atomic_write, check_output_dir, save_npy, staged_output
@@ -70,11 +75,18 @@ def arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--z-up", action="store_true", help="the scene mesh is Z-up")
     p.add_argument("--start", default="0,0,0", help="start pose in the scene: x,z,heading (m, m, radians; 0 = facing +Z); "
                    "write --start=-1.2,0.3,2.0 when x is negative")
-    p.add_argument("--steps", type=int, default=20, help="respaced sampling steps (denoiser calls per sample)")
-    p.add_argument("--sampler", choices=SAMPLERS, default="dpm++2m",
-                   help="dpm++2m (second-order ODE solver, 20 steps), ddim (the paper's, 50 steps) or ddpm (ancestral)")
-    p.add_argument("--spacing", choices=SPACINGS, default="uniform",
-                   help="where the respaced steps lie: uniform in t (MDM's), quadratic, logsnr or karras (docs/sampling.md)")
+    p.add_argument("--steps", type=_steps_argument, default="auto",
+                   help="respaced sampling steps (denoiser calls per sample), or auto (default): the fewest that the "
+                        "sampler quality table says match the paper's DDIM 50 (docs/sampling.md, \"Defaults, and why\")")
+    p.add_argument("--sampler", choices=SAMPLERS, default=None,
+                   help="dpm++2m (second-order ODE solver), ddim (the paper's) or ddpm (ancestral); default the table's")
+    p.add_argument("--spacing", choices=SPACINGS, default=None, help="where the respaced steps lie: uniform in t (MDM's), "
+                   "quadratic, logsnr or karras (docs/sampling.md); default the table's")
+    p.add_argument("--paper-sampling", action="store_true",
+                   help="the paper's sampling: DDIM at 50 uniform steps, guidance at every step")
+    p.add_argument("--quality-table", metavar="FILE", default=None,
+                   help="sampler quality table the defaults come from (default: the packaged one, written by "
+                        "benchmarks/bench_sampler_quality.py --write)")
     p.add_argument("--guidance-interval", type=float, nargs=2, metavar=("SIGMA_LO", "SIGMA_HI"),
                    help="guide only at steps whose sigma is in (lo, hi]; the text term alone elsewhere (fewer calls). "
                         "Default: the model's sampling.guidance_interval (the demo Stage 0 recipe's: all but the "
@@ -116,6 +128,16 @@ _NOISE_OPT_FLAGS = (  # (flag, NoiseOptConfig field, type, help)
 )
 
 
+def _steps_argument(value: str) -> int | str:
+    """``--steps``: ``auto`` or a whole number."""
+    if value.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of steps or auto, got {value!r}") from None
+
+
 def noise_opt_config(args: argparse.Namespace) -> NoiseOptConfig | None:
     """The run's :class:`NoiseOptConfig` (None without ``--optimise-noise``); a bad value names its option."""
     given = {field: getattr(args, f"noise_opt_{field}", None) for _, field, _, _ in _NOISE_OPT_FLAGS}
@@ -150,8 +172,14 @@ def main(args: argparse.Namespace) -> int:
     from sceneadapt.stages import Inbetweening, SceneAware
 
     text = args.text.strip()
-    if args.num < 1 or args.steps < 1:
-        raise InputError("--num/--steps", "must be >= 1")
+    if args.num < 1:
+        raise InputError("--num", "must be >= 1")
+    setting = resolve_sampling(args.steps, args.sampler, args.spacing, paper=args.paper_sampling, table=args.quality_table)
+    if args.paper_sampling and args.guidance_interval is not None:
+        raise InputError("--paper-sampling", "guides at every step: give it or --guidance-interval, not both")
+    args.guide_every_step = args.guide_every_step or args.paper_sampling
+    # the run's record (samples.json "args") names the setting used, whatever chose it
+    args.sampler, args.spacing, args.steps = setting.sampler, setting.spacing, setting.steps
     for name in ("wt", "ws"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v >= 0):
@@ -171,6 +199,7 @@ def main(args: argparse.Namespace) -> int:
     if not text and not args.keyframes and not args.prompts:
         raise InputError("--text", "empty caption (describe the motion, or give --keyframes to a Stage 1 model)")
     model = _build_model(args).to(args.device)
+    check_steps(args.steps, model.schedule.num_timesteps, "--paper-sampling" if args.paper_sampling else "--steps")
     # unset guidance settings are the model's recipe's (sampling.w_t / w_s / guidance_interval), as `predict` and the
     # observer checks sample it; the run's record (its "args") names the values used
     args.wt, args.ws, args.guidance_interval = model_guidance(
