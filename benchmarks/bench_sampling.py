@@ -10,6 +10,11 @@ unconditional, combined ``u + w (c − u)``; 50 ancestral DDPM steps; fp32 under
 It is an independent model class, not sceneadapt's backbone, so the ratio says what the whole
 sceneadapt path costs against the reference's way of sampling at the same size and batch.
 
+The per-sample table gives each stage at the paper's sampling (DDIM 50, fp32) and at ``sceneadapt generate``'s
+defaults (the sampler quality table's sampler and steps, :func:`~sceneadapt.diffusion.default_sampling`), in fp32
+and at ``--precision auto`` (bf16 autocast where the CPU has native bf16, else the fp32 rows alone), each as
+the ratio to the same run's reference loop.
+
 sceneadapt rows use the real stage modules at MDM size with random weights (speed does not depend on
 them): Stage 0 text CFG (one batched 2B call per step) and Stage 2 text + scene dual CFG (one 3B
 call per step, ViT once, SceneCo keys/values cached, CaKey skipped under the all-zero keyframe mask).
@@ -47,10 +52,13 @@ from bench_denoiser import flop_counter, gemm_peak, timed
 from torch import Tensor, nn
 
 import sceneadapt.stages.common as stage_common
-from sceneadapt.diffusion import DiffusionSchedule
-from sceneadapt.precision import bf16_support, cpu_bf16_flags, cpu_model_name
+from sceneadapt.diffusion import DiffusionSchedule, default_sampling
+from sceneadapt.diffusion.samplers import SamplingOptions, sampling_region
+from sceneadapt.precision import bf16_support, cpu_bf16_flags, cpu_model_name, resolve_precision
+from sceneadapt.stages.checkpoint import write_checkpoint
 from sceneadapt.stages.common import Conditions
-from sceneadapt.diffusion.samplers import SamplingOptions
+
+SAMPLER_LABELS = {"ddim": "DDIM", "ddpm": "DDPM", "dpm++2m": "DPM++(2M)"}
 
 
 # --------------------------------------------------------------------------- the reference
@@ -102,7 +110,7 @@ def build_stages(size: dict, folder: Path):
                       backbone=MDMConfig(latent_dim=size["d"], num_layers=size["layers"], num_heads=size["heads"],
                                          ff_size=size["ff"])).eval()
     ckpt = folder / "stage0.ckpt"
-    stage_common.write_checkpoint(s0, ckpt)
+    write_checkpoint(s0, ckpt)
     s1 = Inbetweening(base_ckpt=str(ckpt))
     adapters = s1.save_adapter_file(folder / "stage1.safetensors")
     s2 = SceneAware(base_ckpt=str(ckpt), adapters=str(adapters),
@@ -132,10 +140,12 @@ def recording_sampler(record: dict):
 RUN_T = DiffusionSchedule(1000).respace(50).timestep_map  # the timesteps of the 50-step run timed
 
 
-def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = False, solo: bool = False) -> dict:
+def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = False, solo: bool = False,
+                       autocast_dtype: torch.dtype | None = None) -> dict:
     """Setup time of one ``sample()`` with a recording sampler, then the best per-step call
     (``one_call``: the stacked batch as one backbone call, no row chunks; ``solo``: a step outside a
-    guidance interval, the conditional term alone)."""
+    guidance interval, the conditional term alone; ``autocast_dtype``: the calls inside the sampling loop's
+    one autocast region, as ``--precision`` bf16 runs them)."""
     rec: dict = {}
     with recording_sampler(rec):
         (setup_wall, setup_cpu), = timed(sample, reps=1, warmup=1)
@@ -149,10 +159,10 @@ def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = F
         fn.tokens_per_call = 1 << 62
     if solo:
         fn.guided_timesteps = frozenset()  # no step inside the interval: every call is the solo term
-    with _step_scope(handle, contexts):
+    with _step_scope(handle, contexts, autocast_dtype):
         fn(x, t, cond)  # the first call of a run fills the static cache ...
         times = timed(lambda: fn(x, t, cond), reps=reps, warmup=0)  # ... the timed ones reuse it
-    with _step_scope(handle, contexts):
+    with _step_scope(handle, contexts, autocast_dtype):
         fn(x, t, cond)
         with flop_counter() as counter:
             fn(x, t, cond)
@@ -161,10 +171,11 @@ def measure_stage_step(model, sample, reps: int, contexts=(), one_call: bool = F
 
 
 @contextlib.contextmanager
-def _step_scope(handle, contexts):
-    """What a sampling run's steps run inside: inference mode and the adapters' static cache."""
+def _step_scope(handle, contexts, autocast_dtype: torch.dtype | None = None):
+    """What a sampling run's steps run inside: the loop's no-grad region (inference mode, or no_grad and one
+    autocast region) and the adapters' static cache."""
     with contextlib.ExitStack() as stack:
-        stack.enter_context(torch.inference_mode())
+        stack.enter_context(sampling_region(torch.device("cpu"), autocast_dtype))
         if handle is not None:
             stack.enter_context(handle.static_cache(timesteps=RUN_T))
             for c in contexts:
@@ -215,11 +226,15 @@ def main(argv: list[str] | None = None) -> None:
     if args.tiny:
         size = dict(text_dim=16, d=32, layers=2, heads=4, ff=64, vit=32, vit_depth=1)
     frames = args.frames
+    defaults = default_sampling()  # what `sceneadapt generate` samples with unless told otherwise
+    auto = resolve_precision("auto", "cpu")
+    auto_name = "fp32" if auto is None else "bf16"
     peak = gemm_peak(torch.float32, n=256 if args.tiny else 2048)
     print(f"CPU: {machine_line()}")
     print(f"threads {args.threads}; load average (1 min) at start {os.getloadavg()[0]:.2f}; fp32 GEMM peak of this run "
           f"(wall | CPU) {peak[0]:.0f} | {peak[1]:.0f} GFLOP/s; model {size['d']}-d x {size['layers']} layers, "
-          f"{size['heads']} heads, FF {size['ff']}; {frames} frames; fp32\n")
+          f"{size['heads']} heads, FF {size['ff']}; {frames} frames; the reference in fp32, sceneadapt in fp32 and at "
+          f"--precision auto (here {auto_name})\n")
     ref = ReferenceMDM(text_dim=size["text_dim"], d=size["d"], layers=size["layers"], heads=size["heads"], ff=size["ff"]).eval()
     spaced = DiffusionSchedule(1000).respace(50)
     with tempfile.TemporaryDirectory() as tmp:
@@ -231,22 +246,31 @@ def main(argv: list[str] | None = None) -> None:
             ref_step = timed(lambda: reference_step(ref, spaced, x, 25, text), reps=args.reps)
             grid = (torch.rand(B, 1, 24, 24, 24, generator=torch.Generator().manual_seed(B)) > 0.8).float()
             lengths = [frames] * B
-            stage0 = lambda: s0.sample(Conditions(text_emb=text), lengths, SamplingOptions(w_t=2.5, progress=False))  # noqa: E731
+            stage0 = lambda **kw: s0.sample(Conditions(text_emb=text), lengths, SamplingOptions(w_t=2.5, progress=False, **kw))  # noqa: E731
             st0 = measure_stage_step(s0, stage0, args.reps)
             scene = lambda **kw: s2.sample(Conditions(text_emb=text, scene=grid), lengths, SamplingOptions(w_t=2.5, w_s=0.5, progress=False, **kw))  # noqa: E731
             no_cakey = lambda h: h.disabled("cakey")  # noqa: E731  (as SceneAware.denoiser does under m = 0)
             no_sceneco = lambda h: h.disabled("sceneco")  # noqa: E731
             st2 = measure_stage_step(s2, scene, args.reps, (no_cakey,))
+            at_auto = {"fp32": (st0, st2)}  # each stage's step in fp32 and at --precision auto
+            if auto is not None:
+                at_auto[auto_name] = (measure_stage_step(s0, lambda: stage0(autocast_dtype=auto), args.reps, autocast_dtype=auto),
+                                      measure_stage_step(s2, lambda: scene(autocast_dtype=auto), args.reps, (no_cakey,),
+                                                         autocast_dtype=auto))
             st2_solo = measure_stage_step(s2, scene, args.reps, (no_cakey,), solo=True) if args.interval else None
             ref_s = [min(t[k] for t in ref_step) for k in (0, 1)]
             for k, label in ((0, "wall"), (1, "CPU")):
                 base = 50 * ref_s[k] / B
                 per_sample.append((B, label, "MDM reference loop: text CFG, 2 calls/step, DDPM", 50, 100, base, 1.0))
-                for name, st, K in (("sceneadapt Stage 0: text CFG, 2 terms batched per step", st0, 2),
-                                    ("sceneadapt Stage 2: text+scene dual CFG, 3 terms batched per step", st2, 3)):
-                    for sampler, steps in (("DDIM", 50), ("DPM++(2M)", 20), ("DPM++(2M)", 10)):
+                runs = [("DDIM, the paper's", 50, "fp32")] + [
+                    (f"{SAMPLER_LABELS[defaults.sampler]} {defaults.spacing}, generate's defaults", defaults.steps, p)
+                    for p in at_auto]
+                for i, (name, K) in enumerate((("sceneadapt Stage 0: text CFG, 2 terms batched per step", 2),
+                                               ("sceneadapt Stage 2: text+scene dual CFG, 3 terms batched per step", 3))):
+                    for sampler, steps, precision in runs:
+                        st = at_auto[precision][i]
                         s = (st["setup"][k] + steps * st["step"][k]) / B
-                        per_sample.append((B, label, f"{name}, {sampler}", steps, K * steps, s, base / s))
+                        per_sample.append((B, label, f"{name}, {sampler}, {precision}", steps, K * steps, s, base / s))
                 for steps, guided in args.interval:
                     s = (st2["setup"][k] + guided * st2["step"][k] + (steps - guided) * st2_solo["step"][k]) / B
                     per_sample.append((B, label, f"sceneadapt Stage 2: dual CFG on {guided} of the steps, the text term "
