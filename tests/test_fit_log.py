@@ -26,7 +26,9 @@ def stage0(tiny_world: Path, tmp_path_factory) -> tuple[Path, str]:
     r["trainer"].update(enable_progress_bar=True, enable_model_summary=True, precision="bf16-mixed")
     recipe = root / "stage0.yaml"
     recipe.write_text(yaml.safe_dump(r))
-    run = _sceneadapt("fit", "-c", str(recipe), f"--trainer.default_root_dir={root / 'stage0'}")
+    with pytest.MonkeyPatch.context() as env:  # bf16-mixed on any CPU: where it is emulated, asked for anyway
+        env.setenv("SCENEADAPT_ALLOW_EMULATED_BF16", "1")
+        run = _sceneadapt("fit", "-c", str(recipe), f"--trainer.default_root_dir={root / 'stage0'}")
     assert run.returncode == 0, run.stderr
     return root / "stage0" / "checkpoints" / "last.ckpt", run.stdout + run.stderr
 

@@ -1,6 +1,7 @@
 """--precision auto|fp32|bf16: auto never picks bf16 without a native bf16 unit (faked both
-ways), forced bf16 where emulated warns once in one line with the measured ratio, cpuinfo parsing,
-the Lightning mapping, and the evaluation recipe's precision/sampler keys (old ``bf16`` still read)."""
+ways), bf16 where emulated is refused naming the option (with the escape: one warning line with the
+measured ratio), cpuinfo parsing, the Lightning mapping, and the evaluation recipe's precision/sampler
+keys (old ``bf16`` still read)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,9 @@ from sceneadapt.eval.recipe import load_recipe
 
 @pytest.fixture
 def cpu_flags(monkeypatch):
-    """Set the native-bf16 flags the CPU probe reports; forget earlier warnings."""
+    """Set the native-bf16 flags the CPU probe reports; forget earlier warnings and the escape."""
     monkeypatch.setattr(P, "_warned", set())
+    monkeypatch.delenv(P.ALLOW_EMULATED, raising=False)
 
     def fake(flags: set[str]) -> None:
         monkeypatch.setattr(P, "cpu_bf16_flags", lambda cpuinfo="/proc/cpuinfo": set(flags))
@@ -39,16 +41,21 @@ def test_auto_takes_bf16_only_with_a_native_unit(cpu_flags, capsys):
     assert capsys.readouterr().err == ""  # nothing forced: no warning
 
 
-def test_forced_bf16_where_emulated_warns_once_with_the_measured_ratio(cpu_flags, capsys, monkeypatch):
+def test_bf16_where_emulated_is_refused_naming_the_option_unless_the_escape_is_set(cpu_flags, capsys, monkeypatch):
     cpu_flags(set())
+    for where in ("--precision", "sampling.precision"):
+        with pytest.raises(InputError, match=rf"^{where}: bf16 is emulated on this CPU \(.+\): use {where}:? auto or fp32"):
+            P.resolve_precision("bf16", "cpu", where)
+    monkeypatch.setenv(P.ALLOW_EMULATED, "1")
     monkeypatch.setattr(P, "measured_bf16_slowdown", lambda n=128, reps=3: 312.0)
     assert P.resolve_precision("bf16", "cpu") is torch.bfloat16  # honoured
     assert P.resolve_precision("bf16", "cpu") is torch.bfloat16
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and err[0].startswith("sceneadapt: warning: bf16 forced but this CPU reports no")
+    assert len(err) == 1 and err[0].startswith(f"sceneadapt: warning: bf16 forced ({P.ALLOW_EMULATED}=1) but this CPU")
     assert "312x slower than fp32" in err[0]
     cpu_flags({"amx_bf16"})
-    P.resolve_precision("bf16", "cpu")
+    monkeypatch.delenv(P.ALLOW_EMULATED)
+    assert P.resolve_precision("bf16", "cpu") is torch.bfloat16  # native: neither refused nor warned about
     assert capsys.readouterr().err == ""
 
 
@@ -59,7 +66,7 @@ def test_measured_slowdown_is_a_positive_ratio():
 def test_machine_line_names_the_cpu_threads_and_a_measured_gemm_rate(monkeypatch):
     monkeypatch.setattr(P, "cpu_model_name", lambda: "Test CPU")
     rate = P.fp32_gemm_gflops(n=256, reps=2)
-    assert 0.1 < rate < 1e5  # any x86-64 CPU: a positive, finite rate
+    assert 0 < rate < float("inf")  # a positive, finite rate (its size depends on the load: not asserted)
     line = P.machine_line()
     assert line.startswith(f"Test CPU, {torch.get_num_threads()} threads, fp32 GEMM ") and line.endswith(" GFLOP/s")
     assert float(line.split("GEMM ")[1].split()[0]) > 0

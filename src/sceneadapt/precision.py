@@ -183,8 +183,10 @@ def lightning_precision(precision: str, accelerator_device: torch.device | str =
 def check_trainer_precision(lightning: str, device: torch.device | str, where: str = "--trainer.precision") -> None:
     """Refuse a bf16 Lightning precision (``bf16-mixed``, ``bf16-true``) where ``device`` emulates bf16, as
     :func:`resolve_precision` refuses ``bf16`` for sampling (same escape)."""
+    if not str(lightning).startswith("bf16"):
+        return
     support = bf16_support(device)
-    if str(lightning).startswith("bf16") and not support.native and support.probed:
+    if not support.native and support.probed:
         refuse_emulated(torch.device(device), support, where, f"{where} 32-true, or leave it out (the machine's choice)")
 
 

@@ -8,8 +8,9 @@ Runs MDM (Stage 0), SceneAdapt over the w_s grid, extra scene rows (e.g. the sin
 ablation) and, for inbetweening, imputation / LoRA / CaKey (+ ablations) over the evaluation set
 (:mod:`sceneadapt.eval.runner`), and writes into the output folder:
 
-- ``results.json``: the resolved recipe, seed, package versions, machine, timings, every row's
-  metrics (mean, 95% interval, per-replication values), the claims, and the per-sample files;
+- ``results.json``: the resolved recipe, seed, package versions, machine, the precision it sampled in
+  and the one each model file records it was trained in, timings, every row's metrics (mean, 95%
+  interval, per-replication values), the claims, and the per-sample files;
 - ``samples/*.npz``: per-sample arrays (embeddings, per-clip collision sums, colliding-frame depths,
   MJPE, skating) from which every number can be recomputed (:mod:`sceneadapt.eval.scores`);
 - ``report.md``, ``report.html`` and PNG plots (:mod:`sceneadapt.eval.report`).
@@ -187,10 +188,41 @@ def results_of(ev, tables: dict, recipe_path, device: str, out_dir: Path, run_in
         "evalset": {"path": recipe.evalset.path, "entries": len(ev.real.entries), "dropped": ev.real.dropped},
         "tables": tables, "notes": ev.notes, "run": run_info,
     }
+    results["precision"] = precision_of(ev, tables, device)
     results["claims"] = check_claims(tables["scene_t2m"], tables["inbetween"], tables["scene_inbetween"], tables["probes"])
     if recipe.save_joints:  # the viewer plays the saved world joints of the Table 1 rows side by side
         results["viewer"] = f"sceneadapt view {out_dir}"
     return results
+
+
+def precision_of(ev, tables: dict, device: str) -> dict:
+    """``{"sampled": sampling record or None (no model rows), "trained": {model file: training record or
+    None}}``: what the rows were sampled in here, and what each row's file records it was trained in
+    (:mod:`sceneadapt.precision`; None: a file written without the record)."""
+    from sceneadapt.precision import sampling_record
+
+    common = getattr(ev, "common", None)
+    sampled = None if common is None else sampling_record(ev.recipe.sampling.mode, common.get("autocast_dtype"), device)
+    trained: dict[str, dict | None] = {}
+    for rows in tables.values():
+        for row in rows if isinstance(rows, list) else []:
+            source = row.get("source") if isinstance(row, dict) else None
+            if source and source not in trained:
+                trained[source] = _trained_in(str(source))
+    return {"sampled": sampled, "trained": trained}
+
+
+def _trained_in(source: str) -> dict | None:
+    """A model file's training record; None for one without it, or one no longer there to read."""
+    from sceneadapt.adapters.io import adapter_precision, read_adapter_config
+    from sceneadapt.stages.checkpoint import checkpoint_precision
+
+    try:
+        if source.endswith(".safetensors"):
+            return adapter_precision(read_adapter_config(source))
+        return checkpoint_precision(source)
+    except InputError:
+        return None
 
 
 def write_results(results: dict, stage: Path) -> dict:

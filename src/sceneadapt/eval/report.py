@@ -167,6 +167,7 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
                         f"{proto['replications']} replication(s) × {proto['num_samples']} samples, seed {r['protocol']['seed']}; "
                         f"{models}. Cells are mean ± 95% interval (1.96·std/√reps) over replications. "
                         f"Total wall time {results['timings']['total_s']:.0f} s on {results['machine']['summary']}."))
+    blocks.append(("p", precision_line(results)))
     blocks.append(("h2", "Table 1: scene-aware text-to-motion"))
     blocks.append(("p", "Real-motion rows judge the evaluator, all three against real training motions: real test "
                         "motions (FID should be small, R-P high), the same clips with every feature channel shuffled "
@@ -233,6 +234,22 @@ def _sections(results: dict, plots: dict[str, str], text_kinds: list[dict] | Non
     blocks.append(("p", f"sceneadapt {v['sceneadapt']}, torch {v['torch']}, lightning {v['lightning']}, numpy "
                         f"{v['numpy']}; per-sample arrays under samples/, all numbers in results.json."))
     return blocks
+
+
+def precision_line(results: dict) -> str:
+    """The report's precision line: what the rows were sampled in here, and what each model file records it
+    was trained in, files grouped by record ("not recorded": a file, or a results.json, without one)."""
+    from sceneadapt.precision import describe_sampling, describe_training
+
+    record = results.get("precision")
+    if not isinstance(record, dict):
+        return "Precision: not recorded."
+    sampled = "no model rows sampled" if record.get("sampled") is None else describe_sampling(record["sampled"])
+    by_record: dict[str, list[str]] = {}
+    for source, trained in (record.get("trained") or {}).items():
+        by_record.setdefault(describe_training(trained), []).append(str(source))
+    trained = "; ".join(f"{what} ({', '.join(files)})" for what, files in by_record.items())
+    return f"Precision: {sampled}." + (f" Trained in: {trained}." if trained else "")
 
 
 def _markdown(blocks) -> str:
