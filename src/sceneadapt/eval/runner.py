@@ -1,6 +1,6 @@
-"""One evaluation: load everything a recipe names, then run its shards, each one batch of one method row
-in one replication (:mod:`sceneadapt.eval.shard`), scoring per sample; :mod:`sceneadapt.eval.assemble`
-joins the shards' records into the rows' per-sample files and metrics.
+"""One evaluation: load everything a recipe names (its models as method rows: :mod:`sceneadapt.eval.model_rows`),
+then run its shards, each one batch of one method row in one replication (:mod:`sceneadapt.eval.shard`), scoring
+per sample; :mod:`sceneadapt.eval.assemble` joins the shards' records into the rows' per-sample files and metrics.
 
 Protocol (docs/facts.md §5.2, scaled by the recipe): each replication draws ``num_samples``
 evaluation-set entries without replacement (seeded by ``(seed, r)``); every method row sees the
@@ -24,23 +24,19 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from sceneadapt.adapters import read_adapter_config
 from sceneadapt.datamodules.batch import lengths_to_pad_mask
-from sceneadapt.errors import InputError
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.data import load_real_clips, pad_clips, rel_joints, to_relative
-from sceneadapt.eval.dno import dno_chunk, dno_items, dno_row
+from sceneadapt.eval.dno import dno_chunk, dno_items
 from sceneadapt.eval.embedders import load_embedder
+from sceneadapt.eval.model_rows import add_model_rows
 from sceneadapt.eval.per_sample import batch_scores
 from sceneadapt.eval.recipe import DEFAULT_MAX_FRAMES, EvalRecipe
 from sceneadapt.eval.registry import Clips
-from sceneadapt.eval.rows import MethodRow, Role, Row
+from sceneadapt.eval.rows import Role, Row
 from sceneadapt.eval.scenes import Scenes, other_room_partners, place_in_scene
 from sceneadapt.motion.skeleton import FPS
 from sceneadapt.scene import LocalGridSpec
-from sceneadapt.stages.common import Conditions
-from sceneadapt.stages.condmdi import load_condmdi
-from sceneadapt.diffusion.samplers import SamplingOptions
 
 
 class Evaluation:
@@ -55,7 +51,7 @@ class Evaluation:
     # ------------------------------------------------------------------ loading
     def load(self, embedder: bool = True) -> "Evaluation":
         """Load the evaluator (unless ``embedder`` is False: a cost plan that samples only) and every model row."""
-        from sceneadapt.stages import Inbetweening, SceneAware, TextToMotion, load_stage
+        from sceneadapt.stages import TextToMotion, load_stage
 
         r, t0 = self.recipe, time.perf_counter()
         self.scene_rows: list[Row] = []
@@ -67,7 +63,6 @@ class Evaluation:
             self.timings["load_models_s"] = time.perf_counter() - t0
             return self
         self.stage0 = load_stage(r.stage0, TextToMotion).to(self.device)
-        s0 = self.stage0
         from sceneadapt.precision import resolve_precision
 
         amp = resolve_precision(r.sampling.mode, self.device, "sampling.precision")
@@ -76,89 +71,11 @@ class Evaluation:
                       anchor_start=r.sampling.anchor_start,
                       progress=False, autocast_dtype=amp)
         self.common = common  # every generated row samples alike (Table 4 too)
-        self.scene_rows = [Row(
-            "MDM (Stage 0)", Role.STAGE0, "scene", s0, source=r.stage0,
-            sample=lambda b: s0.sample(Conditions(text_emb=b["text"]), b["lengths"],
-                                       SamplingOptions(w_t=r.sampling.w_t, seed=b["seed"], **common)))]
-        main_stride = None
-        for m in r.scene_methods():
-            if self._absent(m):
-                continue
-            role = m.role
-            config = read_adapter_config(m.source)
-            stride = config.get("training", {}).get("keyframe_stride")
-            if role == Role.SCENEADAPT:
-                main_stride = stride
-            elif role == Role.SCENE_EXTRA:
-                if (config.get("training") or {}).get("scene_text"):  # trained on triplets (Table 1's feed-forward rows)
-                    role = Role.TRIPLET_CONTROLNET if "controlnet" in config["kinds"] else Role.TRIPLET_SCENECO
-                elif "cakey" not in config["kinds"]:
-                    role = Role.SINGLE_STAGE  # SceneCo trained on the bare Stage 0 model: the "w/o inbetweening" ablation
-                elif config["configs"].get("sceneco", {}).get("scene_tokens") == "class":
-                    role = Role.CLASS_TOKEN  # Table 5: the class token instead of the patch tokens
-                elif stride is not None and main_stride is not None and stride > main_stride:
-                    role = Role.SPARSE_STRIDE  # the stride ablation: sparser Stage 2 keyframes
-            model = SceneAware.from_adapter_file(r.stage0, m.source).to(self.device)
-            if role == Role.SCENEADAPT:
-                self.grid_spec = model.grid_spec
-            triplet = role in (Role.TRIPLET_CONTROLNET, Role.TRIPLET_SCENECO)  # text guidance over text + scene: no w_s
-            for w in m.w_s[:1] if triplet else m.w_s:
-                name, row_w = (m.name, None) if triplet else (f"{m.name} (w_s = {w:g})", w)
-                self.scene_rows.append(Row(name, role, "scene", model, w_s=row_w, source=m.source,
-                                           sample=self._scene_sampler(model, w, common)))
-            if role == Role.SCENEADAPT and r.scene.scene_term:  # the scene term's two ends, no text (recipe.SceneRows)
-                no_interval = {**common, "guidance_interval": None}  # outside an interval the text term would run alone
-                for name, term, w in (("D(∅,∅)", Role.SCENE_TERM_NULL, 0.0), ("D(∅,S)", Role.SCENE_TERM, 1.0),
-                                      ("D(∅,S′), another room's grid", Role.SCENE_TERM_OTHER, 1.0)):
-                    self.scene_rows.append(Row(f"{m.name}, no text: {name}", term, "scene", model, source=m.source,
-                                               sample=self._scene_sampler(model, w, no_interval, w_t=0.0)))
-        if r.dno.enabled:  # last of Table 1's rows: no other row's index moves with it
-            self.scene_rows.append(dno_row(self, common))
-        if r.inbetween.imputation:
-            self.inbetween_rows.append(Row("MDM (imputation)", Role.IMPUTATION, "inbetween", s0, source=r.stage0,
-                                           sample=lambda b: s0.sample(
-                                               Conditions(text_emb=torch.zeros_like(b["text"]), keyframes=b["keyframes"],
-                                                          key_mask=b["key_mask"]),
-                                               b["lengths"], SamplingOptions(w_t=1.0, seed=b["seed"], **common))))
-        for m in r.inbetween_methods():
-            if self._absent(m):
-                continue
-            if m.role == Role.CONDMDI:  # the whole fine-tuned network: a stage checkpoint, not an adapter file
-                model = load_condmdi(m.source, s0).to(self.device)
-                self.inbetween_rows.append(Row(m.name, m.role, "inbetween", model, source=m.source,
-                                               sample=self._inbetween_sampler(model, common)))
-                continue
-            config = read_adapter_config(m.source)
-            if m.kinds and tuple(config["kinds"]) != m.kinds:
-                raise InputError(m.source, f"holds adapters {config['kinds']}; the recipe's inbetween.{m.role} needs a "
-                                           f"Stage 1 {m.role} adapter file")
-            role = m.role
-            if role == Role.INBETWEEN_EXTRA and config["kinds"] == ["cakey"] and not config["configs"]["cakey"].get("sparse", True):
-                role = Role.CAKEY_DENSE
-            model = Inbetweening.from_adapter_file(r.stage0, m.source).to(self.device)
-            self.inbetween_rows.append(Row(m.name, role, "inbetween", model, source=m.source,
-                                           sample=self._inbetween_sampler(model, common)))
+        add_model_rows(self, common)
         if r.probes.enabled and any(row.role == Role.SCENEADAPT for row in self.scene_rows):
             r.probes.check_inside(self.grid_spec)  # a box the grid cannot hold: refused before anything runs
         self.timings["load_models_s"] = time.perf_counter() - t0
         return self
-
-    def _absent(self, m: MethodRow) -> bool:
-        """An optional row whose file is absent is noted and left out (a required one was checked before)."""
-        if m.optional and not Path(m.source).exists():
-            self.notes.append(f"{m.name}: not evaluated ({m.source} is absent).")
-            return True
-        return False
-
-    def _scene_sampler(self, model, w: float, common: dict, w_t: float | None = None):
-        w_t = self.recipe.sampling.w_t if w_t is None else w_t
-        return lambda b: model.sample(Conditions(text_emb=b["text"], scene=b["grids"][model.grid_spec]), b["lengths"],
-                                      SamplingOptions(w_t=w_t, w_s=w, seed=b["seed"], **common))
-
-    @staticmethod
-    def _inbetween_sampler(model, common: dict):
-        return lambda b: model.sample(Conditions(keyframes=b["keyframes"], key_mask=b["key_mask"]), b["lengths"],
-                                      SamplingOptions(seed=b["seed"], **common))
 
     def load_data(self) -> "Evaluation":
         """Evaluation set (built when missing), ground-truth clips, scenes, text and real embeddings."""
