@@ -85,12 +85,12 @@ def test_absent_baselines_get_stand_ins_of_their_kind(tiny, tmp_path):
     """A triplet ControlNet row is stood in by a ControlNet file, a triplet SceneCo row by a SceneCo file trained
     with captions, CondMDI by a CondMDI checkpoint on the recipe's Stage 0."""
     from sceneadapt.adapters import read_adapter_config
-    from sceneadapt.eval.plan import _stand_ins
+    from sceneadapt.eval.stand_ins import stand_in_recipe
     from sceneadapt.eval.recipe import load_recipe
     from sceneadapt.stages import CondMDI, load_stage
 
     notes: list[str] = []
-    recipe = _stand_ins(load_recipe(_baseline_recipe(tiny, tmp_path)), tmp_path, notes)
+    recipe = stand_in_recipe(load_recipe(_baseline_recipe(tiny, tmp_path)), tmp_path, notes)
     controlnet, sceneco = (read_adapter_config(x.adapters) for x in recipe.scene.extra)
     assert controlnet["kinds"] == ["controlnet"] and controlnet["training"]["scene_text"]
     assert sceneco["kinds"] == ["sceneco"] and sceneco["training"]["scene_text"]

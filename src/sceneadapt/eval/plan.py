@@ -16,7 +16,7 @@ and scales it to them:
   and sampling alone is timed, on 2 clips of ``max_frames`` frames (HumanML3D's cap, so an upper bound), at up
   to 5 of the recipe's steps, scaled per step and per frame (DNO at one iteration in a stand-in room, scaled per
   iteration); what needs the data (scoring, real rows, Table 4, probes, loading, the report) is left out, and
-  the plan says so.
+  the plan says so (the stand-ins: :mod:`sceneadapt.eval.stand_ins`).
 
 On N devices: the shards shared by :func:`~sceneadapt.eval.shard.assign` as the run shares them, each at its
 calibrated time, plus start-up and loading (twice in a row when the command starts the other processes
@@ -34,7 +34,6 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -42,12 +41,10 @@ import torch
 from sceneadapt.errors import InputError
 from sceneadapt.eval import shard as S
 from sceneadapt.eval.rows import Role
+from sceneadapt.eval.stand_ins import STAND_IN_BATCH, short_dno, stand_in_data, stand_in_recipe, synthetic_batch
 
-CAL_BATCH, STAND_IN_BATCH, STAND_IN_STEPS = 16, 2, 5
+CAL_BATCH = 16
 CAL_PROBES = (2, 6)  # starts the probes are timed at
-STAND_IN_ITERATIONS = 1  # DNO's iterations timed on stand-ins, scaled to the recipe's
-# the roles of an extra scene row whose absent file gets a stand-in of its own kind (any other: SceneAdapt's)
-SCENE_ROLE_STAND_INS = (Role.SINGLE_STAGE, Role.TRIPLET_CONTROLNET, Role.TRIPLET_SCENECO)
 
 
 @dataclass
@@ -94,74 +91,6 @@ def _process_age() -> float:
         return 0.0
 
 
-def _stand_ins(recipe, folder: Path, notes: list[str]):
-    """``recipe`` with every absent model file replaced by an untrained stand-in of the default architecture
-    (optional rows too: the plan counts the whole protocol), and the rows that need data switched off."""
-    from sceneadapt.backbones import MDMConfig
-    from sceneadapt.eval.recipe import StageCheckpoint
-    from sceneadapt.stages import CondMDI, Inbetweening, SceneAware, TextToMotion
-    from sceneadapt.stages.checkpoint import write_checkpoint
-
-    def have(path) -> bool:
-        return bool(path) and Path(path).exists()
-
-    torch.manual_seed(0)
-    absent: list[str] = []
-    if not have(recipe.stage0):
-        absent.append("stage0")
-    stage0 = recipe.stage0 if have(recipe.stage0) else str(write_checkpoint(
-        TextToMotion(text_encoder="hash:512", backbone=MDMConfig()), folder / "stage0.ckpt"))
-    # each stand-in as its file's recipe trains it: Stage 2 on CaKey, the triplet baselines on the bare Stage 0
-    # with the scene clips' captions (recipes/baseline_*.yaml), CondMDI the whole network (a stage checkpoint)
-    builders = {
-        "lora": lambda f: Inbetweening(base_ckpt=stage0, adapter="lora").save_adapter_file(f),
-        "cakey": lambda f: Inbetweening(base_ckpt=stage0, adapter="cakey").save_adapter_file(f),
-        "sceneadapt": lambda f: SceneAware(base_ckpt=stage0, adapters=stand_in("cakey")).save_adapter_file(f),
-        Role.SINGLE_STAGE: lambda f: SceneAware(base_ckpt=stage0, adapters=None).save_adapter_file(f),
-        Role.TRIPLET_CONTROLNET: lambda f: SceneAware(base_ckpt=stage0, adapter="controlnet",
-                                                      scene_text=True).save_adapter_file(f),
-        Role.TRIPLET_SCENECO: lambda f: SceneAware(base_ckpt=stage0, scene_text=True).save_adapter_file(f),
-        Role.CONDMDI: lambda f: write_checkpoint(CondMDI(base_ckpt=stage0), f),
-    }
-    made: dict[str, str] = {}
-
-    def stand_in(kind: str) -> str:
-        if kind not in made:
-            made[kind] = str(builders[kind](folder / (f"{kind}.ckpt" if kind == Role.CONDMDI else f"{kind}.safetensors")))
-        return made[kind]
-
-    def swap(key: str, path, kind: str):
-        """``path``, or (absent) the stand-in of ``kind``, noted under ``key``; None stays None (no row)."""
-        if not path or have(path):
-            return path
-        absent.append(key if key.endswith(kind) else f"{key} ({kind})")
-        return stand_in(kind)
-
-    def extra(rows, default: str, roles: tuple[str, ...] = ()):
-        return [dataclasses.replace(x, adapters=swap(f"extra row {x.name!r}", x.adapters, x.role if x.role in roles else default),
-                                    optional=False) for x in rows]
-
-    sc, ib = recipe.scene, recipe.inbetween
-    scene = dataclasses.replace(sc, sceneadapt=swap("scene.sceneadapt", sc.sceneadapt, "sceneadapt"),
-                                extra=extra(sc.extra, "sceneadapt", SCENE_ROLE_STAND_INS))
-    cm = ib.condmdi
-    condmdi = None if cm is None else StageCheckpoint(swap("inbetween.condmdi", cm.path, Role.CONDMDI), cm.optional)
-    inbetween = dataclasses.replace(ib, lora=swap("inbetween.lora", ib.lora, "lora"), cakey=swap("inbetween.cakey", ib.cakey, "cakey"),
-                                    condmdi=condmdi, extra=extra(ib.extra, "cakey"))
-    if absent:
-        notes.append(f"absent, planned with untrained stand-ins of the default architecture: {', '.join(absent)}")
-    notes.append("sampling alone is timed (the data is not read): scoring, the real rows, Table 4, the probes, "
-                 "loading and the report are not in the estimate; clips assumed max_frames long (an upper bound)")
-    if recipe.dno.enabled:
-        notes.append(f"DNO timed at {min(recipe.dno.iterations, STAND_IN_ITERATIONS)} iteration(s) in a stand-in room and "
-                     f"scaled to {recipe.dno.iterations} (an iteration about three sampling runs)")
-    steps = min(recipe.sampling.steps, STAND_IN_STEPS)  # sampled at a few steps, scaled per step
-    return dataclasses.replace(recipe, stage0=stage0, scene=scene, inbetween=inbetween, real_motion=False,
-                               sampling=dataclasses.replace(recipe.sampling, steps=steps),
-                               scene_inbetween=dataclasses.replace(recipe.scene_inbetween, enabled=False),
-                               probes=dataclasses.replace(recipe.probes, enabled=False))
-
-
 def _calibration_chunk(ev, size: int) -> np.ndarray:
     """Up to ``size`` entries of replication 0 around its median length."""
     ids, _ = ev.replication_entries(0, ev.num_per_replication())
@@ -169,21 +98,6 @@ def _calibration_chunk(ev, size: int) -> np.ndarray:
     k = min(size, ev.recipe.sampling.batch_size, len(order))
     start = max(0, min(len(order) - k, len(order) // 2 - k // 2))
     return order[start:start + k]
-
-
-def _synthetic_batch(ev, row, chunk: np.ndarray, seeds: list[int]) -> dict:
-    """A batch of ``len(chunk)`` clips of the assumed length for ``row`` (no data read): null text, empty grids."""
-    from sceneadapt.datamodules.batch import sample_keyframe_mask
-
-    B, T = len(chunk), int(ev.real.lengths[chunk].max())
-    lengths = torch.full((B,), T, dtype=torch.long)
-    batch = {"text": torch.zeros(B, ev.stage0.text_dim), "lengths": lengths, "seed": seeds, "chunk": chunk}
-    if row.table == "scene" and row.role not in (Role.STAGE0, Role.DNO):  # DNO: Stage 0's model, its rooms by entry
-        batch["grids"] = {row.model.grid_spec: torch.zeros(B, 1, *row.model.grid_spec.shape)}
-    if row.table == "inbetween":
-        batch["keyframes"] = torch.zeros(B, T, 263)
-        batch["key_mask"] = sample_keyframe_mask(lengths, T, ev.recipe.inbetween.keyframe_stride, torch.Generator().manual_seed(0))
-    return batch
 
 
 def _timed(fn) -> tuple[float, object]:
@@ -208,7 +122,7 @@ def _warm_up(ev, chunk: np.ndarray, seeds: list[int], full: bool) -> float:
             batch = (ev.scene_batch(one, s1, None if row.role in (Role.STAGE0, Role.DNO) else row.model) if row.table == "scene"
                      else ev.inbetween_batch(one, s1))
         else:
-            batch = _synthetic_batch(ev, row, one, s1)
+            batch = synthetic_batch(ev, row, one, s1)
         with torch.inference_mode():
             total += _timed(lambda: row.sample(batch))[0]  # noqa: B023
     return total
@@ -231,8 +145,8 @@ def _calibrate(ev, items: list[S.WorkItem], full: bool, folder: Path, steps_scal
                 seconds, parts[(kind, i)] = _timed(lambda: run(row, chunk, seeds))  # noqa: B023
                 seconds *= steps_scale
             else:
-                batch = _synthetic_batch(ev, row, chunk, seeds)
-                sample, scale = _short_dno(ev) if row.role == Role.DNO else (row.sample, steps_scale)
+                batch = synthetic_batch(ev, row, chunk, seeds)
+                sample, scale = short_dno(ev) if row.role == Role.DNO else (row.sample, steps_scale)
                 with torch.inference_mode():
                     seconds, _ = _timed(lambda: sample(batch))  # noqa: B023
                 seconds *= scale
@@ -263,31 +177,6 @@ def _calibrate(ev, items: list[S.WorkItem], full: bool, folder: Path, steps_scal
     if full and parts:
         fixed.update(_merge_and_report_seconds(ev, items, parts, real_parts, probe_rows, folder))
     return out, fixed
-
-
-def _short_dno(ev) -> tuple:
-    """The DNO row's ``sample`` at :data:`STAND_IN_ITERATIONS` iterations (its sampler is DDIM at ``dno.ddim_steps``
-    whatever the stand-in steps) and the factor to the recipe's iterations: each about three sampling runs (forward
-    and backward), plus the final run, as :func:`~sceneadapt.eval.dno.dno_items` costs them."""
-    from sceneadapt.eval.dno import dno_row
-
-    spec = ev.recipe.dno
-    k = min(spec.iterations, STAND_IN_ITERATIONS)
-    view = copy.copy(ev)
-    view.recipe = dataclasses.replace(ev.recipe, dno=dataclasses.replace(spec, iterations=k))
-    return dno_row(view, ev.common).sample, (3 * spec.iterations + 1) / (3 * k + 1)
-
-
-def _stand_in_room(device) -> tuple[SimpleNamespace, SimpleNamespace]:
-    """An evaluation-set entry and scenes for the stand-in plan's DNO row (no data read): every entry at the
-    middle of a 6 m × 6 m room holding one 1 m box, its SDF at 5 cm (a TRUMANS room's scale)."""
-    from sceneadapt.scene.sdf import SDFGrid
-    from sceneadapt.scene.voxel import OccupancyGrid
-
-    occupancy = np.zeros((120, 40, 120), dtype=bool)
-    occupancy[70:90, :20, 50:70] = True
-    room = SDFGrid.from_occupancy(OccupancyGrid(occupancy, np.array([-3.0, 0.0, -3.0]), np.full(3, 0.05)), "solid").to(device)
-    return SimpleNamespace(scene="stand-in room", x=0.0, z=0.0, heading=0.0), SimpleNamespace(sdf=lambda scene: room)
 
 
 def _pooled(ev, per_frame: dict[tuple[str, int], float]) -> dict[tuple[str, int], float]:
@@ -379,7 +268,7 @@ def make_plan(recipe_path: str | Path, *, out: str | None = None, overrides: dic
     with tempfile.TemporaryDirectory(prefix="sceneadapt-plan-") as tmp:
         folder = Path(tmp)
         if not full:
-            recipe = _stand_ins(recipe, folder, notes)
+            recipe = stand_in_recipe(recipe, folder, notes)
         t0 = time.perf_counter()
         import lightning.fabric  # noqa: F401 - what a run imports to launch (its start-up)
 
@@ -389,9 +278,7 @@ def make_plan(recipe_path: str | Path, *, out: str | None = None, overrides: dic
         if full:
             ev.load_data()
         else:
-            n = recipe.evalset.num or recipe.protocol.num_samples
-            entry, ev.scenes = _stand_in_room(ev.device)
-            ev.real = SimpleNamespace(entries=[entry] * n, lengths=np.full(n, int(ev.stage0.max_frames)), dropped=0)
+            stand_in_data(ev)
         loading = time.perf_counter() - t0 if full else 0.0
         items = ev.work_items()
         notes += ev.notes
