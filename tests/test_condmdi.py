@@ -141,6 +141,12 @@ def test_fit_from_the_recipe_form_and_bad_base(tiny_world: Path, tmp_path: Path,
     model = load_stage(last)
     assert type(model) is CondMDI and model.num_keyframes == 5 and model.text_encoder_name == "hash:16"
     assert bool((model.std != 1).any())  # the data's statistics, which the untrained base did not carry
+    # generate takes the CondMDI checkpoint with keyframes and no text (the null text, as its Table 3 row samples)
+    joints = sorted((tiny_world / "humanml3d" / "new_joints").glob("*.npy"))[0]
+    out = tmp_path / "generated"
+    assert main(["generate", "--ckpt", str(last), "--text", "", "--keyframes", str(joints), "--key-stride", "10",
+                 "--seconds", "1", "--sampler", "ddim", "--steps", "3", "--video", "none", "--out", str(out)]) == 0
+    assert json.loads((out / "samples.json").read_text())["args"]["keyframes"] == str(joints)
     capsys.readouterr()
     # a CondMDI checkpoint is no Stage 0 base: one line naming the file, exit 2
     assert main(["fit", "-c", str(recipe), f"--model.init_args.base_ckpt={last}"]) == 2

@@ -169,7 +169,7 @@ def _build_model(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from sceneadapt.stages import Inbetweening, SceneAware
+    from sceneadapt.stages import CondMDI, Inbetweening, SceneAware
 
     text = args.text.strip()
     if args.num < 1:
@@ -204,7 +204,8 @@ def main(args: argparse.Namespace) -> int:
     # observer checks sample it; the run's record (its "args") names the values used
     args.wt, args.ws, args.guidance_interval = model_guidance(
         model, args.wt, args.ws, None if args.guide_every_step else (args.guidance_interval or "model"))
-    if not text and not args.prompts and not isinstance(model, Inbetweening):
+    # Stage 1 and CondMDI read keyframes without text (the null text, as their evaluation rows sample)
+    if not text and not args.prompts and not (args.keyframes and isinstance(model, (Inbetweening, CondMDI))):
         raise InputError("--text", "empty caption (pass a description of the motion)")
     if isinstance(model, Inbetweening) and not args.keyframes:
         raise InputError("--keyframes", "a Stage 1 (inbetweening) model needs keyframes (joints .npy)")
