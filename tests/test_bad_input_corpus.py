@@ -191,7 +191,7 @@ class Case:
 def G(*extra: str) -> Callable[[dict, Path], list[str]]:
     """``generate`` on the tiny Stage 0 model with ``extra`` (``{out}``, ``{s0}``... are filled in)."""
     def argv(f: dict, d: Path) -> list[str]:
-        base = ["generate", "--ckpt", "{s0}", "--text", "a person walks", "--steps", "1", "--video", "none",
+        base = ["generate", "--ckpt", "{s0}", "--text", "a person walks", "--steps", "1", "--sampler", "ddim", "--video", "none",
                 "--out", "{out}"]
         return [a.format(out=d / "out", **{k: str(v) for k, v in f.items()}) for a in base + list(extra)]
     return argv

@@ -73,7 +73,7 @@ def _compare(a: Path, b: Path) -> tuple[int, int]:
     """Every number of two results.json (timings, machine and run facts aside) and every array of their
     sample files (the ``seconds`` timings aside) must be bitwise equal; returns (numbers, arrays) compared."""
     ra, rb = (json.loads((p / "results.json").read_text()) for p in (a, b))
-    skip, timing = {"timings", "machine", "run", "versions", "viewer"}, {"seconds_per_sample", "generate_s"}
+    skip, timing = {"timings", "machine", "run", "versions", "viewer", "precision"}, {"seconds_per_sample", "generate_s"}
     count = [0]
 
     def walk(x, y, where):
@@ -91,6 +91,9 @@ def _compare(a: Path, b: Path) -> tuple[int, int]:
 
     for key in set(ra) - skip:
         walk(ra[key], rb[key], key)
+    # what the rows were sampled in is the same; the threads each process ran are a machine fact
+    assert {k: v for k, v in ra["precision"]["sampled"].items() if k != "threads"} == \
+        {k: v for k, v in rb["precision"]["sampled"].items() if k != "threads"}
     names = sorted(p.name for p in (a / "samples").glob("*.npz"))
     assert names and names == sorted(p.name for p in (b / "samples").glob("*.npz"))
     arrays = 0

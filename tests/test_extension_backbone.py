@@ -79,7 +79,7 @@ def test_every_stage_trains_and_reloads_the_user_backbone(runs):
 
 def test_generate_samples_each_stage(runs, tmp_path):
     room = write_room(tmp_path / "room.glb")
-    common = ["--seconds", "2", "--steps", "2", "--video", "none"]
+    common = ["--seconds", "2", "--steps", "2", "--sampler", "ddim", "--video", "none"]
     assert main(["generate", "--ckpt", str(runs["stage0"]), "--text", "a person walks", *common, "--out", str(tmp_path / "t2m")]) == 0
     assert main(["generate", "--ckpt", str(runs["stage0"]), "--adapters", str(runs["stage2"]), "--scene", str(room),
                  "--text", "a person walks", *common, "--out", str(tmp_path / "scene")]) == 0
@@ -92,7 +92,7 @@ def test_the_pipeline_takes_the_user_backbone(runs, tmp_path):
     from sceneadapt.pipeline import SceneAdaptPipeline
 
     pipe = SceneAdaptPipeline.from_checkpoints(runs["stage0"], runs["stage2"])
-    motion = pipe("a person walks to the table", scene=write_room(tmp_path / "room.glb"), seconds=2.0, steps=2)
+    motion = pipe("a person walks to the table", scene=write_room(tmp_path / "room.glb"), seconds=2.0, steps=2, sampler="ddim")
     assert motion.joints.shape == (40, 22, 3) and finite(motion.joints)
 
 

@@ -63,7 +63,7 @@ def test_the_adapter_file_names_the_encoder_and_rebuilds_it(run, monkeypatch):
 def test_generate_and_evaluate_read_the_room_through_it(run, tiny_world, tmp_path):
     room = write_room(tmp_path / "room.glb")
     assert main(["generate", "--ckpt", str(run["stage0"]), "--adapters", str(run["stage2"]), "--scene", str(room),
-                 "--text", "walk", "--seconds", "2", "--steps", "2", "--video", "none", "--out", str(tmp_path / "g")]) == 0
+                 "--text", "walk", "--seconds", "2", "--steps", "2", "--sampler", "ddim", "--video", "none", "--out", str(tmp_path / "g")]) == 0
     assert finite(np.load(tmp_path / "g" / "sample00_joints.npy"))
     rows = evaluate(tiny_world, tmp_path, run["stage0"], run["stage2"], {"imputation": False})
     assert np.isfinite(rows["sceneadapt"]["metrics"]["cfr"]["mean"])

@@ -73,7 +73,7 @@ def test_generate_prompts_writes_every_repetition_and_the_bundle(files, tmp_path
     prompts.write_text("a person walks forward\n\na person waves#1.5\na person sits down # 1\n")
     out = tmp_path / "out"
     rc = main(["generate", "--ckpt", str(files / "stage0.ckpt"), "--prompts", str(prompts), "--repetitions", "2",
-               "--seconds", "2", "--steps", "2", "--video", "none", "--out", str(out)])
+               "--seconds", "2", "--steps", "2", "--sampler", "ddim", "--video", "none", "--out", str(out)])
     assert rc == 0
     assert sorted(p.name for p in out.glob("*_joints.npy")) == [f"sample{i:02d}_joints.npy" for i in range(6)]
     b = read_bundle(out / "results.npz")

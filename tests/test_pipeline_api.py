@@ -77,7 +77,7 @@ def test_keyframes_as_joints_or_features_land_at_their_frames(files):
 def test_a_stage1_model_without_keyframes_is_an_error_in_the_apis_words(files, tmp_path, capsys):
     stage1 = SceneAdaptPipeline.from_checkpoints(files / "stage0.ckpt", adapters=files / "stage1.safetensors")
     with pytest.raises(InputError) as err:
-        stage1("a person walks", seconds=1, steps=2)
+        stage1("a person walks", seconds=1, steps=4)
     assert "--keyframes" not in str(err.value) and str(err.value).startswith("keyframes: a Stage 1")
     rc = main(["generate", "--ckpt", str(files / "stage0.ckpt"), "--adapters", str(files / "stage1.safetensors"),
                "--text", "a person walks", "--seconds", "1", "--video", "none", "--out", str(tmp_path / "o")])

@@ -132,6 +132,8 @@ BAD = [  # (extra generate arguments, the option or file the line names, what it
     (["--steps", "21"], "--steps", "T = 20"),
     (["--sampler", "ddim", "--steps", "500"], "--steps", "T = 20"),
     (["--steps", "ten"], "--steps", "whole number of steps or auto"),
+    (["--sampler", "dpm++2m", "--steps", "1"], "--steps", "dpm++2m at 1 step is DDIM's first-order update"),
+    (["--steps", "2"], "--steps", "dpm++2m at 2 steps is DDIM's first-order update"),  # the table's sampler
     (["--paper-sampling"], "--paper-sampling", "T = 20"),
     (["--paper-sampling", "--steps", "10"], "--paper-sampling", "not both"),
     (["--paper-sampling", "--sampler", "dpm++2m"], "--paper-sampling", "not both"),
@@ -171,6 +173,7 @@ def test_the_pipeline_names_its_arguments(models):
     pipe = SceneAdaptPipeline.from_checkpoints(models["t20"])
     for kwargs, msg in ((dict(steps=0), r"^steps: must be at least 1"), (dict(steps=21), r"^steps: 21 steps .*T = 20"),
                         (dict(sampling="fast"), r"^sampling: must be 'auto' or 'paper'"),
+                        (dict(steps=1, sampler="dpm++2m"), r"^steps: dpm\+\+2m at 1 step is DDIM's"),
                         (dict(sampling="paper"), r"^sampling: 50 steps .*T = 20"),
                         (dict(sampling="paper", sampler="ddim"), r"^sampling: .*not both"),
                         (dict(sampler="ddpm"), r"sampler_quality.json: has no ddpm row for steps auto")):

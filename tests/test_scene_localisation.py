@@ -308,7 +308,7 @@ def test_a_saved_config_with_an_unknown_option_is_refused_naming_the_file(stage0
         with pytest.raises(InputError, match=rf"^{path}: bad .*{option}"):
             load_adapters(m.backbone, path)
     res = subprocess.run([sys.executable, "-m", "sceneadapt", "generate", "--ckpt", str(stage0_ckpt), "--adapters", str(enc),
-                          "--text", "a person walks", "--steps", "1", "--video", "none", "--out", str(tmp_path / "out")],
+                          "--text", "a person walks", "--steps", "1", "--sampler", "ddim", "--video", "none", "--out", str(tmp_path / "out")],
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]

@@ -120,7 +120,7 @@ def test_each_baseline_recipe_trains_on_triplets_and_its_file_samples_text_and_s
 def test_generate_samples_a_controlnet_file_in_a_room(runs, tmp_path):
     room = write_room(tmp_path / "room.glb")
     assert main(["generate", "--ckpt", str(runs["stage0"]), "--adapters", str(runs["baseline_controlnet"]), "--scene", str(room),
-                 "--text", "a person walks to the table", "--seconds", "2", "--steps", "2", "--video", "none",
+                 "--text", "a person walks to the table", "--seconds", "2", "--steps", "2", "--sampler", "ddim", "--video", "none",
                  "--out", str(tmp_path / "g")]) == 0
     assert finite(np.load(tmp_path / "g" / "sample00_joints.npy"))
 

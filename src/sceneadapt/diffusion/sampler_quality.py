@@ -218,5 +218,5 @@ def resolve_sampling(steps: int | str | None = "auto", sampler: str | None = Non
                 raise InputError(options["steps"], f"must be a whole number of steps or auto, got {steps!r}")
             default = default_sampling(table)
             setting = SamplingChoice(sampler or default.sampler, spacing or default.spacing, steps)
-    check_steps(setting.steps, num_timesteps, options["paper" if paper else "steps"])
+    check_steps(setting.steps, num_timesteps, options["paper" if paper else "steps"], sampler=setting.sampler)
     return setting
