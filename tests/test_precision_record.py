@@ -101,29 +101,29 @@ def test_bf16_trained_samples_on_an_fp32_only_machine(trained, cpu_flags):
     cpu_flags(set())
     assert P.resolve_precision("auto", "cpu") is None
     pipe = SceneAdaptPipeline.from_checkpoints(trained["bf16"])
-    motion = pipe("a person walks", seconds=1, seed=0, steps=2, precision="auto")
+    motion = pipe("a person walks", seconds=1, seed=0, steps=3, precision="auto")
     assert np.isfinite(motion.joints).all()
     with pytest.raises(InputError, match=r"^precision: bf16 is emulated on this CPU \(.+\): use precision: auto or fp32"):
-        pipe("a person walks", seconds=1, seed=0, steps=2, precision="bf16")
+        pipe("a person walks", seconds=1, seed=0, steps=3, precision="bf16")
 
 
 def test_fp32_trained_samples_in_bf16_on_a_bf16_native_machine(trained, cpu_flags):
     cpu_flags({"avx512_bf16"})
     assert P.resolve_precision("auto", "cpu") is torch.bfloat16
     pipe = SceneAdaptPipeline.from_checkpoints(trained["fp32"])
-    bf16 = pipe("a person walks", seconds=1, seed=0, steps=2, precision="auto")
-    fp32 = pipe("a person walks", seconds=1, seed=0, steps=2, precision="fp32")
+    bf16 = pipe("a person walks", seconds=1, seed=0, steps=3, precision="auto")
+    fp32 = pipe("a person walks", seconds=1, seed=0, steps=3, precision="fp32")
     assert np.isfinite(bf16.joints).all()
     assert np.abs(bf16.joints - fp32.joints).max() > 0  # bf16 arithmetic really ran (autocast was on)
     stage1 = SceneAdaptPipeline.from_checkpoints(trained["bf16"], adapters=trained["adapters"])
     keys = np.asarray(fp32.joints[[0, -1]])
-    between = stage1("", seconds=1, seed=0, steps=2, keyframes=keys, key_frames=[0, -1], precision="auto")
+    between = stage1("", seconds=1, seed=0, steps=3, keyframes=keys, key_frames=[0, -1], precision="auto")
     assert np.isfinite(between.joints).all()
 
 
 def test_generate_records_the_resolved_precision_and_refuses_emulated_bf16(trained, cpu_flags, tmp_path, capsys):
     cpu_flags({"amx_bf16"})
-    base = ["generate", "--ckpt", str(trained["fp32"]), "--text", "a person jumps", "--seconds", "1", "--steps", "2",
+    base = ["generate", "--ckpt", str(trained["fp32"]), "--text", "a person jumps", "--seconds", "1", "--steps", "3",
             "--video", "none"]
     assert main(base + ["--out", str(tmp_path / "auto")]) == 0
     record = json.loads((tmp_path / "auto" / "samples.json").read_text())["args"]["sampled_in"]
