@@ -17,6 +17,9 @@ other elementwise work are not counted, so GFLOP/s is a lower bound of the arith
 clock), against the GEMM peak of the step's own precision (fp32, or bf16 where it runs) measured the same two
 ways in the same run. Where bf16 runs, a third table gives each stage's bf16 step rate over its fp32 one.
 
+``--attention`` prints only each stage's step with SDPA's default CPU kernel and with its math backend, in
+fp32 and bf16 (the backend the attention's share of a bf16 step depends on).
+
 A second table splits a profiled step (``torch.profiler``, self time of each op) into the matrix products,
 the attention kernels and everything else, each kernel class with its own GFLOP/s, and gives the ceiling:
 the share of the peak the step would reach if everything but those kernels took no time. The ceiling is
@@ -31,6 +34,7 @@ AVX2 EPYC) and the row is skipped with the reason printed, never run silently.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -151,17 +155,46 @@ def kernel_split(step, flop_counts: dict, reps: int) -> dict[str, tuple[float, f
     return {k: (flops[k] / 1e9, ms[k]) for k in ms}
 
 
+def attention_backends(args: argparse.Namespace, precisions: list[tuple[str, torch.dtype | None]]) -> None:
+    """Each stage's step (best-of wall ms) with SDPA's default CPU kernel (flash) and its math backend, in
+    every precision the CPU runs natively, and each one's step rate over fp32 with the default kernel."""
+    from torch.nn.attention import SDPBackend, sdpa_kernel
+
+    print(f"threads={args.threads}  fp32 GEMM peak (2048^3, wall) at start: {gemm_peak(torch.float32)[0]:.0f} GFLOP/s; "
+          f"best of {args.reps} steps after one warm-up")
+    runs = [(f"{prec}, {label}", dtype, backend) for prec, dtype in precisions
+            for label, backend in (("flash kernel", None), ("math backend", SDPBackend.MATH))]
+    print("| stage | " + " | ".join(f"{name} ms" for name, _, _ in runs) + " | " +
+          " | ".join(f"{name} rate / fp32 flash's" for name, _, _ in runs[1:]) + " |")
+    print("|---" * (2 * len(runs)) + "|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (module, batch, _) in build(Path(tmp), args.parameterisation, args.frames).items():
+            ms = []
+            for _, dtype, backend in runs:
+                forward, backward, optimise = step_fns(module, batch, dtype)
+                with sdpa_kernel(backend) if backend is not None else contextlib.nullcontext():
+                    ms.append(1e3 * min(t[0] for t in timed(lambda: (forward(), backward(), optimise()), args.reps)))
+            print(f"| {name} | " + " | ".join(f"{m:.0f}" for m in ms) + " | " +
+                  " | ".join(f"{ms[0] / m:.2f}×" for m in ms[1:]) + " |")
+    print(f"fp32 GEMM peak at end: {gemm_peak(torch.float32)[0]:.0f} GFLOP/s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--parameterisation", default=None, choices=("x0", "edm"), help="default: the Stage 0 recipe's")
     ap.add_argument("--frames", type=int, default=None, help="padded frames a batch (default: each recipe's window)")
+    ap.add_argument("--attention", action="store_true",
+                    help="only the attention-backend table: each stage's step with SDPA's flash kernel and its math "
+                         "backend, in fp32 and (where native) bf16")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     support = bf16_support("cpu")
     precisions: list[tuple[str, torch.dtype | None]] = [("fp32", None)] + ([("bf16", torch.bfloat16)] if support.native else [])
+    if args.attention:
+        return attention_backends(args, precisions)
     peaks = {prec: gemm_peak(dtype or torch.float32) for prec, dtype in precisions}
     print(f"threads={args.threads}  load average (1 min) at start: {os.getloadavg()[0]:.2f}  torch {torch.__version__}  "
           f"parameterisation={args.parameterisation or 'as the recipe'}")
