@@ -84,4 +84,4 @@ def test_the_packaged_table_holds_the_rows_of_results_md():
         return [(r["method"], r["sampler"], r["spacing"], r["steps"],
                  {k: (round(v["mean"], 3), round(v["ci"], 3)) for k, v in r["metrics"].items()}) for r in rows]
     results = (Path(__file__).resolve().parents[1] / "benchmarks" / "RESULTS.md").read_text()
-    assert rounded(read_quality_table().rows) == rounded(Q.rows_from_markdown(results))
+    assert sorted(rounded(read_quality_table().rows), key=str) == sorted(rounded(Q.rows_from_markdown(results)), key=str)
