@@ -44,6 +44,10 @@ class DNOSpec(NoiseOptConfig):
         except ValueError as e:
             raise ValueError(f"dno.{e}") from None
 
+    def replications_of(self, total: int) -> int:
+        """How many of the protocol's ``total`` replications the row runs on (the first ones)."""
+        return total if self.replications is None else min(self.replications, total)
+
     def config(self) -> NoiseOptConfig:
         return NoiseOptConfig(**{f.name: getattr(self, f.name) for f in fields(NoiseOptConfig)})
 
@@ -90,7 +94,7 @@ def dno_items(ev: Any, row: int, rep: int, chunks: list[np.ndarray]) -> list[S.W
     """The DNO row's shards of replication ``rep``: the batches holding some of its entries, each costed as
     ``iterations`` forward-and-backward sampling runs (about three forward runs each) plus the final one."""
     spec = ev.recipe.dno
-    if spec.replications is not None and rep >= spec.replications:
+    if rep >= spec.replications_of(ev.recipe.protocol.replications):
         return []
     subset, items = dno_subset(ev, rep), []
     for b, chunk in enumerate(chunks):

@@ -313,7 +313,7 @@ def _row_table(ev, items: list[S.WorkItem], seconds: dict[str, float]) -> list[R
     for row in ev.scene_rows + ev.inbetween_rows:
         m, k = n, reps
         if row.role == Role.DNO:  # a subset of the entries, on the first dno.replications (eval/dno.py)
-            m, k = min(ev.recipe.dno.num_samples, n), min(ev.recipe.dno.replications or reps, reps)
+            m, k = min(ev.recipe.dno.num_samples, n), ev.recipe.dno.replications_of(reps)
         rows.append(RowPlan(row.name, m, m * k, by_label.get(row.name, 0.0)))
     if ev.scene_ib is not None and ev.scene_ib.has_clips:
         clips = len(ev.scene_ib.data)
